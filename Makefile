@@ -1,0 +1,33 @@
+# Set-up contract: every target creates .venv from a bare clone when needed.
+PYTHON ?= python3
+VENV   := .venv
+PY     := $(VENV)/bin/python
+STAMP  := $(VENV)/.installed
+OUT    ?= results/night
+export QT_QPA_PLATFORM ?= offscreen
+export MPLBACKEND ?= Agg
+
+.PHONY: night test bench app clean venv
+
+venv: $(STAMP)
+
+$(STAMP): pyproject.toml
+	$(PYTHON) -m venv $(VENV)
+	$(PY) -m pip install -q --upgrade pip
+	$(PY) -m pip install -q -e '.[test,app]'
+	touch $(STAMP)
+
+night: $(STAMP)  ## plan (and simulate) tonight at POGS with the bundled TLEs
+	$(VENV)/bin/lcsim night --out $(OUT)
+
+test: $(STAMP)   ## the pytest suite (no GPU, no display, no network)
+	$(PY) -m pytest -q
+
+bench: $(STAMP)  ## benchmarks: run time against error, figures in tests/bench/RESULTS.md
+	$(PY) -m tests.bench.run_all
+
+app: $(STAMP)    ## the Qt desktop planner
+	$(PY) -m app.planner
+
+clean:
+	rm -rf $(VENV) results build *.egg-info
