@@ -24,7 +24,7 @@ test: $(STAMP)   ## the pytest suite (no GPU, no display, no network)
 	$(PY) -m pytest -q
 
 bench: $(STAMP)  ## benchmarks: run time against error, figures in tests/bench/RESULTS.md
-	$(PY) -m tests.bench.run_all
+	$(PY) tests/bench/run_all.py
 
 app: $(STAMP)    ## the Qt desktop planner
 	$(PY) -m app.planner
