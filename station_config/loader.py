@@ -1,0 +1,445 @@
+"""Load and validate station files (TOML).
+
+Every field is declared once in :data:`SCHEMA` with its type, unit, allowed
+range and default; the loader rejects unknown keys, wrong types, missing
+required fields and out-of-range values with an :class:`InputError` that names
+the file, the line (where it can be found), the field and the expected unit
+and range. Values are stored in the units their field names carry (degrees,
+metres, seconds, electrons); callers convert to radians where they need to.
+"""
+from __future__ import annotations
+
+import math
+import os
+import re
+import sys
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import astropy.units as u
+from astropy.coordinates import EarthLocation
+
+from lcsim_core.errors import InputError
+
+if sys.version_info >= (3, 11):
+    import tomllib
+else:  # pragma: no cover - exercised on Python 3.10 only
+    import tomli as tomllib
+
+ARCSEC_PER_RAD = 180.0 / math.pi * 3600.0
+#: Relative tolerance between a given pixel scale and pixel_size / focal_length.
+PIXEL_SCALE_RTOL = 5e-3
+#: Relative tolerance between a given focal length and f_number * aperture.
+FOCAL_RTOL = 5e-3
+
+
+def preset_dir() -> Path:
+    """Directory of the bundled presets (``station_config/presets``)."""
+    return Path(__file__).resolve().parent / "presets"
+
+
+def user_dir() -> Path:
+    """User station directory: ``$LCSIM_STATIONS`` or ``~/.config/lcsim/stations``."""
+    env = os.environ.get("LCSIM_STATIONS")
+    return Path(env).expanduser() if env else Path.home() / ".config" / "lcsim" / "stations"
+
+
+# --------------------------------------------------------------------------- schema
+@dataclass(frozen=True)
+class Field:
+    """One field of a station file: type, unit, range, default."""
+
+    kind: str                     # "float", "int", "str", "choice", "pixels", "mask"
+    unit: str = ""
+    lo: float | None = None       # inclusive lower bound unless lo_open
+    hi: float | None = None       # inclusive upper bound unless hi_open
+    lo_open: bool = False
+    hi_open: bool = False
+    required: bool = True
+    default: Any = None
+    choices: tuple = ()
+
+    def expected(self) -> str:
+        """Human description of what the field accepts, e.g. 'a number in degrees in [-90, 90]'."""
+        if self.kind == "choice":
+            return "one of " + ", ".join(repr(c) for c in self.choices)
+        if self.kind == "str":
+            return "a non-empty string"
+        if self.kind == "pixels":
+            return "two positive integers [nx, ny]"
+        if self.kind == "mask":
+            return "a list of [azimuth_deg, elevation_deg] pairs, azimuth in [0, 360), elevation in [-90, 90]"
+        what = "an integer" if self.kind == "int" else "a number"
+        if self.unit:
+            what += f" in {self.unit}"
+        if self.lo is not None or self.hi is not None:
+            lo = "-inf" if self.lo is None else f"{self.lo:g}"
+            hi = "inf" if self.hi is None else f"{self.hi:g}"
+            what += f" in {'(' if self.lo_open or self.lo is None else '['}{lo}, {hi}{')' if self.hi_open or self.hi is None else ']'}"
+        return what
+
+
+F = Field
+SCHEMA: dict[str, dict[str, Field]] = {
+    "station": {
+        "name": F("str"),
+        "latitude_deg": F("float", "degrees (geodetic, WGS-84, north positive)", -90, 90),
+        "longitude_deg": F("float", "degrees (east positive)", -180, 360, hi_open=True),
+        "height_m": F("float", "metres above the WGS-84 ellipsoid", -500, 9000, required=False),
+        "height_msl_m": F("float", "metres above mean sea level", -500, 9000, required=False),
+        "geoid_offset_m": F("float", "metres (geoid height above the ellipsoid)", -110, 90, required=False),
+    },
+    "constraints": {
+        "min_elevation_deg": F("float", "degrees", -10, 90, hi_open=True),
+        "moon_exclusion_deg": F("float", "degrees", 0, 180),
+        "snr_limit": F("float", "(dimensionless)", 0, None),
+        "sun_altitude_max_deg": F("float", "degrees", -90, 10, required=False, default=-12.0),
+        "horizon_mask": F("mask", required=False),
+    },
+    "telescope": {
+        "aperture_m": F("float", "metres (primary diameter)", 0, 50, lo_open=True),
+        "obstruction_m": F("float", "metres (central obstruction diameter)", 0, 50, required=False, default=0.0),
+        "focal_length_m": F("float", "metres", 0, 1000, lo_open=True, required=False),
+        "f_number": F("float", "(dimensionless)", 0, 1000, lo_open=True, required=False),
+        "pixel_size_m": F("float", "metres", 0, 1e-3, lo_open=True),
+        "pixels": F("pixels"),
+        "pixel_scale_arcsec": F("float", "arcsec per pixel", 0, 3600, lo_open=True, required=False),
+        "gain_e_per_adu": F("float", "electrons per ADU", 0, 1e6, lo_open=True),
+        "dark_current_e_per_s": F("float", "electrons per pixel per second", 0, 1e6),
+        "read_noise_e": F("float", "electrons (standard deviation, not variance)", 0, 1e4),
+        "seeing_fwhm_arcsec": F("float", "arcsec", 0, 60, lo_open=True),
+        "integration_time_s": F("float", "seconds", 0, 86400, lo_open=True),
+        "full_well_e": F("float", "electrons", 0, 1e9, lo_open=True),
+        "adc_bits": F("int", "bits", 1, 32),
+        "qe_curve": F("str"),
+    },
+    "sky": {
+        "zenith_mpsas": F("float", "mag/arcsec^2", 10, 25),
+    },
+    "mount": {
+        "port": F("str"),
+        "baudrate": F("int", "baud", 1, 10_000_000, required=False, default=9600),
+        "bytesize": F("choice", required=False, default=8, choices=(5, 6, 7, 8)),
+        "parity": F("choice", required=False, default="N", choices=("N", "E", "O", "M", "S")),
+        "stopbits": F("choice", required=False, default=1, choices=(1, 1.5, 2)),
+        "timeout_s": F("float", "seconds", 0, 3600, lo_open=True, required=False, default=5.0),
+        "model": F("str"),
+        "sun_exclusion_deg": F("float", "degrees", 0, 180, required=False, default=30.0),
+        "slew_rate_deg_s": F("float", "degrees per second", 0, 100, lo_open=True),
+    },
+}
+#: Sections that must be present; [mount] is optional (a planning-only station).
+REQUIRED_SECTIONS = ("station", "constraints", "telescope", "sky")
+
+
+# --------------------------------------------------------------------------- model
+@dataclass(frozen=True)
+class HorizonMask:
+    """Azimuth-dependent minimum elevation (terrain or dome), interpolated linearly and periodically.
+
+    ``az_deg``/``el_deg`` are the profile points (azimuth from North, clockwise).
+    Calling the mask with azimuths in radians returns the minimum elevation in radians.
+    """
+
+    az_deg: tuple[float, ...]
+    el_deg: tuple[float, ...]
+
+    def __call__(self, az_rad: np.ndarray) -> np.ndarray:
+        az = np.degrees(np.asarray(az_rad, dtype=float)) % 360.0
+        return np.radians(np.interp(az, self.az_deg, self.el_deg, period=360.0))
+
+
+@dataclass(frozen=True)
+class Constraints:
+    """Observer constraints (thesis 2.5.7): degrees, dimensionless SNR."""
+
+    min_elevation_deg: float
+    moon_exclusion_deg: float
+    snr_limit: float
+    sun_altitude_max_deg: float = -12.0
+    horizon_mask: HorizonMask | None = None
+
+    def elevation_limit_rad(self, az_rad: np.ndarray) -> np.ndarray:
+        """Minimum usable elevation (rad) at each azimuth (rad): the larger of the fixed limit and the mask."""
+        base = np.full(np.shape(az_rad), math.radians(self.min_elevation_deg))
+        if self.horizon_mask is None:
+            return base
+        return np.maximum(base, self.horizon_mask(az_rad))
+
+
+@dataclass(frozen=True)
+class Telescope:
+    """Telescope and CCD (SI units; read noise as a standard deviation in electrons)."""
+
+    aperture_m: float
+    obstruction_m: float
+    focal_length_m: float
+    f_number: float
+    pixel_size_m: float
+    pixels: tuple[int, int]
+    pixel_scale_arcsec: float
+    gain_e_per_adu: float
+    dark_current_e_per_s: float
+    read_noise_e: float
+    seeing_fwhm_arcsec: float
+    integration_time_s: float
+    full_well_e: float
+    adc_bits: int
+    qe_curve: str
+
+    @property
+    def collecting_area_m2(self) -> float:
+        """Unobstructed collecting area pi/4 (D^2 - d^2) in m^2."""
+        return math.pi / 4.0 * (self.aperture_m ** 2 - self.obstruction_m ** 2)
+
+    @property
+    def fov_deg(self) -> tuple[float, float]:
+        """Field of view (x, y) in degrees."""
+        return (self.pixels[0] * self.pixel_scale_arcsec / 3600.0, self.pixels[1] * self.pixel_scale_arcsec / 3600.0)
+
+
+@dataclass(frozen=True)
+class Sky:
+    """Site sky brightness: zenith surface brightness for light pollution (mag/arcsec^2)."""
+
+    zenith_mpsas: float
+
+
+@dataclass(frozen=True)
+class Mount:
+    """Mount serial settings and pointing limits."""
+
+    port: str
+    model: str
+    slew_rate_deg_s: float
+    baudrate: int = 9600
+    bytesize: int = 8
+    parity: str = "N"
+    stopbits: float = 1
+    timeout_s: float = 5.0
+    sun_exclusion_deg: float = 30.0
+
+
+@dataclass(frozen=True)
+class Station:
+    """A ground station: WGS-84 location, constraints, telescope, sky, mount (optional)."""
+
+    name: str
+    lat_deg: float
+    lon_deg: float
+    height_m: float
+    constraints: Constraints
+    telescope: Telescope
+    sky: Sky
+    mount: Mount | None = None
+    source: str = "<memory>"
+    location: EarthLocation = field(init=False, repr=False, compare=False)
+
+    def __post_init__(self):
+        loc = EarthLocation.from_geodetic(self.lon_deg * u.deg, self.lat_deg * u.deg, self.height_m * u.m,
+                                          ellipsoid="WGS84")
+        object.__setattr__(self, "location", loc)
+
+
+# --------------------------------------------------------------------------- loading
+class _Ctx:
+    """Error context for one file: finds the line of a key for the messages."""
+
+    def __init__(self, source: str, text: str):
+        self.source = source
+        self.lines = text.splitlines()
+
+    def line_of(self, section: str, key: str | None = None) -> int | None:
+        current = None
+        for i, raw in enumerate(self.lines, start=1):
+            s = raw.strip()
+            m = re.match(r"^\[\s*([A-Za-z0-9_.-]+)\s*\]", s)
+            if m:
+                current = m.group(1)
+                if key is None and current == section:
+                    return i
+                continue
+            if key is not None and current == section and re.match(rf"^{re.escape(key)}\s*=", s):
+                return i
+        return None
+
+    def error(self, section: str, key: str | None, message: str) -> InputError:
+        fld = f"{section}.{key}" if key else f"[{section}]"
+        return InputError(message, source=self.source, line=self.line_of(section, key), field=fld)
+
+
+def _check_value(ctx: _Ctx, section: str, key: str, spec: Field, value: Any) -> Any:
+    def bad(why: str) -> InputError:
+        return ctx.error(section, key, f"{why}; expected {spec.expected()}")
+
+    if spec.kind == "str":
+        if not isinstance(value, str) or not value.strip():
+            raise bad(f"got {value!r}")
+        return value.strip()
+    if spec.kind == "choice":
+        if isinstance(value, bool) or value not in spec.choices:
+            raise bad(f"got {value!r}")
+        return value
+    if spec.kind == "pixels":
+        if (not isinstance(value, list) or len(value) != 2
+                or not all(isinstance(v, int) and not isinstance(v, bool) and v > 0 for v in value)):
+            raise bad(f"got {value!r}")
+        return (int(value[0]), int(value[1]))
+    if spec.kind == "mask":
+        return _check_mask(ctx, section, key, spec, value)
+    if spec.kind == "int":
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise bad(f"got {type(value).__name__} {value!r}")
+        x = value
+    else:  # float: TOML integers are accepted as numbers
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise bad(f"got {type(value).__name__} {value!r}")
+        x = float(value)
+        if not math.isfinite(x):
+            raise bad(f"got {value!r}")
+    if spec.lo is not None and (x < spec.lo or (spec.lo_open and x == spec.lo)):
+        raise bad(f"got {value!r}")
+    if spec.hi is not None and (x > spec.hi or (spec.hi_open and x == spec.hi)):
+        raise bad(f"got {value!r}")
+    return x
+
+
+def _check_mask(ctx: _Ctx, section: str, key: str, spec: Field, value: Any) -> HorizonMask:
+    def bad(why: str) -> InputError:
+        return ctx.error(section, key, f"{why}; expected {spec.expected()}")
+
+    if not isinstance(value, list) or len(value) == 0:
+        raise bad(f"got {value!r}")
+    az, el = [], []
+    for i, pair in enumerate(value):
+        if (not isinstance(pair, list) or len(pair) != 2
+                or not all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in pair)):
+            raise bad(f"entry {i} is {pair!r}")
+        a, e = float(pair[0]), float(pair[1])
+        if not (0.0 <= a < 360.0) or not (-90.0 <= e <= 90.0):
+            raise bad(f"entry {i} is {pair!r}")
+        az.append(a)
+        el.append(e)
+    if len(set(az)) != len(az):
+        raise bad("duplicate azimuths")
+    order = np.argsort(az)
+    return HorizonMask(tuple(float(az[i]) for i in order), tuple(float(el[i]) for i in order))
+
+
+def _section(ctx: _Ctx, data: dict, name: str) -> dict[str, Any]:
+    raw = data.get(name)
+    if not isinstance(raw, dict):
+        raise ctx.error(name, None, "section missing" if raw is None else "must be a table")
+    schema = SCHEMA[name]
+    for key in raw:
+        if key not in schema:
+            raise ctx.error(name, key, "unknown key; allowed keys: " + ", ".join(schema))
+    out: dict[str, Any] = {}
+    for key, spec in schema.items():
+        if key in raw:
+            out[key] = _check_value(ctx, name, key, spec, raw[key])
+        elif spec.required:
+            raise ctx.error(name, key, f"required field missing; expected {spec.expected()}")
+        elif spec.default is not None:
+            out[key] = spec.default
+    return out
+
+
+def parse_station(text: str, source: str = "<string>") -> Station:
+    """Validate the TOML text of a station file and build a :class:`Station`."""
+    ctx = _Ctx(source, text)
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise InputError(f"not valid TOML: {exc}", source=source) from None
+    for name in data:
+        if name not in SCHEMA:
+            raise ctx.error(name, None, "unknown section; allowed: " + ", ".join(f"[{s}]" for s in SCHEMA))
+    st = _section(ctx, data, "station")
+    cons = _section(ctx, data, "constraints")
+    tel = _section(ctx, data, "telescope")
+    sky = _section(ctx, data, "sky")
+    mount = _section(ctx, data, "mount") if "mount" in data else None
+
+    # height: ellipsoidal, or MSL plus an explicit geoid offset (h = H + N), not both
+    if "height_m" in st:
+        if "height_msl_m" in st or "geoid_offset_m" in st:
+            raise ctx.error("station", "height_msl_m", "give either height_m (ellipsoidal) or "
+                            "height_msl_m + geoid_offset_m, not both")
+        height = st["height_m"]
+    elif "height_msl_m" in st and "geoid_offset_m" in st:
+        height = st["height_msl_m"] + st["geoid_offset_m"]
+    else:
+        key = "geoid_offset_m" if "height_msl_m" in st else "height_m"
+        raise ctx.error("station", key, "required field missing; give height_m (metres above the WGS-84 "
+                        "ellipsoid) or height_msl_m together with geoid_offset_m (metres)")
+
+    # optics: focal length from f-number or vice versa; consistency where both are given
+    D = tel["aperture_m"]
+    if tel["obstruction_m"] >= D:
+        raise ctx.error("telescope", "obstruction_m", f"got {tel['obstruction_m']!r}; expected metres in "
+                        f"[0, aperture_m={D:g})")
+    if "focal_length_m" in tel and "f_number" in tel:
+        if abs(tel["focal_length_m"] - tel["f_number"] * D) > FOCAL_RTOL * tel["focal_length_m"]:
+            raise ctx.error("telescope", "f_number", f"f_number * aperture_m = {tel['f_number'] * D:g} m "
+                            f"disagrees with focal_length_m = {tel['focal_length_m']:g} m")
+    elif "focal_length_m" in tel:
+        tel["f_number"] = tel["focal_length_m"] / D
+    elif "f_number" in tel:
+        tel["focal_length_m"] = tel["f_number"] * D
+    else:
+        raise ctx.error("telescope", "focal_length_m", "required field missing; give focal_length_m "
+                        "(metres) or f_number")
+    derived_scale = tel["pixel_size_m"] / tel["focal_length_m"] * ARCSEC_PER_RAD
+    if "pixel_scale_arcsec" in tel:
+        if abs(tel["pixel_scale_arcsec"] - derived_scale) > PIXEL_SCALE_RTOL * derived_scale:
+            raise ctx.error("telescope", "pixel_scale_arcsec", f"{tel['pixel_scale_arcsec']:g} arcsec disagrees "
+                            f"with pixel_size_m / focal_length_m = {derived_scale:.5g} arcsec "
+                            f"(tolerance {PIXEL_SCALE_RTOL:.1%})")
+    else:
+        tel["pixel_scale_arcsec"] = derived_scale
+
+    return Station(name=st["name"], lat_deg=st["latitude_deg"], lon_deg=st["longitude_deg"], height_m=height,
+                   constraints=Constraints(**cons), telescope=Telescope(**tel), sky=Sky(**sky),
+                   mount=Mount(**mount) if mount is not None else None, source=source)
+
+
+def _known() -> dict[str, Path]:
+    """Station name (file stem, lower case) -> file; user files override presets."""
+    found: dict[str, Path] = {}
+    for d in (preset_dir(), user_dir()):
+        if d.is_dir():
+            for p in sorted(d.glob("*.toml")):
+                found[p.stem.lower()] = p
+    return found
+
+
+def list_stations() -> list[str]:
+    """Names of the available stations (bundled presets plus the user directory), sorted."""
+    return sorted(_known())
+
+
+def load_station(name_or_path: str | os.PathLike) -> Station:
+    """Load a station by preset name (case-insensitive, e.g. ``"pogs"``) or from a TOML file path.
+
+    A name is looked up in the user directory first, then in the bundled presets.
+    Raises :class:`InputError` for an unknown name, an unreadable file or any bad field.
+    """
+    text_name = os.fspath(name_or_path)
+    p = Path(text_name).expanduser()
+    looks_like_path = p.suffix.lower() == ".toml" or os.sep in text_name or (os.altsep or "\0") in text_name
+    if not looks_like_path:
+        known = _known()
+        if text_name.lower() not in known:
+            raise InputError(f"unknown station {text_name!r}; available: {', '.join(sorted(known)) or 'none'} "
+                             f"(or give a path to a .toml file; user stations go in {user_dir()})")
+        p = known[text_name.lower()]
+    try:
+        text = p.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise InputError("station file not found", source=str(p)) from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise InputError(f"cannot read station file: {exc}", source=str(p)) from None
+    return parse_station(text, source=str(p))
