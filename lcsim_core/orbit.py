@@ -1,0 +1,460 @@
+"""Two-line element sets: parsing with full validation, catalogs with TLE histories, and
+vectorized SGP4 propagation (sgp4's ``SatrecArray``, WGS-72 constants as the TLE standard).
+
+Parsing (:func:`parse_tles`, :func:`read_tle_file`) accepts 2-line and 3-line (named; an
+optional ``"0 "`` prefix on the name line as Space-Track writes it) sets, blank lines between
+sets, trailing whitespace and CR/LF line ends. Every element set is checked column by column
+(line numbers '1'/'2', 69 columns, the blanks between fields, matching catalogue numbers,
+modulo-10 checksums with '-' counting 1, field formats and ranges, epoch) and any problem
+raises :class:`~lcsim_core.errors.InputError` naming the file, the line number and the field.
+
+Propagation (:func:`propagate`) follows thesis section 2.1.1 for TLE histories: each time is
+propagated from the nearest past and the nearest future element set of that object and the
+positions are interpolated linearly in time; with one neighbour only (before the first or
+after the last epoch) that set is used alone. The element age at each time is reported.
+"""
+from __future__ import annotations
+
+import re
+from dataclasses import dataclass, field
+from functools import cached_property
+from pathlib import Path
+
+import numpy as np
+from astropy.time import Time
+from sgp4.api import SGP4_ERRORS, WGS72, Satrec, SatrecArray
+
+from .errors import InputError
+from .frames import apply_matrix, teme_to_gcrs_matrix
+from .time import as_time, quiet_eop
+
+__all__ = ["TLE", "parse_tles", "read_tle_file", "Catalog", "CatalogObject", "OrbitStates",
+           "propagate", "SGP4_ERRORS", "MAX_MEAN_MOTION_REV_DAY"]
+
+TLE_LINE_LENGTH = 69
+MAX_MEAN_MOTION_REV_DAY = 20.0
+"""Upper limit accepted for the mean motion: an orbit grazing the surface makes ~17 rev/day."""
+
+_ALPHA5 = "ABCDEFGHJKLMNPQRSTUVWXYZ"  # I and O are not used
+
+
+@dataclass(frozen=True, eq=False)
+class TLE:
+    """One validated element set. Angles in degrees as in the TLE, mean motion in rev/day.
+
+    ``epoch`` is the UTC epoch (astropy ``Time``), ``epoch_jd``/``epoch_fr`` its two-part
+    Julian date; ``lineno`` the file line of line 1; ``satrec`` the sgp4 ``Satrec`` (WGS-72).
+    """
+
+    name: str | None
+    satnum: int
+    line1: str
+    line2: str
+    source: str
+    lineno: int
+    classification: str
+    intl_designator: str
+    epoch_year: int
+    epoch_day: float
+    ndot_rev_day2: float
+    nddot_rev_day3: float
+    bstar_per_earth_radius: float
+    ephemeris_type: int
+    element_number: int
+    inclination_deg: float
+    raan_deg: float
+    eccentricity: float
+    arg_perigee_deg: float
+    mean_anomaly_deg: float
+    mean_motion_rev_day: float
+    rev_number: int
+    satrec: Satrec = field(repr=False)
+
+    @property
+    def epoch_jd(self) -> float:
+        """Whole part of the UTC Julian date of the epoch (days)."""
+        return self.satrec.jdsatepoch
+
+    @property
+    def epoch_fr(self) -> float:
+        """Fractional part of the UTC Julian date of the epoch (days)."""
+        return self.satrec.jdsatepochF
+
+    @cached_property
+    def epoch(self) -> Time:
+        """Epoch of the elements, astropy Time (UTC)."""
+        with quiet_eop():
+            return Time(self.epoch_jd, self.epoch_fr, format="jd", scale="utc")
+
+    @property
+    def label(self) -> str:
+        """Name if the set had one, else the catalogue number."""
+        return self.name if self.name else str(self.satnum)
+
+
+def _checksum(line: str) -> int:
+    return sum(int(c) if c in "0123456789" else (1 if c == "-" else 0) for c in line[:68]) % 10
+
+
+class _Line:
+    """Field reader for one TLE line; errors name file, line number, field and columns."""
+
+    def __init__(self, text: str, source: str, lineno: int, which: str):
+        self.text, self.source, self.lineno, self.which = text, source, lineno, which
+
+    def fail(self, fieldname: str, msg: str):
+        raise InputError(msg, source=self.source, line=self.lineno, field=fieldname)
+
+    def cols(self, a: int, b: int) -> str:
+        """Columns a..b (1-based, inclusive)."""
+        return self.text[a - 1:b]
+
+    def match(self, a: int, b: int, pattern: str, fieldname: str, expected: str) -> str:
+        s = self.cols(a, b)
+        if not re.fullmatch(pattern, s):
+            self.fail(fieldname, f"columns {a}-{b} of TLE line {self.which} read {s!r}; "
+                                 f"expected {expected}")
+        return s
+
+    def number(self, a: int, b: int, fieldname: str, lo: float, hi: float, *,
+               hi_open: bool = False, unit: str = "") -> float:
+        s = self.match(a, b, r" *[+-]?(\d+\.?\d*|\.\d+) *", fieldname, "a decimal number")
+        v = float(s)
+        if not (lo <= v and (v < hi if hi_open else v <= hi)):
+            self.fail(fieldname, f"value {v:g}{unit} is out of range "
+                                 f"[{lo:g}, {hi:g}{')' if hi_open else ']'}")
+        return v
+
+    def exp_number(self, a: int, b: int, fieldname: str) -> float:
+        """Implied-decimal exponent field such as ' 15393-3' (= 0.15393e-3)."""
+        s = self.match(a, b, r" *[+-]? *\d{1,5}[+-]\d", fieldname,
+                       "an implied-decimal number with exponent such as ' 12345-3'")
+        body = s.replace(" ", "")
+        sign = -1.0 if body[0] == "-" else 1.0
+        body = body.lstrip("+-")
+        return sign * float("0." + body[:-2]) * 10.0 ** int(body[-2:])
+
+    def integer(self, a: int, b: int, fieldname: str, *, blank_ok: bool = True) -> int:
+        s = self.match(a, b, r" *\d*" if blank_ok else r" *\d+", fieldname,
+                       "digits (right-justified)")
+        return int(s) if s.strip() else 0
+
+    def blank(self, col: int):
+        if self.text[col - 1] != " ":
+            self.fail("format", f"column {col} of TLE line {self.which} must be blank, "
+                                f"found {self.text[col - 1]!r}")
+
+
+def _satnum(line: _Line) -> int:
+    s = line.match(3, 7, r"[ \d]{4}\d|[A-HJ-NP-Z]\d{4}", "satnum",
+                   "a catalogue number (5 digits, or Alpha-5: letter + 4 digits)")
+    if s[0] in _ALPHA5:
+        return (10 + _ALPHA5.index(s[0])) * 10000 + int(s[1:])
+    return int(s.replace(" ", "0"))
+
+
+def _parse_pair(name: str | None, l1: str, l2: str, source: str, n1: int, n2: int) -> TLE:
+    """Validate and parse one element set (lines already stripped of trailing whitespace)."""
+    a = _Line(l1, source, n1, "1")
+    b = _Line(l2, source, n2, "2")
+    for ln in (a, b):
+        if not ln.text.isascii() or not ln.text.isprintable():
+            ln.fail("format", f"TLE line {ln.which} contains non-ASCII or control characters")
+        if len(ln.text) != TLE_LINE_LENGTH:
+            ln.fail("length", f"TLE line {ln.which} has {len(ln.text)} characters, expected "
+                              f"{TLE_LINE_LENGTH} (truncated or malformed line?)")
+        if ln.text[0] != ln.which:
+            ln.fail("line number", f"expected TLE line number '{ln.which}' in column 1, found "
+                                   f"{ln.text[0]!r}")
+        found, want = int(ln.text[68]) if ln.text[68] in "0123456789" else None, \
+            _checksum(ln.text)
+        if found is None:
+            ln.fail("checksum", f"column 69 must be the checksum digit, found {ln.text[68]!r}")
+        if found != want:
+            ln.fail("checksum", f"checksum of TLE line {ln.which} is {want} but the line says "
+                                f"{found} (modulo-10 sum of digits, '-' counts 1)")
+    for col in (2, 9, 18, 33, 44, 53, 62, 64):
+        a.blank(col)
+    for col in (2, 8, 17, 26, 34, 43, 52):
+        b.blank(col)
+    satnum = _satnum(a)
+    if _satnum(b) != satnum:
+        b.fail("satnum", f"catalogue number {b.cols(3, 7).strip()} on line 2 does not match "
+                         f"{a.cols(3, 7).strip()} on line 1")
+    classification = a.match(8, 8, r"[UCS ]", "classification", "'U', 'C', 'S' or blank")
+    intl = a.match(10, 17, r"[ A-Z0-9]{8}", "intl designator",
+                   "an international designator (letters, digits, blanks)").strip()
+    yy = int(a.match(19, 20, r"\d\d", "epoch year", "two digits"))
+    year = 1900 + yy if yy >= 57 else 2000 + yy
+    leap = (year % 4 == 0 and year % 100 != 0) or year % 400 == 0
+    day = a.number(21, 32, "epoch day", 1.0, 367.0 if leap else 366.0, hi_open=True)
+    ndot = a.number(34, 43, "ndot", -1.0, 1.0)  # rev/day^2 / 2; |value| >= 1 is not a real orbit
+    nddot = a.exp_number(45, 52, "nddot")
+    bstar = a.exp_number(54, 61, "bstar")
+    eph = a.match(63, 63, r"[ \d]", "ephemeris type", "a digit or blank")
+    elnum = a.integer(65, 68, "element number")
+    incl = b.number(9, 16, "inclination", 0.0, 180.0, unit=" deg")
+    raan = b.number(18, 25, "raan", 0.0, 360.0, unit=" deg")
+    ecc_s = b.match(27, 33, r" *\d+", "eccentricity", "7 digits with implied leading decimal "
+                                                      "point (e.g. 0009520)")
+    ecc = float("0." + ecc_s.replace(" ", "0"))
+    argp = b.number(35, 42, "arg perigee", 0.0, 360.0, unit=" deg")
+    mo = b.number(44, 51, "mean anomaly", 0.0, 360.0, unit=" deg")
+    nmean = b.number(53, 63, "mean motion", 0.0, MAX_MEAN_MOTION_REV_DAY, unit=" rev/day")
+    if nmean <= 0.0:
+        b.fail("mean motion", "mean motion must be positive (rev/day)")
+    revnum = b.integer(64, 68, "rev number")
+
+    sat = Satrec.twoline2rv(l1, l2, WGS72)
+    if sat.error:
+        b.fail("elements", f"SGP4 rejects these elements: {SGP4_ERRORS.get(sat.error, '?')} "
+                           f"(code {sat.error})")
+    # sgp4 re-reads the columns itself: make sure it saw the same numbers.
+    mismatch = [nm for nm, x, y in (
+        ("inclination", np.degrees(sat.inclo), incl), ("eccentricity", sat.ecco, ecc),
+        ("mean motion", sat.no_kozai * 1440.0 / (2 * np.pi), nmean),
+        ("epoch day", sat.epochdays, day)) if not abs(x - y) <= 1e-9 * max(1.0, abs(y))]
+    if mismatch or sat.satnum != satnum:
+        b.fail(mismatch[0] if mismatch else "satnum",
+               "the sgp4 library reads this field differently from the TLE columns; "
+               "the line is not in the standard fixed-column format")
+    return TLE(name=name, satnum=satnum, line1=l1, line2=l2, source=source, lineno=n1,
+               classification=classification.strip() or "U", intl_designator=intl,
+               epoch_year=year, epoch_day=day, ndot_rev_day2=2.0 * ndot,
+               nddot_rev_day3=6.0 * nddot, bstar_per_earth_radius=bstar,
+               ephemeris_type=int(eph) if eph.strip() else 0, element_number=elnum,
+               inclination_deg=incl, raan_deg=raan, eccentricity=ecc, arg_perigee_deg=argp,
+               mean_anomaly_deg=mo, mean_motion_rev_day=nmean, rev_number=revnum, satrec=sat)
+
+
+def _is_line(text: str, which: str) -> bool:
+    return len(text) >= 2 and text[0] == which and text[1] == " "
+
+
+def parse_tles(text: str, source: str = "<string>") -> list[TLE]:
+    """Parse 2-line and 3-line element sets from ``text``; ``source`` names it in errors.
+
+    A name line is any line that is not a TLE line 1/2 and is followed by a line 1; a
+    leading ``"0 "`` on it is dropped. Raises :class:`InputError` on the first problem.
+    """
+    if not isinstance(text, str):
+        raise InputError(f"expected text, got {type(text).__name__}", source=source)
+    lines = [(i + 1, ln.rstrip()) for i, ln in enumerate(text.splitlines())]
+    lines = [(n, ln) for n, ln in lines if ln.strip()]
+    out: list[TLE] = []
+    i = 0
+    while i < len(lines):
+        n0, ln0 = lines[i]
+        name = None
+        if not _is_line(ln0, "1") or (i + 1 < len(lines) and _is_line(lines[i + 1][1], "1")):
+            if _is_line(ln0, "2"):
+                raise InputError("TLE line 2 without a preceding line 1", source=source,
+                                 line=n0, field="line number")
+            name = ln0.strip()
+            if name.startswith("0 "):
+                name = name[2:].strip()
+            if not name.isprintable():
+                raise InputError("name line contains control characters", source=source,
+                                 line=n0, field="name")
+            i += 1
+            if i >= len(lines):
+                raise InputError(f"name line {name!r} is not followed by a TLE (truncated file?)",
+                                 source=source, line=n0, field="line 1")
+            n0, ln0 = lines[i]
+            if not _is_line(ln0, "1"):
+                raise InputError(f"expected TLE line 1 (starting '1 ') after the name line, "
+                                 f"found {ln0[:20]!r}", source=source, line=n0,
+                                 field="line number")
+        if i + 1 >= len(lines):
+            raise InputError("TLE line 1 is not followed by line 2 (truncated file?)",
+                             source=source, line=n0, field="line 2")
+        n1, ln1 = lines[i + 1]
+        if not _is_line(ln1, "2"):
+            raise InputError(f"expected TLE line 2 (starting '2 ') after line 1, found "
+                             f"{ln1[:20]!r}", source=source, line=n1, field="line number")
+        out.append(_parse_pair(name, ln0, ln1, source, n0, n1))
+        i += 2
+    return out
+
+
+def read_tle_file(path) -> list[TLE]:
+    """Read a 2-line or 3-line TLE file; errors name the file and line."""
+    p = Path(path)
+    try:
+        text = p.read_text(encoding="ascii", errors="strict")
+    except FileNotFoundError:
+        raise InputError("TLE file not found", source=str(p)) from None
+    except UnicodeDecodeError as exc:
+        line = p.read_bytes()[:exc.start].count(b"\n") + 1
+        raise InputError("TLE file is not ASCII text", source=str(p), line=line,
+                         field="encoding") from None
+    except OSError as exc:
+        raise InputError(f"cannot read TLE file: {exc.strerror}", source=str(p)) from None
+    tles = parse_tles(text, source=str(p))
+    if not tles:
+        raise InputError("no element sets in TLE file", source=str(p))
+    return tles
+
+
+@dataclass
+class CatalogObject:
+    """One object: its catalogue number, display name and element sets sorted by epoch."""
+
+    satnum: int
+    name: str
+    tles: list[TLE]
+
+    @cached_property
+    def epochs_jd(self) -> np.ndarray:
+        """UTC Julian dates of the element sets (float64, ~20 microsecond resolution)."""
+        return np.array([x.epoch_jd + x.epoch_fr for x in self.tles])
+
+
+class Catalog:
+    """Element sets grouped by catalogue number (TLE histories), in first-seen order.
+
+    Sets with the same object and the same epoch are duplicates: the later one in the input
+    wins. ``objects`` lists :class:`CatalogObject`; ``names`` and ``satnums`` are parallel lists.
+    """
+
+    def __init__(self, tles):
+        groups: dict[int, dict[float, TLE]] = {}
+        for x in tles:
+            groups.setdefault(x.satnum, {})[x.epoch_jd + x.epoch_fr] = x
+        self.objects: list[CatalogObject] = []
+        for satnum, by_epoch in groups.items():
+            ordered = [by_epoch[k] for k in sorted(by_epoch)]
+            self.objects.append(CatalogObject(satnum, ordered[-1].label, ordered))
+
+    @classmethod
+    def from_file(cls, path) -> "Catalog":
+        """Catalog of all element sets in a TLE file."""
+        return cls(read_tle_file(path))
+
+    @classmethod
+    def from_text(cls, text: str, source: str = "<string>") -> "Catalog":
+        return cls(parse_tles(text, source))
+
+    def __len__(self) -> int:
+        return len(self.objects)
+
+    def __iter__(self):
+        return iter(self.objects)
+
+    @property
+    def names(self) -> list[str]:
+        return [o.name for o in self.objects]
+
+    @property
+    def satnums(self) -> list[int]:
+        return [o.satnum for o in self.objects]
+
+    def select(self, keys) -> "Catalog":
+        """Sub-catalog of the objects whose satnum or name is in ``keys`` (InputError if one
+        is unknown)."""
+        want = list(keys)
+        by = {o.satnum: o for o in self.objects} | {o.name: o for o in self.objects}
+        missing = [k for k in want if k not in by]
+        if missing:
+            raise InputError(f"unknown object(s) {missing}; catalog has {self.names}",
+                             field="object")
+        return Catalog([x for k in want for x in by[k].tles])
+
+
+@dataclass
+class OrbitStates:
+    """SGP4 states of k objects at n times.
+
+    r_teme_m, v_teme_mps, r_gcrs_m, v_gcrs_mps: (k, n, 3) in m and m/s (NaN where SGP4 failed);
+    error: (k, n) SGP4 error codes (0 = ok, see ``SGP4_ERRORS``); element_age_days: (k, n),
+    time minus the epoch of the nearest element set used (positive: elements older than t);
+    t: the times (n); satnums, names: per object.
+    """
+
+    t: Time
+    satnums: list[int]
+    names: list[str]
+    r_teme_m: np.ndarray
+    v_teme_mps: np.ndarray
+    r_gcrs_m: np.ndarray
+    v_gcrs_mps: np.ndarray
+    error: np.ndarray
+    element_age_days: np.ndarray
+
+
+def _sgp4(satrecs: list[Satrec], jd: np.ndarray, fr: np.ndarray):
+    """SatrecArray propagation: (R, n) errors, (R, n, 3) km and km/s."""
+    return SatrecArray(satrecs).sgp4(jd, fr)
+
+
+def propagate(catalog: Catalog, t) -> OrbitStates:
+    """Propagate every object of ``catalog`` to times ``t`` with SGP4 (WGS-72), rotate to GCRS.
+
+    TLE histories: per time, the nearest past and future element sets are propagated and the
+    states interpolated linearly in time between their epochs (thesis 2.1.1); one neighbour
+    only: that set alone.
+    """
+    if isinstance(catalog, (list, tuple)):
+        catalog = Catalog(catalog)
+    t = as_time(t)
+    t = t.reshape(-1) if t.isscalar else t.ravel()
+    with quiet_eop():
+        utc = t.utc
+    jd, fr = np.asarray(utc.jd1, dtype=np.float64), np.asarray(utc.jd2, dtype=np.float64)
+    tjd = jd + fr
+    k, n = len(catalog), len(jd)
+
+    # Rows to propagate: row j is object j's first needed set, extra sets of histories go
+    # after row k-1. lut maps an object's set index to its row (-1: not needed).
+    satrecs: list[Satrec] = []
+    extras: list[Satrec] = []
+    plans = []
+    for obj in catalog.objects:
+        satrecs.append(obj.tles[0].satrec)
+        if len(obj.tles) == 1:
+            plans.append(None)
+            continue
+        ep = obj.epochs_jd
+        past = np.searchsorted(ep, tjd, side="right") - 1
+        fut = past + 1
+        used = np.unique(np.concatenate([past[past >= 0], fut[fut < len(ep)]]))
+        lut = np.full(len(ep), -1)
+        lut[used[0]] = len(satrecs) - 1
+        satrecs[-1] = obj.tles[used[0]].satrec
+        for i in used[1:]:
+            lut[i] = k + len(extras)
+            extras.append(obj.tles[i].satrec)
+        plans.append((past, fut, lut))
+    if k:
+        err, r_km, v_kms = _sgp4(satrecs + extras, jd, fr)
+    else:
+        err, r_km, v_kms = np.zeros((0, n), np.uint8), np.zeros((0, n, 3)), np.zeros((0, n, 3))
+
+    r, v, e = r_km[:k], v_kms[:k], err[:k].astype(np.int16)
+    age = np.empty((k, n))
+    cols = np.arange(n)
+    for j, (obj, plan) in enumerate(zip(catalog.objects, plans)):
+        if plan is None:
+            age[j] = (jd - obj.tles[0].epoch_jd) + (fr - obj.tles[0].epoch_fr)
+            continue
+        past, fut, lut = plan
+        ep = obj.epochs_jd
+        has_p, has_f = past >= 0, fut < len(ep)
+        both = has_p & has_f
+        p_i = np.where(has_p, past, fut)  # one neighbour only: both indices name it
+        f_i = np.where(has_f, fut, past)
+        rp, rf = lut[p_i], lut[f_i]
+        w = np.where(both, (tjd - ep[p_i]) / np.where(both, ep[f_i] - ep[p_i], 1.0), 0.0)
+        r[j] = (1.0 - w[:, None]) * r_km[rp, cols] + w[:, None] * r_km[rf, cols]
+        v[j] = (1.0 - w[:, None]) * v_kms[rp, cols] + w[:, None] * v_kms[rf, cols]
+        e_p, e_f = err[rp, cols], err[rf, cols]
+        e[j] = np.where((w < 1.0) & (e_p != 0), e_p, np.where(w > 0.0, e_f, 0))
+        nearest = np.where(np.abs(tjd - ep[p_i]) <= np.abs(tjd - ep[f_i]), p_i, f_i)
+        age[j] = tjd - ep[nearest]
+
+    r_teme = r * 1e3
+    v_teme = v * 1e3
+    mat = teme_to_gcrs_matrix(t)
+    return OrbitStates(t=t, satnums=catalog.satnums, names=catalog.names, r_teme_m=r_teme,
+                       v_teme_mps=v_teme, r_gcrs_m=apply_matrix(mat, r_teme),
+                       v_gcrs_mps=apply_matrix(mat, v_teme), error=e, element_age_days=age)
