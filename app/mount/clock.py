@@ -1,0 +1,56 @@
+"""Clocks for the mount driver and the simulator.
+
+Sky time (what the Sun, the sidereal time and the predictions depend on) comes
+from a clock object with ``now() -> float`` (UTC seconds since the Unix epoch)
+and ``sleep(seconds_of_sky_time)``. :class:`SystemClock` is the wall clock;
+:class:`ScaledClock` starts at a chosen instant and runs ``scale`` times faster
+than real time, so a ten-minute pass simulates in seconds. The driver and the
+simulator share one clock in tests. Serial read timeouts and the heartbeat
+watchdog always use real (monotonic) time: they guard the software, not the sky.
+"""
+from __future__ import annotations
+
+import threading
+import time
+
+
+class SystemClock:
+    """Wall-clock UTC time."""
+
+    scale = 1.0
+
+    def now(self) -> float:
+        """Current UTC time, Unix seconds."""
+        return time.time()
+
+    def sleep(self, seconds: float) -> None:
+        """Sleep ``seconds`` of sky time (real time here)."""
+        if seconds > 0:
+            time.sleep(seconds)
+
+
+class ScaledClock:
+    """Sky time starting at ``start_unix`` and running ``scale`` times faster than real time.
+
+    >>> c = ScaledClock(1.0e9, scale=100.0)
+    >>> abs(c.now() - 1.0e9) < 10.0
+    True
+    """
+
+    def __init__(self, start_unix: float, scale: float = 1.0):
+        if scale <= 0:
+            raise ValueError(f"time scale must be > 0, got {scale}")
+        self.start_unix = float(start_unix)
+        self.scale = float(scale)
+        self._m0 = time.monotonic()
+        self._lock = threading.Lock()
+
+    def now(self) -> float:
+        """Current sky time, Unix seconds."""
+        with self._lock:
+            return self.start_unix + (time.monotonic() - self._m0) * self.scale
+
+    def sleep(self, seconds: float) -> None:
+        """Sleep ``seconds`` of sky time (``seconds / scale`` of real time)."""
+        if seconds > 0:
+            time.sleep(seconds / self.scale)
