@@ -1,0 +1,405 @@
+"""Night planning: which catalog objects are observable from a station, when, and why not.
+
+:func:`plan_night` finds the coming night (the next interval with the Sun at or below the
+altitude limit at the station), propagates every object, evaluates the observer constraints
+(:mod:`lcsim_core.constraints`) on the time grid and returns a :class:`NightPlan` with the
+observable windows per object and, for objects never observable, the reason.
+
+Speed: SGP4 runs on a coarse grid of nodes (every ``node_step_s`` = 60 s by default) and the
+positions in between come from cubic Hermite interpolation of the node positions and
+velocities. The interpolation error is ~h^4 r w^4 / 384: 0.3 m for LEO at 60 s, far below
+the kilometres a TLE is good for (tested against direct SGP4 on the fine grid). The
+per-time geometry (station, Sun, Moon, rotation matrices) is computed once; objects are
+processed in chunks to bound memory.
+"""
+from __future__ import annotations
+
+import math
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Sequence
+
+import numpy as np
+import astropy.units as u
+from astropy.table import Table
+from astropy.time import Time
+from sgp4.api import SGP4_ERRORS
+from tqdm import tqdm
+
+from . import constraints as C
+from .errors import InputError
+from .io import save_figure, write_table
+from .orbit import TLE, Catalog, propagate
+from .time import as_time, quiet_eop, time_grid
+
+#: Element sets older than this (days, |t - epoch|) are flagged in the plan.
+STALE_WARN_DAYS = 30.0
+#: How far ahead :func:`coming_night` looks for darkness, hours.
+NIGHT_SEARCH_H = 36.0
+
+
+# --------------------------------------------------------------------------- night interval
+def coming_night(station, date=None, sun_alt_max_deg: float | None = None,
+                 search_h: float = NIGHT_SEARCH_H) -> tuple[Time, Time]:
+    """(start, end) of the next interval, from ``date`` (default now, UTC), with the Sun's
+    geometric altitude at or below ``sun_alt_max_deg`` (default: the station's limit) at the station.
+
+    If it is already dark at ``date`` the night starts at ``date``. Edges are found on a
+    5-minute grid and refined to 1 s. A night still running ``search_h`` hours later ends
+    there (polar night). Raises :class:`InputError` when there is no darkness in that span.
+    """
+    t0 = Time.now() if date is None else as_time(date, field="date")
+    lim = station.constraints.sun_altitude_max_deg if sun_alt_max_deg is None else sun_alt_max_deg
+    coarse = time_grid(t0, t0 + search_h * u.h, 300.0)
+    dark = C.sun_altitude_rad(coarse, station) <= math.radians(lim)
+    if not dark.any():
+        raise InputError(f"no darkness (Sun at or below {lim:g} deg) at {station.name} within "
+                         f"{search_h:g} h after {t0.utc.isot[:19]} UTC", field="date")
+    i = int(np.argmax(dark))
+    start = t0 if i == 0 else _refine(coarse[i - 1], station, lim, rising_dark=True)
+    after = np.nonzero(~dark[i:])[0]
+    stop = coarse[-1] if after.size == 0 else _refine(coarse[i + after[0] - 1], station, lim, rising_dark=False)
+    return start, stop
+
+
+def _refine(t_before: Time, station, lim_deg: float, rising_dark: bool) -> Time:
+    """First 1-s sample after ``t_before`` (within 300 s) where darkness begins (or the last dark one)."""
+    fine = time_grid(t_before, t_before + 300 * u.s, 1.0)
+    dark = C.sun_altitude_rad(fine, station) <= math.radians(lim_deg)
+    if rising_dark:
+        return fine[int(np.argmax(dark))]
+    return fine[max(int(np.argmax(~dark)) - 1, 0)]
+
+
+# --------------------------------------------------------------------------- propagation
+@dataclass
+class ChunkStates:
+    """States of a batch of objects: r_gcrs_m (k, n, 3) m, v_gcrs_mps (k, n, 3) m/s or None,
+    error (k, n) SGP4 codes, element_age_days (k, n)."""
+
+    r_gcrs_m: np.ndarray
+    v_gcrs_mps: np.ndarray | None
+    error: np.ndarray
+    element_age_days: np.ndarray
+
+    @classmethod
+    def of(cls, states, sl: slice) -> "ChunkStates":
+        """Objects ``sl`` of an :class:`~lcsim_core.orbit.OrbitStates` (views, no copy)."""
+        return cls(states.r_gcrs_m[sl], states.v_gcrs_mps[sl], states.error[sl], states.element_age_days[sl])
+
+
+def hermite_states(states: ChunkStates, node_s: np.ndarray, t_s: np.ndarray) -> ChunkStates:
+    """Cubic Hermite interpolation of node positions/velocities (``states`` at times ``node_s``,
+    seconds) to the times ``t_s`` (seconds, within the nodes).
+
+    A fine time between two nodes inherits a non-zero SGP4 error code from either node (its
+    position is NaN). Element ages are interpolated linearly.
+    """
+    seg = np.clip(np.searchsorted(node_s, t_s, side="right") - 1, 0, len(node_s) - 2)
+    h = (node_s[seg + 1] - node_s[seg])
+    tau = (t_s - node_s[seg]) / h
+    t2, t3 = tau * tau, tau * tau * tau
+    h00, h10, h01, h11 = 2 * t3 - 3 * t2 + 1, (t3 - 2 * t2 + tau) * h, -2 * t3 + 3 * t2, (t3 - t2) * h
+    r0, r1 = states.r_gcrs_m[:, seg], states.r_gcrs_m[:, seg + 1]
+    v0, v1 = states.v_gcrs_mps[:, seg], states.v_gcrs_mps[:, seg + 1]
+    r = h00[:, None] * r0 + h10[:, None] * v0 + h01[:, None] * r1 + h11[:, None] * v1
+    e0, e1 = states.error[:, seg], states.error[:, seg + 1]
+    err = np.where(e0 != 0, e0, e1)
+    a0, a1 = states.element_age_days[:, seg], states.element_age_days[:, seg + 1]
+    return ChunkStates(r, None, err, a0 + tau * (a1 - a0))
+
+
+def _node_indices(n: int, m: int) -> np.ndarray:
+    idx = np.arange(0, n, m)
+    return idx if idx[-1] == n - 1 else np.append(idx, n - 1)
+
+
+# --------------------------------------------------------------------------- the plan
+@dataclass
+class NightPlan:
+    """A planned night.
+
+    start/stop: the planned interval (UTC); dark_start/dark_stop: the darkness inside it (None
+    if none); times (n); step_s; satnums, names (k); elevation_deg (k, n) (NaN where SGP4
+    failed); observable (k, n); dark (n,); windows: one row per observable window (start, end,
+    duration_s, peak_elevation_deg, min_moon_sep_deg, sunlit_fraction = mean f_Sun in the
+    window, element_age_days at the window start, snr = 'not evaluated' or 'passed');
+    objects: one row per object with its window count, total observable time, element age at
+    mid-night, stale flag and ``reason`` (empty when observable); warnings: lines to show.
+    """
+
+    station: Any
+    start: Time
+    stop: Time
+    dark_start: Time | None
+    dark_stop: Time | None
+    times: Time
+    step_s: float
+    satnums: list[int]
+    names: list[str]
+    elevation_deg: np.ndarray
+    observable: np.ndarray
+    dark: np.ndarray
+    windows: Table
+    objects: Table
+    snr_evaluated: bool
+    sun_alt_max_deg: float
+    warnings: list[str] = field(default_factory=list)
+
+    def summary(self) -> str:
+        """A human-readable summary table (one line per object)."""
+        st = self.station
+        lines = [f"Night plan for {st.name} ({st.lat_deg:.3f} N, {st.lon_deg:.3f} E), Sun <= {self.sun_alt_max_deg:g} deg",
+                 f"  interval {self.start.utc.iso[:19]} .. {self.stop.utc.iso[:19]} UTC, step {self.step_s:g} s, "
+                 f"{len(self.names)} objects",
+                 ("  darkness " + self.dark_start.utc.iso[:19] + " .. " + self.dark_stop.utc.iso[:19] + " UTC")
+                 if self.dark_start is not None else "  no darkness in the interval",
+                 "  constraints: elevation > {:g} deg{}, Moon > {:g} deg, sunlit (f_Sun > 0); SNR: {}".format(
+                     st.constraints.min_elevation_deg, " + horizon mask" if st.constraints.horizon_mask else "",
+                     st.constraints.moon_exclusion_deg,
+                     "evaluated" if self.snr_evaluated else "NOT EVALUATED (no SNR model supplied)")]
+        lines += [f"  WARNING: {w}" for w in self.warnings]
+        hdr = f"{'object':<26}{'satnum':>7}{'win':>5}{'first start':>21}{'total min':>10}{'peak el':>8}{'age d':>8}  reason"
+        lines += ["", hdr, "-" * len(hdr)]
+        w = self.windows
+        for row in self.objects:
+            sel = w[w["satnum"] == row["satnum"]] if len(w) else w
+            first = sel["start"][0].utc.iso[:19] if len(sel) else "-"
+            peak = f"{np.max(sel['peak_elevation_deg']):.1f}" if len(sel) else "-"
+            stale = "!" if row["stale"] else ""
+            lines.append(f"{str(row['name'])[:25]:<26}{row['satnum']:>7}{row['n_windows']:>5}{first:>21}"
+                         f"{row['observable_s'] / 60:>10.1f}{peak:>8}{row['element_age_days']:>7.1f}{stale:1}"
+                         f"  {row['reason']}")
+        return "\n".join(lines)
+
+    def write(self, out_dir: str | os.PathLike, *, plot: bool = True) -> dict[str, Path]:
+        """Write ``windows.ecsv``, ``objects.ecsv`` and (``plot``) ``elevation.png`` into ``out_dir``
+        atomically. Returns the paths by kind."""
+        out = Path(out_dir)
+        meta = {"station": self.station.name, "start": self.start.utc.isot, "stop": self.stop.utc.isot,
+                "step_s": self.step_s, "sun_alt_max_deg": self.sun_alt_max_deg,
+                "snr": "evaluated" if self.snr_evaluated else "not evaluated",
+                "warnings": list(self.warnings)}
+        self.windows.meta.update(meta)
+        self.objects.meta.update(meta)
+        paths = {"windows": write_table(self.windows, out / "windows.ecsv"),
+                 "objects": write_table(self.objects, out / "objects.ecsv")}
+        if plot:
+            paths["plot"] = save_figure(plot_plan(self), out / "elevation.png", dpi=110)
+        return paths
+
+
+def _as_catalog(catalog) -> Catalog:
+    if isinstance(catalog, Catalog):
+        return catalog
+    if isinstance(catalog, (str, os.PathLike)):
+        return Catalog.from_file(catalog)
+    if isinstance(catalog, Sequence) and all(isinstance(x, TLE) for x in catalog):
+        return Catalog(list(catalog))
+    raise InputError(f"catalog must be a Catalog, a list of TLE or a TLE file path, got {type(catalog).__name__}")
+
+
+def plan_night(catalog, station, start=None, stop=None, step_s: float = 10.0,
+               sun_alt_max_deg: float = -12.0, *, snr_fn: C.SnrFn | None = None,
+               max_element_age_days: float | None = None, node_step_s: float | None = 60.0,
+               chunk: int = 128, progress: bool | None = False) -> NightPlan:
+    """Plan the observations of ``catalog`` (Catalog, list of TLE or TLE file path) from ``station``.
+
+    Interval: ``start`` and ``stop`` (anything :func:`~lcsim_core.time.as_time` reads) if both
+    are given; otherwise the coming night from ``start`` (default now), see :func:`coming_night`.
+    ``step_s``: grid step, s. ``sun_alt_max_deg``: darkness limit, deg. ``snr_fn``: optional SNR
+    model ``snr_fn(objects, times, geometry) -> (k, n)`` (see :func:`constraints.evaluate`);
+    without it the SNR is reported as not evaluated. ``max_element_age_days``: objects whose
+    elements are older are excluded with the reason 'stale elements' (default: only flagged
+    when older than :data:`STALE_WARN_DAYS`). ``node_step_s``: SGP4 node spacing for Hermite
+    interpolation (None: SGP4 at every step). ``chunk``: objects per batch (memory).
+    ``progress``: tqdm bar on stderr (None: only on a terminal).
+    """
+    cat = _as_catalog(catalog)
+    if len(cat) == 0:
+        raise InputError("the catalog has no objects")
+    if not (np.isfinite(step_s) and step_s > 0):
+        raise InputError(f"step must be a positive number of seconds, got {step_s}", field="step")
+    if start is not None and stop is not None:
+        t_start, t_stop = as_time(start, field="start"), as_time(stop, field="stop")
+    else:
+        if stop is not None:
+            raise InputError("give stop together with start (or neither, for the coming night)", field="stop")
+        t_start, t_stop = coming_night(station, start, sun_alt_max_deg)
+    times = time_grid(t_start, t_stop, step_s)
+    n, k = len(times), len(cat)
+    with quiet_eop():
+        t_s = (times.tai - times[0].tai).to_value(u.s)
+    frame = C.station_frame(times, station)
+
+    m = max(1, int(round(node_step_s / step_s))) if node_step_s else 1
+    nodes = _node_indices(n, m)
+    node_states = propagate(cat, times[nodes])
+
+    elevation = np.full((k, n), np.nan)
+    observable = np.zeros((k, n), dtype=bool)
+    rows: list[dict] = []
+    objects: list[dict] = []
+    snr_evaluated = snr_fn is not None
+    stale_lim = max_element_age_days
+    dark = frame.sun_alt_rad <= math.radians(sun_alt_max_deg)
+    starts = range(0, k, chunk)
+    for c0 in tqdm(starts, total=len(starts), desc="planning", unit="chunk", disable=(None if progress is None else not progress)):
+        sl = slice(c0, min(c0 + chunk, k))
+        sub = ChunkStates.of(node_states, sl)
+        fine = sub if m == 1 else hermite_states(sub, t_s[nodes], t_s)
+        res = C.evaluate(fine, times, station, frame=frame, objects=cat.objects[sl], snr_fn=snr_fn,
+                         sun_alt_max_deg=sun_alt_max_deg)
+        g = res.geometry
+        obs = res.observable.copy()
+        age_mid = fine.element_age_days[:, n // 2]
+        excluded = np.zeros(obs.shape[0], dtype=bool)
+        if stale_lim is not None:
+            excluded = np.abs(age_mid) > stale_lim
+            obs[excluded] = False
+        elevation[sl] = np.degrees(np.where(res.valid, g.el_rad, np.nan))
+        observable[sl] = obs
+        rows += _windows(obs, g, fine.element_age_days, times, step_s, c0, cat, snr_evaluated)
+        for j in range(obs.shape[0]):
+            obj = cat.objects[c0 + j]
+            reason = (f"stale elements ({abs(age_mid[j]):.0f} d old > {stale_lim:g} d)" if excluded[j]
+                      else _reason(j, res, fine.error[j], station, sun_alt_max_deg))
+            objects.append({"satnum": obj.satnum, "name": obj.name, "n_windows": 0,
+                            "observable_s": float(obs[j].sum()) * step_s,
+                            "element_age_days": float(age_mid[j]),
+                            "stale": bool(abs(age_mid[j]) > STALE_WARN_DAYS), "reason": reason})
+    windows = _window_table(rows)
+    obj_table = Table(rows=objects, names=["satnum", "name", "n_windows", "observable_s", "element_age_days",
+                                           "stale", "reason"]) if objects else Table()
+    if len(windows):
+        counts = {s: int(c) for s, c in zip(*np.unique(np.asarray(windows["satnum"]), return_counts=True))}
+        obj_table["n_windows"] = [counts.get(int(s), 0) for s in obj_table["satnum"]]
+    obj_table["observable_s"].unit = u.s
+    obj_table["element_age_days"].unit = u.day
+
+    warnings = []
+    ages = np.abs(np.asarray(obj_table["element_age_days"]))
+    if np.any(ages > STALE_WARN_DAYS):
+        warnings.append(f"element sets are up to {ages.max():.0f} days old ({int(np.sum(ages > STALE_WARN_DAYS))} of "
+                        f"{k} objects > {STALE_WARN_DAYS:g} d): predicted positions may be off by tens to "
+                        f"thousands of km; fetch fresh TLEs before observing")
+    if not snr_evaluated:
+        warnings.append("SNR not evaluated (no SNR model supplied): windows are geometric only")
+    dark_idx = np.nonzero(dark)[0]
+    return NightPlan(station=station, start=times[0], stop=times[-1],
+                     dark_start=times[dark_idx[0]] if dark_idx.size else None,
+                     dark_stop=times[dark_idx[-1]] if dark_idx.size else None,
+                     times=times, step_s=float(step_s), satnums=cat.satnums, names=cat.names,
+                     elevation_deg=elevation, observable=observable, dark=dark, windows=windows,
+                     objects=obj_table, snr_evaluated=snr_evaluated, sun_alt_max_deg=float(sun_alt_max_deg),
+                     warnings=warnings)
+
+
+def _windows(obs: np.ndarray, g: C.Geometry, age: np.ndarray, times: Time, step_s: float, offset: int,
+             cat: Catalog, snr_evaluated: bool) -> list[dict]:
+    """Contiguous runs of ``obs`` (k, n) with their statistics."""
+    k, n = obs.shape
+    pad = np.zeros((k, n + 2), dtype=np.int8)
+    pad[:, 1:-1] = obs
+    d = np.diff(pad, axis=1)
+    oi, s_idx = np.nonzero(d == 1)
+    _, e_idx = np.nonzero(d == -1)          # same row order as the starts (row-major scan)
+    e_idx = e_idx - 1                       # last observable sample
+    out = []
+    for j, s, e in zip(oi, s_idx, e_idx):
+        obj = cat.objects[offset + j]
+        out.append({"satnum": obj.satnum, "name": obj.name, "start": times[s], "end": times[e],
+                    "duration_s": (e - s) * step_s,
+                    "peak_elevation_deg": float(np.degrees(np.max(g.el_rad[j, s:e + 1]))),
+                    "min_moon_sep_deg": float(np.degrees(np.min(g.moon_sep_rad[j, s:e + 1]))),
+                    "sunlit_fraction": float(np.mean(g.f_sun[j, s:e + 1])),
+                    "element_age_days": float(age[j, s]),
+                    "snr": "passed" if snr_evaluated else "not evaluated"})
+    return out
+
+
+_WINDOW_COLS = [("satnum", int, None), ("name", str, None), ("start", None, None), ("end", None, None),
+                ("duration_s", float, u.s), ("peak_elevation_deg", float, u.deg),
+                ("min_moon_sep_deg", float, u.deg), ("sunlit_fraction", float, None),
+                ("element_age_days", float, u.day), ("snr", str, None)]
+
+
+def _window_table(rows: list[dict]) -> Table:
+    t = Table()
+    for name, dtype, unit in _WINDOW_COLS:
+        if name in ("start", "end"):
+            t[name] = Time([r[name] for r in rows]) if rows else Time([], format="jd", scale="utc")
+        else:
+            t[name] = np.array([r[name] for r in rows], dtype=dtype if rows else (dtype or float))
+            if unit is not None:
+                t[name].unit = unit
+    return t
+
+
+def _reason(j: int, res: C.ConstraintResult, err: np.ndarray, station, sun_alt_max_deg: float) -> str:
+    """Why object j (a row of ``res``; ``err`` its SGP4 codes) is never observable; '' when it is.
+
+    The constraints are tried in the order darkness, propagation, elevation, shadow, Moon,
+    SNR, each among the samples that passed the ones before."""
+    if res.observable[j].any():
+        return ""
+    cons, dark, g = station.constraints, res.dark, res.geometry
+    if not dark.any():
+        return f"never during darkness (Sun never below {sun_alt_max_deg:g} deg in the interval)"
+    vd = res.valid[j] & dark
+    if not vd.any():
+        codes, counts = np.unique(err[dark & (err != 0)], return_counts=True)
+        code = int(codes[np.argmax(counts)]) if codes.size else 0
+        return f"SGP4 error {code} during darkness: {SGP4_ERRORS.get(code, 'non-finite position')}"
+    up = res.above[j] & dark
+    if not up.any():
+        peak = np.degrees(np.max(g.el_rad[j][vd]))
+        mask = " and horizon mask" if cons.horizon_mask is not None else ""
+        return f"never above elevation limit ({cons.min_elevation_deg:g} deg{mask}) during darkness (peak {peak:.1f} deg)"
+    lit = up & res.sunlit[j]
+    if not lit.any():
+        return "always in Earth shadow while above the limit in darkness"
+    if not (lit & res.moon_ok[j]).any():
+        sep = np.degrees(np.min(g.moon_sep_rad[j][lit]))
+        return f"always too close to the Moon (min separation {sep:.1f} deg < {cons.moon_exclusion_deg:g} deg)"
+    return f"below the SNR limit ({cons.snr_limit:g}) whenever the geometry allows"
+
+
+# --------------------------------------------------------------------------- plot
+def plot_plan(plan: NightPlan, max_objects: int = 40):
+    """Figure: elevation against time per object (small multiples), observable windows shaded,
+    the elevation limit dashed, darkness outside the grey bands. At most ``max_objects`` rows
+    (the objects with the most observable time first, then by peak elevation)."""
+    from matplotlib.figure import Figure
+    import matplotlib.dates as mdates
+
+    k = len(plan.names)
+    total = plan.observable.sum(axis=1)
+    peak = np.nanmax(np.where(np.isfinite(plan.elevation_deg), plan.elevation_deg, -90.0), axis=1) if k else []
+    order = np.lexsort((-np.asarray(peak), -total))[:max_objects]
+    rows = max(len(order), 1)
+    fig = Figure(figsize=(11, 1.0 + 0.55 * rows))
+    axes = fig.subplots(rows, 1, sharex=True, squeeze=False)[:, 0]
+    x = plan.times.utc.datetime
+    lim = plan.station.constraints.min_elevation_deg
+    night = plan.dark
+    for ax, j in zip(axes, order):
+        ax.fill_between(x, 0, 90, where=~night, color="0.85", step="mid", linewidth=0)
+        ax.fill_between(x, 0, 90, where=plan.observable[j], color="tab:green", alpha=0.35, step="mid", linewidth=0)
+        ax.plot(x, plan.elevation_deg[j], color="tab:blue", linewidth=0.9)
+        ax.axhline(lim, color="tab:red", linestyle="--", linewidth=0.7)
+        ax.set_ylim(0, 90)
+        ax.set_yticks([0, 45, 90])
+        ax.tick_params(labelsize=6)
+        ax.set_ylabel(str(plan.names[j])[:18], rotation=0, ha="right", va="center", fontsize=7)
+    axes[-1].xaxis.set_major_formatter(mdates.DateFormatter("%H:%M"))
+    axes[-1].set_xlabel("UTC on " + plan.start.utc.iso[:10] + "  (green: observable, grey: not dark, "
+                        f"dashed: {lim:g} deg limit)", fontsize=8)
+    title = (f"{plan.station.name}: elevation (deg) of {len(order)} of {k} objects, "
+             f"step {plan.step_s:g} s, Sun <= {plan.sun_alt_max_deg:g} deg"
+             + ("" if plan.snr_evaluated else "; SNR not evaluated"))
+    fig.suptitle(title, fontsize=9)
+    fig.subplots_adjust(left=0.16, right=0.98, top=1 - 0.5 / (1.0 + 0.55 * rows), bottom=0.6 / (1.0 + 0.55 * rows),
+                        hspace=0.15)
+    return fig
