@@ -246,7 +246,9 @@ def parse_tles(text: str, source: str = "<string>") -> list[TLE]:
     while i < len(lines):
         n0, ln0 = lines[i]
         name = None
-        if not _is_line(ln0, "1") or (i + 1 < len(lines) and _is_line(lines[i + 1][1], "1")):
+        full_line1 = _is_line(ln0, "1") and len(ln0) == TLE_LINE_LENGTH
+        if not _is_line(ln0, "1") or (not full_line1 and i + 1 < len(lines)
+                                       and _is_line(lines[i + 1][1], "1")):
             if _is_line(ln0, "2"):
                 raise InputError("TLE line 2 without a preceding line 1", source=source,
                                  line=n0, field="line number")
@@ -452,8 +454,11 @@ def propagate(catalog: Catalog, t) -> OrbitStates:
         nearest = np.where(np.abs(tjd - ep[p_i]) <= np.abs(tjd - ep[f_i]), p_i, f_i)
         age[j] = tjd - ep[nearest]
 
+    bad = e != 0
     r_teme = r * 1e3
     v_teme = v * 1e3
+    r_teme[bad] = np.nan  # sgp4 returns numbers for some failures (e.g. decayed)
+    v_teme[bad] = np.nan
     mat = teme_to_gcrs_matrix(t)
     return OrbitStates(t=t, satnums=catalog.satnums, names=catalog.names, r_teme_m=r_teme,
                        v_teme_mps=v_teme, r_gcrs_m=apply_matrix(mat, r_teme),
