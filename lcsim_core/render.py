@@ -1,0 +1,515 @@
+"""Light curve engines: normalized irradiance Î (m²) from body-frame Sun and observer directions.
+
+Î is the irradiance at 1 m from the object per W/m² of sunlight (thesis 2.33);
+:mod:`lcsim_core.units` turns it into W/m² and magnitudes.
+
+Two engines:
+
+- ``convex``: the facet sum of thesis 2.35, Î_j = Σ_i a_i f_r,i (N_i·L_j)+ (N_i·O_j)+ = G a,
+  with per-face BRDFs (:func:`lcsim_core.brdf.reflected_sum`). Exact for convex meshes
+  (no face can shadow another); no rendering. Parts turning relative to the bus are
+  handled by rotating L and O into each part's frame.
+- ``shadowed``: shadow mapping on the GPU through moderngl (a standalone EGL context;
+  Mesa llvmpipe when there is no GPU), thesis 2.1.11.4, Alg. 1 and 4. For a batch of
+  time steps, every step gets one tile of an atlas: a Sun-view orthographic depth
+  pass (Alg. 1) into a depth atlas, then an observer-view pass (Alg. 4) into a float32
+  atlas whose pixels hold f_r (N·L) with the shadow test. A pixel of the observer view
+  covers (2R / r)² m² of the image plane, R the bounding radius that sets the
+  orthographic half-width and r the tile resolution (this replaces the garbled 2.42);
+  the projection supplies the N·O factor, so Î_j = (2R/r)² Σ pixels (2.43 with float
+  pixels instead of 8-bit ones). The per-tile sums are reduced on the GPU by building
+  the atlas' mipmaps: with power-of-two tiles, level log2(r) holds one texel per tile,
+  the tile's mean.
+
+  Shadow acne: for closed meshes the Sun pass draws back faces only, so a lit face is
+  compared with the far side of its own part; a slope-scaled bias covers the rest.
+  The hardware 2×2 percentage-closer filter smooths shadow edges.
+
+:func:`normalized_irradiance` picks the engine: convex meshes never render, and the
+shadowed engine skips the Sun pass when the object cannot shadow itself.
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from functools import lru_cache
+from pathlib import Path
+
+import numpy as np
+
+from lcsim_core.brdf import reflected_sum, default_tangents
+from lcsim_core.errors import InputError, LcsimError
+from lcsim_core.shape import Assembly, Shape
+
+__all__ = ["LightCurveResult", "normalized_irradiance", "convex_irradiance", "ShadowRenderer",
+           "gl_unavailable_reason", "GLUnavailableError", "DEFAULT_RESOLUTION", "expected_error"]
+
+_SHADER_DIR = Path(__file__).resolve().parent / "shaders"
+MAX_PARTS = 8
+MAX_MATS = 32
+#: Tile resolution the shadowed engine uses unless told (see expected_error and the bench).
+DEFAULT_RESOLUTION = 128
+_ATLAS_MAX = 4096     # atlas side, pixels (tiles per batch = (4096 / r)^2)
+
+
+class GLUnavailableError(LcsimError):
+    """No OpenGL 3.3 context could be made (no EGL); the shadowed engine cannot run."""
+
+
+@dataclass
+class LightCurveResult:
+    """Normalized irradiance per time step and how it was computed.
+
+    ``Ihat`` (n,) m²; ``engine`` "convex" or "shadowed"; ``resolution`` tile side in
+    pixels (None for convex); ``expected_rel_error`` the expected relative error of
+    the total Î against an exact computation (0 for convex on a convex mesh);
+    ``shadow_pass`` whether the Sun depth pass ran; ``timings`` seconds per stage.
+    """
+
+    Ihat: np.ndarray
+    engine: str
+    resolution: int | None
+    expected_rel_error: float
+    shadow_pass: bool = False
+    timings: dict = field(default_factory=dict)
+
+
+# --------------------------------------------------------------------------- inputs
+
+
+def _dirs(x, name: str) -> np.ndarray:
+    a = np.asarray(x, dtype=np.float64)
+    if a.ndim == 1:
+        a = a[None]
+    if a.ndim != 2 or a.shape[1] != 3:
+        raise InputError(f"expected (n,3) unit vectors, got shape {np.shape(x)}", field=name)
+    nrm = np.linalg.norm(a, axis=1)
+    if not np.all(np.isfinite(a)) or np.any(np.abs(nrm - 1.0) > 1e-6):
+        raise InputError("vectors must be finite unit vectors (normalise them first)", field=name)
+    return a
+
+
+def _parts(obj, sun: np.ndarray, part_rotations):
+    """(shape merged, face_part (m,), pivots (P,3), rotations (P,n,3,3) or None for identity)."""
+    if isinstance(obj, Shape):
+        if part_rotations is not None:
+            raise InputError("part_rotations given for a single Shape", field="part_rotations")
+        return obj, np.zeros(obj.n_faces, dtype=np.int64), np.zeros((1, 3)), None
+    if not isinstance(obj, Assembly):
+        raise InputError(f"expected a Shape or Assembly, got {type(obj).__name__}", field="shape")
+    rot = obj.rotations(sun) if part_rotations is None else np.asarray(part_rotations, dtype=np.float64)
+    if rot.shape != (obj.n_parts, len(sun), 3, 3):
+        raise InputError(f"part_rotations shape {rot.shape}, expected {(obj.n_parts, len(sun), 3, 3)}",
+                         field="part_rotations")
+    return obj.merged, obj.face_part, obj.pivots, rot
+
+
+# --------------------------------------------------------------------------- convex engine
+
+
+def convex_irradiance(obj, sun_body, obs_body, part_rotations=None) -> np.ndarray:
+    """Î (n,) m² by the facet sum 2.35, no shadows (exact for a convex mesh).
+
+    For an :class:`Assembly`, each part's faces see L and O rotated into the part's
+    frame (R_p^T L): the same as turning its normals, without per-time normals.
+    """
+    L = _dirs(sun_body, "sun_body")
+    O = _dirs(obs_body, "obs_body")
+    if L.shape != O.shape:
+        raise InputError(f"sun_body {L.shape} and obs_body {O.shape} differ", field="obs_body")
+    shape, face_part, _, rot = _parts(obj, L, part_rotations)
+    mats = shape.face_materials()
+    if rot is None:
+        return reflected_sum(shape.normals, L, O, mats, shape.areas)
+    out = np.zeros(len(L))
+    for p in range(rot.shape[0]):
+        ix = np.flatnonzero(face_part == p)
+        Lp = np.einsum("nji,nj->ni", rot[p], L)
+        Op = np.einsum("nji,nj->ni", rot[p], O)
+        out += reflected_sum(shape.normals[ix], Lp, Op, [mats[i] for i in ix], shape.areas[ix])
+    return out
+
+
+# --------------------------------------------------------------------------- GL context
+
+
+@lru_cache(maxsize=1)
+def _context():
+    import moderngl
+    try:
+        return moderngl.create_standalone_context(backend="egl", require=330)
+    except Exception as exc_egl:  # no EGL library or no device
+        raise GLUnavailableError(f"no OpenGL 3.3 context through EGL: {exc_egl}") from exc_egl
+
+
+def gl_unavailable_reason() -> str | None:
+    """None when a GL context can be made, else why not (for skips and messages)."""
+    try:
+        _context()
+    except GLUnavailableError as exc:
+        return str(exc)
+    return None
+
+
+def _source(*names: str, defines: dict | None = None) -> str:
+    head = "#version 330\n" + "".join(f"#define {k} {v}\n" for k, v in (defines or {}).items())
+    return head + "\n".join((_SHADER_DIR / n).read_text() for n in names)
+
+
+_DEFINES = {"MAX_PARTS": MAX_PARTS, "MAX_MATS": MAX_MATS}
+
+#: lcsim_core.brdf registry name -> GLSL model id in shaders/brdf.glsl
+_GLSL_MODEL = {"lambertian": 0, "phong": 1, "phong_modified": 2, "blinn_phong": 3, "glossy": 4,
+               "cook_torrance": 5, "oren_nayar": 7, "ashikhmin_shirley": 8, "lambert_mirror": 9}
+
+
+def glsl_material(brdf) -> tuple[int, tuple, tuple]:
+    """(model id, p, q) uniforms for one BRDF instance; InputError for a model without GLSL."""
+    name = brdf.name
+    if name not in _GLSL_MODEL:
+        raise InputError(f"BRDF {name!r} has no GLSL implementation; known: {sorted(_GLSL_MODEL)}",
+                         field="brdf")
+    P = brdf.params
+    cd, cs = P.get("C_d", 0.0), P.get("C_s", 0.0)
+    mid = _GLSL_MODEL[name]
+    if name in ("phong", "phong_modified", "blinn_phong"):
+        p = (cd, cs, P["n"], 0.0)
+    elif name == "glossy":
+        p = (cd, cs, P["sigma"], 0.0)
+    elif name == "cook_torrance":
+        full = getattr(brdf, "fresnel", "schlick") == "full"
+        mid = 6 if full else 5
+        p = (cd, cs, P["roughness"], float(brdf.n_index) if full else 0.0)
+    elif name == "oren_nayar":
+        p = (cd, 0.0, P["roughness"], 0.0)
+    elif name == "ashikhmin_shirley":
+        p = (cd, cs, P["n_u"], P["n_v"])
+    elif name == "lambert_mirror":
+        kappa = 4.0 / P["width_rad"] ** 2
+        p = (cd, cs, kappa, cs * kappa / (2.0 * np.pi * -np.expm1(-2.0 * kappa)))
+    else:
+        p = (cd, 0.0, 0.0, 0.0)
+    return mid, tuple(float(x) for x in p), (0.0, 0.0, 0.0, 0.0)
+
+
+def _set_materials(prog, materials) -> None:
+    if len(materials) > MAX_MATS:
+        raise InputError(f"{len(materials)} materials; the shadowed engine takes at most {MAX_MATS}",
+                         field="materials")
+    ids, ps, qs = [], [], []
+    for m in materials:
+        mid, p, q = glsl_material(m.brdf)
+        ids.append(mid)
+        ps.append(p)
+        qs.append(q)
+    pad = MAX_MATS - len(ids)
+    prog["mat_model"].value = ids + [0] * pad
+    prog["mat_p"].value = ps + [(0.0,) * 4] * pad
+    if "mat_q" in prog:
+        prog["mat_q"].value = qs + [(0.0,) * 4] * pad
+
+
+def evaluate_glsl_brdf(materials, N, L, O, U=None, material_index=None) -> np.ndarray:
+    """fr (N·L)+ evaluated by the GLSL code for k rows of (N, L, O) (k,3); for tests.
+
+    Runs shaders/brdf.glsl through transform feedback, so the tests compare the very
+    code the shading pass uses with the numpy BRDFs.
+    """
+    ctx = _context()
+    N = np.asarray(N, dtype=np.float64)
+    k = len(N)
+    U = default_tangents(N) if U is None else np.asarray(U, dtype=np.float64)
+    mi = np.zeros(k) if material_index is None else np.asarray(material_index, dtype=np.float64)
+    prog = _programs(ctx)["eval"]
+    _set_materials(prog, materials)
+    data = np.hstack([N, L, O, U, mi[:, None]]).astype("f4")
+    vbo = ctx.buffer(data.tobytes())
+    out = ctx.buffer(reserve=4 * k)
+    vao = ctx.vertex_array(prog, [(vbo, "3f 3f 3f 3f 1f", "in_n", "in_l", "in_o", "in_u", "in_mat")])
+    import moderngl
+    vao.transform(out, mode=moderngl.POINTS, vertices=k)
+    res = np.frombuffer(out.read(), dtype="f4").astype(np.float64)
+    for o in (vao, vbo, out):
+        o.release()
+    return res
+
+
+@lru_cache(maxsize=4)
+def _programs(ctx):
+    return {
+        "depth": ctx.program(vertex_shader=_source("common.glsl", "depth.vert", defines=_DEFINES),
+                             fragment_shader=_source("depth.frag", defines=_DEFINES)),
+        "shade": ctx.program(vertex_shader=_source("common.glsl", "shade.vert", defines=_DEFINES),
+                             fragment_shader=_source("common.glsl", "brdf.glsl", "shade.frag",
+                                                     defines=_DEFINES)),
+        "eval": ctx.program(vertex_shader=_source("brdf.glsl", "eval_brdf.vert", defines=_DEFINES),
+                            varyings=["out_val"]),
+    }
+
+
+# --------------------------------------------------------------------------- shadowed engine
+
+
+def expected_error(resolution: int) -> float:
+    """Expected relative error of the shadowed engine's Î at tile resolution r.
+
+    Fitted to the bench (tests/bench/bench_render.py): the RMS relative error
+    against the ray-cast reference over random geometries falls as r^-1.5
+    (silhouette and shadow edges are sampled at pixel centres; their errors
+    partly cancel), 0.15% at r = 128 on the box-wing.
+    """
+    return 0.0015 * (128.0 / float(resolution)) ** 1.5
+
+
+class ShadowRenderer:
+    """Shadow-mapping engine for one object; reuse it for many calls (GPU buffers stay).
+
+    Parameters
+    ----------
+    obj : Shape or Assembly
+    resolution : tile side in pixels, a power of two from 16 to 4096
+    shadows : None (auto: only when the object can shadow itself), True or False
+    bias_const, bias_slope : shadow-test bias, in depth units of the whole 2R range
+        and in texels per unit tan(incidence) (see the module docstring)
+    reduce : how the per-tile sums are formed: "mipmap" (on the GPU: the atlas'
+        mip level log2(r) is one texel per tile), "readback" (read the float atlas
+        and sum in numpy), or "auto": readback on a software renderer (llvmpipe,
+        where "GPU" memory is host memory and the copy is cheaper than building
+        the mip chain; measured in tests/bench/bench_render.py), mipmap otherwise
+    """
+
+    def __init__(self, obj, resolution: int = DEFAULT_RESOLUTION, shadows: bool | None = None,
+                 bias_const: float = 1e-5, bias_slope: float = 1.0, reduce: str = "auto"):
+        r = int(resolution)
+        if r < 16 or r > _ATLAS_MAX or r & (r - 1):
+            raise InputError(f"resolution {resolution} must be a power of two in [16, {_ATLAS_MAX}]",
+                             field="resolution")
+        self.obj = obj
+        self.resolution = r
+        self.shape = obj.merged if isinstance(obj, Assembly) else obj
+        if not isinstance(self.shape, Shape):
+            raise InputError(f"expected a Shape or Assembly, got {type(obj).__name__}", field="shape")
+        n_parts = obj.n_parts if isinstance(obj, Assembly) else 1
+        if n_parts > MAX_PARTS:
+            raise InputError(f"{n_parts} parts; the shadowed engine takes at most {MAX_PARTS}",
+                             field="parts")
+        self.can_self_shadow = not obj.is_convex
+        self.shadows = self.can_self_shadow if shadows is None else bool(shadows)
+        self.two_sided = not self.shape.is_closed
+        self.radius = 1.001 * (obj.bounding_radius if isinstance(obj, Assembly) else self.shape.bounding_radius)
+        self.bias_const, self.bias_slope = float(bias_const), float(bias_slope)
+        self.ctx = _context()
+        if reduce not in ("auto", "mipmap", "readback"):
+            raise InputError(f"reduce {reduce!r}; expected 'auto', 'mipmap' or 'readback'", field="reduce")
+        if reduce == "auto":
+            reduce = "readback" if "llvmpipe" in self.ctx.info["GL_RENDERER"].lower() else "mipmap"
+        self.reduce = reduce
+        self.progs = _programs(self.ctx)
+        self._build_buffers(obj)
+        self._atlas: dict = {}
+        self.timings = {"upload": 0.0, "sun_pass": 0.0, "shade_pass": 0.0, "reduce": 0.0, "python": 0.0}
+
+    # -- set-up
+    def _build_buffers(self, obj) -> None:
+        import moderngl
+        s = self.shape
+        face_part = obj.face_part if isinstance(obj, Assembly) else np.zeros(s.n_faces)
+        self.pivots = obj.pivots if isinstance(obj, Assembly) else np.zeros((1, 3))
+        self.n_parts = len(self.pivots)
+        tri = s.vertices[s.faces].reshape(-1, 3)                       # unindexed: flat attributes
+        nrm = np.repeat(s.normals, 3, axis=0)
+        tan = np.repeat(default_tangents(s.normals), 3, axis=0)
+        part = np.repeat(face_part, 3).astype(np.float64)
+        mat = np.repeat(s.material_index, 3).astype(np.float64)
+        data = np.hstack([tri, nrm, tan, part[:, None], mat[:, None]]).astype("f4")
+        ctx = self.ctx
+        self.vbo = ctx.buffer(data.tobytes())
+        self.n_vertices = len(tri)
+        self.inst = ctx.buffer(reserve=24)        # per-instance L, O; grown on demand
+        fmt = "3f 3f 3f 1f 1f"
+        self.vao_shade = ctx.vertex_array(self.progs["shade"], [
+            (self.vbo, fmt, "in_pos", "in_normal", "in_tangent", "in_part", "in_mat"),
+            (self.inst, "3f 3f/i", "in_sun", "in_obs")])
+        self.vao_depth = ctx.vertex_array(self.progs["depth"], [
+            (self.vbo, "3f 24x 1f 4x", "in_pos", "in_part"),
+            (self.inst, "3f 12x/i", "in_sun")])
+        _set_materials(self.progs["shade"], s.materials)
+        for prog in (self.progs["depth"], self.progs["shade"]):
+            piv = [tuple(p) for p in self.pivots] + [(0.0, 0.0, 0.0)] * (MAX_PARTS - self.n_parts)
+            prog["pivots"].value = piv
+            prog["radius"].value = self.radius
+        self._mgl = moderngl
+
+    def _atlas_for(self, tiles_x: int, tiles_y: int):
+        key = (tiles_x, tiles_y)
+        if key not in self._atlas:
+            ctx, r = self.ctx, self.resolution
+            size = (tiles_x * r, tiles_y * r)
+            color = ctx.texture(size, 1, dtype="f4")
+            # allocate every mip level now: llvmpipe re-allocates the texture on the first
+            # glGenerateMipmap, after which a framebuffer made earlier no longer writes into
+            # it; so the levels exist from the start and the framebuffer is made per batch
+            color.build_mipmaps()
+            depth_rb = ctx.depth_renderbuffer(size)
+            shadow = ctx.depth_texture(size)
+            shadow.compare_func = "<="
+            shadow.filter = (self._mgl.LINEAR, self._mgl.LINEAR)
+            shadow.repeat_x = shadow.repeat_y = False
+            fbo_sun = ctx.framebuffer(depth_attachment=shadow)
+            self._atlas[key] = (color, depth_rb, shadow, fbo_sun)
+        return self._atlas[key]
+
+    # -- main entry
+    def render(self, sun_body, obs_body, part_rotations=None) -> np.ndarray:
+        """Î (n,) m² for body-frame unit vectors (n,3); part rotations (P,n,3,3) or from the object."""
+        t0 = time.perf_counter()
+        L = _dirs(sun_body, "sun_body")
+        O = _dirs(obs_body, "obs_body")
+        if L.shape != O.shape:
+            raise InputError(f"sun_body {L.shape} and obs_body {O.shape} differ", field="obs_body")
+        n = len(L)
+        if isinstance(self.obj, Assembly):
+            rot = self.obj.rotations(L) if part_rotations is None else np.asarray(part_rotations)
+            if rot.shape != (self.n_parts, n, 3, 3):
+                raise InputError(f"part_rotations shape {rot.shape}, expected {(self.n_parts, n, 3, 3)}",
+                                 field="part_rotations")
+        else:
+            rot = np.broadcast_to(np.eye(3), (1, n, 3, 3))
+        r = self.resolution
+        per_side = _ATLAS_MAX // r
+        out = np.empty(n)
+        self.timings["python"] += time.perf_counter() - t0
+        for s in range(0, n, per_side * per_side):
+            e = min(n, s + per_side * per_side)
+            out[s:e] = self._batch(L[s:e], O[s:e], rot[:, s:e], per_side)
+        return out
+
+    def _batch(self, L, O, rot, per_side) -> np.ndarray:
+        t0 = time.perf_counter()
+        ctx, r, k = self.ctx, self.resolution, len(L)
+        tx = min(per_side, 1 << max(0, int(np.ceil(np.log2(k)))))       # power-of-two tile grid
+        ty = 1 << max(0, int(np.ceil(np.log2(-(-k // tx)))))
+        color, depth_rb, shadow, fbo_sun = self._atlas_for(tx, ty)
+        inst = np.hstack([L, O]).astype("f4")
+        if self.inst.size < inst.nbytes:
+            self.inst.orphan(inst.nbytes)
+        self.inst.write(inst.tobytes())
+        # rotation rows: texel (3p + row, step) = row of R_p at that step
+        rows = np.ascontiguousarray(np.transpose(rot, (1, 0, 2, 3)).reshape(k, 3 * self.n_parts, 3))
+        rgba = np.zeros((k, 3 * self.n_parts, 4), dtype="f4")
+        rgba[..., :3] = rows
+        rot_tex = ctx.texture((3 * self.n_parts, k), 4, rgba.tobytes(), dtype="f4")
+        rot_tex.filter = (self._mgl.NEAREST, self._mgl.NEAREST)
+        rot_tex.use(location=1)
+        for prog in (self.progs["depth"], self.progs["shade"]):
+            prog["part_rot"].value = 1
+            prog["tiles"].value = (tx, ty)
+            prog["step0"].value = 0
+        ctx.finish()
+        t1 = time.perf_counter()
+        self.timings["upload"] += t1 - t0
+        mgl = self._mgl
+        if self.shadows:
+            fbo_sun.use()
+            fbo_sun.clear(depth=1.0)
+            ctx.enable(mgl.DEPTH_TEST)
+            if self.two_sided:
+                ctx.disable(mgl.CULL_FACE)
+            else:
+                ctx.enable(mgl.CULL_FACE)
+                ctx.front_face = "ccw"
+                ctx.cull_face = "front"            # back faces only: no acne on lit faces
+            self.vao_depth.render(mgl.TRIANGLES, vertices=self.n_vertices, instances=k)
+            ctx.finish()
+        t2 = time.perf_counter()
+        fbo_shade = ctx.framebuffer(color_attachments=[color], depth_attachment=depth_rb)
+        fbo_shade.use()
+        fbo_shade.clear(0.0, 0.0, 0.0, 0.0, depth=1.0)
+        ctx.enable(mgl.DEPTH_TEST)
+        if self.two_sided:
+            ctx.disable(mgl.CULL_FACE)
+        else:
+            ctx.enable(mgl.CULL_FACE)
+            ctx.cull_face = "back"
+        prog = self.progs["shade"]
+        prog["use_shadow"].value = int(self.shadows)
+        prog["two_sided"].value = int(self.two_sided)
+        prog["bias_const"].value = self.bias_const
+        prog["bias_slope"].value = self.bias_slope
+        shadow.use(location=0)
+        prog["shadow_map"].value = 0
+        self.vao_shade.render(mgl.TRIANGLES, vertices=self.n_vertices, instances=k)
+        ctx.finish()
+        t3 = time.perf_counter()
+        if self.reduce == "mipmap":
+            level = int(np.log2(r))
+            color.build_mipmaps(0, level)
+            means = np.frombuffer(color.read(level=level), dtype="f4").reshape(ty, tx)
+            sums = means.astype(np.float64).ravel()[:k] * (r * r)
+        else:
+            img = np.frombuffer(color.read(), dtype="f4").reshape(ty, r, tx, r)
+            sums = img.sum(axis=(1, 3), dtype=np.float64).ravel()[:k]
+        t4 = time.perf_counter()
+        fbo_shade.release()
+        rot_tex.release()
+        pix_area = (2.0 * self.radius / r) ** 2
+        self.timings["sun_pass"] += t2 - t1
+        self.timings["shade_pass"] += t3 - t2
+        self.timings["reduce"] += t4 - t3
+        return pix_area * sums
+
+    def release(self) -> None:
+        """Free the GPU objects."""
+        for color, depth_rb, shadow, fbo_sun in self._atlas.values():
+            for o in (fbo_sun, depth_rb, color, shadow):
+                o.release()
+        self._atlas.clear()
+        for o in (self.vao_shade, self.vao_depth, self.vbo, self.inst):
+            o.release()
+
+
+# --------------------------------------------------------------------------- entry point
+
+
+def normalized_irradiance(shape, sun_body, obs_body, engine: str = "auto", resolution: int | None = None,
+                          part_rotations=None, shadows: bool | None = None) -> LightCurveResult:
+    """Normalized irradiance Î (m²) per time step: the one entry point.
+
+    ``engine``: "auto" (convex facet sum for a convex object, else shadowed),
+    "convex" (facet sum, ignoring shadows even for a concave object: an
+    approximation; reported with expected_rel_error NaN) or "shadowed".
+    ``resolution``: tile side for the shadowed engine (default
+    :data:`DEFAULT_RESOLUTION`). ``part_rotations`` (P,n,3,3) overrides the
+    rotations an :class:`Assembly` computes from its parts' motion. ``shadows``
+    (shadowed engine): None = only if the object can shadow itself.
+    """
+    if engine not in ("auto", "convex", "shadowed"):
+        raise InputError(f"engine {engine!r}; expected 'auto', 'convex' or 'shadowed'", field="engine")
+    convex = shape.is_convex
+    if engine == "convex" or (engine == "auto" and convex):
+        t0 = time.perf_counter()
+        ihat = convex_irradiance(shape, sun_body, obs_body, part_rotations)
+        return LightCurveResult(ihat, "convex", None, 0.0 if convex else float("nan"),
+                                timings={"total": time.perf_counter() - t0})
+    res = DEFAULT_RESOLUTION if resolution is None else int(resolution)
+    renderer = _renderer(shape, res, shadows)
+    t0 = time.perf_counter()
+    before = dict(renderer.timings)
+    ihat = renderer.render(sun_body, obs_body, part_rotations)
+    timings = {k: renderer.timings[k] - before[k] for k in before}
+    timings["total"] = time.perf_counter() - t0
+    return LightCurveResult(ihat, "shadowed", res, expected_error(res), renderer.shadows, timings)
+
+
+_RENDERERS: dict = {}
+
+
+def _renderer(shape, resolution: int, shadows) -> ShadowRenderer:
+    """A cached renderer per (object, resolution, shadows); the object is kept by id."""
+    key = (id(shape), resolution, shadows)
+    hit = _RENDERERS.get(key)
+    if hit is None or hit.obj is not shape:
+        if len(_RENDERERS) >= 8:
+            _RENDERERS.pop(next(iter(_RENDERERS))).release()
+        hit = _RENDERERS[key] = ShadowRenderer(shape, resolution, shadows)
+    return hit

@@ -1,0 +1,102 @@
+// BRDFs of lcsim_core.brdf in GLSL, as fr * max(N.L, 0) for N.L > 0 and N.O > 0
+// (the observer cosine N.O comes from the orthographic projection of the pixel).
+// Each model mirrors BRDF._g / (N.O) of the numpy implementation; tested against it
+// (tests/test_render_shadow.py::test_glsl_brdf_matches_numpy).
+// Model ids: see lcsim_core.render._GLSL_MODEL.  p = (C_d, C_s, a, b), q = (c, d, 0, 0).
+
+const float PI = 3.14159265358979;
+const float INV_PI = 0.318309886183791;
+const float TINY = 1e-12;
+
+float pow0(float x, float n) {            // x^n for x >= 0, with 0^0 = 1
+    return n == 0.0 ? 1.0 : (x > 0.0 ? pow(x, n) : 0.0);
+}
+
+float schlick(float c, float f0) {
+    float m = 1.0 - c;
+    float m2 = m * m;
+    return f0 + (1.0 - f0) * m2 * m2 * m;
+}
+
+float fresnel_dielectric(float c, float n) {
+    float g2 = n * n + c * c - 1.0;
+    if (g2 < 0.0) return 1.0;
+    float g = sqrt(g2);
+    float gm = g - c, gp = max(g + c, TINY);
+    float a = (c * gp - 1.0) / (c * gm + 1.0);
+    return 0.5 * (gm / gp) * (gm / gp) * (1.0 + a * a);
+}
+
+float beckmann(float nh, float alpha) {
+    if (nh <= 0.0) return 0.0;
+    float c2 = max(nh * nh, TINY);
+    float a2 = alpha * alpha;
+    return exp((c2 - 1.0) / (a2 * c2)) / (PI * a2 * c2 * c2);
+}
+
+float fr_nl(int model, vec4 p, vec4 q, vec3 N, vec3 L, vec3 O, vec3 U) {
+    float nl = dot(N, L), no = dot(N, O), lo = dot(L, O);
+    if (nl <= 0.0 || no <= 0.0) return 0.0;
+    float cd = p.x, cs = p.y;
+    float diff = cd * INV_PI * nl;
+    if (model == 0) {                                   // lambertian
+        return diff;
+    }
+    vec3 R = 2.0 * nl * N - L;
+    vec3 dRO = R - O;
+    float ro = 1.0 - 0.5 * dot(dRO, dRO);               // R.O, accurate near the glint
+    if (model == 1 || model == 2) {                     // phong (2.20), phong_modified
+        float n = p.z;
+        float spec = cs * (n + 2.0) / (2.0 * PI) * pow0(max(ro, 0.0), n);
+        return model == 1 ? diff + spec : diff + spec * nl;
+    }
+    float norm = sqrt(max(2.0 + 2.0 * lo, TINY));
+    float hl = 0.5 * norm;
+    float nh = (nl + no) / norm;
+    if (model == 3) {                                   // blinn_phong
+        float n = p.z;
+        float spec4 = cs * (n + 2.0) / (2.0 * PI) * pow0(max(nh, 0.0), n);
+        return diff + 0.25 * spec4 / no;
+    }
+    if (model == 4) {                                   // glossy (angle between R and O)
+        float s = p.z;
+        float psi = acos(clamp(ro, -1.0, 1.0));
+        return diff + cs / (2.0 * PI * s * s) * exp(-0.5 * psi * psi / (s * s));
+    }
+    if (model == 5 || model == 6) {                     // cook_torrance, schlick / full Fresnel
+        float d = beckmann(nh, p.z);
+        float g = max(min(1.0, 2.0 * nh * min(nl, no) / hl), 0.0);
+        float f = model == 5 ? schlick(hl, cs) : fresnel_dielectric(hl, p.w);
+        return diff + 0.25 * d * g * f / no;
+    }
+    if (model == 7) {                                   // oren_nayar
+        float s2 = p.z * p.z;
+        float A = 1.0 - 0.5 * s2 / (s2 + 0.33);
+        float B = 0.45 * s2 / (s2 + 0.09);
+        float t = max(lo - nl * no, 0.0) / max(max(nl, no), TINY);
+        return cd * INV_PI * (A + B * t) * nl;
+    }
+    if (model == 8) {                                   // ashikhmin_shirley
+        float nu = p.z, nv = p.w;
+        float e;
+        if (nu == nv) {
+            e = nu;
+        } else {
+            vec3 V = cross(N, U);
+            float hu = dot(L + O, U) / norm, hv = dot(L + O, V) / norm;
+            float s = hu * hu + hv * hv;
+            e = s <= TINY ? 0.5 * (nu + nv) : (nu * hu * hu + nv * hv * hv) / s;
+        }
+        float spec = sqrt((nu + 1.0) * (nv + 1.0)) / (8.0 * PI) * pow0(max(nh, 0.0), e)
+                     * schlick(hl, cs) / (hl * max(max(nl, no), TINY));
+        float a = 1.0 - pow(1.0 - 0.5 * nl, 5.0);
+        float b = 1.0 - pow(1.0 - 0.5 * no, 5.0);
+        return (spec + 28.0 * cd / (23.0 * PI) * (1.0 - cs) * a * b) * nl;
+    }
+    if (model == 9) {                                   // lambert_mirror (vMF lobe)
+        float kappa = p.z;                              // 4 / width^2
+        float lobe = p.w * exp(-kappa * 0.5 * dot(dRO, dRO));   // p.w = C_s kappa / (2 pi (1 - e^-2k))
+        return diff + lobe * nl / no;
+    }
+    return 0.0;
+}
