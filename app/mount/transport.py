@@ -145,7 +145,8 @@ class Transport:
         deadline = t0 + timeout
         buf = b""
         while True:
-            chunk = ser.read(max(1, ser.in_waiting))
+            one = reply is Reply.CHAR or (reply is Reply.GOTO and not buf)
+            chunk = ser.read(1 if one else max(1, ser.in_waiting))
             if chunk:
                 buf += chunk
                 if buf[:1] == bytes([NAK]) or reply.complete(buf):

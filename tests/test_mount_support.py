@@ -1,0 +1,67 @@
+"""Shared rig for the mount tests: the POGS station, a scaled clock, the simulator on a pty and a driver.
+
+No tests here; the other tests/test_mount_*.py import from it.
+"""
+from __future__ import annotations
+
+import contextlib
+import math
+
+import numpy as np
+from astropy.time import Time
+
+from app.mount.clock import ScaledClock
+from app.mount.coords import Site
+from app.mount.mount import Mount
+from app.mount.safety import SafetyPolicy
+from app.mount.simulator import MountSimulator
+from app.mount.transport import Transport
+from station_config import load_station
+
+STATION = load_station("POGS")
+SITE = Site.from_station(STATION)
+NIGHT = Time("2026-12-14T06:00:00").unix          # Sun at -74 deg at POGS
+TWILIGHT = Time("2026-12-14T00:05:00").unix       # Sun at -2.4 deg, az 244 deg
+NOON = Time("2026-12-13T19:00:00").unix           # Sun up
+#: Commands that move the mount or set up a motion.
+MOTION = (b":MS#", b":Sr", b":Sd", b":RR", b":RD", b":Te#", b":TQ#", b":TL#", b":TS#", b":CM#", b":hR#")
+
+
+def motion_bytes(rx: bytes) -> list[bytes]:
+    """The motion commands present in a byte log."""
+    return [m for m in MOTION if m in rx]
+
+
+@contextlib.contextmanager
+def rig(start=NIGHT, scale=20.0, timeout_s=1.0, sim_kw=None, mount_kw=None, policy_kw=None, connect=True):
+    """Simulator + connected Mount sharing one scaled clock; closes both."""
+    clock = ScaledClock(start, scale)
+    sim = MountSimulator(SITE, clock, **(sim_kw or {}))
+    sim.start()
+    policy = SafetyPolicy.from_station(STATION, **(policy_kw or {}))
+    mkw = dict(model="auto", clock=clock, poll_s=0.01, slew_timeout_s=20.0)
+    mkw.update(mount_kw or {})
+    m = Mount(Transport(sim.port, timeout_s=timeout_s, nak_backoff_s=0.01), policy, **mkw)
+    try:
+        if connect:
+            m.connect()
+        yield sim, m, clock
+    finally:
+        m.close()
+        sim.stop()
+
+
+def altaz_target(az_deg, el_deg, t):
+    """JNow RA/Dec (rad) of az/el (deg) at sky time t, through the driver-independent astropy AltAz."""
+    import astropy.units as u
+    from astropy.coordinates import TETE, AltAz, SkyCoord
+    tt = Time(t, format="unix")
+    c = SkyCoord(az=az_deg * u.deg, alt=el_deg * u.deg,
+                 frame=AltAz(obstime=tt, location=STATION.location, pressure=0 * u.hPa))
+    j = c.transform_to(TETE(obstime=tt, location=STATION.location))
+    return j.ra.rad, j.dec.rad
+
+
+def wrap_diff(a, b):
+    """a - b wrapped to [-pi, pi)."""
+    return (np.asarray(a) - np.asarray(b) + math.pi) % (2 * math.pi) - math.pi
