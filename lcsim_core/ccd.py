@@ -1,0 +1,312 @@
+"""Telescope and CCD model (thesis 2.5.1-2.5.4, 2.5.6, fixed per ../shared/ERRATA.md).
+
+- :class:`Telescope`: aperture, central obstruction (effective area, thesis 2.72), pixel scale,
+  sensor noise (dark, read, gain/truncation), full well, ADC, seeing; built from a station's
+  ``[telescope]`` section with :meth:`Telescope.from_station`.
+- Count conversions by integrating the spectra (:mod:`lcsim_core.spectra`):
+  :meth:`Telescope.sint` (thesis 2.78: e-/s per W/m^2 of sunlight-coloured irradiance) and
+  :meth:`Telescope.bint` (2.87: e-/s from a V = 0 star), both as functions of airmass.
+- PSFs integrated exactly over pixels (2.68): :func:`gaussian_stamp` (erf products) and
+  :func:`airy_stamp` (Gauss-Legendre quadrature inside each pixel; see its docstring);
+  :func:`airy_intensity` is the squared amplitude of ERRATA 2.63, with a central obstruction.
+- :func:`fwhm_arcsec`: seeing and diffraction (1.028 lambda/D) combined.
+- :func:`snr`: thesis 2.70-2.71 with the truncation variance g^2/12 (ERRATA 2.71).
+- :func:`sample_pixels`: Poisson photo/dark electrons, full-well clipping, Gaussian read noise,
+  quantisation to ADU (the truncation noise), ADC range; every noisy function takes a Generator.
+
+Units: SI, angles in rad unless the name says otherwise; electrons (e-) and ADU.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, replace
+from functools import cached_property
+
+import numpy as np
+from scipy import special
+
+from . import spectra
+from .errors import InputError
+
+ARCSEC_PER_RAD = 648000.0 / math.pi
+#: Reference wavelength for diffraction and the PSF, m.
+LAMBDA_REF_M = 550e-9
+#: Ratio FWHM / sigma of a Gaussian, 2 sqrt(2 ln 2).
+FWHM_PER_SIGMA = 2.0 * math.sqrt(2.0 * math.log(2.0))
+
+
+@dataclass(frozen=True)
+class Telescope:
+    """Telescope + CCD parameters (SI; read noise as a standard deviation in e-).
+
+    ``bias_adu`` is the electronic pedestal added to every pixel before the ADC (so read noise
+    is not clipped at zero); it is subtracted again by the measurement functions and written to
+    FITS headers.
+    """
+
+    aperture_m: float
+    obstruction_m: float
+    focal_length_m: float
+    pixel_scale_arcsec: float
+    pixels: tuple[int, int]
+    gain_e_per_adu: float
+    dark_current_e_per_s: float
+    read_noise_e: float
+    seeing_fwhm_arcsec: float
+    integration_time_s: float
+    full_well_e: float
+    adc_bits: int
+    qe_curve: str = "krag"
+    bias_adu: float = 100.0
+
+    @classmethod
+    def from_station(cls, station, **overrides) -> "Telescope":
+        """Build from a ``station_config.Station`` (or its ``.telescope``); keywords override fields."""
+        t = getattr(station, "telescope", station)
+        kw = dict(aperture_m=t.aperture_m, obstruction_m=t.obstruction_m, focal_length_m=t.focal_length_m,
+                  pixel_scale_arcsec=t.pixel_scale_arcsec, pixels=tuple(t.pixels), gain_e_per_adu=t.gain_e_per_adu,
+                  dark_current_e_per_s=t.dark_current_e_per_s, read_noise_e=t.read_noise_e,
+                  seeing_fwhm_arcsec=t.seeing_fwhm_arcsec, integration_time_s=t.integration_time_s,
+                  full_well_e=t.full_well_e, adc_bits=int(t.adc_bits), qe_curve=getattr(t, "qe_curve", "krag"))
+        kw.update(overrides)
+        return cls(**kw)
+
+    def with_(self, **changes) -> "Telescope":
+        """A copy with some fields changed."""
+        return replace(self, **changes)
+
+    # ---- geometry
+    @property
+    def area_eff_m2(self) -> float:
+        """Effective collecting area pi/4 (D^2 - d_obs^2), m^2 (thesis 2.72)."""
+        return math.pi / 4.0 * (self.aperture_m ** 2 - self.obstruction_m ** 2)
+
+    @property
+    def obstruction_ratio(self) -> float:
+        """Linear central obstruction ratio eps = d_obs / D."""
+        return self.obstruction_m / self.aperture_m
+
+    @property
+    def pixel_scale_rad(self) -> float:
+        """Angle spanned by one pixel side, rad."""
+        return self.pixel_scale_arcsec / ARCSEC_PER_RAD
+
+    @property
+    def pixel_solid_angle_sr(self) -> float:
+        """Solid angle of one pixel, sr (1 sr = (648000/pi)^2 arcsec^2, ERRATA 2.75)."""
+        return self.pixel_scale_rad ** 2
+
+    @property
+    def adc_max_adu(self) -> int:
+        """Largest ADC output, 2^bits - 1."""
+        return 2 ** int(self.adc_bits) - 1
+
+    @property
+    def sensor_noise_var_e2(self) -> float:
+        """Per-pixel variance of dark + read + truncation noise for one exposure, e-^2."""
+        g = self.gain_e_per_adu
+        return self.dark_current_e_per_s * self.integration_time_s + self.read_noise_e ** 2 + g * g / 12.0
+
+    # ---- count conversions
+    @cached_property
+    def _qe(self) -> np.ndarray:
+        return spectra.quantum_efficiency(self.qe_curve)
+
+    def sint(self, airmass: float | np.ndarray = 0.0) -> np.ndarray:
+        """SINT (thesis 2.78): e-/s per W/m^2 of sunlight-coloured irradiance at the aperture.
+
+        ``A_eff sum(SUN/I_sun QE ATM(X) lambda/(hc) dlambda)`` with I_sun = 1361 W/m^2; X = 0 means
+        outside the atmosphere (use it for sky radiances measured at the ground).
+        """
+        return self.area_eff_m2 * spectra.band_rate(spectra.solar_irradiance() / spectra.I_SUN_W_M2, self._qe,
+                                                    airmass)
+
+    def bint(self, airmass: float | np.ndarray = 0.0) -> np.ndarray:
+        """BINT (thesis 2.87, with A_eff): e-/s from a V = 0 star (A0V spectrum) at airmass X."""
+        return self.area_eff_m2 * spectra.band_rate(spectra.zero_mag_star(), self._qe, airmass)
+
+    @cached_property
+    def _sint_grid(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        x = np.linspace(0.0, 40.0, 401)
+        return x, self.sint(x), self.bint(x)
+
+    def sint_fast(self, airmass: np.ndarray) -> np.ndarray:
+        """:meth:`sint` interpolated on a 0.1-airmass grid (relative error < 1e-5 for X <= 40)."""
+        x, s, _ = self._sint_grid
+        return np.interp(airmass, x, s)
+
+    def bint_fast(self, airmass: np.ndarray) -> np.ndarray:
+        """:meth:`bint` interpolated on a 0.1-airmass grid."""
+        x, _, b = self._sint_grid
+        return np.interp(airmass, x, b)
+
+    # ---- PSF width
+    def fwhm_arcsec(self, wavelength_m: float = LAMBDA_REF_M, combine: str = "quadrature") -> float:
+        """PSF FWHM in arcsec from seeing and diffraction, see :func:`fwhm_arcsec`."""
+        return fwhm_arcsec(self.seeing_fwhm_arcsec, self.aperture_m, wavelength_m, combine)
+
+    def sigma_pix(self, wavelength_m: float = LAMBDA_REF_M) -> float:
+        """Gaussian PSF standard deviation in pixels (thesis 2.66)."""
+        return self.fwhm_arcsec(wavelength_m) / FWHM_PER_SIGMA / self.pixel_scale_arcsec
+
+    def lambda_over_d_pix(self, wavelength_m: float = LAMBDA_REF_M) -> float:
+        """lambda / D in pixels (the Airy scale)."""
+        return wavelength_m / self.aperture_m / self.pixel_scale_rad
+
+
+def pickering_airmass(zenith_rad: np.ndarray) -> np.ndarray:
+    """Relative airmass of Pickering (2002), thesis 2.83; finite (about 38) at the horizon.
+
+    ``X = 1 / sin(h + 244 / (165 + 47 h^1.1))`` with the altitude h = 90 deg - z in degrees;
+    altitudes below 0 are clamped to the horizon value.
+    """
+    h = np.clip(90.0 - np.degrees(np.asarray(zenith_rad, dtype=np.float64)), 0.0, 90.0)
+    return 1.0 / np.sin(np.radians(h + 244.0 / (165.0 + 47.0 * h ** 1.1)))
+
+
+def fwhm_arcsec(seeing_fwhm_arcsec: float, aperture_m: float, wavelength_m: float = LAMBDA_REF_M,
+                combine: str = "quadrature") -> float:
+    """FWHM [arcsec] from seeing and diffraction FWHM_diff = 1.028 lambda/D (thesis 2.65).
+
+    ``combine="quadrature"`` (default) adds the two as for a convolution of Gaussians;
+    ``"max"`` takes the larger, as the thesis does.
+    """
+    diff = 1.028 * wavelength_m / aperture_m * ARCSEC_PER_RAD
+    if combine == "quadrature":
+        return math.hypot(seeing_fwhm_arcsec, diff)
+    if combine == "max":
+        return max(seeing_fwhm_arcsec, diff)
+    raise InputError(f"combine must be 'quadrature' or 'max', got {combine!r}", field="combine")
+
+
+# --------------------------------------------------------------------------- PSFs
+def _phi(x: np.ndarray) -> np.ndarray:
+    return 0.5 * special.erfc(-x / math.sqrt(2.0))
+
+
+def gaussian_stamp(dx: np.ndarray, dy: np.ndarray, sigma_pix: float, half: int) -> np.ndarray:
+    """Exact pixel integrals of a unit-flux circular Gaussian PSF (thesis 2.67-2.68 with erf).
+
+    The stamp has (2 half + 1)^2 pixels; its centre pixel is pixel (half, half) and the source
+    sits at offset (dx, dy) pixels from that pixel's centre (pixels span [i - 1/2, i + 1/2]).
+    ``dx``, ``dy``: shape (n,). Returns (n, 2 half + 1, 2 half + 1) indexed [k, y, x]; each
+    value is the fraction of the flux falling in that pixel (products of normal-CDF differences).
+    """
+    dx = np.atleast_1d(np.asarray(dx, dtype=np.float64))
+    dy = np.atleast_1d(np.asarray(dy, dtype=np.float64))
+    edges = np.arange(-half - 0.5, half + 1.0, 1.0)
+    ex = np.diff(_phi((edges[None, :] - dx[:, None]) / sigma_pix), axis=1)
+    ey = np.diff(_phi((edges[None, :] - dy[:, None]) / sigma_pix), axis=1)
+    return ey[:, :, None] * ex[:, None, :]
+
+
+def airy_intensity(r_pix: np.ndarray, lambda_over_d_pix: float, obstruction_ratio: float = 0.0) -> np.ndarray:
+    """Airy PSF per unit area [1/pix^2], normalised to unit total flux (ERRATA 2.63: squared amplitude).
+
+    Annular aperture with linear obstruction ratio eps: with x = pi r / (lambda/D),
+    ``P = pi / (4 s^2 (1 - eps^2)) [2 J1(x)/x - eps^2 2 J1(eps x)/(eps x)]^2``, s = lambda/D in
+    pixels. For eps = 0 the first zero is at x = 3.8317, i.e. r = 1.2197 lambda/D (thesis 2.62).
+    """
+    s = float(lambda_over_d_pix)
+    x = math.pi * np.asarray(r_pix, dtype=np.float64) / s
+    eps = float(obstruction_ratio)
+
+    def jinc(u):
+        out = np.ones_like(u)
+        nz = np.abs(u) > 1e-8
+        out[nz] = 2.0 * special.j1(u[nz]) / u[nz]
+        return out
+
+    amp = jinc(x) - (eps ** 2 * jinc(eps * x) if eps > 0 else 0.0)
+    return math.pi / (4.0 * s * s * (1.0 - eps ** 2)) * amp * amp
+
+
+def airy_nodes_per_pixel(lambda_over_d_pix: float) -> int:
+    """Gauss-Legendre nodes per pixel axis used by :func:`airy_stamp` by default.
+
+    The Airy intensity oscillates with period ~lambda/D in r; a Gauss-Legendre rule with n nodes
+    is exact for polynomials of degree 2n - 1, and resolving each oscillation with ~4 nodes plus a
+    floor of 12 gives pixel integrals accurate to ~1e-9 of the total flux (checked against the
+    analytic square enclosed energy in tests/test_ccd.py and by doubling n).
+    """
+    return int(max(12, math.ceil(4.0 / lambda_over_d_pix) + 8))
+
+
+def airy_stamp(dx: np.ndarray, dy: np.ndarray, lambda_over_d_pix: float, half: int,
+               obstruction_ratio: float = 0.0, nodes: int | None = None) -> np.ndarray:
+    """Pixel integrals of a unit-flux Airy PSF (same layout as :func:`gaussian_stamp`).
+
+    No closed form exists for a square pixel, so each pixel is integrated with an n x n
+    Gauss-Legendre rule (``nodes``, default :func:`airy_nodes_per_pixel`). The integrand is
+    smooth (analytic) inside a pixel, so the rule converges exponentially once the oscillations
+    are resolved; the centre singularity of nothing (jinc is regular at 0) needs no care.
+    Returns (n, 2 half + 1, 2 half + 1).
+    """
+    dx = np.atleast_1d(np.asarray(dx, dtype=np.float64))
+    dy = np.atleast_1d(np.asarray(dy, dtype=np.float64))
+    n = airy_nodes_per_pixel(lambda_over_d_pix) if nodes is None else int(nodes)
+    u, w = np.polynomial.legendre.leggauss(n)
+    u, w = 0.5 * u, 0.5 * w                                      # on [-1/2, 1/2], weights sum 1
+    centres = np.arange(-half, half + 1, dtype=np.float64)
+    gx = (centres[:, None] + u[None, :]).ravel()                  # (S*n,)
+    out = np.empty((dx.size, centres.size, centres.size))
+    for k in range(dx.size):
+        xx = gx[None, :] - dx[k]
+        yy = gx[:, None] - dy[k]
+        p = airy_intensity(np.hypot(xx, yy), lambda_over_d_pix, obstruction_ratio)
+        p = p.reshape(centres.size, n, centres.size, n)
+        out[k] = np.einsum("aibj,i,j->ab", p, w, w)
+    return out
+
+
+def psf_stamp(telescope: Telescope, dx: np.ndarray, dy: np.ndarray, half: int, kind: str = "gaussian",
+              wavelength_m: float = LAMBDA_REF_M) -> np.ndarray:
+    """Pixel-integrated unit-flux PSF stamps for ``telescope``: ``kind`` "gaussian" (seeing and
+    diffraction, :func:`gaussian_stamp`) or "airy" (diffraction only, :func:`airy_stamp`)."""
+    if kind == "gaussian":
+        return gaussian_stamp(dx, dy, telescope.sigma_pix(wavelength_m), half)
+    if kind == "airy":
+        return airy_stamp(dx, dy, telescope.lambda_over_d_pix(wavelength_m), half, telescope.obstruction_ratio)
+    raise InputError(f"PSF kind must be 'gaussian' or 'airy', got {kind!r}", field="psf")
+
+
+def airy_core_area_pix(telescope: Telescope, wavelength_m: float = LAMBDA_REF_M) -> float:
+    """Area of the Airy disk's central maximum in pixels^2 (thesis 2.69)."""
+    r = math.asin(1.22 * wavelength_m / telescope.aperture_m) / telescope.pixel_scale_rad
+    return math.pi * r * r
+
+
+# --------------------------------------------------------------------------- SNR and noise
+def snr(signal_e: np.ndarray, background_e_per_pix: np.ndarray, n_pix: np.ndarray, dark_e_per_pix: np.ndarray,
+        read_noise_e: float, gain_e_per_adu: float) -> np.ndarray:
+    """CCD signal-to-noise ratio (thesis 2.70-2.71, ERRATA 2.71).
+
+    ``S / sqrt(S + n_pix (B + D + sigma_read^2 + g^2/12))`` with S the object electrons in the
+    aperture, B and D the sky and dark electrons per pixel in the exposure, sigma_read in e-,
+    g in e-/ADU (a uniform rounding error on [-g/2, g/2] has variance g^2/12). All arrays broadcast.
+    """
+    s = np.asarray(signal_e, dtype=np.float64)
+    var = s + np.asarray(n_pix) * (np.asarray(background_e_per_pix) + np.asarray(dark_e_per_pix)
+                                   + read_noise_e ** 2 + gain_e_per_adu ** 2 / 12.0)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return np.where(var > 0, s / np.sqrt(np.maximum(var, 1e-300)), 0.0)
+
+
+def sample_pixels(mean_e: np.ndarray, telescope: Telescope, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+    """Read out pixels whose expected photo + dark electrons are ``mean_e`` (any shape).
+
+    Steps: Poisson electrons (the sum of independent Poisson sources is Poisson of the summed
+    mean, thesis 2.94); clip at the full well; add Gaussian read noise; divide by the gain, add
+    the bias and round to integer ADU (this rounding *is* the truncation noise, variance g^2/12
+    in e-^2); clip to the ADC range [0, 2^bits - 1]. Returns (adu as float64, saturated mask),
+    saturated where the well or the ADC overflowed.
+    """
+    e = rng.poisson(np.asarray(mean_e, dtype=np.float64)).astype(np.float64)
+    sat = e >= telescope.full_well_e
+    np.minimum(e, telescope.full_well_e, out=e)
+    if telescope.read_noise_e > 0:
+        e += rng.normal(0.0, telescope.read_noise_e, size=e.shape)
+    adu = np.floor(e / telescope.gain_e_per_adu + telescope.bias_adu + 0.5)
+    sat |= adu >= telescope.adc_max_adu
+    np.clip(adu, 0.0, telescope.adc_max_adu, out=adu)
+    return adu, sat
