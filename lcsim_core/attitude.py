@@ -1,0 +1,599 @@
+"""Attitude: quaternions, DCMs, kinematics, Euler's equations and the torque-free solution.
+
+Conventions (thesis 2.1.2, fixed per shared ERRATA):
+
+* Quaternions are scalar LAST, ``q = [lambda sin(theta/2), cos(theta/2)]`` (ERRATA 2.5).
+* The DCM ``C = quat_to_dcm(q)`` maps inertial to body components, ``v_b = C v_i``
+  (thesis 2.7; passive).  For a principal rotation (axis lambda, angle theta),
+  ``C = cos(theta) I + (1 - cos theta) lambda lambda^T - sin(theta) [lambda x]``; this
+  is what 2.2 and 2.7 imply (thesis 2.3 prints +sin(theta)[lambda x], the transpose).
+* In scipy terms ``C = Rotation.from_quat(q).as_matrix().T``: scipy's matrices are
+  active, so a body frame rotated by R from inertial has C = R^T.
+* ``quat_mul(p, q)`` is the product with ``C(quat_mul(p, q)) = C(p) @ C(q)`` (Shuster /
+  Markley "otimes"; equal to the Hamilton product q p).  So ``quat_mul(q_cb, q_bi)``
+  is q_ci: apply q_bi first.
+* Angular velocity ``w`` is of the body relative to inertial, in body components,
+  rad/s; ``dq/dt = 0.5 Xi(q) w`` (thesis 2.9) and ``dC/dt = -[w x] C``.
+* Euler's equations (ERRATA 2.10): ``J dw/dt = (J w) x w + M`` for any symmetric J.
+
+Torque-free motion, :func:`torque_free`, is solved exactly (no integration): in the
+principal frame the rates are Jacobi elliptic functions (scipy.special.ellipj), and the
+attitude follows from the fixed angular momentum direction with 3-1-3 Euler angles
+(Landau & Lifshitz, Mechanics section 37): the nutation and spin angles come from the
+rates, the precession angle from the incomplete elliptic integral of the third kind,
+written with Carlson's symmetric integrals (scipy.special.elliprf, elliprj).  Its
+periodic part is tabulated once per call by a fast Fourier transform (it is an analytic
+periodic function; the coefficients are truncated when they fall below 1e-16 of the
+leading term), which is what makes the fast path quick; near the separatrix, where the
+series would be long, the Carlson integrals are evaluated at every time instead.
+"""
+from __future__ import annotations
+
+from typing import Callable, NamedTuple
+
+import numpy as np
+from scipy.integrate import solve_ivp
+from scipy.spatial.transform import Rotation
+from scipy.special import ellipj, ellipk, elliprf, elliprj
+
+from .errors import InputError
+
+__all__ = [
+    "quat_normalize", "quat_to_dcm", "dcm_to_quat", "quat_mul", "quat_conj", "quat_rotate",
+    "axis_angle_to_quat", "quat_to_axis_angle", "dcm_to_axis_angle", "axis_angle_to_dcm",
+    "quat_angle_between", "quat_kinematics", "euler_rates", "integrate", "torque_free",
+    "inertially_fixed", "spin", "nadir_pointing", "SunTracking", "sun_tracking_rotation",
+    "principal_axes",
+]
+
+
+# --------------------------------------------------------------------------- validation
+
+def _vecs(x, k: int, name: str) -> np.ndarray:
+    a = np.asarray(x, dtype=np.float64)
+    if a.shape[-1:] != (k,):
+        raise InputError(f"expected (..., {k}) array, got shape {a.shape}", field=name)
+    if not np.all(np.isfinite(a)):
+        raise InputError("contains NaN or infinite values", field=name)
+    return a
+
+
+def _quat(q, name="q") -> np.ndarray:
+    q = _vecs(q, 4, name)
+    nrm = np.linalg.norm(q, axis=-1, keepdims=True)
+    if np.any(nrm == 0.0):
+        raise InputError("zero quaternion", field=name)
+    return q / nrm
+
+
+def _times(t_s) -> np.ndarray:
+    t = np.atleast_1d(np.asarray(t_s, dtype=np.float64))
+    if t.ndim != 1 or not np.all(np.isfinite(t)):
+        raise InputError("times must be a finite 1-D array of seconds", field="t_s")
+    return t
+
+
+def _inertia(J) -> np.ndarray:
+    J = np.asarray(J, dtype=np.float64)
+    if J.shape == (3,):
+        J = np.diag(J)
+    if J.shape != (3, 3) or not np.all(np.isfinite(J)):
+        raise InputError(f"inertia tensor must be (3,3) or (3,), got {J.shape}", field="J")
+    if not np.allclose(J, J.T, rtol=1e-12, atol=1e-14 * np.max(np.abs(J))):
+        raise InputError("inertia tensor must be symmetric", field="J")
+    if np.any(np.linalg.eigvalsh(J) <= 0.0):
+        raise InputError("inertia tensor must be positive definite", field="J")
+    return 0.5 * (J + J.T)
+
+
+# --------------------------------------------------------------------------- quaternion algebra
+
+def quat_normalize(q) -> np.ndarray:
+    """Unit quaternion(s) (..., 4)."""
+    return _quat(q)
+
+
+def quat_conj(q) -> np.ndarray:
+    """Conjugate = inverse rotation for unit quaternions (..., 4)."""
+    q = np.array(q, dtype=np.float64)
+    q[..., :3] *= -1.0
+    return q
+
+
+def quat_mul(p, q) -> np.ndarray:
+    """Composition with ``quat_to_dcm(quat_mul(p, q)) == quat_to_dcm(p) @ quat_to_dcm(q)``.
+
+    ``p (x) q = [p4 q_v + q4 p_v - p_v x q_v,  p4 q4 - p_v . q_v]`` (Markley), broadcasting
+    over leading dimensions.
+    """
+    p = np.asarray(p, dtype=np.float64)
+    q = np.asarray(q, dtype=np.float64)
+    p1, p2, p3, p4 = p[..., 0], p[..., 1], p[..., 2], p[..., 3]
+    q1, q2, q3, q4 = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
+    return np.stack([
+        p4 * q1 + q4 * p1 - (p2 * q3 - p3 * q2),
+        p4 * q2 + q4 * p2 - (p3 * q1 - p1 * q3),
+        p4 * q3 + q4 * p3 - (p1 * q2 - p2 * q1),
+        p4 * q4 - (p1 * q1 + p2 * q2 + p3 * q3),
+    ], axis=-1)
+
+
+def _left_matrix(p) -> np.ndarray:
+    """4x4 matrix M with quat_mul(p, q) = M @ q."""
+    p1, p2, p3, p4 = p
+    return np.array([[p4, p3, -p2, p1], [-p3, p4, p1, p2], [p2, -p1, p4, p3], [-p1, -p2, -p3, p4]])
+
+
+def _right_matrix(q) -> np.ndarray:
+    """4x4 matrix M with quat_mul(p, q) = M @ p."""
+    q1, q2, q3, q4 = q
+    return np.array([[q4, -q3, q2, q1], [q3, q4, -q1, q2], [-q2, q1, q4, q3], [-q1, -q2, -q3, q4]])
+
+
+def quat_to_dcm(q) -> np.ndarray:
+    """DCM(s) (..., 3, 3) mapping inertial to body components (thesis 2.7)."""
+    q = _quat(q)
+    q1, q2, q3, q4 = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
+    C = np.empty(q.shape[:-1] + (3, 3))
+    C[..., 0, 0] = q1 * q1 - q2 * q2 - q3 * q3 + q4 * q4
+    C[..., 1, 1] = -q1 * q1 + q2 * q2 - q3 * q3 + q4 * q4
+    C[..., 2, 2] = -q1 * q1 - q2 * q2 + q3 * q3 + q4 * q4
+    C[..., 0, 1] = 2.0 * (q1 * q2 + q3 * q4)
+    C[..., 1, 0] = 2.0 * (q1 * q2 - q3 * q4)
+    C[..., 0, 2] = 2.0 * (q1 * q3 - q2 * q4)
+    C[..., 2, 0] = 2.0 * (q1 * q3 + q2 * q4)
+    C[..., 1, 2] = 2.0 * (q2 * q3 + q1 * q4)
+    C[..., 2, 1] = 2.0 * (q2 * q3 - q1 * q4)
+    return C
+
+
+def dcm_to_quat(C) -> np.ndarray:
+    """Quaternion(s) (..., 4) of DCM(s) (..., 3, 3), scalar last and q4 >= 0.
+
+    Uses scipy's robust (Shepperd-type) conversion; the input must be orthogonal with
+    det +1 to 1e-6 (InputError otherwise).
+    """
+    C = np.asarray(C, dtype=np.float64)
+    if C.shape[-2:] != (3, 3):
+        raise InputError(f"DCM must be (..., 3, 3), got {C.shape}", field="C")
+    err = np.max(np.abs(np.swapaxes(C, -1, -2) @ C - np.eye(3)), initial=0.0)
+    if not np.isfinite(err) or err > 1e-6 or np.any(np.linalg.det(C) < 0.0):
+        raise InputError(f"DCM is not a proper rotation (|C^T C - I| = {err:.2g})", field="C")
+    flat = C.reshape(-1, 3, 3)
+    q = Rotation.from_matrix(np.swapaxes(flat, -1, -2)).as_quat()
+    q *= np.where(q[:, 3:] < 0.0, -1.0, 1.0)
+    return q.reshape(C.shape[:-2] + (4,))
+
+
+def quat_rotate(q, v) -> np.ndarray:
+    """Body components ``C(q) v`` of inertial vectors v; q (n,4) or (4,), v (n,3) or (3,)."""
+    q = _quat(q)
+    v = _vecs(v, 3, "v")
+    qv, q4 = q[..., :3], q[..., 3:]
+    t = 2.0 * np.cross(qv, v)
+    return v - q4 * t + np.cross(qv, t)
+
+
+def axis_angle_to_quat(axis, angle_rad) -> np.ndarray:
+    """Principal rotation (unit axis (...,3), angle rad) -> quaternion [axis sin(a/2), cos(a/2)]."""
+    axis = _vecs(axis, 3, "axis")
+    nrm = np.linalg.norm(axis, axis=-1, keepdims=True)
+    if np.any(nrm == 0.0):
+        raise InputError("zero rotation axis", field="axis")
+    half = 0.5 * np.asarray(angle_rad, dtype=np.float64)[..., None]
+    return np.concatenate(np.broadcast_arrays(axis / nrm * np.sin(half), np.cos(half)), axis=-1)
+
+
+def quat_to_axis_angle(q) -> tuple[np.ndarray, np.ndarray]:
+    """Quaternion -> (unit axis (...,3), angle in [0, pi]) with theta = 2 atan2(|q_v|, |q4|).
+
+    The quaternion's sign is chosen so that q4 >= 0 (the shorter rotation).  Atan2 is used
+    instead of 2 acos(q4) (ERRATA 2.6) because it is accurate near 0 and pi.  For a zero
+    rotation the axis is [1, 0, 0].
+    """
+    q = _quat(q)
+    q = q * np.where(q[..., 3:] < 0.0, -1.0, 1.0)
+    s = np.linalg.norm(q[..., :3], axis=-1)
+    angle = 2.0 * np.arctan2(s, q[..., 3])
+    axis = np.where(s[..., None] > 0.0, q[..., :3] / np.where(s > 0, s, 1.0)[..., None],
+                    np.array([1.0, 0.0, 0.0]))
+    return axis, angle
+
+
+def axis_angle_to_dcm(axis, angle_rad) -> np.ndarray:
+    """DCM of a principal rotation: cos a I + (1 - cos a) l l^T - sin a [l x] (passive)."""
+    return quat_to_dcm(axis_angle_to_quat(axis, angle_rad))
+
+
+def dcm_to_axis_angle(C) -> tuple[np.ndarray, np.ndarray]:
+    """DCM -> principal rotation (axis, angle in [0, pi]) (thesis 2.2, robust form)."""
+    return quat_to_axis_angle(dcm_to_quat(C))
+
+
+def quat_angle_between(q1, q2) -> np.ndarray:
+    """Rotation angle (rad, in [0, pi]) between attitudes: 2 atan2(|dq_v|, |dq4|)."""
+    d = quat_mul(_quat(q1), quat_conj(_quat(q2)))
+    return 2.0 * np.arctan2(np.linalg.norm(d[..., :3], axis=-1), np.abs(d[..., 3]))
+
+
+# --------------------------------------------------------------------------- dynamics
+
+def quat_kinematics(q, w) -> np.ndarray:
+    """dq/dt = 0.5 Xi(q) w (thesis 2.9) for body rates w (rad/s); broadcasts over (...)."""
+    q = np.asarray(q, dtype=np.float64)
+    w = np.asarray(w, dtype=np.float64)
+    qv, q4 = q[..., :3], q[..., 3:]
+    dv = 0.5 * (q4 * w + np.cross(qv, w))
+    d4 = -0.5 * np.sum(qv * w, axis=-1, keepdims=True)
+    return np.concatenate([dv, d4], axis=-1)
+
+
+def euler_rates(w, J, M=None, J_inv=None) -> np.ndarray:
+    """dw/dt from Euler's equations J dw/dt = (J w) x w + M (rad/s^2), any symmetric J."""
+    w = np.asarray(w, dtype=np.float64)
+    J = np.asarray(J, dtype=np.float64)
+    rhs = np.cross(w @ J.T, w)
+    if M is not None:
+        rhs = rhs + M
+    return rhs @ (np.linalg.inv(J) if J_inv is None else J_inv).T
+
+
+def integrate(q0, w0_rad_s, J, t_s, torque: Callable | None = None, rtol: float = 1e-10,
+              atol: float = 1e-12, method: str = "DOP853") -> tuple[np.ndarray, np.ndarray]:
+    """Integrate quaternion kinematics + Euler's equations with scipy solve_ivp.
+
+    ``q0`` (4,) and ``w0_rad_s`` (3,) at t = 0; ``J`` (3,3) kg m^2 in body axes;
+    ``t_s`` (n,) output times in seconds, sorted, >= 0 or <= 0 (one direction);
+    ``torque(t, q, w) -> M (3,)`` body-frame torque in N m (default none).
+    Returns q (n,4) (renormalised) and w (n,3) rad/s.  Tolerances are the caller's.
+    """
+    q0 = _quat(q0, "q0")
+    w0 = _vecs(w0_rad_s, 3, "w0_rad_s")
+    J = _inertia(J)
+    t = _times(t_s)
+    if t.size > 1 and not (np.all(np.diff(t) >= 0) or np.all(np.diff(t) <= 0)):
+        raise InputError("times must be monotonic for integration", field="t_s")
+    if np.any(t * t[-1] < 0):
+        raise InputError("times must all be >= 0 (or all <= 0): the state is given at t = 0",
+                         field="t_s")
+    J_inv = np.linalg.inv(J)
+
+    def rhs(tt, y):
+        q, w = y[:4], y[4:]
+        M = None if torque is None else np.asarray(torque(tt, q, w), dtype=np.float64)
+        wd = J_inv @ (np.cross(J @ w, w) + (0.0 if M is None else M))
+        return np.concatenate([quat_kinematics(q, w), wd])
+
+    t_end = t[-1] if abs(t[-1]) >= abs(t[0]) else t[0]
+    if t_end == 0.0:
+        return np.broadcast_to(q0, (t.size, 4)).copy(), np.broadcast_to(w0, (t.size, 3)).copy()
+    sol = solve_ivp(rhs, (0.0, t_end), np.concatenate([q0, w0]), method=method, t_eval=t,
+                    rtol=rtol, atol=atol)
+    if not sol.success:
+        raise RuntimeError(f"attitude integration failed: {sol.message}")
+    y = sol.y.T
+    return y[:, :4] / np.linalg.norm(y[:, :4], axis=1, keepdims=True), y[:, 4:].copy()
+
+
+# --------------------------------------------------------------------------- torque-free, exact
+
+def principal_axes(J) -> tuple[np.ndarray, np.ndarray]:
+    """(moments ascending (3,), V (3,3)) with J = V diag(I) V^T, det V = +1 (columns: axes)."""
+    I, V = np.linalg.eigh(_inertia(J))
+    if np.linalg.det(V) < 0.0:
+        V[:, 2] *= -1.0
+    return I, V
+
+
+def _carlson_pi(ph, nn, m, pi_complete):
+    """Pi(-nn; ph | m) = int_0^ph dx / ((1 + nn sin^2 x) sqrt(1 - m sin^2 x)), any real ph."""
+    j = np.round(ph / np.pi)
+    r = ph - j * np.pi
+    s = np.sin(r)
+    c2 = np.cos(r) ** 2
+    d2 = 1.0 - m * s * s
+    one = np.ones_like(s)
+    val = s * elliprf(c2, d2, one)
+    if nn != 0.0:
+        val -= (nn / 3.0) * s ** 3 * elliprj(c2, d2, one, 1.0 + nn * s * s)
+    if pi_complete != 0.0:
+        val += 2.0 * j * pi_complete
+    return val
+
+
+class _TorqueFreeSolution:
+    """Constants of one torque-free motion; ``evaluate(t)`` gives q and w at times t."""
+
+    def __init__(self, q0, w0, J):
+        self.q0 = _quat(q0, "q0")
+        w0 = _vecs(w0, 3, "w0_rad_s")
+        if w0.shape != (3,) or self.q0.shape != (4,):
+            raise InputError("q0 must be (4,) and w0 (3,)", field="q0")
+        I, V = principal_axes(J)
+        self.w0 = w0
+        scale = I[2]
+        # moments equal to rounding (eigh of a rotated axisymmetric tensor) are made equal
+        if I[2] - I[1] <= 1e-13 * scale:
+            I[1] = I[2] = 0.5 * (I[1] + I[2])
+        if I[1] - I[0] <= 1e-13 * scale:
+            I[0] = I[1] = 0.5 * (I[0] + I[1])
+        wp = V.T @ w0
+        hp = I * wp
+        h2 = float(np.sum(hp ** 2))
+        self.kind = "general"
+        if h2 == 0.0:
+            self.kind = "rest"
+            return
+        if np.linalg.norm(np.cross(hp, wp)) <= 1e-15 * np.sqrt(h2) * np.linalg.norm(wp):
+            self.kind = "steady"      # spin about a principal axis (or spherical J): w constant
+            return
+        # energy-momentum differences without cancellation
+        e3 = I[0] * (I[2] - I[0]) * wp[0] ** 2 + I[1] * (I[2] - I[1]) * wp[1] ** 2   # 2E I3 - H^2
+        e1 = I[1] * (I[1] - I[0]) * wp[1] ** 2 + I[2] * (I[2] - I[0]) * wp[2] ** 2   # H^2 - 2E I1
+        d2 = I[2] * (I[2] - I[1]) * wp[2] ** 2 - I[0] * (I[1] - I[0]) * wp[0] ** 2  # H^2 - 2E I2
+        I1, I2, I3 = I
+        H = np.sqrt(h2)
+        self.H = H
+        if I3 == I2:
+            case1 = False
+        elif I2 == I1:
+            case1 = True
+        else:
+            case1 = d2 >= 0.0
+        # reference axis c, with (a, b, c) right-handed; flip axes b and c so that w_c > 0
+        if case1:
+            a, b, c = 0, 1, 2
+        else:
+            a, b, c = 1, 2, 0
+        Vp = V.copy()
+        if wp[c] < 0.0 or (wp[c] == 0.0 and wp[b] < 0.0):
+            Vp[:, b] *= -1.0
+            Vp[:, c] *= -1.0
+            wp = wp.copy()
+            wp[b] *= -1.0
+            wp[c] *= -1.0
+        self.V = Vp
+        self.I = I
+        self.case1 = case1
+        if case1:
+            A = np.sqrt(np.array([e3 / (I1 * (I3 - I1)), e3 / (I2 * (I3 - I2)), e1 / (I3 * (I3 - I1))]))
+            p = np.sqrt((I3 - I2) * e1 / (I1 * I2 * I3))
+            m = (I2 - I1) * e3 / ((I3 - I2) * e1)
+            nn = I3 * (I2 - I1) / (I1 * (I3 - I2))
+            sgn = 1.0
+            ra, rb = np.sqrt(I1 / (I3 - I1)), np.sqrt(I2 / (I3 - I2))
+            am0 = np.arctan2(wp[1] / A[1], wp[0] / A[0])
+        else:
+            A = np.sqrt(np.array([e3 / (I1 * (I3 - I1)), e1 / (I2 * (I2 - I1)), e1 / (I3 * (I3 - I1))]))
+            p = np.sqrt((I2 - I1) * e3 / (I1 * I2 * I3))
+            m = (I3 - I2) * e1 / ((I2 - I1) * e3)
+            nn = I1 * (I3 - I2) / (I3 * (I2 - I1))
+            sgn = -1.0
+            ra, rb = np.sqrt(I2 / (I2 - I1)), np.sqrt(I3 / (I3 - I1))
+            am0 = np.arctan2(wp[1] / A[1], wp[2] / A[2])
+        m = min(max(m, 0.0), 1.0)
+        self.A, self.p, self.m, self.nn, self.sgn, self.ra, self.rb = A, p, m, nn, sgn, ra, rb
+        self.abc = (a, b, c)
+        self.separatrix = m == 1.0
+        # tau0 = F(am0 | m): inverse of am, with the quasi-periodicity of F
+        self.K = ellipk(m) if m < 1.0 else np.inf
+        self.tau0 = float(_incomplete_f(am0, m, self.K))
+        self.pi_c = 0.0 if m == 1.0 else float(elliprf(0.0, 1.0 - m, 1.0)
+                                                - nn / 3.0 * elliprj(0.0, 1.0 - m, 1.0, 1.0 + nn))
+        self.rate_lin = H / I[c]                    # rad/s
+        self.coef = sgn * H * (I3 - I1) / (I1 * I3 * p) if p > 0.0 else 0.0
+        self._fourier()
+        # constant parts: q(t) = M @ q_pH(t), M = L(Vq) R(q_pH(0)* (x) Vq* (x) q0)
+        self.M = None
+        qph0 = self._q_ph(np.array([0.0]))[0][0]
+        Vq = dcm_to_quat(Vp[:, [a, b, c]])           # C_{b<-p'}, p' = axes (a, b, c)
+        right = quat_mul(quat_mul(quat_conj(qph0), quat_conj(Vq)), self.q0)
+        self.M = _left_matrix(Vq) @ _right_matrix(right)
+
+    def _fourier(self):
+        """Tabulate the periodic part of Pi(-nn; am tau | m) by FFT (None: evaluate directly)."""
+        self.b = None
+        if self.nn == 0.0 or self.coef == 0.0 or not np.isfinite(self.K):
+            return
+        K = self.K
+        slope = self.pi_c / K
+        for nsamp in (32, 64, 128, 256, 512, 1024):
+            tau = 2.0 * K * np.arange(nsamp) / nsamp
+            am = ellipj(tau, self.m)[3]
+            g = _carlson_pi(am, self.nn, self.m, self.pi_c) - slope * tau
+            coef = np.fft.rfft(g) / nsamp
+            bk = -2.0 * coef.imag[1:nsamp // 2]     # g = sum b_k sin(k pi tau / K)
+            scale = max(1.0, float(np.max(np.abs(g))))
+            if np.max(np.abs(bk[len(bk) // 2:])) <= 1e-14 * scale:
+                keep = np.nonzero(np.abs(bk) > 1e-16 * scale)[0]
+                self.b = bk[: (keep[-1] + 1 if keep.size else 1)]
+                return
+
+    def _pi_periodic(self, tau, am):
+        """Pi(-nn; am | m) as a function of tau (direct Carlson, or the tabulated series)."""
+        if self.b is None:
+            return _carlson_pi(am, self.nn, self.m, self.pi_c)
+        x = (np.pi / self.K) * tau
+        s1, c1 = np.sin(x), np.cos(x)
+        # Clenshaw recurrence for sum_k b_k sin(k x)
+        bk1 = np.zeros_like(x)
+        bk2 = np.zeros_like(x)
+        two_c = 2.0 * c1
+        for bk in self.b[::-1]:
+            bk1, bk2 = bk + two_c * bk1 - bk2, bk1
+        return (self.pi_c / self.K) * tau + bk1 * s1
+
+    def _q_ph(self, t):
+        """Quaternions C_{p<-H} (3-1-3 Euler angles psi, theta, phi) and principal rates."""
+        tau = self.p * t + self.tau0
+        sn, cn, dn, am = ellipj(tau, self.m)
+        A, I = self.A, self.I
+        if self.case1:
+            w = np.stack([A[0] * cn, A[1] * sn, A[2] * dn], axis=-1)
+            ua, ub = self.ra * cn, self.rb * sn
+        else:
+            w = np.stack([A[0] * dn, A[1] * sn, A[2] * cn], axis=-1)
+            ua, ub = self.ra * sn, self.rb * cn
+        a, b, c = self.abc
+        ha, hb, hc = I[a] * w[:, a], I[b] * w[:, b], I[c] * w[:, c]
+        # theta: cos = h_c/H, sin = |h_ab|/H; half angles without cancellation
+        ct2 = np.sqrt(0.5 * (1.0 + hc / self.H))
+        st2 = np.hypot(ha, hb) / self.H / (2.0 * ct2)
+        # psi from the amplitude-free ratio (defined also in the pure-spin limit)
+        psi = np.arctan2(ua, ub)
+        phi = self.rate_lin * t
+        if self.coef != 0.0:
+            phi = phi + self.coef * (self._pi_periodic(tau, am) - self._pi_periodic(
+                np.array([self.tau0]), ellipj(self.tau0, self.m)[3]))
+        hp, hm = 0.5 * (phi + psi), 0.5 * (phi - psi)
+        q = np.empty(t.shape + (4,))
+        q[..., 0] = st2 * np.cos(hm)     # C_{p'<-H} = R3(psi) R1(theta) R3(phi) in axes (a, b, c)
+        q[..., 1] = st2 * np.sin(hm)
+        q[..., 2] = ct2 * np.sin(hp)
+        q[..., 3] = ct2 * np.cos(hp)
+        return q, w
+
+    def evaluate(self, t):
+        t = _times(t)
+        n = t.size
+        if self.kind == "rest":
+            return np.broadcast_to(self.q0, (n, 4)).copy(), np.zeros((n, 3))
+        if self.kind == "steady":
+            wn = np.linalg.norm(self.w0)
+            dq = axis_angle_to_quat(self.w0 / wn, wn * t)
+            return quat_mul(dq, self.q0), np.broadcast_to(self.w0, (n, 3)).copy()
+        qph, wp = self._q_ph(t)
+        q = qph @ self.M.T
+        return q, wp @ self.V.T
+
+
+def _incomplete_f(phi, m, K):
+    """Incomplete elliptic integral of the first kind F(phi | m) for any real phi (Carlson)."""
+    j = np.round(phi / np.pi)
+    r = phi - j * np.pi
+    s = np.sin(r)
+    val = s * elliprf(np.cos(r) ** 2, 1.0 - m * s * s, 1.0)
+    return val + (2.0 * j * K if j != 0 else 0.0)
+
+
+def torque_free(q0, w0_rad_s, J, t_s) -> tuple[np.ndarray, np.ndarray]:
+    """Exact torque-free attitude for any inertia tensor (no numerical integration).
+
+    ``q0`` (4,) inertial->body quaternion and ``w0_rad_s`` (3,) body rates at t = 0,
+    ``J`` (3,3) or principal moments (3,), kg m^2, ``t_s`` (n,) seconds (any sign, any
+    order).  Returns q (n,4) and w (n,3) rad/s (body frame).
+
+    J is diagonalised (principal moments I1 <= I2 <= I3).  With 2E = w.Jw and H = |Jw|:
+    H^2 > 2 E I2 is rotation about the axis of largest inertia (short-axis mode),
+    H^2 < 2 E I2 about the smallest (long-axis mode); both use Landau-Lifshitz's
+    elliptic solution with parameter m and rate p, the 3-1-3 Euler angles of the
+    principal frame relative to a frame with z along the (inertially fixed) angular
+    momentum, and the precession angle
+    ``phi = H t / I_c + s H (I3 - I1) / (I1 I3 p) [Pi(-n'; am tau | m) - Pi(-n'; am tau0 | m)]``
+    with n' = I3 (I2 - I1)/(I1 (I3 - I2)) (s = +1, c = 3) or I1 (I3 - I2)/(I3 (I2 - I1))
+    (s = -1, c = 1).  Handled limits: axisymmetric (m = 0: sines), pure spin about any
+    principal axis, spherical J (constant w), rest, and the separatrix (m = 1, hyperbolic
+    functions; precision degrades as 1 - m -> 0 because the motion itself becomes
+    ill-conditioned: a perturbation of w grows like exp(p t) there).
+    """
+    return _TorqueFreeSolution(q0, w0_rad_s, J).evaluate(t_s)
+
+
+# --------------------------------------------------------------------------- profiles
+
+def inertially_fixed(q, t_s) -> tuple[np.ndarray, np.ndarray]:
+    """Constant attitude q (4,) at times t_s: q (n,4), w = 0 (n,3)."""
+    q = _quat(q)
+    n = _times(t_s).size
+    return np.broadcast_to(q, (n, 4)).copy(), np.zeros((n, 3))
+
+
+def spin(q0, axis_body, rate_rad_s: float, t_s) -> tuple[np.ndarray, np.ndarray]:
+    """Uniform spin about a body axis (fixed in body and inertial) at ``rate_rad_s``.
+
+    ``C(t) = C_axis(rate t) C(q0)``: the body turns by +rate*t about ``axis_body``
+    (right hand), so w = rate * axis (body frame).  Valid torque-free only for a principal
+    axis; as a profile it is exact kinematics for any axis.
+    """
+    q0 = _quat(q0, "q0")
+    ax = _vecs(axis_body, 3, "axis_body")
+    nrm = np.linalg.norm(ax)
+    if nrm == 0.0:
+        raise InputError("zero spin axis", field="axis_body")
+    t = _times(t_s)
+    ax = ax / nrm
+    dq = axis_angle_to_quat(np.broadcast_to(ax, (t.size, 3)), float(rate_rad_s) * t)
+    return quat_mul(dq, q0), np.broadcast_to(float(rate_rad_s) * ax, (t.size, 3)).copy()
+
+
+def nadir_pointing(r_m, v_mps) -> tuple[np.ndarray, np.ndarray]:
+    """Local-vertical local-horizontal attitude from inertial position r and velocity v (n,3).
+
+    Body axes: +z_b nadir (-r/|r|), +y_b negative orbit normal (-(r x v)/|r x v|),
+    +x_b = y_b x z_b (along-track, the velocity direction for a circular orbit).
+    Returns q (n,4) inertial->body and w (n,3): the two-body rate (r x v)/|r|^2,
+    i.e. w_b = (0, -|r x v|/|r|^2, 0) (exact for Keplerian motion; perturbations that
+    turn the orbit plane are neglected).
+    """
+    r = _vecs(r_m, 3, "r_m").reshape(-1, 3)
+    v = _vecs(v_mps, 3, "v_mps").reshape(-1, 3)
+    if r.shape != v.shape:
+        raise InputError(f"r {r.shape} and v {v.shape} differ", field="v_mps")
+    h = np.cross(r, v)
+    rn = np.linalg.norm(r, axis=1)
+    hn = np.linalg.norm(h, axis=1)
+    if np.any(hn == 0.0) or np.any(rn == 0.0):
+        raise InputError("r and v are parallel (or zero): orbit normal undefined", field="v_mps")
+    z = -r / rn[:, None]
+    y = -h / hn[:, None]
+    x = np.cross(y, z)
+    C = np.stack([x, y, z], axis=1)          # rows: body axes in inertial components
+    w = np.zeros_like(r)
+    w[:, 1] = -hn / rn ** 2
+    return dcm_to_quat(C), w
+
+
+class SunTracking(NamedTuple):
+    """Result of :func:`sun_tracking_rotation`.
+
+    ``angle_rad`` (n,): rotation of the part about its axis from its reference pose;
+    ``R`` (n,3,3): active rotation matrices, ``x_bus = R @ x_part`` for vectors (normals,
+    or vertex offsets from a point on the axis) given in the part's reference pose;
+    ``normal`` (n,3): the panel normal in body axes; ``sun_on_axis`` (n,) bool: the Sun
+    direction was (nearly) along the axis, the angle is undefined and set to the offset.
+    """
+
+    angle_rad: np.ndarray
+    R: np.ndarray
+    normal: np.ndarray
+    sun_on_axis: np.ndarray
+
+
+def sun_tracking_rotation(sun_body, axis_body, normal0_body, offset_rad: float = 0.0) -> SunTracking:
+    """Rotation of a part (solar panel) about one body axis so that its normal faces the Sun.
+
+    ``sun_body`` (n,3) Sun directions in body axes, ``axis_body`` (3,) the drive axis,
+    ``normal0_body`` (3,) the panel normal in the reference pose (made perpendicular to
+    the axis).  The tracking angle maximises normal . sun:
+    beta = atan2(s . (a x n0), s . n0) + offset, so that the normal is
+    ``cos(SPO) s_perp + sin(SPO) (a x s_perp)`` with s_perp the unit projection of the Sun
+    direction on the plane normal to a: seed 001 eq 19 with its orbit normal = a and
+    solar-panel offset SPO = ``offset_rad`` (positive: right-handed about a).
+    """
+    s = _vecs(sun_body, 3, "sun_body").reshape(-1, 3)
+    a = _vecs(axis_body, 3, "axis_body")
+    n0 = _vecs(normal0_body, 3, "normal0_body")
+    if np.linalg.norm(a) == 0.0:
+        raise InputError("zero drive axis", field="axis_body")
+    a = a / np.linalg.norm(a)
+    n0 = n0 - (n0 @ a) * a
+    if np.linalg.norm(n0) < 1e-12:
+        raise InputError("panel normal is parallel to its drive axis", field="normal0_body")
+    n0 = n0 / np.linalg.norm(n0)
+    t0 = np.cross(a, n0)
+    x, y = s @ n0, s @ t0
+    on_axis = np.hypot(x, y) <= 1e-12 * np.linalg.norm(s, axis=1)
+    beta = np.where(on_axis, 0.0, np.arctan2(y, x)) + float(offset_rad)
+    R = Rotation.from_rotvec(beta[:, None] * a).as_matrix()
+    normal = np.cos(beta)[:, None] * n0 + np.sin(beta)[:, None] * t0
+    return SunTracking(beta, R, normal, on_axis)
