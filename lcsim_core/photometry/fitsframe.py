@@ -1,0 +1,228 @@
+"""Reading FITS frames: data, exposure, times, gain, WCS, tracking mode, pointing, site.
+
+Keywords read (first one present wins):
+
+| quantity | keywords | if absent |
+| --- | --- | --- |
+| exposure start (UTC) | DATE-OBS (ISO; a date only is joined with TIME-OBS or UT) | required |
+| exposure, s | EXPTIME, EXPOSURE | required (station: integration_time_s) |
+| gain, e-/ADU | GAIN, EGAIN | required (station: gain_e_per_adu) |
+| read noise, e- | RDNOISE, READNOIS | station read_noise_e, else not used (the noise is measured) |
+| saturation, ADU | SATURATE, SATLEVEL | station min(full well / gain, 2^bits - 1); else the integer type's maximum |
+| bias pedestal, ADU | BIASLEV, PEDESTAL | 0 (a pedestal cancels in the local background anyway) |
+| tracking | TRACKING, TRACKMOD: SIDEREAL or RATE (TARGET, OBJECT) | inferred from the star shapes |
+| WCS | the FITS WCS keywords (astropy.wcs, celestial) | required (station: a north-up TAN WCS from the pointing and the pixel scale) |
+| pointing, deg | RA, DEC (degrees or sexagesimal), OBJCTRA, OBJCTDEC | the WCS centre |
+| site | SITELAT, SITELONG (deg, east +), SITEELEV (m) | the station's location |
+| object | NORADID, OBJECT | chosen by the caller |
+
+The mid-exposure time is DATE-OBS + EXPTIME / 2. A frame without a required
+keyword raises :class:`InputError` naming every missing keyword; with
+``allow_station_defaults=True`` and a station, the station preset fills
+them and ``Frame.filled`` lists what was filled.
+"""
+from __future__ import annotations
+
+import warnings
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+from astropy import units as u
+from astropy.coordinates import Angle, EarthLocation
+from astropy.io import fits
+from astropy.time import Time, TimeDelta
+from astropy.wcs import WCS, FITSFixedWarning
+
+from ..errors import InputError
+
+__all__ = ["Frame", "read_frame", "frame_from_array"]
+
+
+@dataclass
+class Frame:
+    """One exposure. ``data`` float32 ADU (bias pedestal included as recorded)."""
+    data: np.ndarray
+    exposure_s: float
+    t_start: Time
+    gain_e_per_adu: float
+    wcs: WCS | None
+    tracking: str | None                 # "sidereal", "rate" or None (infer from the stars)
+    read_noise_e: float | None = None
+    saturation_adu: float | None = None
+    bias_adu: float = 0.0
+    pointing_deg: tuple[float, float] | None = None
+    location: EarthLocation | None = None
+    object_id: str | None = None
+    source: str = "<array>"
+    filled: list[str] = field(default_factory=list)
+    header: fits.Header | None = None
+
+    @property
+    def t_mid(self) -> Time:
+        """Mid-exposure time (UTC)."""
+        return self.t_start + TimeDelta(0.5 * self.exposure_s, format="sec")
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        return self.data.shape
+
+
+def _first(h: fits.Header, *keys):
+    for k in keys:
+        if k in h and h[k] not in (None, ""):
+            return h[k]
+    return None
+
+
+def _angle_deg(v, hours: bool) -> float:
+    if isinstance(v, (int, float, np.floating)):
+        return float(v)
+    s = str(v).strip()
+    try:
+        return float(s)
+    except ValueError:
+        return Angle(s, unit=u.hourangle if hours else u.deg).to_value(u.deg)
+
+
+def _tan_wcs(shape, ra_deg: float, dec_deg: float, scale_arcsec: float) -> WCS:
+    ny, nx = shape
+    w = WCS(naxis=2)
+    w.wcs.ctype = ["RA---TAN", "DEC--TAN"]
+    w.wcs.crval = [ra_deg, dec_deg]
+    w.wcs.crpix = [(nx + 1) / 2.0, (ny + 1) / 2.0]
+    w.wcs.cdelt = [-scale_arcsec / 3600.0, scale_arcsec / 3600.0]
+    return w
+
+
+def _tracking(v, source: str) -> str:
+    s = str(v).strip().lower()
+    if s in ("sidereal", "star", "stars"):
+        return "sidereal"
+    if s in ("rate", "target", "object", "satellite"):
+        return "rate"
+    raise InputError(f"tracking mode {v!r}: expected SIDEREAL or RATE", source=source, field="TRACKING")
+
+
+def _check_data(data, source: str) -> np.ndarray:
+    if data is None:
+        raise InputError("no image data in the primary HDU or any extension", source=source, field="data")
+    arr = np.asarray(data)
+    if arr.ndim != 2 or min(arr.shape) < 16:
+        raise InputError(f"a frame must be a 2-D image of at least 16 x 16 pixels, got shape {arr.shape}",
+                         source=source, field="data")
+    return arr.astype(np.float32)
+
+
+def read_frame(path, station=None, allow_station_defaults: bool = False, hdu: int | None = None) -> Frame:
+    """Read a FITS frame. Missing required keywords -> :class:`InputError` naming them (see module table)."""
+    src = str(path)
+    try:
+        with fits.open(path, memmap=False) as hl:
+            if hdu is None:
+                hdu = next((i for i, h in enumerate(hl) if getattr(h, "data", None) is not None
+                            and getattr(h.data, "ndim", 0) >= 1), 0)
+            header = hl[hdu].header.copy()
+            data = hl[hdu].data
+            data = None if data is None else np.array(data)
+    except (OSError, ValueError, IndexError) as exc:
+        raise InputError(f"not a readable FITS file ({exc})", source=src) from exc
+    data = _check_data(data, src)
+    return _from_header(data, header, src, station, allow_station_defaults)
+
+
+def frame_from_array(data: np.ndarray, header: fits.Header, station=None, allow_station_defaults: bool = False,
+                     source: str = "<array>") -> Frame:
+    """A :class:`Frame` from an array and a header (same rules as :func:`read_frame`)."""
+    return _from_header(_check_data(data, source), header, source, station, allow_station_defaults)
+
+
+def _from_header(data, h: fits.Header, src: str, station, allow: bool) -> Frame:
+    tel = getattr(station, "telescope", None) if (allow and station is not None) else None
+    missing, filled = [], []
+
+    date = _first(h, "DATE-OBS")
+    t_start = None
+    if date is None:
+        missing.append("DATE-OBS")
+    else:
+        s = str(date).strip()
+        if "T" not in s and ":" not in s:
+            tod = _first(h, "TIME-OBS", "UT")
+            s = f"{s}T{tod}" if tod is not None else s
+        try:
+            t_start = Time(s, format="isot" if "T" in s else None, scale="utc")
+        except ValueError as exc:
+            raise InputError(f"DATE-OBS {date!r} is not an ISO date-time", source=src, field="DATE-OBS") from exc
+
+    def need(keys, attr, fill=None):
+        v = _first(h, *keys)
+        if v is not None:
+            try:
+                return float(v)
+            except (TypeError, ValueError) as exc:
+                raise InputError(f"{v!r} is not a number", source=src, field=keys[0]) from exc
+        if tel is not None and (attr or fill):
+            filled.append(keys[0])
+            return float(fill() if fill else getattr(tel, attr))
+        if attr is not None:
+            missing.append(keys[0])
+        return None
+
+    exposure = need(("EXPTIME", "EXPOSURE"), "integration_time_s")
+    gain = need(("GAIN", "EGAIN"), "gain_e_per_adu")
+    read_noise = need(("RDNOISE", "READNOIS"), None, (lambda: tel.read_noise_e) if tel is not None else None)
+    sat = need(("SATURATE", "SATLEVEL"), None,
+               (lambda: min(tel.full_well_e / tel.gain_e_per_adu, 2 ** int(tel.adc_bits) - 1)) if tel is not None else None)
+    bias = _first(h, "BIASLEV", "PEDESTAL")
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", FITSFixedWarning)
+        try:
+            wcs = WCS(h, naxis=2) if "CTYPE1" in h else None
+        except Exception as exc:  # astropy raises several types for broken WCS headers
+            raise InputError(f"unreadable WCS ({exc})", source=src, field="CTYPE1") from exc
+    if wcs is not None and not wcs.has_celestial:
+        wcs = None
+
+    ra = _first(h, "RA", "OBJCTRA")
+    dec = _first(h, "DEC", "OBJCTDEC")
+    pointing = None
+    if ra is not None and dec is not None:
+        hours = isinstance(ra, str) and ":" in ra or ("OBJCTRA" in h and "RA" not in h)
+        pointing = (_angle_deg(ra, hours=hours), _angle_deg(dec, hours=False))
+    if wcs is None:
+        if tel is not None and pointing is not None:
+            wcs = _tan_wcs(data.shape, *pointing, tel.pixel_scale_arcsec)
+            filled.append("WCS (north-up TAN from RA/DEC and the station pixel scale)")
+        else:
+            missing.append("WCS (CTYPE1/CTYPE2, CRVAL, CRPIX, CD or CDELT)")
+    if pointing is None and wcs is not None:
+        c = wcs.pixel_to_world_values((data.shape[1] - 1) / 2.0, (data.shape[0] - 1) / 2.0)
+        pointing = (float(c[0]), float(c[1]))
+
+    if missing:
+        hint = "" if allow else " (or allow the station preset's values)"
+        raise InputError(f"missing FITS keyword(s): {', '.join(missing)}{hint}", source=src, field=missing[0])
+    if not exposure or exposure <= 0:
+        raise InputError(f"exposure {exposure} s must be positive", source=src, field="EXPTIME")
+    if not gain or gain <= 0:
+        raise InputError(f"gain {gain} e-/ADU must be positive", source=src, field="GAIN")
+
+    trk = _first(h, "TRACKING", "TRACKMOD")
+    tracking = _tracking(trk, src) if trk is not None else None
+
+    if sat is None and "BZERO" in h and int(h.get("BITPIX", 0)) == 16:
+        sat = 65535.0
+    lat, lon = _first(h, "SITELAT", "LAT-OBS"), _first(h, "SITELONG", "LONG-OBS")
+    location = None
+    if lat is not None and lon is not None:
+        location = EarthLocation.from_geodetic(_angle_deg(lon, False) * u.deg, _angle_deg(lat, False) * u.deg,
+                                               float(_first(h, "SITEELEV", "ALT-OBS") or 0.0) * u.m)
+    elif station is not None:
+        location = station.location
+    obj = _first(h, "NORADID", "OBJECT")
+    return Frame(data=data, exposure_s=exposure, t_start=t_start, gain_e_per_adu=gain, wcs=wcs, tracking=tracking,
+                 read_noise_e=read_noise, saturation_adu=sat, bias_adu=float(bias or 0.0), pointing_deg=pointing,
+                 location=location, object_id=None if obj is None else str(obj).strip(), source=src,
+                 filled=filled, header=h)

@@ -1,0 +1,111 @@
+"""Where the object should be (TLE -> SGP4 -> topocentric RA/Dec -> WCS pixels) and which detection it is.
+
+Prediction: the object's topocentric (GCRS-axes) RA/Dec from
+``lcsim_core.orbit.propagate`` and ``lcsim_core.frames.topocentric`` at the
+exposure's start, middle and end, through the frame's WCS to pixels. Under
+sidereal tracking the WCS holds the stars still and the object trails from
+the start to the end position; under rate tracking the telescope follows the
+object, which stays a point at its mid-exposure position, and the stars trail
+by minus the object's motion.
+
+Identification: each detection within the search radius gets a likelihood
+``exp(-d^2 / 2 s^2) * shape`` with d its distance from the predicted
+position, s the position uncertainty, and ``shape`` the agreement of its
+trail (length, angle) with the predicted one; detections that coincide with
+a catalogue star are down-weighted 100-fold. The confidence of the best is
+its share of the total likelihood including a "not detected" hypothesis
+worth a 3-sigma offset, so a lone detection at the predicted spot scores
+near 1 and two equal candidates near 0.5 each.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from astropy.time import Time, TimeDelta
+
+from .detect import Sources
+
+__all__ = ["Prediction", "predict_track", "Match", "identify_object"]
+
+
+@dataclass
+class Prediction:
+    """Predicted pixel track over the exposure (0-based px) and sky position at mid-exposure."""
+    x_start: float
+    y_start: float
+    x_mid: float
+    y_mid: float
+    x_end: float
+    y_end: float
+    ra_deg: float
+    dec_deg: float
+    range_m: float
+    el_rad: float
+    element_age_days: float
+
+    @property
+    def trail_px(self) -> tuple[float, float]:
+        """Object displacement over the exposure, (dx, dy) px, relative to the stars."""
+        return self.x_end - self.x_start, self.y_end - self.y_start
+
+
+def predict_track(catalog, t_start: Time, exposure_s: float, location, wcs, satnum=None) -> Prediction:
+    """Predict the object's pixel track in a frame. ``catalog``: an ``orbit.Catalog`` (one object or ``satnum``)."""
+    from .. import frames, orbit
+    from ..errors import InputError
+    cat = catalog if isinstance(catalog, orbit.Catalog) else orbit.Catalog(catalog)
+    if satnum is not None:
+        cat = cat.select([satnum])
+    if len(cat) != 1:
+        raise InputError(f"the TLE file holds {len(cat)} objects {cat.names}; name the object", field="object")
+    t = t_start + TimeDelta(np.array([0.0, 0.5, 1.0]) * exposure_s, format="sec")
+    st = orbit.propagate(cat, t)
+    if np.any(st.error[0] != 0) or not np.all(np.isfinite(st.r_gcrs_m[0])):
+        raise InputError(f"SGP4 failed for {cat.names[0]} at {t_start.isot} (error codes {st.error[0].tolist()})",
+                         field="tle")
+    topo = frames.topocentric(st.r_gcrs_m[0], t, location)
+    ra = np.degrees(topo.ra_rad)
+    dec = np.degrees(topo.dec_rad)
+    x, y = wcs.world_to_pixel_values(ra, dec)
+    x, y = np.asarray(x, float), np.asarray(y, float)
+    return Prediction(x[0], y[0], x[1], y[1], x[2], y[2], float(ra[1]), float(dec[1]), float(topo.range_m[1]),
+                      float(topo.el_rad[1]), float(st.element_age_days[0, 1]))
+
+
+@dataclass
+class Match:
+    """Result of the identification: index into the sources (-1: none), confidence in [0, 1]."""
+    index: int
+    confidence: float
+    distance_px: float
+    n_candidates: int
+
+
+def identify_object(sources: Sources, x_pred: float, y_pred: float, expected_trail: tuple[float, float],
+                    sigma_pos_px: float, search_radius_px: float, star_xy: np.ndarray | None = None,
+                    star_radius_px: float = 2.0) -> Match:
+    """Pick the detection consistent with the prediction (module notes). ``expected_trail`` (dx, dy) px."""
+    if len(sources) == 0:
+        return Match(-1, 0.0, np.nan, 0)
+    d = np.hypot(sources.x - x_pred, sources.y - y_pred)
+    cand = np.flatnonzero(d <= search_radius_px)
+    if cand.size == 0:
+        return Match(-1, 0.0, float(d.min()), 0)
+    lp = float(np.hypot(*expected_trail))
+    lm = sources.length[cand]
+    s_len = max(2.0, 0.2 * lp)
+    shape = np.exp(-0.5 * ((lm - lp) / s_len) ** 2)
+    if lp > 3.0:
+        ang_p = np.arctan2(expected_trail[1], expected_trail[0])
+        dang = np.angle(np.exp(2j * (sources.theta[cand] - ang_p))) / 2
+        shape = shape * np.where(sources.is_streak[cand], np.exp(-0.5 * (dang / 0.15) ** 2), 1.0)
+    if star_xy is not None and len(star_xy):
+        from scipy.spatial import cKDTree
+        ds, _ = cKDTree(star_xy).query(np.column_stack([sources.x[cand], sources.y[cand]]))
+        shape = shape * np.where(ds <= star_radius_px, 0.01, 1.0)
+    like = np.exp(-0.5 * (d[cand] / sigma_pos_px) ** 2) * shape
+    none = np.exp(-0.5 * 9.0)
+    best = int(np.argmax(like))
+    conf = float(like[best] / (like.sum() + none))
+    return Match(int(cand[best]), conf, float(d[cand[best]]), int(cand.size))

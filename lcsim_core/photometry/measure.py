@@ -1,0 +1,223 @@
+"""Aperture photometry with exact-overlap circles and stadia, local annuli, honest errors and flags.
+
+Flux: F = sum_i w_i (d_i - b) over the aperture weights w (exact overlap),
+with b the sigma-clipped mean (4 sigma, iterated) of the annulus pixels not
+claimed by any detected source. The mean, not the median: the expected
+value in the aperture is the background's mean, and a median is biased by
+the sky's Poisson skew (+1/3 ADU at 100 e-, which over 30 pixels is ~1 % of
+an SNR-20 flux).
+
+Error (in ADU, g = gain e-/ADU), thesis eq 2.71 for fractional weights plus
+the error of the background estimate:
+
+    var F = max(F, 0) / g + sigma_pix^2 * (sum w^2 + (sum w)^2 / n_annulus)
+
+sigma_pix^2 (sky + dark Poisson, read noise, ADU rounding) is measured: the
+background RMS map at the source when given (thousands of pixels), else the
+annulus' clipped variance. For integer weights sum w^2 = n_pix as in 2.71.
+
+Aperture correction to total flux uses a Gaussian PSF of the measured width
+(the stars of the frame get the same correction, so the zero point absorbs
+what a non-Gaussian PSF leaves): 1 - exp(-r^2 / 2 sigma^2) for a circle; for
+a stadium the trail's points are averaged (Gauss-Legendre along the
+segment) over the mass of a Gaussian inside the rectangle (erf, exact) and
+inside the two end half-disks (polar Gauss-Legendre quadrature).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.special import erf, ndtr
+
+from .aperture import annulus_weights, circular_weights, pill_weights
+
+__all__ = ["Flags", "Photometry", "aperture_photometry", "enclosed_fraction_circle", "enclosed_fraction_pill"]
+
+
+class Flags:
+    """Bit flags of a measurement (combine with |)."""
+    SATURATED = 1          # a pixel inside the aperture at or above the saturation level
+    EDGE = 2               # aperture or annulus reaches outside the frame or onto NaN pixels
+    BLEND = 4              # another detection or a catalogue star inside the aperture
+    COSMIC = 8             # a pixel sharper than the PSF allows (cosmic-ray-like hit)
+    NO_MATCH = 16          # no detection consistent with the predicted object position
+    LOW_CONFIDENCE = 32    # a match, but with confidence below the threshold
+    BAD_FRAME = 64         # the frame could not be measured (all zeros, NaNs, ...)
+    NO_CALIBRATION = 128   # neither catalogue stars nor a SINT: no magnitude
+    SINT_FALLBACK = 256    # magnitude from the instrumental SINT, not from the frame's stars
+    NO_PREDICTION = 512    # the object's position could not be predicted (no WCS / TLE)
+
+    NAMES = {1: "saturated", 2: "edge", 4: "blend", 8: "cosmic", 16: "no_match", 32: "low_confidence",
+             64: "bad_frame", 128: "no_calibration", 256: "sint_fallback", 512: "no_prediction"}
+
+    @classmethod
+    def describe(cls, value: int) -> str:
+        return ",".join(name for bit, name in cls.NAMES.items() if int(value) & bit) or "ok"
+
+
+@dataclass
+class Photometry:
+    """Per-aperture results (arrays of length n), fluxes in ADU (not yet aperture-corrected)."""
+    flux: np.ndarray
+    flux_err: np.ndarray
+    background: np.ndarray       # per-pixel background level used (ADU)
+    sigma_pix: np.ndarray        # per-pixel background noise used (ADU)
+    area: np.ndarray             # sum of weights (px)
+    n_annulus: np.ndarray
+    flags: np.ndarray            # int, Flags bits
+
+
+_GL_U = np.polynomial.legendre.leggauss(48)
+_GL_R = np.polynomial.legendre.leggauss(24)
+_GL_P = np.polynomial.legendre.leggauss(48)
+
+
+def enclosed_fraction_circle(r, sigma) -> np.ndarray:
+    """Fraction of a circular Gaussian (sigma) inside a concentric circle of radius r."""
+    return 1.0 - np.exp(-0.5 * (np.asarray(r, float) / sigma) ** 2)
+
+
+def enclosed_fraction_pill(r: float, length: float, sigma: float) -> float:
+    """Fraction of a uniform trail of ``length`` convolved with a Gaussian inside its stadium of radius r."""
+    if length <= 1e-9:
+        return float(enclosed_fraction_circle(r, sigma))
+    h = 0.5 * length
+    tu, wu = _GL_U
+    u = tu * h                                                  # trail points, centred segment
+    rect = (ndtr((h - u) / sigma) - ndtr((-h - u) / sigma)) * erf(r / (np.sqrt(2) * sigma))
+    tr, wr = _GL_R
+    tp, wp = _GL_P
+    rho = 0.5 * r * (tr + 1)
+    phi = 0.5 * np.pi * tp                                      # half-disk beyond +h: phi in (-pi/2, pi/2)
+    pu = h + rho[:, None] * np.cos(phi)[None, :]
+    pv = rho[:, None] * np.sin(phi)[None, :]
+    jac = (0.5 * r) * (0.5 * np.pi) * (wr[:, None] * wp[None, :]) * rho[:, None]
+    g = np.exp(-0.5 * ((pu[None] - u[:, None, None]) ** 2 + pv[None] ** 2) / sigma ** 2) / (2 * np.pi * sigma ** 2)
+    cap_plus = np.sum(g * jac[None], axis=(1, 2))
+    frac = rect + cap_plus + cap_plus[::-1]                     # the -h cap mirrors the +h cap
+    return float(0.5 * np.sum(wu * frac))
+
+
+def _clipped_mean(vals: np.ndarray, ok: np.ndarray, nsigma: float = 4.0, iters: int = 5):
+    """Row-wise sigma-clipped mean and variance of ``vals`` (n, k) over entries where ``ok``."""
+    use = ok.copy()
+    for _ in range(iters):
+        n = use.sum(axis=1)
+        nn = np.maximum(n, 1)
+        mean = np.where(use, vals, 0.0).sum(axis=1) / nn
+        var = np.where(use, (vals - mean[:, None]) ** 2, 0.0).sum(axis=1) / np.maximum(nn - 1, 1)
+        new = ok & (np.abs(vals - mean[:, None]) <= nsigma * np.sqrt(var)[:, None])
+        if np.array_equal(new, use):
+            break
+        use = new
+    n = use.sum(axis=1)
+    return mean, var, n
+
+
+def _stamps(data: np.ndarray, x0: np.ndarray, y0: np.ndarray, shape: tuple[int, int]):
+    """Stamps (n, rows, cols) with pixel [0, 0] at (x0, y0); outside the frame -> NaN, plus an inside mask."""
+    ny, nx = data.shape
+    rows = y0[:, None] + np.arange(shape[0])[None, :]
+    cols = x0[:, None] + np.arange(shape[1])[None, :]
+    inr = (rows >= 0) & (rows < ny)
+    inc = (cols >= 0) & (cols < nx)
+    st = data[np.clip(rows, 0, ny - 1)[:, :, None], np.clip(cols, 0, nx - 1)[:, None, :]].astype(np.float64)
+    inside = inr[:, :, None] & inc[:, None, :]
+    return np.where(inside, st, np.nan), inside
+
+
+def _sharp_hits(st: np.ndarray, bkg: np.ndarray, sig: np.ndarray, sigma_psf: float, region: np.ndarray) -> np.ndarray:
+    """True where a pixel in ``region`` is sharper than any PSF of width sigma_psf allows.
+
+    For a PSF centred on a pixel the brightest 4-neighbour holds at least
+    ``ratio`` of the centre pixel (pixel-integrated Gaussian). A hit is a
+    pixel > 5 sigma whose brightest 4-neighbour stays 3 sigma below half that.
+    """
+    c = 0.5 * erf(0.5 / (np.sqrt(2) * sigma_psf))
+    nb = 0.5 * (erf(1.5 / (np.sqrt(2) * sigma_psf)) - erf(0.5 / (np.sqrt(2) * sigma_psf)))
+    ratio = nb / c
+    v = np.nan_to_num(st - bkg[:, None, None], nan=0.0)
+    p = np.pad(v, ((0, 0), (1, 1), (1, 1)), mode="edge")
+    mx4 = np.maximum(np.maximum(p[:, :-2, 1:-1], p[:, 2:, 1:-1]), np.maximum(p[:, 1:-1, :-2], p[:, 1:-1, 2:]))
+    s = sig[:, None, None]
+    hit = (v > 5 * s) & (mx4 + 3 * s < 0.5 * ratio * v) & region
+    return np.any(hit, axis=(1, 2))
+
+
+def aperture_photometry(data: np.ndarray, x, y, r: float, r_in: float, r_out: float, gain: float, *,
+                        x2=None, y2=None, x1=None, y1=None, saturation: float | None = None,
+                        sigma_pix=None, exclude: np.ndarray | None = None, sigma_psf: float | None = None,
+                        labels: np.ndarray | None = None, own_label=None) -> Photometry:
+    """Photometry of n apertures on ``data`` (raw ADU).
+
+    Points: circles of radius r at (x, y). Streaks: give the segment ends
+    (x1, y1)-(x2, y2) (arrays, NaN for a point) for stadia of radius r; the
+    annulus is then the stadium ring r_in..r_out. ``exclude`` (bool frame)
+    marks pixels kept out of the annulus (other sources); ``labels`` and
+    ``own_label`` give the segmentation map for the blend flag; ``sigma_psf``
+    enables the cosmic-ray test; ``sigma_pix`` (ADU, per source) overrides the
+    annulus noise estimate.
+    """
+    x = np.atleast_1d(np.asarray(x, float))
+    y = np.atleast_1d(np.asarray(y, float))
+    n = x.size
+    if x1 is None:
+        x1 = y1 = x2 = y2 = np.full(n, np.nan)
+    x1, y1, x2, y2 = (np.atleast_1d(np.asarray(v, float)) for v in (x1, y1, x2, y2))
+    streak = np.isfinite(x1)
+    out = {k: np.full(n, np.nan) for k in ("flux", "flux_err", "background", "sigma_pix", "area", "n_annulus")}
+    flags = np.zeros(n, dtype=np.int64)
+    groups = [np.flatnonzero(~streak), np.flatnonzero(streak)]
+    for g_i, sel in enumerate(groups):
+        if sel.size == 0:
+            continue
+        if g_i == 0:
+            size = int(2 * np.ceil(r_out) + 3)
+            half = (size - 1) // 2
+            x0 = np.rint(x[sel]).astype(np.int64) - half
+            y0 = np.rint(y[sel]).astype(np.int64) - half
+            w = circular_weights(x[sel], y[sel], r, x0, y0, size)
+            wa = annulus_weights(x[sel], y[sel], r_in, r_out, x0, y0, size)
+            shape = (size, size)
+        else:
+            xs1, ys1, xs2, ys2 = x1[sel], y1[sel], x2[sel], y2[sel]
+            ext = np.ceil(r_out) + 2
+            x0 = np.floor(np.minimum(xs1, xs2) - ext).astype(np.int64)
+            y0 = np.floor(np.minimum(ys1, ys2) - ext).astype(np.int64)
+            w_cols = int(np.max(np.ceil(np.abs(xs2 - xs1) + 2 * ext)) + 1)
+            w_rows = int(np.max(np.ceil(np.abs(ys2 - ys1) + 2 * ext)) + 1)
+            shape = (w_rows, w_cols)
+            w = pill_weights(xs1, ys1, xs2, ys2, r, x0, y0, shape)
+            wa = pill_weights(xs1, ys1, xs2, ys2, r_out, x0, y0, shape) - \
+                pill_weights(xs1, ys1, xs2, ys2, r_in, x0, y0, shape)
+        st, inside = _stamps(np.asarray(data), x0, y0, shape)
+        finite = np.isfinite(st)
+        ann_ok = (wa > 0.5) & finite
+        if exclude is not None:
+            ex, _ = _stamps(exclude.astype(np.float32), x0, y0, shape)
+            ann_ok &= ~(np.nan_to_num(ex, nan=1.0) > 0.5)
+        mean, var, nann = _clipped_mean(st.reshape(sel.size, -1), ann_ok.reshape(sel.size, -1))
+        bad_ap = np.any((w > 0) & ~finite, axis=(1, 2))
+        bad_ann = np.any((wa > 0) & ~inside, axis=(1, 2))
+        f = np.sum(np.where(w > 0, w * (np.nan_to_num(st) - mean[:, None, None]), 0.0), axis=(1, 2))
+        sw = w.sum(axis=(1, 2))
+        sw2 = (w * w).sum(axis=(1, 2))
+        sp2 = var if sigma_pix is None else np.broadcast_to(np.asarray(sigma_pix, float), (n,))[sel] ** 2
+        ferr = np.sqrt(np.maximum(f, 0.0) / gain + sp2 * (sw2 + sw * sw / np.maximum(nann, 1)))
+        fl = np.where(bad_ap | bad_ann, Flags.EDGE, 0)
+        if saturation is not None:
+            fl |= np.where(np.any((w > 0) & (np.nan_to_num(st) >= saturation), axis=(1, 2)), Flags.SATURATED, 0)
+        if labels is not None:
+            lab, _ = _stamps(labels.astype(np.float64), x0, y0, shape)
+            own = np.broadcast_to(np.asarray(own_label if own_label is not None else 0), (n,))[sel]
+            other = (w > 0) & np.isfinite(lab) & (lab > 0) & (lab != own[:, None, None])
+            fl |= np.where(np.any(other, axis=(1, 2)), Flags.BLEND, 0)
+        if sigma_psf is not None:
+            fl |= np.where(_sharp_hits(st, mean, np.sqrt(sp2), sigma_psf, w > 0), Flags.COSMIC, 0)
+        fl |= np.where(nann < 5, Flags.EDGE, 0)
+        for k, v in (("flux", f), ("flux_err", ferr), ("background", mean), ("sigma_pix", np.sqrt(sp2)),
+                     ("area", sw), ("n_annulus", nann)):
+            out[k][sel] = v
+        flags[sel] = fl
+    return Photometry(flags=flags, **out)

@@ -1,0 +1,292 @@
+"""Frame -> measurement, and a night of frames -> a light-curve file written after every frame.
+
+One frame: background and RMS maps, detection, tracking mode (header or the
+stars' shapes), the object's predicted track, identification, aperture
+photometry of the object and of the catalogue stars (circles for points,
+stadia along the expected trail for streaks), aperture correction to total
+flux, zero point from the stars (or the SINT fallback), magnitude and
+irradiance. Whatever goes wrong in one frame becomes flags and a note in its
+row; the night goes on.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import cv2
+import numpy as np
+from astropy.table import Table
+
+from ..errors import InputError
+from ..io import write_table
+from .background import estimate_background
+from .calibrate import (I0_VEGA_W_M2, fit_zero_point, irradiance_from_flux, irradiance_from_sint,
+                        magnitude_from_flux, match_nearest, stars_in_frame)
+from .detect import detect_sources
+from .fitsframe import Frame, read_frame
+from .identify import Prediction, identify_object, predict_track
+from .measure import Flags, aperture_photometry, enclosed_fraction_circle, enclosed_fraction_pill
+
+__all__ = ["PhotometryConfig", "process_frame", "process_night", "LightCurveWriter", "COLUMNS"]
+
+FWHM_PER_SIGMA = 2.0 * np.sqrt(2.0 * np.log(2.0))
+
+
+@dataclass
+class PhotometryConfig:
+    """Tunable settings (pixel sizes in units of the measured FWHM where so named)."""
+    aperture_fwhm: float = 1.75            # aperture radius / FWHM (encloses 99.9 % of a Gaussian)
+    annulus_fwhm: tuple[float, float] = (3.0, 7.0)
+    detect_nsigma: float = 5.0
+    min_area: int = 5
+    mesh_px: int = 64
+    sigma_pos_arcsec: float = 20.0          # prediction uncertainty (TLE), 1 sigma
+    search_radius_arcsec: float = 120.0
+    min_confidence: float = 0.5
+    star_match_px: float = 3.0
+    min_zp_stars: int = 3
+    g_to_instrument: float = 0.0
+    sint_e_per_s_per_w_m2: float | None = None   # fallback calibration; else from the station if given
+    default_fwhm_px: float = 2.5
+
+
+COLUMNS = ["frame", "t_start", "t_mid", "mjd_mid", "exposure_s", "tracking", "x", "y", "flux_adu", "flux_err_adu",
+           "mag", "mag_err", "irradiance_w_m2", "irradiance_err_w_m2", "zp", "zp_err", "n_zp_stars", "calibration",
+           "flags", "flag_names", "confidence", "distance_px", "fwhm_px", "background_adu", "note"]
+
+
+def _empty_row(frame_name: str) -> dict:
+    row = {c: np.nan for c in COLUMNS}
+    row.update(frame=frame_name, t_start="", t_mid="", tracking="", calibration="none", flags=0, flag_names="",
+               n_zp_stars=0, confidence=0.0, note="")
+    return row
+
+
+def _seg_dist(px, py, x1, y1, x2, y2) -> np.ndarray:
+    """Distance of point(s) (px, py) to segments (x1, y1)-(x2, y2)."""
+    dx, dy = x2 - x1, y2 - y1
+    ll = dx * dx + dy * dy
+    t = np.clip(((px - x1) * dx + (py - y1) * dy) / np.where(ll > 0, ll, 1.0), 0.0, 1.0)
+    return np.hypot(px - (x1 + t * dx), py - (y1 + t * dy))
+
+
+def _pixel_scale_arcsec(wcs) -> float:
+    from astropy.wcs.utils import proj_plane_pixel_scales
+    return float(np.mean(proj_plane_pixel_scales(wcs.celestial)) * 3600.0)
+
+
+def _sint_for(config: PhotometryConfig, station, elevation_rad: float) -> float | None:
+    if config.sint_e_per_s_per_w_m2 is not None:
+        return float(config.sint_e_per_s_per_w_m2)
+    if station is None:
+        return None
+    from ..ccd import Telescope, pickering_airmass
+    zen = 0.5 * np.pi - (elevation_rad if np.isfinite(elevation_rad) else 0.5 * np.pi)
+    return float(Telescope.from_station(station).sint(float(pickering_airmass(np.array([zen]))[0])))
+
+
+def process_frame(frame: Frame, predict=None, config: PhotometryConfig | None = None, station=None) -> dict:
+    """Measure the object in one frame. ``predict(frame) -> Prediction`` (or None: no identification)."""
+    cfg = config or PhotometryConfig()
+    row = _empty_row(Path(frame.source).name)
+    row.update(t_start=frame.t_start.utc.isot, t_mid=frame.t_mid.utc.isot, mjd_mid=float(frame.t_mid.utc.mjd),
+               exposure_s=frame.exposure_s)
+    flags = 0
+    notes = []
+    data = frame.data
+    finite = np.isfinite(data)
+    if finite.mean() < 0.5:
+        raise InputError(f"{100 * (1 - finite.mean()):.0f} % of the pixels are NaN or infinite", source=frame.source,
+                         field="data")
+    if not np.any(data[finite] != data[finite][0]):
+        raise InputError(f"the frame is constant ({data[finite][0]:g} everywhere)", source=frame.source, field="data")
+
+    bkg = estimate_background(data, box=cfg.mesh_px)
+    if frame.header is not None and "FWHM" in frame.header:
+        sigma0 = float(frame.header["FWHM"]) / FWHM_PER_SIGMA
+    elif station is not None:
+        sigma0 = station.telescope.seeing_fwhm_arcsec / station.telescope.pixel_scale_arcsec / FWHM_PER_SIGMA
+    else:
+        sigma0 = cfg.default_fwhm_px / FWHM_PER_SIGMA
+    sigma0 = max(sigma0, 0.6)
+    src = detect_sources(data, bkg, sigma0, nsigma=cfg.detect_nsigma, min_area=cfg.min_area,
+                         saturation=frame.saturation_adu)
+    sigma_eff = float(np.sqrt(src.sigma_psf ** 2 + 1.0 / 12.0)) if np.isfinite(src.sigma_psf) else sigma0
+    fwhm = FWHM_PER_SIGMA * sigma_eff
+    row.update(fwhm_px=fwhm)
+    r_ap = cfg.aperture_fwhm * fwhm
+    r_in, r_out = (k * fwhm for k in cfg.annulus_fwhm)
+
+    tracking = frame.tracking
+    if tracking is None:
+        bright = src.peak > 20 * np.median(bkg.rms)
+        tracking = "rate" if bright.sum() and np.mean(src.is_streak[bright]) > 0.5 else "sidereal"
+        notes.append(f"tracking inferred: {tracking}")
+    row.update(tracking=tracking)
+
+    pred: Prediction | None = None
+    if predict is not None and frame.wcs is not None:
+        try:
+            pred = predict(frame)
+        except InputError as exc:
+            notes.append(f"no prediction: {exc}")
+    if pred is None:
+        flags |= Flags.NO_PREDICTION
+
+    # trail vectors (px over the exposure) of the object and of the stars, relative to the pixel grid
+    if pred is not None:
+        obj_trail = pred.trail_px if tracking == "sidereal" else (0.0, 0.0)
+        star_trail = (0.0, 0.0) if tracking == "sidereal" else (-pred.trail_px[0], -pred.trail_px[1])
+    else:
+        obj_trail = (0.0, 0.0)
+        st = src.is_streak
+        star_trail = (0.0, 0.0)
+        if tracking == "rate" and st.any():
+            ang = 0.5 * np.angle(np.median(np.exp(2j * src.theta[st])))
+            ln = float(np.median(src.length[st]))
+            star_trail = (ln * np.cos(ang), ln * np.sin(ang))
+
+    stars = None
+    if frame.wcs is not None:
+        stars = stars_in_frame(frame.wcs, data.shape, frame.t_mid)
+    star_xy = np.column_stack([stars["x"], stars["y"]]) if stars is not None else np.zeros((0, 2))
+
+    obj = -1
+    if pred is not None:
+        scale = _pixel_scale_arcsec(frame.wcs)
+        m = identify_object(src, pred.x_mid, pred.y_mid, obj_trail, cfg.sigma_pos_arcsec / scale,
+                            cfg.search_radius_arcsec / scale, star_xy=star_xy, star_radius_px=cfg.star_match_px)
+        obj = m.index
+        row.update(confidence=m.confidence, distance_px=m.distance_px)
+        if obj < 0:
+            flags |= Flags.NO_MATCH
+            row.update(x=pred.x_mid, y=pred.y_mid)
+        elif m.confidence < cfg.min_confidence:
+            flags |= Flags.LOW_CONFIDENCE
+
+    # stars matched to the catalogue (never the object)
+    si, sj = match_nearest(src.x, src.y, star_xy[:, 0], star_xy[:, 1], cfg.star_match_px + 0.5 * np.hypot(*star_trail))
+    keep = si != obj
+    si, sj = si[keep], sj[keep]
+
+    exclude = cv2.dilate((src.labels > 0).astype(np.uint8), np.ones((5, 5), np.uint8)) > 0
+    idx = np.concatenate([[obj] if obj >= 0 else [], si]).astype(int)
+    trails = [obj_trail] * (obj >= 0) + [star_trail] * si.size
+    if idx.size:
+        tx = np.array([t[0] for t in trails])
+        ty = np.array([t[1] for t in trails])
+        is_pill = np.hypot(tx, ty) >= 1.0
+        cx, cy = src.x[idx], src.y[idx]
+        x1 = np.where(is_pill, cx - tx / 2, np.nan)
+        y1 = np.where(is_pill, cy - ty / 2, np.nan)
+        x2 = np.where(is_pill, cx + tx / 2, np.nan)
+        y2 = np.where(is_pill, cy + ty / 2, np.nan)
+        ph = aperture_photometry(data, cx, cy, r_ap, r_in, r_out, frame.gain_e_per_adu, x1=x1, y1=y1, x2=x2, y2=y2,
+                                 saturation=frame.saturation_adu,
+                                 sigma_pix=bkg.rms[np.clip(np.rint(cy).astype(int), 0, data.shape[0] - 1),
+                                         np.clip(np.rint(cx).astype(int), 0, data.shape[1] - 1)],
+                                 exclude=exclude, sigma_psf=sigma_eff, labels=src.labels, own_label=src.label[idx])
+        frac = np.array([enclosed_fraction_pill(r_ap, float(np.hypot(a, b)), sigma_eff) if p
+                         else float(enclosed_fraction_circle(r_ap, sigma_eff)) for a, b, p in zip(tx, ty, is_pill)])
+        total = ph.flux / frac
+        total_err = ph.flux_err / frac
+    zp = None
+    if si.size:
+        off = 1 if obj >= 0 else 0
+        ok = ph.flags[off:] == 0
+        zp = fit_zero_point(total[off:][ok], total_err[off:][ok], frame.exposure_s, stars["g"][sj][ok],
+                            min_stars=cfg.min_zp_stars, g_to_instrument=cfg.g_to_instrument)
+        row.update(n_zp_stars=zp.n)
+        if zp.ok:
+            row.update(zp=zp.zp, zp_err=zp.err)
+
+    if obj >= 0:
+        f, fe = float(total[0]), float(total_err[0])
+        of = int(ph.flags[0])
+        # a catalogue star on the object's aperture (stars trail along star_trail)
+        if len(star_xy):
+            ox1, oy1 = src.x[obj] - obj_trail[0] / 2, src.y[obj] - obj_trail[1] / 2
+            ox2, oy2 = src.x[obj] + obj_trail[0] / 2, src.y[obj] + obj_trail[1] / 2
+            near = _seg_dist(star_xy[:, 0], star_xy[:, 1], ox1, oy1, ox2, oy2) - 0.5 * np.hypot(*star_trail)
+            if np.any(near < r_ap + fwhm):
+                of |= Flags.BLEND
+        flags |= of
+        row.update(x=float(src.x[obj]), y=float(src.y[obj]), flux_adu=f, flux_err_adu=fe,
+                   background_adu=float(ph.background[0]))
+        if zp is not None and zp.ok and zp.n >= cfg.min_zp_stars:
+            mag, mag_err = magnitude_from_flux(f, fe, frame.exposure_s, zp.zp, zp.err)
+            irr, irr_err = irradiance_from_flux(f, fe, frame.exposure_s, zp.zp, zp.err)
+            row.update(mag=float(mag), mag_err=float(mag_err), irradiance_w_m2=float(irr),
+                       irradiance_err_w_m2=float(irr_err), calibration="gaia")
+        else:
+            sint = _sint_for(cfg, station, pred.el_rad if pred is not None else np.nan)
+            if sint is not None:
+                irr, irr_err = irradiance_from_sint(f, fe, frame.exposure_s, frame.gain_e_per_adu, sint)
+                irr, irr_err = float(irr), float(irr_err)
+                mag = -2.5 * np.log10(irr / I0_VEGA_W_M2) if irr > 0 else np.nan
+                mag_err = 2.5 / np.log(10) * irr_err / irr if irr > 0 else np.nan
+                row.update(mag=mag, mag_err=mag_err, irradiance_w_m2=irr, irradiance_err_w_m2=irr_err,
+                           calibration="sint")
+                flags |= Flags.SINT_FALLBACK
+            else:
+                flags |= Flags.NO_CALIBRATION
+    row.update(flags=int(flags), flag_names=Flags.describe(flags), note="; ".join(notes))
+    return row
+
+
+class LightCurveWriter:
+    """Accumulates rows and rewrites the light-curve file atomically after each one (ECSV, or by extension)."""
+
+    def __init__(self, path):
+        self.path = Path(path)
+        self.rows: list[dict] = []
+
+    def append(self, row: dict) -> None:
+        self.rows.append(row)
+        write_table(self.table(), self.path)
+
+    def table(self) -> Table:
+        t = Table(rows=[[r[c] for c in COLUMNS] for r in self.rows], names=COLUMNS) if self.rows else \
+            Table(names=COLUMNS)
+        t.meta["comments"] = ["lcsim photometry light curve: flux in ADU (aperture-corrected, total), "
+                              "irradiance in W/m^2 (Vega I0 = 2.518021002e-8 W/m^2 for magnitude 0), "
+                              "times UTC (mid-exposure in t_mid/mjd_mid); flags: " +
+                              ", ".join(f"{b}={n}" for b, n in Flags.NAMES.items())]
+        return t
+
+
+def process_night(frame_paths, out_path, tle=None, satnum=None, station=None, allow_station_defaults: bool = False,
+                  config: PhotometryConfig | None = None, progress: bool = False) -> Table:
+    """Measure every frame and keep ``out_path`` up to date after each (a crash keeps what is done).
+
+    ``tle``: an ``orbit.Catalog``, a list of TLEs or a TLE file path. A frame that cannot be read or measured
+    gives a BAD_FRAME row with the reason in ``note``.
+    """
+    from .. import orbit
+    catalog = None
+    if tle is not None:
+        catalog = tle if isinstance(tle, orbit.Catalog) else (
+            orbit.Catalog(tle) if isinstance(tle, (list, tuple)) else orbit.Catalog.from_file(tle))
+
+    def predict(fr: Frame) -> Prediction:
+        loc = fr.location if fr.location is not None else getattr(station, "location", None)
+        if loc is None:
+            raise InputError("no site position: SITELAT/SITELONG in the header or a station", source=fr.source)
+        return predict_track(catalog, fr.t_start, fr.exposure_s, loc, fr.wcs, satnum=satnum)
+
+    writer = LightCurveWriter(out_path)
+    paths = list(frame_paths)
+    it = paths
+    if progress:
+        from tqdm import tqdm
+        it = tqdm(paths, unit="frame", desc="photometry")
+    for p in it:
+        try:
+            fr = read_frame(p, station=station, allow_station_defaults=allow_station_defaults)
+            row = process_frame(fr, predict if catalog is not None else None, config, station)
+        except Exception as exc:  # one bad frame must not stop the night; its row says why
+            row = _empty_row(Path(p).name)
+            row.update(flags=Flags.BAD_FRAME, flag_names=Flags.describe(Flags.BAD_FRAME),
+                       note=f"{type(exc).__name__}: {exc}")
+        writer.append(row)
+    return writer.table()
