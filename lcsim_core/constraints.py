@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from functools import cached_property
 from typing import Any, Callable
 
 import numpy as np
@@ -193,18 +194,28 @@ def station_dark(t, station, sun_alt_max_deg: float | None = None) -> np.ndarray
     return sun_altitude_rad(t, station) <= math.radians(lim)
 
 
-def elevation_rad(r_obj_m: np.ndarray, frame: StationFrame) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """True topocentric (elevation, azimuth, range) of GCRS positions (k, n, 3) from the station.
+def elevation_rad(r_obj_m: np.ndarray, frame: StationFrame) -> tuple[np.ndarray, np.ndarray]:
+    """True topocentric (elevation, range) of GCRS positions (k, n, 3) from the station.
 
-    Elevation is measured from the ellipsoid tangent plane (ERRATA 2.101: the vector is
-    r_obj - r_obs, the vertical is the geodetic normal); azimuth from North through East in
-    [0, 2 pi); range in metres. Geometric: no refraction, no light time.
+    Elevation (rad) is measured from the ellipsoid tangent plane (ERRATA 2.101: the vector is
+    r_obj - r_obs, the vertical is the geodetic normal); range in metres. Geometric: no
+    refraction, no light time. Only the Up row of the ENU rotation is applied (3 of 9
+    multiply-adds); :func:`azimuth_rad` gives the azimuth when it is needed.
     """
-    enu = frames.apply_matrix(frame.gcrs_to_enu, np.asarray(r_obj_m, dtype=np.float64) - frame.r_obs_m)
-    rng = _norm(enu)
-    el = np.arcsin(np.clip(enu[..., 2] / rng, -1.0, 1.0))
-    az = np.mod(np.arctan2(enu[..., 0], enu[..., 1]), 2.0 * np.pi)
-    return el, az, rng
+    d = np.asarray(r_obj_m, dtype=np.float64) - frame.r_obs_m
+    up = frame.gcrs_to_enu[:, 2, :]
+    rng = _norm(d)
+    z = d[..., 0] * up[:, 0] + d[..., 1] * up[:, 1] + d[..., 2] * up[:, 2]
+    return np.arcsin(np.clip(z / rng, -1.0, 1.0)), rng
+
+
+def azimuth_rad(r_obj_m: np.ndarray, frame: StationFrame) -> np.ndarray:
+    """Topocentric azimuth (rad, from North through East, [0, 2 pi)) of GCRS positions (..., n, 3)."""
+    d = np.asarray(r_obj_m, dtype=np.float64) - frame.r_obs_m
+    e_, n_ = frame.gcrs_to_enu[:, 0, :], frame.gcrs_to_enu[:, 1, :]
+    east = d[..., 0] * e_[:, 0] + d[..., 1] * e_[:, 1] + d[..., 2] * e_[:, 2]
+    north = d[..., 0] * n_[:, 0] + d[..., 1] * n_[:, 1] + d[..., 2] * n_[:, 2]
+    return np.mod(np.arctan2(east, north), 2.0 * np.pi)
 
 
 def moon_separation_rad(r_obj_m: np.ndarray, r_moon_m: np.ndarray, r_obs_m: np.ndarray) -> np.ndarray:
@@ -224,22 +235,26 @@ def moon_separation_rad(r_obj_m: np.ndarray, r_moon_m: np.ndarray, r_obs_m: np.n
 class Geometry:
     """Geometry of k objects at n times, handed to the SNR hook.
 
-    frame: the :class:`StationFrame`; r_obj_m (k, n, 3) GCRS; el_rad, az_rad, range_m (k, n);
-    moon_sep_rad, f_sun (k, n), NaN where not evaluated (see ``evaluated``); valid (k, n)
-    propagation succeeded; candidate (k, n) every geometric constraint and darkness passed
-    (where the SNR is needed).
+    frame: the :class:`StationFrame`; r_obj_m (k, n, 3) GCRS; el_rad, range_m (k, n);
+    az_rad (k, n) computed on first use; moon_sep_rad, f_sun (k, n), NaN where not evaluated
+    (see ``evaluated``); valid (k, n) propagation succeeded; candidate (k, n) every geometric
+    constraint and darkness passed (where the SNR is needed).
     """
 
     frame: StationFrame
     r_obj_m: np.ndarray
     el_rad: np.ndarray
-    az_rad: np.ndarray
     range_m: np.ndarray
     moon_sep_rad: np.ndarray
     f_sun: np.ndarray
     valid: np.ndarray
     evaluated: np.ndarray
     candidate: np.ndarray
+
+    @cached_property
+    def az_rad(self) -> np.ndarray:
+        """Topocentric azimuth (k, n), rad."""
+        return azimuth_rad(self.r_obj_m, self.frame)
 
 
 SnrFn = Callable[[Any, Any, Geometry], np.ndarray]
@@ -292,8 +307,11 @@ def evaluate(states, t, station, *, frame: StationFrame | None = None, objects: 
     lim = cons.sun_altitude_max_deg if sun_alt_max_deg is None else sun_alt_max_deg
     dark = frame.sun_alt_rad <= math.radians(lim)
     with np.errstate(invalid="ignore"):
-        el, az, rng = elevation_rad(r, frame)
-        above = valid & (el > cons.elevation_limit_rad(az))
+        el, rng = elevation_rad(r, frame)
+        above = el > math.radians(cons.min_elevation_deg)
+        if cons.horizon_mask is not None:
+            above &= el > cons.horizon_mask(azimuth_rad(r, frame))
+        above &= valid
     need = np.ones_like(valid) if full else (above & dark[None, :])
     idx = np.nonzero(need)
     moon_sep = np.full(valid.shape, np.nan)
@@ -306,7 +324,7 @@ def evaluate(states, t, station, *, frame: StationFrame | None = None, objects: 
         sunlit = f_sun > 0.0
         moon_ok = moon_sep > math.radians(cons.moon_exclusion_deg)
     geometric = above & dark[None, :] & sunlit & moon_ok
-    geom = Geometry(frame, r, el, az, rng, moon_sep, f_sun, valid, need, geometric)
+    geom = Geometry(frame, r, el, rng, moon_sep, f_sun, valid, need, geometric)
     if snr_fn is None:
         return ConstraintResult(valid, above, dark, sunlit, moon_ok, None, False, geometric, geom)
     snr = np.asarray(snr_fn(objects, t, geom), dtype=np.float64)

@@ -177,7 +177,8 @@ def test_elevation_and_moon_separation_against_astropy():
     t = time_grid("2024-06-17T03:00:00", "2024-06-17T09:00:00", 1800)
     frame = C.station_frame(t, st)
     r = np.array([2.0e7, -3.5e7, 1.2e7])
-    el, az, rng = C.elevation_rad(np.broadcast_to(r, (1, len(t), 3)), frame)
+    el, rng = C.elevation_rad(np.broadcast_to(r, (1, len(t), 3)), frame)
+    az = C.azimuth_rad(np.broadcast_to(r, (1, len(t), 3)), frame)
     sc = SkyCoord(CartesianRepresentation(*(r[:, None] * np.ones(len(t))) * u.m), frame=GCRS(obstime=t))
     aa = sc.transform_to(AltAz(obstime=t, location=st.location, pressure=0 * u.hPa))
     # astropy AltAz from GCRS includes aberration (<= 21 arcsec) and the GCRS->topocentric
