@@ -104,7 +104,7 @@ def test_goto_altaz_lands_on_the_requested_az_el():
 
 
 def test_new_goto_aborts_the_slew_in_progress_and_sync_park_unpark():
-    with rig(scale=5.0) as (sim, m, clock):
+    with rig(scale=20.0) as (sim, m, clock):
         ra1, dec1 = _star(100.0, 40.0, clock.now())
         ra2, dec2 = _star(260.0, 40.0, clock.now())
         m.goto(ra1, dec1, wait=False)
