@@ -35,6 +35,8 @@ from .time import as_time, quiet_eop, time_grid
 
 #: Element sets older than this (days, |t - epoch|) are flagged in the plan.
 STALE_WARN_DAYS = 30.0
+#: The ``reason`` of an object that has at least one window.
+OBSERVABLE = "observable"
 #: How far ahead :func:`coming_night` looks for darkness, hours.
 NIGHT_SEARCH_H = 36.0
 
@@ -126,7 +128,7 @@ class NightPlan:
     duration_s, peak_elevation_deg, min_moon_sep_deg, sunlit_fraction = mean f_Sun in the
     window, element_age_days at the window start, snr = 'not evaluated' or 'passed');
     objects: one row per object with its window count, total observable time, element age at
-    mid-night, stale flag and ``reason`` (empty when observable); warnings: lines to show.
+    mid-night, stale flag and ``reason`` (:data:`OBSERVABLE` when it has a window); warnings: lines to show.
     """
 
     station: Any
@@ -170,7 +172,7 @@ class NightPlan:
             stale = "!" if row["stale"] else ""
             lines.append(f"{str(row['name'])[:25]:<26}{row['satnum']:>7}{row['n_windows']:>5}{first:>21}"
                          f"{row['observable_s'] / 60:>10.1f}{peak:>8}{row['element_age_days']:>7.1f}{stale:1}"
-                         f"  {row['reason']}")
+                         f"  {'' if row['reason'] == OBSERVABLE else row['reason']}")
         return "\n".join(lines)
 
     def write(self, out_dir: str | os.PathLike, *, plot: bool = True) -> dict[str, Path]:
@@ -338,12 +340,12 @@ def _window_table(rows: list[dict]) -> Table:
 
 
 def _reason(j: int, res: C.ConstraintResult, err: np.ndarray, station, sun_alt_max_deg: float) -> str:
-    """Why object j (a row of ``res``; ``err`` its SGP4 codes) is never observable; '' when it is.
+    """Why object j (a row of ``res``; ``err`` its SGP4 codes) is never observable; 'observable' when it is.
 
     The constraints are tried in the order darkness, propagation, elevation, shadow, Moon,
     SNR, each among the samples that passed the ones before."""
     if res.observable[j].any():
-        return ""
+        return OBSERVABLE
     cons, dark, g = station.constraints, res.dark, res.geometry
     if not dark.any():
         return f"never during darkness (Sun never below {sun_alt_max_deg:g} deg in the interval)"

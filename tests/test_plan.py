@@ -103,7 +103,7 @@ def test_reasons(pogs, catalog):
     plan = plan_night(sub, pogs, start="2024-06-17T04:00:00", stop="2024-06-17T06:00:00", step_s=30.0)
     r = dict(zip(plan.objects["satnum"], plan.objects["reason"]))
     assert r[28912].startswith("never above elevation limit (15 deg)")
-    assert r[33591] == "" and plan.objects["n_windows"][1] >= 1
+    assert r[33591] == "observable" and plan.objects["n_windows"][1] >= 1
     # daytime only
     day = plan_night(sub, pogs, start="2024-06-17T18:00:00", stop="2024-06-17T19:00:00", step_s=60.0)
     assert all(x.startswith("never during darkness") for x in day.objects["reason"])
@@ -116,7 +116,7 @@ def test_reasons(pogs, catalog):
     assert m.objects["reason"][0].startswith("always too close to the Moon")
     # stale elements: excluded when a limit is given, flagged otherwise
     old = plan_night(geo, pogs, start="2026-12-14T03:00:00", stop="2026-12-14T04:00:00", step_s=60.0)
-    assert old.objects["stale"][0] and old.objects["reason"][0] == "" and any("days old" in w for w in old.warnings)
+    assert old.objects["stale"][0] and old.objects["reason"][0] == "observable" and any("days old" in w for w in old.warnings)
     ex = plan_night(geo, pogs, start="2026-12-14T03:00:00", stop="2026-12-14T04:00:00", step_s=60.0,
                     max_element_age_days=30)
     assert ex.objects["reason"][0].startswith("stale elements") and len(ex.windows) == 0
