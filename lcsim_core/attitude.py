@@ -21,11 +21,14 @@ principal frame the rates are Jacobi elliptic functions (scipy.special.ellipj), 
 attitude follows from the fixed angular momentum direction with 3-1-3 Euler angles
 (Landau & Lifshitz, Mechanics section 37): the nutation and spin angles come from the
 rates, the precession angle from the incomplete elliptic integral of the third kind,
-written with Carlson's symmetric integrals (scipy.special.elliprf, elliprj).  Its
-periodic part is tabulated once per call by a fast Fourier transform (it is an analytic
-periodic function; the coefficients are truncated when they fall below 1e-16 of the
-leading term), which is what makes the fast path quick; near the separatrix, where the
-series would be long, the Carlson integrals are evaluated at every time instead.
+written with Carlson's symmetric integrals (scipy.special.elliprf, elliprj).  The
+attitude is a constant rotation x a part periodic in the elliptic time tau (period 4K,
+up to sign) x a rotation about the angular momentum at a constant rate.  ``method=
+"exact"`` evaluates the periodic part with the special functions at every time;
+``"table"`` (the default "auto" for >= 50,000 times) evaluates it exactly on a grid over
+one period and interpolates (cubic), refining the grid until the error measured at all
+cell midpoints is <= 1e-13, falling back to "exact" where that fails (near the
+separatrix); that is the fast path (several million quaternions per second).
 """
 from __future__ import annotations
 
@@ -381,79 +384,120 @@ class _TorqueFreeSolution:
         self.pi_c = 0.0 if m == 1.0 else float(elliprf(0.0, 1.0 - m, 1.0)
                                                 - nn / 3.0 * elliprj(0.0, 1.0 - m, 1.0, 1.0 + nn))
         self.rate_lin = H / I[c]                    # rad/s
-        self.coef = sgn * H * (I3 - I1) / (I1 * I3 * p) if p > 0.0 else 0.0
-        self._fourier()
-        # constant parts: q(t) = M @ q_pH(t), M = L(Vq) R(q_pH(0)* (x) Vq* (x) q0)
-        self.M = None
-        qph0 = self._q_ph(np.array([0.0]))[0][0]
+        self.coef = sgn * H * (I3 - I1) / (I1 * I3 * p)
+        # phi(t) = rate_lin t + coef [Pi(am tau) - Pi(am tau0)] = Phi(t) + coef g(tau), with
+        # g = Pi(am tau) - slope tau periodic (period 2K) and Phi linear in t
+        self.slope = 0.0 if m == 1.0 else self.pi_c / self.K
+        pi0 = float(_carlson_pi(np.array([am0]), nn, m, self.pi_c)[0])
+        self.omega_lin = self.rate_lin + self.coef * self.slope * p
+        self.phase0 = self.coef * (self.slope * self.tau0 - pi0)
+        # constant parts: q(t) = M @ (Qper(tau) (x) q3(Phi(t))), M = L(Vq) R(q'(0)* (x) Vq* (x) q0)
+        q_start = self._compose(*self._periodic(np.array([self.tau0])), np.array([0.0]))[0][0]
         Vq = dcm_to_quat(Vp[:, [a, b, c]])           # C_{b<-p'}, p' = axes (a, b, c)
-        right = quat_mul(quat_mul(quat_conj(qph0), quat_conj(Vq)), self.q0)
+        right = quat_mul(quat_mul(quat_conj(q_start), quat_conj(Vq)), self.q0)
         self.M = _left_matrix(Vq) @ _right_matrix(right)
+        self.table = None
 
-    def _fourier(self):
-        """Tabulate the periodic part of Pi(-nn; am tau | m) by FFT (None: evaluate directly)."""
-        self.b = None
-        if self.nn == 0.0 or self.coef == 0.0 or not np.isfinite(self.K):
-            return
-        K = self.K
-        slope = self.pi_c / K
-        for nsamp in (32, 64, 128, 256, 512, 1024):
-            tau = 2.0 * K * np.arange(nsamp) / nsamp
-            am = ellipj(tau, self.m)[3]
-            g = _carlson_pi(am, self.nn, self.m, self.pi_c) - slope * tau
-            coef = np.fft.rfft(g) / nsamp
-            bk = -2.0 * coef.imag[1:nsamp // 2]     # g = sum b_k sin(k pi tau / K)
-            scale = max(1.0, float(np.max(np.abs(g))))
-            if np.max(np.abs(bk[len(bk) // 2:])) <= 1e-14 * scale:
-                keep = np.nonzero(np.abs(bk) > 1e-16 * scale)[0]
-                self.b = bk[: (keep[-1] + 1 if keep.size else 1)]
-                return
-
-    def _pi_periodic(self, tau, am):
-        """Pi(-nn; am | m) as a function of tau (direct Carlson, or the tabulated series)."""
-        if self.b is None:
-            return _carlson_pi(am, self.nn, self.m, self.pi_c)
-        x = (np.pi / self.K) * tau
-        s1, c1 = np.sin(x), np.cos(x)
-        # Clenshaw recurrence for sum_k b_k sin(k x)
-        bk1 = np.zeros_like(x)
-        bk2 = np.zeros_like(x)
-        two_c = 2.0 * c1
-        for bk in self.b[::-1]:
-            bk1, bk2 = bk + two_c * bk1 - bk2, bk1
-        return (self.pi_c / self.K) * tau + bk1 * s1
-
-    def _q_ph(self, t):
-        """Quaternions C_{p<-H} (3-1-3 Euler angles psi, theta, phi) and principal rates."""
-        tau = self.p * t + self.tau0
+    def _periodic(self, tau):
+        """Exact periodic part at tau: Qper (n,4) = quaternion of R3(psi) R1(theta) R3(coef g)
+        in axes (a, b, c), anti-periodic with period 4K, and principal rates w (n,3)."""
         sn, cn, dn, am = ellipj(tau, self.m)
         A, I = self.A, self.I
         if self.case1:
             w = np.stack([A[0] * cn, A[1] * sn, A[2] * dn], axis=-1)
-            ua, ub = self.ra * cn, self.rb * sn
         else:
             w = np.stack([A[0] * dn, A[1] * sn, A[2] * cn], axis=-1)
-            ua, ub = self.ra * sn, self.rb * cn
         a, b, c = self.abc
         ha, hb, hc = I[a] * w[:, a], I[b] * w[:, b], I[c] * w[:, c]
         # theta: cos = h_c/H, sin = |h_ab|/H; half angles without cancellation
         ct2 = np.sqrt(0.5 * (1.0 + hc / self.H))
         st2 = np.hypot(ha, hb) / self.H / (2.0 * ct2)
-        # psi from the amplitude-free ratio (defined also in the pure-spin limit)
-        psi = np.arctan2(ua, ub)
-        phi = self.rate_lin * t
-        if self.coef != 0.0:
-            phi = phi + self.coef * (self._pi_periodic(tau, am) - self._pi_periodic(
-                np.array([self.tau0]), ellipj(self.tau0, self.m)[3]))
-        hp, hm = 0.5 * (phi + psi), 0.5 * (phi - psi)
-        q = np.empty(t.shape + (4,))
-        q[..., 0] = st2 * np.cos(hm)     # C_{p'<-H} = R3(psi) R1(theta) R3(phi) in axes (a, b, c)
+        # psi = atan2(h_a, h_b) from the amplitude-free ratio (defined also for a pure spin),
+        # made continuous in tau through am: atan2(y sin x, z cos x) = x + atan2((y-z) sin x cos x,
+        # z cos^2 x + y sin^2 x), whose second term stays in (-pi/2, pi/2)
+        sa, ca = np.sin(am), np.cos(am)
+        if self.case1:    # psi = atan2(ra cos am, rb sin am) = pi/2 - atan2(rb sin am, ra cos am)
+            psi = 0.5 * np.pi - am - np.arctan2((self.rb - self.ra) * sa * ca,
+                                                self.ra * ca * ca + self.rb * sa * sa)
+        else:             # psi = atan2(ra sin am, rb cos am)
+            psi = am + np.arctan2((self.ra - self.rb) * sa * ca, self.rb * ca * ca + self.ra * sa * sa)
+        gphi = self.coef * (_carlson_pi(am, self.nn, self.m, self.pi_c) - self.slope * tau)
+        hp, hm = 0.5 * (gphi + psi), 0.5 * (gphi - psi)
+        q = np.empty(tau.shape + (4,))
+        q[..., 0] = st2 * np.cos(hm)
         q[..., 1] = st2 * np.sin(hm)
         q[..., 2] = ct2 * np.sin(hp)
         q[..., 3] = ct2 * np.cos(hp)
         return q, w
 
-    def evaluate(self, t):
+    def _compose(self, qper, w, t):
+        """q_{b<-i} and body rates from the periodic part and the linear phase at times t."""
+        half = 0.5 * (self.omega_lin * t + self.phase0)
+        s, c = np.sin(half), np.cos(half)
+        p1, p2, p3, p4 = qper[:, 0], qper[:, 1], qper[:, 2], qper[:, 3]
+        r = np.stack([c * p1 - s * p2, c * p2 + s * p1, c * p3 + s * p4, c * p4 - s * p3], axis=-1)
+        if getattr(self, "M", None) is not None:
+            r = r @ self.M.T
+        return r, w @ self.V.T
+
+    # -- tabulated fast path ------------------------------------------------------------
+    _TABLE_TOL = 1e-13
+    # Qper (x) q3(Phi) = cos(Phi/2) Qper + sin(Phi/2) _S2 @ Qper
+    _S2 = np.array([[0.0, -1.0, 0.0, 0.0], [1.0, 0.0, 0.0, 0.0], [0.0, 0.0, 0.0, 1.0],
+                    [0.0, 0.0, -1.0, 0.0]])
+
+    def _table_rows(self, tau):
+        """Rows [M Qper, M S2 Qper, V w_p] (n, 11): what the fast path interpolates."""
+        qp, wp = self._periodic(tau)
+        return np.concatenate([qp @ self.M.T, qp @ (self.M @ self._S2).T, wp @ self.V.T], axis=1)
+
+    def _build_table(self) -> bool:
+        """Tabulate the periodic part on [0, 4K) for cubic interpolation (self-verified).
+
+        The grid is refined until the interpolation error, measured against the exact
+        values at all cell midpoints, is <= 1e-13 (quaternion components; rates relative
+        to their amplitude); gives up (exact path) beyond 2^18 cells.
+        """
+        if not np.isfinite(self.K):
+            return False
+        P = 4.0 * self.K
+        n = 1024
+        while n <= 1 << 18:
+            h = P / n
+            rows = self._table_rows(h * np.arange(-1, n + 3))
+            tab4 = np.stack([rows[:-3], rows[1:-2], rows[2:-1], rows[3:]], axis=1)
+            mid = h * (np.arange(n) + 0.5)
+            exact = self._table_rows(mid)
+            approx = self._interp(tab4, h, n, P, mid)
+            wscale = max(float(np.max(np.abs(rows[:, 8:]))), 1e-300)
+            err = max(float(np.max(np.abs(approx[:, :8] - exact[:, :8]))),
+                      float(np.max(np.abs(approx[:, 8:] - exact[:, 8:]))) / wscale)
+            if err <= self._TABLE_TOL:
+                self.table = (tab4, h, n, P)
+                self.table_error = err
+                return True
+            n *= 4
+        return False
+
+    @staticmethod
+    def _interp(tab4, h, n, P, tau):
+        """Cubic Lagrange interpolation of the (anti-periodic) table at tau (any real)."""
+        k = np.floor(tau / P)
+        u = (tau - k * P) / h
+        i = np.minimum(u.astype(np.int64), n - 1)
+        f = u - i
+        fm1, fm2, fp1 = f - 1.0, f - 2.0, f + 1.0
+        W = np.empty((tau.size, 4))
+        W[:, 0] = -f * fm1 * fm2 / 6.0
+        W[:, 1] = 0.5 * fp1 * fm1 * fm2
+        W[:, 2] = -0.5 * fp1 * f * fm2
+        W[:, 3] = fp1 * f * fm1 / 6.0
+        out = np.einsum("nk,nkj->nj", W, tab4[i])
+        sign = 1.0 - 2.0 * np.mod(k, 2.0)     # the quaternion part changes sign every 4K
+        out[:, :8] *= sign[:, None]
+        return out
+
+    def evaluate(self, t, method: str = "auto"):
         t = _times(t)
         n = t.size
         if self.kind == "rest":
@@ -462,9 +506,26 @@ class _TorqueFreeSolution:
             wn = np.linalg.norm(self.w0)
             dq = axis_angle_to_quat(self.w0 / wn, wn * t)
             return quat_mul(dq, self.q0), np.broadcast_to(self.w0, (n, 3)).copy()
-        qph, wp = self._q_ph(t)
-        q = qph @ self.M.T
-        return q, wp @ self.V.T
+        use_table = method == "table" or (method == "auto" and n >= 50_000)
+        if use_table and self.table is None and not self._build_table():
+            use_table = False
+        q = np.empty((n, 4))
+        w = np.empty((n, 3))
+        step = 16_384
+        for s in range(0, n, step):
+            ts = t[s:s + step]
+            tau = self.p * ts + self.tau0
+            if use_table:
+                v = self._interp(*self.table, tau)
+                half = 0.5 * (self.omega_lin * ts + self.phase0)
+                qs = v[:, :4] * np.cos(half)[:, None]
+                qs += v[:, 4:8] * np.sin(half)[:, None]
+                qs /= np.sqrt(np.einsum("ij,ij->i", qs, qs))[:, None]
+                q[s:s + step] = qs
+                w[s:s + step] = v[:, 8:]
+            else:
+                q[s:s + step], w[s:s + step] = self._compose(*self._periodic(tau), ts)
+        return q, w
 
 
 def _incomplete_f(phi, m, K):
@@ -476,12 +537,14 @@ def _incomplete_f(phi, m, K):
     return val + (2.0 * j * K if j != 0 else 0.0)
 
 
-def torque_free(q0, w0_rad_s, J, t_s) -> tuple[np.ndarray, np.ndarray]:
+def torque_free(q0, w0_rad_s, J, t_s, method: str = "auto") -> tuple[np.ndarray, np.ndarray]:
     """Exact torque-free attitude for any inertia tensor (no numerical integration).
 
     ``q0`` (4,) inertial->body quaternion and ``w0_rad_s`` (3,) body rates at t = 0,
     ``J`` (3,3) or principal moments (3,), kg m^2, ``t_s`` (n,) seconds (any sign, any
-    order).  Returns q (n,4) and w (n,3) rad/s (body frame).
+    order).  Returns q (n,4) and w (n,3) rad/s (body frame); q is continuous in time (no
+    sign jumps).  ``method``: "exact", "table" (tabulated periodic part, interpolation
+    error <= 1e-13 verified, see the module notes) or "auto" (table from 50,000 times).
 
     J is diagonalised (principal moments I1 <= I2 <= I3).  With 2E = w.Jw and H = |Jw|:
     H^2 > 2 E I2 is rotation about the axis of largest inertia (short-axis mode),
@@ -496,7 +559,9 @@ def torque_free(q0, w0_rad_s, J, t_s) -> tuple[np.ndarray, np.ndarray]:
     functions; precision degrades as 1 - m -> 0 because the motion itself becomes
     ill-conditioned: a perturbation of w grows like exp(p t) there).
     """
-    return _TorqueFreeSolution(q0, w0_rad_s, J).evaluate(t_s)
+    if method not in ("auto", "exact", "table"):
+        raise InputError(f"method must be 'auto', 'exact' or 'table', got {method!r}", field="method")
+    return _TorqueFreeSolution(q0, w0_rad_s, J).evaluate(t_s, method)
 
 
 # --------------------------------------------------------------------------- profiles
