@@ -18,8 +18,9 @@ Models (metres, body frame, origin at the centre of mass of a uniform solid):
 - ``box_wing_bus``, ``box_wing_panel_py``, ``box_wing_panel_my`` (and
   ``box_wing``, all three at the reference pose in one file): the box-wing of
   seed 002 Table 3, bus 0.5 × 0.5 × 0.8 m (x, y, z), two wings 0.5 × 1.0 ×
-  0.05 m attached to the ±y faces, turning about y_b through the centres of
-  those faces. At the reference pose the wings' +z faces are the cell side.
+  0.05 m beside the ±y faces with a 0.1 m yoke gap, turning about y_b through
+  the centres of those faces. At the reference pose the wings' +z faces are the
+  cell side.
 """
 from __future__ import annotations
 
@@ -46,6 +47,10 @@ MATERIAL_SPECS = {
 BOX_DIMS_M = (0.5, 0.5, 0.8)      # seed 002 Table 3 (a, b, c)_box
 WING_DIMS_M = (0.5, 1.0, 0.05)    # seed 002 Table 3 (a, b, c)_wing
 SEED002_WING_ANGLE_DEG = 10.0     # seed 002 Table 3, rotation about y_b
+#: Gap between the bus and each wing (a yoke; seed 002 does not say how the wings attach).
+#: Without it the wing's end cap would be coplanar with the bus face: z-fighting in the
+#: renders and an ill-defined contact patch.
+YOKE_GAP_M = 0.1
 
 
 def materials_table() -> dict:
@@ -135,8 +140,8 @@ def _box_wing_parts(grid: int = 1) -> dict[str, trimesh.Trimesh]:
     wx, wy, wz = WING_DIMS_M
     return {
         "box_wing_bus": grid_box(BOX_DIMS_M, grid),
-        "box_wing_panel_py": grid_box(WING_DIMS_M, grid, center=(0.0, by / 2 + wy / 2, 0.0)),
-        "box_wing_panel_my": grid_box(WING_DIMS_M, grid, center=(0.0, -by / 2 - wy / 2, 0.0)),
+        "box_wing_panel_py": grid_box(WING_DIMS_M, grid, center=(0.0, by / 2 + YOKE_GAP_M + wy / 2, 0.0)),
+        "box_wing_panel_my": grid_box(WING_DIMS_M, grid, center=(0.0, -by / 2 - YOKE_GAP_M - wy / 2, 0.0)),
     }
 
 

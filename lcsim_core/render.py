@@ -42,6 +42,7 @@ from lcsim_core.errors import InputError, LcsimError
 from lcsim_core.shape import Assembly, Shape
 
 __all__ = ["LightCurveResult", "normalized_irradiance", "convex_irradiance", "ShadowRenderer",
+           "reference_irradiance", "evaluate_glsl_brdf",
            "gl_unavailable_reason", "GLUnavailableError", "DEFAULT_RESOLUTION", "expected_error"]
 
 _SHADER_DIR = Path(__file__).resolve().parent / "shaders"
@@ -127,6 +128,90 @@ def convex_irradiance(obj, sun_body, obs_body, part_rotations=None) -> np.ndarra
         Lp = np.einsum("nji,nj->ni", rot[p], L)
         Op = np.einsum("nji,nj->ni", rot[p], O)
         out += reflected_sum(shape.normals[ix], Lp, Op, [mats[i] for i in ix], shape.areas[ix])
+    return out
+
+
+# --------------------------------------------------------------------------- ray-cast reference
+
+
+def _ray_intersector(mesh):
+    """trimesh's Embree intersector when embreex is installed, else its pure-numpy one."""
+    try:
+        from trimesh.ray.ray_pyembree import RayMeshIntersector
+        return RayMeshIntersector(mesh)
+    except Exception:  # embreex missing: the slow, exact trimesh intersector
+        from trimesh.ray.ray_triangle import RayMeshIntersector
+        return RayMeshIntersector(mesh)
+
+
+def _subtriangle_centroids(level: int) -> np.ndarray:
+    """Barycentric centroids (4**level, 3) of the congruent sub-triangles of a triangle
+    split ``level`` times into 4: equal-area sample points (a midpoint rule)."""
+    n = 2 ** level
+    pts = []
+    for i in range(n):
+        for j in range(n - i):
+            pts.append(((i + 1 / 3) / n, (j + 1 / 3) / n))          # upright sub-triangle
+            if i + j < n - 1:
+                pts.append(((i + 2 / 3) / n, (j + 2 / 3) / n))      # inverted sub-triangle
+    uv = np.array(pts)
+    return np.column_stack([1.0 - uv.sum(axis=1), uv])
+
+
+def reference_irradiance(obj, sun_body, obs_body, part_rotations=None, level: int = 3) -> np.ndarray:
+    """Î (n,) m² by ray casting: the independent reference for the shadowed engine.
+
+    Every face lit and facing the observer (2.34 horizon checks) is sampled at the
+    4**level equal-area sub-triangle centroids; a sample counts when a ray towards the
+    Sun and one towards the observer (from 1e-6 R off the surface) both escape the mesh
+    (δ_ss = δ_os = 0 of 2.34, per point instead of per face). Î_j = Σ_i a_i G_ij f_ij,
+    f_ij the visible fraction of face i. Rigid parts are posed per step. Uses
+    trimesh ray casting (Embree through embreex when installed).
+    """
+    import trimesh
+    from lcsim_core.brdf import reflectance_matrix
+
+    L = _dirs(sun_body, "sun_body")
+    O = _dirs(obs_body, "obs_body")
+    shape, face_part, pivots, rot = _parts(obj, L, part_rotations)
+    n, m = len(L), shape.n_faces
+    mats = shape.face_materials()
+    if rot is None:
+        rot = np.broadcast_to(np.eye(3), (1, n, 3, 3))
+    G = np.empty((n, m))
+    for p in range(rot.shape[0]):
+        ix = np.flatnonzero(face_part == p)
+        Lp = np.einsum("nji,nj->ni", rot[p], L)
+        Op = np.einsum("nji,nj->ni", rot[p], O)
+        G[:, ix] = reflectance_matrix(shape.normals[ix], Lp, Op, [mats[i] for i in ix])
+    bary = _subtriangle_centroids(level)
+    tri_ref = shape.vertices[shape.faces]                                  # (m,3,3)
+    radius = float(np.linalg.norm(tri_ref.reshape(-1, 3), axis=1).max()) + \
+        float(np.linalg.norm(pivots, axis=1).max())
+    eps = 1e-6 * radius
+    static = rot.shape[0] == 1 and np.allclose(rot[0], np.eye(3))
+    inter = _ray_intersector(shape.mesh) if static else None
+    out = np.zeros(n)
+    for j in range(n):
+        if static:
+            tri, normals = tri_ref, shape.normals
+        else:
+            R = rot[:, j][face_part]                                        # (m,3,3)
+            piv = pivots[face_part][:, None, :]
+            tri = piv + np.einsum("mab,mvb->mva", R, tri_ref - piv)
+            normals = np.einsum("mab,mb->ma", R, shape.normals)
+            inter = _ray_intersector(trimesh.Trimesh(tri.reshape(-1, 3), np.arange(3 * m).reshape(m, 3),
+                                                     process=False))
+        act = np.flatnonzero(G[j] > 0.0)
+        if len(act) == 0:
+            continue
+        pts = np.einsum("kv,mva->mka", bary, tri[act]) + eps * normals[act][:, None, :]
+        pts = pts.reshape(-1, 3)
+        k = len(bary)
+        lit = ~inter.intersects_any(pts, np.broadcast_to(L[j], pts.shape))
+        seen = ~inter.intersects_any(pts, np.broadcast_to(O[j], pts.shape))
+        frac = (lit & seen).reshape(len(act), k).mean(axis=1)
+        out[j] = np.sum(shape.areas[act] * G[j, act] * frac)
     return out
 
 
@@ -279,7 +364,8 @@ class ShadowRenderer:
     """
 
     def __init__(self, obj, resolution: int = DEFAULT_RESOLUTION, shadows: bool | None = None,
-                 bias_const: float = 1e-5, bias_slope: float = 1.0, reduce: str = "auto"):
+                 bias_const: float = 1e-5, bias_slope: float = 1.0, reduce: str = "auto",
+                 samples: int = 0):
         r = int(resolution)
         if r < 16 or r > _ATLAS_MAX or r & (r - 1):
             raise InputError(f"resolution {resolution} must be a power of two in [16, {_ATLAS_MAX}]",
@@ -304,6 +390,7 @@ class ShadowRenderer:
         if reduce == "auto":
             reduce = "readback" if "llvmpipe" in self.ctx.info["GL_RENDERER"].lower() else "mipmap"
         self.reduce = reduce
+        self.samples = int(samples)
         self.progs = _programs(self.ctx)
         self._build_buffers(obj)
         self._atlas: dict = {}
@@ -351,12 +438,17 @@ class ShadowRenderer:
             # it; so the levels exist from the start and the framebuffer is made per batch
             color.build_mipmaps()
             depth_rb = ctx.depth_renderbuffer(size)
+            ms = None
+            if self.samples:
+                ms_color = ctx.renderbuffer(size, 1, samples=self.samples, dtype="f4")
+                ms_depth = ctx.depth_renderbuffer(size, samples=self.samples)
+                ms = ctx.framebuffer(color_attachments=[ms_color], depth_attachment=ms_depth)
             shadow = ctx.depth_texture(size)
             shadow.compare_func = "<="
             shadow.filter = (self._mgl.LINEAR, self._mgl.LINEAR)
             shadow.repeat_x = shadow.repeat_y = False
             fbo_sun = ctx.framebuffer(depth_attachment=shadow)
-            self._atlas[key] = (color, depth_rb, shadow, fbo_sun)
+            self._atlas[key] = (color, depth_rb, shadow, fbo_sun, ms)
         return self._atlas[key]
 
     # -- main entry
@@ -389,7 +481,7 @@ class ShadowRenderer:
         ctx, r, k = self.ctx, self.resolution, len(L)
         tx = min(per_side, 1 << max(0, int(np.ceil(np.log2(k)))))       # power-of-two tile grid
         ty = 1 << max(0, int(np.ceil(np.log2(-(-k // tx)))))
-        color, depth_rb, shadow, fbo_sun = self._atlas_for(tx, ty)
+        color, depth_rb, shadow, fbo_sun, ms = self._atlas_for(tx, ty)
         inst = np.hstack([L, O]).astype("f4")
         if self.inst.size < inst.nbytes:
             self.inst.orphan(inst.nbytes)
@@ -423,8 +515,9 @@ class ShadowRenderer:
             ctx.finish()
         t2 = time.perf_counter()
         fbo_shade = ctx.framebuffer(color_attachments=[color], depth_attachment=depth_rb)
-        fbo_shade.use()
-        fbo_shade.clear(0.0, 0.0, 0.0, 0.0, depth=1.0)
+        target = fbo_shade if ms is None else ms
+        target.use()
+        target.clear(0.0, 0.0, 0.0, 0.0, depth=1.0)
         ctx.enable(mgl.DEPTH_TEST)
         if self.two_sided:
             ctx.disable(mgl.CULL_FACE)
@@ -439,6 +532,8 @@ class ShadowRenderer:
         shadow.use(location=0)
         prog["shadow_map"].value = 0
         self.vao_shade.render(mgl.TRIANGLES, vertices=self.n_vertices, instances=k)
+        if ms is not None:
+            ctx.copy_framebuffer(fbo_shade, ms)
         ctx.finish()
         t3 = time.perf_counter()
         if self.reduce == "mipmap":
