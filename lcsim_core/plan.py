@@ -236,6 +236,8 @@ def plan_night(catalog, station, start=None, stop=None, step_s: float = 10.0,
     frame = C.station_frame(times, station)
 
     m = max(1, int(round(node_step_s / step_s))) if node_step_s else 1
+    if n < 2 * m:           # too short for nodes: SGP4 at every step
+        m = 1
     nodes = _node_indices(n, m)
     node_states = propagate(cat, times[nodes])
 
@@ -247,7 +249,8 @@ def plan_night(catalog, station, start=None, stop=None, step_s: float = 10.0,
     stale_lim = max_element_age_days
     dark = frame.sun_alt_rad <= math.radians(sun_alt_max_deg)
     starts = range(0, k, chunk)
-    for c0 in tqdm(starts, total=len(starts), desc="planning", unit="chunk", disable=(None if progress is None else not progress)):
+    quiet = len(starts) < 2 or (None if progress is None else not progress)
+    for c0 in tqdm(starts, total=len(starts), desc="planning", unit="chunk", disable=quiet):
         sl = slice(c0, min(c0 + chunk, k))
         sub = ChunkStates.of(node_states, sl)
         fine = sub if m == 1 else hermite_states(sub, t_s[nodes], t_s)
@@ -262,7 +265,7 @@ def plan_night(catalog, station, start=None, stop=None, step_s: float = 10.0,
             obs[excluded] = False
         elevation[sl] = np.degrees(np.where(res.valid, g.el_rad, np.nan))
         observable[sl] = obs
-        rows += _windows(obs, g, fine.element_age_days, times, step_s, c0, cat, snr_evaluated)
+        rows += _windows(obs, g, fine.element_age_days, step_s, c0, cat, snr_evaluated)
         for j in range(obs.shape[0]):
             obj = cat.objects[c0 + j]
             reason = (f"stale elements ({abs(age_mid[j]):.0f} d old > {stale_lim:g} d)" if excluded[j]
@@ -271,9 +274,9 @@ def plan_night(catalog, station, start=None, stop=None, step_s: float = 10.0,
                             "observable_s": float(obs[j].sum()) * step_s,
                             "element_age_days": float(age_mid[j]),
                             "stale": bool(abs(age_mid[j]) > STALE_WARN_DAYS), "reason": reason})
-    windows = _window_table(rows)
+    windows = _window_table(rows, times)
     obj_table = Table(rows=objects, names=["satnum", "name", "n_windows", "observable_s", "element_age_days",
-                                           "stale", "reason"]) if objects else Table()
+                                           "stale", "reason"])
     if len(windows):
         counts = {s: int(c) for s, c in zip(*np.unique(np.asarray(windows["satnum"]), return_counts=True))}
         obj_table["n_windows"] = [counts.get(int(s), 0) for s in obj_table["satnum"]]
@@ -298,9 +301,9 @@ def plan_night(catalog, station, start=None, stop=None, step_s: float = 10.0,
                      warnings=warnings)
 
 
-def _windows(obs: np.ndarray, g: C.Geometry, age: np.ndarray, times: Time, step_s: float, offset: int,
+def _windows(obs: np.ndarray, g: C.Geometry, age: np.ndarray, step_s: float, offset: int,
              cat: Catalog, snr_evaluated: bool) -> list[dict]:
-    """Contiguous runs of ``obs`` (k, n) with their statistics."""
+    """Contiguous runs of ``obs`` (k, n) with their statistics; start/end as sample indices."""
     k, n = obs.shape
     pad = np.zeros((k, n + 2), dtype=np.int8)
     pad[:, 1:-1] = obs
@@ -311,7 +314,7 @@ def _windows(obs: np.ndarray, g: C.Geometry, age: np.ndarray, times: Time, step_
     out = []
     for j, s, e in zip(oi, s_idx, e_idx):
         obj = cat.objects[offset + j]
-        out.append({"satnum": obj.satnum, "name": obj.name, "start": times[s], "end": times[e],
+        out.append({"satnum": obj.satnum, "name": obj.name, "start": int(s), "end": int(e),
                     "duration_s": (e - s) * step_s,
                     "peak_elevation_deg": float(np.degrees(np.max(g.el_rad[j, s:e + 1]))),
                     "min_moon_sep_deg": float(np.degrees(np.min(g.moon_sep_rad[j, s:e + 1]))),
@@ -327,11 +330,11 @@ _WINDOW_COLS = [("satnum", int, None), ("name", str, None), ("start", None, None
                 ("element_age_days", float, u.day), ("snr", str, None)]
 
 
-def _window_table(rows: list[dict]) -> Table:
+def _window_table(rows: list[dict], times: Time) -> Table:
     t = Table()
     for name, dtype, unit in _WINDOW_COLS:
         if name in ("start", "end"):
-            t[name] = Time([r[name] for r in rows]) if rows else Time([], format="jd", scale="utc")
+            t[name] = times[np.array([r[name] for r in rows], dtype=int)]
         else:
             t[name] = np.array([r[name] for r in rows], dtype=dtype if rows else (dtype or float))
             if unit is not None:
@@ -391,13 +394,17 @@ def plot_plan(plan: NightPlan, max_objects: int = 40):
         ax.fill_between(x, 0, 90, where=plan.observable[j], color="tab:green", alpha=0.35, step="mid", linewidth=0)
         ax.plot(x, plan.elevation_deg[j], color="tab:blue", linewidth=0.9)
         ax.axhline(lim, color="tab:red", linestyle="--", linewidth=0.7)
+        for edge in (plan.dark_start, plan.dark_stop):
+            if edge is not None:
+                ax.axvline(edge.utc.datetime, color="0.3", linewidth=0.8)
         ax.set_ylim(0, 90)
+        ax.set_xlim(x[0], x[-1])
         ax.set_yticks([0, 45, 90])
         ax.tick_params(labelsize=6)
         ax.set_ylabel(str(plan.names[j])[:18], rotation=0, ha="right", va="center", fontsize=7)
     axes[-1].xaxis.set_major_formatter(mdates.DateFormatter("%H:%M"))
     axes[-1].set_xlabel("UTC on " + plan.start.utc.iso[:10] + "  (green: observable, grey: not dark, "
-                        f"dashed: {lim:g} deg limit)", fontsize=8)
+                        f"vertical lines: darkness begins/ends, dashed: {lim:g} deg limit)", fontsize=8)
     title = (f"{plan.station.name}: elevation (deg) of {len(order)} of {k} objects, "
              f"step {plan.step_s:g} s, Sun <= {plan.sun_alt_max_deg:g} deg"
              + ("" if plan.snr_evaluated else "; SNR not evaluated"))

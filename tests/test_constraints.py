@@ -234,6 +234,17 @@ def test_evaluate_skip_equals_full_and_snr_hook():
     # elevation mask from the station limit
     np.testing.assert_array_equal(full.above, full.valid & (full.geometry.el_rad > math.radians(15)))
 
+    # a horizon mask raises the limit where it is higher than the fixed 15 deg
+    from station_config import preset_dir
+    from station_config.loader import parse_station
+    masked = parse_station((preset_dir() / "pogs.toml").read_text().replace(
+        "sun_altitude_max_deg = -12.0", "sun_altitude_max_deg = -12.0\nhorizon_mask = [[0, 40], [180, 5]]"))
+    wm = C.evaluate(states, t, masked, frame=frame, full=True)
+    az = wm.geometry.az_rad
+    limit = np.maximum(math.radians(15), masked.constraints.horizon_mask(az))
+    np.testing.assert_array_equal(wm.above, wm.valid & (wm.geometry.el_rad > limit))
+    assert (wm.above != full.above).any()
+
     seen = {}
 
     def snr_fn(objects, times, geometry):
