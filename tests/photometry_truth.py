@@ -183,3 +183,13 @@ def catalog_frame(wcs: WCS, shape, t: Time, zp_adu: float, exptime: float, sigma
     for p in points:
         add_points(model, *p, sigma)
     return expose(model, noise, rng), {"x": x, "y": y, "g": g, "flux_e": flux_e}
+
+
+def point_stamps(x: np.ndarray, y: np.ndarray, flux: float, sigma: float, size: int, noise: Noise,
+                 rng: np.random.Generator) -> np.ndarray:
+    """n noisy stamps (n, size, size) of one Gaussian star each at (x[k], y[k]) (stamp pixel coordinates)."""
+    lo = np.zeros(x.size)
+    gx = _axis_integrals(np.asarray(x, float), sigma, lo, size)
+    gy = _axis_integrals(np.asarray(y, float), sigma, lo, size)
+    model = flux * gy[:, :, None] * gx[:, None, :]
+    return expose(model, noise, rng)

@@ -16,6 +16,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 from astropy.table import Table
+from scipy.special import erf
 
 from ..errors import InputError
 from ..io import write_table
@@ -42,7 +43,7 @@ class PhotometryConfig:
     mesh_px: int = 64
     sigma_pos_arcsec: float = 20.0          # prediction uncertainty (TLE), 1 sigma
     search_radius_arcsec: float = 120.0
-    min_confidence: float = 0.5
+    min_confidence: float = 0.6            # a tie between two candidates scores <= 0.5
     star_match_px: float = 3.0
     min_zp_stars: int = 3
     g_to_instrument: float = 0.0
@@ -68,6 +69,20 @@ def _seg_dist(px, py, x1, y1, x2, y2) -> np.ndarray:
     ll = dx * dx + dy * dy
     t = np.clip(((px - x1) * dx + (py - y1) * dy) / np.where(ll > 0, ll, 1.0), 0.0, 1.0)
     return np.hypot(px - (x1 + t * dx), py - (y1 + t * dy))
+
+
+def _merged_star(src, i: int, flux: float, length: float, sigma: float, sigma_pix: float) -> bool:
+    """A star merged into the object's own component (so no second label to see).
+
+    On a trail of line density F / L the brightest pixel holds at most
+    (F / L) erf(0.5 / (sqrt(2) sigma)); a star on the trail makes a peak well
+    above that. A point object should be round: elongation a / b > 1.3 means
+    a second source inside the isophote.
+    """
+    if length >= 1.0:
+        expected = flux / length * erf(0.5 / (np.sqrt(2) * sigma))
+        return bool(src.peak[i] > 1.5 * expected + 5 * sigma_pix)
+    return bool(src.a[i] / src.b[i] > 1.3)
 
 
 def _pixel_scale_arcsec(wcs) -> float:
@@ -210,6 +225,8 @@ def process_frame(frame: Frame, predict=None, config: PhotometryConfig | None = 
             near = _seg_dist(star_xy[:, 0], star_xy[:, 1], ox1, oy1, ox2, oy2) - 0.5 * np.hypot(*star_trail)
             if np.any(near < r_ap + fwhm):
                 of |= Flags.BLEND
+        if _merged_star(src, obj, f, float(np.hypot(*obj_trail)), sigma_eff, float(ph.sigma_pix[0])):
+            of |= Flags.BLEND
         flags |= of
         row.update(x=float(src.x[obj]), y=float(src.y[obj]), flux_adu=f, flux_err_adu=fe,
                    background_adu=float(ph.background[0]))

@@ -1,0 +1,94 @@
+"""``lcsim photometry``: a night's FITS frames -> a calibrated light curve of one object.
+
+The light-curve file is rewritten atomically after every frame, so an
+interrupted run keeps every frame measured so far. A frame that cannot be
+read or measured gets a row flagged ``bad_frame`` with the reason, and the
+run goes on.
+"""
+from __future__ import annotations
+
+import argparse
+import glob
+import sys
+
+HELP_EPILOG = """\
+what it does:
+  For each frame: background and noise maps, source detection (points and streaks),
+  the object's predicted position from the TLE at mid-exposure (DATE-OBS + EXPTIME/2)
+  through the frame's WCS, the nearest consistent detection (with a confidence),
+  exact-overlap aperture photometry (circles for points, stadia for streaks) with a
+  local background annulus, a zero point from the frame's Gaia DR3 stars (or the
+  station's SINT when too few), and the object's magnitude and irradiance (W/m^2).
+
+frame keywords:
+  required: DATE-OBS (exposure start, UTC), EXPTIME, GAIN, a celestial WCS;
+  optional: RDNOISE, SATURATE, TRACKING (SIDEREAL|RATE, else inferred from the stars),
+  SITELAT/SITELONG/SITEELEV (else the station), FWHM (px), NORADID/OBJECT.
+  --station-defaults fills EXPTIME, GAIN, RDNOISE, SATURATE (and a north-up WCS from
+  RA/DEC) from the station preset.
+
+output columns:
+  frame, t_start, t_mid, mjd_mid, exposure_s, tracking, x, y, flux_adu, flux_err_adu, mag,
+  mag_err, irradiance_w_m2, irradiance_err_w_m2, zp, zp_err, n_zp_stars, calibration
+  (gaia|sint|none), flags, flag_names, confidence, distance_px, fwhm_px, background_adu, note
+
+examples:
+  lcsim photometry night/*.fits --tle goes18.tle --out goes18_lc.ecsv
+  lcsim photometry 'night/*.fits' --tle weather.tle --object 51850 --out lc.csv --station pogs
+"""
+
+
+def register(subparsers) -> None:
+    """Add the ``photometry`` subcommand to an argparse ``subparsers``."""
+    p = subparsers.add_parser(
+        "photometry", help="FITS frames -> calibrated light curve of one object",
+        description="Measure a satellite in a night's FITS frames and write its light curve.",
+        epilog=HELP_EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("frames", nargs="+", metavar="FRAME", help="FITS files (globs are expanded)")
+    p.add_argument("--tle", required=True, metavar="FILE", help="TLE file with the object (2- or 3-line)")
+    p.add_argument("--out", required=True, metavar="FILE", help="light-curve file (.ecsv, .csv or .fits)")
+    p.add_argument("--object", default=None, metavar="SATNUM|NAME",
+                   help="which object of the TLE file (needed when it holds several)")
+    p.add_argument("--station", default="pogs", metavar="NAME|FILE",
+                   help="station preset or .toml: site, SINT fallback, seeing (default: pogs)")
+    p.add_argument("--station-defaults", action="store_true",
+                   help="fill missing frame keywords from the station preset instead of failing")
+    p.add_argument("--sint", type=float, default=None, metavar="E_PER_S_PER_W_M2",
+                   help="instrumental SINT for frames with too few catalogue stars "
+                        "(default: from the station's telescope and the object's airmass)")
+    p.add_argument("--min-stars", type=int, default=3, metavar="N",
+                   help="catalogue stars needed for a frame's own zero point (default: 3)")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.set_defaults(func=run)
+
+
+def run(args) -> int:
+    from lcsim_core.errors import InputError
+    from lcsim_core.photometry import Flags, PhotometryConfig, process_night
+    from station_config import load_station
+
+    paths = []
+    for f in args.frames:
+        hits = sorted(glob.glob(f)) if any(c in f for c in "*?[") else [f]
+        if not hits:
+            raise InputError("no file matches", source=f)
+        paths.extend(hits)
+    station = load_station(args.station)
+    satnum = None
+    if args.object is not None:
+        satnum = int(args.object) if args.object.isdigit() else args.object
+    from lcsim_core import orbit
+    catalog = orbit.Catalog.from_file(args.tle)
+    if satnum is not None:
+        catalog = catalog.select([satnum])
+    elif len(catalog) != 1:
+        raise InputError(f"holds {len(catalog)} objects; choose one with --object", source=args.tle)
+    cfg = PhotometryConfig(min_zp_stars=args.min_stars, sint_e_per_s_per_w_m2=args.sint)
+    table = process_night(paths, args.out, tle=catalog, station=station,
+                          allow_station_defaults=args.station_defaults, config=cfg, progress=not args.no_progress)
+    flags = table["flags"] if len(table) else []
+    bad = sum(1 for f in flags if int(f) & Flags.BAD_FRAME)
+    found = sum(1 for f in flags if not int(f) & (Flags.BAD_FRAME | Flags.NO_MATCH | Flags.NO_PREDICTION))
+    print(f"lcsim photometry: {len(table)} frames -> {args.out}: object measured in {found}, "
+          f"bad frames {bad}", file=sys.stderr)
+    return 0
