@@ -1,0 +1,89 @@
+"""Stamp-mode measurements: Monte Carlo scatter and bias against the SNR formula (thesis 2.70-2.71 fixed)."""
+import math
+
+import numpy as np
+import pytest
+from scipy.optimize import brentq
+
+from lcsim_core import observe, spectra
+from tests.test_ccd import pogs_like
+
+N = 10_000
+
+
+def _counts_for_snr(tel, target, bg):
+    z = (np.zeros(1), np.zeros(1))
+    rng = np.random.default_rng(0)
+    return brentq(lambda c: observe.measure(np.array([c]), bg, tel, rng, offsets_pix=z).snr[0] - target, 1.0, 1e9)
+
+
+@pytest.mark.parametrize("target", [3, 10, 30, 100, 300, 1000])
+def test_scatter_matches_formula_and_mean_is_unbiased(target, rng):
+    # unsaturated sensor (deep well, 32-bit ADC) so the formula's regime holds up to SNR 1000
+    tel = pogs_like(full_well_e=1e9, adc_bits=32)
+    bg = 12.0                                                      # e-/pix per exposure (dark sky, POGS)
+    c = _counts_for_snr(tel, target, bg)
+    off = (np.zeros(N), np.zeros(N))
+    m = observe.measure(np.full(N, c), bg, tel, rng, offsets_pix=off)
+    assert m.snr[0] == pytest.approx(target, rel=1e-9)
+    sigma = m.sigma_e[0]
+    assert sigma == pytest.approx(c / target, rel=1e-9)             # formula sigma of the total counts
+    assert np.std(m.counts_e, ddof=1) == pytest.approx(sigma, rel=0.03)
+    # bias: 0.3 % where the test can resolve it (sigma of the mean < 0.1 %), else 4 sigma of the mean
+    tol = max(0.003 * c, 4 * sigma / math.sqrt(N)) if target < 10 else 0.003 * c
+    assert abs(np.mean(m.counts_e) - c) < tol
+
+
+def test_random_centroids_normalised_residuals(rng):
+    tel = pogs_like()
+    c = np.full(N, 5000.0)
+    m = observe.measure(c, 30.0, tel, rng)
+    z = (m.counts_e - c) / m.sigma_e
+    assert np.std(z) == pytest.approx(1.0, rel=0.03)
+    assert abs(np.mean(z)) < 4 / math.sqrt(N)
+    assert np.all((m.aperture_fraction > 0.85) & (m.aperture_fraction < 0.97))
+
+
+def test_light_curve_recovers_irradiance_and_magnitude(rng):
+    tel = pogs_like()
+    mag = np.linspace(12.5, 15.5, 2000)            # brighter than ~11.5 saturates POGS in 10 s
+    irr = spectra.I0_W_M2 * 10 ** (-0.4 * mag)
+    lc = observe.simulate_light_curve(irr, tel, rng, background_e_per_pix_s=2.0, airmass=1.5)
+    ok = lc.flags == 0
+    assert ok.mean() > 0.99
+    # irradiance is extinction-corrected: unbiased relative to the input
+    rel = (lc.irradiance_W_m2[ok] - irr[ok]) / irr[ok]
+    assert abs(np.mean(rel)) < 4 * np.std(rel) / math.sqrt(ok.sum())
+    assert np.median(np.abs(lc.magnitude[ok] - mag[ok])) < 0.01
+    # counts include extinction: fewer than outside the atmosphere
+    assert np.all(lc.mean_counts_e < irr * tel.sint(0.0) * tel.integration_time_s)
+
+
+def test_flags_and_invalid_points(rng):
+    tel = pogs_like()
+    irr = np.array([1e-14, 1e-20, 1e-9, 1e-14])
+    valid = np.array([True, True, True, False])
+    lc = observe.simulate_light_curve(irr, tel, rng, background_e_per_pix_s=2.0, snr_limit=3.0, valid=valid)
+    assert lc.flags[0] == 0
+    assert lc.flags[1] & observe.FLAG_LOW_SNR
+    assert lc.flags[2] & observe.FLAG_SATURATED                 # 1e-9 W/m^2 is about magnitude 3.5
+    assert lc.flags[3] == observe.FLAG_NOT_OBSERVABLE and np.isnan(lc.counts_e[3])
+
+
+def test_expected_snr_matches_measure_for_a_centred_source(rng):
+    tel = pogs_like()
+    irr = np.array([3e-16, 3e-15, 3e-14])
+    s = observe.expected_snr(irr, tel, 1.5, airmass=1.2)
+    c = irr * tel.sint_fast(np.full(3, 1.2)) * tel.integration_time_s
+    m = observe.measure(c, 1.5 * tel.integration_time_s, tel, rng, offsets_pix=(np.zeros(3), np.zeros(3)))
+    np.testing.assert_allclose(s, m.snr, rtol=1e-12)
+    assert np.all(np.diff(s) > 0)
+
+
+def test_bad_inputs_raise():
+    from lcsim_core.errors import InputError
+    tel = pogs_like()
+    with pytest.raises(InputError):
+        observe.measure(np.array([-1.0]), 1.0, tel, np.random.default_rng(0))
+    with pytest.raises(InputError):
+        observe.measure(np.array([1.0]), 1.0, tel, np.random.default_rng(0), aperture_radius_fwhm=0)
