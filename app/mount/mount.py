@@ -192,16 +192,20 @@ class Mount:
                 self.transport.open()
             except MountError:
                 pass
+        confirmed = False
         if self.transport.is_open:
             try:
                 self.proto.stop()
                 stop_sent = True
+                confirmed = not self.proto.slewing()
             except MountError:
-                stop_sent = False
+                pass
         self._set_state(MountState.FAULT)
         moving = was in (MountState.SLEWING, MountState.PARKING, MountState.TRACKING)
-        if stop_sent:
-            tail = "stop (:Q#) sent"
+        if confirmed:
+            tail = "stop (:Q#) sent; the mount reports it is not slewing"
+        elif stop_sent:
+            tail = "stop (:Q#) sent but not confirmed: THE MOUNT MAY STILL BE MOVING"
         else:
             tail = ("the stop command could not be sent: THE MOUNT MAY STILL BE MOVING"
                     if moving else "the stop command could not be sent (the mount was not slewing)")
