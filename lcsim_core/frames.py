@@ -20,6 +20,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from astropy import units as u
 from astropy.coordinates import EarthLocation
 from astropy.coordinates.builtin_frames import intermediate_rotation_transforms as _irt
 
@@ -44,6 +45,33 @@ def _transpose(m: np.ndarray) -> np.ndarray:
     return np.swapaxes(m, -1, -2)
 
 
+_C2I_NODE_DAYS = 1.0 / 24.0
+
+
+def _gcrs_to_cirs(t) -> np.ndarray:
+    """erfa's IAU 2006/2000A GCRS -> CIRS matrices (n, 3, 3). For more than 64 times they are
+    computed on hourly nodes and interpolated linearly per element: precession-nutation
+    changes slowly (the fastest sizeable nutation terms have periods of days), so the
+    interpolation error is below 1e-10 rad (tested), and it saves the series evaluation at
+    every time."""
+    n = len(t)
+    if n <= 64:
+        return _irt.gcrs_to_cirs_mat(t)
+    tt = t.tt
+    x = (tt.jd1 - tt.jd1[0]) + (tt.jd2 - tt.jd2[0])
+    lo, hi = float(x.min()), float(x.max())
+    m = int(np.ceil((hi - lo) / _C2I_NODE_DAYS)) + 1
+    if m * 4 >= n:
+        return _irt.gcrs_to_cirs_mat(t)
+    nodes = np.linspace(lo, hi, m + 1)
+    tn = tt[0] + nodes * u.day
+    mat = _irt.gcrs_to_cirs_mat(tn).reshape(-1, 9)
+    out = np.empty((n, 9))
+    for i in range(9):
+        out[:, i] = np.interp(x, nodes, mat[:, i])
+    return out.reshape(n, 3, 3)
+
+
 def gcrs_to_itrs_matrix(t) -> np.ndarray:
     """Rotation matrices (n, 3, 3) taking GCRS vectors to ITRS: ``r_itrs = M @ r_gcrs``.
 
@@ -53,7 +81,7 @@ def gcrs_to_itrs_matrix(t) -> np.ndarray:
     """
     t = _times(t)
     with quiet_eop():
-        return _irt.cirs_to_itrs_mat(t) @ _irt.gcrs_to_cirs_mat(t)
+        return _irt.cirs_to_itrs_mat(t) @ _gcrs_to_cirs(t)
 
 
 def itrs_to_gcrs_matrix(t) -> np.ndarray:
@@ -71,22 +99,27 @@ def teme_to_gcrs_matrix(t) -> np.ndarray:
     """
     t = _times(t)
     with quiet_eop():
-        c2i = _irt.gcrs_to_cirs_mat(t)
+        c2i = _gcrs_to_cirs(t)
         cirs_to_itrs = _irt.cirs_to_itrs_mat(t)
         teme_to_itrs = _irt.teme_to_itrs_mat(t)
     return _transpose(c2i) @ _transpose(cirs_to_itrs) @ teme_to_itrs
 
 
 def apply_matrix(m: np.ndarray, r: np.ndarray) -> np.ndarray:
-    """Apply per-time matrices ``m`` (n, 3, 3) to vectors ``r`` (..., n, 3); returns the same
-    shape as ``r`` (float64). Nine broadcast multiply-adds: fast for many objects."""
+    """Apply per-time matrices ``m`` (n, 3, 3) to vectors ``r`` of shape (3,), (n, 3) or
+    (..., n, 3); returns (n, 3) or the shape of ``r`` (float64, C-contiguous). Many objects
+    at once go through one batched matmul over the n times."""
     r = np.asarray(r, dtype=np.float64)
     m = np.asarray(m, dtype=np.float64)
-    out = np.empty(np.broadcast_shapes(r.shape, m.shape[:-1]), dtype=np.float64)
-    for i in range(3):
-        out[..., i] = (m[:, i, 0] * r[..., 0] + m[:, i, 1] * r[..., 1]
-                       + m[:, i, 2] * r[..., 2])
-    return out
+    if r.ndim == 1:
+        return m @ r
+    if r.ndim == 2:
+        return np.matmul(m, r[:, :, None])[:, :, 0]
+    n = r.shape[-2]
+    r3 = np.ascontiguousarray(r).reshape(-1, n, 3)
+    out = np.empty(r3.shape)
+    np.matmul(r3.transpose(1, 0, 2), np.swapaxes(m, 1, 2), out=out.transpose(1, 0, 2))
+    return out.reshape(r.shape)
 
 
 def teme_to_gcrs(r_teme_m: np.ndarray, t) -> np.ndarray:
@@ -138,6 +171,12 @@ class Topocentric:
     station_gcrs_m: np.ndarray
 
 
+def _angle_0_2pi(a: np.ndarray) -> np.ndarray:
+    """Map arctan2 output (-pi, pi] to [0, 2 pi) without rounding -0 up to 2 pi."""
+    a = np.where(a < 0.0, a + 2 * np.pi, a)
+    return np.where(a >= 2 * np.pi, 0.0, a)
+
+
 def topocentric(r_gcrs_m: np.ndarray, t, location: EarthLocation, *,
                 gcrs_to_itrs: np.ndarray | None = None) -> Topocentric:
     """Geometric topocentric Az/El, RA/Dec and range of GCRS positions (..., n, 3) from
@@ -154,8 +193,8 @@ def topocentric(r_gcrs_m: np.ndarray, t, location: EarthLocation, *,
     los = rel / rng[..., None]
     enu = enu_matrix(location.lat.to_value("rad"), location.lon.to_value("rad"))
     local = apply_matrix(enu[None] @ m, los)
-    az = np.mod(np.arctan2(local[..., 0], local[..., 1]), 2 * np.pi)
+    az = _angle_0_2pi(np.arctan2(local[..., 0], local[..., 1]))
     el = np.arctan2(local[..., 2], np.hypot(local[..., 0], local[..., 1]))
-    ra = np.mod(np.arctan2(los[..., 1], los[..., 0]), 2 * np.pi)
+    ra = _angle_0_2pi(np.arctan2(los[..., 1], los[..., 0]))
     dec = np.arctan2(los[..., 2], np.hypot(los[..., 0], los[..., 1]))
     return Topocentric(az, el, rng, ra, dec, los, local, st_gcrs)

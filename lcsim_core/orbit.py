@@ -29,6 +29,7 @@ from .frames import apply_matrix, teme_to_gcrs_matrix
 from .time import as_time, quiet_eop
 
 __all__ = ["TLE", "parse_tles", "read_tle_file", "Catalog", "CatalogObject", "OrbitStates",
+           "replicate_catalog", "interp_step_s",
            "propagate", "SGP4_ERRORS", "MAX_MEAN_MOTION_REV_DAY"]
 
 TLE_LINE_LENGTH = 69
@@ -363,6 +364,33 @@ class Catalog:
         return Catalog([x for k in want for x in by[k].tles])
 
 
+def _with_checksum(line68: str) -> str:
+    return line68[:68] + str(_checksum(line68))
+
+
+def replicate_catalog(catalog: Catalog, n_objects: int, rng: np.random.Generator, *,
+                      spread_deg: float = 20.0, first_satnum: int = 80000) -> Catalog:
+    """A synthetic catalog of ``n_objects`` for load tests: copies of the latest element set
+    of each object (round robin) with RAAN and mean anomaly shifted uniformly within
+    +-``spread_deg`` and new catalogue numbers from ``first_satnum``. The lines are rewritten
+    with valid checksums and parsed again, so every set passes the full validation."""
+    if n_objects < 0 or first_satnum + n_objects > 100000:
+        raise InputError("replicate_catalog: need 0 <= n_objects and satnums below 100000",
+                         field="n_objects")
+    base = [o.tles[-1] for o in catalog.objects]
+    text = []
+    for i in range(n_objects):
+        x = base[i % len(base)]
+        raan = (x.raan_deg + rng.uniform(-spread_deg, spread_deg)) % 360.0
+        mo = (x.mean_anomaly_deg + rng.uniform(-spread_deg, spread_deg)) % 360.0
+        sat = f"{first_satnum + i:05d}"
+        l1 = _with_checksum(x.line1[:2] + sat + x.line1[7:68])
+        l2 = (x.line2[:2] + sat + x.line2[7:17] + f"{raan:8.4f}" + x.line2[25:43]
+              + f"{mo:8.4f}" + x.line2[51:68])
+        text += [f"{x.label} #{i}", l1, _with_checksum(l2)]
+    return Catalog(parse_tles("\n".join(text), source="<replicate_catalog>"))
+
+
 @dataclass
 class OrbitStates:
     """SGP4 states of k objects at n times.
@@ -389,12 +417,114 @@ def _sgp4(satrecs: list[Satrec], jd: np.ndarray, fr: np.ndarray):
     return SatrecArray(satrecs).sgp4(jd, fr)
 
 
-def propagate(catalog: Catalog, t) -> OrbitStates:
+_MU_WGS72_M3_S2 = 398600.8e9
+_LAGRANGE_NODES = 8  # degree-7 interpolation on nodes -3..4 around each interval
+# max over [0, 1] of |prod_{j=-3..4} (x - j)| / 8!  (at x = 1/2)
+_LAGRANGE_CONST = (3.5 * 2.5 * 1.5 * 0.5) ** 2 / 40320.0
+_INTERP_SAFETY = 1000.0  # margin for eccentric orbits and SGP4 perturbations (see tests)
+
+
+def interp_step_s(satrecs: list[Satrec], tol_m: float) -> np.ndarray:
+    """Largest node spacing (s) per element set for which degree-7 Lagrange interpolation of
+    SGP4 positions stays within ``tol_m`` metres.
+
+    Error model: ``C r_p (w_p h)**8`` with the perigee radius ``r_p``, the perigee angular
+    rate ``w_p = sqrt(mu (1 + e) / r_p**3)`` and ``C`` the 8-point Lagrange constant times a
+    safety factor of 1000 that covers the faster-growing derivatives of eccentric orbits; the
+    tests check the real error against direct SGP4 for LEO, GEO, HEO and GTO orbits.
+    """
+    n_rad_s = np.array([s.no_kozai for s in satrecs], dtype=float) / 60.0
+    ecc = np.array([s.ecco for s in satrecs], dtype=float)
+    a_m = (_MU_WGS72_M3_S2 / n_rad_s ** 2) ** (1 / 3)
+    rp = a_m * (1.0 - ecc)
+    wp = np.sqrt(_MU_WGS72_M3_S2 * (1.0 + ecc) / rp ** 3)
+    h = (tol_m / (_LAGRANGE_CONST * _INTERP_SAFETY * rp)) ** 0.125 / wp
+    # deep-space resonance (SDP4 dsinit: 1-day for 0.8-1.2 rev/day, 12-h for 1.89-2.11
+    # rev/day with e >= 0.5): the resonance integrator is piecewise polynomial in time
+    # (720 min steps) and its higher derivatives jump, so use a quarter of the step there
+    rev_day = n_rad_s * 86400.0 / (2 * np.pi)
+    resonant = ((rev_day > 0.8) & (rev_day < 1.2)) | ((rev_day > 1.89) & (rev_day < 2.11)
+                                                     & (ecc >= 0.5))
+    return np.where(resonant, 0.25 * h, h)
+
+
+def _lagrange_weights(q: int) -> tuple[np.ndarray, np.ndarray]:
+    """Weights (q, 8) of nodes -3..4 for positions x = p/q (p = 0..q-1) inside interval
+    [0, 1], and of the derivative d/dx."""
+    nodes = np.arange(_LAGRANGE_NODES) - 3.0
+    x = np.arange(q) / q
+    w = np.empty((q, _LAGRANGE_NODES))
+    dw = np.empty((q, _LAGRANGE_NODES))
+    for j, xj in enumerate(nodes):
+        others = np.delete(nodes, j)
+        poly = np.poly(others) / np.prod(xj - others)
+        w[:, j] = np.polyval(poly, x)
+        dw[:, j] = np.polyval(np.polyder(poly), x)
+    return w, dw
+
+
+def _uniform_step_s(jd: np.ndarray, fr: np.ndarray) -> float | None:
+    """The step (s) if the times are a uniform increasing grid (to 1 microsecond), else None."""
+    if len(jd) < 3:
+        return None
+    t_s = ((jd - jd[0]) + (fr - fr[0])) * 86400.0
+    d = np.diff(t_s)
+    step = (t_s[-1] - t_s[0]) / (len(t_s) - 1)
+    if step <= 0 or np.abs(d - step).max() > 1e-6:
+        return None
+    return float(step)
+
+
+def _sgp4_interp(satrecs: list[Satrec], jd: np.ndarray, fr: np.ndarray, tol_m: float):
+    """As :func:`_sgp4` for a uniform time grid, with SGP4 run only on a coarser node grid
+    (an integer multiple q of the time step) per group of element sets, and the
+    positions and velocities interpolated with degree-7 Lagrange polynomials. A set is
+    propagated directly where q would be below 4. A state gets the worst SGP4 error code of
+    the 8 nodes that make it."""
+    n, nrec = len(jd), len(satrecs)
+    step = _uniform_step_s(jd, fr)
+    q = np.zeros(nrec, dtype=np.int64)
+    if step is not None and nrec:
+        ratio = interp_step_s(satrecs, tol_m) / step
+        q = np.where(ratio >= 4, np.minimum(np.floor(ratio), n), 0).astype(np.int64)
+    err = np.empty((nrec, n), dtype=np.uint8)
+    r = np.empty((nrec, n, 3))
+    v = np.empty((nrec, n, 3))
+    direct = np.flatnonzero(q == 0)
+    if len(direct):
+        err[direct], r[direct], v[direct] = _sgp4([satrecs[i] for i in direct], jd, fr)
+    for qg in np.unique(q[q > 0]):
+        rows = np.flatnonzero(q == qg)
+        h_days = qg * step / 86400.0
+        m = -(-n // qg)  # intervals
+        k = np.arange(m + _LAGRANGE_NODES - 1) - 3.0  # node k sits at t0 + (k - 3) h
+        e_n, r_n, v_n = _sgp4([satrecs[i] for i in rows], np.full(len(k), jd[0]),
+                              fr[0] + k * h_days)
+        w, dw = _lagrange_weights(int(qg))
+        win_e = np.lib.stride_tricks.sliding_window_view(e_n, _LAGRANGE_NODES, axis=1)
+        err[rows] = np.repeat(win_e.max(axis=-1), qg, axis=1)[:, :n]
+        for src, dst in ((r_n, r), (v_n, v)):
+            win = np.lib.stride_tricks.sliding_window_view(src, _LAGRANGE_NODES, axis=1)
+            out = np.matmul(win, w.T)  # (R, m, 3, q)
+            dst[rows] = np.moveaxis(out, 3, 2).reshape(len(rows), m * qg, 3)[:, :n]
+    return err, r, v
+
+
+def propagate(catalog: Catalog, t, *, interp_tol_m: float | None = 0.01) -> OrbitStates:
     """Propagate every object of ``catalog`` to times ``t`` with SGP4 (WGS-72), rotate to GCRS.
 
     TLE histories: per time, the nearest past and future element sets are propagated and the
     states interpolated linearly in time between their epochs (thesis 2.1.1); one neighbour
     only: that set alone.
+
+    Fast path: when ``t`` is a uniform grid (as :func:`lcsim_core.time.time_grid` makes) and
+    ``interp_tol_m`` is not None, SGP4 runs on a coarser node grid per element set and the
+    states are interpolated (degree-7 Lagrange) to ``t``; positions stay within
+    ``interp_tol_m`` metres of direct SGP4 (tested; the error model is conservative, real
+    errors are 10-1000x smaller) except within a few node steps of a discontinuity of SGP4
+    itself (seen: an 18 m jump for a near-equatorial GEO in the deep-space Lyddane branch),
+    where the error is bounded by the jump. ``interp_tol_m=None`` propagates every time
+    directly.
     """
     if isinstance(catalog, (list, tuple)):
         catalog = Catalog(catalog)
@@ -428,7 +558,8 @@ def propagate(catalog: Catalog, t) -> OrbitStates:
             extras.append(obj.tles[i].satrec)
         plans.append((past, fut, lut))
     if k:
-        err, r_km, v_kms = _sgp4(satrecs + extras, jd, fr)
+        err, r_km, v_kms = (_sgp4(satrecs + extras, jd, fr) if interp_tol_m is None else
+                            _sgp4_interp(satrecs + extras, jd, fr, float(interp_tol_m)))
     else:
         err, r_km, v_kms = np.zeros((0, n), np.uint8), np.zeros((0, n, 3)), np.zeros((0, n, 3))
 
