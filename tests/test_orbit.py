@@ -236,3 +236,68 @@ def test_sgp4_errors_are_reported_per_state():
     st = propagate(cat, t)
     assert st.error[0, 0] == 0 and st.error[0, -1] != 0
     assert np.all(np.isnan(st.r_gcrs_m[0][st.error[0] != 0]))
+
+
+# ---------------------------------------------------------------- interpolated fast path
+
+GTO = ("GTO TEST",  # e = 0.73, perigee ~ 200 km, 2.25 rev/day (built here, valid checksums)
+       "1 90001U 24001A   24169.50000000  .00000000  00000+0  00000+0 0  9990",
+       "2 90001  27.0000  10.0000 7300000 178.0000  10.0000  2.25000000    10")
+
+
+def _gto_catalog():
+    l1, l2 = (ln[:68] + checksum(ln) for ln in GTO[1:])
+    return Catalog(parse_tles("\n".join([GTO[0], l1, l2])))
+
+
+def test_interpolated_path_within_tolerance_of_direct_sgp4(rng):
+    from lcsim_core.orbit import replicate_catalog
+    base = Catalog(read_tle_file(WEATHER) + list(_gto_catalog().objects[0].tles))
+    cat = replicate_catalog(base, 120, rng)  # LEO, GEO (stationary and drifting), HEO, GTO
+    t = T.time_grid("2024-06-18T00:00", "2024-06-18T12:00", 10)
+    tol = 0.01
+    fast = propagate(cat, t)  # default interp_tol_m = 0.01
+    ref = propagate(cat, t, interp_tol_m=None)
+    err = np.linalg.norm(fast.r_teme_m - ref.r_teme_m, axis=-1).max(axis=1)
+    verr = np.linalg.norm(fast.v_teme_mps - ref.v_teme_mps, axis=-1).max(axis=1)
+    # SGP4 itself jumps for some near-equatorial deep-space orbits (Lyddane branch switch):
+    # detect jumps in the direct states by their 4th differences (smooth orbits: < 0.2 m)
+    jump = np.linalg.norm(np.diff(ref.r_teme_m, 4, axis=1), axis=-1).max(axis=1)
+    smooth = jump < 1.0
+    assert smooth.sum() >= 110
+    assert err[smooth].max() < tol and verr[smooth].max() < 1e-3
+    assert np.all(err[~smooth] < jump[~smooth])  # bounded by the jump itself
+    assert np.array_equal(fast.error, ref.error)
+    assert np.allclose(fast.element_age_days, ref.element_age_days)
+    # the GTO copies (fast perigee passage) are among the checked
+    assert any(n.startswith("GTO TEST") for n, s in zip(cat.names, smooth) if s)
+
+
+def test_interpolation_steps_are_coarser_than_the_grid():
+    from lcsim_core.orbit import interp_step_s
+    recs = [o.tles[0].satrec for o in Catalog.from_file(WEATHER).objects]
+    h = interp_step_s(recs, 0.01)
+    n = np.array([o.tles[0].mean_motion_rev_day for o in Catalog.from_file(WEATHER).objects])
+    assert np.all(h[n > 11] > 40) and np.all(h[(n > 0.9) & (n < 1.1)] > 150)
+
+
+def test_non_uniform_times_use_direct_sgp4():
+    cat = Catalog.from_file(WEATHER)
+    t = T.as_time(["2024-06-18T00:00:00", "2024-06-18T00:00:10", "2024-06-18T00:00:25",
+                   "2024-06-18T01:00:00"])
+    a, b = propagate(cat, t), propagate(cat, t, interp_tol_m=None)
+    assert np.array_equal(a.r_teme_m, b.r_teme_m)
+
+
+def test_interpolated_path_flags_decay_errors():
+    l1 = with_field(NOAA15[1], 54, 61, " 99999+0")
+    cat = Catalog(parse_tles("\n".join(["DECAY", l1, NOAA15[2]])))
+    # 10 s grid around the decay (about 2024-07-03T11:00): LEO nodes every 70 s
+    t = T.time_grid("2024-07-03T08:00", "2024-07-03T14:00", 10)
+    fast, ref = propagate(cat, t), propagate(cat, t, interp_tol_m=None)
+    first_bad = np.argmax(ref.error[0] != 0)
+    assert first_bad > 0
+    # no error of the direct path is missed, and flags start at most 8 nodes early
+    assert np.all(fast.error[ref.error != 0] != 0)
+    assert 0 <= first_bad - np.argmax(fast.error[0] != 0) <= 8 * 7
+    assert np.all(np.isnan(fast.r_gcrs_m[0, fast.error[0] != 0]))
