@@ -5,12 +5,11 @@ altitude limit at the station), propagates every object, evaluates the observer 
 (:mod:`lcsim_core.constraints`) on the time grid and returns a :class:`NightPlan` with the
 observable windows per object and, for objects never observable, the reason.
 
-Speed: SGP4 runs on a coarse grid of nodes (every ``node_step_s`` = 60 s by default) and the
-positions in between come from cubic Hermite interpolation of the node positions and
-velocities. The interpolation error is ~h^4 r w^4 / 384: 0.3 m for LEO at 60 s, far below
-the kilometres a TLE is good for (tested against direct SGP4 on the fine grid). The
-per-time geometry (station, Sun, Moon, rotation matrices) is computed once; objects are
-processed in chunks to bound memory.
+Speed: the per-time geometry (station, Sun, Moon, rotation matrices) is computed once for
+all objects; objects are propagated and evaluated in batches (``chunk``) to bound memory,
+with :func:`lcsim_core.orbit.propagate`'s interpolated fast path on the uniform grid; the
+Moon and penumbra geometry is only evaluated where an object is above the limit in darkness
+(:func:`lcsim_core.constraints.evaluate`).
 """
 from __future__ import annotations
 
@@ -31,7 +30,7 @@ from . import constraints as C
 from .errors import InputError
 from .io import save_figure, write_table
 from .orbit import TLE, Catalog, propagate
-from .time import as_time, quiet_eop, time_grid
+from .time import as_time, time_grid
 
 #: Element sets older than this (days, |t - epoch|) are flagged in the plan.
 STALE_WARN_DAYS = 30.0
@@ -72,49 +71,6 @@ def _refine(t_before: Time, station, lim_deg: float, rising_dark: bool) -> Time:
     if rising_dark:
         return fine[int(np.argmax(dark))]
     return fine[max(int(np.argmax(~dark)) - 1, 0)]
-
-
-# --------------------------------------------------------------------------- propagation
-@dataclass
-class ChunkStates:
-    """States of a batch of objects: r_gcrs_m (k, n, 3) m, v_gcrs_mps (k, n, 3) m/s or None,
-    error (k, n) SGP4 codes, element_age_days (k, n)."""
-
-    r_gcrs_m: np.ndarray
-    v_gcrs_mps: np.ndarray | None
-    error: np.ndarray
-    element_age_days: np.ndarray
-
-    @classmethod
-    def of(cls, states, sl: slice) -> "ChunkStates":
-        """Objects ``sl`` of an :class:`~lcsim_core.orbit.OrbitStates` (views, no copy)."""
-        return cls(states.r_gcrs_m[sl], states.v_gcrs_mps[sl], states.error[sl], states.element_age_days[sl])
-
-
-def hermite_states(states: ChunkStates, node_s: np.ndarray, t_s: np.ndarray) -> ChunkStates:
-    """Cubic Hermite interpolation of node positions/velocities (``states`` at times ``node_s``,
-    seconds) to the times ``t_s`` (seconds, within the nodes).
-
-    A fine time between two nodes inherits a non-zero SGP4 error code from either node (its
-    position is NaN). Element ages are interpolated linearly.
-    """
-    seg = np.clip(np.searchsorted(node_s, t_s, side="right") - 1, 0, len(node_s) - 2)
-    h = (node_s[seg + 1] - node_s[seg])
-    tau = (t_s - node_s[seg]) / h
-    t2, t3 = tau * tau, tau * tau * tau
-    h00, h10, h01, h11 = 2 * t3 - 3 * t2 + 1, (t3 - 2 * t2 + tau) * h, -2 * t3 + 3 * t2, (t3 - t2) * h
-    r0, r1 = states.r_gcrs_m[:, seg], states.r_gcrs_m[:, seg + 1]
-    v0, v1 = states.v_gcrs_mps[:, seg], states.v_gcrs_mps[:, seg + 1]
-    r = h00[:, None] * r0 + h10[:, None] * v0 + h01[:, None] * r1 + h11[:, None] * v1
-    e0, e1 = states.error[:, seg], states.error[:, seg + 1]
-    err = np.where(e0 != 0, e0, e1)
-    a0, a1 = states.element_age_days[:, seg], states.element_age_days[:, seg + 1]
-    return ChunkStates(r, None, err, a0 + tau * (a1 - a0))
-
-
-def _node_indices(n: int, m: int) -> np.ndarray:
-    idx = np.arange(0, n, m)
-    return idx if idx[-1] == n - 1 else np.append(idx, n - 1)
 
 
 # --------------------------------------------------------------------------- the plan
@@ -204,7 +160,7 @@ def _as_catalog(catalog) -> Catalog:
 
 def plan_night(catalog, station, start=None, stop=None, step_s: float = 10.0,
                sun_alt_max_deg: float = -12.0, *, snr_fn: C.SnrFn | None = None,
-               max_element_age_days: float | None = None, node_step_s: float | None = 60.0,
+               max_element_age_days: float | None = None, interp_tol_m: float | None = 0.01,
                chunk: int = 128, progress: bool | None = False) -> NightPlan:
     """Plan the observations of ``catalog`` (Catalog, list of TLE or TLE file path) from ``station``.
 
@@ -214,8 +170,10 @@ def plan_night(catalog, station, start=None, stop=None, step_s: float = 10.0,
     model ``snr_fn(objects, times, geometry) -> (k, n)`` (see :func:`constraints.evaluate`);
     without it the SNR is reported as not evaluated. ``max_element_age_days``: objects whose
     elements are older are excluded with the reason 'stale elements' (default: only flagged
-    when older than :data:`STALE_WARN_DAYS`). ``node_step_s``: SGP4 node spacing for Hermite
-    interpolation (None: SGP4 at every step). ``chunk``: objects per batch (memory).
+    when older than :data:`STALE_WARN_DAYS`). ``interp_tol_m``: position tolerance of the
+    interpolated SGP4 fast path (None: SGP4 at every step), see :func:`~lcsim_core.orbit.propagate`.
+    ``chunk``: objects per batch (bounds memory:
+    about 0.4 kB per object and time step).
     ``progress``: tqdm bar on stderr (None: only on a terminal).
     """
     cat = _as_catalog(catalog)
@@ -231,15 +189,7 @@ def plan_night(catalog, station, start=None, stop=None, step_s: float = 10.0,
         t_start, t_stop = coming_night(station, start, sun_alt_max_deg)
     times = time_grid(t_start, t_stop, step_s)
     n, k = len(times), len(cat)
-    with quiet_eop():
-        t_s = (times.tai - times[0].tai).to_value(u.s)
     frame = C.station_frame(times, station)
-
-    m = max(1, int(round(node_step_s / step_s))) if node_step_s else 1
-    if n < 2 * m:           # too short for nodes: SGP4 at every step
-        m = 1
-    nodes = _node_indices(n, m)
-    node_states = propagate(cat, times[nodes])
 
     elevation = np.full((k, n), np.nan)
     observable = np.zeros((k, n), dtype=bool)
@@ -252,8 +202,7 @@ def plan_night(catalog, station, start=None, stop=None, step_s: float = 10.0,
     quiet = len(starts) < 2 or (None if progress is None else not progress)
     for c0 in tqdm(starts, total=len(starts), desc="planning", unit="chunk", disable=quiet):
         sl = slice(c0, min(c0 + chunk, k))
-        sub = ChunkStates.of(node_states, sl)
-        fine = sub if m == 1 else hermite_states(sub, t_s[nodes], t_s)
+        fine = propagate(Catalog([x for o in cat.objects[sl] for x in o.tles]), times, interp_tol_m=interp_tol_m)
         res = C.evaluate(fine, times, station, frame=frame, objects=cat.objects[sl], snr_fn=snr_fn,
                          sun_alt_max_deg=sun_alt_max_deg)
         g = res.geometry

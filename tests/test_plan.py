@@ -1,7 +1,6 @@
 """Night planning: coming night, Hermite nodes, windows against skyfield, reasons, SNR hook."""
 from __future__ import annotations
 
-import math
 from pathlib import Path
 
 import numpy as np
@@ -11,9 +10,9 @@ from astropy.coordinates import AltAz, get_body
 
 from lcsim_core import constraints as C
 from lcsim_core.errors import InputError
-from lcsim_core.orbit import Catalog, propagate
+from lcsim_core.orbit import Catalog
 from lcsim_core.paths import TLE_DIR
-from lcsim_core.plan import ChunkStates, coming_night, hermite_states, plan_night
+from lcsim_core.plan import coming_night, plan_night
 from lcsim_core.time import time_grid
 from station_config import load_station, preset_dir
 from station_config.loader import parse_station
@@ -55,17 +54,13 @@ def test_coming_night_edges(pogs):
         coming_night(arctic, "2024-06-17T00:00:00", -12.0)
 
 
-def test_hermite_nodes_against_direct_sgp4(catalog):
-    """60 s SGP4 nodes + cubic Hermite reproduce SGP4 at every 10 s step to < 10 m (LEO < 0.5 m)."""
-    t = time_grid("2024-06-17T03:00:00", "2024-06-17T06:00:00", 10.0)
-    direct = propagate(catalog, t)
-    nodes = np.append(np.arange(0, len(t), 6), len(t) - 1) if (len(t) - 1) % 6 else np.arange(0, len(t), 6)
-    t_s = np.arange(len(t)) * 10.0
-    fine = hermite_states(ChunkStates.of(propagate(catalog, t[nodes]), slice(None)), t_s[nodes], t_s)
-    err = np.linalg.norm(fine.r_gcrs_m - direct.r_gcrs_m, axis=-1).max(axis=1)
-    leo = np.array([o.tles[0].satrec.no_kozai * 1440 / (2 * math.pi) > 10 for o in catalog])
-    assert err.max() < 10.0 and err[leo].max() < 0.5
-    np.testing.assert_allclose(fine.element_age_days, direct.element_age_days, atol=1e-9)
+def test_batches_do_not_change_the_plan(pogs, catalog):
+    kw = dict(start="2024-06-17T04:00:00", stop="2024-06-17T06:00:00", step_s=30.0)
+    one = plan_night(catalog, pogs, **kw)
+    many = plan_night(catalog, pogs, chunk=5, **kw)
+    np.testing.assert_array_equal(one.observable, many.observable)
+    np.testing.assert_array_equal(one.elevation_deg, many.elevation_deg)
+    assert list(one.objects["reason"]) == list(many.objects["reason"]) and len(one.windows) == len(many.windows)
 
 
 def test_windows_agree_with_skyfield(pogs, catalog):
