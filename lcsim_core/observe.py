@@ -183,3 +183,76 @@ def expected_snr(irradiance_w_m2: np.ndarray, telescope: ccd.Telescope, backgrou
     bg = np.asarray(background_e_per_pix_s, dtype=np.float64) * dt
     return ccd.snr(sig, bg, n_ap, telescope.dark_current_e_per_s * dt, telescope.read_noise_e,
                    telescope.gain_e_per_adu)
+
+
+def lambert_sphere_irradiance(r_obj_m: np.ndarray, r_sun_m: np.ndarray, r_obs_m: np.ndarray,
+                              albedo_area_m2: np.ndarray | float, f_sun: np.ndarray | float = 1.0) -> np.ndarray:
+    """Irradiance [W/m^2] at the observer from a diffuse (Lambertian) sphere of albedo x cross-section
+    ``albedo_area_m2``: ``I_sun f_sun (rho A) 2/(3 pi^2) [sin phi + (pi - phi) cos phi] / d^2``, with the
+    Sun-object-observer phase angle phi and the object-observer distance d (positions (..., 3) m,
+    broadcast; I_sun at 1 AU). The generic brightness model of the planning SNR hook."""
+    to_sun = np.asarray(r_sun_m, float) - r_obj_m
+    to_obs = np.asarray(r_obs_m, float) - r_obj_m
+    d = np.linalg.norm(to_obs, axis=-1)
+    cphi = np.einsum("...i,...i->...", to_sun, to_obs) / (np.linalg.norm(to_sun, axis=-1) * d)
+    phi = np.arccos(np.clip(cphi, -1.0, 1.0))
+    phase = 2.0 / (3.0 * np.pi ** 2) * (np.sin(phi) + (np.pi - phi) * np.cos(phi))
+    return spectra.I_SUN_W_M2 * np.asarray(f_sun) * np.asarray(albedo_area_m2) * phase / d ** 2
+
+
+def make_snr_fn(station, *, telescope: ccd.Telescope | None = None, albedo_area_m2=1.0, sky_terms=None,
+                aperture_radius_fwhm: float = 1.0, irradiance_fn=None):
+    """An ``snr_fn(objects, t, geometry) -> snr (k, n)`` for :func:`lcsim_core.constraints.evaluate` and
+    :func:`lcsim_core.plan` (the SNR hook; thesis 2.99).
+
+    At the geometry's candidate points only (elsewhere the SNR is 0), it computes the object's mean
+    irradiance - ``irradiance_fn(objects, t, geometry) -> (k, n)`` W/m^2 if given, else a Lambertian
+    sphere (:func:`lambert_sphere_irradiance`) of ``albedo_area_m2`` (a number, or a mapping from an
+    object's name or satnum to a number, default 1 m^2: about magnitude 12.7 at GEO range) times
+    the penumbra fraction - the sky background at the line of sight from :class:`lcsim_core.sky.SkyModel`
+    (station site brightness, Sun and Moon from the geometry's frame), the airmass, and returns the
+    formula SNR of :func:`expected_snr` for one exposure of the station's integration time.
+    """
+    from . import sky
+
+    tel = ccd.Telescope.from_station(station) if telescope is None else telescope
+    model = sky.SkyModel.for_station(station, telescope=tel, terms=sky_terms)
+
+    def _albedo(objects, k):
+        if not hasattr(albedo_area_m2, "get"):
+            return np.full(k, float(albedo_area_m2))
+        out = np.ones(k)
+        for i, o in enumerate(list(objects) if objects is not None else []):
+            for key in (getattr(o, "satnum", None), getattr(o, "name", None), o):
+                try:
+                    if key is not None and key in albedo_area_m2:
+                        out[i] = float(albedo_area_m2[key])
+                        break
+                except TypeError:
+                    continue
+        return out
+
+    def snr_fn(objects, t, geometry):
+        cand = np.asarray(geometry.candidate, bool)
+        out = np.zeros(cand.shape)
+        ki, ni = np.nonzero(cand)
+        if ki.size == 0:
+            return out
+        fr = geometry.frame
+        r_obj = geometry.r_obj_m[ki, ni]
+        if irradiance_fn is not None:
+            irr = np.asarray(irradiance_fn(objects, t, geometry), float)[ki, ni]
+        else:
+            fs = np.nan_to_num(geometry.f_sun[ki, ni], nan=0.0)
+            irr = lambert_sphere_irradiance(r_obj, fr.r_sun_m[ni], fr.r_obs_m[ni], _albedo(objects, cand.shape[0])[ki],
+                                            fs)
+        el, az = geometry.el_rad[ki, ni], geometry.az_rad[ki, ni]
+        los = np.stack([np.cos(el) * np.sin(az), np.cos(el) * np.cos(az), np.sin(el)], axis=-1)
+        geo = sky.geometry_from_vectors(los, fr.gcrs_to_enu[ni], fr.r_sun_m[ni] - fr.r_obs_m[ni],
+                                        fr.r_moon_m[ni] - fr.r_obs_m[ni], fr.r_moon_m[ni], fr.r_sun_m[ni])
+        bg = model.rates(geo).total
+        x = ccd.pickering_airmass(np.pi / 2 - el)
+        out[ki, ni] = expected_snr(irr, tel, bg, airmass=x, aperture_radius_fwhm=aperture_radius_fwhm)
+        return out
+
+    return snr_fn

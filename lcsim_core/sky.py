@@ -389,7 +389,10 @@ class SkyModel:
         f_corr = spectra.I_SUN_W_M2 / (float(np.interp(550.0, spectra.WAVELENGTH_NM, spectra.solar_irradiance()))
                                        * 1e9)                            # m: W/m^2 per W m^-2 m^-1
         kk = self.k_ground * f_corr
-        bound = kk * float(np.max(lunar_phase_factor(g.moon_phase_rad)[up], initial=0.0)) * 89.0 * (1 + MIE_A1)
+        psi_min = float(np.min(g.moon_sep_rad))
+        mie_max = MIE_A1 * (math.exp(-psi_min / MIE_PSI1_RAD) + MIE_A2)
+        f_max = float(np.max(np.broadcast_to(lunar_phase_factor(g.moon_phase_rad), up.shape)[up], initial=0.0))
+        bound = kk * f_max * float(_moon_table()[3].max()) * (1.0 + mie_max)
         return bound, lambda: kk * moonlight_spectral_radiance(g.z_obs_rad, g.az_obs_rad - g.moon_az_rad,
                                                                g.moon_zenith_rad, g.moon_sep_rad, g.moon_phase_rad)
 

@@ -20,13 +20,14 @@ from functools import lru_cache
 import numpy as np
 from scipy import constants as _c
 
+from . import units as _units
 from .errors import InputError
 from .paths import TABLE_DIR
 
 #: Solar constant used to normalise the solar spectrum in SINT (thesis 2.78), W/m^2.
-I_SUN_W_M2 = 1361.0
+I_SUN_W_M2 = _units.SOLAR_CONSTANT_W_M2
 #: Magnitude-zero irradiance of the project's magnitude system (lcsim_core.units), W/m^2.
-I0_W_M2 = 2.518e-8
+I0_W_M2 = _units.VEGA_ZERO_POINT_W_M2
 #: Wavelength bin width of the common grid, nm.
 DLAMBDA_NM = 5.0
 
