@@ -255,8 +255,7 @@ class SatelliteTracker:
                 ora, odec = self._point(p.t_unix)
                 sep = float(separation(ora, odec, p.ra, p.dec))
                 if sep > self.radius / 2.0 and p.t_unix < t_end:
-                    if sep > self.radius:
-                        w.end, w.cut_short = p.t_unix, True
+                    w.end, w.cut_short = min(w.end, p.t_unix), sep > self.radius   # the slew ends the window
                     log.info("object %.1f arcsec off centre: re-pointing", math.degrees(sep) * 3600)
                     break
 

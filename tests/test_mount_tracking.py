@@ -1,0 +1,105 @@
+"""GEO and LEO tracking against the simulator: the object stays inside the field in every reported window.
+
+Truth is independent of the driver: the object's JNow position comes from astropy (AltAz -> TETE) of the
+synthetic track, the mount's from the simulator's recorded trajectory.
+"""
+from __future__ import annotations
+
+import math
+
+import astropy.units as u
+import numpy as np
+import pytest
+from astropy.coordinates import TETE, AltAz, SkyCoord
+from astropy.time import Time
+
+from app.mount.tracking import Prediction, SatelliteTracker
+from test_mount_support import NIGHT, STATION, rig
+
+pytestmark = pytest.mark.timeout(90)
+
+
+def geo_track(t0, az0_deg=170.0, el0_deg=45.0, drift_deg_s=2e-4):
+    """Nearly fixed in alt/az, drifting slowly in azimuth (an inclined GEO, exaggerated)."""
+    def fn(t):
+        t = np.asarray(t, float)
+        return np.radians(az0_deg + drift_deg_s * (t - t0)), np.full(t.shape, math.radians(el0_deg))
+    return fn
+
+
+def leo_track(tc, az_deg=100.0, el_deg=60.0, dist_m=9.0e5, speed_m_s=7.5e3):
+    """Straight-line flyby in the local ENU frame: closest approach at az/el, ``dist_m`` away, at ``tc``."""
+    az, el = math.radians(az_deg), math.radians(el_deg)
+    r0 = dist_m * np.array([math.cos(el) * math.sin(az), math.cos(el) * math.cos(az), math.sin(el)])
+    vdir = np.cross(r0 / dist_m, [0.0, 0.0, 1.0])
+    vdir /= np.linalg.norm(vdir)
+
+    def fn(t):
+        r = r0[None, :] + (np.asarray(t, float) - tc)[:, None] * speed_m_s * vdir[None, :]
+        return np.arctan2(r[:, 0], r[:, 1]) % (2 * math.pi), np.arctan2(r[:, 2], np.hypot(r[:, 0], r[:, 1]))
+    return fn
+
+
+def _truth_jnow(fn, t):
+    tt = Time(t, format="unix")
+    az, el = fn(t)
+    c = SkyCoord(az=az * u.rad, alt=el * u.rad,
+                 frame=AltAz(obstime=tt, location=STATION.location, pressure=0 * u.hPa))
+    j = c.transform_to(TETE(obstime=tt, location=STATION.location))
+    return j.ra.rad, j.dec.rad
+
+
+def _check_windows(sim, fn, report, half_fov_deg, t_from, t_to, min_cover):
+    assert report.windows, "no exposure window reported"
+    tt, tra, tdec = sim.trajectory_arrays()
+    samples = np.concatenate([np.linspace(w.start, w.end, 25) for w in report.windows])
+    mra = np.interp(samples, tt, np.unwrap(tra)) % (2 * math.pi)
+    mdec = np.interp(samples, tt, tdec)
+    ora, odec = _truth_jnow(fn, samples)
+    sep = SkyCoord(ra=mra * u.rad, dec=mdec * u.rad).separation(SkyCoord(ra=ora * u.rad, dec=odec * u.rad)).deg
+    assert sep.max() < half_fov_deg, f"object {sep.max():.3f} deg off centre (half field {half_fov_deg})"
+    assert all(a.end <= b.start for a, b in zip(report.windows, report.windows[1:])), "windows overlap"
+    cover = sum(min(w.end, t_to) - max(w.start, t_from) for w in report.windows) / (t_to - t_from)
+    assert cover <= 1.0 + 1e-9
+    assert cover >= min_cover, f"windows cover {cover:.0%} of the pass"
+    return cover, sep.max()
+
+
+def test_geo_track_keeps_object_in_field():
+    fov = 0.5
+    with rig(start=NIGHT, scale=300.0) as (sim, m, clock):
+        t0 = clock.now()
+        fn = geo_track(t0)
+        seen = []
+        tr = SatelliteTracker(m, Prediction(fn, "altaz"), fov, on_window=seen.append, check_s=30.0)
+        assert tr.classify(t0, t0 + 1800) == "geo"
+        rep = tr.run(t0 + 1800.0)
+        assert rep.mode == "geo" and seen == rep.windows
+        assert m.tracking_mode == "off"                      # the drive stands still under a GEO object
+        assert rep.gotos >= 2                                # the drift made it re-point
+        _check_windows(sim, fn, rep, fov / 2, rep.windows[0].start, t0 + 1800.0, 0.9)
+
+
+def test_leo_leapfrog_keeps_object_in_field_in_every_window():
+    fov = 1.0
+    with rig(start=NIGHT, scale=8.0) as (sim, m, clock):
+        t0 = clock.now()
+        fn = leo_track(t0 + 45.0)
+        tr = SatelliteTracker(m, Prediction(fn, "altaz"), fov)
+        assert tr.classify(t0, t0 + 90) == "moving"
+        rep = tr.run(t0 + 90.0, mode="leapfrog")
+        assert rep.mode == "leapfrog" and rep.gotos >= 5
+        assert not any(c.startswith((":RR", ":RD")) for c in sim.sent_commands())
+        _check_windows(sim, fn, rep, fov / 2, t0, t0 + 90.0, 0.25)
+
+
+def test_leo_rate_tracking_keeps_object_in_field():
+    fov = 1.0
+    with rig(start=NIGHT, scale=8.0) as (sim, m, clock):
+        t0 = clock.now()
+        fn = leo_track(t0 + 40.0)
+        tr = SatelliteTracker(m, Prediction(fn, "altaz"), fov, update_s=0.5)
+        rep = tr.run(t0 + 80.0)                             # auto: the simulator offers custom rates
+        assert rep.mode == "rates" and rep.rate_updates > 20
+        _check_windows(sim, fn, rep, fov / 2, rep.windows[0].start, t0 + 80.0, 0.7)
+        assert m.tracking_mode == "sidereal"
