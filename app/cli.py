@@ -58,7 +58,9 @@ def build_parser(only: str | None = None) -> argparse.ArgumentParser:
 
 
 def _one_line_warning(message, category, filename, lineno, file=None, line=None):
-    print(f"lcsim: warning: {str(message).splitlines()[0]}", file=sys.stderr if file is None else file)
+    text = str(message).splitlines()[0]
+    text = text[len("lcsim: "):] if text.startswith("lcsim: ") else text
+    print(f"lcsim: warning: {text}", file=sys.stderr if file is None else file)
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -95,3 +95,12 @@ def test_python_dash_m_app(tmp_path):
     r = subprocess.run([sys.executable, "-m", "app", "--list-stations"], capture_output=True, text=True,
                        cwd=Path(__file__).resolve().parent.parent, timeout=120)
     assert r.returncode == 0 and r.stdout.startswith("pogs") and "POGS" in r.stdout
+
+
+def test_far_future_date_runs_and_every_warning_is_one_line(tmp_path, capsys):
+    rc, out, err = _run(capsys, ["night", "--date", "2029-01-01", "--hours", "1", "--step", "60", "--quiet",
+                                 "--out", str(tmp_path / "o")])
+    assert rc == 0
+    lines = [x for x in err.splitlines() if x.strip()]
+    assert lines and all(x.startswith("lcsim") for x in lines) and "ERFA" not in err
+    assert any("days old" in x for x in lines) and any("SNR not evaluated" in x for x in lines)

@@ -68,12 +68,13 @@ def register(subparsers) -> None:
 def run(args) -> int:
     """Handler of ``lcsim night``; returns the exit status."""
     import astropy.units as u
+    from astropy.time import Time
 
     from lcsim_core.errors import InputError
     from lcsim_core.orbit import Catalog
     from lcsim_core.paths import TLE_DIR
     from lcsim_core.plan import plan_night
-    from lcsim_core.time import as_time
+    from lcsim_core.time import as_time, quiet_eop
     from station_config import list_stations, load_station
 
     if args.list_stations:
@@ -84,20 +85,21 @@ def run(args) -> int:
     station = load_station(args.station)
     catalog = Catalog.from_file(args.tle if args.tle else TLE_DIR / DEFAULT_TLE)
     sun_alt = station.constraints.sun_altitude_max_deg if args.sun_alt is None else args.sun_alt
-    start = stop = None
-    if args.date is not None:
-        start = as_time(args.date, field="--date")
-    if args.hours is not None:
-        if not args.hours > 0:
-            raise InputError(f"--hours must be positive, got {args.hours}", field="--hours")
-        from astropy.time import Time
-        start = Time.now() if start is None else start
-        stop = start + args.hours * u.h
-    plan = plan_night(catalog, station, start=start, stop=stop, step_s=args.step, sun_alt_max_deg=sun_alt,
-                      max_element_age_days=args.max_age, progress=None if not args.quiet else False)
-    paths = plan.write(args.out, plot=not args.no_plot)
-    if not args.quiet:
-        print(plan.summary())
+    with quiet_eop():  # astropy/ERFA repeat 'dubious year' per call; check_eop says it once
+        start = stop = None
+        if args.date is not None:
+            start = as_time(args.date, field="--date")
+        if args.hours is not None:
+            if not args.hours > 0:
+                raise InputError(f"--hours must be positive, got {args.hours}", field="--hours")
+            start = Time.now() if start is None else start
+            stop = start + args.hours * u.h
+        plan = plan_night(catalog, station, start=start, stop=stop, step_s=args.step, sun_alt_max_deg=sun_alt,
+                          max_element_age_days=args.max_age, progress=None if not args.quiet else False)
+        paths = plan.write(args.out, plot=not args.no_plot)
+        summary = None if args.quiet else plan.summary()
+    if summary is not None:
+        print(summary)
         print()
     else:  # the summary shows the warnings; without it they go to stderr
         for w in plan.warnings:
