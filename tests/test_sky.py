@@ -136,7 +136,7 @@ def test_starlight_map_follows_the_milky_way():
     assert 10 < np.median(f_high) < 60
     # bright layer = the catalogue's own flux, cell by cell (one cell recomputed independently)
     cat = starmap.load_catalog()
-    sel = (cat["ra"] >= 100) & (cat["ra"] < 101) & (cat["dec"] >= 20) & (cat["dec"] < 21)
+    sel = (cat["ra"] >= 100) & (cat["ra"] < 101) & (cat["dec"] >= 20) & (cat["dec"] < 21) & (cat["mag"] >= 6)
     area = (math.sin(math.radians(21)) - math.sin(math.radians(20))) * 180 / math.pi
     assert m.bright[110, 100] == pytest.approx(np.sum(10 ** (-0.4 * (cat["mag"][sel] - 10.0))) / area, rel=1e-5)
 
