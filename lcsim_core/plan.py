@@ -118,6 +118,7 @@ class NightPlan:
                      st.constraints.moon_exclusion_deg,
                      "evaluated" if self.snr_evaluated else "NOT EVALUATED (no SNR model supplied)")]
         lines += [f"  WARNING: {w}" for w in self.warnings]
+        lines.append(f"  age d: element age at mid-interval (negative: epoch after it); '!' older than {STALE_WARN_DAYS:g} d")
         hdr = f"{'object':<26}{'satnum':>7}{'win':>5}{'first start':>21}{'total min':>10}{'peak el':>8}{'age d':>8}  reason"
         lines += ["", hdr, "-" * len(hdr)]
         w = self.windows
