@@ -1,0 +1,151 @@
+"""Synthetic frames: stars where the WCS puts the catalogue, counts equal to catalogue magnitudes within
+noise, streak geometry, background noise statistics, FITS header round trip."""
+import math
+
+import numpy as np
+import pytest
+from astropy.coordinates import SkyCoord
+import astropy.units as u
+from astropy.time import Time
+
+from lcsim_core import starmap, synth
+from tests.test_ccd import pogs_like
+
+FIELD = SkyCoord(l=30 * u.deg, b=4 * u.deg, frame="galactic").icrs      # star-rich field
+T0 = "2024-03-01T05:00:00"
+
+
+def small_telescope(**kw):
+    """1024 x 1024 pixels of 4 arcsec (1.14 deg field), 8 arcsec seeing: sigma = 0.85 pix; no saturation."""
+    base = dict(pixels=(1024, 1024), pixel_scale_arcsec=4.0, seeing_fwhm_arcsec=8.0, full_well_e=1e12, adc_bits=32,
+                integration_time_s=1.0)
+    base.update(kw)
+    return pogs_like(**base)
+
+
+def catalogue_pixels(w, t_mid, stars):
+    """Catalogue positions at the epoch (linear proper motion, computed here independently) -> pixels."""
+    dt = t_mid.jyear - 2016.0
+    dec = stars["dec"] + stars["pmdec"] * dt / 3.6e6
+    ra = stars["ra"] + stars["pmra"] * dt / 3.6e6 / np.cos(np.radians(stars["dec"]))
+    return w.world_to_pixel(SkyCoord(ra=ra * u.deg, dec=dec * u.deg, frame="icrs"))
+
+
+def _frame(tmp_path, rng, **kw):
+    tel = kw.pop("telescope", small_telescope())
+    fr = synth.synthesize_frame(tel, rng, ra_rad=FIELD.ra.rad, dec_rad=FIELD.dec.rad, t_start=T0, **kw)
+    path = tmp_path / "frame.fits"
+    synth.write_fits(fr, path)
+    data, hdr, w = synth.read_frame(path)
+    return tel, fr, data, hdr, w
+
+
+def _isolated(x, y, nx, ny, sep=14.0, edge=12.0):
+    d = np.hypot(x[:, None] - x[None, :], y[:, None] - y[None, :])
+    np.fill_diagonal(d, np.inf)
+    return (d.min(axis=1) > sep) & (x > edge) & (x < nx - 1 - edge) & (y > edge) & (y < ny - 1 - edge)
+
+
+def _moments(img, x0, y0, half):
+    yy, xx = np.mgrid[-half:half + 1, -half:half + 1]
+    cx, cy = int(round(x0)), int(round(y0))
+    cut = img[cy - half:cy + half + 1, cx - half:cx + half + 1]
+    s = cut.sum()
+    mx, my = (cut * (xx + cx)).sum() / s, (cut * (yy + cy)).sum() / s
+    return s, mx, my, cut, xx + cx - mx, yy + cy - my
+
+
+def test_star_positions_and_counts_match_the_catalogue(tmp_path, rng):
+    bg = 40.0
+    tel, fr, data, hdr, w = _frame(tmp_path, rng, background_e_per_pix=bg, airmass=1.3)
+    assert hdr["NSTARS"] >= 15
+    t_mid = Time(hdr["DATE-MID"], scale="utc")
+    cat = starmap.load_catalog()
+    # catalogue stars that should be in the frame, found from the header's WCS alone
+    near = cat[np.abs(cat["dec"] - math.degrees(FIELD.dec.rad)) < 1.0]
+    px, py = catalogue_pixels(w, t_mid, near)
+    mg = 5 * tel.sigma_pix()                                      # stars just outside still spill light in
+    inside = (px > -mg) & (px < 1023 + mg) & (py > -mg) & (py < 1023 + mg)
+    assert inside.sum() == hdr["NSTARS"]
+    np.testing.assert_allclose(np.sort(px[inside]), np.sort(fr.stars["x"]), atol=1e-6)
+    px, py, g = px[inside], py[inside], near["mag"][inside].astype(float)
+    iso = _isolated(px, py, 1024, 1024)
+    assert iso.sum() >= 10
+    level = tel.bias_adu + (bg + tel.dark_current_e_per_s * tel.integration_time_s) / tel.gain_e_per_adu
+    img = (data - level) * tel.gain_e_per_adu                     # electrons above the expected background
+    noise_pix = bg + tel.dark_current_e_per_s + tel.read_noise_e ** 2 + tel.gain_e_per_adu ** 2 / 12
+    checked = 0
+    for x0, y0, m in zip(px[iso], py[iso], g[iso]):
+        s, mx, my, cut, dx, dy = _moments(img, x0, y0, 6)
+        expected = float(tel.bint(1.3)) * 10 ** (-0.4 * m) * tel.integration_time_s
+        sigma = math.sqrt(expected + cut.size * noise_pix)
+        assert abs(s - expected) < 4 * sigma                      # counts = catalogue magnitude within noise
+        # centroid error of a Gaussian with N electrons: sigma_psf / sqrt(N) (+ background)
+        assert math.hypot(mx - x0, my - y0) < 0.05
+        checked += 1
+    assert checked >= 10
+
+
+def test_rate_tracking_streaks_stars_about_their_wcs_position(tmp_path, rng):
+    rate = (6.0, 2.5)                                             # object rate relative to the stars, pix/s
+    tel, fr, data, hdr, w = _frame(tmp_path, rng, tracking="rate", object_rate_pix_s=rate, object_e=2e6,
+                                   telescope=small_telescope(integration_time_s=4.0, read_noise_e=0.0,
+                                                             dark_current_e_per_s=0.0), background_e_per_pix=0.0)
+    assert hdr["TRACKMOD"] == "RATE"
+    L = math.hypot(*rate) * 4.0
+    assert hdr["STRKLEN"] == pytest.approx(L)
+    img = (data - tel.bias_adu) * tel.gain_e_per_adu
+    x, y = np.asarray(fr.stars["x"]), np.asarray(fr.stars["y"])
+    bright = _isolated(x, y, 1024, 1024, sep=40.0, edge=30.0) & (np.asarray(fr.stars["counts_e"]) > 2e5)
+    assert bright.sum() >= 3
+    u_ = np.array(rate) / math.hypot(*rate)
+    s2 = tel.sigma_pix() ** 2 + 1 / 12                              # PSF + pixel-box variance
+    for x0, y0 in zip(x[bright], y[bright]):
+        s, mx, my, cut, dx, dy = _moments(img, x0, y0, 22)
+        assert math.hypot(mx - x0, my - y0) < 0.05                  # streak midpoint = WCS position
+        var_along = (cut * (dx * u_[0] + dy * u_[1]) ** 2).sum() / s
+        assert math.sqrt(12 * (var_along - s2)) == pytest.approx(L, rel=0.01)   # uniform segment: L^2/12
+    # the tracked object is a point at (OBJX, OBJY)
+    s, mx, my, *_ = _moments(img, hdr["OBJX"], hdr["OBJY"], 6)
+    assert math.hypot(mx - hdr["OBJX"], my - hdr["OBJY"]) < 0.01
+    assert s == pytest.approx(2e6, rel=0.01)
+
+
+def test_sidereal_object_streak_length(tmp_path, rng):
+    tel = small_telescope(integration_time_s=10.0, read_noise_e=0.0, dark_current_e_per_s=0.0)
+    tel_, fr, data, hdr, w = _frame(tmp_path, rng, tracking="sidereal", object_rate_pix_s=(-3.0, 0.0),
+                                    object_e=5e6, object_xy=(300.3, 700.6), telescope=tel, stars=False)
+    assert hdr["NSTARS"] == 0 and hdr["TRACKMOD"] == "SIDEREAL"
+    img = (data - tel.bias_adu) * tel.gain_e_per_adu
+    s, mx, my, cut, dx, dy = _moments(img, 300.3, 700.6, 24)
+    assert s == pytest.approx(5e6, rel=0.003)
+    assert (mx, my) == pytest.approx((300.3, 700.6), abs=0.01)
+    var_x = (cut * dx ** 2).sum() / s
+    assert math.sqrt(12 * (var_x - tel.sigma_pix() ** 2 - 1 / 12)) == pytest.approx(30.0, rel=0.01)
+
+
+def test_background_noise_statistics_and_header(tmp_path, rng):
+    tel = small_telescope(pixels=(512, 512), gain_e_per_adu=2.0, read_noise_e=5.0)
+    bg = 200.0
+    tel_, fr, data, hdr, w = _frame(tmp_path, rng, stars=False, background_e_per_pix=bg, telescope=tel,
+                                    object_name="TEST-OBJ", exposure_s=3.0)
+    mean_e = bg + tel.dark_current_e_per_s * 3.0
+    assert data.mean() == pytest.approx(tel.bias_adu + mean_e / 2.0, abs=0.05)
+    # variance in ADU^2: (Poisson + read^2) / g^2 + 1/12 (rounding)
+    assert data.var() == pytest.approx((mean_e + 25.0) / 4.0 + 1 / 12, rel=0.02)
+    for key in ("DATE-OBS", "EXPTIME", "RA_PNT", "DEC_PNT", "TRACKMOD", "GAIN", "PEDESTAL", "SATURATE",
+                "CTYPE1", "CRVAL1", "OBJECT", "SKYLEVEL"):
+        assert key in hdr
+    assert hdr["DATE-OBS"].startswith("2024-03-01T05:00:00") and hdr["EXPTIME"] == 3.0
+    assert hdr["GAIN"] == 2.0 and hdr["OBJECT"] == "TEST-OBJ"
+    assert hdr["RA_PNT"] == pytest.approx(FIELD.ra.deg) and w.wcs.ctype[0] == "RA---TAN"
+    assert not [p for p in tmp_path.iterdir() if p.name.startswith(".")]      # atomic write left no temp
+
+
+def test_saturation_in_frames(rng):
+    tel = pogs_like(pixels=(256, 256))
+    fr = synth.synthesize_frame(tel, rng, ra_rad=1.0, dec_rad=0.3, t_start=T0, object_e=5e6, stars=False)
+    # full well 1e5 e- at gain 1 plus the bias exceeds the 16-bit ADC: the core clips at 65535
+    assert fr.data.max() == tel.adc_max_adu
+    assert fr.saturated.sum() >= 5 and np.all(fr.data[fr.saturated] == tel.adc_max_adu)
+    assert fr.data.dtype == np.uint16
