@@ -188,9 +188,9 @@ def topocentric(r_gcrs_m: np.ndarray, t, location: EarthLocation, *,
     m = gcrs_to_itrs_matrix(t) if gcrs_to_itrs is None else gcrs_to_itrs
     r_st_itrs = station_itrs(location)
     st_gcrs = apply_matrix(_transpose(m), r_st_itrs)
-    rel = np.asarray(r_gcrs_m, dtype=np.float64) - st_gcrs
-    rng = np.sqrt(np.einsum("...i,...i->...", rel, rel))
-    los = rel / rng[..., None]
+    los = np.asarray(r_gcrs_m, dtype=np.float64) - st_gcrs
+    rng = np.sqrt(np.einsum("...i,...i->...", los, los))
+    los /= rng[..., None]
     enu = enu_matrix(location.lat.to_value("rad"), location.lon.to_value("rad"))
     local = apply_matrix(enu[None] @ m, los)
     az = _angle_0_2pi(np.arctan2(local[..., 0], local[..., 1]))

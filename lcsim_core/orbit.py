@@ -395,7 +395,8 @@ def replicate_catalog(catalog: Catalog, n_objects: int, rng: np.random.Generator
 class OrbitStates:
     """SGP4 states of k objects at n times.
 
-    r_teme_m, v_teme_mps, r_gcrs_m, v_gcrs_mps: (k, n, 3) in m and m/s (NaN where SGP4 failed);
+    r_teme_m, v_teme_mps, r_gcrs_m, v_gcrs_mps: (k, n, 3) in m and m/s (NaN where SGP4 failed;
+    the velocities are None with ``propagate(..., with_velocity=False)``);
     error: (k, n) SGP4 error codes (0 = ok, see ``SGP4_ERRORS``); element_age_days: (k, n),
     time minus the epoch of the nearest element set used (positive: elements older than t);
     t: the times (n); satnums, names: per object.
@@ -448,19 +449,16 @@ def interp_step_s(satrecs: list[Satrec], tol_m: float) -> np.ndarray:
     return np.where(resonant, 0.25 * h, h)
 
 
-def _lagrange_weights(q: int) -> tuple[np.ndarray, np.ndarray]:
+def _lagrange_weights(q: int) -> np.ndarray:
     """Weights (q, 8) of nodes -3..4 for positions x = p/q (p = 0..q-1) inside interval
-    [0, 1], and of the derivative d/dx."""
+    [0, 1]."""
     nodes = np.arange(_LAGRANGE_NODES) - 3.0
     x = np.arange(q) / q
     w = np.empty((q, _LAGRANGE_NODES))
-    dw = np.empty((q, _LAGRANGE_NODES))
     for j, xj in enumerate(nodes):
         others = np.delete(nodes, j)
-        poly = np.poly(others) / np.prod(xj - others)
-        w[:, j] = np.polyval(poly, x)
-        dw[:, j] = np.polyval(np.polyder(poly), x)
-    return w, dw
+        w[:, j] = np.polyval(np.poly(others) / np.prod(xj - others), x)
+    return w
 
 
 def _uniform_step_s(jd: np.ndarray, fr: np.ndarray) -> float | None:
@@ -475,12 +473,13 @@ def _uniform_step_s(jd: np.ndarray, fr: np.ndarray) -> float | None:
     return float(step)
 
 
-def _sgp4_interp(satrecs: list[Satrec], jd: np.ndarray, fr: np.ndarray, tol_m: float):
+def _sgp4_interp(satrecs: list[Satrec], jd: np.ndarray, fr: np.ndarray, tol_m: float,
+                 with_velocity: bool = True):
     """As :func:`_sgp4` for a uniform time grid, with SGP4 run only on a coarser node grid
     (an integer multiple q of the time step) per group of element sets, and the
     positions and velocities interpolated with degree-7 Lagrange polynomials. A set is
     propagated directly where q would be below 4. A state gets the worst SGP4 error code of
-    the 8 nodes that make it."""
+    the 8 nodes that make it. Without ``with_velocity`` the velocities are None."""
     n, nrec = len(jd), len(satrecs)
     step = _uniform_step_s(jd, fr)
     q = np.zeros(nrec, dtype=np.int64)
@@ -489,10 +488,13 @@ def _sgp4_interp(satrecs: list[Satrec], jd: np.ndarray, fr: np.ndarray, tol_m: f
         q = np.where(ratio >= 4, np.minimum(np.floor(ratio), n), 0).astype(np.int64)
     err = np.empty((nrec, n), dtype=np.uint8)
     r = np.empty((nrec, n, 3))
-    v = np.empty((nrec, n, 3))
+    v = np.empty((nrec, n, 3)) if with_velocity else None
     direct = np.flatnonzero(q == 0)
     if len(direct):
-        err[direct], r[direct], v[direct] = _sgp4([satrecs[i] for i in direct], jd, fr)
+        e_d, r_d, v_d = _sgp4([satrecs[i] for i in direct], jd, fr)
+        err[direct], r[direct] = e_d, r_d
+        if with_velocity:
+            v[direct] = v_d
     for qg in np.unique(q[q > 0]):
         rows = np.flatnonzero(q == qg)
         h_days = qg * step / 86400.0
@@ -500,17 +502,18 @@ def _sgp4_interp(satrecs: list[Satrec], jd: np.ndarray, fr: np.ndarray, tol_m: f
         k = np.arange(m + _LAGRANGE_NODES - 1) - 3.0  # node k sits at t0 + (k - 3) h
         e_n, r_n, v_n = _sgp4([satrecs[i] for i in rows], np.full(len(k), jd[0]),
                               fr[0] + k * h_days)
-        w, dw = _lagrange_weights(int(qg))
+        w = _lagrange_weights(int(qg))
         win_e = np.lib.stride_tricks.sliding_window_view(e_n, _LAGRANGE_NODES, axis=1)
         err[rows] = np.repeat(win_e.max(axis=-1), qg, axis=1)[:, :n]
-        for src, dst in ((r_n, r), (v_n, v)):
+        for src, dst in ((r_n, r), (v_n, v))[:2 if with_velocity else 1]:
             win = np.lib.stride_tricks.sliding_window_view(src, _LAGRANGE_NODES, axis=1)
             out = np.matmul(win, w.T)  # (R, m, 3, q)
             dst[rows] = np.moveaxis(out, 3, 2).reshape(len(rows), m * qg, 3)[:, :n]
     return err, r, v
 
 
-def propagate(catalog: Catalog, t, *, interp_tol_m: float | None = 0.01) -> OrbitStates:
+def propagate(catalog: Catalog, t, *, interp_tol_m: float | None = 0.01,
+              with_velocity: bool = True) -> OrbitStates:
     """Propagate every object of ``catalog`` to times ``t`` with SGP4 (WGS-72), rotate to GCRS.
 
     TLE histories: per time, the nearest past and future element sets are propagated and the
@@ -523,8 +526,12 @@ def propagate(catalog: Catalog, t, *, interp_tol_m: float | None = 0.01) -> Orbi
     ``interp_tol_m`` metres of direct SGP4 (tested; the error model is conservative, real
     errors are 10-1000x smaller) except within a few node steps of a discontinuity of SGP4
     itself (seen: an 18 m jump for a near-equatorial GEO in the deep-space Lyddane branch),
-    where the error is bounded by the jump. ``interp_tol_m=None`` propagates every time
-    directly.
+    where the error is bounded by the jump. Tolerances below ~1 cm are limited by SGP4's own
+    few-millimetre jumps at the 720 min steps of the deep-space resonance integrator.
+    ``interp_tol_m=None`` propagates every time directly.
+
+    ``with_velocity=False`` skips the velocities (``v_teme_mps``/``v_gcrs_mps`` are None):
+    less time and memory for planning, which needs positions only.
     """
     if isinstance(catalog, (list, tuple)):
         catalog = Catalog(catalog)
@@ -559,11 +566,15 @@ def propagate(catalog: Catalog, t, *, interp_tol_m: float | None = 0.01) -> Orbi
         plans.append((past, fut, lut))
     if k:
         err, r_km, v_kms = (_sgp4(satrecs + extras, jd, fr) if interp_tol_m is None else
-                            _sgp4_interp(satrecs + extras, jd, fr, float(interp_tol_m)))
+                            _sgp4_interp(satrecs + extras, jd, fr, float(interp_tol_m),
+                                         with_velocity))
     else:
         err, r_km, v_kms = np.zeros((0, n), np.uint8), np.zeros((0, n, 3)), np.zeros((0, n, 3))
+    if not with_velocity:
+        v_kms = None
 
-    r, v, e = r_km[:k], v_kms[:k], err[:k].astype(np.int16)
+    r, e = r_km[:k], err[:k].astype(np.int16)
+    v = None if v_kms is None else v_kms[:k]
     age = np.empty((k, n))
     cols = np.arange(n)
     for j, (obj, plan) in enumerate(zip(catalog.objects, plans)):
@@ -579,18 +590,24 @@ def propagate(catalog: Catalog, t, *, interp_tol_m: float | None = 0.01) -> Orbi
         rp, rf = lut[p_i], lut[f_i]
         w = np.where(both, (tjd - ep[p_i]) / np.where(both, ep[f_i] - ep[p_i], 1.0), 0.0)
         r[j] = (1.0 - w[:, None]) * r_km[rp, cols] + w[:, None] * r_km[rf, cols]
-        v[j] = (1.0 - w[:, None]) * v_kms[rp, cols] + w[:, None] * v_kms[rf, cols]
+        if v is not None:
+            v[j] = (1.0 - w[:, None]) * v_kms[rp, cols] + w[:, None] * v_kms[rf, cols]
         e_p, e_f = err[rp, cols], err[rf, cols]
         e[j] = np.where((w < 1.0) & (e_p != 0), e_p, np.where(w > 0.0, e_f, 0))
         nearest = np.where(np.abs(tjd - ep[p_i]) <= np.abs(tjd - ep[f_i]), p_i, f_i)
         age[j] = tjd - ep[nearest]
 
     bad = e != 0
-    r_teme = r * 1e3
-    v_teme = v * 1e3
-    r_teme[bad] = np.nan  # sgp4 returns numbers for some failures (e.g. decayed)
-    v_teme[bad] = np.nan
     mat = teme_to_gcrs_matrix(t)
-    return OrbitStates(t=t, satnums=catalog.satnums, names=catalog.names, r_teme_m=r_teme,
-                       v_teme_mps=v_teme, r_gcrs_m=apply_matrix(mat, r_teme),
-                       v_gcrs_mps=apply_matrix(mat, v_teme), error=e, element_age_days=age)
+    out = []
+    for x in (r, v):
+        if x is None:
+            out += [None, None]
+            continue
+        x = x if len(x) == len(r_km) else np.ascontiguousarray(x)  # drop history extras
+        x *= 1e3  # km -> m in place
+        x[bad] = np.nan  # sgp4 returns numbers for some failures (e.g. decayed)
+        out += [x, apply_matrix(mat, x)]
+    return OrbitStates(t=t, satnums=catalog.satnums, names=catalog.names, r_teme_m=out[0],
+                       v_teme_mps=out[2], r_gcrs_m=out[1], v_gcrs_mps=out[3], error=e,
+                       element_age_days=age)

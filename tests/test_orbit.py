@@ -281,6 +281,16 @@ def test_interpolation_steps_are_coarser_than_the_grid():
     assert np.all(h[n > 11] > 40) and np.all(h[(n > 0.9) & (n < 1.1)] > 150)
 
 
+def test_positions_only_mode_gives_the_same_positions():
+    cat = Catalog.from_file(WEATHER)
+    t = T.time_grid("2024-06-18T00:00", "2024-06-18T02:00", 10)
+    a, b = propagate(cat, t), propagate(cat, t, with_velocity=False)
+    assert b.v_teme_mps is None and b.v_gcrs_mps is None
+    assert np.array_equal(a.r_gcrs_m, b.r_gcrs_m) and np.array_equal(a.error, b.error)
+    h = propagate(goes15_history(), t, with_velocity=False)
+    assert h.r_gcrs_m.shape == (1, len(t), 3) and h.v_gcrs_mps is None
+
+
 def test_non_uniform_times_use_direct_sgp4():
     cat = Catalog.from_file(WEATHER)
     t = T.as_time(["2024-06-18T00:00:00", "2024-06-18T00:00:10", "2024-06-18T00:00:25",
