@@ -120,6 +120,7 @@ def penumbra_fraction(r_obj_m: np.ndarray, r_sun_m: np.ndarray, earth_radius_m: 
     radius (the largest possible) so the test is conservative for the default radius; points
     inside the Earth are never skipped.
     ``skip=False`` evaluates the overlap everywhere (the reference the skip is tested against).
+    Non-finite positions give NaN.
     """
     r, rs_vec = np.broadcast_arrays(np.asarray(r_obj_m, dtype=np.float64),
                                     np.asarray(r_sun_m, dtype=np.float64) - np.asarray(r_obj_m, dtype=np.float64))
@@ -146,6 +147,7 @@ def penumbra_fraction(r_obj_m: np.ndarray, r_sun_m: np.ndarray, earth_radius_m: 
         frac = 1.0 - cap_overlap_sr(a, b, d) / _cap_sr(a)
         frac = np.where(ro[idx] <= re, 0.0, frac)                    # inside the Earth: no sunlight
         f[idx] = np.clip(frac, 0.0, 1.0)
+    f[~(np.isfinite(ro) & np.isfinite(rs))] = np.nan       # failed propagation stays unknown
     return f.reshape(shape) if shape else f[0]
 
 

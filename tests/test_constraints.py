@@ -112,8 +112,9 @@ def test_penumbra_exact_limits_and_annulus():
     a, b = math.asin(6.957e8 / (AU + 3e9)), math.asin(R_E / 3e9)
     expected = 1 - (1 - math.cos(b)) / (1 - math.cos(a))
     assert C.penumbra_fraction(far, r_sun, earth_radius_m=R_E) == pytest.approx(expected, abs=1e-12)
-    # inside the Earth: dark
+    # inside the Earth: dark; a failed propagation (NaN) stays unknown
     assert C.penumbra_fraction(np.array([1e6, 0, 0]), r_sun) == 0.0
+    assert np.isnan(C.penumbra_fraction(np.array([np.nan, 0, 0]), r_sun))
 
 
 def test_spherical_agrees_with_thesis_planar_where_planar_is_good():
