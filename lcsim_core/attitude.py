@@ -184,7 +184,8 @@ def axis_angle_to_quat(axis, angle_rad) -> np.ndarray:
     if np.any(nrm == 0.0):
         raise InputError("zero rotation axis", field="axis")
     half = 0.5 * np.asarray(angle_rad, dtype=np.float64)[..., None]
-    return np.concatenate(np.broadcast_arrays(axis / nrm * np.sin(half), np.cos(half)), axis=-1)
+    vec = axis / nrm * np.sin(half)
+    return np.concatenate([vec, np.broadcast_to(np.cos(half), vec.shape[:-1] + (1,))], axis=-1)
 
 
 def quat_to_axis_angle(q) -> tuple[np.ndarray, np.ndarray]:
@@ -259,13 +260,28 @@ def integrate(q0, w0_rad_s, J, t_s, torque: Callable | None = None, rtol: float 
     if np.any(t * t[-1] < 0):
         raise InputError("times must all be >= 0 (or all <= 0): the state is given at t = 0",
                          field="t_s")
-    J_inv = np.linalg.inv(J)
+    (j11, j12, j13), (_, j22, j23), (_, _, j33) = J.tolist()
+    (k11, k12, k13), (_, k22, k23), (_, _, k33) = np.linalg.inv(J).tolist()
 
     def rhs(tt, y):
-        q, w = y[:4], y[4:]
-        M = None if torque is None else np.asarray(torque(tt, q, w), dtype=np.float64)
-        wd = J_inv @ (np.cross(J @ w, w) + (0.0 if M is None else M))
-        return np.concatenate([quat_kinematics(q, w), wd])
+        # scalar arithmetic: solve_ivp calls this ~10^5 times, small-array numpy is slower
+        q1, q2, q3, q4, w1, w2, w3 = y.tolist()
+        h1 = j11 * w1 + j12 * w2 + j13 * w3
+        h2 = j12 * w1 + j22 * w2 + j23 * w3
+        h3 = j13 * w1 + j23 * w2 + j33 * w3
+        c1, c2, c3 = h2 * w3 - h3 * w2, h3 * w1 - h1 * w3, h1 * w2 - h2 * w1     # (J w) x w
+        if torque is not None:
+            m1, m2, m3 = np.asarray(torque(tt, y[:4], y[4:]), dtype=np.float64).tolist()
+            c1, c2, c3 = c1 + m1, c2 + m2, c3 + m3
+        return np.array([
+            0.5 * (q4 * w1 + q2 * w3 - q3 * w2),
+            0.5 * (q4 * w2 + q3 * w1 - q1 * w3),
+            0.5 * (q4 * w3 + q1 * w2 - q2 * w1),
+            -0.5 * (q1 * w1 + q2 * w2 + q3 * w3),
+            k11 * c1 + k12 * c2 + k13 * c3,
+            k12 * c1 + k22 * c2 + k23 * c3,
+            k13 * c1 + k23 * c2 + k33 * c3,
+        ])
 
     t_end = t[-1] if abs(t[-1]) >= abs(t[0]) else t[0]
     if t_end == 0.0:
