@@ -47,7 +47,7 @@ def register(subparsers) -> None:
     p.add_argument("--tle", default=None, metavar="FILE",
                    help=f"TLE file, 2- or 3-line (default: the bundled data/tle/{DEFAULT_TLE})")
     p.add_argument("--date", default=None, metavar="UTC",
-                   help="look for the night from this UTC time, ISO 8601, e.g. 2024-06-17 or "
+                   help="look for the night from this UTC time, ISO 8601, e.g. 2024-06-17 (00:00 UTC) or "
                         "2024-06-17T03:00 (default: now)")
     p.add_argument("--hours", type=float, default=None, metavar="H",
                    help="plan exactly H hours from --date instead of the coming night")
