@@ -316,3 +316,33 @@ class SatelliteTracker:
                 report.rate_updates += 1
                 self.mount.heartbeat()
                 self.clock.sleep(h)
+
+
+def prediction_from_tle(catalog, location, t0_unix: float, t1_unix: float, step_s: float = 1.0) -> Prediction:
+    """Prediction ('gcrs') for the first object of an :class:`lcsim_core.orbit.Catalog`, from SGP4.
+
+    The object is propagated on a grid over [t0, t1] (``lcsim_core.orbit.propagate``), its
+    topocentric line of sight taken from ``lcsim_core.frames.topocentric`` and interpolated
+    with a cubic spline (componentwise, renormalised), so the tracker can ask any time.
+    """
+    from astropy.time import Time
+    from scipy.interpolate import CubicSpline
+
+    from lcsim_core.frames import topocentric
+    from lcsim_core.orbit import propagate
+
+    n = max(4, int(math.ceil((t1_unix - t0_unix) / step_s)) + 1)
+    tg = np.linspace(t0_unix, t1_unix, n)
+    t = Time(tg, format="unix", scale="utc")
+    states = propagate(catalog, t)
+    if np.any(states.error[0] != 0):
+        raise ValueError(f"SGP4 failed for {states.names[0]} within the requested interval")
+    los = topocentric(states.r_gcrs_m[0], t, location).los_gcrs
+    spline = CubicSpline(tg, los, axis=0)
+
+    def fn(tq):
+        v = spline(np.clip(np.asarray(tq, float), tg[0], tg[-1]))
+        v /= np.linalg.norm(v, axis=-1, keepdims=True)
+        return np.arctan2(v[..., 1], v[..., 0]) % (2 * math.pi), np.arcsin(np.clip(v[..., 2], -1.0, 1.0))
+
+    return Prediction(fn, "gcrs")

@@ -1,0 +1,197 @@
+"""``lcsim mount`` (status | goto | park | stop | track) and ``lcsim mount-sim``.
+
+``lcsim mount`` drives a real (or simulated) LX200-compatible mount through
+:class:`app.mount.Mount` with the station's serial settings and safety rules;
+every exchange goes to this night's log file (``--log-dir``). ``lcsim
+mount-sim`` starts the mount simulator on a pseudo-terminal and prints the
+device path to give to ``--port``.
+"""
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+import time
+
+MOUNT_EPILOG = """\
+examples:
+  lcsim mount status --port /dev/ttyUSB0
+  lcsim mount goto --port /dev/ttyUSB0 --ra 05:35:17 --dec=-05:23:28      (ICRS, J2000; note the =)
+  lcsim mount goto --port /dev/ttyUSB0 --az 180 --el 45
+  lcsim mount track --port /dev/ttyUSB0 --tle data/tle/celestrak-weather-2024-06-17.tle --object "GOES 16"
+  lcsim mount park --port /dev/ttyUSB0
+
+safety: targets below the station's horizon (mask included) or within the Sun exclusion cone
+are refused, as is any motion while the Sun is up unless --override-sun is given; a refusal
+names the rule. The log of every serial exchange is in --log-dir/mount-YYYY-MM-DD.log.
+"""
+
+SIM_EPILOG = """\
+The simulator speaks the LX200 subset on the master side of a pseudo-terminal; open the
+printed device with `lcsim mount ... --port DEVICE` from another shell. Ctrl-C stops it.
+"""
+
+
+def register(subparsers) -> None:
+    """Add ``mount`` and ``mount-sim`` to an argparse ``subparsers``."""
+    p = subparsers.add_parser("mount", help="drive the telescope mount (LX200 over a serial port)",
+                              description="Drive an LX200-compatible mount with the station's safety rules.",
+                              epilog=MOUNT_EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
+    acts = p.add_subparsers(dest="action", metavar="ACTION", required=True)
+    common = argparse.ArgumentParser(add_help=False)
+    common.add_argument("--port", default=None, help="serial device or pyserial URL (default: the station's)")
+    common.add_argument("--station", default="pogs", metavar="NAME|FILE", help="station preset or .toml")
+    common.add_argument("--model", default=None, help="mount model (default: the station's; 'auto' asks the mount)")
+    common.add_argument("--baudrate", type=int, default=None, help="override the station's baud rate")
+    common.add_argument("--timeout-s", type=float, default=None, help="serial read timeout (s)")
+    common.add_argument("--log-dir", default="logs", help="directory of the per-night log (default: logs)")
+    common.add_argument("--override-sun", action="store_true", help="operator override: allow motion with the Sun up")
+    acts.add_parser("status", parents=[common], help="position, state and tracking rate")
+    g = acts.add_parser("goto", parents=[common], help="slew to RA/Dec or az/el")
+    g.add_argument("--ra", help="right ascension HH:MM:SS (or decimal hours)")
+    g.add_argument("--dec", help="declination sDD:MM:SS (or decimal degrees)")
+    g.add_argument("--frame", choices=("icrs", "jnow"), default="icrs", help="frame of --ra/--dec (default icrs)")
+    g.add_argument("--az", type=float, help="azimuth, degrees from North through East")
+    g.add_argument("--el", type=float, help="elevation, degrees")
+    g.add_argument("--no-wait", action="store_true", help="return once the slew has started")
+    acts.add_parser("park", parents=[common], help="slew to the park position and stop")
+    acts.add_parser("stop", parents=[common], help="abort any slew (:Q#)")
+    t = acts.add_parser("track", parents=[common], help="track a satellite from a TLE")
+    t.add_argument("--tle", required=True, help="TLE file (2- or 3-line)")
+    t.add_argument("--object", default=None, metavar="SATNUM|NAME", help="which object (needed if several)")
+    t.add_argument("--duration-s", type=float, default=600.0, help="how long to track (default 600)")
+    t.add_argument("--fov-deg", type=float, default=None, help="field of view (default: the station's camera)")
+    t.add_argument("--mode", choices=("auto", "geo", "leapfrog", "rates"), default="auto")
+    p.set_defaults(func=run_mount)
+
+    s = subparsers.add_parser("mount-sim", help="start the mount simulator on a pseudo-terminal",
+                              description="Start the LX200 mount simulator and print its device path.",
+                              epilog=SIM_EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
+    s.add_argument("--station", default="pogs", metavar="NAME|FILE", help="station preset or .toml (site)")
+    s.add_argument("--model", default="lcsim-sim", help="capability set to emulate (default lcsim-sim)")
+    s.add_argument("--slew-rate-deg-s", type=float, default=None, help="slew rate (default: the model's)")
+    s.add_argument("--seconds", type=float, default=None, help="stop after this many seconds (default: Ctrl-C)")
+    s.set_defaults(func=run_sim)
+
+
+def _angle(text: str, hours: bool) -> float:
+    """RA (hours) / Dec (degrees) from 'HH:MM:SS' / 'sDD:MM:SS' or a decimal number; radians."""
+    from lcsim_core.errors import InputError
+    try:
+        parts = [float(x) for x in text.replace("h", ":").replace("m", ":").replace("s", "").split(":")]
+    except ValueError:
+        raise InputError(f"cannot read {text!r}: expected {'HH:MM:SS' if hours else 'sDD:MM:SS'} or a number",
+                         field="ra" if hours else "dec") from None
+    sign = -1.0 if text.strip().startswith("-") else 1.0
+    val = abs(parts[0]) + sum(p / 60.0 ** (i + 1) for i, p in enumerate(parts[1:]))
+    return math.radians(sign * val * (15.0 if hours else 1.0))
+
+
+def _mount(args):
+    from app.mount import Mount, Transport, night_log
+    from app.mount.safety import SafetyPolicy
+    from station_config import load_station
+
+    st = load_station(args.station)
+    if st.mount is None:
+        from lcsim_core.errors import InputError
+        raise InputError(f"station {st.name} has no [mount] section", field="mount")
+    path = night_log(args.log_dir, st.lon_deg)
+    tr = Transport.from_station(st.mount, args.port)
+    if args.baudrate:
+        tr.baudrate = args.baudrate
+    if args.timeout_s:
+        tr.timeout_s = args.timeout_s
+    m = Mount(tr, SafetyPolicy.from_station(st), model=args.model or st.mount.model,
+              slew_rate_deg_s=st.mount.slew_rate_deg_s)
+    print(f"log: {path}", file=sys.stderr)
+    return st, m
+
+
+def run_mount(args) -> int:
+    """Handler of ``lcsim mount``."""
+    from app.mount.errors import MountError
+
+    st, m = _mount(args)
+    try:
+        p = m.connect()
+        if args.action == "status":
+            print(p)
+            print(f"model {m.caps.model}, tracking {m.tracking_mode}")
+        elif args.action == "stop":
+            m.stop()
+            print(m.where_am_i())
+        elif args.action == "park":
+            print(m.park())
+        elif args.action == "goto":
+            print(_goto(m, args))
+        elif args.action == "track":
+            return _track(st, m, args)
+        return 0
+    except MountError as e:
+        print(f"lcsim mount {args.action}: error: {e}", file=sys.stderr)
+        return 2
+    finally:
+        m.close()
+
+
+def _goto(m, args):
+    from lcsim_core.errors import InputError
+    if args.az is not None or args.el is not None:
+        if args.az is None or args.el is None or args.ra or args.dec:
+            raise InputError("give either --az and --el, or --ra and --dec", field="goto")
+        return m.goto_altaz(math.radians(args.az), math.radians(args.el), wait=not args.no_wait,
+                            override_sun=args.override_sun)
+    if not (args.ra and args.dec):
+        raise InputError("give either --az and --el, or --ra and --dec", field="goto")
+    return m.goto(_angle(args.ra, True), _angle(args.dec, False), frame=args.frame, wait=not args.no_wait,
+                  override_sun=args.override_sun)
+
+
+def _track(st, m, args) -> int:
+    from app.mount.tracking import SatelliteTracker, prediction_from_tle
+    from lcsim_core.errors import InputError
+    from lcsim_core.orbit import Catalog
+
+    cat = Catalog.from_file(args.tle)
+    if args.object is not None:
+        key = int(args.object) if args.object.isdigit() else args.object
+        cat = cat.select([key])
+    elif len(cat.satnums) != 1:
+        raise InputError(f"{args.tle} holds {len(cat.satnums)} objects; choose one with --object", field="object")
+    fov = args.fov_deg or min(st.telescope.fov_deg())
+    t0 = m.clock.now()
+    pred = prediction_from_tle(cat, st.location, t0, t0 + args.duration_s + 120.0)
+
+    def show(w):
+        print(f"window {time.strftime('%H:%M:%S', time.gmtime(w.start))}-"
+              f"{time.strftime('%H:%M:%S', time.gmtime(w.end))} UTC ({w.duration:.1f} s, {w.mode})", flush=True)
+
+    rep = SatelliteTracker(m, pred, fov, on_window=show).run(t0 + args.duration_s, mode=args.mode)
+    print(f"{rep.mode}: {len(rep.windows)} windows, {rep.exposed_s:.0f} s in the field, {rep.gotos} gotos, "
+          f"{len(rep.skipped)} aim points refused by the sky rules")
+    return 0
+
+
+def run_sim(args) -> int:
+    """Handler of ``lcsim mount-sim``: run the simulator until Ctrl-C (or ``--seconds``)."""
+    from app.mount.clock import SystemClock
+    from app.mount.coords import Site
+    from app.mount.simulator import MountSimulator
+    from station_config import load_station
+
+    st = load_station(args.station)
+    sim = MountSimulator(Site.from_station(st), SystemClock(), model=args.model,
+                         slew_rate_deg_s=args.slew_rate_deg_s)
+    port = sim.start()
+    print(port, flush=True)
+    print(f"mount simulator ({sim.caps.model}) for {st.name} on {port}; Ctrl-C to stop", file=sys.stderr)
+    try:
+        t_end = None if args.seconds is None else time.monotonic() + args.seconds
+        while t_end is None or time.monotonic() < t_end:
+            time.sleep(0.2)
+    except KeyboardInterrupt:
+        pass
+    finally:
+        sim.stop()
+    return 0

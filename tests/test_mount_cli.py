@@ -1,0 +1,87 @@
+"""``lcsim mount`` and ``lcsim mount-sim`` end to end, the per-night log, and TLE predictions."""
+from __future__ import annotations
+
+import logging
+import math
+
+import numpy as np
+import pytest
+from astropy.time import Time
+
+from app.cli import main
+from app.mount.clock import SystemClock
+from app.mount.logs import close_night_logs, night_date
+from app.mount.simulator import MountSimulator
+from app.mount.tracking import SatelliteTracker, prediction_from_tle
+from lcsim_core.frames import topocentric
+from lcsim_core.orbit import Catalog, propagate
+from lcsim_core.paths import TLE_DIR
+from test_mount_support import SITE, STATION, rig, wrap_diff
+
+pytestmark = pytest.mark.timeout(60)
+
+
+@pytest.fixture
+def live_sim():
+    sim = MountSimulator(SITE, SystemClock(), slew_rate_deg_s=90.0)
+    sim.start()
+    yield sim
+    sim.stop()
+    close_night_logs()
+
+
+def test_cli_status_goto_park_and_the_night_log(live_sim, tmp_path, capsys):
+    base = ["--port", live_sim.port, "--log-dir", str(tmp_path), "--model", "auto", "--timeout-s", "1"]
+    assert main(["mount", "status", *base]) == 0
+    out = capsys.readouterr().out
+    assert "model lcsim-sim" in out and "RA " in out
+    sun_up = SystemClock().now()
+    from app.mount.safety import SafetyPolicy
+    up = math.degrees(SafetyPolicy.from_station(STATION).sun_altaz(sun_up)[1]) > -0.833
+    mark = len(live_sim.rx)
+    rc = main(["mount", "goto", *base, "--az", "0", "--el", "45"])
+    err = capsys.readouterr().err
+    if up:                                                  # daytime at POGS: refused, and nothing moved
+        assert rc == 2 and "'sun_up'" in err and b":MS#" not in live_sim.rx[mark:]
+        assert main(["mount", "goto", *base, "--az", "0", "--el", "45", "--override-sun"]) == 0
+    else:
+        assert rc == 0
+    assert b":MS#" in live_sim.rx[mark:]
+    assert main(["mount", "park", *base]) == 0 and live_sim.parked
+    assert main(["mount", "goto", *base, "--ra", "nonsense", "--dec", "1"]) == 2
+    logs = list(tmp_path.glob("mount-*.log"))
+    assert len(logs) == 1
+    text = logs[0].read_text()
+    assert ":GR#  <- '" in text and ":hP#" in text and "Z INFO" in text
+
+
+def test_cli_mount_sim_prints_its_device(capsys):
+    assert main(["mount-sim", "--seconds", "0.2"]) == 0
+    assert capsys.readouterr().out.strip().startswith("/dev/")
+
+
+def test_night_date_is_the_evening_date():
+    t = Time("2026-12-14T06:00:00").unix                    # 23:00 local at POGS, night of the 13th
+    assert str(night_date(t, STATION.lon_deg)) == "2026-12-13"
+    assert str(night_date(Time("2026-12-14T12:00:00").unix, STATION.lon_deg)) == "2026-12-13"
+    assert str(night_date(Time("2026-12-14T20:00:00").unix, STATION.lon_deg)) == "2026-12-14"
+
+
+def test_tle_prediction_matches_frames_and_tracks_a_real_geo(caplog):
+    cat = Catalog.from_file(TLE_DIR / "celestrak-weather-2024-06-17.tle").select(["GOES 16"])
+    t0 = Time("2024-06-17T06:00:00").unix                   # night at POGS
+    pred = prediction_from_tle(cat, STATION.location, t0, t0 + 900.0, step_s=10.0)
+    tq = t0 + np.array([3.3, 401.7, 777.7])
+    tt = Time(tq, format="unix")
+    topo = topocentric(propagate(cat, tt).r_gcrs_m[0], tt, STATION.location)
+    ra, dec = pred.fn(tq)
+    assert np.all(np.abs(wrap_diff(ra, topo.ra_rad)) * np.cos(dec) < math.radians(0.1 / 3600))
+    assert np.all(np.abs(dec - topo.dec_rad) < math.radians(0.1 / 3600))
+    with caplog.at_level(logging.WARNING), rig(start=t0, scale=300.0) as (sim, m, clock):
+        tr = SatelliteTracker(m, pred, 0.5)
+        rep = tr.run(t0 + 600.0)
+        assert rep.mode == "geo" and rep.windows and rep.windows[-1].end >= t0 + 590.0
+        _, sra, sdec = sim.position()
+        ora, odec = pred.jnow(sim.position()[0], SITE)
+        from app.mount.coords import separation
+        assert math.degrees(float(separation(sra, sdec, ora[0], odec[0]))) < 0.25
