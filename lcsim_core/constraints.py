@@ -201,13 +201,16 @@ def elevation_rad(r_obj_m: np.ndarray, frame: StationFrame) -> tuple[np.ndarray,
 
     Elevation (rad) is measured from the ellipsoid tangent plane (ERRATA 2.101: the vector is
     r_obj - r_obs, the vertical is the geodetic normal); range in metres. Geometric: no
-    refraction, no light time. Only the Up row of the ENU rotation is applied (3 of 9
-    multiply-adds); :func:`azimuth_rad` gives the azimuth when it is needed.
+    refraction, no light time. Only the Up row of the ENU rotation is applied;
+    :func:`azimuth_rad` gives the azimuth when it is needed.
     """
-    d = np.asarray(r_obj_m, dtype=np.float64) - frame.r_obs_m
+    r = np.asarray(r_obj_m, dtype=np.float64)
     up = frame.gcrs_to_enu[:, 2, :]
-    rng = _norm(d)
-    z = d[..., 0] * up[:, 0] + d[..., 1] * up[:, 1] + d[..., 2] * up[:, 2]
+    obs = frame.r_obs_m
+    # no (k, n, 3) temporary: |r - o|^2 = |r|^2 - 2 r.o + |o|^2 (relative error ~1e-14 at LEO ranges)
+    rng = np.sqrt(np.maximum(np.einsum("...i,...i->...", r, r) - 2.0 * np.einsum("...ni,ni->...n", r, obs)
+                             + np.einsum("ni,ni->n", obs, obs), 0.0))
+    z = np.einsum("...ni,ni->...n", r, up) - np.einsum("ni,ni->n", obs, up)
     return np.arcsin(np.clip(z / rng, -1.0, 1.0)), rng
 
 

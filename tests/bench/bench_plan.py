@@ -14,6 +14,7 @@ The machine is shared and loaded; compare the ratio measured in the same run.
 """
 from __future__ import annotations
 
+import os
 import resource
 import sys
 import time
@@ -34,6 +35,7 @@ N_OBJECTS = 1000
 START, STOP = "2024-06-17T02:00:00", "2024-06-17T13:59:50"   # 12 h, 4,320 samples at 10 s
 STEP_S = 10.0
 N_BASELINE = 8
+REPEATS = 3
 
 
 def skyfield_loop(pairs, station, sun_alt_max_deg: float):
@@ -66,9 +68,13 @@ def main() -> None:
                             np.random.default_rng(7))
     plan_night(cat.select(cat.satnums[:30]), station, start=START, stop="2024-06-17T03:00:00", step_s=STEP_S)  # warm-up
 
-    t0 = time.perf_counter()
-    plan = plan_night(cat, station, start=START, stop=STOP, step_s=STEP_S)
-    t_fast = time.perf_counter() - t0
+    runs, cpus = [], []
+    for _ in range(REPEATS):
+        t0, c0 = time.perf_counter(), time.process_time()
+        plan = plan_night(cat, station, start=START, stop=STOP, step_s=STEP_S)
+        runs.append(time.perf_counter() - t0)
+        cpus.append(time.process_time() - c0)
+    t_fast, t_median, cpu = min(runs), float(np.median(runs)), min(cpus)
     n = len(plan.times)
     rss_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
 
@@ -90,7 +96,7 @@ def main() -> None:
     disagree_direct = float(np.mean(plan.observable != plan_direct.observable))
 
     rows = [
-        ("plan_night (SGP4 fast path: nodes + interpolation, 1 cm)", t_fast, f"{disagree:.2e} vs skyfield (subsample)"),
+        (f"plan_night (SGP4 fast path: nodes + interpolation, 1 cm), best of {REPEATS}", t_fast, f"{disagree:.2e} vs skyfield (subsample)"),
         ("plan_night, SGP4 at every step", t_direct, f"{disagree_direct:.2e} vs the row above"),
         (f"skyfield per-object loop (extrapolated from {len(sub)})", t_sky, "reference"),
     ]
@@ -100,12 +106,15 @@ def main() -> None:
              f"ratios are measured in the same run.", "",
              "| method | wall s | observable-mask disagreement |", "|---|---:|---:|"]
     lines += [f"| {a} | {b:.2f} | {c} |" for a, b, c in rows]
-    lines += ["", f"- speed-up over the skyfield loop: {t_sky / t_fast:.0f}x; over SGP4 at every step: "
+    lines += ["", f"- plan_night runs: {', '.join(f'{x:.2f}' for x in runs)} s wall (median {t_median:.2f} s), "
+                  f"CPU time {', '.join(f'{x:.2f}' for x in cpus)} s (what an idle core needs: the code is "
+                  f"single-threaded); load average at the end {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores",
+              f"- speed-up over the skyfield loop: {t_sky / t_fast:.0f}x; over SGP4 at every step: "
                   f"{t_direct / t_fast:.1f}x",
               f"- peak Python-traced memory of one plan: {peak / 2**20:.0f} MiB (tracemalloc); "
               f"process peak RSS after the timed run: {rss_mb:.0f} MiB",
               f"- target <= 3 s wall and <= 2 GB: {'met' if t_fast <= 3.0 and peak < 2**31 else 'NOT met'} "
-              f"({t_fast:.2f} s, {peak / 2**30:.2f} GiB)"]
+              f"({t_fast:.2f} s wall, {cpu:.2f} s CPU, {peak / 2**30:.2f} GiB)"]
     text = "\n".join(lines) + "\n"
     print(text)
     (HERE / "results").mkdir(exist_ok=True)
