@@ -11,8 +11,8 @@ tail and are clipped away; meshes with less than half of their sampled
 pixels left (a bright star, the frame edge, NaNs) are replaced by the median
 of their valid neighbours. The mesh maps are median-filtered (OpenCV,
 ``filter_size`` meshes) and brought to full resolution with bicubic
-interpolation by ``cv2.resize``, whose half-pixel convention puts each mesh
-value at its mesh's centre.
+interpolation (bilinear for the RMS) by ``cv2.resize``, whose half-pixel
+convention puts each mesh value at its mesh's centre.
 
 ``step = 2`` samples 1/4 of the pixels (1,024 per 64^2 mesh): the statistical
 error of a mesh median is then 1.25 sigma / 32 = 0.04 sigma of one pixel,
@@ -69,16 +69,19 @@ def _count_below(s: np.ndarray, v: np.ndarray, n: np.ndarray, inclusive: bool) -
 
 
 def clipped_stats(rows: np.ndarray, nsigma: float = 3.0, iters: int = 5):
-    """Sigma-clipped median, standard deviation and count of each row of ``rows`` (m, k); NaN = missing.
+    """Sigma-clipped median, mean, standard deviation and count of each row of ``rows`` (m, k); NaN = missing.
 
-    Returns (median, std, n) arrays of shape (m,). Rows are sorted once; see the module notes.
+    Clipping is about the median at +-nsigma std. Returns (median, mean, std, n) arrays of shape (m,).
+    Rows are sorted once; see the module notes.
     """
     s = np.sort(rows, axis=1)                                      # NaNs sort to the end
     m, k = s.shape
     nvalid = np.count_nonzero(np.isfinite(s), axis=1)
-    s_f = np.nan_to_num(s, nan=0.0, posinf=0.0, neginf=0.0).astype(np.float64)
-    c1 = np.zeros((m, k + 1))
-    c2 = np.zeros((m, k + 1))
+    # running sums of values centred on each row's middle value: float32 keeps its precision there
+    ref = s[np.arange(m), np.maximum(nvalid - 1, 0) // 2].astype(np.float32)[:, None]
+    s_f = np.where(np.isfinite(s), s - ref, np.float32(0.0)).astype(np.float32)
+    c1 = np.zeros((m, k + 1), dtype=np.float32)
+    c2 = np.zeros((m, k + 1), dtype=np.float32)
     np.cumsum(s_f, axis=1, out=c1[:, 1:])
     np.cumsum(s_f * s_f, axis=1, out=c2[:, 1:])
     rix = np.arange(m)
@@ -89,19 +92,20 @@ def clipped_stats(rows: np.ndarray, nsigma: float = 3.0, iters: int = 5):
         n = hi - lo
         nn = np.maximum(n, 1)
         med = 0.5 * (s_f[rix, np.minimum(lo + (nn - 1) // 2, k - 1)] + s_f[rix, np.minimum(lo + nn // 2, k - 1)])
-        mean = (c1[rix, hi] - c1[rix, lo]) / nn
+        mean = (c1[rix, hi] - c1[rix, lo]).astype(np.float64) / nn
         var = np.maximum((c2[rix, hi] - c2[rix, lo]) / nn - mean * mean, 0.0) * nn / np.maximum(nn - 1, 1)
         std = np.sqrt(var) / (corr if it > 0 else 1.0)
         if it == iters:
             break
-        lo_new = _count_below(s, med - nsigma * std, nvalid, inclusive=False)
-        hi_new = _count_below(s, med + nsigma * std, nvalid, inclusive=True)
+        lo_new = _count_below(s_f, med - nsigma * std, nvalid, inclusive=False)
+        hi_new = _count_below(s_f, med + nsigma * std, nvalid, inclusive=True)
         if it > 0 and np.array_equal(lo_new, lo) and np.array_equal(hi_new, hi):
             break
         lo, hi = lo_new, hi_new
-    med = np.where(n > 0, med, np.nan)
+    med = np.where(n > 0, med + ref[:, 0], np.nan)
+    mean = np.where(n > 0, mean + ref[:, 0], np.nan)
     std = np.where(n > 1, std, np.nan)
-    return med, std, n
+    return med, mean, std, n
 
 
 def _fill_bad(grid: np.ndarray, bad: np.ndarray) -> np.ndarray:
@@ -140,7 +144,7 @@ def estimate_background(data: np.ndarray, box: int = 64, filter_size: int = 3, n
     pad = np.full((my * b, mx * b), np.nan, dtype=np.float32)
     pad[:sub.shape[0], :sub.shape[1]] = sub
     rows = pad.reshape(my, b, mx, b).transpose(0, 2, 1, 3).reshape(my * mx, b * b)
-    med, std, n = clipped_stats(rows, nsigma, iters)
+    med, _, std, n = clipped_stats(rows, nsigma, iters)
     nsampled = np.sum(np.isfinite(rows), axis=1)
     bad = (n < 0.5 * np.maximum(nsampled, 1)) | (nsampled < 0.25 * b * b) | ~np.isfinite(med) | ~np.isfinite(std)
     bad = bad.reshape(my, mx)
@@ -153,7 +157,7 @@ def estimate_background(data: np.ndarray, box: int = 64, filter_size: int = 3, n
     # full resolution: mesh (i, j) centred on padded pixel rows i*box..(i+1)*box
     full_shape = (mx * box, my * box)
     level = cv2.resize(lev, full_shape, interpolation=cv2.INTER_CUBIC)[:ny, :nx]
-    rmsmap = cv2.resize(rms, full_shape, interpolation=cv2.INTER_CUBIC)[:ny, :nx]
+    rmsmap = cv2.resize(rms, full_shape, interpolation=cv2.INTER_LINEAR)[:ny, :nx]
     rmsmap = np.maximum(rmsmap, np.float32(1e-6))
     return Background(level=np.ascontiguousarray(level), rms=np.ascontiguousarray(rmsmap), mesh_level=lev,
                       mesh_rms=rms, box=box, global_level=float(np.median(lev)), global_rms=float(np.median(rms)))

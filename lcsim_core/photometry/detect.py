@@ -75,7 +75,6 @@ def windowed_centroid(img: np.ndarray, x: np.ndarray, y: np.ndarray, sigma_w: fl
     half = int(np.ceil(4 * sigma_w)) + 1
     size = 2 * half + 1
     ny, nx = img.shape
-    pad = np.pad(np.nan_to_num(img, nan=0.0), half + 2, mode="constant")
     x = np.asarray(x, float).copy()
     y = np.asarray(y, float).copy()
     off = np.arange(size) - half
@@ -83,10 +82,16 @@ def windowed_centroid(img: np.ndarray, x: np.ndarray, y: np.ndarray, sigma_w: fl
     for _ in range(iters):
         cx = np.clip(np.rint(x).astype(np.int64), 0, nx - 1)
         cy = np.clip(np.rint(y).astype(np.int64), 0, ny - 1)
-        st = pad[(cy + half + 2)[:, None, None] + off[None, :, None], (cx + half + 2)[:, None, None] + off[None, None, :]]
+        rows = cy[:, None, None] + off[None, :, None]
+        cols = cx[:, None, None] + off[None, None, :]
+        inside = (rows >= 0) & (rows < ny) & (cols >= 0) & (cols < nx)
+        st = img[np.clip(rows, 0, ny - 1), np.clip(cols, 0, nx - 1)]
+        st = np.where(inside & np.isfinite(st), st, 0.0)
         dx = (cx[:, None] + off[None, :]) - x[:, None]            # (n, size)
         dy = (cy[:, None] + off[None, :]) - y[:, None]
-        w = np.exp(-0.5 * (dy[:, :, None] ** 2 + dx[:, None, :] ** 2) / sigma_w ** 2) * st
+        wy = np.exp(-0.5 * dy * dy / sigma_w ** 2)
+        wx = np.exp(-0.5 * dx * dx / sigma_w ** 2)
+        w = wy[:, :, None] * wx[:, None, :] * st
         sw = w.sum(axis=(1, 2))
         ok = sw > 0
         sw = np.where(ok, sw, 1.0)
@@ -107,17 +112,17 @@ def detect_sources(data: np.ndarray, bkg: Background, sigma_psf: float, nsigma: 
                    saturation: float | None = None, streak_elongation: float = 1.6) -> Sources:
     """Detect sources in ``data`` (ADU) above ``nsigma`` times the matched-filter noise."""
     img = np.asarray(data, dtype=np.float32)
-    sub = img - bkg.level
-    finite = np.isfinite(sub)
-    sub = np.where(finite, sub, np.float32(0.0))
+    sub = cv2.subtract(img, bkg.level)
+    bad = np.isnan(sub)
+    if bad.any():
+        sub[bad] = 0.0
     k = _ksize(sigma_psf)
     filt = cv2.GaussianBlur(sub, (k, k), sigma_psf, borderType=cv2.BORDER_REPLICATE)
-    thresh = nsigma * bkg.rms * np.float32(np.sqrt(gaussian_kernel_norm(sigma_psf)))
-    mask = (filt > thresh).astype(np.uint8)
+    thresh = cv2.multiply(bkg.rms, float(nsigma * np.sqrt(gaussian_kernel_norm(sigma_psf))))
+    mask = cv2.compare(filt, thresh, cv2.CMP_GT)
     nlab, labels, stats, _ = cv2.connectedComponentsWithStats(mask, connectivity=8, ltype=cv2.CV_32S)
-    flat = labels.ravel()
-    idx = np.flatnonzero(flat)
-    lab = flat[idx]
+    idx = np.flatnonzero(mask)
+    lab = labels.ravel()[idx]
     ny, nx = img.shape
     py, px = np.divmod(idx, nx)
     val = sub.ravel()[idx].astype(np.float64)

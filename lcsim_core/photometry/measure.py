@@ -1,7 +1,8 @@
 """Aperture photometry with exact-overlap circles and stadia, local annuli, honest errors and flags.
 
 Flux: F = sum_i w_i (d_i - b) over the aperture weights w (exact overlap),
-with b the sigma-clipped mean (4 sigma, iterated) of the annulus pixels not
+with b the sigma-clipped mean (4 sigma about the median, iterated; see
+background.clipped_stats) of the annulus pixels not
 claimed by any detected source. The mean, not the median: the expected
 value in the aperture is the background's mean, and a median is biased by
 the sky's Poisson skew (+1/3 ADU at 100 e-, which over 30 pixels is ~1 % of
@@ -30,7 +31,8 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.special import erf, ndtr
 
-from .aperture import annulus_weights, circular_weights, pill_weights
+from .aperture import circular_weights, pill_weights
+from .background import clipped_stats
 
 __all__ = ["Flags", "Photometry", "aperture_photometry", "enclosed_fraction_circle", "enclosed_fraction_pill"]
 
@@ -99,32 +101,12 @@ def enclosed_fraction_pill(r: float, length: float, sigma: float) -> float:
     return float(0.5 * np.sum(wu * frac))
 
 
-def _clipped_mean(vals: np.ndarray, ok: np.ndarray, nsigma: float = 4.0, iters: int = 5):
-    """Row-wise sigma-clipped mean and variance of ``vals`` (n, k) over entries where ``ok``."""
-    use = ok.copy()
-    for _ in range(iters):
-        n = use.sum(axis=1)
-        nn = np.maximum(n, 1)
-        mean = np.where(use, vals, 0.0).sum(axis=1) / nn
-        var = np.where(use, (vals - mean[:, None]) ** 2, 0.0).sum(axis=1) / np.maximum(nn - 1, 1)
-        new = ok & (np.abs(vals - mean[:, None]) <= nsigma * np.sqrt(var)[:, None])
-        if np.array_equal(new, use):
-            break
-        use = new
-    n = use.sum(axis=1)
-    return mean, var, n
-
-
-def _stamps(data: np.ndarray, x0: np.ndarray, y0: np.ndarray, shape: tuple[int, int]):
-    """Stamps (n, rows, cols) with pixel [0, 0] at (x0, y0); outside the frame -> NaN, plus an inside mask."""
-    ny, nx = data.shape
-    rows = y0[:, None] + np.arange(shape[0])[None, :]
-    cols = x0[:, None] + np.arange(shape[1])[None, :]
-    inr = (rows >= 0) & (rows < ny)
-    inc = (cols >= 0) & (cols < nx)
-    st = data[np.clip(rows, 0, ny - 1)[:, :, None], np.clip(cols, 0, nx - 1)[:, None, :]].astype(np.float64)
-    inside = inr[:, :, None] & inc[:, None, :]
-    return np.where(inside, st, np.nan), inside
+def _gather(arr: np.ndarray, rows: np.ndarray, cols: np.ndarray, fill):
+    """arr[rows, cols] for broadcast index arrays, ``fill`` outside the frame; also the inside mask."""
+    ny, nx = arr.shape
+    inside = (rows >= 0) & (rows < ny) & (cols >= 0) & (cols < nx)
+    v = np.ravel(arr).take(rows * nx + cols, mode="clip")
+    return (v if inside.all() else np.where(inside, v, fill)), inside
 
 
 def _sharp_hits(st: np.ndarray, bkg: np.ndarray, sig: np.ndarray, sigma_psf: float, region: np.ndarray) -> np.ndarray:
@@ -153,12 +135,15 @@ def aperture_photometry(data: np.ndarray, x, y, r: float, r_in: float, r_out: fl
 
     Points: circles of radius r at (x, y). Streaks: give the segment ends
     (x1, y1)-(x2, y2) (arrays, NaN for a point) for stadia of radius r; the
-    annulus is then the stadium ring r_in..r_out. ``exclude`` (bool frame)
-    marks pixels kept out of the annulus (other sources); ``labels`` and
-    ``own_label`` give the segmentation map for the blend flag; ``sigma_psf``
-    enables the cosmic-ray test; ``sigma_pix`` (ADU, per source) overrides the
-    annulus noise estimate.
+    annulus is then the stadium ring r_in..r_out. Annulus pixels are those
+    whose centre lies in the ring (for circles, the ring around the nearest
+    pixel centre: a fixed offset list, so no annulus stamps are built).
+    ``exclude`` (bool frame) marks pixels kept out of the annulus (other
+    sources); ``labels`` and ``own_label`` give the segmentation map for the
+    blend flag; ``sigma_psf`` enables the cosmic-ray test; ``sigma_pix`` (ADU,
+    per source) overrides the annulus noise estimate.
     """
+    data = np.asarray(data)
     x = np.atleast_1d(np.asarray(x, float))
     y = np.atleast_1d(np.asarray(y, float))
     n = x.size
@@ -168,54 +153,70 @@ def aperture_photometry(data: np.ndarray, x, y, r: float, r_in: float, r_out: fl
     streak = np.isfinite(x1)
     out = {k: np.full(n, np.nan) for k in ("flux", "flux_err", "background", "sigma_pix", "area", "n_annulus")}
     flags = np.zeros(n, dtype=np.int64)
-    groups = [np.flatnonzero(~streak), np.flatnonzero(streak)]
-    for g_i, sel in enumerate(groups):
+    own_all = np.broadcast_to(np.asarray(own_label if own_label is not None else 0), (n,))
+    sig_all = None if sigma_pix is None else np.broadcast_to(np.asarray(sigma_pix, float), (n,))
+    for sel in (np.flatnonzero(~streak), np.flatnonzero(streak)):
         if sel.size == 0:
             continue
-        if g_i == 0:
-            size = int(2 * np.ceil(r_out) + 3)
+        if not streak[sel[0]]:
+            size = int(2 * np.ceil(r) + 3)
             half = (size - 1) // 2
-            x0 = np.rint(x[sel]).astype(np.int64) - half
-            y0 = np.rint(y[sel]).astype(np.int64) - half
+            cx, cy = np.rint(x[sel]).astype(np.int64), np.rint(y[sel]).astype(np.int64)
+            x0, y0 = cx - half, cy - half
             w = circular_weights(x[sel], y[sel], r, x0, y0, size)
-            wa = annulus_weights(x[sel], y[sel], r_in, r_out, x0, y0, size)
             shape = (size, size)
+            ro = int(np.ceil(r_out))
+            oy, ox = np.mgrid[-ro:ro + 1, -ro:ro + 1]
+            in_ring = (np.hypot(ox, oy) >= r_in) & (np.hypot(ox, oy) <= r_out)
+            arow = cy[:, None] + oy[in_ring][None, :]
+            acol = cx[:, None] + ox[in_ring][None, :]
+            ring = np.ones(arow.shape, dtype=bool)
         else:
             xs1, ys1, xs2, ys2 = x1[sel], y1[sel], x2[sel], y2[sel]
             ext = np.ceil(r_out) + 2
             x0 = np.floor(np.minimum(xs1, xs2) - ext).astype(np.int64)
             y0 = np.floor(np.minimum(ys1, ys2) - ext).astype(np.int64)
-            w_cols = int(np.max(np.ceil(np.abs(xs2 - xs1) + 2 * ext)) + 1)
-            w_rows = int(np.max(np.ceil(np.abs(ys2 - ys1) + 2 * ext)) + 1)
-            shape = (w_rows, w_cols)
+            shape = (int(np.max(np.ceil(np.abs(ys2 - ys1) + 2 * ext)) + 1),
+                     int(np.max(np.ceil(np.abs(xs2 - xs1) + 2 * ext)) + 1))
             w = pill_weights(xs1, ys1, xs2, ys2, r, x0, y0, shape)
-            wa = pill_weights(xs1, ys1, xs2, ys2, r_out, x0, y0, shape) - \
-                pill_weights(xs1, ys1, xs2, ys2, r_in, x0, y0, shape)
-        st, inside = _stamps(np.asarray(data), x0, y0, shape)
-        finite = np.isfinite(st)
-        ann_ok = (wa > 0.5) & finite
+            gy, gx = np.mgrid[0:shape[0], 0:shape[1]]
+            px = (x0[:, None, None] + gx) - xs1[:, None, None]
+            py = (y0[:, None, None] + gy) - ys1[:, None, None]
+            dx, dy = (xs2 - xs1)[:, None, None], (ys2 - ys1)[:, None, None]
+            ll = dx * dx + dy * dy
+            t = np.clip((px * dx + py * dy) / np.where(ll > 0, ll, 1.0), 0.0, 1.0)
+            dist = np.hypot(px - t * dx, py - t * dy)
+            ring = ((dist >= r_in) & (dist <= r_out)).reshape(sel.size, -1)
+            arow = np.broadcast_to((y0[:, None, None] + gy).reshape(sel.size, -1), ring.shape)
+            acol = np.broadcast_to((x0[:, None, None] + gx).reshape(sel.size, -1), ring.shape)
+        rows = y0[:, None, None] + np.arange(shape[0])[None, :, None]
+        cols = x0[:, None, None] + np.arange(shape[1])[None, None, :]
+        st, inside = _gather(data, rows, cols, np.nan)
+        st = st.astype(np.float64)
+        av, ain = _gather(data, arow, acol, np.nan)
+        av = av.astype(np.float64)
+        ann_ok = np.isfinite(av) & ring
         if exclude is not None:
-            ex, _ = _stamps(exclude.astype(np.float32), x0, y0, shape)
-            ann_ok &= ~(np.nan_to_num(ex, nan=1.0) > 0.5)
-        mean, var, nann = _clipped_mean(st.reshape(sel.size, -1), ann_ok.reshape(sel.size, -1))
-        bad_ap = np.any((w > 0) & ~finite, axis=(1, 2))
-        bad_ann = np.any((wa > 0) & ~inside, axis=(1, 2))
+            ex, _ = _gather(exclude, arow, acol, True)
+            ann_ok &= ~ex
+        _, mean, std, nann = clipped_stats(np.where(ann_ok, av, np.nan), nsigma=4.0)
+        mean, var = np.nan_to_num(mean), np.nan_to_num(std) ** 2
+        bad_ap = np.any((w > 0) & ~np.isfinite(st), axis=(1, 2))
+        bad_ann = np.any(~ain & ring, axis=1)
         f = np.sum(np.where(w > 0, w * (np.nan_to_num(st) - mean[:, None, None]), 0.0), axis=(1, 2))
         sw = w.sum(axis=(1, 2))
         sw2 = (w * w).sum(axis=(1, 2))
-        sp2 = var if sigma_pix is None else np.broadcast_to(np.asarray(sigma_pix, float), (n,))[sel] ** 2
+        sp2 = var if sig_all is None else sig_all[sel] ** 2
         ferr = np.sqrt(np.maximum(f, 0.0) / gain + sp2 * (sw2 + sw * sw / np.maximum(nann, 1)))
-        fl = np.where(bad_ap | bad_ann, Flags.EDGE, 0)
+        fl = np.where(bad_ap | bad_ann | (nann < 5), Flags.EDGE, 0)
         if saturation is not None:
             fl |= np.where(np.any((w > 0) & (np.nan_to_num(st) >= saturation), axis=(1, 2)), Flags.SATURATED, 0)
         if labels is not None:
-            lab, _ = _stamps(labels.astype(np.float64), x0, y0, shape)
-            own = np.broadcast_to(np.asarray(own_label if own_label is not None else 0), (n,))[sel]
-            other = (w > 0) & np.isfinite(lab) & (lab > 0) & (lab != own[:, None, None])
+            lab, _ = _gather(labels, rows, cols, 0)
+            other = (w > 0) & (lab > 0) & (lab != own_all[sel][:, None, None])
             fl |= np.where(np.any(other, axis=(1, 2)), Flags.BLEND, 0)
         if sigma_psf is not None:
             fl |= np.where(_sharp_hits(st, mean, np.sqrt(sp2), sigma_psf, w > 0), Flags.COSMIC, 0)
-        fl |= np.where(nann < 5, Flags.EDGE, 0)
         for k, v in (("flux", f), ("flux_err", ferr), ("background", mean), ("sigma_pix", np.sqrt(sp2)),
                      ("area", sw), ("n_annulus", nann)):
             out[k][sel] = v
