@@ -130,3 +130,15 @@ def test_model_without_optional_commands_is_identified_and_not_sent_them():
         with pytest.raises(Exception, match="no command to turn tracking off"):
             m.set_tracking("off")
         assert not any(c in (":Td#", ":Te#") for c in sim.sent_commands())
+
+
+def test_inverse_conversions_round_trip():
+    from app.mount.coords import jnow_to_gcrs_dir, jnow_to_icrs
+    rng = np.random.default_rng(7)
+    ra = rng.uniform(0, 2 * math.pi, 5)
+    dec = np.arcsin(rng.uniform(-1, 1, 5))
+    r2, d2 = jnow_to_gcrs_dir(*gcrs_dir_to_jnow(ra, dec, NIGHT), NIGHT)
+    assert np.all(np.abs(wrap_diff(r2, ra)) * np.cos(dec) < 1e-10) and np.all(np.abs(d2 - dec) < 1e-10)
+    r3, d3 = jnow_to_icrs(*icrs_to_jnow(ra, dec, NIGHT, SITE), NIGHT, SITE)
+    assert np.all(np.abs(wrap_diff(r3, ra)) * np.cos(dec) < 1e-3 * ARCSEC)
+    assert np.all(np.abs(d3 - dec) < 1e-3 * ARCSEC)

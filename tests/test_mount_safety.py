@@ -214,3 +214,19 @@ def test_policy_from_station_uses_its_limits():
     p = SafetyPolicy.from_station(STATION)
     assert math.degrees(p.min_elevation) == pytest.approx(STATION.constraints.min_elevation_deg)
     assert math.degrees(p.sun_exclusion) == pytest.approx(STATION.mount.sun_exclusion_deg)
+
+
+def test_moon_cone_is_a_warning_not_a_refusal(caplog):
+    import logging
+    from astropy.coordinates import get_body
+    with caplog.at_level(logging.WARNING, logger="lcsim.mount"), rig(start=TWILIGHT) as (sim, m, clock):
+        t = clock.now()
+        tt = Time(t, format="unix")
+        moon = get_body("moon", tt, STATION.location).transform_to(
+            AltAz(obstime=tt, location=STATION.location, pressure=0 * u.hPa))
+        ra, dec = altaz_target(moon.az.deg, moon.alt.deg + 10.0, t)     # 10 deg above the Moon
+        p = m.goto(ra, dec, frame="jnow")
+        assert any("Moon" in w for w in p.warnings)
+        assert any("from the Moon" in r.getMessage() for r in caplog.records)
+        ra, dec = altaz_target(moon.az.deg + 180.0, 45.0, clock.now())  # far from it: no warning
+        assert m.goto(ra, dec, frame="jnow").warnings == ()

@@ -82,7 +82,7 @@ def test_geo_track_keeps_object_in_field():
 
 def test_leo_leapfrog_keeps_object_in_field_in_every_window():
     fov = 1.0
-    with rig(start=NIGHT, scale=8.0) as (sim, m, clock):
+    with rig(start=NIGHT, scale=12.0) as (sim, m, clock):
         t0 = clock.now()
         fn = leo_track(t0 + 45.0)
         tr = SatelliteTracker(m, Prediction(fn, "altaz"), fov)
@@ -95,7 +95,7 @@ def test_leo_leapfrog_keeps_object_in_field_in_every_window():
 
 def test_leo_rate_tracking_keeps_object_in_field():
     fov = 1.0
-    with rig(start=NIGHT, scale=8.0) as (sim, m, clock):
+    with rig(start=NIGHT, scale=12.0) as (sim, m, clock):
         t0 = clock.now()
         fn = leo_track(t0 + 40.0)
         tr = SatelliteTracker(m, Prediction(fn, "altaz"), fov, update_s=0.5)

@@ -167,7 +167,7 @@ def _track(st, m, args) -> int:
         print(f"window {time.strftime('%H:%M:%S', time.gmtime(w.start))}-"
               f"{time.strftime('%H:%M:%S', time.gmtime(w.end))} UTC ({w.duration:.1f} s, {w.mode})", flush=True)
 
-    rep = SatelliteTracker(m, pred, fov, on_window=show).run(t0 + args.duration_s, mode=args.mode)
+    rep = SatelliteTracker(m, pred, fov, on_window=show, override_sun=args.override_sun).run(t0 + args.duration_s, mode=args.mode)
     print(f"{rep.mode}: {len(rep.windows)} windows, {rep.exposed_s:.0f} s in the field, {rep.gotos} gotos, "
           f"{len(rep.skipped)} aim points refused by the sky rules")
     return 0

@@ -28,7 +28,7 @@ from dataclasses import dataclass
 
 from app.mount.capabilities import Capabilities, capabilities
 from app.mount.clock import SystemClock
-from app.mount.coords import gcrs_dir_to_jnow, icrs_to_jnow, separation
+from app.mount.coords import SIDEREAL_RATE, gcrs_dir_to_jnow, icrs_to_jnow, separation
 from app.mount.errors import (Disconnected, MountError, MountFault, MountRefused, ProtocolError,
                               SafetyError, TransportError)
 from app.mount.protocol import LX200
@@ -322,11 +322,13 @@ class Mount:
         """
         limit = self.slew_timeout_s if timeout_s is None else timeout_s
         deadline = time.monotonic() + limit
+        t_done = None
         while True:
             with self._op:
                 if self._state not in (MountState.SLEWING, MountState.PARKING):
                     break                               # stopped from elsewhere
                 if not self._cmd("slew progress", self.proto.slewing):
+                    t_done = self.clock.now()
                     self._set_state(MountState.PARKED if self._state == MountState.PARKING else
                                     MountState.TRACKING if self._tracking != "off" else MountState.IDLE)
                     break
@@ -335,7 +337,10 @@ class Mount:
             time.sleep(self.poll_s)
         p = self.where_am_i()
         if self._state != MountState.PARKED and self._target is not None:
-            miss = float(separation(p.ra, p.dec, *self._target))
+            ra_t = self._target[0]
+            if self._tracking == "off" and t_done is not None:    # the drive stopped: the sky moves on
+                ra_t += SIDEREAL_RATE * (p.t_unix - t_done)
+            miss = float(separation(p.ra, p.dec, ra_t, self._target[1]))
             if self._state in (MountState.TRACKING, MountState.IDLE) and miss > self.arrival_tolerance:
                 raise MountError(f"slew ended {math.degrees(miss) * 3600:.0f} arcsec from the target "
                                  f"(tolerance {math.degrees(self.arrival_tolerance) * 3600:.0f} arcsec)")

@@ -142,13 +142,6 @@ class MountSimulator:
             self._faults.extend([kind] * int(count))
 
     # ------------------------------------------------------------------ truth for tests
-    @property
-    def ra(self) -> float:
-        """True JNow RA of the pointing now (rad)."""
-        with self._lock:
-            self._advance(self.clock.now())
-            return float(wrap_2pi(self.site.last(self._t) - self.ha))
-
     def position(self) -> tuple[float, float, float]:
         """(sky time, true JNow RA, true JNow Dec) now."""
         with self._lock:

@@ -109,12 +109,13 @@ class SatelliteTracker:
     """Follow a predicted object with a connected :class:`~app.mount.mount.Mount`.
 
     ``fov_deg`` is the full field of view (the smaller side); windows need the
-    object within ``(1 - margin) * fov/2`` of the field centre.
+    object within ``(1 - margin) * fov/2`` of the field centre. ``override_sun`` is the
+    operator's Sun-up override, passed to every motion command.
     """
 
     def __init__(self, mount, prediction: Prediction, fov_deg: float, *, on_window=None, margin: float = 0.2,
                  geo_rate_deg_s: float = 1e-3, settle_s: float = 0.5, check_s: float = 30.0,
-                 update_s: float = 1.0):
+                 update_s: float = 1.0, override_sun: bool = False):
         if fov_deg <= 0:
             raise ValueError(f"fov_deg must be > 0, got {fov_deg}")
         self.mount, self.pred = mount, prediction
@@ -124,6 +125,7 @@ class SatelliteTracker:
         self.on_window = on_window
         self.geo_rate = math.radians(geo_rate_deg_s)
         self.settle_s, self.check_s, self.update_s = settle_s, check_s, update_s
+        self.override_sun = override_sun
         self._overhead = 0.0
 
     # ------------------------------------------------------------------ helpers
@@ -187,7 +189,7 @@ class SatelliteTracker:
         try:
             cur = self.mount.where_am_i()
             dur = self.mount.slew_duration((cur.ra, cur.dec), (ra, dec), cur.t_unix)
-            self.mount.goto_jnow(ra, dec, wait=True)
+            self.mount.goto_jnow(ra, dec, wait=True, override_sun=self.override_sun)
         except SafetyError as e:
             if e.rule not in _SKIP_RULES:
                 raise
@@ -226,7 +228,7 @@ class SatelliteTracker:
             {"geo": self._run_geo, "leapfrog": self._run_leapfrog, "rates": self._run_rates}[mode](t_end, report)
         finally:
             if mode == "rates" and self.mount.tracking_mode == "custom":
-                self.mount.set_tracking("sidereal")
+                self.mount.set_tracking("sidereal", override_sun=self.override_sun)
         return report
 
     def _run_geo(self, t_end: float, report: TrackReport) -> None:
@@ -234,7 +236,7 @@ class SatelliteTracker:
         while self.clock.now() < t_end:
             self.mount.heartbeat()
             if self.mount.tracking_mode == "custom":
-                self.mount.set_tracking("sidereal")
+                self.mount.set_tracking("sidereal", override_sun=self.override_sun)
             if not self._goto(report, self._aim_time(0.0)):
                 self.clock.sleep(self.check_s)
                 continue
@@ -243,7 +245,8 @@ class SatelliteTracker:
             elif caps.custom_rates:
                 t = self.clock.now()
                 (r0, d0), (r1, d1) = self._point(t), self._point(t + 60.0)
-                self.mount.set_rates(float(wrap_pi(r1 - r0)) / 60.0, (d1 - d0) / 60.0)
+                self.mount.set_rates(float(wrap_pi(r1 - r0)) / 60.0, (d1 - d0) / 60.0,
+                                     override_sun=self.override_sun)
             w = self._predict_window(self.clock.now(), t_end, "geo")
             if w is None:
                 continue
@@ -304,14 +307,14 @@ class SatelliteTracker:
                 lim = math.radians(self.mount.caps.max_rate_deg_s)
                 try:
                     self.mount.set_rates(max(-lim, min(lim, ra_rate)), max(-lim, min(lim, dec_rate)),
-                                         lookahead_s=h)
+                                         lookahead_s=h, override_sun=self.override_sun)
                 except SafetyError as e:
                     if e.rule not in _SKIP_RULES:
                         raise
                     report.skipped.append(f"{p.t_unix:.1f}: {e}")
                     if w is not None:
                         w.end, w.cut_short = p.t_unix, True
-                    self.mount.set_tracking("sidereal")
+                    self.mount.set_tracking("sidereal", override_sun=self.override_sun)
                     return
                 report.rate_updates += 1
                 self.mount.heartbeat()
