@@ -20,7 +20,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, replace
-from functools import cached_property
+from functools import cached_property, lru_cache
 
 import numpy as np
 from scipy import special
@@ -292,20 +292,9 @@ def snr(signal_e: np.ndarray, background_e_per_pix: np.ndarray, n_pix: np.ndarra
         return np.where(var > 0, s / np.sqrt(np.maximum(var, 1e-300)), 0.0)
 
 
-def poisson_constant(lam: float, shape: tuple[int, ...], rng: np.random.Generator) -> np.ndarray:
-    """Exact Poisson(lam) samples (int32) of one mean for a whole array, by inverse-CDF table lookup.
-
-    A uniform u picks bucket floor(u 2^16) of a quantile table; the bucket's lowest and highest
-    possible counts are tabulated, and only the few samples whose bucket straddles a CDF step
-    (at most one per count value, i.e. < 1 % of them) are resolved by a binary search on u itself.
-    The result is the exact inverse-CDF transform of u (float64 CDF), about 5x faster than
-    ``rng.poisson`` for large frames.
-    """
-    lam = float(lam)
-    if lam < 0 or not math.isfinite(lam):
-        raise InputError(f"Poisson mean must be finite and >= 0, got {lam}", field="mean_e")
-    if lam == 0:
-        return np.zeros(shape, dtype=np.int32)
+@lru_cache(maxsize=64)
+def _poisson_table(lam: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """CDF of Poisson(lam), and per 16-bit bucket of u the smallest possible count and an 'ambiguous' flag."""
     kmax = int(lam + 15.0 * math.sqrt(lam) + 30)
     cdf = special.pdtr(np.arange(kmax + 1), lam)                 # P(K <= k)
     cdf[-1] = 1.0
@@ -313,13 +302,33 @@ def poisson_constant(lam: float, shape: tuple[int, ...], rng: np.random.Generato
     edges = np.arange(m + 1) / m
     lo = np.searchsorted(cdf, edges[:-1], side="right")          # smallest k with cdf[k] > u
     hi = np.searchsorted(cdf, edges[1:], side="left")
-    u = rng.random(shape)
-    q = (u * m).astype(np.int32)
-    k = lo[q].astype(np.int32)
-    amb = np.nonzero(lo[q] != hi[q])
-    if amb[0].size:
-        k[amb] = np.searchsorted(cdf, u[amb], side="right")
-    return k
+    return cdf, lo.astype(np.int32), (lo != hi)
+
+
+def poisson_constant(lam: float, shape: tuple[int, ...], rng: np.random.Generator) -> np.ndarray:
+    """Exact Poisson(lam) samples (int32) of one mean for a whole array, by inverse-CDF table lookup.
+
+    Each sample takes one raw 64-bit word r of the generator: u = (r >> 11) 2^-53 is a float64
+    uniform, and its top 16 bits pick a bucket of a quantile table holding the smallest count
+    possible in the bucket; only samples whose bucket straddles a CDF step (at most one bucket per
+    count value, i.e. < 1 % of them) are resolved by a binary search on u. The result is the exact
+    inverse-CDF transform of u (float64 CDF), several times faster than ``rng.poisson`` on frames.
+    """
+    lam = float(lam)
+    if lam < 0 or not math.isfinite(lam):
+        raise InputError(f"Poisson mean must be finite and >= 0, got {lam}", field="mean_e")
+    if lam == 0:
+        return np.zeros(shape, dtype=np.int32)
+    cdf, lo, amb_table = _poisson_table(lam)
+    r = rng.bit_generator.random_raw(int(np.prod(shape)))
+    q = (r >> np.uint64(48)).astype(np.int32)
+    k = lo[q]
+    amb = np.flatnonzero(amb_table[q])
+    del q
+    if amb.size:
+        u = (r[amb] >> np.uint64(11)).astype(np.float64) * 2.0 ** -53
+        k[amb] = np.searchsorted(cdf, u, side="right")
+    return k.reshape(shape)
 
 
 def sample_pixels(mean_e: np.ndarray, telescope: Telescope, rng: np.random.Generator, *,
@@ -334,9 +343,13 @@ def sample_pixels(mean_e: np.ndarray, telescope: Telescope, rng: np.random.Gener
     (adu as float64, saturated mask), saturated where the well or the ADC overflowed.
     """
     mean = np.asarray(mean_e, dtype=np.float64)
-    e = rng.poisson(mean).astype(np.float64) if np.any(mean) else np.zeros(mean.shape)
     if base_e:
-        e += poisson_constant(base_e, mean.shape, rng)
+        e = poisson_constant(base_e, mean.shape, rng).astype(np.float64)
+    else:
+        e = np.zeros(mean.shape)
+    nz = np.flatnonzero(mean)                                    # sources: only where they put light
+    if nz.size:
+        e.ravel()[nz] += rng.poisson(mean.ravel()[nz])
     sat = e >= telescope.full_well_e
     np.minimum(e, telescope.full_well_e, out=e)
     if telescope.read_noise_e > 0:

@@ -247,9 +247,8 @@ def make_snr_fn(station, *, telescope: ccd.Telescope | None = None, albedo_area_
             irr = lambert_sphere_irradiance(r_obj, fr.r_sun_m[ni], fr.r_obs_m[ni], _albedo(objects, cand.shape[0])[ki],
                                             fs)
         el, az = geometry.el_rad[ki, ni], geometry.az_rad[ki, ni]
-        los = np.stack([np.cos(el) * np.sin(az), np.cos(el) * np.cos(az), np.sin(el)], axis=-1)
-        geo = sky.geometry_from_vectors(los, fr.gcrs_to_enu[ni], fr.r_sun_m[ni] - fr.r_obs_m[ni],
-                                        fr.r_moon_m[ni] - fr.r_obs_m[ni], fr.r_moon_m[ni], fr.r_sun_m[ni])
+        geo = sky.geometry_from_azel(az, el, fr.gcrs_to_enu[ni], fr.r_sun_m[ni] - fr.r_obs_m[ni],
+                                     fr.r_moon_m[ni] - fr.r_obs_m[ni], fr.r_moon_m[ni], fr.r_sun_m[ni])
         bg = model.rates(geo).total
         x = ccd.pickering_airmass(np.pi / 2 - el)
         out[ki, ni] = expected_snr(irr, tel, bg, airmass=x, aperture_radius_fwhm=aperture_radius_fwhm)

@@ -267,41 +267,60 @@ def _ecliptic(v_gcrs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return np.arctan2(ye, x), np.arcsin(np.clip(ze, -1.0, 1.0))
 
 
-def geometry_from_vectors(los_enu: np.ndarray, gcrs_to_enu: np.ndarray, sun_topo_gcrs: np.ndarray,
-                          moon_topo_gcrs: np.ndarray | None = None,
-                          moon_geo_gcrs: np.ndarray | None = None, sun_geo_gcrs: np.ndarray | None = None
-                          ) -> SkyGeometry:
-    """Build :class:`SkyGeometry` from vectors.
+def geometry_from_azel(az_rad: np.ndarray, el_rad: np.ndarray, gcrs_to_enu: np.ndarray, sun_topo_gcrs: np.ndarray,
+                       moon_topo_gcrs: np.ndarray | None = None, moon_geo_gcrs: np.ndarray | None = None,
+                       sun_geo_gcrs: np.ndarray | None = None) -> SkyGeometry:
+    """Build :class:`SkyGeometry` for lines of sight given by azimuth (from North through East) and
+    elevation [rad], shape (..., n), at n times.
 
-    los_enu (..., n, 3) unit lines of sight in the station's East-North-Up frame; gcrs_to_enu
-    (n, 3, 3); sun_topo_gcrs, moon_topo_gcrs (n, 3): station -> Sun / Moon vectors on GCRS axes
-    (m); moon_geo_gcrs / sun_geo_gcrs (n, 3) geocentric (for the phase angle; default: the
-    topocentric ones, which differ by < 1 deg in the phase).
+    gcrs_to_enu (n, 3, 3) rotates GCRS axes to the station's East-North-Up; sun_topo_gcrs,
+    moon_topo_gcrs (n, 3): station -> Sun / Moon vectors on GCRS axes (m); moon_geo_gcrs /
+    sun_geo_gcrs (n, 3) geocentric, for the lunar phase angle (default: the topocentric ones,
+    which differ by < 1 deg in the phase).
     """
-    los = _unit(np.asarray(los_enu, dtype=np.float64))
+    az = np.asarray(az_rad, dtype=np.float64)
+    el = np.asarray(el_rad, dtype=np.float64)
+    az, el = np.broadcast_arrays(az, el)
     m = np.asarray(gcrs_to_enu, dtype=np.float64)
+    ce = np.cos(el)
+    e, nn, u = ce * np.sin(az), ce * np.cos(az), np.sin(el)
+    # ENU -> GCRS with the transposed matrix: g_i = sum_j m[n, j, i] enu_j
+    gx = e * m[:, 0, 0] + nn * m[:, 1, 0] + u * m[:, 2, 0]
+    gy = e * m[:, 0, 1] + nn * m[:, 1, 1] + u * m[:, 2, 1]
+    gz = e * m[:, 0, 2] + nn * m[:, 1, 2] + u * m[:, 2, 2]
     sun_enu = _unit(np.einsum("nij,nj->ni", m, sun_topo_gcrs))
-    los_g = np.einsum("nji,...nj->...ni", m, los)                 # ENU -> GCRS (transpose)
-    z_obs = np.arccos(np.clip(los[..., 2], -1, 1))
-    az = np.mod(np.arctan2(los[..., 0], los[..., 1]), 2 * np.pi)
     sun_z = np.arccos(np.clip(sun_enu[:, 2], -1, 1))
-    lon, lat = _ecliptic(los_g)
+    ce_, se_ = math.cos(OBLIQUITY_J2000_RAD), math.sin(OBLIQUITY_J2000_RAD)
+    lon = np.arctan2(ce_ * gy + se_ * gz, gx)
+    lat = np.arcsin(np.clip(-se_ * gy + ce_ * gz, -1.0, 1.0))
     slon, _ = _ecliptic(_unit(np.asarray(sun_topo_gcrs, float)))
-    ra = np.mod(np.arctan2(los_g[..., 1], los_g[..., 0]), 2 * np.pi)
-    dec = np.arcsin(np.clip(los_g[..., 2], -1, 1))
-    geo = SkyGeometry(z_obs, az, sun_z, ecl_lat_rad=lat, dlon_sun_rad=lon - slon, ra_rad=ra, dec_rad=dec)
+    ra = np.mod(np.arctan2(gy, gx), 2 * np.pi)
+    dec = np.arcsin(np.clip(gz, -1, 1))
+    geo = SkyGeometry(0.5 * np.pi - el, az, sun_z, ecl_lat_rad=lat, dlon_sun_rad=lon - slon, ra_rad=ra, dec_rad=dec)
     if moon_topo_gcrs is not None:
         mt = np.asarray(moon_topo_gcrs, float)
         moon_enu = _unit(np.einsum("nij,nj->ni", m, mt))
         geo.moon_zenith_rad = np.arccos(np.clip(moon_enu[:, 2], -1, 1))
         geo.moon_az_rad = np.mod(np.arctan2(moon_enu[:, 0], moon_enu[:, 1]), 2 * np.pi)
-        geo.moon_sep_rad = np.arccos(np.clip(np.einsum("...ni,ni->...n", los, moon_enu), -1, 1))
+        cos_sep = e * moon_enu[:, 0] + nn * moon_enu[:, 1] + u * moon_enu[:, 2]
+        geo.moon_sep_rad = np.arccos(np.clip(cos_sep, -1, 1))
         mg = mt if moon_geo_gcrs is None else np.asarray(moon_geo_gcrs, float)
         sg = np.asarray(sun_topo_gcrs if sun_geo_gcrs is None else sun_geo_gcrs, float)
         to_sun = _unit(sg - mg)
         to_obs = _unit(-mt)
         geo.moon_phase_rad = np.arccos(np.clip(np.einsum("ni,ni->n", to_sun, to_obs), -1, 1))
     return geo
+
+
+def geometry_from_vectors(los_enu: np.ndarray, gcrs_to_enu: np.ndarray, sun_topo_gcrs: np.ndarray,
+                          moon_topo_gcrs: np.ndarray | None = None,
+                          moon_geo_gcrs: np.ndarray | None = None, sun_geo_gcrs: np.ndarray | None = None
+                          ) -> SkyGeometry:
+    """As :func:`geometry_from_azel` for lines of sight given as ENU vectors (..., n, 3) (normalised here)."""
+    los = _unit(np.asarray(los_enu, dtype=np.float64))
+    el = np.arcsin(np.clip(los[..., 2], -1, 1))
+    az = np.mod(np.arctan2(los[..., 0], los[..., 1]), 2 * np.pi)
+    return geometry_from_azel(az, el, gcrs_to_enu, sun_topo_gcrs, moon_topo_gcrs, moon_geo_gcrs, sun_geo_gcrs)
 
 
 # --------------------------------------------------------------------------- model
@@ -463,7 +482,6 @@ def background_counts(station, t, az_rad: np.ndarray, el_rad: np.ndarray, *, tel
     if az.shape[-1] != len(tt):
         raise InputError(f"pointing arrays must end with the time axis (n={len(tt)}), got {az.shape}",
                          field="az_rad")
-    los = np.stack([np.cos(el) * np.sin(az), np.cos(el) * np.cos(az), np.sin(el)], axis=-1)
-    geo = geometry_from_vectors(los, g2e, sun - r_obs, moon - r_obs, moon, sun)
+    geo = geometry_from_azel(az, el, g2e, sun - r_obs, moon - r_obs, moon, sun)
     model = SkyModel.for_station(station, telescope=telescope, skip_fraction=skip_fraction, **model_kw)
     return model.rates(geo, terms=terms)
