@@ -33,9 +33,9 @@ phong_modified            yes         yes for C_d + C_s <= 1 (Lafortune 1994)
 blinn_phong (2.21)        yes         NO near grazing (1/(N.L) after integration)
 glossy (2.22 fixed)       NO          NO near grazing (1/(N.L))
 cook_torrance (2.23-26)   yes         not guaranteed: C_d + F can exceed 1
-oren_nayar (2.27-28)      yes         yes for C_d <= 1 (albedo <= C_d)
+oren_nayar (2.27-28)      yes         NO: C_d = 1, sigma ~ 0.3 gives 1.005 at grazing
 ashikhmin_shirley (2.29)  yes         approximately (the published model)
-lambert_mirror (002 eq 6) NO (tiny)   yes for C_d + C_s <= 1
+lambert_mirror (002 eq 6) yes         yes for C_d + C_s <= 1 (to O(width^2))
 ========================  ==========  ===========================================
 
 "NO" in this table is what :func:`check_brdf` measures for the formulas *as
@@ -530,10 +530,14 @@ class OrenNayar(BRDF):
     beta = max(theta_i, theta_o), gamma = min.  Using cos(phi_i - phi_o) sin theta_i
     sin theta_o = L.O - (N.L)(N.O), the angular factor is exactly
     ``max(L.O - (N.L)(N.O), 0) / max(N.L, N.O)`` (no trigonometric functions and no 0/0 at
-    normal incidence).  Reciprocal; roughness 0 is Lambertian.
+    normal incidence).  Reciprocal; roughness 0 is Lambertian.  The qualitative model is not
+    exactly energy conserving: for C_d = 1 and roughness ~ 0.3 the directional albedo
+    reaches 1.0054 at 89.9 deg incidence (checked with scipy dblquad); the excess scales
+    with C_d, so C_d <= 0.99 keeps it below 1.
     """
 
     name = "oren_nayar"
+    energy_conserving = False
     _param_spec = {
         "C_d": (None, 0.0, 1.0, "diffuse albedo"),
         "roughness": (None, 0.0, np.pi / 2, "facet slope standard deviation sigma, rad"),
@@ -615,14 +619,15 @@ class LambertMirror(BRDF):
     kappa = 4 / width^2 so that the mean psi^2 equals that of a uniform disk of angular
     radius ``width_rad``.  The default width is the Sun's angular radius: a flat mirror
     lit by the Sun reflects the solar disk, so this is the physical glint width (limb
-    darkening ignored).  ``fr = C_d/pi + C_s K(psi)/(N.O)``: the albedo is C_s up to the
-    lobe mass cut off by the horizon; reciprocity holds at the mirror direction and is
-    broken by O(width tan theta) inside the lobe (reported by :func:`check_brdf`).
+    darkening ignored).  ``fr = C_d/pi + C_s K(psi) / sqrt((N.L)(N.O))``: the square root
+    equals N.O at the mirror direction (so the albedo is C_s, up to second order in the
+    width and the lobe mass cut off by the horizon) and keeps the model reciprocal
+    (1/(N.O) alone would break reciprocity by ~width * tan(theta_i) inside the lobe).
+    In the engines' G: ``C_s K(psi) sqrt((N.L)(N.O))``.
     Light curves must sample glints finer than ``width_rad`` or they will step over them.
     """
 
     name = "lambert_mirror"
-    reciprocal = False
     _param_spec = {
         "C_d": (None, 0.0, 1.0, "diffuse reflectance d*rho"),
         "C_s": (None, 0.0, 1.0, "mirror reflectance s*F0"),
@@ -646,16 +651,18 @@ class LambertMirror(BRDF):
 
     def _fr(self, nl, no, lo, ctx):
         s = self._lobe(nl, no, lo)
-        s /= np.maximum(no, _TINY)
+        s /= np.sqrt(np.maximum(nl, _TINY) * np.maximum(no, _TINY))
         s += self.C_d * INV_PI
         return s
 
     def _g(self, nl, no, lo, ctx):
-        s = self._lobe(nl, no, lo)
         a = np.maximum(nl, 0.0)
-        s[no <= 0.0] = 0.0
-        s *= a
-        s += a * np.maximum(no, 0.0) * (self.C_d * INV_PI)
+        b = np.maximum(no, 0.0)
+        a *= b
+        s = self._lobe(nl, no, lo)
+        s *= np.sqrt(a)
+        a *= self.C_d * INV_PI
+        s += a
         return s
 
 
@@ -857,8 +864,9 @@ def check_brdf(brdf: BRDF, n_dirs: int = 2000, n_theta: int = 19, n_gl: int = 12
       The error estimate is |Q(n_gl, n_phi) - Q(n_gl/2, n_phi/2)|, which bounds the
       error of the finer rule for these smooth-but-kinked integrands.  Energy
       conserving means albedo - err <= 1 + tol at every angle.
-    * Reciprocity and positivity: ``n_dirs`` seeded uniform random pairs (L, O) on the
-      upper hemisphere plus all quadrature nodes; reciprocal means
+    * Reciprocity and positivity: ``n_dirs`` seeded random pairs (L, O) on the upper
+      hemisphere (half uniform, half with O near the mirror direction of L) plus all
+      quadrature nodes; reciprocal means
       max |fr(L,O) - fr(O,L)| <= tol * max fr.
     """
     rng = np.random.default_rng(0) if rng is None else rng
@@ -886,7 +894,15 @@ def check_brdf(brdf: BRDF, n_dirs: int = 2000, n_theta: int = 19, n_gl: int = 12
         s = np.sqrt(1.0 - z * z)
         return np.column_stack([s * np.cos(p), s * np.sin(p), z])
 
+    # half the pairs uniform, half with O scattered about the mirror direction at widths
+    # log-uniform in [width_min, 1] rad (so that narrow specular lobes are probed too)
     La, Oa = hemi(n_dirs), hemi(n_dirs)
+    k = n_dirs // 2
+    Rm = 2.0 * La[:k, 2:3] * N - La[:k]
+    eps = np.exp(rng.uniform(np.log(width_min), 0.0, (k, 1)))
+    Ok = Rm + eps * rng.normal(size=(k, 3))
+    Ok[:, 2] = np.abs(Ok[:, 2])
+    Oa[:k] = Ok / np.linalg.norm(Ok, axis=1, keepdims=True)
     f_lo = brdf.fr(N, La, Oa, U)[:, 0]
     f_ol = brdf.fr(N, Oa, La, U)[:, 0]
     scale = max(float(np.max(np.abs(f_lo))), 1e-300)
