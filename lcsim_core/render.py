@@ -400,26 +400,37 @@ class ShadowRenderer:
     def _build_buffers(self, obj) -> None:
         import moderngl
         s = self.shape
-        face_part = obj.face_part if isinstance(obj, Assembly) else np.zeros(s.n_faces)
+        face_part = obj.face_part if isinstance(obj, Assembly) else np.zeros(s.n_faces, dtype=np.int64)
         self.pivots = obj.pivots if isinstance(obj, Assembly) else np.zeros((1, 3))
         self.n_parts = len(self.pivots)
-        tri = s.vertices[s.faces].reshape(-1, 3)                       # unindexed: flat attributes
-        nrm = np.repeat(s.normals, 3, axis=0)
-        tan = np.repeat(default_tangents(s.normals), 3, axis=0)
-        part = np.repeat(face_part, 3).astype(np.float64)
-        mat = np.repeat(s.material_index, 3).astype(np.float64)
-        data = np.hstack([tri, nrm, tan, part[:, None], mat[:, None]]).astype("f4")
+        # shared vertices (indexed draw: the vertex shader runs once per vertex, not per
+        # corner); every vertex belongs to one part. Flat per-face data (normal, tangent,
+        # material, part) is fetched in the fragment shader by gl_PrimitiveID.
+        vert_part = np.zeros(len(s.vertices))
+        vert_part[s.faces.ravel()] = np.repeat(face_part, 3)
         ctx = self.ctx
-        self.vbo = ctx.buffer(data.tobytes())
-        self.n_vertices = len(tri)
-        self.inst = ctx.buffer(reserve=24)        # per-instance L, O; grown on demand
-        fmt = "3f 3f 3f 1f 1f"
+        self.vbo = ctx.buffer(np.hstack([s.vertices, vert_part[:, None]]).astype("f4").tobytes())
+        self.ibo = ctx.buffer(s.faces.astype("i4").tobytes())
+        m = s.n_faces
+        cols = min(m, 4096)
+        rows = -(-m // cols)
+        fd = np.zeros((rows * cols, 2, 4), dtype="f4")
+        fd[:m, 0, :3] = s.normals
+        fd[:m, 0, 3] = s.material_index
+        fd[:m, 1, :3] = default_tangents(s.normals)
+        fd[:m, 1, 3] = face_part
+        self.face_tex = ctx.texture((2 * cols, rows), 4, fd.reshape(rows, 2 * cols, 4).tobytes(), dtype="f4")
+        self.face_tex.filter = (moderngl.NEAREST, moderngl.NEAREST)
+        self.face_cols = cols
+        self.inst = ctx.buffer(reserve=72)        # per-instance Sun and observer bases; grown on demand
         self.vao_shade = ctx.vertex_array(self.progs["shade"], [
-            (self.vbo, fmt, "in_pos", "in_normal", "in_tangent", "in_part", "in_mat"),
-            (self.inst, "3f 3f/i", "in_sun", "in_obs")])
+            (self.vbo, "3f 1f", "in_pos", "in_part"),
+            (self.inst, "3f 3f 3f 3f 3f 3f/i", "in_se1", "in_se2", "in_sun", "in_oe1", "in_oe2", "in_obs")],
+            index_buffer=self.ibo, index_element_size=4)
         self.vao_depth = ctx.vertex_array(self.progs["depth"], [
-            (self.vbo, "3f 24x 1f 4x", "in_pos", "in_part"),
-            (self.inst, "3f 12x/i", "in_sun")])
+            (self.vbo, "3f 1f", "in_pos", "in_part"),
+            (self.inst, "3f 3f 3f 36x/i", "in_se1", "in_se2", "in_sun")],
+            index_buffer=self.ibo, index_element_size=4)
         _set_materials(self.progs["shade"], s.materials)
         for prog in (self.progs["depth"], self.progs["shade"]):
             piv = [tuple(p) for p in self.pivots] + [(0.0, 0.0, 0.0)] * (MAX_PARTS - self.n_parts)
@@ -482,7 +493,7 @@ class ShadowRenderer:
         tx = min(per_side, 1 << max(0, int(np.ceil(np.log2(k)))))       # power-of-two tile grid
         ty = 1 << max(0, int(np.ceil(np.log2(-(-k // tx)))))
         color, depth_rb, shadow, fbo_sun, ms = self._atlas_for(tx, ty)
-        inst = np.hstack([L, O]).astype("f4")
+        inst = np.hstack(_camera_basis(L) + _camera_basis(O)).astype("f4")
         if self.inst.size < inst.nbytes:
             self.inst.orphan(inst.nbytes)
         self.inst.write(inst.tobytes())
@@ -493,10 +504,11 @@ class ShadowRenderer:
         rot_tex = ctx.texture((3 * self.n_parts, k), 4, rgba.tobytes(), dtype="f4")
         rot_tex.filter = (self._mgl.NEAREST, self._mgl.NEAREST)
         rot_tex.use(location=1)
+        first_rotated = 0 if not np.allclose(rot[0], np.eye(3), rtol=0.0, atol=1e-15) else 1
         for prog in (self.progs["depth"], self.progs["shade"]):
             prog["part_rot"].value = 1
             prog["tiles"].value = (tx, ty)
-            prog["step0"].value = 0
+            prog["first_rotated"].value = first_rotated
         ctx.finish()
         t1 = time.perf_counter()
         self.timings["upload"] += t1 - t0
@@ -511,7 +523,7 @@ class ShadowRenderer:
                 ctx.enable(mgl.CULL_FACE)
                 ctx.front_face = "ccw"
                 ctx.cull_face = "front"            # back faces only: no acne on lit faces
-            self.vao_depth.render(mgl.TRIANGLES, vertices=self.n_vertices, instances=k)
+            self.vao_depth.render(mgl.TRIANGLES, instances=k)
             ctx.finish()
         t2 = time.perf_counter()
         fbo_shade = ctx.framebuffer(color_attachments=[color], depth_attachment=depth_rb)
@@ -531,7 +543,10 @@ class ShadowRenderer:
         prog["bias_slope"].value = self.bias_slope
         shadow.use(location=0)
         prog["shadow_map"].value = 0
-        self.vao_shade.render(mgl.TRIANGLES, vertices=self.n_vertices, instances=k)
+        self.face_tex.use(location=2)
+        prog["face_data"].value = 2
+        prog["face_cols"].value = self.face_cols
+        self.vao_shade.render(mgl.TRIANGLES, instances=k)
         if ms is not None:
             ctx.copy_framebuffer(fbo_shade, ms)
         ctx.finish()
@@ -559,8 +574,16 @@ class ShadowRenderer:
             for o in (fbo_sun, depth_rb, color, shadow):
                 o.release()
         self._atlas.clear()
-        for o in (self.vao_shade, self.vao_depth, self.vbo, self.inst):
+        for o in (self.vao_shade, self.vao_depth, self.vbo, self.ibo, self.inst, self.face_tex):
             o.release()
+
+
+def _camera_basis(D: np.ndarray) -> list:
+    """[e1, e2, D] (each (n,3)): orthonormal image axes of an orthographic camera looking along -D."""
+    a = np.where((np.abs(D[:, 0]) < 0.9)[:, None], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0])
+    e1 = np.cross(a, D)
+    e1 /= np.linalg.norm(e1, axis=1)[:, None]
+    return [e1, np.cross(D, e1), D]
 
 
 # --------------------------------------------------------------------------- entry point

@@ -1,4 +1,6 @@
 uniform sampler2DShadow shadow_map;
+uniform sampler2D face_data;     // per face: (normal, material), (tangent, part); 2 texels
+uniform int face_cols;           // faces per row of face_data
 uniform int use_shadow;
 uniform float bias_const;        // in depth units (1 = the whole 2 R depth range)
 uniform float bias_slope;        // times the texel size (depth units) per unit tan(incidence)
@@ -6,15 +8,24 @@ uniform int two_sided;
 uniform int mat_model[MAX_MATS];
 uniform vec4 mat_p[MAX_MATS];
 uniform vec4 mat_q[MAX_MATS];
-flat in vec3 v_normal;
-flat in vec3 v_tangent;
-flat in int v_mat;
+flat in int v_step;
 flat in vec3 v_sun;
 flat in vec3 v_obs;
 in vec3 v_shadow;
 out float value;
 void main() {
-    vec3 N = normalize(v_normal);
+    int f = gl_PrimitiveID;
+    ivec2 at = ivec2(2 * (f % face_cols), f / face_cols);
+    vec4 a = texelFetch(face_data, at, 0);
+    vec4 b = texelFetch(face_data, at + ivec2(1, 0), 0);
+    vec3 N = a.xyz;
+    vec3 U = b.xyz;
+    int part = int(b.w + 0.5);
+    if (part >= first_rotated) {
+        mat3 R = part_rotation(part, v_step);
+        N = R * N;
+        U = R * U;
+    }
     if (!gl_FrontFacing) {
         if (two_sided == 0) discard;
         N = -N;
@@ -27,6 +38,6 @@ void main() {
         float bias = bias_const + bias_slope * texel * min(tan_i, 10.0);
         vis = texture(shadow_map, vec3(v_shadow.xy, v_shadow.z - bias));
     }
-    value = vis * fr_nl(mat_model[v_mat], mat_p[v_mat], mat_q[v_mat], N, v_sun, v_obs,
-                        normalize(v_tangent));
+    int m = int(a.w + 0.5);
+    value = vis * fr_nl(mat_model[m], mat_p[m], mat_q[m], N, v_sun, v_obs, U);
 }
