@@ -158,7 +158,7 @@ class StationFrame:
 
     times: astropy Time (n); r_obs_m (n, 3) station position (GCRS); gcrs_to_enu (n, 3, 3);
     r_sun_m, r_moon_m (n, 3) geocentric (GCRS, geometric); sun_alt_rad (n,) geometric
-    topocentric Sun altitude; moon_dir_enu (n, 3) topocentric unit vector to the Moon (ENU).
+    topocentric Sun altitude.
     """
 
     times: Any
@@ -167,7 +167,6 @@ class StationFrame:
     r_sun_m: np.ndarray
     r_moon_m: np.ndarray
     sun_alt_rad: np.ndarray
-    moon_dir_enu: np.ndarray
 
 
 def station_frame(t, station) -> StationFrame:
@@ -179,10 +178,9 @@ def station_frame(t, station) -> StationFrame:
     r_obs = frames.apply_matrix(np.swapaxes(g2i, -1, -2), frames.station_itrs(loc))
     r_sun = np.asarray(ephemeris.sun_gcrs(t), dtype=np.float64).reshape(-1, 3)
     r_moon = np.asarray(ephemeris.moon_gcrs(t), dtype=np.float64).reshape(-1, 3)
-    sun_enu = frames.apply_matrix(g2e, r_sun - r_obs)
-    moon_enu = frames.apply_matrix(g2e, r_moon - r_obs)
-    sun_alt = np.arcsin(sun_enu[:, 2] / _norm(sun_enu))
-    return StationFrame(t, r_obs, g2e, r_sun, r_moon, sun_alt, moon_enu / _norm(moon_enu)[:, None])
+    sun_rel = r_sun - r_obs
+    sun_alt = np.arcsin(np.einsum("ni,ni->n", sun_rel, g2e[:, 2, :]) / _norm(sun_rel))
+    return StationFrame(t, r_obs, g2e, r_sun, r_moon, sun_alt)
 
 
 def sun_altitude_rad(t, station) -> np.ndarray:
@@ -313,10 +311,10 @@ def evaluate(states, t, station, *, frame: StationFrame | None = None, objects: 
     dark = frame.sun_alt_rad <= math.radians(lim)
     with np.errstate(invalid="ignore"):
         el, rng = elevation_rad(r, frame)
-        above = el > math.radians(cons.min_elevation_deg)
-        if cons.horizon_mask is not None:
-            above &= el > cons.horizon_mask(azimuth_rad(r, frame))
-        above &= valid
+        if cons.horizon_mask is None:
+            above = valid & (el > math.radians(cons.min_elevation_deg))
+        else:
+            above = valid & (el > cons.elevation_limit_rad(azimuth_rad(r, frame)))
     need = np.ones_like(valid) if full else (above & dark[None, :])
     idx = np.nonzero(need)
     moon_sep = np.full(valid.shape, np.nan)

@@ -59,7 +59,7 @@ def test_batches_do_not_change_the_plan(pogs, catalog):
     one = plan_night(catalog, pogs, **kw)
     many = plan_night(catalog, pogs, chunk=5, **kw)
     np.testing.assert_array_equal(one.observable, many.observable)
-    np.testing.assert_array_equal(one.elevation_deg, many.elevation_deg)
+    np.testing.assert_allclose(one.elevation_deg, many.elevation_deg, rtol=0, atol=1e-9)  # einsum order
     assert list(one.objects["reason"]) == list(many.objects["reason"]) and len(one.windows) == len(many.windows)
 
 
