@@ -395,27 +395,49 @@ def replicate_catalog(catalog: Catalog, n_objects: int, rng: np.random.Generator
 class OrbitStates:
     """SGP4 states of k objects at n times.
 
-    r_teme_m, v_teme_mps, r_gcrs_m, v_gcrs_mps: (k, n, 3) in m and m/s (NaN where SGP4 failed;
-    the velocities are None with ``propagate(..., with_velocity=False)``);
-    error: (k, n) SGP4 error codes (0 = ok, see ``SGP4_ERRORS``); element_age_days: (k, n),
-    time minus the epoch of the nearest element set used (positive: elements older than t);
-    t: the times (n); satnums, names: per object.
+    r_gcrs_m, v_gcrs_mps: (k, n, 3) in m and m/s (NaN where SGP4 failed; the velocities are
+    None with ``propagate(..., with_velocity=False)``); r_teme_m, v_teme_mps: the same in
+    TEME, computed on first access; error: (k, n) SGP4 error codes (0 = ok, see
+    ``SGP4_ERRORS``); element_age_days: (k, n), time minus the epoch of the nearest element set
+    used (positive: elements older than t); t: the times (n); satnums, names: per object;
+    teme_to_gcrs: the rotation matrices (n, 3, 3) at t.
     """
 
     t: Time
     satnums: list[int]
     names: list[str]
-    r_teme_m: np.ndarray
-    v_teme_mps: np.ndarray
     r_gcrs_m: np.ndarray
-    v_gcrs_mps: np.ndarray
+    v_gcrs_mps: np.ndarray | None
     error: np.ndarray
     element_age_days: np.ndarray
+    teme_to_gcrs: np.ndarray = field(repr=False)
+
+    @cached_property
+    def r_teme_m(self) -> np.ndarray:
+        """Positions (k, n, 3) in TEME, m."""
+        return apply_matrix(np.swapaxes(self.teme_to_gcrs, 1, 2), self.r_gcrs_m)
+
+    @cached_property
+    def v_teme_mps(self) -> np.ndarray | None:
+        """Velocities (k, n, 3) in TEME (rotated like positions), m/s; None if not computed."""
+        if self.v_gcrs_mps is None:
+            return None
+        return apply_matrix(np.swapaxes(self.teme_to_gcrs, 1, 2), self.v_gcrs_mps)
 
 
-def _sgp4(satrecs: list[Satrec], jd: np.ndarray, fr: np.ndarray):
-    """SatrecArray propagation: (R, n) errors, (R, n, 3) km and km/s."""
-    return SatrecArray(satrecs).sgp4(jd, fr)
+def _sgp4(satrecs: list[Satrec], jd: np.ndarray, fr: np.ndarray,
+          mat: np.ndarray | None = None):
+    """SatrecArray propagation: (R, n) errors, (R, n, 3) km and km/s, in TEME, or rotated by
+    ``mat`` (n, 3, 3) when given."""
+    e, r, v = SatrecArray(satrecs).sgp4(jd, fr)
+    if mat is not None:
+        r, v = apply_matrix(mat, r), apply_matrix(mat, v)
+    return e, r, v
+
+
+def _teme_to_gcrs_at(jd: np.ndarray, fr: np.ndarray) -> np.ndarray:
+    with quiet_eop():
+        return teme_to_gcrs_matrix(Time(jd, fr, format="jd", scale="utc"))
 
 
 _MU_WGS72_M3_S2 = 398600.8e9
@@ -473,15 +495,18 @@ def _uniform_step_s(jd: np.ndarray, fr: np.ndarray) -> float | None:
     return float(step)
 
 
-def _sgp4_interp(satrecs: list[Satrec], jd: np.ndarray, fr: np.ndarray, tol_m: float,
-                 with_velocity: bool = True):
-    """As :func:`_sgp4` for a uniform time grid, with SGP4 run only on a coarser node grid
-    (an integer multiple q of the time step) per group of element sets, and the
-    positions and velocities interpolated with degree-7 Lagrange polynomials. A set is
-    propagated directly where q would be below 4. A state gets the worst SGP4 error code of
-    the 8 nodes that make it. Without ``with_velocity`` the velocities are None."""
+def _sgp4_gcrs(satrecs: list[Satrec], jd: np.ndarray, fr: np.ndarray, mat: np.ndarray,
+               tol_m: float | None, with_velocity: bool = True):
+    """SGP4 states rotated to GCRS (``mat``: TEME -> GCRS at the times), km and km/s.
+
+    With ``tol_m`` and a uniform time grid, SGP4 runs only on a coarser node grid (an integer
+    multiple q of the time step) per group of element sets, the node states are rotated to
+    GCRS there (the rotation changes only by precession-nutation, so M(t) r(t) is as smooth
+    as r(t)) and interpolated with degree-7 Lagrange polynomials. A set is propagated
+    directly where q would be below 4. A state gets the worst SGP4 error code of the 8 nodes
+    that make it. Without ``with_velocity`` the velocities are None."""
     n, nrec = len(jd), len(satrecs)
-    step = _uniform_step_s(jd, fr)
+    step = _uniform_step_s(jd, fr) if tol_m is not None else None
     q = np.zeros(nrec, dtype=np.int64)
     if step is not None and nrec:
         ratio = interp_step_s(satrecs, tol_m) / step
@@ -491,7 +516,7 @@ def _sgp4_interp(satrecs: list[Satrec], jd: np.ndarray, fr: np.ndarray, tol_m: f
     v = np.empty((nrec, n, 3)) if with_velocity else None
     direct = np.flatnonzero(q == 0)
     if len(direct):
-        e_d, r_d, v_d = _sgp4([satrecs[i] for i in direct], jd, fr)
+        e_d, r_d, v_d = _sgp4([satrecs[i] for i in direct], jd, fr, mat)
         err[direct], r[direct] = e_d, r_d
         if with_velocity:
             v[direct] = v_d
@@ -500,15 +525,16 @@ def _sgp4_interp(satrecs: list[Satrec], jd: np.ndarray, fr: np.ndarray, tol_m: f
         h_days = qg * step / 86400.0
         m = -(-n // qg)  # intervals
         k = np.arange(m + _LAGRANGE_NODES - 1) - 3.0  # node k sits at t0 + (k - 3) h
-        e_n, r_n, v_n = _sgp4([satrecs[i] for i in rows], np.full(len(k), jd[0]),
-                              fr[0] + k * h_days)
+        jd_n, fr_n = np.full(len(k), jd[0]), fr[0] + k * h_days
+        e_n, r_n, v_n = _sgp4([satrecs[i] for i in rows], jd_n, fr_n,
+                              _teme_to_gcrs_at(jd_n, fr_n))
         w = _lagrange_weights(int(qg))
         win_e = np.lib.stride_tricks.sliding_window_view(e_n, _LAGRANGE_NODES, axis=1)
         err[rows] = np.repeat(win_e.max(axis=-1), qg, axis=1)[:, :n]
         for src, dst in ((r_n, r), (v_n, v))[:2 if with_velocity else 1]:
             win = np.lib.stride_tricks.sliding_window_view(src, _LAGRANGE_NODES, axis=1)
-            out = np.matmul(win, w.T)  # (R, m, 3, q)
-            dst[rows] = np.moveaxis(out, 3, 2).reshape(len(rows), m * qg, 3)[:, :n]
+            out = np.matmul(w, np.swapaxes(win, 2, 3))  # (q, 8) @ (R, m, 8, 3) -> (R, m, q, 3)
+            dst[rows] = out.reshape(len(rows), m * qg, 3)[:, :n]
     return err, r, v
 
 
@@ -564,10 +590,11 @@ def propagate(catalog: Catalog, t, *, interp_tol_m: float | None = 0.01,
             lut[i] = k + len(extras)
             extras.append(obj.tles[i].satrec)
         plans.append((past, fut, lut))
+    mat = teme_to_gcrs_matrix(t)
     if k:
-        err, r_km, v_kms = (_sgp4(satrecs + extras, jd, fr) if interp_tol_m is None else
-                            _sgp4_interp(satrecs + extras, jd, fr, float(interp_tol_m),
-                                         with_velocity))
+        err, r_km, v_kms = _sgp4_gcrs(satrecs + extras, jd, fr, mat,
+                                      None if interp_tol_m is None else float(interp_tol_m),
+                                      with_velocity)
     else:
         err, r_km, v_kms = np.zeros((0, n), np.uint8), np.zeros((0, n, 3)), np.zeros((0, n, 3))
     if not with_velocity:
@@ -598,16 +625,12 @@ def propagate(catalog: Catalog, t, *, interp_tol_m: float | None = 0.01,
         age[j] = tjd - ep[nearest]
 
     bad = e != 0
-    mat = teme_to_gcrs_matrix(t)
     out = []
     for x in (r, v):
-        if x is None:
-            out += [None, None]
-            continue
-        x = x if len(x) == len(r_km) else np.ascontiguousarray(x)  # drop history extras
-        x *= 1e3  # km -> m in place
-        x[bad] = np.nan  # sgp4 returns numbers for some failures (e.g. decayed)
-        out += [x, apply_matrix(mat, x)]
-    return OrbitStates(t=t, satnums=catalog.satnums, names=catalog.names, r_teme_m=out[0],
-                       v_teme_mps=out[2], r_gcrs_m=out[1], v_gcrs_mps=out[3], error=e,
-                       element_age_days=age)
+        if x is not None:
+            x = x if len(x) == len(r_km) else np.ascontiguousarray(x)  # drop history extras
+            x *= 1e3  # km -> m in place
+            x[bad] = np.nan  # sgp4 returns numbers for some failures (e.g. decayed)
+        out.append(x)
+    return OrbitStates(t=t, satnums=catalog.satnums, names=catalog.names, r_gcrs_m=out[0],
+                       v_gcrs_mps=out[1], error=e, element_age_days=age, teme_to_gcrs=mat)

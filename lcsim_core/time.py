@@ -178,7 +178,8 @@ def check_eop(t, *, once: bool = True) -> bool:
                 f"Earth rotation may be off by up to ~{dut1_s:.2g} s "
                 f"(~{dut1_s * _ROT_ARCSEC_PER_S:.2g} arcsec, ~{dut1_s * _EQUATOR_M_PER_S:.0f} m "
                 f"at the equator) plus ~0.5 arcsec (~15 m) of pole error (and UTC is 1 s off per "
-                f"unlisted leap second); update astropy-iers-data for precise pointing", EOPWarning, stacklevel=2)
+                f"unlisted leap second); update astropy-iers-data for precise pointing",
+                EOPWarning, stacklevel=2)
     if np.any(mjd < first - 1.0):
         outside = True
         if not (once and "before" in _warned):

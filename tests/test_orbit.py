@@ -214,7 +214,8 @@ def test_history_interpolates_between_past_and_future_sets():
     # age: t minus the nearest set's epoch, signed
     age = st.element_age_days[0]
     assert age[0] == pytest.approx(-30.0, abs=1e-6) and age[1] == pytest.approx(0, abs=1e-6)
-    assert age[2] == pytest.approx(T.jd_utc(t[2]) - ep[0], abs=1e-6) and w[2] == pytest.approx(0.25, abs=1e-8)
+    assert age[2] == pytest.approx(T.jd_utc(t[2]) - ep[0], abs=1e-6)
+    assert w[2] == pytest.approx(0.25, abs=1e-8)
     assert age[3] == pytest.approx(-1 / 86400, abs=1e-6) and age[4] == pytest.approx(3.0)
     # linear blending of far-apart sets cuts the chord of the orbit (a limitation of the
     # thesis method, fine for sets days apart): here the radius drops well below GEO

@@ -112,8 +112,9 @@ def _fmt_exp(v: float) -> str:
        bstar=st.floats(-0.9, 0.9).filter(lambda b: b == 0 or 1e-8 < abs(b)),
        incl=st.floats(0, 180), raan=st.floats(0, 359.9999), ecc=st.integers(0, 9999999),
        argp=st.floats(0, 359.9999), mo=st.floats(0, 359.9999), n=st.floats(0.05, 16.9),
-       rev=st.integers(0, 99999), name=st.text(st.characters(min_codepoint=33,
-                                                                 max_codepoint=126), min_size=1, max_size=24))
+       rev=st.integers(0, 99999),
+       name=st.text(st.characters(min_codepoint=33, max_codepoint=126), min_size=1,
+                    max_size=24))
 def test_valid_random_sets_round_trip(satnum, year, day, ndot, bstar, incl, raan, ecc, argp,
                                       mo, n, rev, name):
     nd = f"{ndot:.8f}".replace("0.", ".", 1)
