@@ -108,11 +108,12 @@ def penumbra_fraction(r_obj_m: np.ndarray, r_sun_m: np.ndarray, earth_radius_m: 
     Sun and Earth are spherical caps of angular radii ``asin(R_sun / |r_sun - r|)`` and
     ``asin(R_E / |r|)``, ``eps`` apart; f_Sun = 1 - overlap / cap(Sun), with the overlap of two
     caps computed exactly on the sphere (:func:`cap_overlap_sr`). The thesis's planar
-    circle-overlap (2.98) on the same angular radii errs by 2.2e-4 for LEO at 500 km, where the Earth's
-    disk is ~68 deg in radius and its limb curves on the sky like a circle of radius
-    tan(68 deg), not 68 deg (2.5e-5 at GEO); the spherical form agrees with a brute-force
-    integration of the disk to 1.4e-5, the integration's own error (tests/test_constraints.py). Umbra gives exactly 0, full Sun exactly 1; an
-    annulus (Sun wider than Earth, beyond the umbra tip) 1 - cap(Earth)/cap(Sun).
+    circle-overlap (2.98, correct as printed for circles in a plane) on the same angular radii
+    errs by 2.2e-4 for LEO at 500 km, where the Earth's disk is ~68 deg in radius and its limb
+    curves on the sky like a circle of radius tan(68 deg), not 68 deg (2.5e-5 at GEO); the
+    spherical form agrees with a brute-force integration of the disk to 1.4e-5, the
+    integration's own error (tests/test_constraints.py). Umbra gives exactly 0, full Sun
+    exactly 1; an annulus (Sun wider than Earth, beyond the umbra tip) 1 - cap(Earth)/cap(Sun).
 
     ``skip`` (default True): the overlap geometry is evaluated only where it can differ from
     0 or 1. The test is exact and needs no trigonometry: full Sun iff
