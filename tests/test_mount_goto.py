@@ -142,3 +142,21 @@ def test_inverse_conversions_round_trip():
     r3, d3 = jnow_to_icrs(*icrs_to_jnow(ra, dec, NIGHT, SITE), NIGHT, SITE)
     assert np.all(np.abs(wrap_diff(r3, ra)) * np.cos(dec) < 1e-3 * ARCSEC)
     assert np.all(np.abs(d3 - dec) < 1e-3 * ARCSEC)
+
+
+def test_tracking_modes_rate_read_and_controller_limits():
+    from app.mount.errors import MountRefused
+    with rig() as (sim, m, clock):
+        for mode, hz in (("lunar", 57.9), ("solar", 60.0), ("sidereal", 60.1)):
+            m.set_tracking(mode)
+            assert sim.tracking == mode and m.proto.tracking_rate_hz() == hz
+        m.set_tracking("off")
+        assert sim.tracking is None and m.proto.tracking_rate_hz() == 0.0 and m.state == MountState.IDLE
+        m.set_tracking("sidereal")
+        # the controller's own limits (tighter than the driver's here) answer :MS# with 1 / 2
+        sim.lower_limit, sim.upper_limit = math.radians(40.0), math.radians(80.0)
+        for el, why in ((30.0, "below its horizon limit"), (85.0, "above its upper limit")):
+            ra, dec = _star(180.0, el, clock.now())
+            with pytest.raises(MountRefused, match=why):
+                m.goto(ra, dec)
+            assert not sim.slewing

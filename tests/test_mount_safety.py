@@ -176,14 +176,17 @@ def test_lost_heartbeat_stops_and_parks():
         for _ in range(5):
             time.sleep(0.05)
             m.heartbeat()
+        last_beat = time.monotonic()
         assert not m.watchdog_tripped
-        n = len(sim.commands)
+        n, n_rx = len(sim.commands), len(sim.rx_log)
         t0 = time.monotonic()
         while not sim.parked and time.monotonic() - t0 < 10.0:    # controller silent from here on
             time.sleep(0.02)
         assert sim.parked and m.watchdog_tripped
         cmds = sim.sent_commands(n)
         assert ":Q#" in cmds and ":hP#" in cmds and cmds.index(":Q#") < cmds.index(":hP#")
+        t_stop = next(t for t, b in sim.rx_log[n_rx:] if b":Q#" in b)    # when the stop reached the wire
+        assert 0.3 <= t_stop - last_beat < 0.3 + 0.5
         t1 = time.monotonic()
         while m.state != MountState.PARKED and time.monotonic() - t1 < 5.0:
             time.sleep(0.02)

@@ -103,3 +103,15 @@ def test_leo_rate_tracking_keeps_object_in_field():
         assert rep.mode == "rates" and rep.rate_updates > 20
         _check_windows(sim, fn, rep, fov / 2, rep.windows[0].start, t0 + 80.0, 0.7)
         assert m.tracking_mode == "sidereal"
+
+
+def test_geo_on_a_mount_without_tracking_off_repoints_against_drift():
+    fov = 0.5
+    with rig(start=NIGHT, scale=300.0, sim_kw=dict(model="lx200-classic", drift_arcsec_s=0.5)) as (sim, m, clock):
+        t0 = clock.now()
+        fn = geo_track(t0, drift_deg_s=0.0)
+        rep = SatelliteTracker(m, Prediction(fn, "altaz"), fov, check_s=10.0).run(t0 + 1200.0)
+        assert rep.mode == "geo" and m.tracking_mode == "sidereal"
+        assert rep.gotos > 10                              # sidereal drive under a GEO object: re-point often
+        assert not any(c in (":Td#", ":RR", ":RD") for c in sim.sent_commands())
+        _check_windows(sim, fn, rep, fov / 2, rep.windows[0].start, t0 + 1200.0, 0.6)

@@ -38,8 +38,6 @@ from app.mount.errors import ProtocolError
 TWO_PI = 2.0 * math.pi
 #: Rate of apparent sidereal time, rad per SI second (sidereal day 86164.0905 s).
 SIDEREAL_RATE = TWO_PI / 86164.0905
-#: Sidereal rate in arcsec of angle per second (the mount's RA rate while tracking).
-SIDEREAL_ARCSEC_S = math.degrees(SIDEREAL_RATE) * 3600.0
 
 
 def wrap_pi(a):

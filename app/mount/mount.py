@@ -81,6 +81,8 @@ class Mount:
                  high_precision: bool = True, slew_rate_deg_s: float | None = None):
         self.transport, self.safety, self.site = transport, safety, safety.site
         self.clock = clock or SystemClock()
+        if int(max_errors) < 1:
+            raise ValueError(f"max_errors must be >= 1, got {max_errors}")
         self.model = model
         self.max_errors, self.slew_timeout_s, self.poll_s = int(max_errors), slew_timeout_s, poll_s
         self.arrival_tolerance = math.radians(arrival_tolerance_deg)

@@ -73,6 +73,7 @@ class MountSimulator:
         self.park_hadec = (0.0, pole)
         self.ha, self.dec = self.park_hadec
         self.tracking: str | None = "sidereal"
+        self._rate_mode = "sidereal"
         self.rate_ra = self.rate_dec = 0.0
         self.target = (0.0, 0.0)
         self.slewing = False
@@ -302,14 +303,16 @@ class MountSimulator:
             self.slewing = self.parking = False
             return None
         if body in ("TQ", "TL", "TS"):
-            self.tracking = {"TQ": "sidereal", "TL": "lunar", "TS": "solar"}[body]
+            self._rate_mode = {"TQ": "sidereal", "TL": "lunar", "TS": "solar"}[body]
+            if self.tracking is not None or c.tracking_on is None:   # selects the rate; starts no drive
+                self.tracking = self._rate_mode                      # where the model can switch it off
             return None
         if body == "GT":
             return f"{TRACK_HZ[self.tracking] if self.tracking else 0.0:04.1f}#".encode()
         if c.tracking_on and cmd == c.tracking_on:
             if self.parked:
                 return b"0"
-            self.tracking = "sidereal"
+            self.tracking = self._rate_mode
             return b"1"
         if c.tracking_off and cmd == c.tracking_off:
             self.tracking = None

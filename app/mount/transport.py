@@ -110,7 +110,9 @@ class Transport:
         Raises :class:`MountTimeout` when no complete reply arrives within the
         timeout, :class:`MountBusy` after ``nak_retries`` NAKs, :class:`Disconnected`
         when the port fails. Never blocks longer than about
-        ``(nak_retries + 1) * timeout`` (one timeout when there is no NAK).
+        ``(nak_retries + 1) * timeout`` (one timeout when there is no NAK). A command
+        without a reply (``Reply.NONE``) is written and not read back, so a NAK to it
+        goes unseen (it is flushed before the next command).
         """
         timeout = self.timeout_s if timeout_s is None else float(timeout_s)
         raw = command.encode("ascii")
