@@ -68,7 +68,7 @@ def _count_below(s: np.ndarray, v: np.ndarray, n: np.ndarray, inclusive: bool) -
     return lo
 
 
-def clipped_stats(rows: np.ndarray, nsigma: float = 3.0, iters: int = 5):
+def clipped_stats(rows: np.ndarray, nsigma: float = 3.0, iters: int = 10):
     """Sigma-clipped median, mean, standard deviation and count of each row of ``rows`` (m, k); NaN = missing.
 
     Clipping is about the median at +-nsigma std. Returns (median, mean, std, n) arrays of shape (m,).
@@ -128,7 +128,7 @@ def _fill_bad(grid: np.ndarray, bad: np.ndarray) -> np.ndarray:
 
 
 def estimate_background(data: np.ndarray, box: int = 64, filter_size: int = 3, nsigma: float = 3.0,
-                        iters: int = 5, step: int = 2, mask: np.ndarray | None = None) -> Background:
+                        iters: int = 10, step: int = 2, mask: np.ndarray | None = None) -> Background:
     """Background and RMS maps of a 2-D frame (ADU). ``mask`` True = pixel not to be used (NaNs always are)."""
     img = np.asarray(data, dtype=np.float32)
     if img.ndim != 2:

@@ -57,9 +57,13 @@ def make_frame(rng, n=4096, n_stars=3000):
     return tf
 
 
-def lcsim_pipeline(data):
+def lcsim_pipeline(data, stages=None):
+    """Background, detection, photometry of every detection; ``stages`` (dict) collects wall times."""
+    t0 = time.perf_counter()
     bkg = estimate_background(data, box=64)
+    t1 = time.perf_counter()
     src = detect_sources(data, bkg, SIGMA_EFF, saturation=65535)
+    t2 = time.perf_counter()
     pts = ~src.is_streak
     exclude = src.labels > 0
     l2 = 0.5 * src.length
@@ -72,6 +76,9 @@ def lcsim_pipeline(data):
     ph = aperture_photometry(data, src.x, src.y, R_AP, R_IN, R_OUT, NOISE.gain, x1=x1, y1=y1, x2=x2, y2=y2,
                              saturation=65535, sigma_pix=bkg.rms[iy, ix], exclude=exclude, sigma_psf=SIGMA_EFF,
                              labels=src.labels, own_label=src.label)
+    if stages is not None:
+        for k, v in (("background", t1 - t0), ("detection", t2 - t1), ("photometry", time.perf_counter() - t2)):
+            stages.setdefault(k, []).append(v)
     return src.x, src.y, ph.flux, src.is_streak
 
 
@@ -134,14 +141,15 @@ def main() -> None:
     rng = np.random.default_rng(2026)
     tf = make_frame(rng)
     data = tf.data
-    t_ours = []
-    for _ in range(3):
-        t0 = time.perf_counter()
-        x, y, f, streak = lcsim_pipeline(data)
+    t_ours, c_ours, stages = [], [], {}
+    for _ in range(5):
+        t0, c0 = time.perf_counter(), time.process_time()
+        x, y, f, streak = lcsim_pipeline(data, stages)
         t_ours.append(time.perf_counter() - t0)
-    t0 = time.perf_counter()
+        c_ours.append(time.process_time() - c0)
+    t0, c0 = time.perf_counter(), time.process_time()
     px, py, pf = photutils_pipeline(data)
-    t_pu = time.perf_counter() - t0
+    t_pu, c_pu = time.perf_counter() - t0, time.process_time() - c0
     ok_o, rel_o, cen_o = _errors(x, y, f, tf)
     ok_p, rel_p, cen_p = _errors(px, py, pf, tf)
     both = ok_o & ok_p
@@ -158,16 +166,19 @@ def main() -> None:
         f"Frame 4096 x 4096, {len(tf.stars)} stars + 10 streaks; cores available: {os.cpu_count()}; "
         "both pipelines timed in the same run (machine shared with other jobs: compare the ratio).",
         "",
-        "| pipeline | time (s) | detections | stars found | flux error RMS (all) | flux error RMS (> 2e4 e-) "
+        "| pipeline | wall time (s) | CPU time (s) | detections | stars found | flux error RMS (all) | flux error RMS (> 2e4 e-) "
         "| median flux error | centroid RMS (px, > 2e4 e-) |",
-        "| --- | --- | --- | --- | --- | --- | --- | --- |",
-        f"| lcsim (best of 3) | {best:.3f} | {x.size} | {ok_o.sum()} | {np.sqrt(np.mean(ro ** 2)):.4f} | "
+        "| --- | --- | --- | --- | --- | --- | --- | --- | --- |",
+        f"| lcsim (best of 5) | {best:.3f} | {min(c_ours):.3f} | {x.size} | {ok_o.sum()} | {np.sqrt(np.mean(ro ** 2)):.4f} | "
         f"{np.sqrt(np.mean(ro[bright] ** 2)):.4f} | {np.median(ro):+.4f} | {np.sqrt(np.mean(co[bright] ** 2)):.4f} |",
-        f"| photutils | {t_pu:.3f} | {px.size} | {ok_p.sum()} | {np.sqrt(np.mean(rp ** 2)):.4f} | "
+        f"| photutils | {t_pu:.3f} | {c_pu:.3f} | {px.size} | {ok_p.sum()} | {np.sqrt(np.mean(rp ** 2)):.4f} | "
         f"{np.sqrt(np.mean(rp[bright] ** 2)):.4f} | {np.median(rp):+.4f} | {np.sqrt(np.mean(cp[bright] ** 2)):.4f} |",
         "",
-        f"Speed-up lcsim / photutils: **{t_pu / best:.1f}x** (target >= 5x); lcsim frame time "
-        f"{best:.3f} s (target <= 1.5 s on 2 cores).",
+        f"Speed-up lcsim / photutils: **{t_pu / best:.1f}x** wall, {c_pu / min(c_ours):.1f}x CPU (target >= 5x); "
+        f"lcsim frame time {best:.3f} s wall (target <= 1.5 s on 2 cores; median of 5 runs "
+        f"{np.median(t_ours):.3f} s). Stages (best of 5): " +
+        ", ".join(f"{k} {min(v):.3f} s" for k, v in stages.items()) + ".",
+        f"Load average during the run: {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores.",
         "",
         f"1,000 object stamps ({st_size} x {st_size} px; windowed centroid + exact aperture + annulus + errors): "
         f"**{st_time:.3f} s** (target <= 0.5 s); flux error RMS {np.sqrt(np.mean(st_rel ** 2)):.4f} vs "
