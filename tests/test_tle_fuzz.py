@@ -117,8 +117,7 @@ def _fmt_exp(v: float) -> str:
                     max_size=24))
 def test_valid_random_sets_round_trip(satnum, year, day, ndot, bstar, incl, raan, ecc, argp,
                                       mo, n, rev, name):
-    nd = f"{ndot:.8f}".replace("0.", ".", 1)
-    nd = (" " + nd) if ndot >= 0 else nd
+    nd = ("-" if ndot < 0 else " ") + f"{abs(ndot):.8f}"[1:]  # ' .00000329' / '-.00000329'
     l1 = (f"1 {satnum:05d}U 98030A   {year:02d}{day:012.8f} {nd:>10s} "
           f"{_fmt_exp(0.0)} {_fmt_exp(bstar)} 0  999")
     l2 = (f"2 {satnum:05d} {incl:8.4f} {raan:8.4f} {ecc:07d} {argp:8.4f} {mo:8.4f} "
