@@ -31,6 +31,7 @@ import trimesh
 
 from lcsim_core.errors import InputError
 from lcsim_core.paths import MODEL_DIR
+from lcsim_core.shape import Assembly, Part, Shape, _orient_faces, load_obj
 
 __all__ = ["MATERIALS", "build_meshes", "write_models", "load_model", "box_wing", "grid_box",
            "BOX_DIMS_M", "WING_DIMS_M"]
@@ -103,8 +104,7 @@ def _collapsed_cube(psi_deg: float = 90.0) -> trimesh.Trimesh:
         a, b = corners[k], corners[(k + 1) % 4]
         faces.append([a, b, apex])
     m = trimesh.Trimesh(np.vstack([v, [0.0, 0.0, 1.0 - d]]), np.array(faces), process=True)
-    trimesh.repair.fix_normals(m)
-    return m
+    return trimesh.Trimesh(m.vertices, _orient_faces(m), process=False)
 
 
 def _collapsed_house(psi_deg: float = 90.0) -> trimesh.Trimesh:
@@ -122,8 +122,7 @@ def _collapsed_house(psi_deg: float = 90.0) -> trimesh.Trimesh:
              [4, 5, 9], [4, 9, 8],                 # roof, -y half
              [7, 8, 9], [7, 9, 6]]                 # roof, +y half
     m = trimesh.Trimesh(v, np.array(faces), process=True)
-    trimesh.repair.fix_normals(m)
-    return m
+    return trimesh.Trimesh(m.vertices, _orient_faces(m), process=False)
 
 
 def _gem() -> trimesh.Trimesh:
@@ -208,8 +207,6 @@ def write_models(directory: Path | str = MODEL_DIR) -> list[Path]:
 
 def load_model(name: str, directory: Path | str = MODEL_DIR):
     """A bundled model as a :class:`~lcsim_core.shape.Shape` with the materials of :data:`MATERIAL_SPECS`."""
-    from lcsim_core.shape import load_obj
-
     path = Path(directory) / f"{name}.obj"
     if not path.is_file():
         known = sorted(p.stem for p in Path(directory).glob("*.obj"))
@@ -226,8 +223,6 @@ def box_wing(grid: int = 1, tracking: str = "sun", offset_deg: float = 0.0,
     y_b so that their +z faces see the Sun, plus ``offset_deg``;
     ``tracking="fixed"``: the wings stay at ``wing_angle_deg`` (seed 002: 10°).
     """
-    from lcsim_core.shape import Assembly, Part, Shape
-
     mats = materials_table()
     parts = _box_wing_parts(grid)
     by = BOX_DIMS_M[1]

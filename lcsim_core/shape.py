@@ -232,9 +232,7 @@ def _check_and_repair(mesh: trimesh.Trimesh, material_index: np.ndarray, source:
     if not m.is_winding_consistent or (closed and m.volume < 0):
         if not repair:
             raise InputError("face winding is inconsistent or inward", source=source, field="f")
-        trimesh.repair.fix_winding(m)
-        if m.is_watertight and m.volume < 0:
-            trimesh.repair.fix_inversion(m)
+        m = trimesh.Trimesh(m.vertices, _orient_faces(m), process=False)
         flipped = int(np.any(before != m.faces, axis=1).sum())
         warnings.warn(f"{source}: flipped the winding of {flipped} faces so that normals point outward",
                       FlippedNormalsWarning, stacklevel=3)
@@ -246,6 +244,49 @@ def _check_and_repair(mesh: trimesh.Trimesh, material_index: np.ndarray, source:
                       f"and convexity are undefined and light curves need the shadowed engine",
                       OpenMeshWarning, stacklevel=3)
     return m, material_index
+
+
+def _orient_faces(m: trimesh.Trimesh) -> np.ndarray:
+    """Faces re-wound consistently (breadth-first over edge neighbours) and outward.
+
+    Each connected component is oriented like its first face, then flipped as a
+    whole if its signed volume is negative (for an open component, "outward" is
+    not defined and it keeps its first face's winding).
+    """
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import breadth_first_order, connected_components
+
+    faces = m.faces.copy()
+    adj = m.face_adjacency                                   # (k,2) face pairs sharing an edge
+    edge = m.face_adjacency_edges                             # (k,2) the shared vertices (u, v)
+
+    def runs_forward(f, u, v):                                # does face f contain u -> v?
+        tri = faces[f]
+        nxt = np.roll(tri, -1, axis=1)
+        return np.any((tri == u[:, None]) & (nxt == v[:, None]), axis=1)
+
+    consistent = runs_forward(adj[:, 0], edge[:, 0], edge[:, 1]) != runs_forward(adj[:, 1], edge[:, 0],
+                                                                                  edge[:, 1])
+    n = len(faces)
+    w = np.where(consistent, 1, 2)                            # 2 marks "neighbour must be flipped"
+    graph = coo_matrix((np.r_[w, w], (np.r_[adj[:, 0], adj[:, 1]], np.r_[adj[:, 1], adj[:, 0]])),
+                       shape=(n, n)).tocsr()
+    ncomp, label = connected_components(graph, directed=False)
+    flip = np.zeros(n, dtype=bool)
+    for c in range(ncomp):
+        root = int(np.flatnonzero(label == c)[0])
+        order, pred = breadth_first_order(graph, root, directed=False, return_predecessors=True)
+        for f in order[1:]:
+            p = pred[f]
+            flip[f] = flip[p] ^ (graph[p, f] == 2)
+    faces[flip] = faces[flip][:, ::-1]
+    tri = m.vertices[faces]
+    signed = np.einsum("ij,ij->i", tri[:, 0], np.cross(tri[:, 1], tri[:, 2])) / 6.0
+    for c in range(ncomp):
+        sel = label == c
+        if signed[sel].sum() < 0:
+            faces[sel] = faces[sel][:, ::-1]
+    return faces
 
 
 # --------------------------------------------------------------------------- OBJ loading
