@@ -85,3 +85,17 @@ def test_tle_prediction_matches_frames_and_tracks_a_real_geo(caplog):
         ora, odec = pred.jnow(sim.position()[0], SITE)
         from app.mount.coords import separation
         assert math.degrees(float(separation(sra, sdec, ora[0], odec[0]))) < 0.25
+
+
+def test_cli_track_a_tle_object(live_sim, tmp_path, capsys):
+    tle = str(TLE_DIR / "celestrak-weather-2024-06-17.tle")
+    base = ["--port", live_sim.port, "--log-dir", str(tmp_path), "--model", "auto", "--timeout-s", "1"]
+    assert main(["mount", "track", *base, "--tle", tle, "--duration-s", "2"]) == 2       # several objects
+    assert "choose one with --object" in capsys.readouterr().err
+    rc = main(["mount", "track", *base, "--tle", tle, "--object", "GOES 16", "--duration-s", "4",
+               "--override-sun"])
+    out, err = capsys.readouterr()
+    if rc == 0:
+        assert "geo:" in out and "window " in out
+    else:                                  # daytime: the Sun may sit near GOES 16; then the rule is named
+        assert rc == 2 and "'sun_exclusion'" in err

@@ -88,22 +88,16 @@ def _angle(text: str, hours: bool) -> float:
 
 
 def _mount(args):
-    from app.mount import Mount, Transport, night_log
-    from app.mount.safety import SafetyPolicy
+    from app.mount import Mount, night_log
     from station_config import load_station
 
     st = load_station(args.station)
-    if st.mount is None:
-        from lcsim_core.errors import InputError
-        raise InputError(f"station {st.name} has no [mount] section", field="mount")
     path = night_log(args.log_dir, st.lon_deg)
-    tr = Transport.from_station(st.mount, args.port)
+    m = Mount.from_station(st, port=args.port, model=args.model or (st.mount.model if st.mount else "auto"))
     if args.baudrate:
-        tr.baudrate = args.baudrate
+        m.transport.baudrate = args.baudrate
     if args.timeout_s:
-        tr.timeout_s = args.timeout_s
-    m = Mount(tr, SafetyPolicy.from_station(st), model=args.model or st.mount.model,
-              slew_rate_deg_s=st.mount.slew_rate_deg_s)
+        m.transport.timeout_s = args.timeout_s
     print(f"log: {path}", file=sys.stderr)
     return st, m
 
@@ -159,7 +153,7 @@ def _track(st, m, args) -> int:
         cat = cat.select([key])
     elif len(cat.satnums) != 1:
         raise InputError(f"{args.tle} holds {len(cat.satnums)} objects; choose one with --object", field="object")
-    fov = args.fov_deg or min(st.telescope.fov_deg())
+    fov = args.fov_deg or min(st.telescope.fov_deg)
     t0 = m.clock.now()
     pred = prediction_from_tle(cat, st.location, t0, t0 + args.duration_s + 120.0)
 

@@ -107,7 +107,9 @@ class Mount:
         """Mount for a :class:`station_config.Station`: its [mount] serial settings and model, its safety rules."""
         m = station.mount
         if m is None:
-            raise MountError(f"station {station.name!r} has no [mount] section")
+            from lcsim_core.errors import InputError
+            raise InputError(f"station {station.name!r} has no [mount] section", source=station.source,
+                             field="mount")
         kw.setdefault("model", m.model)
         kw.setdefault("slew_rate_deg_s", m.slew_rate_deg_s)
         return cls(Transport.from_station(m, port), SafetyPolicy.from_station(station), **kw)
