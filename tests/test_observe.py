@@ -87,3 +87,59 @@ def test_bad_inputs_raise():
         observe.measure(np.array([-1.0]), 1.0, tel, np.random.default_rng(0))
     with pytest.raises(InputError):
         observe.measure(np.array([1.0]), 1.0, tel, np.random.default_rng(0), aperture_radius_fwhm=0)
+
+
+def test_lambert_sphere_matches_a_facet_integration():
+    """The diffuse-sphere phase law against a direct sum over the sphere's surface elements
+    (Lambertian BRDF rho/pi, irradiance rho/pi E cos(i) cos(o) dA / d^2)."""
+    R, rho, d = 1.3, 0.25, 4.0e7
+    nth, nph = 800, 1600
+    th = (np.arange(nth) + 0.5) * np.pi / nth
+    ph = (np.arange(nph) + 0.5) * 2 * np.pi / nph
+    TH, PH = np.meshgrid(th, ph, indexing="ij")
+    n = np.stack([np.sin(TH) * np.cos(PH), np.sin(TH) * np.sin(PH), np.cos(TH)], -1)
+    dA = R * R * np.sin(TH) * (np.pi / nth) * (2 * np.pi / nph)
+    for phase_deg in (0.0, 35.0, 90.0, 150.0):
+        a = math.radians(phase_deg)
+        s = np.array([1.0, 0.0, 0.0])
+        o = np.array([math.cos(a), math.sin(a), 0.0])
+        ref = spectra.I_SUN_W_M2 * rho / np.pi * np.sum(np.clip(n @ s, 0, None) * np.clip(n @ o, 0, None) * dA) / d ** 2
+        got = observe.lambert_sphere_irradiance(np.zeros(3), s * 1.496e11, o * d, rho * math.pi * R * R)
+        assert got == pytest.approx(ref, rel=2e-3)
+
+
+def test_airy_psf_stamp_mode_is_unbiased(rng):
+    tel = pogs_like(seeing_fwhm_arcsec=0.01)                  # diffraction-limited telescope
+    c = np.full(4000, 2e4)
+    m = observe.measure(c, 5.0, tel, rng, psf="airy", aperture_radius_fwhm=3.0)
+    z = (m.counts_e - c) / m.sigma_e
+    assert abs(np.mean(z)) < 4 / math.sqrt(c.size) and np.std(z) == pytest.approx(1.0, rel=0.05)
+
+
+def test_snr_hook_in_the_constraints():
+    """make_snr_fn plugs into constraints.evaluate: SNR evaluated, GEO objects of 1 m^2 albedo-area have
+    the SNR of expected_snr for their Lambertian-sphere irradiance, and a larger albedo-area raises it."""
+    from station_config import load_station
+    from lcsim_core import constraints, orbit
+    from lcsim_core.paths import TLE_DIR
+    from lcsim_core.time import time_grid
+    st = load_station("POGS")
+    cat = orbit.Catalog.from_file(TLE_DIR / "celestrak-weather-2024-06-17.tle")
+    t = time_grid("2024-06-18T05:00:00", "2024-06-18T09:00:00", 1800)
+    states = orbit.propagate(cat, t)
+    fn = observe.make_snr_fn(st)
+    res = constraints.evaluate(states, t, st, objects=cat.objects, snr_fn=fn)
+    assert res.snr_evaluated and res.geometry.candidate.any()
+    snr = fn(cat.objects, t, res.geometry)
+    k, n = np.argwhere(res.geometry.candidate)[0]
+    g = res.geometry
+    fr = g.frame
+    irr = observe.lambert_sphere_irradiance(g.r_obj_m[k, n], fr.r_sun_m[n], fr.r_obs_m[n], 1.0, g.f_sun[k, n])
+    from lcsim_core import sky, ccd
+    bg = sky.background_counts(st, t[n:n + 1], np.array([g.az_rad[k, n]]), np.array([g.el_rad[k, n]])).total
+    tel = ccd.Telescope.from_station(st)
+    ref = observe.expected_snr(irr, tel, bg[0], airmass=ccd.pickering_airmass(np.pi / 2 - g.el_rad[k, n]))
+    assert snr[k, n] == pytest.approx(float(ref), rel=1e-6)
+    assert np.all(snr[~g.candidate] == 0)
+    big = observe.make_snr_fn(st, albedo_area_m2={cat.objects[k].satnum: 100.0})(cat.objects, t, g)
+    assert big[k, n] > 5 * snr[k, n]
