@@ -18,6 +18,7 @@ them). For the Sun and Moon, :mod:`lcsim_core.ephemeris` provides apparent direc
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 from astropy import units as u
@@ -156,25 +157,34 @@ class Topocentric:
     """Geometric directions from a station to objects, arrays of shape (..., n).
 
     az_rad: azimuth from North through East, [0, 2 pi); el_rad: elevation above the ellipsoid
-    tangent plane; range_m; ra_rad/dec_rad: topocentric right ascension/declination on GCRS
-    (ICRS/J2000) axes; los_gcrs: unit line-of-sight vectors (..., n, 3); los_enu: the same in
-    East-North-Up (..., n, 3); station_gcrs_m: station position (n, 3).
+    tangent plane; range_m; los_gcrs: unit line-of-sight vectors (..., n, 3) on GCRS axes;
+    los_enu: the same in East-North-Up; station_gcrs_m: station position (n, 3);
+    ra_rad/dec_rad: topocentric right ascension [0, 2 pi) / declination on GCRS (ICRS/J2000)
+    axes, computed on first access (planning rarely needs them).
     """
 
     az_rad: np.ndarray
     el_rad: np.ndarray
     range_m: np.ndarray
-    ra_rad: np.ndarray
-    dec_rad: np.ndarray
     los_gcrs: np.ndarray
     los_enu: np.ndarray
     station_gcrs_m: np.ndarray
 
+    @cached_property
+    def ra_rad(self) -> np.ndarray:
+        return _angle_0_2pi(np.arctan2(self.los_gcrs[..., 1], self.los_gcrs[..., 0]))
+
+    @cached_property
+    def dec_rad(self) -> np.ndarray:
+        los = self.los_gcrs
+        return np.arctan2(los[..., 2], np.hypot(los[..., 0], los[..., 1]))
+
 
 def _angle_0_2pi(a: np.ndarray) -> np.ndarray:
-    """Map arctan2 output (-pi, pi] to [0, 2 pi) without rounding -0 up to 2 pi."""
-    a = np.where(a < 0.0, a + 2 * np.pi, a)
-    return np.where(a >= 2 * np.pi, 0.0, a)
+    """Map arctan2 output (-pi, pi] to [0, 2 pi) in place, without rounding -0 up to 2 pi."""
+    np.add(a, 2 * np.pi, out=a, where=a < 0.0)
+    a[a >= 2 * np.pi] = 0.0
+    return a
 
 
 def topocentric(r_gcrs_m: np.ndarray, t, location: EarthLocation, *,
@@ -195,6 +205,4 @@ def topocentric(r_gcrs_m: np.ndarray, t, location: EarthLocation, *,
     local = apply_matrix(enu[None] @ m, los)
     az = _angle_0_2pi(np.arctan2(local[..., 0], local[..., 1]))
     el = np.arctan2(local[..., 2], np.hypot(local[..., 0], local[..., 1]))
-    ra = _angle_0_2pi(np.arctan2(los[..., 1], los[..., 0]))
-    dec = np.arctan2(los[..., 2], np.hypot(los[..., 0], los[..., 1]))
-    return Topocentric(az, el, rng, ra, dec, los, local, st_gcrs)
+    return Topocentric(az, el, rng, los, local, st_gcrs)
