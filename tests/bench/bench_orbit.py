@@ -130,7 +130,9 @@ def main() -> None:
         f"Ratio skyfield loop / default path: {t_sf / default:.0f}x wall, "
         f"{c_sf / default_cpu:.0f}x CPU; direct SGP4 / default: {t_direct / default:.1f}x wall, "
         f"{c_direct / default_cpu:.1f}x CPU. "
-        f"Orbits with SGP4 jumps excluded from the max: {int((~smooth).sum())}.",
+        f"Orbits with SGP4 jumps excluded from the max: {int((~smooth).sum())}. "
+        "Below ~1 cm the error floor is SGP4's own few-mm jumps at the 720 min steps of the "
+        "deep-space resonance integrator (drifting GEO copies), not the interpolation.",
         f"Positions only (`with_velocity=False`, as planning needs) + topocentric: "
         f"{t_pos:.2f} s wall, {c_pos:.2f} s CPU, peak traced memory {peak_pos_gb:.2f} GB.",
         f"Peak resident memory of the whole benchmark process (holds reference arrays too): "
