@@ -4,7 +4,8 @@ import pytest
 from astropy.time import Time, TimeDelta
 
 import photometry_truth as pt
-from lcsim_core.photometry import (aperture_photometry, circular_weights, detect_sources, enclosed_fraction_circle,
+from lcsim_core.photometry import (Flags, Prediction, aperture_photometry, circular_weights, detect_sources,
+                                   enclosed_fraction_circle,
                                    enclosed_fraction_pill, estimate_background, frame_from_array, process_frame)
 
 SIGMA = 0.88                  # POGS: 1.5" seeing at 0.725"/px
@@ -119,20 +120,33 @@ def test_streak_length_and_angle_from_moments(rng):
     assert src.length[i] == pytest.approx(30, abs=3)
 
 
-def test_zero_point_from_20_plus_gaia_stars(rng):
+def test_zero_point_from_20_plus_gaia_stars_and_calibrated_object(rng):
+    """Gaia stars through the WCS give the zero point; the object's magnitude and irradiance follow (2.31)."""
     from station_config import load_station
+    from lcsim_core.photometry import I0_VEGA_W_M2
     shape = (1024, 1024)
     wcs = pt.make_wcs(shape, 290.0, 15.0, 6.0, rot_deg=35.0)       # Aquila, in the Milky Way
     t0 = Time("2026-07-01T06:00:00", scale="utc")
-    zp_true, exptime = 15.5, 5.0
-    noise = pt.Noise(sky_e=300, read_e=5, gain=1.3, saturation_adu=65535)
-    data, stars = pt.catalog_frame(wcs, shape, t0 + TimeDelta(2.5, format="sec"), zp_true, exptime, 1.3, noise, rng)
-    h = pt.frame_header(date_obs=t0.isot, exptime=exptime, gain=1.3, wcs=wcs)
+    zp_true, exptime, gain = 15.5, 5.0, 1.3
+    noise = pt.Noise(sky_e=300, read_e=5, gain=gain, saturation_adu=65535)
+    obj_xy, obj_mag = (500.3, 611.7), 8.3
+    obj_e = gain * exptime * 10 ** (-0.4 * (obj_mag - zp_true))
+    data, stars = pt.catalog_frame(wcs, shape, t0 + TimeDelta(2.5, format="sec"), zp_true, exptime, 1.3, noise,
+                                   rng, points=[(*obj_xy, obj_e)])
+    assert np.min(np.hypot(stars["x"] - obj_xy[0], stars["y"] - obj_xy[1])) > 30
+    h = pt.frame_header(date_obs=t0.isot, exptime=exptime, gain=gain, wcs=wcs)
     fr = frame_from_array(data, h, source="aquila.fits")
-    row = process_frame(fr, None, station=load_station("POGS"))
+    ra, dec = wcs.pixel_to_world_values(*obj_xy)
+    pred = Prediction(*obj_xy, *obj_xy, *obj_xy, float(ra), float(dec), 3.6e7, 0.8, 0.1)   # a still point
+    row = process_frame(fr, lambda f: pred, station=load_station("POGS"))
     assert row["n_zp_stars"] >= 20
     assert abs(row["zp"] - zp_true) <= 0.02
     assert row["zp_err"] < 0.02
+    assert row["calibration"] == "gaia" and row["flags"] == 0, row["flag_names"]
+    assert abs(row["mag"] - obj_mag) < 3 * row["mag_err"] + 0.02
+    irr_true = I0_VEGA_W_M2 * 10 ** (-0.4 * obj_mag)
+    assert row["irradiance_w_m2"] == pytest.approx(irr_true, rel=3 * row["irradiance_err_w_m2"] / irr_true + 0.02)
+    assert row["irradiance_w_m2"] == pytest.approx(I0_VEGA_W_M2 * 10 ** (-0.4 * row["mag"]), rel=1e-9)
 
 
 def test_equal_or_better_than_photutils(rng):
@@ -163,3 +177,19 @@ def test_equal_or_better_than_photutils(rng):
     rms_o, rms_p = np.sqrt(np.mean(eo ** 2)), np.sqrt(np.mean(ep ** 2))
     assert rms_o <= rms_p * 1.02, (rms_o, rms_p)
     assert abs(np.median(eo)) <= max(abs(np.median(ep)), 0.002)
+
+
+def test_cosmic_test_spares_pixel_centred_stars_and_catches_hits(rng):
+    """The sharpest real star (centred on a pixel) is never a hit; a one-pixel spike inside the aperture is."""
+    shape = (300, 300)
+    model = np.zeros(shape)
+    gx, gy = np.meshgrid(np.arange(20, 281, 20), np.arange(20, 281, 20))
+    pt.add_points(model, gx.ravel(), gy.ravel(), np.full(gx.size, 3e5), SIGMA)
+    data = pt.expose(model, NOISE, rng)
+    x, y = gx.ravel().astype(float), gy.ravel().astype(float)
+    ph = aperture_photometry(data, x, y, R_AP, R_IN, R_OUT, NOISE.gain, sigma_psf=SIGMA_EFF)
+    assert not np.any(ph.flags & Flags.COSMIC)
+    blank = pt.expose(np.zeros(shape), NOISE, rng)
+    blank[y.astype(int), x.astype(int) + 1] += 400.0
+    ph = aperture_photometry(blank, x, y, R_AP, R_IN, R_OUT, NOISE.gain, sigma_psf=SIGMA_EFF)
+    assert np.all(ph.flags & Flags.COSMIC)

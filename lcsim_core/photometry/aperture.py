@@ -32,7 +32,7 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["circular_weights", "annulus_weights", "pill_weights", "stamp_origin"]
+__all__ = ["circular_weights", "pill_weights"]
 
 
 def _prim(x: np.ndarray, r: float | np.ndarray) -> np.ndarray:
@@ -49,13 +49,6 @@ def _quadrant(x: np.ndarray, y: np.ndarray, r) -> np.ndarray:
     return sx * sy * (ay * xa + _prim(ax, r) - _prim(xa, r))
 
 
-def stamp_origin(x: np.ndarray, y: np.ndarray, size: int) -> tuple[np.ndarray, np.ndarray]:
-    """Integer (column, row) of the lower-left pixel of ``size``-wide stamps centred near (x, y)."""
-    half = (size - 1) / 2.0
-    return (np.floor(np.asarray(x) - half + 0.5).astype(np.int64),
-            np.floor(np.asarray(y) - half + 0.5).astype(np.int64))
-
-
 def circular_weights(x: np.ndarray, y: np.ndarray, r, x0: np.ndarray, y0: np.ndarray, size: int) -> np.ndarray:
     """Exact overlap of disks (x, y, r) with ``size`` x ``size`` stamps whose pixel [0, 0] is (x0, y0).
 
@@ -69,11 +62,6 @@ def circular_weights(x: np.ndarray, y: np.ndarray, r, x0: np.ndarray, y0: np.nda
     ey = (np.asarray(y0)[..., None] + edges) - y[:, None]
     q = _quadrant(ex[:, None, :], ey[:, :, None], r)               # (n, s+1, s+1), [row = y, col = x]
     return q[:, 1:, 1:] - q[:, 1:, :-1] - q[:, :-1, 1:] + q[:, :-1, :-1]
-
-
-def annulus_weights(x, y, r_in, r_out, x0, y0, size: int) -> np.ndarray:
-    """Exact overlap of annuli r_in <= rho <= r_out with the stamps (difference of two disks)."""
-    return circular_weights(x, y, r_out, x0, y0, size) - circular_weights(x, y, r_in, x0, y0, size)
 
 
 # ---------------------------------------------------------------- stadium ---

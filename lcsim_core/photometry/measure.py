@@ -116,7 +116,7 @@ def _sharp_hits(st: np.ndarray, bkg: np.ndarray, sig: np.ndarray, sigma_psf: flo
     ``ratio`` of the centre pixel (pixel-integrated Gaussian). A hit is a
     pixel > 5 sigma whose brightest 4-neighbour stays 3 sigma below half that.
     """
-    c = 0.5 * erf(0.5 / (np.sqrt(2) * sigma_psf))
+    c = erf(0.5 / (np.sqrt(2) * sigma_psf))
     nb = 0.5 * (erf(1.5 / (np.sqrt(2) * sigma_psf)) - erf(0.5 / (np.sqrt(2) * sigma_psf)))
     ratio = nb / c
     v = np.nan_to_num(st - bkg[:, None, None], nan=0.0)
