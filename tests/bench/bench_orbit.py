@@ -91,10 +91,11 @@ def main() -> None:
     del ref, r_ref
 
     # split of the default path, and the planner's positions-only use with its memory peak
-    t_prop, c_prop, st = _best_of(lambda: propagate(cat, t))
-    t_topo, c_topo, _ = _best_of(lambda: frames.topocentric(st.r_gcrs_m, t, POGS))
+    t_prop, c_prop, default_states = _best_of(lambda: propagate(cat, t))
+    r_default = default_states.r_gcrs_m
+    t_topo, c_topo, _ = _best_of(lambda: frames.topocentric(r_default, t, POGS))
     t_sunmoon, c_sunmoon, _ = _best_of(lambda: (ephemeris.sun_gcrs(t), ephemeris.moon_gcrs(t)))
-    del st
+    default_states = r_default = None  # free before the memory measurement
     tracemalloc.start()
     t0, c0 = time.perf_counter(), time.process_time()
     st = propagate(cat, t, with_velocity=False)
