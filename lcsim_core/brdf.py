@@ -84,27 +84,25 @@ def _as_dirs(x, name: str) -> np.ndarray:
 
 
 def _ipow(x: np.ndarray, n: float) -> np.ndarray:
-    """x**n for x >= 0, in place on x; repeated squaring when n is a small integer (fast)."""
+    """x**n for x >= 0; may overwrite x, use the returned array.  Small integer n uses
+    left-to-right binary exponentiation (n = 5: three multiplications), much faster than
+    np.power; other n use np.power in place."""
     if n == 1.0:
         return x
     if n == 0.0:
         x[...] = 1.0
         return x
     k = int(n)
-    if k == n and 1 < k <= 256:
-        base = x.copy()
-        result = None
-        while k:
-            if k & 1:
-                if result is None:
-                    result = base.copy()
-                else:
-                    result *= base
-            k >>= 1
-            if k:
-                base *= base
-        x[...] = result
-        return x
+    if k == n and 1 < k <= 1024:
+        bits = bin(k)[3:]
+        r = x * x
+        if bits[0] == "1":
+            r *= x
+        for bit in bits[1:]:
+            r *= r
+            if bit == "1":
+                r *= x
+        return r
     return np.power(x, n, out=x)
 
 
@@ -310,14 +308,15 @@ class Phong(BRDF):
         "n": (None, 0.0, 1e6, "specular exponent"),
     }
 
-    def _spec(self, nl, no, lo):
+    def _spec(self, nl, no, lo, scale=True):
         ro = nl * no
         ro *= 2.0
         ro -= lo
         np.maximum(ro, 0.0, out=ro)
-        _ipow(ro, self.n)
-        ro *= self.C_s * (self.n + 2.0) / (2.0 * np.pi)
-        return ro            # specular fr * N.L
+        ro = _ipow(ro, self.n)
+        if scale:
+            ro *= self.C_s * (self.n + 2.0) / (2.0 * np.pi)
+        return ro            # specular fr * N.L (unscaled: max(R.O, 0)^n)
 
     def _fr(self, nl, no, lo, ctx):
         s = self._spec(nl, no, lo)
@@ -326,12 +325,20 @@ class Phong(BRDF):
         return s
 
     def _g(self, nl, no, lo, ctx):
-        s = self._spec(nl, no, lo)
-        s[nl <= 0.0] = 0.0
+        # G = k (N.O)+ [max(R.O,0)^n 1(N.L > 0) + (C_d / (pi k)) (N.L)+], k = C_s (n+2)/(2 pi)
+        k = self.C_s * (self.n + 2.0) / (2.0 * np.pi)
+        s = self._spec(nl, no, lo, scale=False)
+        np.multiply(s, nl > 0.0, out=s)
         np.maximum(nl, 0.0, out=nl)
-        nl *= self.C_d * INV_PI
-        s += nl
-        np.maximum(no, 0.0, out=no)
+        if k > 0.0:
+            nl *= self.C_d * INV_PI / k
+            s += nl
+            np.maximum(no, 0.0, out=no)
+            no *= k
+        else:
+            s = nl
+            s *= self.C_d * INV_PI
+            np.maximum(no, 0.0, out=no)
         s *= no
         return s
 
@@ -375,7 +382,7 @@ class BlinnPhong(BRDF):
         nh = nl + no
         nh /= hl
         np.maximum(nh, 0.0, out=nh)
-        _ipow(nh, self.n)
+        nh = _ipow(nh, self.n)
         nh *= self.C_s * (self.n + 2.0) / (2.0 * np.pi)
         return nh
 
@@ -388,12 +395,12 @@ class BlinnPhong(BRDF):
     def _g(self, nl, no, lo, ctx):
         s = self._spec(nl, no, lo)
         s *= 0.25
-        a = np.maximum(nl, 0.0)
-        b = np.maximum(no, 0.0)
-        s[(a == 0.0) | (b == 0.0)] = 0.0
-        a *= b
-        a *= self.C_d * INV_PI
-        s += a
+        np.multiply(s, (nl > 0.0) & (no > 0.0), out=s)
+        np.maximum(nl, 0.0, out=nl)
+        np.maximum(no, 0.0, out=no)
+        nl *= no
+        nl *= self.C_d * INV_PI
+        s += nl
         return s
 
 
@@ -437,7 +444,7 @@ class Glossy(BRDF):
 
     def _g(self, nl, no, lo, ctx):
         s = self._spec(nl, no, lo)
-        s[nl <= 0.0] = 0.0
+        np.multiply(s, nl > 0.0, out=s)
         s += np.maximum(nl, 0.0) * (self.C_d * INV_PI)
         s *= np.maximum(no, 0.0)
         return s
@@ -515,10 +522,8 @@ class CookTorrance(BRDF):
     def _g(self, nl, no, lo, ctx):
         s = self._spec4(nl, no, lo)
         s *= 0.25
-        a = np.maximum(nl, 0.0)
-        b = np.maximum(no, 0.0)
-        s[(a == 0.0) | (b == 0.0)] = 0.0
-        s += a * b * (self.C_d * INV_PI)
+        np.multiply(s, (nl > 0.0) & (no > 0.0), out=s)
+        s += np.maximum(nl, 0.0) * np.maximum(no, 0.0) * (self.C_d * INV_PI)
         return s
 
 
@@ -771,7 +776,7 @@ def reflected_sum(N, L, O, brdf_per_face, a, U=None) -> np.ndarray:
         raise InputError(f"weights shape {a.shape}, expected ({N.shape[0]},)", field="a")
     groups = _groups(brdf_per_face, N.shape[0])
     out = np.zeros(L.shape[0])
-    step = max(1, (_BLOCK * 4) // max(1, N.shape[0]))
+    step = max(1, _BLOCK // max(1, N.shape[0]))      # one cache-sized block per g call
     for s in range(0, L.shape[0], step):
         e = min(L.shape[0], s + step)
         for b, ix in groups:
