@@ -19,7 +19,7 @@ Units: SI, angles in rad unless the name says otherwise; electrons (e-) and ADU.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from functools import cached_property, lru_cache
 
 import numpy as np
@@ -70,10 +70,6 @@ class Telescope:
                   full_well_e=t.full_well_e, adc_bits=int(t.adc_bits), qe_curve=getattr(t, "qe_curve", "krag"))
         kw.update(overrides)
         return cls(**kw)
-
-    def with_(self, **changes) -> "Telescope":
-        """A copy with some fields changed."""
-        return replace(self, **changes)
 
     # ---- geometry
     @property

@@ -95,7 +95,7 @@ def counts_to_mpsas(rate_e_per_pix_s: np.ndarray, telescope: ccd.Telescope) -> n
 
 # --------------------------------------------------------------------------- tables
 def _table(name: str) -> np.ndarray:
-    return spectra._load_csv(name)
+    return spectra.load_table(name)
 
 
 @lru_cache(maxsize=None)

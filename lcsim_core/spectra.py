@@ -34,7 +34,7 @@ DLAMBDA_NM = 5.0
 _QE_FILES = {"krag": "ccd_qe_kaf16803_approx.csv", "kaf16803": "ccd_qe_kaf16803_approx.csv"}
 
 
-def _load_csv(name: str) -> np.ndarray:
+def load_table(name: str) -> np.ndarray:
     """Numeric body of a bundled ``data/tables`` CSV (comment lines and the column-name line skipped)."""
     path = TABLE_DIR / name
     if not path.exists():
@@ -55,7 +55,7 @@ def _header_rows(path) -> int:
 
 @lru_cache(maxsize=None)
 def _solar() -> tuple[np.ndarray, np.ndarray]:
-    d = _load_csv("solar_astm_g173_etr.csv")
+    d = load_table("solar_astm_g173_etr.csv")
     return d[:, 0].copy(), d[:, 1].copy()
 
 
@@ -71,7 +71,7 @@ def solar_irradiance() -> np.ndarray:
 @lru_cache(maxsize=None)
 def zero_mag_star() -> np.ndarray:
     """Spectral irradiance of a V = 0 star (A0V approximation) on :data:`WAVELENGTH_NM`, W m^-2 nm^-1."""
-    d = _load_csv("zero_mag_star_a0v.csv")
+    d = load_table("zero_mag_star_a0v.csv")
     return np.interp(WAVELENGTH_NM, d[:, 0], d[:, 1], left=0.0, right=0.0)
 
 
@@ -81,14 +81,14 @@ def quantum_efficiency(name: str = "krag") -> np.ndarray:
     key = str(name).lower()
     if key not in _QE_FILES:
         raise InputError(f"unknown QE curve {name!r}; known: {', '.join(sorted(_QE_FILES))}", field="qe_curve")
-    d = _load_csv(_QE_FILES[key])
+    d = load_table(_QE_FILES[key])
     return np.clip(np.interp(WAVELENGTH_NM, d[:, 0], d[:, 1], left=0.0, right=0.0), 0.0, 1.0)
 
 
 @lru_cache(maxsize=None)
 def extinction_mag_per_airmass() -> np.ndarray:
     """Extinction coefficient k(lambda) [mag/airmass] on :data:`WAVELENGTH_NM` (linear interpolation)."""
-    d = _load_csv("atmospheric_extinction.csv")
+    d = load_table("atmospheric_extinction.csv")
     return np.interp(WAVELENGTH_NM, d[:, 0], d[:, 1])
 
 

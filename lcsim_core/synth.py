@@ -30,7 +30,6 @@ from dataclasses import dataclass
 import numpy as np
 import astropy.units as u
 from astropy.io import fits
-from astropy.time import Time
 from astropy.wcs import WCS
 
 from . import ccd, starmap
@@ -234,3 +233,44 @@ def read_frame(path) -> tuple[np.ndarray, fits.Header, WCS]:
     """Read a frame written by :func:`write_fits`: (data as float64 ADU, header, WCS)."""
     with fits.open(path) as hd:
         return hd[0].data.astype(np.float64), hd[0].header.copy(), WCS(hd[0].header)
+
+
+def sky_rate_pix_s(wcs: WCS, ra_rad: np.ndarray, dec_rad: np.ndarray, dt_s: float) -> tuple[float, float]:
+    """Pixel velocity (x, y) [pix/s] on ``wcs`` of a body moving from (ra[0], dec[0]) to (ra[1], dec[1])
+    [rad, the body's topocentric coordinates] in ``dt_s`` seconds, i.e. its rate relative to the stars."""
+    x, y = wcs.all_world2pix(np.degrees(np.asarray(ra_rad, float)), np.degrees(np.asarray(dec_rad, float)), 0)
+    return float((x[1] - x[0]) / dt_s), float((y[1] - y[0]) / dt_s)
+
+
+def object_frame(station, rng: np.random.Generator, *, t_start, ra_rad: np.ndarray, dec_rad: np.ndarray,
+                 az_rad: float, el_rad: float, irradiance_w_m2: float, tracking: str = "rate",
+                 telescope: ccd.Telescope | None = None, object_name: str = "", stars: bool = True,
+                 sky_kw: dict | None = None) -> Frame:
+    """One frame of an object for a night simulation: pointing, rates, counts and sky from geometry.
+
+    ra_rad, dec_rad (2,): the object's topocentric RA/Dec at exposure start and end; az_rad, el_rad:
+    its azimuth and elevation at mid-exposure; irradiance_w_m2: mean irradiance outside the
+    atmosphere. The frame is centred on the object at mid-exposure; object counts use SINT at the
+    Pickering airmass; the sky is :func:`lcsim_core.sky.background_counts` at mid-exposure with the
+    integrated starlight of stars fainter than the rendered catalogue only (``sky_kw`` passes more
+    options, e.g. ``terms``).
+    """
+    from . import sky
+    from .time import as_time
+
+    tel = ccd.Telescope.from_station(station) if telescope is None else telescope
+    dt = tel.integration_time_s
+    t0 = as_time(t_start)
+    ra = np.asarray(ra_rad, dtype=np.float64)
+    dec = np.asarray(dec_rad, dtype=np.float64)
+    ra_mid = math.atan2(np.sin(ra).sum(), np.cos(ra).sum()) % (2 * math.pi)
+    dec_mid = float(dec.mean())
+    rate = sky_rate_pix_s(frame_wcs(ra_mid, dec_mid, tel), ra, dec, dt)
+    x = float(ccd.pickering_airmass(math.pi / 2 - el_rad))
+    kw = {"starlight_faint_only": True, **(sky_kw or {})}
+    bg = sky.background_counts(station, t0 + (dt / 2.0) * u.s, np.array([az_rad]), np.array([el_rad]),
+                               telescope=tel, **kw)
+    return synthesize_frame(tel, rng, ra_rad=ra_mid, dec_rad=dec_mid, t_start=t0, tracking=tracking,
+                            object_e=float(irradiance_w_m2) * float(tel.sint_fast(np.array(x))) * dt,
+                            object_rate_pix_s=rate, background_e_per_pix=float(bg.total.ravel()[0]) * dt,
+                            airmass=x, stars=stars, station=station, object_name=object_name)

@@ -196,7 +196,6 @@ def test_terms_switch_off_and_skips_are_reported_and_safe():
 def test_geometry_from_vectors_matches_astropy():
     """Ecliptic coordinates and RA/Dec of a line of sight against astropy's frames."""
     from astropy.coordinates import SkyCoord, GeocentricMeanEcliptic
-    import astropy.units as u
     rng = np.random.default_rng(3)
     n = 20
     v = rng.normal(size=(n, 3))

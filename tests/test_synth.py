@@ -149,3 +149,21 @@ def test_saturation_in_frames(rng):
     assert fr.data.max() == tel.adc_max_adu
     assert fr.saturated.sum() >= 5 and np.all(fr.data[fr.saturated] == tel.adc_max_adu)
     assert fr.data.dtype == np.uint16
+
+
+def test_object_frame_rates_and_counts(rng):
+    """object_frame: an object moving east (RA increasing) moves to smaller x (east left) at the rate given
+    by the RA change, its counts are irradiance x SINT(X) x dt, and the sky comes from the background model."""
+    from station_config import load_station
+    from lcsim_core import ccd
+    st = load_station("POGS")
+    tel = small_telescope(pixels=(256, 256), integration_time_s=10.0)
+    dra = math.radians(30.0 / 3600)                                 # 30 arcsec in 10 s along RA at dec 0
+    fr = synth.object_frame(st, rng, t_start="2023-01-20T06:00:00", ra_rad=np.array([1.0, 1.0 + dra]),
+                            dec_rad=np.array([0.0, 0.0]), az_rad=math.radians(180), el_rad=math.radians(50),
+                            irradiance_w_m2=1e-15, tracking="sidereal", telescope=tel, stars=False)
+    h = fr.header
+    assert h["OBJRATEX"] == pytest.approx(-30.0 / 4.0 / 10.0, rel=1e-4) and abs(h["OBJRATEY"]) < 1e-4
+    x = float(ccd.pickering_airmass(math.radians(40)))
+    assert h["OBJCNT"] == pytest.approx(1e-15 * float(tel.sint(x)) * 10.0, rel=1e-4)
+    assert h["AIRMASS"] == pytest.approx(x) and h["SKYLEVEL"] > 0
