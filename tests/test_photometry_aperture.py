@@ -73,7 +73,7 @@ def test_clipped_stats_match_astropy():
     rows[5, 100:300] = np.nan
     med, mean, std, n = clipped_stats(rows)
     for i in (0, 5, 17):
-        m_ref, med_ref, s_ref = sigma_clipped_stats(rows[i], sigma=3.0, maxiters=10)
+        m_ref, med_ref, s_ref = sigma_clipped_stats(rows[i][np.isfinite(rows[i])], sigma=3.0, maxiters=10)
         assert med[i] == pytest.approx(med_ref, abs=0.3)
         assert mean[i] == pytest.approx(m_ref, abs=0.3)
         assert std[i] == pytest.approx(s_ref / 0.9733, rel=0.05)   # ours undoes the truncation at 3 sigma

@@ -268,3 +268,19 @@ def test_cli(tmp_path, goes18, station, rng, capsys):
     rc = main(["photometry", str(paths[0]), "--tle", str(tle), "--out", str(out)])
     assert rc == 2
     assert "--object" in capsys.readouterr().err
+
+
+def test_predicted_track_matches_skyfield(goes18, station):
+    """TLE -> pixels: the start/mid/end RA/Dec through the WCS agree with skyfield's topocentric ICRS radec."""
+    sf = pytest.importorskip("skyfield.api")
+    wcs, p = _wcs_on_object(goes18, station, T0)
+    tle = goes18.objects[0].tles[-1]
+    ts = sf.load.timescale(builtin=True)
+    sat = sf.EarthSatellite(tle.line1, tle.line2, ts=ts)
+    site = sf.wgs84.latlon(station.lat_deg, station.lon_deg, elevation_m=station.height_m)
+    for frac, (x, y) in zip((0.0, 0.5, 1.0), ((p.x_start, p.y_start), (p.x_mid, p.y_mid), (p.x_end, p.y_end))):
+        t = T0 + TimeDelta(frac * EXP, format="sec")
+        ra, dec, _ = (sat - site).at(ts.from_astropy(t)).radec()
+        xs, ys = wcs.world_to_pixel_values(ra._degrees, dec.degrees)
+        assert np.hypot(x - xs, y - ys) * SCALE < 3.0          # arcsec
+    assert np.hypot(*p.trail_px) * SCALE == pytest.approx(15.04 * EXP, rel=0.02)   # GEO: ~15"/s against the stars
