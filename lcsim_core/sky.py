@@ -2,10 +2,15 @@
 
 Terms (each can be switched off with ``terms=``; see :data:`TERMS`):
 
-``airglow``         zenith surface brightness ``airglow_zenith_mpsas`` (default 23.0 V mag/arcsec^2,
-                    chosen so that the natural zenith sky at high ecliptic and galactic latitude
-                    totals ~22.0, the natural background of Falchi et al. 2016) times the Pickering
-                    airmass (2.81-2.83).
+``airglow``         zenith surface brightness ``airglow_zenith_mpsas`` times the Pickering airmass
+                    (2.81-2.83). The thesis gives no airglow spectrum; the default 23.0 V mag/arcsec^2
+                    (82 S10) is chosen so that the natural zenith sky at high ecliptic and galactic
+                    latitude totals ~22.0 (the natural background of Falchi et al. 2016, thesis
+                    2.5.5.4) together with the Roach zodiacal table. The published dark-site budget
+                    (Leinert et al. 1998 after Roach & Gordon 1973: airglow 145 S10, zodiacal 60,
+                    starlight ~15, total 21.9) has more airglow but half the zodiacal light of the
+                    Roach table at high ecliptic latitude (100-150 S10); ``airglow_zenith_mpsas=22.4``
+                    reproduces that airglow, at the cost of a ~21.6 total with the Roach table.
 ``light_pollution`` the station's ``[sky] zenith_mpsas`` is the total moonless zenith brightness
                     (as in the World Atlas, Falchi et al. 2016: total = artificial + natural
                     22.0 mag/arcsec^2); the term is the artificial excess

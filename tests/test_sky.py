@@ -132,8 +132,9 @@ def test_starlight_map_follows_the_milky_way():
     f_plane = m.lookup(plane.ra.rad, plane.dec.rad, faint_only=True)
     f_high = m.lookup(high.ra.rad, high.dec.rad, faint_only=True)
     assert np.median(f_plane) > 4 * np.median(f_high)
-    # faint integrated starlight at high latitude: tens of S10 (Roach & Gordon 1973: ~25-60)
-    assert 10 < np.median(f_high) < 60
+    # unresolved starlight at high latitude: the published dark-site budget has ~15 S10 (Leinert et al.
+    # 1998 after Roach & Gordon 1973); within a factor 2
+    assert 7.5 < np.median(f_high) < 30
     # bright layer = the catalogue's own flux, cell by cell (one cell recomputed independently)
     cat = starmap.load_catalog()
     sel = (cat["ra"] >= 100) & (cat["ra"] < 101) & (cat["dec"] >= 20) & (cat["dec"] < 21) & (cat["mag"] >= 6)
