@@ -154,17 +154,21 @@ def test_file_errors(tmp_path):
         read_tle_file(p)
 
 
-def test_bundled_goes15_history_has_a_bad_checksum():
-    """Data defect found by the parser: line 2 of goes15-history.tle carries checksum 2,
-    the modulo-10 sum of its digits (minus counts 1) is 6. The parser must say so."""
+def test_goes15_history_checksum_defect_is_caught(tmp_path):
+    """The shared copy of goes15-history.tle carried checksum 2 on line 2 where the
+    modulo-10 digit sum (minus counts 1) is 6 (corrected in data/tle, see its README).
+    The parser must name that defect; the corrected bundled file must parse."""
+    lines = (TLE_DIR / "goes15-history.tle").read_text().splitlines()
+    assert checksum(lines[1]) == lines[1][68] == "6"
+    bad = tmp_path / "goes15-history.tle"
+    bad.write_text("\n".join([lines[0], lines[1][:68] + "2"] + lines[2:]) + "\n")
     with pytest.raises(InputError, match=r"goes15-history.tle, line 2, field 'checksum'"):
-        read_tle_file(TLE_DIR / "goes15-history.tle")
+        read_tle_file(bad)
+    assert len(read_tle_file(TLE_DIR / "goes15-history.tle")) == 2
 
 
 def goes15_history() -> Catalog:
-    lines = (TLE_DIR / "goes15-history.tle").read_text().splitlines()
-    lines[1] = lines[1][:68] + checksum(lines[1])  # repaired in memory (see test above)
-    return Catalog.from_text("\n".join(lines))
+    return Catalog.from_file(TLE_DIR / "goes15-history.tle")
 
 
 # ---------------------------------------------------------------- propagation
