@@ -35,7 +35,7 @@ glossy (2.22 fixed)       NO          NO near grazing (1/(N.L))
 cook_torrance (2.23-26)   yes         not guaranteed: C_d + F can exceed 1
 oren_nayar (2.27-28)      yes         NO: C_d = 1, sigma ~ 0.3 gives 1.005 at grazing
 ashikhmin_shirley (2.29)  yes         approximately (the published model)
-lambert_mirror (002 eq 6) yes         yes for C_d + C_s <= 1 (to O(width^2))
+lambert_mirror (002 eq 6) NO (in lobe) yes for C_d + C_s <= 1
 ========================  ==========  ===========================================
 
 "NO" in this table is what :func:`check_brdf` measures for the formulas *as
@@ -624,15 +624,18 @@ class LambertMirror(BRDF):
     kappa = 4 / width^2 so that the mean psi^2 equals that of a uniform disk of angular
     radius ``width_rad``.  The default width is the Sun's angular radius: a flat mirror
     lit by the Sun reflects the solar disk, so this is the physical glint width (limb
-    darkening ignored).  ``fr = C_d/pi + C_s K(psi) / sqrt((N.L)(N.O))``: the square root
-    equals N.O at the mirror direction (so the albedo is C_s, up to second order in the
-    width and the lobe mass cut off by the horizon) and keeps the model reciprocal
-    (1/(N.O) alone would break reciprocity by ~width * tan(theta_i) inside the lobe).
-    In the engines' G: ``C_s K(psi) sqrt((N.L)(N.O))``.
+    darkening ignored).  ``fr = C_d/pi + C_s K(psi) / (N.O)``, in the engines' G
+    ``C_s K(psi) (N.L)``: the glint's power is C_s x the power the facet intercepts, and
+    the albedo is exactly C_s (less the lobe mass cut off by the horizon).  This breaks
+    reciprocity inside the lobe by a factor (N.L)/(N.O) = 1 + O(width tan theta_i)
+    (measured by :func:`check_brdf`: ~0.4 of the peak value at 89 deg incidence); the
+    reciprocal variant 1/sqrt((N.L)(N.O)) keeps the albedo only to second order in the
+    width.  The GLSL engine (shaders/brdf.glsl) implements this same form.
     Light curves must sample glints finer than ``width_rad`` or they will step over them.
     """
 
     name = "lambert_mirror"
+    reciprocal = False
     _param_spec = {
         "C_d": (None, 0.0, 1.0, "diffuse reflectance d*rho"),
         "C_s": (None, 0.0, 1.0, "mirror reflectance s*F0"),
@@ -656,16 +659,16 @@ class LambertMirror(BRDF):
 
     def _fr(self, nl, no, lo, ctx):
         s = self._lobe(nl, no, lo)
-        s /= np.sqrt(np.maximum(nl, _TINY) * np.maximum(no, _TINY))
+        s /= np.maximum(no, _TINY)
         s += self.C_d * INV_PI
         return s
 
     def _g(self, nl, no, lo, ctx):
-        a = np.maximum(nl, 0.0)
-        b = np.maximum(no, 0.0)
-        a *= b
         s = self._lobe(nl, no, lo)
-        s *= np.sqrt(a)
+        np.multiply(s, no > 0.0, out=s)
+        a = np.maximum(nl, 0.0)
+        s *= a
+        a *= np.maximum(no, 0.0)
         a *= self.C_d * INV_PI
         s += a
         return s

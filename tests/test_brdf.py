@@ -71,7 +71,7 @@ def ref_fr(b, n, l, o, u=None):
     if b.name == "lambert_mirror":
         kap = 4 / p["width_rad"] ** 2
         K = kap * np.exp(kap * (r @ o - 1)) / (2 * np.pi * (1 - np.exp(-2 * kap)))
-        return diff + p["C_s"] * K / np.sqrt(nl * no)
+        return diff + p["C_s"] * K / no
     raise AssertionError(b.name)
 
 
@@ -249,7 +249,7 @@ def test_lambert_mirror_glint_is_seed002_delta():
                                             + np.sin(ph) * np.array([0, 1.0, 0]))))[0, 0]
         * (np.cos(psi) * np.cos(th) + np.sin(psi) * np.cos(ph) * np.sin(th))) * np.sin(psi),
         0, 2 * np.pi, 0, 0.1, epsabs=1e-9)
-    assert abs(val - 0.8) < 0.8 * 0.5 * 0.01 ** 2      # second order in the width (sqrt form)
+    assert abs(val - 0.8) < 1e-6
 
 
 # ---------------------------------------------------------------- engine helpers
