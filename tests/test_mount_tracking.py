@@ -115,3 +115,20 @@ def test_geo_on_a_mount_without_tracking_off_repoints_against_drift():
         assert rep.gotos > 10                              # sidereal drive under a GEO object: re-point often
         assert not any(c in (":Td#", ":RR", ":RD") for c in sim.sent_commands())
         _check_windows(sim, fn, rep, fov / 2, rep.windows[0].start, t0 + 1200.0, 0.6)
+
+
+def test_sunrise_during_a_geo_track_stops_the_mount_and_says_why():
+    from astropy.time import Time as T
+    start = T("2026-12-14T13:45:00").unix                 # Sun at -3 deg, rising at about 13:57
+    with rig(start=start, scale=300.0) as (sim, m, clock):
+        fn = geo_track(start, az0_deg=250.0, el0_deg=40.0, drift_deg_s=0.0)
+        rep = SatelliteTracker(m, Prediction(fn, "altaz"), 0.5, check_s=20.0).run(start + 1800.0)
+        assert rep.stopped_by and "'sun_up'" in rep.stopped_by
+        t_stop = rep.windows[-1].end
+        assert T("2026-12-14T13:55:00").unix < t_stop < T("2026-12-14T14:02:00").unix
+        assert sim.tracking is None and not sim.slewing   # truth: the drive is off, nothing moves
+        n = len(sim.rx)
+        ra, dec = m.where_am_i().ra, m.where_am_i().dec
+        with pytest.raises(Exception, match="'sun_up'"):
+            m.goto(ra, dec + 0.1, frame="jnow")
+        assert b":MS#" not in sim.rx[n:]

@@ -164,6 +164,8 @@ def _track(st, m, args) -> int:
     rep = SatelliteTracker(m, pred, fov, on_window=show, override_sun=args.override_sun).run(t0 + args.duration_s, mode=args.mode)
     print(f"{rep.mode}: {len(rep.windows)} windows, {rep.exposed_s:.0f} s in the field, {rep.gotos} gotos, "
           f"{len(rep.skipped)} aim points refused by the sky rules")
+    if rep.stopped_by:
+        print(f"lcsim mount track: stopped early: {rep.stopped_by}", file=sys.stderr)
     return 0
 
 

@@ -259,6 +259,30 @@ class Mount:
             dec = self._cmd("read Dec", self.proto.get_dec)
             return self._pointing(ra, dec)
 
+    def check_sky(self, override_sun: bool = False) -> Pointing:
+        """Re-check where the mount points now against the sky rules (the sky moves under a still or
+        tracking mount: the Sun rises, a target sets). On a violation: stop, turn the drive off where
+        the model can, and raise the :class:`SafetyError` naming the rule."""
+        with self._op:
+            p = self.where_am_i()
+            if self._state in (MountState.PARKED, MountState.PARKING, MountState.FAULT):
+                return p
+            try:
+                self.safety.check_motion(p.t_unix, override_sun)
+                self.safety.check_target(p.ra, p.dec, p.t_unix, warn=False)
+            except SafetyError as e:
+                log.error("pointing no longer allowed (%s): stopping the mount", e)
+                self._cmd("stop", self.proto.stop)
+                if self._tracking == "custom":
+                    self._cmd("rates", self.proto.set_rates, 0.0, 0.0)
+                    self._tracking = "sidereal"
+                if self.caps.tracking_off:
+                    self._cmd("tracking off", self.proto.tracking, False)
+                    self._tracking = "off"
+                self._set_state(MountState.IDLE if self._tracking == "off" else MountState.TRACKING)
+                raise
+            return p
+
     # ------------------------------------------------------------------ goto
     def goto(self, ra: float, dec: float, frame: str = "icrs", *, wait: bool = True,
              override_sun: bool = False) -> Pointing:

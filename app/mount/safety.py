@@ -169,8 +169,8 @@ class SafetyPolicy:
             raise SafetyError("sun_up", f"the Sun is up (altitude {math.degrees(el):.1f} deg > "
                                         f"{math.degrees(self.sun_up):.2f} deg); motion needs the operator override")
 
-    def check_target(self, ra: float, dec: float, t_unix: float) -> list[str]:
-        """Rules ``horizon`` and ``sun_exclusion`` for a JNow target; returns warnings (Moon)."""
+    def check_target(self, ra: float, dec: float, t_unix: float, warn: bool = True) -> list[str]:
+        """Rules ``horizon`` and ``sun_exclusion`` for a JNow target; returns warnings (Moon, logged if ``warn``)."""
         az, el = (float(x) for x in self.site.jnow_to_altaz(ra, dec, t_unix))
         lim = float(self.elevation_limit(az))
         if el < lim:
@@ -188,7 +188,8 @@ class SafetyPolicy:
             if msep < self.moon_exclusion:
                 w = (f"target is {math.degrees(msep):.1f} deg from the Moon (camera exclusion "
                      f"{math.degrees(self.moon_exclusion):.1f} deg)")
-                log.warning(w)
+                if warn:
+                    log.warning(w)
                 warnings.append(w)
         return warnings
 

@@ -98,11 +98,20 @@ class TrackReport:
     gotos: int = 0
     rate_updates: int = 0
     skipped: list[str] = field(default_factory=list)
+    stopped_by: str | None = None
 
     @property
     def exposed_s(self) -> float:
         """Total window time, seconds."""
         return sum(w.duration for w in self.windows)
+
+
+class _SkyStop(Exception):
+    """The sky rules stopped the mount during a track (carries the SafetyError)."""
+
+    def __init__(self, error: SafetyError):
+        super().__init__(str(error))
+        self.error = error
 
 
 class SatelliteTracker:
@@ -129,6 +138,12 @@ class SatelliteTracker:
         self._overhead = 0.0
 
     # ------------------------------------------------------------------ helpers
+    def _check_sky(self):
+        try:
+            return self.mount.check_sky(self.override_sun)
+        except SafetyError as e:
+            raise _SkyStop(e) from e
+
     def apparent_rate(self, t0: float, t1: float, frame: str = "altaz") -> float:
         """Largest angular rate (rad/s) of the object over [t0, t1] in alt/az (``frame='altaz'``) or JNow."""
         t = np.linspace(t0, t1, 41)
@@ -226,6 +241,12 @@ class SatelliteTracker:
         report = TrackReport(mode)
         try:
             {"geo": self._run_geo, "leapfrog": self._run_leapfrog, "rates": self._run_rates}[mode](t_end, report)
+        except _SkyStop as stop:
+            e = stop.error
+            report.stopped_by = str(e)                     # check_sky stopped the mount
+            if report.windows and report.windows[-1].end > self.clock.now():
+                report.windows[-1].end, report.windows[-1].cut_short = self.clock.now(), True
+            log.error("track ended: %s", e)
         finally:
             if mode == "rates" and self.mount.tracking_mode == "custom":
                 self.mount.set_tracking("sidereal", override_sun=self.override_sun)
@@ -254,7 +275,7 @@ class SatelliteTracker:
             while self.clock.now() < w.end:
                 self.clock.sleep(min(self.check_s, w.end - self.clock.now()))
                 self.mount.heartbeat()
-                p = self.mount.where_am_i()
+                p = self._check_sky()
                 ora, odec = self._point(p.t_unix)
                 sep = float(separation(ora, odec, p.ra, p.dec))
                 if sep > self.radius / 2.0 and p.t_unix < t_end:
@@ -289,7 +310,7 @@ class SatelliteTracker:
                 continue
             w = None
             while self.clock.now() < t_end:
-                p = self.mount.where_am_i()
+                p = self._check_sky()
                 ora, odec = self._point(p.t_unix)
                 sep = float(separation(ora, odec, p.ra, p.dec))
                 if w is None and sep < self.radius:
