@@ -82,3 +82,26 @@ def test_disconnect_mid_slew_tells_the_caller_the_mount_may_be_moving():
         assert m.state == MountState.FAULT
         with pytest.raises(SafetyError, match="'fault'"):
             m.goto(ra, dec, frame="jnow")
+
+
+def test_concurrent_callers_share_the_port_safely():
+    import threading
+    with rig(timeout_s=1.0) as (sim, m, clock):
+        got, errors = [], []
+
+        def poll():
+            try:
+                for _ in range(40):
+                    got.append(m.where_am_i())
+            except Exception as e:                          # noqa: BLE001 - any failure fails the test
+                errors.append(e)
+
+        th = threading.Thread(target=poll)
+        th.start()
+        ra, dec = altaz_target(220.0, 50.0, clock.now())
+        m.goto(ra, dec, frame="jnow")
+        th.join(20)
+        assert not errors and len(got) == 40 and m._errors == 0
+        assert not any(f for _, _, f in sim.commands)      # no fault was injected, none was needed
+        _, sra, sdec = sim.position()
+        assert abs(sdec - dec) < math.radians(5 / 3600)
