@@ -43,6 +43,7 @@ HEADER_KEYWORDS = {
     "DATE-OBS": "exposure start, UTC ISO 8601", "DATE-MID": "mid-exposure, UTC", "MJD-OBS": "exposure start, MJD UTC",
     "EXPTIME": "exposure time [s]", "TIMESYS": "UTC", "BUNIT": "ADU",
     "RA_PNT": "pointing RA at mid-exposure (= CRVAL1) [deg, ICRS]", "DEC_PNT": "pointing Dec (= CRVAL2) [deg]",
+    "RA": "= RA_PNT [deg]", "DEC": "= DEC_PNT [deg]", "NORADID": "object catalogue number (if given)",
     "TRACKMOD": "SIDEREAL (stars fixed) or RATE (object fixed, stars streak)",
     "GAIN": "e-/ADU", "RDNOISE": "read noise [e-]", "DARKCUR": "dark current [e-/pix/s]",
     "PEDESTAL": "bias added before the ADC [ADU]; subtract it", "SATURATE": "largest valid ADU",
@@ -121,7 +122,7 @@ def synthesize_frame(telescope: ccd.Telescope, rng: np.random.Generator, *, ra_r
                      object_e: float = 0.0, object_xy: tuple[float, float] | None = None,
                      object_rate_pix_s: tuple[float, float] = (0.0, 0.0), background_e_per_pix: float | np.ndarray = 0.0,
                      airmass: float = 1.0, stars: bool = True, station=None, object_name: str = "",
-                     star_rate_pix_s: tuple[float, float] | None = None) -> Frame:
+                     star_rate_pix_s: tuple[float, float] | None = None, norad_id: int | None = None) -> Frame:
     """Render one noisy exposure (see module docstring).
 
     ra_rad, dec_rad: frame centre at mid-exposure (ICRS); t_start: exposure start (anything
@@ -130,7 +131,7 @@ def synthesize_frame(telescope: ccd.Telescope, rng: np.random.Generator, *, ra_r
     the object's motion relative to the stars on the sensor; in ``"rate"`` tracking the stars move
     by ``star_rate_pix_s`` (default minus the object rate) and the object stays fixed;
     background_e_per_pix: sky electrons per pixel in the exposure (scalar or (ny, nx));
-    airmass: for the stars' extinction.
+    airmass: for the stars' extinction; norad_id: written as NORADID.
     """
     from .time import as_time
 
@@ -194,6 +195,7 @@ def synthesize_frame(telescope: ccd.Telescope, rng: np.random.Generator, *, ra_r
         ("EXPTIME", dt, "[s]"), ("BUNIT", "ADU", ""),
         ("RA_PNT", math.degrees(ra_rad) % 360.0, "[deg] pointing at mid-exposure"),
         ("DEC_PNT", math.degrees(dec_rad), "[deg] pointing at mid-exposure"),
+        ("RA", math.degrees(ra_rad) % 360.0, "[deg] = RA_PNT"), ("DEC", math.degrees(dec_rad), "[deg] = DEC_PNT"),
         ("TRACKMOD", tracking.upper(), "SIDEREAL or RATE (object tracked)"),
         ("GAIN", telescope.gain_e_per_adu, "[e-/ADU]"), ("RDNOISE", telescope.read_noise_e, "[e-]"),
         ("DARKCUR", telescope.dark_current_e_per_s, "[e-/pix/s]"), ("PEDESTAL", telescope.bias_adu, "[ADU] bias"),
@@ -211,6 +213,8 @@ def synthesize_frame(telescope: ccd.Telescope, rng: np.random.Generator, *, ra_r
         ("OBJRATEX", rvx, "[pix/s] relative to stars"), ("OBJRATEY", rvy, "[pix/s]"),
         ("STRKLEN", streak, "[pix]"), ("NSTARS", int(truth["x"].size), "catalogue stars rendered"),
     ]
+    if norad_id is not None:
+        cards.append(("NORADID", int(norad_id), "object catalogue number"))
     for k, v, c in cards:
         if isinstance(v, float) and not math.isfinite(v):
             continue
@@ -245,7 +249,7 @@ def sky_rate_pix_s(wcs: WCS, ra_rad: np.ndarray, dec_rad: np.ndarray, dt_s: floa
 def object_frame(station, rng: np.random.Generator, *, t_start, ra_rad: np.ndarray, dec_rad: np.ndarray,
                  az_rad: float, el_rad: float, irradiance_w_m2: float, tracking: str = "rate",
                  telescope: ccd.Telescope | None = None, object_name: str = "", stars: bool = True,
-                 sky_kw: dict | None = None) -> Frame:
+                 sky_kw: dict | None = None, norad_id: int | None = None) -> Frame:
     """One frame of an object for a night simulation: pointing, rates, counts and sky from geometry.
 
     ra_rad, dec_rad (2,): the object's topocentric RA/Dec at exposure start and end; az_rad, el_rad:
@@ -273,4 +277,4 @@ def object_frame(station, rng: np.random.Generator, *, t_start, ra_rad: np.ndarr
     return synthesize_frame(tel, rng, ra_rad=ra_mid, dec_rad=dec_mid, t_start=t0, tracking=tracking,
                             object_e=float(irradiance_w_m2) * float(tel.sint_fast(np.array(x))) * dt,
                             object_rate_pix_s=rate, background_e_per_pix=float(bg.total.ravel()[0]) * dt,
-                            airmass=x, stars=stars, station=station, object_name=object_name)
+                            airmass=x, stars=stars, station=station, object_name=object_name, norad_id=norad_id)

@@ -133,7 +133,7 @@ def test_background_noise_statistics_and_header(tmp_path, rng):
     assert data.mean() == pytest.approx(tel.bias_adu + mean_e / 2.0, abs=0.05)
     # variance in ADU^2: (Poisson + read^2) / g^2 + 1/12 (rounding)
     assert data.var() == pytest.approx((mean_e + 25.0) / 4.0 + 1 / 12, rel=0.02)
-    for key in ("DATE-OBS", "EXPTIME", "RA_PNT", "DEC_PNT", "TRACKMOD", "GAIN", "PEDESTAL", "SATURATE",
+    for key in ("DATE-OBS", "EXPTIME", "RA_PNT", "DEC_PNT", "RA", "DEC", "TRACKMOD", "GAIN", "PEDESTAL", "SATURATE",
                 "CTYPE1", "CRVAL1", "OBJECT", "SKYLEVEL"):
         assert key in hdr
     assert hdr["DATE-OBS"].startswith("2024-03-01T05:00:00") and hdr["EXPTIME"] == 3.0
@@ -167,3 +167,18 @@ def test_object_frame_rates_and_counts(rng):
     x = float(ccd.pickering_airmass(math.radians(40)))
     assert h["OBJCNT"] == pytest.approx(1e-15 * float(tel.sint(x)) * 10.0, rel=1e-4)
     assert h["AIRMASS"] == pytest.approx(x) and h["SKYLEVEL"] > 0
+
+
+def test_photometry_reader_reads_synthetic_frames(tmp_path, rng):
+    """The photometry side's FITS reader understands the synthetic frames' keywords."""
+    from lcsim_core.photometry.fitsframe import read_frame
+    tel = small_telescope(pixels=(128, 128), gain_e_per_adu=1.5)
+    fr = synth.synthesize_frame(tel, rng, ra_rad=FIELD.ra.rad, dec_rad=FIELD.dec.rad, t_start=T0, tracking="rate",
+                                object_e=1e4, background_e_per_pix=20.0, stars=False, norad_id=43226)
+    path = tmp_path / "f.fits"
+    synth.write_fits(fr, path)
+    f = read_frame(path)
+    assert f.exposure_s == 1.0 and f.gain_e_per_adu == 1.5 and f.tracking == "rate"
+    assert f.bias_adu == tel.bias_adu and abs((f.t_start - Time(T0)).sec) < 1e-6
+    assert f.pointing_deg == pytest.approx((FIELD.ra.deg, FIELD.dec.deg))
+    assert str(f.object_id) == "43226"
