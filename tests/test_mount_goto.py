@@ -160,3 +160,16 @@ def test_tracking_modes_rate_read_and_controller_limits():
             with pytest.raises(MountRefused, match=why):
                 m.goto(ra, dec)
             assert not sim.slewing
+
+
+def test_stop_from_another_thread_ends_the_wait_without_error():
+    import threading
+    import time
+    with rig(scale=5.0) as (sim, m, clock):
+        ra, dec = _star(200.0, 30.0, clock.now())
+        threading.Timer(0.2, m.stop).start()
+        t0 = time.monotonic()
+        p = m.goto(ra, dec)                                  # long slew, interrupted
+        assert time.monotonic() - t0 < 2.0
+        assert m.state == MountState.TRACKING and not sim.slewing
+        assert abs(p.dec - dec) > math.radians(1.0)          # it really stopped short

@@ -345,6 +345,7 @@ class Mount:
     def wait_for_slew(self, timeout_s: float | None = None, warnings=()) -> Pointing:
         """Poll ``:D#`` until the slew ends; check the arrival; returns the position.
 
+        A slew stopped by another caller (:meth:`stop`) ends the wait without the arrival check.
         A slew still running after ``timeout_s`` (real seconds, default ``slew_timeout_s``)
         is stopped and raises MountFault.
         """
@@ -364,9 +365,9 @@ class Mount:
                     self._fault(f"slew still running after the {limit:.0f} s slew timeout")
             time.sleep(self.poll_s)
         p = self.where_am_i()
-        if self._state != MountState.PARKED and self._target is not None:
+        if t_done is not None and self._state != MountState.PARKED and self._target is not None:
             ra_t = self._target[0]
-            if self._tracking == "off" and t_done is not None:    # the drive stopped: the sky moves on
+            if self._tracking == "off":                 # the drive is off: the sky moves on after arrival
                 ra_t += SIDEREAL_RATE * (p.t_unix - t_done)
             miss = float(separation(p.ra, p.dec, ra_t, self._target[1]))
             if self._state in (MountState.TRACKING, MountState.IDLE) and miss > self.arrival_tolerance:
