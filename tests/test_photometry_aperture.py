@@ -103,3 +103,15 @@ def test_background_with_nan_block_and_bad_input(rng):
         estimate_background(np.full((64, 64), np.nan, np.float32), box=16)
     with pytest.raises(InputError):
         estimate_background(np.zeros((4, 64, 64)))
+
+
+def test_matched_filter_noise_norm():
+    """The detection threshold's noise unit: pure noise through the PSF filter has RMS s * norm."""
+    import cv2
+    from lcsim_core.photometry.detect import _ksize, gaussian_kernel_norm
+    rng = np.random.default_rng(4)
+    for sigma in (0.9, 1.5, 3.0):
+        noise = rng.normal(0, 1, (512, 512)).astype(np.float32)
+        k = _ksize(sigma)
+        filt = cv2.GaussianBlur(noise, (k, k), sigma, borderType=cv2.BORDER_REPLICATE)[20:-20, 20:-20]
+        assert filt.std() == pytest.approx(gaussian_kernel_norm(sigma), rel=0.03)

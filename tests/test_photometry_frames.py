@@ -168,10 +168,10 @@ def test_object_outside_the_frame_is_a_flagged_row(goes18, station, rng):
 
 
 def test_two_candidates_lower_the_confidence(goes18, station, rng):
-    """Two equal streaks 4 px either side of the prediction: a coin toss, so confidence ~0.5 and flagged."""
-    data, h, p = _frame(goes18, station, rng, pos_error_px=(0.0, -4.0))
+    """Two equal streaks 8 px either side of the prediction: a coin toss, so confidence ~0.5 and flagged."""
+    data, h, p = _frame(goes18, station, rng, pos_error_px=(0.0, -8.0))
     model = np.zeros(SHAPE)
-    pt.add_streak(model, p.x_start, p.y_start + 4.0, p.x_end, p.y_end + 4.0, 6e4, SIGMA)
+    pt.add_streak(model, p.x_start, p.y_start + 8.0, p.x_end, p.y_end + 8.0, 6e4, SIGMA)
     data = data + pt.expose(model, pt.Noise(sky_e=0.0, read_e=0.0, gain=GAIN), rng)
     row = process_frame(frame_from_array(data, h), _predictor(goes18), CFG, station)
     assert 0.4 < row["confidence"] < 0.6

@@ -50,14 +50,14 @@ class Sources:
     def __len__(self) -> int:
         return int(self.x.size)
 
-    def subset(self, keep: np.ndarray) -> "Sources":
-        fields = {k: (v[keep] if isinstance(v, np.ndarray) and v.ndim == 1 and v.size == self.x.size else v)
-                  for k, v in self.__dict__.items()}
-        return Sources(**fields)
-
 
 def gaussian_kernel_norm(sigma: float) -> float:
-    """L2 norm of the normalised Gaussian kernel that ``cv2.GaussianBlur`` applies for ``sigma``."""
+    """L2 norm of the normalised 2-D Gaussian kernel that ``cv2.GaussianBlur`` applies for ``sigma``.
+
+    The kernel is the outer product of the 1-D kernel k, so its L2 norm
+    sqrt(sum_ij (k_i k_j)^2) is sum_i k_i^2: white noise of RMS s comes out of
+    the filter with RMS s * gaussian_kernel_norm(sigma).
+    """
     k = cv2.getGaussianKernel(_ksize(sigma), sigma).ravel()
     return float(np.sum(k * k))
 
@@ -118,7 +118,7 @@ def detect_sources(data: np.ndarray, bkg: Background, sigma_psf: float, nsigma: 
         sub[bad] = 0.0
     k = _ksize(sigma_psf)
     filt = cv2.GaussianBlur(sub, (k, k), sigma_psf, borderType=cv2.BORDER_REPLICATE)
-    thresh = cv2.multiply(bkg.rms, float(nsigma * np.sqrt(gaussian_kernel_norm(sigma_psf))))
+    thresh = cv2.multiply(bkg.rms, float(nsigma * gaussian_kernel_norm(sigma_psf)))
     mask = cv2.compare(filt, thresh, cv2.CMP_GT)
     nlab, labels, stats, _ = cv2.connectedComponentsWithStats(mask, connectivity=8, ltype=cv2.CV_32S)
     idx = np.flatnonzero(mask)
