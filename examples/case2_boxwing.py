@@ -32,7 +32,6 @@ def main(argv=None) -> int:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
     import astropy.units as u
-    from astropy.table import Table
     from astropy.time import Time
 
     from lcsim_core import attitude, ccd, constraints, models, observe, orbit, render, sky, units
@@ -84,11 +83,10 @@ def main(argv=None) -> int:
     meas = observe.simulate_light_curve(irr, tel, rng, background_e_per_pix_s=bg.total[0], airmass=airmass,
                                         valid=cres.observable[0], snr_limit=st.constraints.snr_limit)
 
-    tab = Table({"time": t, "counts_e": meas.counts_e * u.electron, "mean_counts_e": meas.mean_counts_e * u.electron,
-                 "irradiance": meas.irradiance_W_m2 * u.W / u.m ** 2, "irradiance_true": irr * u.W / u.m ** 2,
-                 "magnitude": meas.magnitude, "snr": meas.snr, "flags": meas.flags,
-                 "background_e_per_pix": meas.background_e_per_pix * u.electron, "elevation_deg": np.degrees(el),
-                 "moon_sep_deg": np.degrees(geo.moon_sep_rad[0])})
+    tab = meas.to_table(t)
+    tab["irradiance_true"] = irr * u.W / u.m ** 2
+    tab["elevation_deg"] = np.degrees(el) * u.deg
+    tab["moon_sep_deg"] = np.degrees(geo.moon_sep_rad[0]) * u.deg
     tab.meta.update({"object": "box-wing (seed 002) in the orbit of GOES 17 (43226)", "station": st.name,
                      "engine": res.engine, "resolution": res.resolution, "exposure_s": dt, "scale": a.scale,
                      "background_terms": ", ".join(bg.terms), "background_skipped": str(bg.skipped)})

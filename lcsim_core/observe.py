@@ -61,6 +61,24 @@ class Measurement:
     aperture_fraction: np.ndarray
     flags: np.ndarray
 
+    def to_table(self, times, **meta):
+        """An astropy Table (time, counts_e, counts_adu, irradiance, magnitude, snr, snr_meas, sigma_e,
+        mean_counts_e, background_e_per_pix, flags) with units, for ECSV output; ``meta`` goes to
+        ``table.meta`` together with the flag bit meanings."""
+        import astropy.units as u
+        from astropy.table import Table
+
+        e = u.electron
+        tab = Table({"time": times, "counts_e": self.counts_e * e, "counts_adu": self.counts_adu * u.adu,
+                     "irradiance": self.irradiance_W_m2 * u.W / u.m ** 2, "magnitude": self.magnitude * u.mag,
+                     "snr": self.snr, "snr_meas": self.snr_meas, "sigma_e": self.sigma_e * e,
+                     "mean_counts_e": self.mean_counts_e * e, "background_e_per_pix": self.background_e_per_pix * e,
+                     "flags": self.flags})
+        tab.meta["flags"] = {"1": "saturated", "2": "SNR at or below the limit", "4": "measured counts <= 0",
+                             "8": "not observable"}
+        tab.meta.update(meta)
+        return tab
+
 
 def magnitude_from_irradiance(irradiance_w_m2: np.ndarray) -> np.ndarray:
     """Apparent magnitude -2.5 log10(I / I_0), I_0 = 2.518e-8 W/m^2 (2.108); NaN where I <= 0."""

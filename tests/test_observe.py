@@ -57,6 +57,10 @@ def test_light_curve_recovers_irradiance_and_magnitude(rng):
     assert np.median(np.abs(lc.magnitude[ok] - mag[ok])) < 0.01
     # counts include extinction: fewer than outside the atmosphere
     assert np.all(lc.mean_counts_e < irr * tel.sint(0.0) * tel.integration_time_s)
+    from astropy.time import Time
+    import astropy.units as u
+    tab = lc.to_table(Time("2024-01-01T00:00:00") + np.arange(mag.size) * 10 * u.s, station="TEST")
+    assert tab["irradiance"].unit == u.W / u.m ** 2 and tab.meta["station"] == "TEST" and len(tab) == mag.size
 
 
 def test_flags_and_invalid_points(rng):
