@@ -59,6 +59,26 @@ class Telescope:
     qe_curve: str = "krag"
     bias_adu: float = 100.0
 
+    def __post_init__(self):
+        positive = ("aperture_m", "focal_length_m", "pixel_scale_arcsec", "gain_e_per_adu", "seeing_fwhm_arcsec",
+                    "integration_time_s", "full_well_e")
+        for name in positive:
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float, np.floating)) and math.isfinite(v) and v > 0):
+                raise InputError(f"must be a positive number, got {v!r}", field=name)
+        for name in ("obstruction_m", "dark_current_e_per_s", "read_noise_e", "bias_adu"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v >= 0):
+                raise InputError(f"must be a number >= 0, got {v!r}", field=name)
+        if self.obstruction_m >= self.aperture_m:
+            raise InputError(f"central obstruction {self.obstruction_m} m must be smaller than the aperture "
+                             f"{self.aperture_m} m", field="obstruction_m")
+        if len(self.pixels) != 2 or min(self.pixels) < 1:
+            raise InputError(f"pixels must be two positive integers, got {self.pixels!r}", field="pixels")
+        if not 1 <= int(self.adc_bits) <= 32:
+            raise InputError(f"adc_bits must be in [1, 32], got {self.adc_bits}", field="adc_bits")
+        spectra.quantum_efficiency(self.qe_curve)                 # unknown curve names fail here
+
     @classmethod
     def from_station(cls, station, **overrides) -> "Telescope":
         """Build from a ``station_config.Station`` (or its ``.telescope``); keywords override fields."""

@@ -171,3 +171,12 @@ def test_saturation_and_adc_limits(rng):
     t8 = pogs_like(adc_bits=8)
     adu8, sat8 = ccd.sample_pixels(np.array([1000.0]), t8, rng)
     assert adu8[0] == 255 and sat8[0]
+
+
+@pytest.mark.parametrize("field,value", [("aperture_m", 0.0), ("obstruction_m", 0.5), ("read_noise_e", -1.0),
+                                         ("qe_curve", "nonexistent"), ("adc_bits", 40), ("pixels", (0, 10))])
+def test_bad_telescope_fields_raise_input_error(field, value):
+    from lcsim_core.errors import InputError
+    with pytest.raises(InputError) as e:
+        pogs_like(**{field: value})
+    assert e.value.field == field
