@@ -132,3 +132,27 @@ def test_sunrise_during_a_geo_track_stops_the_mount_and_says_why():
         with pytest.raises(Exception, match="'sun_up'"):
             m.goto(ra, dec + 0.1, frame="jnow")
         assert b":MS#" not in sim.rx[n:]
+
+
+def test_leapfrog_on_a_real_leo_pass_from_a_tle():
+    from astropy.time import Time as T
+
+    from app.mount.tracking import prediction_from_tle
+    from lcsim_core.frames import topocentric
+    from lcsim_core.orbit import Catalog, propagate
+    from lcsim_core.paths import TLE_DIR
+    cat = Catalog.from_file(TLE_DIR / "celestrak-weather-2024-06-17.tle").select(["NOAA 18"])
+    tc = T("2024-06-17T05:09:10").unix                    # culmination at 71 deg, Sun at -27 deg
+    pred = prediction_from_tle(cat, STATION.location, tc - 60.0, tc + 60.0, step_s=2.0)
+
+    def truth_altaz(t):                                    # SGP4 + frames, independent of the driver
+        tt = T(np.asarray(t, float), format="unix")
+        topo = topocentric(propagate(cat, tt, interp_tol_m=None).r_gcrs_m[0], tt, STATION.location)
+        return topo.az_rad, topo.el_rad
+
+    fov = 1.0
+    with rig(start=tc - 45.0, scale=12.0) as (sim, m, clock):
+        t0 = clock.now()
+        rep = SatelliteTracker(m, pred, fov).run(t0 + 90.0, mode="leapfrog")
+        assert rep.gotos >= 5 and rep.stopped_by is None
+        _check_windows(sim, truth_altaz, rep, fov / 2, t0, t0 + 90.0, 0.2)
