@@ -4,7 +4,7 @@ LX200 controllers keep their position as apparent right ascension and
 declination of date ("JNow"). We use astropy's **TETE** frame (true equator,
 true equinox) for it, not CIRS: CIRS measures right ascension from the
 Celestial Intermediate Origin, which differs from the true equinox by the
-equation of the origins (about 12 arcmin of RA in 2026), whereas the hand
+equation of the origins (about 21 arcmin of RA in 2026), whereas the hand
 controller's RA is referred to the equinox and pairs with *apparent* sidereal
 time (GAST): ``HA = LAST - RA``.
 
