@@ -34,7 +34,7 @@ def main(argv=None) -> int:
     import astropy.units as u
     from astropy.time import Time
 
-    from lcsim_core import attitude, ccd, constraints, models, observe, orbit, render, sky, units
+    from lcsim_core import attitude, ccd, constraints, models, observe, orbit, render, units
     from lcsim_core.io import save_figure, write_table
     from lcsim_core.paths import TLE_DIR
     from station_config import load_station
@@ -78,10 +78,7 @@ def main(argv=None) -> int:
     cres = constraints.evaluate(states, t, st, frame=frame, objects=cat.objects, snr_fn=snr_fn)
     geo = cres.geometry
     el, az = geo.el_rad[0], geo.az_rad[0]
-    bg = sky.background_counts(st, t, az[None, :], el[None, :])
-    airmass = ccd.pickering_airmass(np.pi / 2 - el)
-    meas = observe.simulate_light_curve(irr, tel, rng, background_e_per_pix_s=bg.total[0], airmass=airmass,
-                                        valid=cres.observable[0], snr_limit=st.constraints.snr_limit)
+    meas, bg = observe.station_light_curve(st, t, az, el, irr, rng, valid=cres.observable[0], telescope=tel)
 
     tab = meas.to_table(t)
     tab["irradiance_true"] = irr * u.W / u.m ** 2

@@ -181,6 +181,30 @@ def simulate_light_curve(irradiance_w_m2: np.ndarray, telescope: ccd.Telescope, 
                    snr_limit=snr_limit, valid=ok)
 
 
+def station_light_curve(station, t, az_rad: np.ndarray, el_rad: np.ndarray, irradiance_w_m2: np.ndarray,
+                        rng: np.random.Generator, *, valid: np.ndarray | None = None,
+                        telescope: ccd.Telescope | None = None, sky_terms: tuple[str, ...] | None = None,
+                        psf: str = "gaussian") -> tuple[Measurement, "object"]:
+    """Stamp-mode light curve of one object seen from ``station`` at times t (n).
+
+    az_rad, el_rad (n,): the object's topocentric azimuth and elevation; irradiance_w_m2 (n,): its mean
+    irradiance outside the atmosphere (engine output incl. f_Sun); valid (n,): observable mask (e.g.
+    ``ConstraintResult.observable[k]``). The sky background comes from
+    :func:`lcsim_core.sky.background_counts` along the line of sight, the airmass from Pickering, the SNR
+    limit from the station's constraints. Returns (Measurement, the sky Background).
+    """
+    from . import sky
+
+    tel = ccd.Telescope.from_station(station) if telescope is None else telescope
+    az = np.atleast_1d(np.asarray(az_rad, dtype=np.float64))
+    el = np.atleast_1d(np.asarray(el_rad, dtype=np.float64))
+    bg = sky.background_counts(station, t, az[None, :], el[None, :], telescope=tel, terms=sky_terms)
+    meas = simulate_light_curve(irradiance_w_m2, tel, rng, background_e_per_pix_s=bg.total[0],
+                                airmass=ccd.pickering_airmass(np.pi / 2 - el), valid=valid,
+                                snr_limit=station.constraints.snr_limit, psf=psf)
+    return meas, bg
+
+
 def expected_snr(irradiance_w_m2: np.ndarray, telescope: ccd.Telescope, background_e_per_pix_s: np.ndarray,
                  airmass: np.ndarray | float = 0.0, aperture_radius_fwhm: float = 1.0) -> np.ndarray:
     """Formula SNR (no sampling) of an object of mean irradiance I, shape of the broadcast inputs.

@@ -147,3 +147,22 @@ def test_snr_hook_in_the_constraints():
     assert np.all(snr[~g.candidate] == 0)
     big = observe.make_snr_fn(st, albedo_area_m2={cat.objects[k].satnum: 100.0})(cat.objects, t, g)
     assert big[k, n] > 5 * snr[k, n]
+
+
+def test_station_light_curve_uses_the_sky_model(rng):
+    """station_light_curve = simulate_light_curve with the sky model's background and the Pickering airmass."""
+    from station_config import load_station
+    from lcsim_core import sky, ccd
+    from astropy.time import Time
+    import astropy.units as u
+    st = load_station("POGS")
+    t = Time("2022-12-23T07:00:00") + np.arange(50) * 10 * u.s
+    az, el = np.full(50, 3.0), np.linspace(0.4, 1.2, 50)
+    irr = np.full(50, 1e-15)
+    m, bg = observe.station_light_curve(st, t, az, el, irr, np.random.default_rng(5))
+    ref = sky.background_counts(st, t, az[None], el[None]).total[0] * 10.0
+    np.testing.assert_allclose(m.background_e_per_pix, ref, rtol=1e-12)
+    tel = ccd.Telescope.from_station(st)
+    np.testing.assert_allclose(m.mean_counts_e, irr * tel.sint(ccd.pickering_airmass(np.pi / 2 - el)) * 10.0,
+                               rtol=1e-4)
+    assert np.all(m.flags == 0)
