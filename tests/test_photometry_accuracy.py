@@ -193,3 +193,17 @@ def test_cosmic_test_spares_pixel_centred_stars_and_catches_hits(rng):
     blank[y.astype(int), x.astype(int) + 1] += 400.0
     ph = aperture_photometry(blank, x, y, R_AP, R_IN, R_OUT, NOISE.gain, sigma_psf=SIGMA_EFF)
     assert np.all(ph.flags & Flags.COSMIC)
+
+
+def test_psf_centroid_has_no_pixel_phase_bias(rng):
+    """At SNR ~2000 an undersampled star's fitted centre is right to < 0.002 px at every sub-pixel phase."""
+    from lcsim_core.photometry.detect import psf_centroid, windowed_centroid
+    n, size, c = 400, 21, 10
+    x = c + np.linspace(-0.5, 0.5, n)
+    y = c + rng.uniform(-0.5, 0.5, n)
+    noise = pt.Noise(sky_e=150, dark_e=30, read_e=3, gain=1.0, saturation_adu=1e12)
+    st = pt.point_stamps(x, y, 4e6, SIGMA, size, noise, rng).reshape(n * size, size) - 180.0
+    off = size * np.arange(n)
+    xw, yw, _ = windowed_centroid(st, np.full(n, float(c)), c + off + 0.0, SIGMA_EFF)
+    xf, yf, _ = psf_centroid(st, xw, yw, SIGMA)
+    assert np.sqrt(np.mean((xf - x) ** 2 + (yf - y - off) ** 2)) < 0.002

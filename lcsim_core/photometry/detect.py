@@ -12,9 +12,12 @@ width sigma has moments L^2/12 + sigma^2 along and sigma^2 across, so
 L = sqrt(12 (a^2 - b^2)); a source is a streak when a/b exceeds
 ``streak_elongation``. Point sources then get an iterated Gaussian-windowed
 centroid (SExtractor's XWIN: x <- x + 2 sum w I (x_i - x) / sum w I with the
-window sigma equal to the PSF sigma), unbiased for symmetric sources and
-close to the optimal precision; the same window's second moment gives the
-PSF width by adaptive moments, sigma^2 = M s^2 / (s^2 - M).
+window sigma equal to the PSF sigma), whose second moment gives the PSF
+width by adaptive moments, sigma^2 = M s^2 / (s^2 - M) - 1/12 (pixel box);
+the final centroid is a least-squares fit of the pixel-integrated Gaussian
+of that width (:func:`psf_centroid`): a windowed moment sampled at pixel
+centres has a pixel-phase bias (~0.002 px at sigma 0.9 px, visible only at
+SNR > 500) that the exact model does not.
 """
 from __future__ import annotations
 
@@ -25,7 +28,7 @@ import numpy as np
 
 from .background import Background
 
-__all__ = ["Sources", "detect_sources", "windowed_centroid", "gaussian_kernel_norm"]
+__all__ = ["Sources", "detect_sources", "windowed_centroid", "psf_centroid", "gaussian_kernel_norm"]
 
 
 @dataclass
@@ -108,6 +111,57 @@ def windowed_centroid(img: np.ndarray, x: np.ndarray, y: np.ndarray, sigma_w: fl
     return x, y, m2
 
 
+def psf_centroid(img: np.ndarray, x: np.ndarray, y: np.ndarray, sigma: float, iters: int = 8, tol: float = 1e-5):
+    """Least-squares fit of pixel-integrated circular Gaussians (fixed sigma; free x, y, flux) on stamps.
+
+    The model is exact for a Gaussian PSF at any sampling (products of erf
+    differences), so unlike a windowed moment it has no pixel-phase bias for
+    undersampled stars. Gauss-Newton, vectorized over sources: separable 1-D
+    integrals and derivatives, a batched 3 x 3 solve per iteration, steps
+    clipped to 0.5 px. ``img`` background-subtracted. Returns (x, y, flux).
+    """
+    from scipy.special import ndtr
+    half = int(np.ceil(3 * sigma)) + 1
+    off = np.arange(-half, half + 1)
+    ny, nx = img.shape
+    x = np.asarray(x, float).copy()
+    y = np.asarray(y, float).copy()
+    cx = np.clip(np.rint(x).astype(np.int64), 0, nx - 1)
+    cy = np.clip(np.rint(y).astype(np.int64), 0, ny - 1)
+    rows = cy[:, None, None] + off[None, :, None]
+    cols = cx[:, None, None] + off[None, None, :]
+    inside = (rows >= 0) & (rows < ny) & (cols >= 0) & (cols < nx)
+    d = img[np.clip(rows, 0, ny - 1), np.clip(cols, 0, nx - 1)].astype(np.float64)
+    good = inside & np.isfinite(d)
+    d = np.where(good, d, 0.0)
+    flux = np.maximum(d.sum(axis=(1, 2)), 1e-12)
+    phi = lambda t: np.exp(-0.5 * t * t) / np.sqrt(2 * np.pi)   # noqa: E731
+
+    def axis(c, centre):
+        lo = ((centre[:, None] + off[None, :] - 0.5) - c[:, None]) / sigma
+        hi = lo + 1.0 / sigma
+        return ndtr(hi) - ndtr(lo), -(phi(hi) - phi(lo)) / sigma
+
+    for _ in range(iters):
+        gx, dgx = axis(x, cx)
+        gy, dgy = axis(y, cy)
+        base = gy[:, :, None] * gx[:, None, :]
+        jac = np.stack([flux[:, None, None] * gy[:, :, None] * dgx[:, None, :],
+                        flux[:, None, None] * dgy[:, :, None] * gx[:, None, :], base], axis=-1)
+        jac = np.where(good[..., None], jac, 0.0).reshape(x.size, -1, 3)
+        res = np.where(good, d - flux[:, None, None] * base, 0.0).reshape(x.size, -1)
+        a = np.einsum("npi,npj->nij", jac, jac) + 1e-12 * np.eye(3)
+        step = np.linalg.solve(a, np.einsum("npi,np->ni", jac, res)[..., None])[..., 0]
+        dx = np.clip(step[:, 0], -0.5, 0.5)
+        dy = np.clip(step[:, 1], -0.5, 0.5)
+        x += dx
+        y += dy
+        flux = np.maximum(flux + step[:, 2], 1e-12)
+        if np.max(np.abs(dx) + np.abs(dy), initial=0.0) < tol:
+            break
+    return x, y, flux
+
+
 def detect_sources(data: np.ndarray, bkg: Background, sigma_psf: float, nsigma: float = 5.0, min_area: int = 5,
                    saturation: float | None = None, streak_elongation: float = 1.6) -> Sources:
     """Detect sources in ``data`` (ADU) above ``nsigma`` times the matched-filter noise."""
@@ -161,14 +215,17 @@ def detect_sources(data: np.ndarray, bkg: Background, sigma_psf: float, nsigma: 
     sig_meas = np.nan
     if pts.size:
         xw, yw, m2 = windowed_centroid(sub, mx[pts], my[pts], sigma_psf)
-        moved = np.hypot(xw - mx[pts], yw - my[pts]) < 2.0
-        x[pts] = np.where(moved, xw, mx[pts])
-        y[pts] = np.where(moved, yw, my[pts])
         s2 = m2 * sigma_psf ** 2 / np.maximum(sigma_psf ** 2 - m2, 1e-9) - 1.0 / 12.0
+        moved = np.hypot(xw - mx[pts], yw - my[pts]) < 2.0
         good = moved & np.isfinite(s2) & (s2 > 0) & (nsat[pts] == 0) & (flux[pts] > 0)
         if np.any(good):
             snr_rank = np.argsort(-peak[pts][good])[: max(5, good.sum() // 2)]
             sig_meas = float(np.sqrt(np.median(s2[good][snr_rank])))
+        sig_fit = sig_meas if np.isfinite(sig_meas) else float(np.sqrt(max(sigma_psf ** 2 - 1.0 / 12.0, 0.09)))
+        xf, yf, _ = psf_centroid(sub, np.where(moved, xw, mx[pts]), np.where(moved, yw, my[pts]), sig_fit)
+        fit_ok = moved & (np.hypot(xf - xw, yf - yw) < 1.0) & (nsat[pts] == 0)
+        x[pts] = np.where(fit_ok, xf, np.where(moved, xw, mx[pts]))
+        y[pts] = np.where(fit_ok, yf, np.where(moved, yw, my[pts]))
     return Sources(x=x[keep], y=y[keep], flux_iso=flux[keep], area=area[keep].astype(np.int64), peak=peak[keep],
                    a=a[keep], b=b[keep], theta=theta[keep], ellipticity=1 - b[keep] / a[keep], length=length[keep],
                    is_streak=is_streak[keep], n_saturated=nsat[keep].astype(np.int64), label=keep.astype(np.int32),

@@ -157,7 +157,7 @@ def main() -> None:
     ok_idx_p = np.cumsum(ok_p) - 1
     ro, rp = rel_o[ok_idx_o[both]], rel_p[ok_idx_p[both]]
     co, cp = cen_o[ok_idx_o[both]], cen_p[ok_idx_p[both]]
-    bright = (tf.stars[both, 2] > 2e4)
+    bright = (tf.stars[both, 2] > 2e4) & (tf.stars[both, 2] < 3e5)      # bright, not saturated (peak < 65535)
     st_time, st_size, st_rel, st_cen, st_ph = bench_stamps(rng)
     best = min(t_ours)
     lines = [
@@ -166,8 +166,8 @@ def main() -> None:
         f"Frame 4096 x 4096, {len(tf.stars)} stars + 10 streaks; cores available: {os.cpu_count()}; "
         "both pipelines timed in the same run (machine shared with other jobs: compare the ratio).",
         "",
-        "| pipeline | wall time (s) | CPU time (s) | detections | stars found | flux error RMS (all) | flux error RMS (> 2e4 e-) "
-        "| median flux error | centroid RMS (px, > 2e4 e-) |",
+        "| pipeline | wall time (s) | CPU time (s) | detections | stars found | flux error RMS (all) | flux error RMS (2e4-3e5 e-) "
+        "| median flux error | centroid RMS (px, 2e4-3e5 e-) |",
         "| --- | --- | --- | --- | --- | --- | --- | --- | --- |",
         f"| lcsim (best of 5) | {best:.3f} | {min(c_ours):.3f} | {x.size} | {ok_o.sum()} | {np.sqrt(np.mean(ro ** 2)):.4f} | "
         f"{np.sqrt(np.mean(ro[bright] ** 2)):.4f} | {np.median(ro):+.4f} | {np.sqrt(np.mean(co[bright] ** 2)):.4f} |",
