@@ -42,14 +42,18 @@ from lcsim_core.errors import InputError, LcsimError
 from lcsim_core.shape import Assembly, Shape
 
 __all__ = ["LightCurveResult", "normalized_irradiance", "convex_irradiance", "ShadowRenderer",
-           "reference_irradiance", "evaluate_glsl_brdf",
-           "gl_unavailable_reason", "GLUnavailableError", "DEFAULT_RESOLUTION", "expected_error"]
+           "reference_irradiance", "evaluate_glsl_brdf", "gl_unavailable_reason", "GLUnavailableError",
+           "DEFAULT_RESOLUTION", "DEFAULT_SAMPLES", "expected_error"]
 
 _SHADER_DIR = Path(__file__).resolve().parent / "shaders"
 MAX_PARTS = 8
 MAX_MATS = 32
-#: Tile resolution the shadowed engine uses unless told (see expected_error and the bench).
+#: Tile resolution and MSAA samples the shadowed engine uses unless told: the cheapest
+#: setting that keeps the mean error below 0.5% on concave models and 0.2% on convex ones
+#: (tests/bench/bench_render.py), well under the few-percent photometric noise of a
+#: real light curve (SNR 20-100).
 DEFAULT_RESOLUTION = 128
+DEFAULT_SAMPLES = 4
 _ATLAS_MAX = 4096     # atlas side, pixels (tiles per batch = (4096 / r)^2)
 
 
@@ -297,9 +301,10 @@ def _set_materials(prog, materials) -> None:
 def evaluate_glsl_brdf(materials, N, L, O, U=None, material_index=None) -> np.ndarray:
     """fr (N·L)+ evaluated by the GLSL code for k rows of (N, L, O) (k,3); for tests.
 
-    Runs shaders/brdf.glsl through transform feedback, so the tests compare the very
-    code the shading pass uses with the numpy BRDFs.
+    Runs shaders/brdf.glsl in a fragment shader, one pixel of a float32 target per
+    row, so the tests compare the very code the shading pass uses with the numpy BRDFs.
     """
+    import moderngl
     ctx = _context()
     N = np.asarray(N, dtype=np.float64)
     k = len(N)
@@ -307,14 +312,20 @@ def evaluate_glsl_brdf(materials, N, L, O, U=None, material_index=None) -> np.nd
     mi = np.zeros(k) if material_index is None else np.asarray(material_index, dtype=np.float64)
     prog = _programs(ctx)["eval"]
     _set_materials(prog, materials)
-    data = np.hstack([N, L, O, U, mi[:, None]]).astype("f4")
-    vbo = ctx.buffer(data.tobytes())
-    out = ctx.buffer(reserve=4 * k)
+    width = min(k, 1024)
+    height = -(-k // width)
+    prog["width"].value = width
+    prog["height"].value = height
+    tex = ctx.texture((width, height), 1, dtype="f4")
+    fbo = ctx.framebuffer(color_attachments=[tex])
+    vbo = ctx.buffer(np.hstack([N, L, O, U, mi[:, None]]).astype("f4").tobytes())
     vao = ctx.vertex_array(prog, [(vbo, "3f 3f 3f 3f 1f", "in_n", "in_l", "in_o", "in_u", "in_mat")])
-    import moderngl
-    vao.transform(out, mode=moderngl.POINTS, vertices=k)
-    res = np.frombuffer(out.read(), dtype="f4").astype(np.float64)
-    for o in (vao, vbo, out):
+    fbo.use()
+    fbo.clear(0.0, 0.0, 0.0, 0.0)
+    ctx.disable(moderngl.DEPTH_TEST | moderngl.CULL_FACE)
+    vao.render(moderngl.POINTS, vertices=k)
+    res = np.frombuffer(fbo.read(components=1, dtype="f4"), dtype="f4")[:k].astype(np.float64)
+    for o in (vao, vbo, fbo, tex):
         o.release()
     return res
 
@@ -327,23 +338,24 @@ def _programs(ctx):
         "shade": ctx.program(vertex_shader=_source("common.glsl", "shade.vert", defines=_DEFINES),
                              fragment_shader=_source("common.glsl", "brdf.glsl", "shade.frag",
                                                      defines=_DEFINES)),
-        "eval": ctx.program(vertex_shader=_source("brdf.glsl", "eval_brdf.vert", defines=_DEFINES),
-                            varyings=["out_val"]),
+        "eval": ctx.program(vertex_shader=_source("eval_brdf.vert", defines=_DEFINES),
+                            fragment_shader=_source("brdf.glsl", "eval_brdf.frag", defines=_DEFINES)),
     }
 
 
 # --------------------------------------------------------------------------- shadowed engine
 
 
-def expected_error(resolution: int) -> float:
-    """Expected relative error of the shadowed engine's Î at tile resolution r.
+def expected_error(resolution: int, samples: int = DEFAULT_SAMPLES) -> float:
+    """Expected error of the shadowed engine: mean |Î - Î_ref| / mean Î_ref over random geometries.
 
-    Fitted to the bench (tests/bench/bench_render.py): the RMS relative error
-    against the ray-cast reference over random geometries falls as r^-1.5
-    (silhouette and shadow edges are sampled at pixel centres; their errors
-    partly cancel), 0.15% at r = 128 on the box-wing.
+    Fitted to the bench (tests/bench/bench_render.py, box-wing and collapsed house
+    against the ray-cast reference): it falls about as r^-1.2 (silhouette and shadow
+    edges are sampled at pixel or MSAA-sample centres); 0.35% at r = 128 with 4x
+    MSAA, 0.9% without. Single steps can be off by several times this.
     """
-    return 0.0015 * (128.0 / float(resolution)) ** 1.5
+    e128 = 0.0035 if samples >= 4 else 0.009
+    return e128 * (128.0 / float(resolution)) ** 1.2
 
 
 class ShadowRenderer:
@@ -361,11 +373,13 @@ class ShadowRenderer:
         and sum in numpy), or "auto": readback on a software renderer (llvmpipe,
         where "GPU" memory is host memory and the copy is cheaper than building
         the mip chain; measured in tests/bench/bench_render.py), mipmap otherwise
+    samples : MSAA samples of the observer pass (0 = off; 4 cuts the edge error
+        about 3x for about 1.5-3x the shading time on llvmpipe)
     """
 
     def __init__(self, obj, resolution: int = DEFAULT_RESOLUTION, shadows: bool | None = None,
-                 bias_const: float = 1e-5, bias_slope: float = 1.0, reduce: str = "auto",
-                 samples: int = 0):
+                 bias_const: float = 1e-5, bias_slope: float = 0.25, reduce: str = "auto",
+                 samples: int = DEFAULT_SAMPLES):
         r = int(resolution)
         if r < 16 or r > _ATLAS_MAX or r & (r - 1):
             raise InputError(f"resolution {resolution} must be a power of two in [16, {_ATLAS_MAX}]",
@@ -391,6 +405,9 @@ class ShadowRenderer:
             reduce = "readback" if "llvmpipe" in self.ctx.info["GL_RENDERER"].lower() else "mipmap"
         self.reduce = reduce
         self.samples = int(samples)
+        if self.samples not in (0, 2, 4, 8) or self.samples > self.ctx.max_samples:
+            raise InputError(f"samples {samples}: expected 0 or a power of two up to "
+                             f"{self.ctx.max_samples}", field="samples")
         self.progs = _programs(self.ctx)
         self._build_buffers(obj)
         self._atlas: dict = {}
@@ -590,14 +607,16 @@ def _camera_basis(D: np.ndarray) -> list:
 
 
 def normalized_irradiance(shape, sun_body, obs_body, engine: str = "auto", resolution: int | None = None,
-                          part_rotations=None, shadows: bool | None = None) -> LightCurveResult:
+                          part_rotations=None, shadows: bool | None = None,
+                          samples: int | None = None) -> LightCurveResult:
     """Normalized irradiance Î (m²) per time step: the one entry point.
 
     ``engine``: "auto" (convex facet sum for a convex object, else shadowed),
     "convex" (facet sum, ignoring shadows even for a concave object: an
     approximation; reported with expected_rel_error NaN) or "shadowed".
     ``resolution``: tile side for the shadowed engine (default
-    :data:`DEFAULT_RESOLUTION`). ``part_rotations`` (P,n,3,3) overrides the
+    :data:`DEFAULT_RESOLUTION`), ``samples`` its MSAA samples (0 or 4; default
+    :data:`DEFAULT_SAMPLES`). ``part_rotations`` (P,n,3,3) overrides the
     rotations an :class:`Assembly` computes from its parts' motion. ``shadows``
     (shadowed engine): None = only if the object can shadow itself.
     """
@@ -610,24 +629,25 @@ def normalized_irradiance(shape, sun_body, obs_body, engine: str = "auto", resol
         return LightCurveResult(ihat, "convex", None, 0.0 if convex else float("nan"),
                                 timings={"total": time.perf_counter() - t0})
     res = DEFAULT_RESOLUTION if resolution is None else int(resolution)
-    renderer = _renderer(shape, res, shadows)
+    smp = DEFAULT_SAMPLES if samples is None else int(samples)
+    renderer = _renderer(shape, res, shadows, smp)
     t0 = time.perf_counter()
     before = dict(renderer.timings)
     ihat = renderer.render(sun_body, obs_body, part_rotations)
     timings = {k: renderer.timings[k] - before[k] for k in before}
     timings["total"] = time.perf_counter() - t0
-    return LightCurveResult(ihat, "shadowed", res, expected_error(res), renderer.shadows, timings)
+    return LightCurveResult(ihat, "shadowed", res, expected_error(res, smp), renderer.shadows, timings)
 
 
 _RENDERERS: dict = {}
 
 
-def _renderer(shape, resolution: int, shadows) -> ShadowRenderer:
-    """A cached renderer per (object, resolution, shadows); the object is kept by id."""
-    key = (id(shape), resolution, shadows)
+def _renderer(shape, resolution: int, shadows, samples: int) -> ShadowRenderer:
+    """A cached renderer per (object, resolution, shadows, samples); the object is kept by id."""
+    key = (id(shape), resolution, shadows, samples)
     hit = _RENDERERS.get(key)
     if hit is None or hit.obj is not shape:
         if len(_RENDERERS) >= 8:
             _RENDERERS.pop(next(iter(_RENDERERS))).release()
-        hit = _RENDERERS[key] = ShadowRenderer(shape, resolution, shadows)
+        hit = _RENDERERS[key] = ShadowRenderer(shape, resolution, shadows, samples=samples)
     return hit

@@ -60,7 +60,7 @@ float fr_nl(int model, vec4 p, vec4 q, vec3 N, vec3 L, vec3 O, vec3 U) {
     }
     if (model == 4) {                                   // glossy (angle between R and O)
         float s = p.z;
-        float psi = acos(clamp(ro, -1.0, 1.0));
+        float psi = acos(clamp(ro, -1.0, 1.0));   // llvmpipe acos: ~5e-4 relative on the lobe
         return diff + cs / (2.0 * PI * s * s) * exp(-0.5 * psi * psi / (s * s));
     }
     if (model == 5 || model == 6) {                     // cook_torrance, schlick / full Fresnel

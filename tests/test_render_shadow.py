@@ -1,0 +1,180 @@
+"""Shadowed engine (moderngl shadow mapping) against the numpy BRDFs, the convex engine and
+an independent trimesh ray-cast reference. Runs on Mesa llvmpipe when there is no GPU."""
+import numpy as np
+import pytest
+
+from lcsim_core import models, render
+from lcsim_core.brdf import REGISTRY, Material, get_brdf
+
+pytestmark = pytest.mark.gl
+_REASON = render.gl_unavailable_reason()
+if _REASON is not None:
+    pytest.skip(f"no EGL/OpenGL 3.3 context at all, so the shadowed engine cannot run: {_REASON}",
+                allow_module_level=True)
+
+
+def _dirs(rng, n):
+    v = rng.normal(size=(n, 3))
+    return v / np.linalg.norm(v, axis=1)[:, None]
+
+
+def _mean_err(got, ref):
+    """mean |error| / mean Î: the error relative to the light curve's level."""
+    return np.abs(got - ref).mean() / ref.mean()
+
+
+BRDF_GRID = [
+    ("lambertian", {"C_d": 0.8}),
+    ("phong", {"C_d": 0.7, "C_s": 0.3, "n": 5.0}),
+    ("phong", {"C_d": 0.15, "C_s": 0.25, "n": 0.26}),
+    ("phong", {"C_d": 0.1, "C_s": 0.9, "n": 20.0}),
+    ("phong_modified", {"C_d": 0.4, "C_s": 0.5, "n": 12.0}),
+    ("blinn_phong", {"C_d": 0.5, "C_s": 0.4, "n": 30.0}),
+    ("glossy", {"C_d": 0.3, "C_s": 0.6, "sigma": 0.3}),
+    ("cook_torrance", {"C_d": 0.3, "C_s": 0.5, "roughness": 0.3}),
+    ("cook_torrance", {"C_d": 0.2, "C_s": 0.04, "roughness": 0.6, "fresnel": "full"}),
+    ("oren_nayar", {"C_d": 0.7, "roughness": 0.5}),
+    ("ashikhmin_shirley", {"C_d": 0.5, "C_s": 0.3, "n_u": 10.0}),
+    ("ashikhmin_shirley", {"C_d": 0.5, "C_s": 0.3, "n_u": 10.0, "n_v": 100.0}),
+    ("lambert_mirror", {"C_d": 0.5, "C_s": 0.4, "width_rad": 0.05}),
+]
+
+
+def test_every_registry_model_has_glsl():
+    assert set(REGISTRY) <= set(render._GLSL_MODEL), set(REGISTRY) - set(render._GLSL_MODEL)
+
+
+@pytest.mark.parametrize("name,params", BRDF_GRID, ids=[f"{n}-{i}" for i, (n, _) in enumerate(BRDF_GRID)])
+def test_glsl_brdf_matches_numpy(name, params, rng):
+    """The GLSL fr (N.L) of the shading pass == numpy fr (N.L) (float32 tolerance)."""
+    brdf = get_brdf(name, **params)
+    k = 4000
+    N, L, O = _dirs(rng, k), _dirs(rng, k), _dirs(rng, k)
+    # keep directions where both cosines exceed 0.05 (float32 1/(N.O) terms blow up at grazing)
+    keep = (np.einsum("ij,ij->i", N, L) > 0.05) & (np.einsum("ij,ij->i", N, O) > 0.05)
+    # add exact glint directions (O = R) so specular peaks are compared too
+    Ng, Lg = N[:200], L[:200]
+    Rg = 2 * np.einsum("ij,ij->i", Ng, Lg)[:, None] * Ng - Lg
+    okg = (np.einsum("ij,ij->i", Ng, Lg) > 0.05) & (np.einsum("ij,ij->i", Ng, Rg) > 0.05)
+    N = np.vstack([N[keep], Ng[okg]])
+    L = np.vstack([L[keep], Lg[okg]])
+    O = np.vstack([O[keep], Rg[okg]])
+    U = render.default_tangents(N)
+    got = render.evaluate_glsl_brdf([Material("m", brdf)], N, L, O, U)
+    nl = np.einsum("ij,ij->i", N, L)
+    expect = np.array([brdf.fr(N[i:i + 1], L[i:i + 1], O[i:i + 1], U[i:i + 1])[0, 0] for i in range(len(N))]) * nl
+    # llvmpipe's float32 acos costs the glossy lobe ~5e-4 relative; everything else is ~1e-6
+    rtol = 1e-3 if name == "glossy" else 2e-4
+    np.testing.assert_allclose(got, expect, rtol=rtol, atol=1e-6 * expect.max())
+
+
+def test_glsl_default_width_glint_resolved(rng):
+    """lambert_mirror at the solar-disk width: the float32 glint is still right at its peak."""
+    brdf = get_brdf("lambert_mirror", C_d=0.2, C_s=0.7)
+    N = np.array([[0.0, 0.0, 1.0]] * 3)
+    L = np.array([[0.6, 0.0, 0.8]] * 3)
+    ang = np.array([0.0, 1e-3, 3e-3])                   # rad off the mirror direction
+    O = np.column_stack([-0.6 * np.cos(ang) + 0.8 * np.sin(ang), np.zeros(3), 0.8 * np.cos(ang) + 0.6 * np.sin(ang)])
+    got = render.evaluate_glsl_brdf([Material("m", brdf)], N, L, O)
+    expect = brdf.fr(N[:1], L, O)[:, 0] * 0.8
+    np.testing.assert_allclose(got, expect, rtol=2e-3)
+
+
+@pytest.mark.parametrize("name", ["cube", "gem", "cylinder"])
+def test_shadowed_equals_convex_on_convex_meshes(name, rng):
+    """At the default resolution the render agrees with the exact facet sum within 0.2%."""
+    s = models.load_model(name)
+    L, O = _dirs(rng, 300), _dirs(rng, 300)
+    exact = render.convex_irradiance(s, L, O)
+    res = render.normalized_irradiance(s, L, O, engine="shadowed")
+    assert res.engine == "shadowed" and res.resolution == render.DEFAULT_RESOLUTION
+    assert not res.shadow_pass                          # convex: the Sun pass is skipped
+    err = _mean_err(res.Ihat, exact)
+    assert err < 2e-3, err
+    assert abs(res.Ihat.sum() / exact.sum() - 1) < 1e-3
+
+
+def test_skipping_the_shadow_pass_is_safe(rng):
+    """Convex mesh: the full path (Sun pass + shadow test) gives what the skip gives.
+    The difference is the shadow-acne error of the bias choice (about 1e-4 of the peak)."""
+    s = models.load_model("gem")
+    L, O = _dirs(rng, 400), _dirs(rng, 400)
+    skip = render.ShadowRenderer(s, 128)
+    full = render.ShadowRenderer(s, 128, shadows=True)
+    assert not skip.shadows and full.shadows
+    a, b = skip.render(L, O), full.render(L, O)
+    assert np.abs(a - b).max() <= 3e-4 * a.max()
+    assert np.abs(a - b).mean() <= 1e-4 * a.mean()
+
+
+def _high_phase(rng, n, min_deg=60.0):
+    """Sun/observer pairs with phase angle above min_deg (where shadows matter most)."""
+    out_l, out_o = [], []
+    while sum(len(x) for x in out_l) < n:
+        L, O = _dirs(rng, 4 * n), _dirs(rng, 4 * n)
+        ok = np.degrees(np.arccos(np.einsum("ij,ij->i", L, O))) > min_deg
+        out_l.append(L[ok])
+        out_o.append(O[ok])
+    return np.vstack(out_l)[:n], np.vstack(out_o)[:n]
+
+
+@pytest.mark.parametrize("obj,level", [
+    pytest.param(lambda: models.load_model("collapsed_cube"), 5, id="collapsed_cube"),
+    pytest.param(lambda: models.load_model("collapsed_house"), 5, id="collapsed_house"),
+    pytest.param(lambda: models.box_wing(grid=5, offset_deg=5.0), 3, id="box_wing_900"),
+])
+def test_shadowed_concave_against_ray_cast(obj, level, rng):
+    """≥ 100 random high-phase geometries: mean error ≤ 0.5% of Î against ray casting with
+    4**level points per face (1024 on the big faces of the collapsed solids, 64 on the box-wing's
+    small ones; the reference's own error is < 0.05%, see bench_render)."""
+    o = obj()
+    L, O = _high_phase(rng, 120)
+    ref = render.reference_irradiance(o, L, O, level=level)
+    res = render.normalized_irradiance(o, L, O)
+    assert res.engine == "shadowed" and res.shadow_pass
+    # the shadows matter here: ignoring them is far off
+    assert _mean_err(render.convex_irradiance(o, L, O), ref) > 0.03
+    err = _mean_err(res.Ihat, ref)
+    assert err < 5e-3, err
+    assert abs(res.Ihat.sum() / ref.sum() - 1) < 5e-3
+    assert res.expected_rel_error == pytest.approx(render.expected_error(render.DEFAULT_RESOLUTION))
+
+
+def test_results_do_not_depend_on_batching(rng):
+    """A step renders the same alone, inside a batch, or in the second atlas of a call."""
+    bw = models.box_wing(grid=2, offset_deg=3.0)
+    r = render.ShadowRenderer(bw, 256, samples=0)          # 16 x 16 tiles per atlas
+    L, O = _dirs(rng, 300), _dirs(rng, 300)
+    all_at_once = r.render(L, O)
+    for j in (0, 137, 256, 299):
+        alone = r.render(L[j:j + 1], O[j:j + 1])
+        assert alone[0] == pytest.approx(all_at_once[j], rel=1e-6, abs=1e-9)
+
+
+def test_explicit_part_rotations(rng):
+    """part_rotations override the assembly's own motion: giving its own rotations is a no-op,
+    giving identity rotations equals the wings at 0° (fixed)."""
+    L, O = _dirs(rng, 64), _dirs(rng, 64)
+    bw = models.box_wing(grid=2)
+    own = render.normalized_irradiance(bw, L, O).Ihat
+    given = render.normalized_irradiance(bw, L, O, part_rotations=bw.rotations(L)).Ihat
+    np.testing.assert_allclose(given, own, rtol=1e-6, atol=1e-9)
+    ident = np.broadcast_to(np.eye(3), (3, 64, 3, 3))
+    fixed0 = models.box_wing(grid=2, tracking="fixed", wing_angle_deg=0.0)
+    a = render.normalized_irradiance(bw, L, O, part_rotations=ident).Ihat
+    b = render.normalized_irradiance(fixed0, L, O).Ihat
+    np.testing.assert_allclose(a, b, rtol=1e-6, atol=1e-9)
+
+
+def test_mipmap_and_readback_reductions_agree(rng):
+    s = models.load_model("collapsed_cube")
+    L, O = _dirs(rng, 200), _dirs(rng, 200)
+    a = render.ShadowRenderer(s, 64, reduce="mipmap").render(L, O)
+    b = render.ShadowRenderer(s, 64, reduce="readback").render(L, O)
+    np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-7 * b.max())
+
+
+def test_resolution_validation():
+    from lcsim_core.errors import InputError
+    with pytest.raises(InputError, match="power of two"):
+        render.ShadowRenderer(models.load_model("cube"), 100)
