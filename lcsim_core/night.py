@@ -65,6 +65,7 @@ from . import ccd, constraints, frames, observe, orbit, render, sky, units
 from .errors import InputError
 from .io import save_figure, write_table
 from .paths import MODEL_DIR
+from .plan import STALE_WARN_DAYS
 from .time import time_grid
 
 # --------------------------------------------------------------------------- flags
@@ -552,7 +553,7 @@ def plot_light_curve(tab: Table, title: str = ""):
 
 
 # --------------------------------------------------------------------------- the night
-def _resolve_targets(objects: Sequence[orbit.CatalogObject], targets) -> list[orbit.CatalogObject]:
+def resolve_targets(objects: Sequence[orbit.CatalogObject], targets) -> list[orbit.CatalogObject]:
     """Objects by satnum (int or digits) or name (case-insensitive); InputError naming the unknown ones."""
     by_num = {o.satnum: o for o in objects}
     by_name = {str(o.name).strip().lower(): o for o in objects}
@@ -583,7 +584,7 @@ def _segments(plan_or_catalog, catalog, targets, start, stop):
         objs = [o for o in cat.objects if o.satnum in set(plan.satnums)]
         w = plan.windows
         if targets:
-            chosen = _resolve_targets(objs, targets)
+            chosen = resolve_targets(objs, targets)
         else:   # every object with a window, by its first window's start
             first = {}
             for row in w:
@@ -608,7 +609,7 @@ def _segments(plan_or_catalog, catalog, targets, start, stop):
     t0, t1 = as_time(start, field="start"), as_time(stop, field="stop")
     if not t1 > t0:
         raise InputError("stop must be after start", field="stop")
-    chosen = _resolve_targets(cat.objects, targets) if targets else list(cat.objects)
+    chosen = resolve_targets(cat.objects, targets) if targets else list(cat.objects)
     return [(o, [(0, t0, t1)]) for o in chosen], t0, notes
 
 
@@ -647,6 +648,12 @@ def simulate_night(plan_or_catalog, station, *, catalog=None, targets=None, star
         notes.append(f"simulated the first {max_objects} of {len(scenes)} objects (cap max_objects); skipped: "
                      + ", ".join(str(o.name) for o, _, _ in scenes[max_objects:]))
         scenes = scenes[:max_objects]
+    ages = [abs((rows[0][1] - o.tles[-1].epoch).to_value(u.day)) for o, rows, _ in scenes]
+    stale = [a for a in ages if a > STALE_WARN_DAYS]
+    if stale:
+        notes.append(f"elements up to {max(stale):.0f} days old ({len(stale)} of {len(ages)} objects > "
+                     f"{STALE_WARN_DAYS:g} d): the simulated geometry is the old elements' prediction, "
+                     "not where the objects really are")
     out = None if out_dir is None else Path(out_dir)
     result = NightResult(station=station, out_dir=out, notes=notes)
     n_windows = sum(len(rows) for _, rows, _ in scenes)

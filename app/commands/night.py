@@ -1,9 +1,12 @@
-"""``lcsim night``: plan the coming night at a station.
+"""``lcsim night``: plan the coming night at a station, then simulate what the telescope records.
 
-Writes ``windows.ecsv`` (one row per observable window), ``objects.ecsv`` (one row per
-object, with the reason when it is never observable) and ``elevation.png`` into ``--out``,
-and prints a summary. Everything is computed before anything is written, and each file is
-written atomically, so a bad input leaves no partial output.
+Planning writes ``windows.ecsv`` (one row per observable window), ``objects.ecsv`` (one row per
+object, with the reason when it is never observable) and ``elevation.png`` into ``--out``, and
+prints a summary. Unless ``--plan-only``, the observable windows are then simulated
+(:func:`lcsim_core.night.simulate_night`): one light curve (ECSV + PNG) per object in
+``--out/lightcurves``, FITS frames with ``--frames N``, a summary ``simulation.ecsv``. Every
+input is checked before anything is written, and each file is written atomically, so a bad
+input leaves no output and Ctrl-C keeps every finished object (exit status 130).
 """
 from __future__ import annotations
 
@@ -17,22 +20,43 @@ what it does:
   Finds the coming night at the station (the next interval with the Sun at or below
   --sun-alt, from --date on), propagates every TLE with SGP4, and keeps the times when
   an object is above the station's elevation limit (and horizon mask), sunlit (not in
-  the Earth's shadow) and far enough from the Moon. The SNR limit is not evaluated yet:
-  windows are geometric only, and the output says so.
+  the Earth's shadow), far enough from the Moon and bright enough: the SNR limit is
+  evaluated for a Lambertian sphere of --snr-albedo-area m^2 (default 1 m^2, about
+  magnitude 12.7 at GEO range) against the sky background at the line of sight
+  (--no-snr: geometric windows only).
+  Then it simulates the windows: one 10 s (the station's integration time) exposure
+  after another, each object's model and attitude (defaults: GEO -> box-wing with
+  Sun-tracking panels, nadir-pointing bus; name with R/B or DEB -> tumbling cylinder;
+  others -> box-wing nadir-pointing), rendered brightness, sky background, CCD noise
+  (postage-stamp photometry) and flags. Caps keep the default run short: at most
+  --max-objects objects (first windows first) and --max-exposures exposures per window.
+
+simulation options:
+  --model NAME|FILE.obj   a bundled model (box_wing, cylinder, cube, ...) or an OBJ file
+  --brdf NAME[:K=V,...]   one BRDF for every face, e.g. lambertian:C_d=0.5 or
+                          phong:C_d=0.3,C_s=0.5,n=10
+  --attitude SPEC         nadir | fixed[:QX,QY,QZ,QW] | spin[:DEG_S[:AX,AY,AZ]] |
+                          tumble[:WX,WY,WZ[:J1,J2,J3]]  (rates deg/s, body axes)
 
 examples:
   lcsim night
       POGS, bundled TLEs, the coming night from now, 10 s steps, output in results/night
   lcsim night --date 2024-06-17 --out results/june
       the night after 2024-06-17 00:00 UTC (the bundled TLEs date from then)
-  lcsim night --station my_site.toml --tle fresh.tle --step 30 --sun-alt -18
+  lcsim night --plan-only --station my_site.toml --tle fresh.tle --step 30 --sun-alt -18
+  lcsim night --target "GOES 16" --target 43226 --attitude spin:0.5 --frames 2 --seed 7
   lcsim night --list-stations
 
 Element age: TLE predictions degrade by ~1-10 km per day for LEO; the plan prints each
 object's element age and warns when elements are older than 30 days (the bundled ones
-are from 2024-06-17). Stations: presets in station_config/presets, your own in
-$LCSIM_STATIONS or ~/.config/lcsim/stations (same TOML layout).
+are from 2024-06-17); the simulation still runs on them and says so. Stations: presets
+in station_config/presets, your own in $LCSIM_STATIONS or ~/.config/lcsim/stations
+(same TOML layout).
 """
+
+#: Default caps of the simulation (the default run finishes in well under a minute of CPU).
+DEFAULT_MAX_OBJECTS = 5
+DEFAULT_MAX_EXPOSURES = 1440
 
 
 def register(subparsers) -> None:
@@ -62,14 +86,34 @@ def register(subparsers) -> None:
     p.add_argument("--no-plot", action="store_true", help="do not write the elevation plot")
     p.add_argument("--quiet", action="store_true", help="no summary table and no progress bar")
     p.add_argument("--list-stations", action="store_true", help="list the available stations and exit")
+    p.add_argument("--no-snr", action="store_true", help="plan without the SNR constraint (geometric windows)")
+    p.add_argument("--snr-albedo-area", type=float, default=1.0, metavar="M2",
+                   help="albedo-area of the planning SNR model, m^2 (default: 1)")
+    s = p.add_argument_group("simulation")
+    s.add_argument("--plan-only", action="store_true", help="plan only, do not simulate")
+    s.add_argument("--target", action="append", default=None, metavar="NAME|SATNUM",
+                   help="simulate this object (repeatable; default: every object with a window)")
+    s.add_argument("--model", default=None, metavar="NAME|FILE", help="object model (default: per object kind)")
+    s.add_argument("--brdf", default=None, metavar="NAME[:K=V,...]", help="BRDF for every face (default: the model's)")
+    s.add_argument("--attitude", default=None, metavar="SPEC", help="attitude (default: per object kind)")
+    s.add_argument("--frames", type=int, default=0, metavar="N",
+                   help="FITS frames per window (4096x4096, ~3 s each; default 0)")
+    s.add_argument("--seed", type=int, default=None, metavar="N", help="random seed (default: fresh, printed)")
+    s.add_argument("--max-objects", type=int, default=DEFAULT_MAX_OBJECTS, metavar="K",
+                   help=f"simulate at most K objects, 0 = all (default: {DEFAULT_MAX_OBJECTS})")
+    s.add_argument("--max-exposures", type=int, default=DEFAULT_MAX_EXPOSURES, metavar="N",
+                   help=f"at most N exposures per window, 0 = all (default: {DEFAULT_MAX_EXPOSURES}, "
+                        "4 h of 10 s exposures)")
     p.set_defaults(func=run)
 
 
 def run(args) -> int:
     """Handler of ``lcsim night``; returns the exit status."""
     import astropy.units as u
+    import numpy as np
     from astropy.time import Time
 
+    from lcsim_core import night, observe
     from lcsim_core.errors import InputError
     from lcsim_core.orbit import Catalog
     from lcsim_core.paths import TLE_DIR
@@ -85,6 +129,19 @@ def run(args) -> int:
     station = load_station(args.station)
     catalog = Catalog.from_file(args.tle if args.tle else TLE_DIR / DEFAULT_TLE)
     sun_alt = station.constraints.sun_altitude_max_deg if args.sun_alt is None else args.sun_alt
+    for value, name in ((args.frames, "--frames"), (args.max_objects, "--max-objects"),
+                        (args.max_exposures, "--max-exposures")):
+        if value < 0:
+            raise InputError(f"{name} must be >= 0, got {value}", field=name)
+    if not args.snr_albedo_area > 0:
+        raise InputError(f"--snr-albedo-area must be > 0, got {args.snr_albedo_area}", field="--snr-albedo-area")
+    # every simulation option is checked before anything is computed or written
+    if args.model is not None:
+        night.load_scene_model(args.model)
+    night.parse_brdf(args.brdf)
+    night.parse_attitude(args.attitude)
+    if args.target:
+        night.resolve_targets(catalog.objects, args.target)
     with quiet_eop():  # astropy/ERFA repeat 'dubious year' per call; check_eop says it once
         start = stop = None
         if args.date is not None:
@@ -94,8 +151,10 @@ def run(args) -> int:
                 raise InputError(f"--hours must be positive, got {args.hours}", field="--hours")
             start = Time.now() if start is None else start
             stop = start + args.hours * u.h
+        snr_fn = None if args.no_snr else observe.make_snr_fn(station, albedo_area_m2=args.snr_albedo_area)
         plan = plan_night(catalog, station, start=start, stop=stop, step_s=args.step, sun_alt_max_deg=sun_alt,
-                          max_element_age_days=args.max_age, progress=None if not args.quiet else False)
+                          snr_fn=snr_fn, max_element_age_days=args.max_age,
+                          progress=None if not args.quiet else False)
         paths = plan.write(args.out, plot=not args.no_plot)
         summary = None if args.quiet else plan.summary()
     if summary is not None:
@@ -105,4 +164,59 @@ def run(args) -> int:
         for w in plan.warnings:
             print(f"lcsim night: warning: {w}", file=sys.stderr)
     print("wrote " + ", ".join(str(p) for p in paths.values()))
+    if args.plan_only:
+        return 0
+    return _simulate(args, plan, catalog, station, np)
+
+
+def _simulate(args, plan, catalog, station, np) -> int:
+    """Simulate the plan's windows (or --target); print what was written; 130 on Ctrl-C."""
+    from pathlib import Path
+
+    from tqdm import tqdm
+
+    from lcsim_core import night
+    from lcsim_core.time import quiet_eop
+
+    seed = int(np.random.SeedSequence().entropy % 2 ** 32) if args.seed is None else args.seed
+    out = Path(args.out) / "lightcurves"
+    bar = None
+
+    def progress(p):
+        nonlocal bar
+        if p.done == 0:
+            if bar is not None:
+                bar.close()
+            bar = tqdm(total=p.total, unit="exp", leave=False, disable=args.quiet or None,
+                       desc=f"window {p.window + 1}/{p.n_windows} {str(p.name)[:20]}")
+        else:
+            bar.update(p.done - bar.n)
+
+    print(f"simulating (seed {seed}; --seed {seed} repeats it) ...")
+    try:
+        with quiet_eop():
+            result = night.simulate_night(plan, station, catalog=catalog, targets=args.target, model=args.model,
+                                          brdf=args.brdf, attitude=args.attitude, frames=args.frames,
+                                          rng=np.random.default_rng(seed), progress=progress, out_dir=out,
+                                          max_objects=args.max_objects or None,
+                                          max_exposures=args.max_exposures or None)
+    except night.SimulationInterrupted as exc:
+        if bar is not None:
+            bar.close()
+        kept = exc.result.objects
+        print(exc.result.summary())
+        files = [str(p) for o in kept for k, p in o.paths.items() if k != "frames"]
+        print(f"lcsim night: interrupted; kept {len(kept)} finished object(s)"
+              + (": " + ", ".join(files) if files else "") + "; nothing partial was written", file=sys.stderr)
+        return 130
+    finally:
+        if bar is not None:
+            bar.close()
+    print(result.summary())
+    if not result.objects:
+        print("no object to simulate (no observable window); nothing written")
+        return 0
+    n_frames = sum(len(o.paths.get("frames", [])) for o in result.objects)
+    print(f"wrote {len(result.objects)} light curve(s) (.ecsv + .png) and simulation.ecsv"
+          + (f", {n_frames} FITS frame(s) in {out / 'frames'}" if n_frames else "") + f" in {out}")
     return 0
