@@ -37,7 +37,7 @@ from typing import Callable, NamedTuple
 import numpy as np
 from scipy.integrate import solve_ivp
 from scipy.spatial.transform import Rotation
-from scipy.special import ellipj, ellipk, elliprf, elliprj
+from scipy.special import ellipj, ellipkm1, elliprf, elliprj
 
 from .errors import InputError
 
@@ -304,13 +304,14 @@ def principal_axes(J) -> tuple[np.ndarray, np.ndarray]:
     return I, V
 
 
-def _carlson_pi(ph, nn, m, pi_complete):
-    """Pi(-nn; ph | m) = int_0^ph dx / ((1 + nn sin^2 x) sqrt(1 - m sin^2 x)), any real ph."""
+def _carlson_pi(ph, nn, m1, pi_complete):
+    """Pi(-nn; ph | m) = int_0^ph dx / ((1 + nn sin^2 x) sqrt(1 - m sin^2 x)), any real ph;
+    m1 = 1 - m (complementary parameter, given for precision near m = 1)."""
     j = np.round(ph / np.pi)
     r = ph - j * np.pi
     s = np.sin(r)
     c2 = np.cos(r) ** 2
-    d2 = 1.0 - m * s * s
+    d2 = c2 + m1 * s * s
     one = np.ones_like(s)
     val = s * elliprf(c2, d2, one)
     if nn != 0.0:
@@ -378,6 +379,7 @@ class _TorqueFreeSolution:
             A = np.sqrt(np.array([e3 / (I1 * (I3 - I1)), e3 / (I2 * (I3 - I2)), e1 / (I3 * (I3 - I1))]))
             p = np.sqrt((I3 - I2) * e1 / (I1 * I2 * I3))
             m = (I2 - I1) * e3 / ((I3 - I2) * e1)
+            m1 = (I3 - I1) * d2 / ((I3 - I2) * e1)           # 1 - m without cancellation
             nn = I3 * (I2 - I1) / (I1 * (I3 - I2))
             sgn = 1.0
             ra, rb = np.sqrt(I1 / (I3 - I1)), np.sqrt(I2 / (I3 - I2))
@@ -386,25 +388,35 @@ class _TorqueFreeSolution:
             A = np.sqrt(np.array([e3 / (I1 * (I3 - I1)), e1 / (I2 * (I2 - I1)), e1 / (I3 * (I3 - I1))]))
             p = np.sqrt((I2 - I1) * e3 / (I1 * I2 * I3))
             m = (I3 - I2) * e1 / ((I2 - I1) * e3)
+            m1 = -(I3 - I1) * d2 / ((I2 - I1) * e3)
             nn = I1 * (I3 - I2) / (I3 * (I2 - I1))
             sgn = -1.0
             ra, rb = np.sqrt(I2 / (I2 - I1)), np.sqrt(I3 / (I3 - I1))
             am0 = np.arctan2(wp[1] / A[1], wp[2] / A[2])
-        m = min(max(m, 0.0), 1.0)
+        # near the separatrix (m -> 1) keep the accurate 1 - m, and use it wherever 1 - m sin^2
+        # appears (1 - m sin^2 = cos^2 + m1 sin^2): 1 - m computed as a difference would lose
+        # all digits when am -> pi/2
+        if m < 0.5:
+            m = max(m, 0.0)
+            m1 = 1.0 - m
+        else:
+            m1 = min(max(m1, 0.0), 1.0)
+            m = 1.0 - m1
         self.A, self.p, self.m, self.nn, self.sgn, self.ra, self.rb = A, p, m, nn, sgn, ra, rb
+        self.m1 = m1
         self.abc = (a, b, c)
-        self.separatrix = m == 1.0
+        self.separatrix = m1 == 0.0
         # tau0 = F(am0 | m): inverse of am, with the quasi-periodicity of F
-        self.K = ellipk(m) if m < 1.0 else np.inf
-        self.tau0 = float(_incomplete_f(am0, m, self.K))
-        self.pi_c = 0.0 if m == 1.0 else float(elliprf(0.0, 1.0 - m, 1.0)
-                                                - nn / 3.0 * elliprj(0.0, 1.0 - m, 1.0, 1.0 + nn))
+        self.K = ellipkm1(m1) if m1 > 0.0 else np.inf
+        self.tau0 = float(_incomplete_f(am0, m1, self.K))
+        self.pi_c = 0.0 if m1 == 0.0 else float(elliprf(0.0, m1, 1.0)
+                                                 - nn / 3.0 * elliprj(0.0, m1, 1.0, 1.0 + nn))
         self.rate_lin = H / I[c]                    # rad/s
         self.coef = sgn * H * (I3 - I1) / (I1 * I3 * p)
         # phi(t) = rate_lin t + coef [Pi(am tau) - Pi(am tau0)] = Phi(t) + coef g(tau), with
         # g = Pi(am tau) - slope tau periodic (period 2K) and Phi linear in t
-        self.slope = 0.0 if m == 1.0 else self.pi_c / self.K
-        pi0 = float(_carlson_pi(np.array([am0]), nn, m, self.pi_c)[0])
+        self.slope = 0.0 if m1 == 0.0 else self.pi_c / self.K
+        pi0 = float(_carlson_pi(np.array([am0]), nn, m1, self.pi_c)[0])
         self.omega_lin = self.rate_lin + self.coef * self.slope * p
         self.phase0 = self.coef * (self.slope * self.tau0 - pi0)
         # constant parts: q(t) = M @ (Qper(tau) (x) q3(Phi(t))), M = L(Vq) R(q'(0)* (x) Vq* (x) q0)
@@ -437,7 +449,7 @@ class _TorqueFreeSolution:
                                                 self.ra * ca * ca + self.rb * sa * sa)
         else:             # psi = atan2(ra sin am, rb cos am)
             psi = am + np.arctan2((self.ra - self.rb) * sa * ca, self.rb * ca * ca + self.ra * sa * sa)
-        gphi = self.coef * (_carlson_pi(am, self.nn, self.m, self.pi_c) - self.slope * tau)
+        gphi = self.coef * (_carlson_pi(am, self.nn, self.m1, self.pi_c) - self.slope * tau)
         hp, hm = 0.5 * (gphi + psi), 0.5 * (gphi - psi)
         q = np.empty(tau.shape + (4,))
         q[..., 0] = st2 * np.cos(hm)
@@ -544,12 +556,13 @@ class _TorqueFreeSolution:
         return q, w
 
 
-def _incomplete_f(phi, m, K):
+def _incomplete_f(phi, m1, K):
     """Incomplete elliptic integral of the first kind F(phi | m) for any real phi (Carlson)."""
     j = np.round(phi / np.pi)
     r = phi - j * np.pi
     s = np.sin(r)
-    val = s * elliprf(np.cos(r) ** 2, 1.0 - m * s * s, 1.0)
+    c2 = np.cos(r) ** 2
+    val = s * elliprf(c2, c2 + m1 * s * s, 1.0)
     return val + (2.0 * j * K if j != 0 else 0.0)
 
 

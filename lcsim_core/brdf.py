@@ -49,7 +49,7 @@ Ashikhmin & Shirley (2000).
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Any, Callable, Sequence
+from typing import Any
 
 import numpy as np
 from scipy.special import roots_legendre
@@ -862,15 +862,17 @@ def _hemisphere_albedo(brdf: BRDF, Lvec: np.ndarray, U, n_gl: int, n_phi: int, w
 
 def check_brdf(brdf: BRDF, n_dirs: int = 2000, n_theta: int = 19, n_gl: int = 12,
                n_phi: int = 256, width_min: float = 1e-4, tol: float = 1e-3,
-               rng: np.random.Generator | None = None) -> BRDFCheck:
+               rng: np.random.Generator | None = None, theta_i=None) -> BRDFCheck:
     """Numerically verify positivity, reciprocity and energy conservation of a BRDF.
 
     * Energy: the directional albedo ``int fr(L,O) cos(theta_o) d omega_o`` at ``n_theta``
-      incidence angles from 0 to 89 deg (and 4 incidence azimuths for anisotropic
+      incidence angles from 0 to 89 deg, or at ``theta_i`` (rad) if given (and 4
+      incidence azimuths for anisotropic
       models), by deterministic product quadrature around the mirror direction (see
       ``_hemisphere_albedo``; lobes narrower than ``width_min`` rad are not resolved).
-      The error estimate is |Q(n_gl, n_phi) - Q(n_gl/2, n_phi/2)|, which bounds the
-      error of the finer rule for these smooth-but-kinked integrands.  Energy
+      The error estimate is |Q(n_gl, n_phi) - Q(n_gl/2, n_phi/2)|: conservative for
+      the finer rule because the coarse rule converges more slowly on these
+      smooth-but-kinked integrands (the tests compare it with scipy dblquad).  Energy
       conserving means albedo - err <= 1 + tol at every angle.
     * Reciprocity and positivity: ``n_dirs`` seeded random pairs (L, O) on the upper
       hemisphere (half uniform, half with O near the mirror direction of L) plus all
@@ -880,7 +882,9 @@ def check_brdf(brdf: BRDF, n_dirs: int = 2000, n_theta: int = 19, n_gl: int = 12
     rng = np.random.default_rng(0) if rng is None else rng
     N = np.array([[0.0, 0.0, 1.0]])
     U = np.array([[1.0, 0.0, 0.0]])
-    thetas = np.radians(np.linspace(0.0, 89.0, n_theta))
+    thetas = (np.radians(np.linspace(0.0, 89.0, n_theta)) if theta_i is None
+              else np.atleast_1d(np.asarray(theta_i, dtype=np.float64)))
+    n_theta = thetas.size
     phis_i = [0.0] if brdf.isotropic else list(np.radians([0.0, 30.0, 60.0, 90.0]))
     alb = np.zeros(n_theta)
     err = np.zeros(n_theta)

@@ -242,3 +242,26 @@ def test_sun_tracking_matches_seed001_eq19(rng):
     st = A.sun_tracking_rotation(s, axis, n0)
     np.testing.assert_allclose(np.sum(st.normal * s, 1), np.sqrt(1 - s[:, 1] ** 2), atol=1e-14)
     assert A.sun_tracking_rotation([[0, 1.0, 0]], axis, n0).sun_on_axis[0]
+
+
+def test_on_the_separatrix():
+    """H^2 = 2 E I2 to rounding (m = 1 - 1e-17: hyperbolic functions, the period diverges).
+    The problem is ill-conditioned there: a 1-ulp change of w0 moves the attitude like
+    m1 e^{2 tau}.  The exact solution agrees with tight integration to 1e-9 rad over 50 s,
+    and at 100 s to within the spread that a 1-ulp change of w0 causes."""
+    I = np.array([1.0, 2.0, 3.5])
+    w1 = 0.05
+    w3 = np.sqrt(I[0] * (I[1] - I[0]) * w1 ** 2 / (I[2] * (I[2] - I[1])))
+    w0 = np.array([w1, 0.2, w3])
+    assert A._TorqueFreeSolution(Q0, w0, np.diag(I)).m1 < 1e-15
+    t = np.linspace(0, 100, 201)
+    qa, wa = A.torque_free(Q0, w0, np.diag(I), t)
+    qi, wi = A.integrate(Q0, w0, np.diag(I), t, rtol=1e-13, atol=1e-15)
+    err = A.quat_angle_between(qa, qi)
+    assert np.max(err[t <= 50]) < 1e-9
+    assert np.max(np.abs(wa - wi)) < 1e-9
+    spread = 0.0
+    for dw in (np.nextafter(w3, 1.0) - w3, np.nextafter(w3, 0.0) - w3):
+        qa2, _ = A.torque_free(Q0, w0 + [0, 0, dw], np.diag(I), t)
+        spread = max(spread, A.quat_angle_between(qa2, qa)[-1])
+    assert spread > 1e-7 and err[-1] < 10 * spread

@@ -215,6 +215,32 @@ def test_albedo_analytic_values():
     np.testing.assert_allclose(rep.albedo[rep.theta_i < np.radians(85)], 0.9, atol=1e-4)
 
 
+@pytest.mark.parametrize("b,theta_deg", [(B.OrenNayar(C_d=1.0, roughness=0.3), 89.0),
+                                         (B.CookTorrance(C_d=0.3, C_s=0.4, roughness=0.5), 60.0),
+                                         (B.BlinnPhong(C_d=0.2, C_s=0.5, n=40), 30.0)], ids=repr)
+def test_checker_albedo_within_stated_error(b, theta_deg):
+    """Checker (quadrature centred on the mirror direction) vs an independent tensor
+    Gauss-Legendre rule in (theta_o, phi_o) about the normal (converged to < 1e-6: the
+    models' max/min kinks slow it down)."""
+    th = np.radians(theta_deg)
+    Lv = np.array([[np.sin(th), 0, np.cos(th)]])
+    N = np.array([[0, 0, 1.0]])
+
+    def gl(n):
+        x, w = np.polynomial.legendre.leggauss(n)
+        t, wt = np.pi / 4 * (x + 1), np.pi / 4 * w
+        p, wp = np.pi / 2 * (x + 1), np.pi / 2 * w          # phi in [0, pi], symmetric
+        T, P = np.meshgrid(t, p, indexing="ij")
+        o = np.stack([np.sin(T) * np.cos(P), np.sin(T) * np.sin(P), np.cos(T)], -1).reshape(-1, 3)
+        f = b.fr(N, np.broadcast_to(Lv, o.shape), o)[:, 0].reshape(T.shape)
+        return 2.0 * np.sum(wt[:, None] * wp[None, :] * f * np.cos(T) * np.sin(T))
+
+    ref, ref2 = gl(300), gl(600)
+    assert abs(ref - ref2) < 1e-6
+    rep = B.check_brdf(b, theta_i=[th])
+    assert abs(rep.albedo[0] - ref2) <= rep.albedo_err[0] + abs(ref - ref2), (rep.albedo[0], ref2)
+
+
 def test_beckmann_normalisation():
     """int D(N.H) (N.H) d omega_H = 1 over the hemisphere (scipy dblquad)."""
     for a in (0.05, 0.3, 1.0):
