@@ -23,7 +23,10 @@ Terms (each can be switched off with ``terms=``; see :data:`TERMS`):
 ``starlight``       integrated starlight in S10 from the bundled 1x1 deg map built from Gaia DR3 +
                     extrapolated star counts (``data/tables/starlight_map.npz``,
                     :mod:`lcsim_core.starmap`); ``starlight_faint_only`` uses only stars fainter
-                    than the catalogue limit (for synthetic frames that render the bright ones).
+                    than the catalogue limit (for synthetic frames that render the bright ones),
+                    ``starlight_from_mag=m`` only the model's stars fainter than m (for frames that
+                    also render synthetic stars down to m): the interpolated faint layer times the
+                    nearest cell's fraction of faint light beyond m.
 ``moonlight``       Daniels (1977) Rayleigh table (repaired, Appendix 5.2.2) + Mie term (2.89,
                     a1 = 75, a2 = 0.015, Psi1 = 15 deg, Psi2 = 50 deg) times the lunar phase factor
                     (repaired Table 3) at 550 nm, turned into a band radiance with the solar-spectrum
@@ -355,7 +358,8 @@ class SkyModel:
 
     def __init__(self, telescope: ccd.Telescope, zenith_mpsas: float = NATURAL_ZENITH_MPSAS, *,
                  airglow_zenith_mpsas: float = AIRGLOW_ZENITH_MPSAS, terms: tuple[str, ...] | None = None,
-                 skip_fraction: float = 0.01, starlight_faint_only: bool = False):
+                 skip_fraction: float = 0.01, starlight_faint_only: bool = False,
+                 starlight_from_mag: float | None = None):
         terms = TERMS if terms is None else tuple(terms)
         bad = [t for t in terms if t not in TERMS]
         if bad:
@@ -366,6 +370,7 @@ class SkyModel:
         self.terms = terms
         self.skip_fraction = float(skip_fraction)
         self.starlight_faint_only = starlight_faint_only
+        self.starlight_from_mag = starlight_from_mag
         t = telescope
         #: e-/pix/s per W m^-2 sr^-1 of ground-measured (sunlike) radiance.
         self.k_ground = t.pixel_solid_angle_sr * float(t.sint(0.0))
@@ -399,8 +404,12 @@ class SkyModel:
         if g.ra_rad is None:
             raise InputError("the starlight term needs the line of sight's RA/Dec", field="ra_rad")
         m = starmap.load()
-        bmax = float(m.faint.max() if self.starlight_faint_only else m.total.max())
         k = self.k_s10
+        if self.starlight_from_mag is not None:
+            return (k * float(self.telescope.bint(0.0)) * float(m.faint.max()),
+                    lambda: k * self._bint_x(x) * m.lookup(g.ra_rad, g.dec_rad, True)
+                    * (m.faint_s10(g.ra_rad, g.dec_rad, self.starlight_from_mag) / m.faint_s10(g.ra_rad, g.dec_rad)))
+        bmax = float(m.faint.max() if self.starlight_faint_only else m.total.max())
         return (k * float(self.telescope.bint(0.0)) * bmax,
                 lambda: k * self._bint_x(x) * m.lookup(g.ra_rad, g.dec_rad, self.starlight_faint_only))
 

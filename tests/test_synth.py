@@ -182,3 +182,34 @@ def test_photometry_reader_reads_synthetic_frames(tmp_path, rng):
     assert f.bias_adu == tel.bias_adu and abs((f.t_start - Time(T0)).sec) < 1e-6
     assert f.pointing_deg == pytest.approx((FIELD.ra.deg, FIELD.dec.deg))
     assert str(f.object_id) == "43226"
+
+
+def test_synthetic_faint_stars_follow_the_star_count_model(tmp_path, rng):
+    """Drawn faint stars: their summed flux per deg^2 equals the map's integrated light between the two
+    magnitudes, and frames with them carry the right counts in the header and the truth table."""
+    m = starmap.load()
+    ra0, dec0 = FIELD.ra.rad, FIELD.dec.rad
+    hw = math.radians(2.0)
+    ra, dec, g = starmap.draw_faint_stars(rng, ra0, dec0, hw, 10.0, 14.0)
+    assert g.min() >= 10.0 - 0.03 and g.max() <= 14.0 + 0.03
+    flux_s10 = np.sum(10 ** (-0.4 * (g - 10.0))) / (2 * math.degrees(hw)) ** 2
+    ref = float(m.faint_s10(ra0, dec0, 10.0) - m.faint_s10(ra0, dec0, 14.0))
+    n_exp = (np.sum(m.counts_per_mag(ra0, dec0, np.arange(10.025, 14.0, 0.05)))) * 0.05 * (2 * math.degrees(hw)) ** 2
+    assert abs(g.size - n_exp) < 5 * math.sqrt(n_exp)
+    assert flux_s10 == pytest.approx(ref, rel=5 / math.sqrt(g.size) + 0.05)
+    # in a frame
+    tel = small_telescope(pixels=(512, 512))
+    fr = synth.synthesize_frame(tel, rng, ra_rad=ra0, dec_rad=dec0, t_start=T0, faint_stars_to_mag=13.0,
+                                background_e_per_pix=10.0)
+    ids = np.asarray(fr.stars["source_id"])
+    assert fr.header["NFAINT"] == np.sum(ids == -1) > 0 and fr.header["NSTARS"] == np.sum(ids >= 0)
+    faint = ids == -1
+    assert np.all(fr.stars["mag"][faint] > 9.97) and fr.header["FAINTLIM"] == 13.0
+    # the sky model's remaining starlight excludes them: smaller than the whole faint layer
+    from lcsim_core import sky
+    from tests.test_sky import dark_geometry
+    g1 = dark_geometry(ra_rad=np.array([ra0]), dec_rad=np.array([dec0]))
+    s_all = sky.SkyModel(tel, starlight_faint_only=True, skip_fraction=0).rates(g1, terms=("starlight",)).total
+    s_13 = sky.SkyModel(tel, starlight_from_mag=13.0, skip_fraction=0).rates(g1, terms=("starlight",)).total
+    assert float(s_13[0] / s_all[0]) == pytest.approx(float(m.faint_s10(ra0, dec0, 13.0) / m.faint_s10(ra0, dec0)),
+                                                      rel=1e-5)

@@ -4,7 +4,7 @@
    included): time, and the error = |std of the 1,000 counts / formula sigma - 1| for a constant
    source; reference in the same run: a per-point Python loop over single stamps.
 2. Full 4096 x 4096 POGS frame with Gaia stars (rate-tracked, stars streak), object, sky and
-   noise: time split into star/object stamping, noise and ADC; peak memory (tracemalloc) of the
+   noise (and once more with synthetic faint stars to G = 16): time split into star/object stamping, noise and ADC; peak memory (tracemalloc) of the
    frame call; FITS write time. Reference in the same run: the same frame with ``rng.poisson`` on
    every pixel instead of the exact table sampler (error = relative difference of mean and
    variance of the blank sky to Poisson + read + rounding theory).
@@ -102,6 +102,13 @@ def bench_frame(tel, st, rows, notes):
     err = max(abs(blank.mean() - mean_th) / 55.0, abs(blank.var() / var_th - 1))
     rows.append(("full 4096x4096 frame, rate-tracked, stars streak + noise", f"{dt:.3f} s", "<= 3 s",
                  f"blank-sky mean/var vs theory {err:.4f}", f"peak {peak:.2f} GB (<= 1.5 GB)"))
+    dt_f, fr_f = _t(synth.synthesize_frame, tel, rng, repeat=1, faint_stars_to_mag=16.0, **kw)
+    tracemalloc.start()
+    synth.synthesize_frame(tel, rng, faint_stars_to_mag=16.0, **kw)
+    peak_f = tracemalloc.get_traced_memory()[1] / 1e9
+    tracemalloc.stop()
+    rows.append(("same + synthetic stars 10 < G <= 16 (Milky Way field)", f"{dt_f:.3f} s", "(no target)",
+                 f"{fr_f.header['NFAINT']} synthetic stars", f"peak {peak_f:.2f} GB"))
     notes.append(f"Frame time split: star/object stamping {t_stamp:.3f} s ({int(fr.header['NSTARS'])} Gaia stars, "
                  f"streak {fr.header['STRKLEN']:.0f} px), noise + ADC {t_noise:.3f} s with the exact table Poisson "
                  f"sampler vs {t_noise_ref:.3f} s with rng.poisson on every pixel "
