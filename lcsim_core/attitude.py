@@ -402,10 +402,9 @@ class _TorqueFreeSolution:
         else:
             m1 = min(max(m1, 0.0), 1.0)
             m = 1.0 - m1
-        self.A, self.p, self.m, self.nn, self.sgn, self.ra, self.rb = A, p, m, nn, sgn, ra, rb
+        self.A, self.p, self.m, self.nn, self.ra, self.rb = A, p, m, nn, ra, rb
         self.m1 = m1
         self.abc = (a, b, c)
-        self.separatrix = m1 == 0.0
         # tau0 = F(am0 | m): inverse of am, with the quasi-periodicity of F
         self.K = ellipkm1(m1) if m1 > 0.0 else np.inf
         self.tau0 = float(_incomplete_f(am0, m1, self.K))
@@ -420,6 +419,7 @@ class _TorqueFreeSolution:
         self.omega_lin = self.rate_lin + self.coef * self.slope * p
         self.phase0 = self.coef * (self.slope * self.tau0 - pi0)
         # constant parts: q(t) = M @ (Qper(tau) (x) q3(Phi(t))), M = L(Vq) R(q'(0)* (x) Vq* (x) q0)
+        self.M = np.eye(4)
         q_start = self._compose(*self._periodic(np.array([self.tau0])), np.array([0.0]))[0][0]
         Vq = dcm_to_quat(Vp[:, [a, b, c]])           # C_{b<-p'}, p' = axes (a, b, c)
         right = quat_mul(quat_mul(quat_conj(q_start), quat_conj(Vq)), self.q0)
@@ -464,9 +464,7 @@ class _TorqueFreeSolution:
         s, c = np.sin(half), np.cos(half)
         p1, p2, p3, p4 = qper[:, 0], qper[:, 1], qper[:, 2], qper[:, 3]
         r = np.stack([c * p1 - s * p2, c * p2 + s * p1, c * p3 + s * p4, c * p4 - s * p3], axis=-1)
-        if getattr(self, "M", None) is not None:
-            r = r @ self.M.T
-        return r, w @ self.V.T
+        return r @ self.M.T, w @ self.V.T
 
     # -- tabulated fast path ------------------------------------------------------------
     _TABLE_TOL = 1e-13
