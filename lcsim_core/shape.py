@@ -436,14 +436,8 @@ class Part:
         L = np.atleast_2d(np.asarray(sun_body, dtype=np.float64))
         if self.tracking == "fixed":
             return np.full(len(L), float(self.angle_rad))
-        a = np.asarray(self.axis, dtype=np.float64)
-        a = a / np.linalg.norm(a)
-        n0 = np.asarray(self.normal, dtype=np.float64)
-        n0 = n0 / np.linalg.norm(n0)
-        Lp = L - (L @ a)[:, None] * a
-        theta = np.arctan2(Lp @ np.cross(a, n0), Lp @ n0)
-        theta = np.where(np.linalg.norm(Lp, axis=1) > 1e-12, theta, 0.0)
-        return theta + self.angle_rad
+        from lcsim_core.attitude import sun_tracking_rotation
+        return sun_tracking_rotation(L, self.axis, self.normal, self.angle_rad).angle_rad
 
     def rotations(self, sun_body: np.ndarray) -> np.ndarray:
         """(n,3,3) rotation of the part relative to the bus per time (about ``pivot``)."""
