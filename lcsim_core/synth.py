@@ -121,9 +121,12 @@ def _stamp_sources(shape: tuple[int, int], x: np.ndarray, y: np.ndarray, flux: n
 
 
 def _add(acc: np.ndarray, idx: np.ndarray, w: np.ndarray) -> None:
-    """acc.flat[idx] += w with repeated indices summed."""
-    if idx.size:
-        np.add.at(acc.ravel(), idx, w)
+    """acc.flat[idx] += w with repeated indices summed (np.bincount for many entries, else np.add.at)."""
+    flat = acc.ravel()
+    if idx.size > flat.size // 50:
+        flat += np.bincount(idx, weights=w, minlength=flat.size)
+    elif idx.size:
+        np.add.at(flat, idx, w)
 
 
 def synthesize_frame(telescope: ccd.Telescope, rng: np.random.Generator, *, ra_rad: float, dec_rad: float,
