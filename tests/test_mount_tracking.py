@@ -156,3 +156,17 @@ def test_leapfrog_on_a_real_leo_pass_from_a_tle():
         rep = SatelliteTracker(m, pred, fov).run(t0 + 90.0, mode="leapfrog")
         assert rep.gotos >= 5 and rep.stopped_by is None
         _check_windows(sim, truth_altaz, rep, fov / 2, t0, t0 + 90.0, 0.2)
+
+
+def test_geo_on_a_mount_with_rates_but_no_tracking_off_tracks_at_the_apparent_rate():
+    fov = 0.5
+    with rig(start=NIGHT, scale=300.0, sim_kw=dict(model="10micron")) as (sim, m, clock):
+        t0 = clock.now()
+        fn = geo_track(t0, drift_deg_s=0.0)
+        rep = SatelliteTracker(m, Prediction(fn, "altaz"), fov, check_s=30.0).run(t0 + 1200.0)
+        assert m.caps.model == "10micron" and rep.mode == "geo"
+        rr = [c for c in sim.sent_commands() if c.startswith(":RR")]
+        assert rr and abs(float(rr[0][3:-1]) - 1.0) < 0.01   # RA grows 1 s per sidereal s: Earth-fixed
+        assert ":Td#" not in sim.sent_commands()
+        assert rep.gotos <= 2                              # held by the rates, no re-pointing needed
+        _check_windows(sim, fn, rep, fov / 2, rep.windows[0].start, t0 + 1200.0, 0.9)

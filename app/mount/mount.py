@@ -92,6 +92,7 @@ class Mount:
         self.proto = LX200(transport, self.caps)
         self._state = MountState.IDLE
         self._tracking = "sidereal"
+        self._rates = (0.0, 0.0)
         self._target: tuple[float, float] | None = None
         self._errors = 0
         self.fault_reason: str | None = None
@@ -129,6 +130,11 @@ class Mount:
     def tracking_mode(self) -> str:
         """'sidereal', 'lunar', 'solar', 'off' or 'custom'."""
         return self._tracking
+
+    @property
+    def rates(self) -> tuple[float, float]:
+        """The custom JNow rates (d(RA)/dt, d(Dec)/dt) rad/s in force; (0, 0) unless tracking is 'custom'."""
+        return self._rates if self._tracking == "custom" else (0.0, 0.0)
 
     def _set_state(self, s: MountState) -> None:
         if s != self._state:
@@ -436,6 +442,7 @@ class Mount:
                                      t + lookahead_s)
             self._cmd("rates", self.proto.set_rates, ra_rate, dec_rate)
             self._tracking = "custom"
+            self._rates = (float(ra_rate), float(dec_rate))
             if self._state == MountState.IDLE:
                 self._set_state(MountState.TRACKING)
 

@@ -166,6 +166,9 @@ class SatelliteTracker:
         if self.mount.tracking_mode == "off":
             lst0 = float(self.site.last(t0))
             return lambda t: (ra0 + self.site.last(t) - lst0, np.full(np.shape(t), dec0))
+        if self.mount.tracking_mode == "custom":
+            r_ra, r_dec = self.mount.rates
+            return lambda t: (ra0 + r_ra * (np.asarray(t) - t0), dec0 + r_dec * (np.asarray(t) - t0))
         return lambda t: (np.full(np.shape(t), ra0), np.full(np.shape(t), dec0))
 
     def _predict_window(self, t_from: float, t_to: float, mode: str):
