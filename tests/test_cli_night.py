@@ -1,4 +1,5 @@
-"""``lcsim night`` end to end: outputs, one-line errors, no partial files, help, python -m app."""
+"""``lcsim night`` end to end: plan and simulation outputs, one-line errors, no partial files, Ctrl-C, help,
+python -m app."""
 from __future__ import annotations
 
 import subprocess
@@ -12,6 +13,8 @@ from astropy.table import Table
 from app import cli
 
 SHORT = ["--date", "2024-06-17T04:00:00", "--hours", "1.5", "--step", "30"]
+#: a quick simulation: two objects, three exposures per window
+QUICK = ["--max-objects", "2", "--max-exposures", "3", "--seed", "1"]
 
 
 def _run(capsys, argv):
@@ -20,9 +23,9 @@ def _run(capsys, argv):
     return rc, out, err
 
 
-def test_full_night_run_writes_table_and_png(tmp_path, capsys):
+def test_plan_only_geometric_writes_table_and_png(tmp_path, capsys):
     out_dir = tmp_path / "night"
-    rc, out, err = _run(capsys, ["night", *SHORT, "--out", str(out_dir)])
+    rc, out, err = _run(capsys, ["night", *SHORT, "--plan-only", "--no-snr", "--out", str(out_dir)])
     assert rc == 0, err
     files = sorted(p.name for p in out_dir.iterdir())
     assert files == ["elevation.png", "objects.ecsv", "windows.ecsv"]     # no temporaries left
@@ -79,7 +82,8 @@ def test_help_explains_with_examples(capsys):
     assert ei.value.code == 0
     text = capsys.readouterr().out
     for needle in ("--station", "--tle", "--date", "--step", "--out", "examples:", "lcsim night --date 2024-06-17",
-                   "SNR limit is not evaluated", "Element age"):
+                   "the SNR limit is", "--no-snr", "Element age", "--plan-only", "--target", "--model", "--brdf",
+                   "--attitude", "--frames", "--seed", "--max-objects", "--max-exposures", "tumble[:WX,WY,WZ"):
         assert needle in text
 
 
@@ -98,9 +102,83 @@ def test_python_dash_m_app(tmp_path):
 
 
 def test_far_future_date_runs_and_every_warning_is_one_line(tmp_path, capsys):
-    rc, out, err = _run(capsys, ["night", "--date", "2029-01-01", "--hours", "1", "--step", "60", "--quiet",
-                                 "--out", str(tmp_path / "o")])
+    rc, out, err = _run(capsys, ["night", "--date", "2029-01-01T04:00", "--hours", "1", "--step", "60", "--quiet",
+                                 "--no-snr", *QUICK, "--out", str(tmp_path / "o")])
     assert rc == 0
     lines = [x for x in err.splitlines() if x.strip()]
     assert lines and all(x.startswith("lcsim") for x in lines) and "ERFA" not in err
     assert any("days old" in x for x in lines) and any("SNR not evaluated" in x for x in lines)
+    # the simulation still runs on the old elements and says so
+    assert "days old" in out and "simulated geometry is the old elements' prediction" in out
+    assert len(Table.read(tmp_path / "o" / "lightcurves" / "simulation.ecsv")) >= 1
+
+
+def test_default_run_plans_with_snr_and_simulates(tmp_path, capsys):
+    out_dir = tmp_path / "night"
+    rc, out, err = _run(capsys, ["night", *SHORT, *QUICK, "--out", str(out_dir)])
+    assert rc == 0, err
+    o = Table.read(out_dir / "objects.ecsv")
+    w = Table.read(out_dir / "windows.ecsv")
+    assert o.meta["snr"] == "evaluated" and set(w["snr"]) == {"passed"} and "SNR: evaluated" in out
+    lc = out_dir / "lightcurves"
+    summary = Table.read(lc / "simulation.ecsv")
+    assert len(summary) == 2 and "first 2 of" in out and "cap max_objects" in out     # the cap is said
+    for row in summary:
+        tab = Table.read(lc / row["lightcurve"])
+        assert len(tab) == 3 * row["n_windows"] and {"counts", "magnitude", "snr", "flags"} <= set(tab.colnames)
+        assert (lc / row["lightcurve"].replace(".ecsv", ".png")).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert not [p for p in lc.rglob(".*")]                                          # no temporaries
+    assert "seed 1" in out and "wrote 2 light curve(s)" in out
+
+
+def test_seed_reproduces_the_light_curves(tmp_path, capsys):
+    args = ["night", *SHORT, *QUICK, "--target", "GOES 16", "--no-plot", "--quiet"]
+    tabs = []
+    for k in range(2):
+        rc, _, err = _run(capsys, [*args, "--out", str(tmp_path / str(k))])
+        assert rc == 0, err
+        tabs.append(Table.read(tmp_path / str(k) / "lightcurves" / "41866_goes_16.ecsv"))
+    np.testing.assert_array_equal(np.asarray(tabs[0]["counts"]), np.asarray(tabs[1]["counts"]))
+
+
+@pytest.mark.parametrize("args, what", [
+    (["--model", "/nonexistent/sat.obj"], "model file not found"),
+    (["--model", "teapot"], "unknown model 'teapot'"),
+    (["--attitude", "wobble"], "cannot read attitude 'wobble'"),
+    (["--brdf", "shiny"], "unknown BRDF 'shiny'"),
+    (["--target", "SPUTNIK 1"], "unknown target(s) SPUTNIK 1"),
+    (["--frames", "-1"], "--frames must be >= 0"),
+])
+def test_bad_simulation_option_one_line_no_output(tmp_path, capsys, args, what):
+    out_dir = tmp_path / "out"
+    rc, out, err = _run(capsys, ["night", *SHORT, *args, "--out", str(out_dir)])
+    assert rc == 2
+    lines = [x for x in err.splitlines() if x.strip()]
+    assert len(lines) == 1 and lines[0].startswith("lcsim night: error:") and what in lines[0]
+    assert not out_dir.exists()
+
+
+def test_ctrl_c_keeps_finished_objects_and_exits_130(tmp_path, capsys, monkeypatch):
+    from lcsim_core import night
+
+    real = night.simulate_exposures
+    calls = []
+
+    def interrupted_on_second_object(obj, *a, **kw):
+        calls.append(obj.satnum)
+        if len(set(calls)) > 1:
+            raise KeyboardInterrupt
+        return real(obj, *a, **kw)
+
+    monkeypatch.setattr(night, "simulate_exposures", interrupted_on_second_object)
+    out_dir = tmp_path / "night"
+    rc, out, err = _run(capsys, ["night", *SHORT, *QUICK, "--out", str(out_dir)])
+    assert rc == 130
+    assert "interrupted; kept 1 finished object(s)" in err and "nothing partial" in err
+    lc = out_dir / "lightcurves"
+    files = sorted(p.name for p in lc.iterdir())
+    stem = f"{calls[0]}_"
+    assert len(files) == 3 and files[-1] == "simulation.ecsv" and all(f.startswith(stem) for f in files[:2])
+    assert len(Table.read(lc / files[0])) == 3 and len(Table.read(lc / "simulation.ecsv")) == 1
+    assert sorted(p.name for p in out_dir.iterdir()) == ["elevation.png", "lightcurves", "objects.ecsv",
+                                                         "windows.ecsv"]
