@@ -279,9 +279,7 @@ class Mount:
             except SafetyError as e:
                 log.error("pointing no longer allowed (%s): stopping the mount", e)
                 self._cmd("stop", self.proto.stop)
-                if self._tracking == "custom":
-                    self._cmd("rates", self.proto.set_rates, 0.0, 0.0)
-                    self._tracking = "sidereal"
+                self.clear_rates()
                 if self.caps.tracking_off:
                     self._cmd("tracking off", self.proto.tracking, False)
                     self._tracking = "off"
@@ -445,6 +443,15 @@ class Mount:
             self._rates = (float(ra_rate), float(dec_rate))
             if self._state == MountState.IDLE:
                 self._set_state(MountState.TRACKING)
+
+    def clear_rates(self) -> None:
+        """Back from custom rates to plain sidereal tracking (zero offsets). Allowed with the Sun up:
+        it reduces the motion to the stars' own."""
+        with self._op:
+            if self._tracking != "custom":
+                return
+            self._cmd("rates", self.proto.set_rates, 0.0, 0.0)
+            self._tracking = "sidereal"
 
     def park(self, *, wait: bool = True) -> Pointing | None:
         """``:hP#``: slew to the park position and stop. Exempt from the Sun-up rule (parking is the

@@ -32,7 +32,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from app.mount.coords import gcrs_dir_to_jnow, separation, wrap_pi
-from app.mount.errors import SafetyError
+from app.mount.errors import MountError, SafetyError
+from app.mount.mount import MountState
 
 log = logging.getLogger("lcsim.mount.track")
 
@@ -148,8 +149,6 @@ class SatelliteTracker:
         """Largest angular rate (rad/s) of the object over [t0, t1] in alt/az (``frame='altaz'``) or JNow."""
         t = np.linspace(t0, t1, 41)
         a, b = (self.pred.altaz(t, self.site) if frame == "altaz" else self.pred.jnow(t, self.site))
-        if frame == "altaz":
-            a, b = wrap_pi(a), b                  # separation() works on any lon/lat pair
         sep = separation(a[:-1], b[:-1], a[1:], b[1:])
         return float(np.max(sep / np.diff(t)))
 
@@ -251,8 +250,11 @@ class SatelliteTracker:
                 report.windows[-1].end, report.windows[-1].cut_short = self.clock.now(), True
             log.error("track ended: %s", e)
         finally:
-            if mode == "rates" and self.mount.tracking_mode == "custom":
-                self.mount.set_tracking("sidereal", override_sun=self.override_sun)
+            if mode == "rates" and self.mount.state != MountState.FAULT:
+                try:
+                    self.mount.clear_rates()
+                except MountError as e:
+                    log.error("could not clear the custom rates: %s", e)
         return report
 
     def _run_geo(self, t_end: float, report: TrackReport) -> None:
