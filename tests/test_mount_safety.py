@@ -233,3 +233,17 @@ def test_moon_cone_is_a_warning_not_a_refusal(caplog):
         assert any("from the Moon" in r.getMessage() for r in caplog.records)
         ra, dec = altaz_target(moon.az.deg + 180.0, 45.0, clock.now())  # far from it: no warning
         assert m.goto(ra, dec, frame="jnow").warnings == ()
+
+
+def test_altaz_mount_path_moves_in_azimuth_the_short_way():
+    t = TWILIGHT
+    a = altaz_target(350.0, 30.0, t)
+    b = altaz_target(40.0, 30.0, t)                        # 50 deg through North, not 310 the long way
+    pt, pra, pdec = slew_path(a, b, t, SITE, math.radians(5.0), mount_type="altaz")
+    tt = Time(pt, format="unix")
+    aa = SkyCoord(ra=pra * u.rad, dec=pdec * u.rad, frame=TETE(obstime=tt, location=STATION.location)).transform_to(
+        AltAz(obstime=tt, location=STATION.location, pressure=0 * u.hPa))
+    assert np.all(np.abs(aa.alt.deg - 30.0) < 0.01)         # elevation axis never moves
+    daz = (aa.az.deg - 350.0 + 180.0) % 360.0 - 180.0
+    assert np.all(np.diff(daz) > 0) and abs(daz[-1] - 50.0) < 0.01
+    assert abs(pt[-1] - pt[0] - 10.0) < 0.01                 # 50 deg at 5 deg/s
