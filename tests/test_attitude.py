@@ -2,6 +2,7 @@
 against numerical integration, closed forms and conservation laws."""
 import numpy as np
 import pytest
+from hypothesis import given, settings, strategies as st
 from scipy.spatial.transform import Rotation
 
 from lcsim_core import attitude as A
@@ -64,7 +65,7 @@ def test_principal_rotation_round_trip_and_thesis_2_2(rng):
     ref = np.cos(a) * np.eye(3) + (1 - np.cos(a)) * np.outer(l, l) - np.sin(a) * skew(l)
     np.testing.assert_allclose(C[0], ref, atol=1e-14)
     qq = A.dcm_to_quat(C)
-    np.testing.assert_allclose(A.quat_angle_between(qq, q), 0.0, atol=2e-8)
+    np.testing.assert_allclose(A.quat_angle_between(qq, q), 0.0, atol=1e-12)
     assert np.all(qq[:, 3] >= 0)
 
 
@@ -265,3 +266,22 @@ def test_on_the_separatrix():
         qa2, _ = A.torque_free(Q0, w0 + [0, 0, dw], np.diag(I), t)
         spread = max(spread, A.quat_angle_between(qa2, qa)[-1])
     assert spread > 1e-7 and err[-1] < 10 * spread
+
+
+_finite = st.floats(-1.0, 1.0, allow_nan=False)
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.tuples(_finite, _finite, _finite, _finite).filter(lambda v: np.linalg.norm(v) > 1e-3),
+       st.sampled_from([0.0, 1e-9, 1e-4, np.pi - 1e-9, np.pi]))
+def test_round_trips_any_rotation(v, near):
+    """quat -> DCM -> quat and quat -> (axis, angle) -> quat are the same rotation, also
+    next to 0 and pi where 2 acos(q4) (thesis 2.6) would lose digits."""
+    q = np.asarray(v) / np.linalg.norm(v)
+    if near:                                         # replace the angle, keep the axis
+        axis = q[:3] if np.linalg.norm(q[:3]) > 0 else np.array([1.0, 0, 0])
+        q = A.axis_angle_to_quat(axis, near)
+    assert A.quat_angle_between(A.dcm_to_quat(A.quat_to_dcm(q)), q) < 1e-12
+    axis, ang = A.quat_to_axis_angle(q)
+    assert A.quat_angle_between(A.axis_angle_to_quat(axis, ang), q) < 1e-12
+    assert 0.0 <= ang <= np.pi
