@@ -178,7 +178,7 @@ def run_sim(args) -> int:
 
     st = load_station(args.station)
     sim = MountSimulator(Site.from_station(st), SystemClock(), model=args.model,
-                         slew_rate_deg_s=args.slew_rate_deg_s)
+                         slew_rate_deg_s=args.slew_rate_deg_s, trajectory_len=10_000)
     port = sim.start()
     print(port, flush=True)
     print(f"mount simulator ({sim.caps.model}) for {st.name} on {port}; Ctrl-C to stop", file=sys.stderr)

@@ -22,7 +22,7 @@ replaced by garbage), ``"nak"`` (answered 0x15 busy, not executed), and
 :meth:`MountSimulator.disconnect` (the link dies; the mount keeps moving).
 Every byte received is kept in :attr:`MountSimulator.rx` with the commands
 parsed from it in :attr:`MountSimulator.commands`; the true pointing is
-recorded in :attr:`MountSimulator.trajectory`.
+recorded in :attr:`MountSimulator.trajectory` (the last ``trajectory_len`` ticks).
 """
 from __future__ import annotations
 
@@ -57,7 +57,8 @@ class MountSimulator:
     def __init__(self, site: Site, clock, *, model: str = "lcsim-sim", slew_rate_deg_s: float | None = None,
                  pointing_error_arcsec: float = 0.5, drift_arcsec_s: float = 0.0,
                  lower_limit_deg: float = 0.0, upper_limit_deg: float = 90.0, high_precision: bool = False,
-                 tick_s: float = 0.005, max_step_s: float = 0.1, seed: int = 0):
+                 tick_s: float = 0.005, max_step_s: float = 0.1, seed: int = 0,
+                 trajectory_len: int = 500_000):
         self.site, self.clock = site, clock
         self.caps: Capabilities = capabilities(model)
         self.slew_rate = math.radians(slew_rate_deg_s if slew_rate_deg_s is not None
@@ -83,7 +84,7 @@ class MountSimulator:
         self.rx = bytearray()
         self.rx_log: list[tuple[float, bytes]] = []
         self.commands: list[tuple[float, str, str | None]] = []
-        self.trajectory: collections.deque = collections.deque(maxlen=500_000)
+        self.trajectory: collections.deque = collections.deque(maxlen=trajectory_len)
         self._faults: collections.deque = collections.deque()
         self._buf = b""
         self._master = self._slave = None
