@@ -34,12 +34,16 @@ blinn_phong (2.21)        yes         NO near grazing (1/(N.L) after integration
 glossy (2.22 fixed)       NO          NO near grazing (1/(N.L))
 cook_torrance (2.23-26)   yes         not guaranteed: C_d + F can exceed 1
 oren_nayar (2.27-28)      yes         NO: C_d = 1, sigma ~ 0.3 gives 1.005 at grazing
-ashikhmin_shirley (2.29)  yes         approximately (the published model)
+ashikhmin_shirley (2.29)  yes         yes over the tested grid (C_d, C_s <= 0.7)
 lambert_mirror (002 eq 6) NO (in lobe) yes for C_d + C_s <= 1
 ========================  ==========  ===========================================
 
 "NO" in this table is what :func:`check_brdf` measures for the formulas *as
-printed*; the tests assert these findings rather than hide them.
+printed*; the tests assert these findings rather than hide them.  Consequence for
+the thesis presets (Table 2.1, printed Phong): the solar-panel material (n = 0.26)
+has a directional albedo of 0.40 at normal incidence but 6.4 at 89 deg, because the
+specular part of G, C_s (n+2)/(2 pi) max(R.O,0)^n (N.O)+, does not fall as the Sun
+grazes the face; ``phong_modified`` with the same parameters does not have this.
 
 References: Phong (1975); Lafortune & Willems (1994) for the (n+2)/(2 pi)
 normalisation; Cook & Torrance (1982) and Walter et al. (2007) for Beckmann D,
