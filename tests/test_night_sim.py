@@ -7,6 +7,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from astropy.table import Table
+from astropy.time import Time
 
 from lcsim_core import ccd, night, observe
 from lcsim_core.errors import InputError
@@ -198,3 +199,27 @@ def test_option_parsers():
         night.load_scene_model("/nonexistent/thing.obj")
     with pytest.raises(InputError, match="unknown model"):
         night.load_scene_model("teapot")
+
+
+def test_frames_carry_the_exposure(station, catalog, tmp_path):
+    from astropy.io import fits
+
+    res = night.simulate_night(catalog, station, targets=[41866], start="2024-06-17T05:00:00",
+                               stop="2024-06-17T05:00:10", frames=1, rng=np.random.default_rng(5), out_dir=tmp_path)
+    obj = res.objects[0]
+    (path,) = obj.paths["frames"]
+    assert path.parent == tmp_path / "frames"
+    row = obj.table[0]
+    with fits.open(path) as hd:
+        h, data = hd[0].header, hd[0].data.astype(np.float64)
+    dt = station.telescope.integration_time_s
+    assert abs(row["time"].unix - 0.5 * dt - Time(h["DATE-OBS"], scale="utc").unix) < 1e-3
+    assert h["NORADID"] == 41866 and h["TRACKMOD"] == "RATE" and h["EXPTIME"] == dt
+    assert math.isclose(h["OBJCNT"], float(row["mean_counts"]))
+    # the object's electrons at the frame centre (rate tracking: a point source there)
+    x, y = int(round(h["OBJX"])), int(round(h["OBJY"]))
+    box = data[y - 8:y + 9, x - 8:x + 9]
+    sky_dark = h["SKYLEVEL"] + station.telescope.dark_current_e_per_s * dt
+    flux = ((box - h["PEDESTAL"]) * h["GAIN"] - sky_dark).sum()
+    sigma = math.sqrt(h["OBJCNT"] + box.size * (sky_dark + h["RDNOISE"] ** 2))
+    assert abs(flux - h["OBJCNT"]) < 5 * sigma + 1e-3 * h["OBJCNT"]        # PSF wings beyond 8 px: < 1e-3
