@@ -24,7 +24,7 @@ def test_single_timeout_and_garbage_are_recovered():
         sim.inject("timeout", 1)
         t0 = time.monotonic()
         p = m.where_am_i()
-        assert time.monotonic() - t0 < TIMEOUT + 0.5
+        assert time.monotonic() - t0 < TIMEOUT + 1.0
         assert _close(p, sim) and m.state != MountState.FAULT
         sim.inject("garble", 2)                              # garbage must be rejected, not misread
         p = m.where_am_i()

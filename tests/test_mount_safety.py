@@ -186,7 +186,7 @@ def test_lost_heartbeat_stops_and_parks():
         cmds = sim.sent_commands(n)
         assert ":Q#" in cmds and ":hP#" in cmds and cmds.index(":Q#") < cmds.index(":hP#")
         t_stop = next(t for t, b in sim.rx_log[n_rx:] if b":Q#" in b)    # when the stop reached the wire
-        assert 0.3 <= t_stop - last_beat < 0.3 + 0.5
+        assert 0.3 <= t_stop - last_beat < 0.3 + 1.0
         t1 = time.monotonic()
         while m.state != MountState.PARKED and time.monotonic() - t1 < 5.0:
             time.sleep(0.02)

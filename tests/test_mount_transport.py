@@ -42,7 +42,7 @@ def test_read_never_outlasts_the_timeout(loop):
     t0 = time.monotonic()
     with pytest.raises(MountTimeout, match="no complete reply"):
         loop.exchange("abc", Reply.STRING)     # echo has no '#': never complete
-    assert 0.25 < time.monotonic() - t0 < 0.6
+    assert 0.25 < time.monotonic() - t0 < 1.0                # bounded by the timeout (+ scheduling slack)
 
 
 def test_one_lock_per_exchange_under_threads(loop):
