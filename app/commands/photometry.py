@@ -23,7 +23,7 @@ what it does:
 frame keywords:
   required: DATE-OBS (exposure start, UTC), EXPTIME, GAIN, a celestial WCS;
   optional: RDNOISE, SATURATE, TRACKING (SIDEREAL|RATE, else inferred from the stars),
-  SITELAT/SITELONG/SITEELEV (else the station), FWHM (px), NORADID/OBJECT.
+  SITELAT/SITELONG/SITEELEV (else the station), FWHM (arcsec), NORADID/OBJECT.
   --station-defaults fills EXPTIME, GAIN, RDNOISE, SATURATE (and a north-up WCS from
   RA/DEC) from the station preset.
 

@@ -15,6 +15,7 @@ Keywords read (first one present wins):
 | pointing, deg | RA, DEC (degrees or sexagesimal), OBJCTRA, OBJCTDEC | the WCS centre |
 | site | SITELAT, SITELONG (deg, east +), SITEELEV (m) | the station's location |
 | object | NORADID, OBJECT | chosen by the caller |
+| PSF FWHM, arcsec | FWHM (used by the pipeline as the first guess) | the station's seeing, else 2.5 px |
 
 The mid-exposure time is DATE-OBS + EXPTIME / 2. A frame without a required
 keyword raises :class:`InputError` naming every missing keyword; with

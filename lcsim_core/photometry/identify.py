@@ -21,12 +21,13 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import cv2
 import numpy as np
 from astropy.time import Time, TimeDelta
 
 from .detect import Sources
 
-__all__ = ["Prediction", "predict_track", "Match", "identify_object"]
+__all__ = ["Prediction", "predict_track", "Match", "identify_object", "streak_filter_peak"]
 
 
 @dataclass
@@ -109,3 +110,52 @@ def identify_object(sources: Sources, x_pred: float, y_pred: float, expected_tra
     best = int(np.argmax(like))
     conf = float(like[best] / (like.sum() + none))
     return Match(int(cand[best]), conf, float(d[cand[best]]), int(cand.size))
+
+
+def _trail_kernel(trail: tuple[float, float], sigma: float) -> np.ndarray:
+    """Unit-sum image of the PSF (Gaussian sigma) swept along ``trail`` (dx, dy) px: the streak's matched filter."""
+    dx, dy = trail
+    half = int(np.ceil(0.5 * max(abs(dx), abs(dy)) + 4 * sigma)) + 1
+    size = 2 * half + 1
+    k = np.zeros((size, size), np.float32)
+    m = max(int(np.ceil(4 * np.hypot(dx, dy))), 1)
+    t = (np.arange(m) + 0.5) / m - 0.5
+    px, py = half + t * dx, half + t * dy
+    x0, y0 = np.floor(px).astype(int), np.floor(py).astype(int)
+    fx, fy = px - x0, py - y0
+    for ox, oy, wgt in ((0, 0, (1 - fx) * (1 - fy)), (1, 0, fx * (1 - fy)), (0, 1, (1 - fx) * fy), (1, 1, fx * fy)):
+        np.add.at(k, (y0 + oy, x0 + ox), wgt.astype(np.float32))          # bilinear splat of the segment
+    ks = int(2 * np.ceil(3 * sigma) + 1)
+    k = cv2.GaussianBlur(k, (ks, ks), sigma)
+    return k / k.sum()
+
+
+def streak_filter_peak(data: np.ndarray, level: np.ndarray, x: float, y: float, trail: tuple[float, float],
+                       sigma: float, radius: float) -> tuple[float, float, float]:
+    """Centre of a streak of known trail near (x, y): the peak of the trail-matched filter within ``radius``.
+
+    ``data`` is the frame and ``level`` its background map. The filter (the PSF swept
+    along the predicted trail, ``cv2.filter2D``) collects the whole trail's
+    signal, so a faint streak that the point filter breaks into fragments
+    still gives one clean peak at its midpoint; the centroid of the filtered
+    image above half the peak gives the sub-pixel position. Returns (x, y, peak value
+    of the filtered image), NaNs when the search box is off the frame.
+    """
+    k = _trail_kernel(trail, sigma)
+    half = k.shape[0] // 2
+    ny, nx = data.shape
+    pad = int(np.ceil(radius)) + half + 2
+    xa, xb = max(int(np.floor(x)) - pad, 0), min(int(np.ceil(x)) + pad + 1, nx)
+    ya, yb = max(int(np.floor(y)) - pad, 0), min(int(np.ceil(y)) + pad + 1, ny)
+    if xb - xa < 3 or yb - ya < 3:
+        return np.nan, np.nan, np.nan
+    cut = np.nan_to_num(np.asarray(data[ya:yb, xa:xb], np.float32) - level[ya:yb, xa:xb])
+    f = cv2.filter2D(cut, -1, k, borderType=cv2.BORDER_CONSTANT)
+    gy, gx = np.mgrid[ya:yb, xa:xb]
+    i, j = np.unravel_index(int(np.argmax(np.where(np.hypot(gx - x, gy - y) <= radius, f, -np.inf))), f.shape)
+    # sub-pixel: the filtered trail is symmetric about its centre, so the centroid of its top half
+    # (the connected region above half the peak) is the centre, whatever the trail's angle
+    top = np.maximum(f - 0.5 * f[i, j], 0.0)
+    _, lab = cv2.connectedComponents((top > 0).astype(np.uint8), connectivity=8)
+    top = np.where(lab == lab[i, j], top, 0.0)
+    return float(np.sum(top * gx) / np.sum(top)), float(np.sum(top * gy) / np.sum(top)), float(f[i, j])

@@ -139,8 +139,9 @@ def aperture_photometry(data: np.ndarray, x, y, r: float, r_in: float, r_out: fl
     whose centre lies in the ring (for circles, the ring around the nearest
     pixel centre: a fixed offset list, so no annulus stamps are built).
     ``exclude`` (bool frame) marks pixels kept out of the annulus (other
-    sources); ``labels`` and ``own_label`` give the segmentation map for the
-    blend flag; ``sigma_psf`` enables the cosmic-ray test; ``sigma_pix`` (ADU,
+    sources); ``labels`` and ``own_label`` (n,) or (n, k): the labels that
+    belong to each source, e.g. a streak's fragments) give the segmentation
+    map for the blend flag; ``sigma_psf`` enables the cosmic-ray test; ``sigma_pix`` (ADU,
     per source) overrides the annulus noise estimate.
     """
     data = np.asarray(data)
@@ -153,7 +154,8 @@ def aperture_photometry(data: np.ndarray, x, y, r: float, r_in: float, r_out: fl
     streak = np.isfinite(x1)
     out = {k: np.full(n, np.nan) for k in ("flux", "flux_err", "background", "sigma_pix", "area", "n_annulus")}
     flags = np.zeros(n, dtype=np.int64)
-    own_all = np.broadcast_to(np.asarray(own_label if own_label is not None else 0), (n,))
+    own = np.asarray(0 if own_label is None else own_label)
+    own_all = np.broadcast_to(own, own.shape) if own.ndim == 2 else np.broadcast_to(own.reshape(-1, 1), (n, 1))
     sig_all = None if sigma_pix is None else np.broadcast_to(np.asarray(sigma_pix, float), (n,))
     for sel in (np.flatnonzero(~streak), np.flatnonzero(streak)):
         if sel.size == 0:
@@ -213,7 +215,7 @@ def aperture_photometry(data: np.ndarray, x, y, r: float, r_in: float, r_out: fl
             fl |= np.where(np.any((w > 0) & (np.nan_to_num(st) >= saturation), axis=(1, 2)), Flags.SATURATED, 0)
         if labels is not None:
             lab, _ = _gather(labels, rows, cols, 0)
-            other = (w > 0) & (lab > 0) & (lab != own_all[sel][:, None, None])
+            other = (w > 0) & (lab > 0) & np.all(lab[..., None] != own_all[sel][:, None, None, :], axis=-1)
             fl |= np.where(np.any(other, axis=(1, 2)), Flags.BLEND, 0)
         if sigma_psf is not None:
             fl |= np.where(_sharp_hits(st, mean, np.sqrt(sp2), sigma_psf, w > 0), Flags.COSMIC, 0)

@@ -25,7 +25,7 @@ from .calibrate import (I0_VEGA_W_M2, fit_zero_point, irradiance_from_flux, irra
                         magnitude_from_flux, match_nearest, stars_in_frame)
 from .detect import detect_sources
 from .fitsframe import Frame, read_frame
-from .identify import Prediction, identify_object, predict_track
+from .identify import Prediction, identify_object, predict_track, streak_filter_peak
 from .measure import Flags, aperture_photometry, enclosed_fraction_circle, enclosed_fraction_pill
 
 __all__ = ["PhotometryConfig", "process_frame", "process_night", "LightCurveWriter", "COLUMNS"]
@@ -117,8 +117,8 @@ def process_frame(frame: Frame, predict=None, config: PhotometryConfig | None = 
         raise InputError(f"the frame is constant ({data[finite][0]:g} everywhere)", source=frame.source, field="data")
 
     bkg = estimate_background(data, box=cfg.mesh_px)
-    if frame.header is not None and "FWHM" in frame.header:
-        sigma0 = float(frame.header["FWHM"]) / FWHM_PER_SIGMA
+    if frame.header is not None and "FWHM" in frame.header and frame.wcs is not None:   # FWHM in arcsec
+        sigma0 = float(frame.header["FWHM"]) / _pixel_scale_arcsec(frame.wcs) / FWHM_PER_SIGMA
     elif station is not None:
         sigma0 = station.telescope.seeing_fwhm_arcsec / station.telescope.pixel_scale_arcsec / FWHM_PER_SIGMA
     else:
@@ -187,11 +187,25 @@ def process_frame(frame: Frame, predict=None, config: PhotometryConfig | None = 
     exclude = cv2.dilate((src.labels > 0).astype(np.uint8), np.ones((5, 5), np.uint8)) > 0
     idx = np.concatenate([[obj] if obj >= 0 else [], si]).astype(int)
     trails = [obj_trail] * (obj >= 0) + [star_trail] * si.size
+    own = src.label[idx][:, None]
     if idx.size:
         tx = np.array([t[0] for t in trails])
         ty = np.array([t[1] for t in trails])
         is_pill = np.hypot(tx, ty) >= 1.0
-        cx, cy = src.x[idx], src.y[idx]
+        cx, cy = src.x[idx].copy(), src.y[idx].copy()
+        if obj >= 0 and np.hypot(*obj_trail) >= 2 * fwhm:
+            # a faint trail breaks into fragments under the point filter: centre it with the trail filter,
+            # and count every fragment on it as the object's own
+            xs, ys, _ = streak_filter_peak(data, bkg.level, cx[0], cy[0], obj_trail, sigma_eff,
+                                           0.5 * np.hypot(*obj_trail) + fwhm)
+            if np.isfinite(xs):
+                cx[0], cy[0] = xs, ys
+            on = _seg_dist(src.x, src.y, cx[0] - obj_trail[0] / 2, cy[0] - obj_trail[1] / 2,
+                           cx[0] + obj_trail[0] / 2, cy[0] + obj_trail[1] / 2) < r_ap
+            on[si] = False
+            frags = src.label[on]
+            own = np.tile(src.label[idx][:, None], (1, max(frags.size, 1)))
+            own[0, :frags.size] = frags
         x1 = np.where(is_pill, cx - tx / 2, np.nan)
         y1 = np.where(is_pill, cy - ty / 2, np.nan)
         x2 = np.where(is_pill, cx + tx / 2, np.nan)
@@ -200,7 +214,7 @@ def process_frame(frame: Frame, predict=None, config: PhotometryConfig | None = 
                                  saturation=frame.saturation_adu,
                                  sigma_pix=bkg.rms[np.clip(np.rint(cy).astype(int), 0, data.shape[0] - 1),
                                          np.clip(np.rint(cx).astype(int), 0, data.shape[1] - 1)],
-                                 exclude=exclude, sigma_psf=sigma_eff, labels=src.labels, own_label=src.label[idx])
+                                 exclude=exclude, sigma_psf=sigma_eff, labels=src.labels, own_label=own)
         frac = np.array([enclosed_fraction_pill(r_ap, float(np.hypot(a, b)), sigma_eff) if p
                          else float(enclosed_fraction_circle(r_ap, sigma_eff)) for a, b, p in zip(tx, ty, is_pill)])
         total = ph.flux / frac
@@ -220,15 +234,15 @@ def process_frame(frame: Frame, predict=None, config: PhotometryConfig | None = 
         of = int(ph.flags[0])
         # a catalogue star on the object's aperture (stars trail along star_trail)
         if len(star_xy):
-            ox1, oy1 = src.x[obj] - obj_trail[0] / 2, src.y[obj] - obj_trail[1] / 2
-            ox2, oy2 = src.x[obj] + obj_trail[0] / 2, src.y[obj] + obj_trail[1] / 2
+            ox1, oy1 = cx[0] - obj_trail[0] / 2, cy[0] - obj_trail[1] / 2
+            ox2, oy2 = cx[0] + obj_trail[0] / 2, cy[0] + obj_trail[1] / 2
             near = _seg_dist(star_xy[:, 0], star_xy[:, 1], ox1, oy1, ox2, oy2) - 0.5 * np.hypot(*star_trail)
             if np.any(near < r_ap + fwhm):
                 of |= Flags.BLEND
         if _merged_star(src, obj, f, float(np.hypot(*obj_trail)), sigma_eff, float(ph.sigma_pix[0])):
             of |= Flags.BLEND
         flags |= of
-        row.update(x=float(src.x[obj]), y=float(src.y[obj]), flux_adu=f, flux_err_adu=fe,
+        row.update(x=float(cx[0]), y=float(cy[0]), flux_adu=f, flux_err_adu=fe,
                    background_adu=float(ph.background[0]))
         if zp is not None and zp.ok and zp.n >= cfg.min_zp_stars:
             mag, mag_err = magnitude_from_flux(f, fe, frame.exposure_s, zp.zp, zp.err)
