@@ -20,9 +20,9 @@ catalog, one interval per target) and, for every exposure, runs the one-way chai
    recorded), only where the object is above the limit in darkness;
 5. irradiance at the aperture ``I = f_Sun I_s Î / r^2`` (thesis 2.102 with 2.36; :mod:`lcsim_core.units`,
    the solar constant scaled to the object's actual distance from the Sun);
-6. sky background along the line of sight (:func:`lcsim_core.sky.background_counts`), airmass
-   (Pickering), then stamp-mode noisy measurements (:func:`lcsim_core.observe.simulate_light_curve`,
-   thesis 2.103-2.109 fixed) with SINT at the airmass;
+6. sky background along the line of sight, airmass (Pickering) and stamp-mode noisy measurements
+   with SINT at the airmass (:func:`lcsim_core.observe.station_light_curve`, thesis 2.103-2.109
+   fixed);
 7. flags: the measurement flags of :mod:`lcsim_core.observe` plus, where no measurement was made
    (NaN values, :data:`~lcsim_core.observe.FLAG_NOT_OBSERVABLE`), one bit per failed constraint
    (:data:`FLAG_BITS`). An exposure whose expected SNR is at or below the station limit is still
@@ -61,7 +61,7 @@ from astropy.table import Table
 from astropy.time import Time
 
 from . import attitude as att
-from . import ccd, constraints, frames, observe, orbit, render, sky, units
+from . import ccd, constraints, frames, observe, orbit, render, units
 from .errors import InputError
 from .io import save_figure, write_table
 from .paths import MODEL_DIR
@@ -421,8 +421,6 @@ def simulate_exposures(obj: orbit.CatalogObject, scene: Scene, t_mid: Time, stat
     ihat = np.full(n, np.nan)
     irr_true = np.full(n, np.nan)
     phase = np.full(n, np.nan)
-    bg = np.zeros(n)
-    airmass = np.ones(n)
     lc = None
     notes = {}
     if ix.size:
@@ -439,18 +437,18 @@ def simulate_exposures(obj: orbit.CatalogObject, scene: Scene, t_mid: Time, stat
             lc = render.normalized_irradiance(scene.model, sun_b, obs_b, engine="convex")
             notes["engine_note"] = f"shadowed engine unavailable ({exc}); convex facet sum WITHOUT shadows"
         ihat[ix] = lc.Ihat
-        f_sun = g.f_sun[0][ix]
-        irr_true[ix] = units.irradiance_from_normalized(lc.Ihat * f_sun, d_obs, sun_distance_au=d_sun / units.AU_M)
+        irr_true[ix] = units.irradiance_from_normalized(lc.Ihat * g.f_sun[0][ix], d_obs,
+                                                        sun_distance_au=d_sun / units.AU_M)
         phase[ix] = np.arccos(np.clip(np.einsum("ni,ni->n", sun_u, obs_u), -1.0, 1.0))
-        el, az = g.el_rad[0][ix], g.az_rad[0][ix]
-        b = sky.background_counts(station, t_mid[ix], az, el, telescope=telescope)
-        bg[ix] = b.total
-        airmass[ix] = ccd.pickering_airmass(0.5 * np.pi - el)
-        notes["background_terms"] = ", ".join(b.terms)
-        notes["background_skipped"] = "; ".join(f"{k}: {v}" for k, v in b.skipped.items())
     ok = res.observable[0]
-    meas = observe.simulate_light_curve(irr_true, telescope, rng, background_e_per_pix_s=bg, airmass=airmass,
-                                        valid=ok, snr_limit=station.constraints.snr_limit)
+    # the sky only matters where something is measured; elsewhere a harmless zenith pointing
+    el = np.where(need, g.el_rad[0], 0.5 * np.pi)
+    az = np.where(need, g.az_rad[0], 0.0)
+    meas, bg = observe.station_light_curve(station, t_mid, az, el, np.where(need, irr_true, 0.0), rng, valid=ok,
+                                           telescope=telescope)
+    notes["background_terms"] = ", ".join(bg.terms)
+    notes["background_skipped"] = "; ".join(f"{k}: {v}" for k, v in bg.skipped.items())
+    airmass = np.where(need, ccd.pickering_airmass(0.5 * np.pi - el), np.nan)
     flags = meas.flags.copy()
     nob = ~ok
     flags[nob & ~res.valid[0]] |= FLAG_NO_ORBIT
@@ -472,7 +470,7 @@ def simulate_exposures(obj: orbit.CatalogObject, scene: Scene, t_mid: Time, stat
         "Ihat": ihat * u.m ** 2, "f_sun": g.f_sun[0],
         "phase_angle": np.degrees(phase) * u.deg, "range": g.range_m[0] * u.m,
         "elevation": np.degrees(g.el_rad[0]) * u.deg, "azimuth": np.degrees(g.az_rad[0]) * u.deg,
-        "moon_sep": np.degrees(g.moon_sep_rad[0]) * u.deg, "airmass": np.where(need, airmass, np.nan),
+        "moon_sep": np.degrees(g.moon_sep_rad[0]) * u.deg, "airmass": airmass,
         "background": np.where(need, meas.background_e_per_pix, np.nan) * e,
     })
     tab.meta.update(notes)
@@ -481,28 +479,23 @@ def simulate_exposures(obj: orbit.CatalogObject, scene: Scene, t_mid: Time, stat
 
 # --------------------------------------------------------------------------- frames
 def _write_frames(tab: Table, idx: np.ndarray, obj, station, telescope, rng, out: Path, stem: str) -> list[Path]:
-    """FITS frames (:mod:`lcsim_core.synth`, rate tracking: the object a point at the centre, the stars
-    streaking) of the exposures ``idx`` of ``tab``; each written atomically as it is made."""
+    """FITS frames of the exposures ``idx`` of ``tab`` (:func:`lcsim_core.synth.object_frame`, rate
+    tracking: the object a point at the centre, the stars streaking), each written atomically."""
     from . import synth
 
     dt = telescope.integration_time_s
     cat = orbit.Catalog(list(obj.tles))
     paths = []
     for k in idx:
-        t = tab["time"][k]
-        tt = t + np.array([-0.5, 0.0, 0.5]) * dt * u.s
-        r = orbit.propagate(cat, tt, with_velocity=False, interp_tol_m=None).r_gcrs_m[0]
-        top = frames.topocentric(r, tt, station.location)
-        w = synth.frame_wcs(top.ra_rad[1], top.dec_rad[1], telescope)
-        x, y = w.all_world2pix(np.degrees(top.ra_rad), np.degrees(top.dec_rad), 0)
-        rate = ((x[2] - x[0]) / dt, (y[2] - y[0]) / dt)
-        fr = synth.synthesize_frame(telescope, rng, ra_rad=top.ra_rad[1], dec_rad=top.dec_rad[1],
-                                    t_start=t - 0.5 * dt * u.s, tracking="rate",
-                                    object_e=float(tab["mean_counts"][k]), object_rate_pix_s=rate,
-                                    background_e_per_pix=float(tab["background"][k]),
-                                    airmass=float(tab["airmass"][k]), station=station,
-                                    object_name=f"{obj.name} ({obj.satnum})")
-        fr.header["NORADID"] = (int(obj.satnum), "NORAD catalogue number")
+        t_start = tab["time"][k] - 0.5 * dt * u.s
+        ends = t_start + np.array([0.0, dt]) * u.s
+        r = orbit.propagate(cat, ends, with_velocity=False, interp_tol_m=None).r_gcrs_m[0]
+        top = frames.topocentric(r, ends, station.location)
+        fr = synth.object_frame(station, rng, t_start=t_start, ra_rad=top.ra_rad, dec_rad=top.dec_rad,
+                                az_rad=math.radians(float(tab["azimuth"][k])),
+                                el_rad=math.radians(float(tab["elevation"][k])),
+                                irradiance_w_m2=float(tab["irradiance_true"][k]), tracking="rate",
+                                telescope=telescope, object_name=str(obj.name), norad_id=int(obj.satnum))
         p = out / "frames" / f"{stem}_{k:05d}.fits"
         synth.write_fits(fr, p)
         paths.append(p)
