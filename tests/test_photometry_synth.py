@@ -17,14 +17,12 @@ def setup():
     return synth, station, cat
 
 
-@pytest.mark.parametrize("tracking", ["sidereal", "rate"])
-def test_synth_frame_object_flux_position_and_irradiance(setup, tracking, tmp_path):
+def _synth_row(setup, tracking, irr, tmp_path):
     synth, station, cat = setup
     t0 = Time("2024-06-18T05:00:00", scale="utc")
     dt = station.telescope.integration_time_s
     t = t0 + TimeDelta(np.array([0.0, dt / 2, dt]), format="sec")
     topo = frames.topocentric(orbit.propagate(cat, t).r_gcrs_m[0], t, station.location)
-    irr = 1.0e-13                                      # W/m^2, ~13.5 mag: SNR ~35 on the POGS sky
     fr = synth.object_frame(station, np.random.default_rng(11), t_start=t0, ra_rad=topo.ra_rad[[0, 2]],
                             dec_rad=topo.dec_rad[[0, 2]], az_rad=float(topo.az_rad[1]), el_rad=float(topo.el_rad[1]),
                             irradiance_w_m2=irr, tracking=tracking, norad_id=51850, object_name="GOES 18")
@@ -33,7 +31,13 @@ def test_synth_frame_object_flux_position_and_irradiance(setup, tracking, tmp_pa
     frame = read_frame(path, station=station)
     row = process_frame(frame, lambda f: predict_track(cat, f.t_start, f.exposure_s, f.location, f.wcs),
                         station=station)
-    h = fr.header
+    return row, fr.header
+
+
+@pytest.mark.parametrize("tracking", ["sidereal", "rate"])
+def test_synth_frame_object_flux_position_and_irradiance(setup, tracking, tmp_path):
+    irr = 1.0e-13                                      # W/m^2, ~13.5 mag: SNR ~35 on the POGS sky
+    row, h = _synth_row(setup, tracking, irr, tmp_path)
     assert row["tracking"] == tracking and row["confidence"] > 0.9
     assert row["flags"] & ~Flags.SINT_FALLBACK == 0, row["flag_names"]     # too few G <= 10 stars in 0.8 deg
     dx, dy = row["x"] - h["OBJX"], row["y"] - h["OBJY"]
@@ -45,4 +49,14 @@ def test_synth_frame_object_flux_position_and_irradiance(setup, tracking, tmp_pa
     truth_adu = h["OBJCNT"] / h["GAIN"]
     assert abs(row["flux_adu"] - truth_adu) < 3 * row["flux_err_adu"]
     assert row["flux_err_adu"] / truth_adu < 0.05
+    assert abs(row["irradiance_w_m2"] - irr) < 3 * row["irradiance_err_w_m2"]
+
+
+def test_faint_trail_found_by_the_trail_filter(setup, tmp_path):
+    """SNR ~5 over a 206 px trail: no single PSF-sized piece passes 5 sigma, the trail filter does."""
+    irr = 1.5e-14
+    row, h = _synth_row(setup, "sidereal", irr, tmp_path)
+    assert "trail filter" in row["note"] and row["confidence"] > 0.9
+    assert row["flags"] & ~Flags.SINT_FALLBACK == 0, row["flag_names"]
+    assert abs(row["flux_adu"] - h["OBJCNT"] / h["GAIN"]) < 3 * row["flux_err_adu"]
     assert abs(row["irradiance_w_m2"] - irr) < 3 * row["irradiance_err_w_m2"]

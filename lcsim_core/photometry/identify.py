@@ -130,16 +130,17 @@ def _trail_kernel(trail: tuple[float, float], sigma: float) -> np.ndarray:
     return k / k.sum()
 
 
-def streak_filter_peak(data: np.ndarray, level: np.ndarray, x: float, y: float, trail: tuple[float, float],
-                       sigma: float, radius: float) -> tuple[float, float, float]:
+def streak_filter_peak(data: np.ndarray, level: np.ndarray, rms: np.ndarray, x: float, y: float,
+                       trail: tuple[float, float], sigma: float, radius: float) -> tuple[float, float, float]:
     """Centre of a streak of known trail near (x, y): the peak of the trail-matched filter within ``radius``.
 
-    ``data`` is the frame and ``level`` its background map. The filter (the PSF swept
+    ``data`` is the frame, ``level`` and ``rms`` its background maps. The filter (the PSF swept
     along the predicted trail, ``cv2.filter2D``) collects the whole trail's
     signal, so a faint streak that the point filter breaks into fragments
     still gives one clean peak at its midpoint; the centroid of the filtered
-    image above half the peak gives the sub-pixel position. Returns (x, y, peak value
-    of the filtered image), NaNs when the search box is off the frame.
+    image above half the peak gives the sub-pixel position. Returns (x, y,
+    SNR of the peak: filtered value / (pixel RMS x the kernel's L2 norm)),
+    NaNs when the search box is off the frame.
     """
     k = _trail_kernel(trail, sigma)
     half = k.shape[0] // 2
@@ -158,4 +159,5 @@ def streak_filter_peak(data: np.ndarray, level: np.ndarray, x: float, y: float, 
     top = np.maximum(f - 0.5 * f[i, j], 0.0)
     _, lab = cv2.connectedComponents((top > 0).astype(np.uint8), connectivity=8)
     top = np.where(lab == lab[i, j], top, 0.0)
-    return float(np.sum(top * gx) / np.sum(top)), float(np.sum(top * gy) / np.sum(top)), float(f[i, j])
+    snr = f[i, j] / (rms[ya + i, xa + j] * np.sqrt(np.sum(k.astype(np.float64) ** 2)))
+    return float(np.sum(top * gx) / np.sum(top)), float(np.sum(top * gy) / np.sum(top)), float(snr)

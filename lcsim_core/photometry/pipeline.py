@@ -179,33 +179,49 @@ def process_frame(frame: Frame, predict=None, config: PhotometryConfig | None = 
         elif m.confidence < cfg.min_confidence:
             flags |= Flags.LOW_CONFIDENCE
 
+    # a trailed object (sidereal tracking): the trail-matched filter centres it, and finds it when the point
+    # filter saw only fragments or nothing
+    obj_xy = (float(src.x[obj]), float(src.y[obj])) if obj >= 0 else None
+    long_trail = pred is not None and tracking == "sidereal" and np.hypot(*obj_trail) >= 2 * fwhm
+    if long_trail:
+        near = obj_xy if obj_xy is not None else (pred.x_mid, pred.y_mid)
+        radius = 0.5 * np.hypot(*obj_trail) + fwhm if obj_xy is not None else cfg.search_radius_arcsec / scale
+        xs, ys, snr = streak_filter_peak(data, bkg.level, bkg.rms, *near, obj_trail, sigma_eff, radius)
+        if obj_xy is not None and np.isfinite(xs):
+            obj_xy = (xs, ys)
+        elif obj_xy is None and np.isfinite(snr) and snr > cfg.detect_nsigma:
+            d = float(np.hypot(xs - pred.x_mid, ys - pred.y_mid))
+            like = np.exp(-0.5 * (d * scale / cfg.sigma_pos_arcsec) ** 2)
+            conf = float(like / (like + np.exp(-4.5)))
+            obj_xy = (xs, ys)
+            flags &= ~Flags.NO_MATCH
+            flags |= Flags.LOW_CONFIDENCE if conf < cfg.min_confidence else 0
+            row.update(confidence=conf, distance_px=d)
+            notes.append(f"found by the trail filter (SNR {snr:.1f})")
+
     # stars matched to the catalogue (never the object)
     si, sj = match_nearest(src.x, src.y, star_xy[:, 0], star_xy[:, 1], cfg.star_match_px + 0.5 * np.hypot(*star_trail))
     keep = si != obj
     si, sj = si[keep], sj[keep]
 
     exclude = cv2.dilate((src.labels > 0).astype(np.uint8), np.ones((5, 5), np.uint8)) > 0
-    idx = np.concatenate([[obj] if obj >= 0 else [], si]).astype(int)
-    trails = [obj_trail] * (obj >= 0) + [star_trail] * si.size
-    own = src.label[idx][:, None]
-    if idx.size:
+    has_obj = obj_xy is not None
+    trails = [obj_trail] * has_obj + [star_trail] * si.size
+    cx = np.concatenate([[obj_xy[0]] if has_obj else [], src.x[si]])
+    cy = np.concatenate([[obj_xy[1]] if has_obj else [], src.y[si]])
+    own = np.concatenate([[src.label[obj] if obj >= 0 else 0] if has_obj else [], src.label[si]]).astype(int)[:, None]
+    if has_obj and long_trail:
+        # a faint trail breaks into fragments under the point filter: every fragment on it is the object's own
+        on = _seg_dist(src.x, src.y, cx[0] - obj_trail[0] / 2, cy[0] - obj_trail[1] / 2,
+                       cx[0] + obj_trail[0] / 2, cy[0] + obj_trail[1] / 2) < r_ap
+        on[si] = False
+        frags = src.label[on]
+        own = np.tile(own, (1, max(frags.size, 1)))
+        own[0, :frags.size] = frags
+    if cx.size:
         tx = np.array([t[0] for t in trails])
         ty = np.array([t[1] for t in trails])
         is_pill = np.hypot(tx, ty) >= 1.0
-        cx, cy = src.x[idx].copy(), src.y[idx].copy()
-        if obj >= 0 and np.hypot(*obj_trail) >= 2 * fwhm:
-            # a faint trail breaks into fragments under the point filter: centre it with the trail filter,
-            # and count every fragment on it as the object's own
-            xs, ys, _ = streak_filter_peak(data, bkg.level, cx[0], cy[0], obj_trail, sigma_eff,
-                                           0.5 * np.hypot(*obj_trail) + fwhm)
-            if np.isfinite(xs):
-                cx[0], cy[0] = xs, ys
-            on = _seg_dist(src.x, src.y, cx[0] - obj_trail[0] / 2, cy[0] - obj_trail[1] / 2,
-                           cx[0] + obj_trail[0] / 2, cy[0] + obj_trail[1] / 2) < r_ap
-            on[si] = False
-            frags = src.label[on]
-            own = np.tile(src.label[idx][:, None], (1, max(frags.size, 1)))
-            own[0, :frags.size] = frags
         x1 = np.where(is_pill, cx - tx / 2, np.nan)
         y1 = np.where(is_pill, cy - ty / 2, np.nan)
         x2 = np.where(is_pill, cx + tx / 2, np.nan)
@@ -221,7 +237,7 @@ def process_frame(frame: Frame, predict=None, config: PhotometryConfig | None = 
         total_err = ph.flux_err / frac
     zp = None
     if si.size:
-        off = 1 if obj >= 0 else 0
+        off = 1 if has_obj else 0
         ok = ph.flags[off:] == 0
         zp = fit_zero_point(total[off:][ok], total_err[off:][ok], frame.exposure_s, stars["g"][sj][ok],
                             min_stars=cfg.min_zp_stars, g_to_instrument=cfg.g_to_instrument)
@@ -229,7 +245,7 @@ def process_frame(frame: Frame, predict=None, config: PhotometryConfig | None = 
         if zp.ok:
             row.update(zp=zp.zp, zp_err=zp.err)
 
-    if obj >= 0:
+    if has_obj:
         f, fe = float(total[0]), float(total_err[0])
         of = int(ph.flags[0])
         # a catalogue star on the object's aperture (stars trail along star_trail)
@@ -239,7 +255,7 @@ def process_frame(frame: Frame, predict=None, config: PhotometryConfig | None = 
             near = _seg_dist(star_xy[:, 0], star_xy[:, 1], ox1, oy1, ox2, oy2) - 0.5 * np.hypot(*star_trail)
             if np.any(near < r_ap + fwhm):
                 of |= Flags.BLEND
-        if _merged_star(src, obj, f, float(np.hypot(*obj_trail)), sigma_eff, float(ph.sigma_pix[0])):
+        if obj >= 0 and _merged_star(src, obj, f, float(np.hypot(*obj_trail)), sigma_eff, float(ph.sigma_pix[0])):
             of |= Flags.BLEND
         flags |= of
         row.update(x=float(cx[0]), y=float(cy[0]), flux_adu=f, flux_err_adu=fe,
