@@ -587,9 +587,13 @@ class ShadowRenderer:
 
     def release(self) -> None:
         """Free the GPU objects."""
-        for color, depth_rb, shadow, fbo_sun in self._atlas.values():
+        for color, depth_rb, shadow, fbo_sun, ms in self._atlas.values():
             for o in (fbo_sun, depth_rb, color, shadow):
                 o.release()
+            if ms is not None:
+                for att in (*ms.color_attachments, ms.depth_attachment):
+                    att.release()
+                ms.release()
         self._atlas.clear()
         for o in (self.vao_shade, self.vao_depth, self.vbo, self.ibo, self.inst, self.face_tex):
             o.release()
