@@ -110,7 +110,6 @@ def register(subparsers) -> None:
 def run(args) -> int:
     """Handler of ``lcsim night``; returns the exit status."""
     import astropy.units as u
-    import numpy as np
     from astropy.time import Time
 
     from lcsim_core import night, observe
@@ -164,15 +163,19 @@ def run(args) -> int:
         for w in plan.warnings:
             print(f"lcsim night: warning: {w}", file=sys.stderr)
     print("wrote " + ", ".join(str(p) for p in paths.values()))
+    if snr_fn is not None:
+        print(f"SNR constraint: a Lambertian sphere of albedo-area {args.snr_albedo_area:g} m^2 against the sky at the "
+              f"line of sight, limit {station.constraints.snr_limit:g} (--snr-albedo-area, --no-snr)")
     if args.plan_only:
         return 0
-    return _simulate(args, plan, catalog, station, np)
+    return _simulate(args, plan, catalog, station)
 
 
-def _simulate(args, plan, catalog, station, np) -> int:
+def _simulate(args, plan, catalog, station) -> int:
     """Simulate the plan's windows (or --target); print what was written; 130 on Ctrl-C."""
     from pathlib import Path
 
+    import numpy as np
     from tqdm import tqdm
 
     from lcsim_core import night
@@ -193,6 +196,7 @@ def _simulate(args, plan, catalog, station, np) -> int:
             bar.update(p.done - bar.n)
 
     print(f"simulating (seed {seed}; --seed {seed} repeats it) ...")
+    result = None
     try:
         with quiet_eop():
             result = night.simulate_night(plan, station, catalog=catalog, targets=args.target, model=args.model,
@@ -201,17 +205,17 @@ def _simulate(args, plan, catalog, station, np) -> int:
                                           max_objects=args.max_objects or None,
                                           max_exposures=args.max_exposures or None)
     except night.SimulationInterrupted as exc:
+        result = exc.result
+    finally:
         if bar is not None:
             bar.close()
-        kept = exc.result.objects
-        print(exc.result.summary())
+    if result.interrupted:
+        kept = result.objects
+        print(result.summary())
         files = [str(p) for o in kept for k, p in o.paths.items() if k != "frames"]
         print(f"lcsim night: interrupted; kept {len(kept)} finished object(s)"
               + (": " + ", ".join(files) if files else "") + "; nothing partial was written", file=sys.stderr)
         return 130
-    finally:
-        if bar is not None:
-            bar.close()
     print(result.summary())
     if not result.objects:
         print("no object to simulate (no observable window); nothing written")
