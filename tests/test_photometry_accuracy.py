@@ -151,7 +151,7 @@ def test_zero_point_from_20_plus_gaia_stars_and_calibrated_object(rng):
 
 def test_equal_or_better_than_photutils(rng):
     """Same frame, same apertures: lcsim (mesh background + local annulus) vs photutils Background2D + exact."""
-    photutils = pytest.importorskip("photutils")
+    pytest.importorskip("photutils")
     from photutils.aperture import CircularAperture, aperture_photometry as pu_phot
     from photutils.background import Background2D, MedianBackground
     from astropy.stats import SigmaClip

@@ -1,16 +1,21 @@
 """Frame -> measurement, and a night of frames -> a light-curve file written after every frame.
 
 One frame: background and RMS maps, detection, tracking mode (header or the
-stars' shapes), the object's predicted track, identification, aperture
-photometry of the object and of the catalogue stars (circles for points,
-stadia along the expected trail for streaks), aperture correction to total
-flux, zero point from the stars (or the SINT fallback), magnitude and
-irradiance. Whatever goes wrong in one frame becomes flags and a note in its
-row; the night goes on.
+stars' shapes), the object's predicted track, identification, for a trailed
+object the trail-matched filter (centre, fragments, faint trails the point
+filter misses), aperture photometry of the object and of the catalogue stars
+(circles for points, stadia along the expected trail for streaks), aperture
+correction to total flux, zero point from the stars (or the SINT fallback),
+magnitude and irradiance. Whatever goes wrong in one frame becomes flags and
+a note in its row; the night goes on.
+
+The light-curve file is rewritten whole after each frame (atomically, by
+``lcsim_core.io.write_table``): O(n^2) in rows, ~30 ms per write at 1,000
+rows, small next to a frame's processing.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
 import cv2
