@@ -519,7 +519,11 @@ def plot_light_curve(tab: Table, title: str = ""):
     measured = np.isfinite(mag)
     clean = measured & (flags == 0)
     flagged = measured & (flags != 0)
-    ax.plot(x, np.asarray(tab["magnitude_true"], float), color="0.2", lw=0.8, label="model (noiseless)")
+    model = np.asarray(tab["magnitude_true"], float)
+    win = np.asarray(tab["window"]) if "window" in tab.colnames else np.zeros(len(tab), int)
+    for k, w in enumerate(np.unique(win)):                  # one line per window: no line across the gaps
+        sel = win == w
+        ax.plot(x[sel], model[sel], color="0.2", lw=0.8, label="model (noiseless)" if k == 0 else None)
     ax.errorbar(x[clean], mag[clean], yerr=err[clean], fmt=".", ms=3, lw=0.5, color="tab:blue",
                 label=f"measured ({int(clean.sum())})")
     if flagged.any():
@@ -530,8 +534,10 @@ def plot_light_curve(tab: Table, title: str = ""):
         trans = ax.get_xaxis_transform()
         ax.plot(x[nob], np.full(nob.sum(), 0.02), "|", color="0.5", ms=6, transform=trans,
                 label=f"not observable ({int(nob.sum())})")
-    if measured.any():
-        lo, hi = np.nanmin(mag - np.nan_to_num(err)), np.nanmax(mag + np.nan_to_num(err))
+    shown = np.concatenate([(mag - np.nan_to_num(err))[measured], (mag + np.nan_to_num(err))[measured],
+                            model[np.isfinite(model)]])
+    if shown.size:
+        lo, hi = shown.min(), shown.max()
         pad = 0.1 * max(hi - lo, 0.2)
         ax.set_ylim(hi + pad, lo - pad)
     else:
