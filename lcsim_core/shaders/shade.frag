@@ -8,7 +8,7 @@ uniform int two_sided;
 uniform int mat_model[MAX_MATS];
 uniform vec4 mat_p[MAX_MATS];
 uniform vec4 mat_q[MAX_MATS];
-flat in int v_step;
+flat in mat3 v_rot;
 flat in vec3 v_sun;
 flat in vec3 v_obs;
 in vec3 v_shadow;
@@ -20,16 +20,10 @@ void main() {
     vec4 b = texelFetch(face_data, at + ivec2(1, 0), 0);
     vec3 N = a.xyz;
     vec3 U = b.xyz;
-    int part = int(b.w + 0.5);
-    if (part >= first_rotated) {
-        mat3 R = part_rotation(part, v_step);
-        N = R * N;
-        U = R * U;
-    }
-    if (!gl_FrontFacing) {
-        if (two_sided == 0) discard;
-        N = -N;
-    }
+    N = v_rot * N;               // the provoking vertex belongs to the face's part
+    U = v_rot * U;
+    // closed meshes cull back faces, so no discard here (it would disable early depth tests)
+    if (two_sided == 1 && !gl_FrontFacing) N = -N;
     float nl = dot(N, v_sun);
     float vis = 1.0;
     if (use_shadow == 1 && nl > 0.0) {

@@ -6,7 +6,7 @@ in vec3 in_sun;
 in vec3 in_oe1;
 in vec3 in_oe2;
 in vec3 in_obs;
-flat out int v_step;
+flat out mat3 v_rot;     // the part's rotation (same for every vertex of a part)
 flat out vec3 v_sun;
 flat out vec3 v_obs;
 out vec3 v_shadow;       // atlas texture coordinates and depth in the Sun view
@@ -14,11 +14,12 @@ void main() {
     int k = gl_InstanceID;
     int part = int(in_part + 0.5);
     vec3 p = in_pos;
+    mat3 R = mat3(1.0);
     if (part >= first_rotated) {
-        mat3 R = part_rotation(part, k);
+        R = part_rotation(part, k);
         p = pivots[part] + R * (in_pos - pivots[part]);
     }
-    v_step = k;
+    v_rot = R;
     v_sun = in_sun;
     v_obs = in_obs;
     vec4 s = tile_clip(p, in_se1, in_se2, in_sun, k);
