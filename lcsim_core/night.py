@@ -50,7 +50,6 @@ from __future__ import annotations
 import math
 import os
 import re
-import warnings
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any, Callable, Sequence
@@ -697,9 +696,15 @@ def _finish_object(obj, scene, rows, parts, lc, station, telescope, rng, out, n_
     """Stack an object's windows, add the metadata, write its files (atomically, each complete)."""
     from astropy.table import vstack
 
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")          # metadata of the chunks merge with identical values
-        tab = vstack(parts, metadata_conflicts="silent") if len(parts) > 1 else parts[0]
+    notes = {}
+    for p in parts:                              # the chunks' notes, each value once, in order
+        for k, v in p.meta.items():
+            notes.setdefault(k, [])
+            if v and v not in notes[k]:
+                notes[k].append(v)
+        p.meta.clear()
+    tab = vstack(parts) if len(parts) > 1 else parts[0]
+    tab.meta.update({k: " | ".join(v) for k, v in notes.items()})
     age = (tab["time"][0] - obj.tles[-1].epoch).to_value(u.day) if obj.tles else np.nan
     meas = int(np.isfinite(np.asarray(tab["counts"], float)).sum())
     tab.meta.update({
