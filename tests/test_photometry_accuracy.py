@@ -207,3 +207,27 @@ def test_psf_centroid_has_no_pixel_phase_bias(rng):
     xw, yw, _ = windowed_centroid(st, np.full(n, float(c)), c + off + 0.0, SIGMA_EFF)
     xf, yf, _ = psf_centroid(st, xw, yw, SIGMA)
     assert np.sqrt(np.mean((xf - x) ** 2 + (yf - y - off) ** 2)) < 0.002
+
+
+def test_zero_point_from_trailed_stars_under_rate_tracking(rng):
+    """Rate tracking: the stars trail 25 px (stadia along minus the object's motion), the object is a point."""
+    from station_config import load_station
+    shape = (1024, 1024)
+    wcs = pt.make_wcs(shape, 290.0, 15.0, 6.0, rot_deg=35.0)
+    t0 = Time("2026-07-01T06:00:00", scale="utc")
+    zp_true, exptime, gain = 17.0, 5.0, 1.3                    # a deeper camera: trails spread the light
+    noise = pt.Noise(sky_e=300, read_e=5, gain=gain, saturation_adu=65535)
+    obj_xy, obj_mag = (500.3, 611.7), 8.3
+    obj_trail = (20.0, 15.0)                                   # object motion against the stars, px
+    data, stars = pt.catalog_frame(wcs, shape, t0 + TimeDelta(2.5, format="sec"), zp_true, exptime, 1.3, noise,
+                                   rng, star_trail=(-obj_trail[0], -obj_trail[1]),
+                                   points=[(*obj_xy, gain * exptime * 10 ** (-0.4 * (obj_mag - zp_true)))])
+    h = pt.frame_header(date_obs=t0.isot, exptime=exptime, gain=gain, wcs=wcs, tracking="RATE")
+    ra, dec = wcs.pixel_to_world_values(*obj_xy)
+    x, y = obj_xy
+    pred = Prediction(x - 10.0, y - 7.5, x, y, x + 10.0, y + 7.5, float(ra), float(dec), 3.6e7, 0.8, 0.1)
+    row = process_frame(frame_from_array(data, h), lambda f: pred, station=load_station("POGS"))
+    assert row["n_zp_stars"] >= 20
+    assert abs(row["zp"] - zp_true) <= 0.02
+    assert row["calibration"] == "gaia" and row["flags"] == 0, row["flag_names"]
+    assert abs(row["mag"] - obj_mag) < 3 * row["mag_err"] + 0.02

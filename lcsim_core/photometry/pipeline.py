@@ -51,6 +51,7 @@ class PhotometryConfig:
     min_confidence: float = 0.6            # a tie between two candidates scores <= 0.5
     star_match_px: float = 3.0
     min_zp_stars: int = 3
+    zp_min_snr: float = 10.0                # fainter stars would bias log(flux) (and add little)
     g_to_instrument: float = 0.0
     sint_e_per_s_per_w_m2: float | None = None   # fallback calibration; else from the station if given
     default_fwhm_px: float = 2.5
@@ -204,22 +205,36 @@ def process_frame(frame: Frame, predict=None, config: PhotometryConfig | None = 
             row.update(confidence=conf, distance_px=d)
             notes.append(f"found by the trail filter (SNR {snr:.1f})")
 
-    # stars matched to the catalogue (never the object)
+    # catalogue stars: detected ones at their measured centres (never the object), the others forced at the
+    # catalogue position moved by the median detection offset (WCS zero-point error)
     si, sj = match_nearest(src.x, src.y, star_xy[:, 0], star_xy[:, 1], cfg.star_match_px + 0.5 * np.hypot(*star_trail))
     keep = si != obj
     si, sj = si[keep], sj[keep]
+    shift = (np.median(src.x[si] - star_xy[sj, 0]), np.median(src.y[si] - star_xy[sj, 1])) if si.size >= 3 else (0, 0)
+    forced = np.setdiff1d(np.arange(len(star_xy)), sj)
+    has_obj = obj_xy is not None
+    if has_obj:
+        forced = forced[np.hypot(star_xy[forced, 0] - obj_xy[0], star_xy[forced, 1] - obj_xy[1]) > r_out]
+    ny, nx = data.shape
+    fx, fy = star_xy[forced, 0] + shift[0], star_xy[forced, 1] + shift[1]
+    inside = (fx > r_out) & (fx < nx - 1 - r_out) & (fy > r_out) & (fy < ny - 1 - r_out)
+    forced, fx, fy = forced[inside], fx[inside], fy[inside]
+    flab = src.labels[np.rint(fy).astype(int), np.rint(fx).astype(int)]
+    star_x = np.concatenate([src.x[si], fx])
+    star_y = np.concatenate([src.y[si], fy])
+    star_cat = np.concatenate([sj, forced]).astype(int)
+    star_lab = np.concatenate([src.label[si], flab]).astype(int)
 
     exclude = cv2.dilate((src.labels > 0).astype(np.uint8), np.ones((5, 5), np.uint8)) > 0
-    has_obj = obj_xy is not None
-    trails = [obj_trail] * has_obj + [star_trail] * si.size
-    cx = np.concatenate([[obj_xy[0]] if has_obj else [], src.x[si]])
-    cy = np.concatenate([[obj_xy[1]] if has_obj else [], src.y[si]])
-    own = np.concatenate([[src.label[obj] if obj >= 0 else 0] if has_obj else [], src.label[si]]).astype(int)[:, None]
+    trails = [obj_trail] * has_obj + [star_trail] * star_cat.size
+    cx = np.concatenate([[obj_xy[0]] if has_obj else [], star_x])
+    cy = np.concatenate([[obj_xy[1]] if has_obj else [], star_y])
+    own = np.concatenate([[src.label[obj] if obj >= 0 else 0] if has_obj else [], star_lab]).astype(int)[:, None]
     if has_obj and long_trail:
         # a faint trail breaks into fragments under the point filter: every fragment on it is the object's own
         on = _seg_dist(src.x, src.y, cx[0] - obj_trail[0] / 2, cy[0] - obj_trail[1] / 2,
                        cx[0] + obj_trail[0] / 2, cy[0] + obj_trail[1] / 2) < r_ap
-        on[si] = False
+        on[si] = False                      # catalogue stars on the trail stay blends
         frags = src.label[on]
         own = np.tile(own, (1, max(frags.size, 1)))
         own[0, :frags.size] = frags
@@ -241,10 +256,10 @@ def process_frame(frame: Frame, predict=None, config: PhotometryConfig | None = 
         total = ph.flux / frac
         total_err = ph.flux_err / frac
     zp = None
-    if si.size:
+    if star_cat.size:
         off = 1 if has_obj else 0
-        ok = ph.flags[off:] == 0
-        zp = fit_zero_point(total[off:][ok], total_err[off:][ok], frame.exposure_s, stars["g"][sj][ok],
+        ok = (ph.flags[off:] == 0) & (total[off:] > cfg.zp_min_snr * total_err[off:])
+        zp = fit_zero_point(total[off:][ok], total_err[off:][ok], frame.exposure_s, stars["g"][star_cat][ok],
                             min_stars=cfg.min_zp_stars, g_to_instrument=cfg.g_to_instrument)
         row.update(n_zp_stars=zp.n)
         if zp.ok:
