@@ -23,7 +23,8 @@ Two engines:
 
   Shadow acne: for closed meshes the Sun pass draws back faces only, so a lit face is
   compared with the far side of its own part; a slope-scaled bias covers the rest.
-  The hardware 2×2 percentage-closer filter smooths shadow edges.
+  The hardware 2×2 percentage-closer filter smooths shadow edges, and 4× MSAA in the
+  observer pass (the default) samples silhouette and face edges at 4 points per pixel.
 
 :func:`normalized_irradiance` picks the engine: convex meshes never render, and the
 shadowed engine skips the Sun pass when the object cannot shadow itself.
@@ -421,8 +422,9 @@ class ShadowRenderer:
         self.pivots = obj.pivots if isinstance(obj, Assembly) else np.zeros((1, 3))
         self.n_parts = len(self.pivots)
         # shared vertices (indexed draw: the vertex shader runs once per vertex, not per
-        # corner); every vertex belongs to one part. Flat per-face data (normal, tangent,
-        # material, part) is fetched in the fragment shader by gl_PrimitiveID.
+        # corner); every vertex belongs to one part, whose rotation reaches the fragment
+        # shader as a flat varying. Flat per-face data (normal, material, tangent) is
+        # fetched in the fragment shader by gl_PrimitiveID.
         vert_part = np.zeros(len(s.vertices))
         vert_part[s.faces.ravel()] = np.repeat(face_part, 3)
         ctx = self.ctx
@@ -435,7 +437,6 @@ class ShadowRenderer:
         fd[:m, 0, :3] = s.normals
         fd[:m, 0, 3] = s.material_index
         fd[:m, 1, :3] = default_tangents(s.normals)
-        fd[:m, 1, 3] = face_part
         self.face_tex = ctx.texture((2 * cols, rows), 4, fd.reshape(rows, 2 * cols, 4).tobytes(), dtype="f4")
         self.face_tex.filter = (moderngl.NEAREST, moderngl.NEAREST)
         self.face_cols = cols

@@ -66,11 +66,6 @@ def default_material():
     return Material("default_lambertian_cd1", "lambertian", {"C_d": 1.0})
 
 
-def _material_brdf(material):
-    """The BRDF object of a Material (built once and kept on the Material)."""
-    return material.brdf
-
-
 # --------------------------------------------------------------------------- Shape
 
 

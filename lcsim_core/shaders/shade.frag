@@ -1,5 +1,5 @@
 uniform sampler2DShadow shadow_map;
-uniform sampler2D face_data;     // per face: (normal, material), (tangent, part); 2 texels
+uniform sampler2D face_data;     // per face: (normal, material), (tangent, unused); 2 texels
 uniform int face_cols;           // faces per row of face_data
 uniform int use_shadow;
 uniform float bias_const;        // in depth units (1 = the whole 2 R depth range)

@@ -87,17 +87,17 @@ def bench_shadowed(rng):
             for r in resolutions:
                 n = _timing_steps(r)
                 rend = render.ShadowRenderer(obj, r, samples=samples)
-                rend.render(L[:8], O[:8])                              # warm-up (atlas, shaders)
+                rend.render(L[:n], O[:n])                  # warm-up: shaders and atlas allocation
                 for k in rend.timings:
                     rend.timings[k] = 0.0
                 t0 = time.perf_counter()
                 got = rend.render(L[:n], O[:n])
                 dt = time.perf_counter() - t0
+                tm = {k: v / dt for k, v in rend.timings.items()}
                 if n < N_ERR:
                     got = np.concatenate([got, rend.render(L[n:N_ERR], O[n:N_ERR])])
                 err = _mean_err(got[:N_ERR], ref)
                 bias = float(got[:N_ERR].sum() / ref.sum() - 1)
-                tm = {k: v / dt for k, v in rend.timings.items()}
                 sps = n / dt
                 rows.append(f"| {m} | {r}² | {samples or 'off'} | {n} | {sps:,.0f} | {err * 100:.3f} | "
                             f"{bias * 100:+.3f} | {tm['sun_pass'] * 100:.0f} / {tm['shade_pass'] * 100:.0f} / "
@@ -120,7 +120,7 @@ def bench_reduce(rng) -> list[str]:
         out = {}
         for how in ("mipmap", "readback"):
             rend = render.ShadowRenderer(obj, r, reduce=how)
-            rend.render(L[:8], O[:8])
+            rend.render(L, O)
             rend.timings["reduce"] = 0.0
             t0 = time.perf_counter()
             out[how] = rend.render(L, O)
