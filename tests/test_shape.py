@@ -253,3 +253,14 @@ def test_part_validation():
         Part("p", s, axis=(0, 1, 0), tracking="sun", normal=(0, 1, 0))
     with pytest.raises(InputError, match="at least one part"):
         Assembly([])
+
+
+def test_non_manifold_edge_flagged():
+    """A fin triangle on a cube edge: that edge has three faces; flagged, never silently used."""
+    m = _box()
+    a, b = m.edges_unique[0]
+    fin = np.vstack([m.vertices, (m.vertices[a] + m.vertices[b]) / 2 + [3.0, 3.0, 3.0]])
+    faces = np.vstack([m.faces, [[a, b, len(m.vertices)]]])
+    with pytest.warns(OpenMeshWarning, match="1 edges shared by more than two faces"):
+        s = Shape(trimesh.Trimesh(fin, faces, process=False), [lam()])
+    assert not s.is_closed and not s.is_convex
