@@ -90,8 +90,10 @@ FLAG_BITS = {
     FLAG_MOON: "within the Moon exclusion angle",
 }
 
-#: Exposures per processing chunk (bounds memory; progress is reported after each).
-CHUNK = 720
+#: Exposures per processing chunk: bounds memory (the shadowed engine sizes its GPU atlas to the batch:
+#: 256 tiles of 128^2 = a 2048^2 atlas; `make night` peaks at 0.56 GB RSS, 1.3 GB with 720, same run
+#: time); progress is reported after each.
+CHUNK = 256
 #: Thesis Table 2.5 (Case 2) tumbling rates, rad/s, the default for rocket bodies and debris.
 CASE2_W0_RAD_S = (0.00707107, 0.0, 0.00707107)
 #: Default rate of ``spin`` without a rate, deg/s.
@@ -266,22 +268,28 @@ def object_kind(name: str, tle) -> str:
     return "LEO/MEO/HEO"
 
 
-def default_scene(name: str, tle, *, model=None, brdf=None, attitude=None) -> Scene:
+def default_scene(name: str, tle, *, model=None, brdf=None, attitude=None, cache: dict | None = None) -> Scene:
     """The scene for one object (module docstring), with any of ``model`` (see :func:`load_scene_model`),
-    ``brdf`` (see :func:`parse_brdf`; all faces) and ``attitude`` (see :func:`parse_attitude`) overridden."""
+    ``brdf`` (see :func:`parse_brdf`; all faces) and ``attitude`` (see :func:`parse_attitude`) overridden.
+    ``cache`` (a dict kept by the caller) shares one model object between objects with the same model
+    and BRDF, so the shadowed engine keeps one renderer (and one GPU atlas) per model, not per object."""
     kind = object_kind(name, tle)
     if model is None:
         model = "cylinder" if kind == "rocket body/debris" else "box_wing"
-    obj = load_scene_model(model)
     spec = parse_attitude(attitude)
     if spec is None:
         spec = AttitudeSpec("tumble", w0_rad_s=CASE2_W0_RAD_S) if kind == "rocket body/debris" else AttitudeSpec("nadir")
     mat = parse_brdf(brdf)
+    key = (model if isinstance(model, str) else id(model), mat)
+    obj = None if cache is None else cache.get(key)
+    if obj is None:
+        obj = _with_material(load_scene_model(model), mat)
+        if cache is not None:
+            cache[key] = obj
     label = model if isinstance(model, str) else getattr(model, "name", type(model).__name__)
     if label == "box_wing":
         label = "box_wing (Sun-tracking panels)"
-    return Scene(_with_material(obj, mat), spec, kind, str(label),
-                 "model materials" if mat is None else f"{mat.brdf.name} {mat.params}")
+    return Scene(obj, spec, kind, str(label), "model materials" if mat is None else f"{mat.brdf.name} {mat.params}")
 
 
 def _inertia(obj) -> np.ndarray:
@@ -640,7 +648,8 @@ def simulate_night(plan_or_catalog, station, *, catalog=None, targets=None, star
     telescope = ccd.Telescope.from_station(station)
     dt = telescope.integration_time_s
     segs, t_ref, notes = _segments(plan_or_catalog, catalog, targets, start, stop)
-    scenes = [(o, rows, default_scene(o.name, o.tles[-1], model=model, brdf=brdf, attitude=attitude))
+    shared: dict = {}
+    scenes = [(o, rows, default_scene(o.name, o.tles[-1], model=model, brdf=brdf, attitude=attitude, cache=shared))
               for o, rows in segs]
     if max_objects is not None and len(scenes) > max_objects:
         notes.append(f"simulated the first {max_objects} of {len(scenes)} objects (cap max_objects); skipped: "
