@@ -9,7 +9,7 @@ import pytest
 from astropy.time import Time
 
 from app.cli import main
-from app.mount.clock import SystemClock
+from app.mount.clock import ScaledClock
 from app.mount.logs import close_night_logs, night_date
 from app.mount.simulator import MountSimulator
 from app.mount.tracking import SatelliteTracker, prediction_from_tle
@@ -21,9 +21,17 @@ from test_mount_support import SITE, STATION, rig, wrap_diff
 pytestmark = pytest.mark.timeout(60)
 
 
-@pytest.fixture
-def live_sim():
-    sim = MountSimulator(SITE, SystemClock(), slew_rate_deg_s=90.0)
+NIGHT = Time("2026-12-14T06:00:00").unix   # 23:00 local at POGS, Sun far below the horizon
+DAY = Time("2026-12-14T19:00:00").unix     # local noon at POGS
+
+
+@pytest.fixture(params=[NIGHT, DAY], ids=["night", "day"])
+def live_sim(request, monkeypatch):
+    """The simulator and the CLI's driver share one real-time clock started at a fixed sky time,
+    so the Sun rules are exercised deterministically, not by the hour the suite happens to run."""
+    clock = ScaledClock(request.param, scale=1.0)
+    monkeypatch.setattr("app.mount.mount.SystemClock", lambda: clock)
+    sim = MountSimulator(SITE, clock, slew_rate_deg_s=90.0)
     sim.start()
     yield sim
     sim.stop()
@@ -35,9 +43,9 @@ def test_cli_status_goto_park_and_the_night_log(live_sim, tmp_path, capsys):
     assert main(["mount", "status", *base]) == 0
     out = capsys.readouterr().out
     assert "model lcsim-sim" in out and "RA " in out
-    sun_up = SystemClock().now()
     from app.mount.safety import SafetyPolicy
-    up = math.degrees(SafetyPolicy.from_station(STATION).sun_altaz(sun_up)[1]) > -0.833
+    up = math.degrees(SafetyPolicy.from_station(STATION).sun_altaz(live_sim.clock.now())[1]) > -0.833
+    assert up == (live_sim.clock.start_unix == DAY)
     mark = len(live_sim.rx)
     rc = main(["mount", "goto", *base, "--az", "0", "--el", "45"])
     err = capsys.readouterr().err
@@ -92,10 +100,9 @@ def test_cli_track_a_tle_object(live_sim, tmp_path, capsys):
     base = ["--port", live_sim.port, "--log-dir", str(tmp_path), "--model", "auto", "--timeout-s", "1"]
     assert main(["mount", "track", *base, "--tle", tle, "--duration-s", "2"]) == 2       # several objects
     assert "choose one with --object" in capsys.readouterr().err
-    rc = main(["mount", "track", *base, "--tle", tle, "--object", "GOES 16", "--duration-s", "4",
-               "--override-sun"])
+    rc = main(["mount", "track", *base, "--tle", tle, "--object", "GOES 16", "--duration-s", "4"])
     out, err = capsys.readouterr()
-    if rc == 0:
-        assert "geo:" in out and "window " in out
-    else:                                  # daytime: the Sun may sit near GOES 16; then the rule is named
-        assert rc == 2 and "'sun_exclusion'" in err
+    if live_sim.clock.start_unix == NIGHT:
+        assert rc == 0 and "geo:" in out and "window " in out
+    else:                                  # Sun up and no override: the rule that refused is named
+        assert rc == 2 and "'sun_up'" in err, err
