@@ -512,8 +512,10 @@ def _write_frames(tab: Table, idx: np.ndarray, obj, station, telescope, rng, out
 # --------------------------------------------------------------------------- plot
 def plot_light_curve(tab: Table, title: str = ""):
     """Figure: measured magnitude against time with 1-sigma error bars (flagged measurements in
-    orange), the noiseless model magnitude as a line, unobservable exposures as grey ticks at the
-    bottom. Returns a matplotlib Figure (no pyplot state)."""
+    orange), the noiseless model magnitude as a line (one per window), unobservable exposures as grey
+    ticks at the bottom. The magnitude axis spans the model and the 1st-99th percentile of the
+    measurements (a few near-zero-count exposures would otherwise stretch it to hundreds of magnitudes).
+    Returns a matplotlib Figure (no pyplot state)."""
     from matplotlib.figure import Figure
     import matplotlib.dates as mdates
 
@@ -523,9 +525,11 @@ def plot_light_curve(tab: Table, title: str = ""):
     mag = np.asarray(tab["magnitude"], float)
     err = np.asarray(tab["magnitude_err"], float)
     flags = np.asarray(tab["flags"])
-    measured = np.isfinite(mag)
-    clean = measured & (flags == 0)
-    flagged = measured & (flags != 0)
+    shown = np.isfinite(mag)
+    clean = shown & (flags == 0)
+    flagged = shown & (flags != 0)
+    nob = (flags & observe.FLAG_NOT_OBSERVABLE) != 0
+    dark = ~nob & ~shown                                    # measured, counts <= 0: no magnitude
     model = np.asarray(tab["magnitude_true"], float)
     win = np.asarray(tab["window"]) if "window" in tab.colnames else np.zeros(len(tab), int)
     for k, w in enumerate(np.unique(win)):                  # one line per window: no line across the gaps
@@ -535,16 +539,16 @@ def plot_light_curve(tab: Table, title: str = ""):
                 label=f"measured ({int(clean.sum())})")
     if flagged.any():
         ax.errorbar(x[flagged], mag[flagged], yerr=err[flagged], fmt=".", ms=3, lw=0.5, color="tab:orange",
-                    label=f"measured, flagged low SNR/saturated ({int(flagged.sum())})")
-    nob = ~measured
+                    label=f"measured, flagged low SNR/saturated ({int(flagged.sum())})"
+                    + (f"; {int(dark.sum())} more with counts <= 0" if dark.any() else ""))
     if nob.any():
         trans = ax.get_xaxis_transform()
         ax.plot(x[nob], np.full(nob.sum(), 0.02), "|", color="0.5", ms=6, transform=trans,
                 label=f"not observable ({int(nob.sum())})")
-    shown = np.concatenate([(mag - np.nan_to_num(err))[measured], (mag + np.nan_to_num(err))[measured],
-                            model[np.isfinite(model)]])
-    if shown.size:
-        lo, hi = shown.min(), shown.max()
+    span = np.concatenate([np.nanpercentile(mag[shown], [1, 99]) if shown.any() else [],
+                           model[np.isfinite(model)]])
+    if span.size:
+        lo, hi = span.min(), span.max()
         pad = 0.1 * max(hi - lo, 0.2)
         ax.set_ylim(hi + pad, lo - pad)
     else:

@@ -56,7 +56,7 @@ in station_config/presets, your own in $LCSIM_STATIONS or ~/.config/lcsim/statio
 
 #: Default caps of the simulation (the default run finishes in well under a minute of CPU).
 DEFAULT_MAX_OBJECTS = 5
-DEFAULT_MAX_EXPOSURES = 1440
+DEFAULT_MAX_EXPOSURES = 5400
 
 
 def register(subparsers) -> None:
@@ -103,7 +103,7 @@ def register(subparsers) -> None:
                    help=f"simulate at most K objects, 0 = all (default: {DEFAULT_MAX_OBJECTS})")
     s.add_argument("--max-exposures", type=int, default=DEFAULT_MAX_EXPOSURES, metavar="N",
                    help=f"at most N exposures per window, 0 = all (default: {DEFAULT_MAX_EXPOSURES}, "
-                        "4 h of 10 s exposures)")
+                        "15 h of 10 s exposures)")
     p.set_defaults(func=run)
 
 
