@@ -393,7 +393,10 @@ class NightResult:
         lines += [f"  note: {n}" for n in self.notes]
         for o in self.objects:
             r = o.row()
-            eng = o.engine if o.resolution is None else f"{o.engine} {o.resolution}px (~{o.expected_rel_error:.2%})"
+            if o.resolution is not None:
+                eng = f"{o.engine} {o.resolution}px (~{o.expected_rel_error:.2%})"
+            else:
+                eng = o.engine + (" WITHOUT shadows (concave model)" if math.isnan(o.expected_rel_error) else "")
             lines.append(f"  {o.name[:24]:<25}{o.satnum:>6}  {o.kind:<18} {o.n_measured:>5}/{o.n_exposures:<5} "
                          f"measured  median mag {r['median_magnitude']:6.2f}  SNR {r['median_snr']:7.1f}  "
                          f"{o.model}, {o.attitude}, {eng}")

@@ -222,3 +222,41 @@ def test_frames_carry_the_exposure(station, catalog, tmp_path):
     flux = ((box - h["PEDESTAL"]) * h["GAIN"] - sky_dark).sum()
     sigma = math.sqrt(h["OBJCNT"] + box.size * (sky_dark + h["RDNOISE"] ** 2))
     assert abs(flux - h["OBJCNT"]) < 5 * sigma + 1e-3 * h["OBJCNT"]        # PSF wings beyond 8 px: < 1e-3
+
+
+def test_target_without_window_is_simulated_over_the_darkness_flagged(station, catalog):
+    from lcsim_core.plan import plan_night
+
+    plan = plan_night(catalog, station, start="2024-06-17T06:00:00", stop="2024-06-17T06:05:00", step_s=60)
+    assert not np.any(plan.windows["satnum"] == 28912)                     # METEOSAT-9: below the horizon
+    res = night.simulate_night(plan, station, catalog=catalog, targets=["28912"], rng=np.random.default_rng(2))
+    tab = res.objects[0].table
+    flags = np.asarray(tab["flags"])
+    assert len(tab) == 31 and np.all(flags & observe.FLAG_NOT_OBSERVABLE) and np.all(flags & night.FLAG_BELOW_LIMIT)
+    assert np.all(np.isnan(np.asarray(tab["counts"], float))) and np.all(np.isnan(np.asarray(tab["Ihat"], float)))
+    assert np.all(np.asarray(tab["elevation"]) < 0)
+    assert any("no observable window" in n for n in res.notes)
+
+
+def test_model_from_an_obj_path_and_gl_fallback(station, catalog, tmp_path, monkeypatch):
+    import shutil
+    from lcsim_core import render
+    from lcsim_core.paths import MODEL_DIR
+
+    for f in ("collapsed_cube.obj", "collapsed_cube.mtl"):
+        shutil.copy(MODEL_DIR / f, tmp_path / f)
+    real = render.normalized_irradiance
+
+    def no_gl(shape, sun, obs, engine="auto", **kw):
+        if engine != "convex":
+            raise render.GLUnavailableError("no EGL here")
+        return real(shape, sun, obs, engine=engine, **kw)
+
+    monkeypatch.setattr(render, "normalized_irradiance", no_gl)
+    res = night.simulate_night(catalog, station, targets=[41866], start="2024-06-17T05:00:00",
+                               stop="2024-06-17T05:01:00", model=str(tmp_path / "collapsed_cube.obj"),
+                               attitude="fixed", rng=np.random.default_rng(4))
+    obj = res.objects[0]
+    assert obj.engine == "convex" and math.isnan(obj.expected_rel_error)         # concave: no error bound
+    assert "WITHOUT shadows" in obj.table.meta["engine_note"]
+    assert obj.model.endswith("collapsed_cube.obj") and np.all(np.isfinite(np.asarray(obj.table["Ihat"], float)))
