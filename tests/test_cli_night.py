@@ -182,3 +182,14 @@ def test_ctrl_c_keeps_finished_objects_and_exits_130(tmp_path, capsys, monkeypat
     assert len(Table.read(lc / files[0])) == 3 and len(Table.read(lc / "simulation.ecsv")) == 1
     assert sorted(p.name for p in out_dir.iterdir()) == ["elevation.png", "lightcurves", "objects.ecsv",
                                                          "windows.ecsv"]
+
+
+def test_snr_constraint_is_active_by_default(tmp_path, capsys):
+    rc, out, err = _run(capsys, ["night", *SHORT, "--plan-only", "--snr-albedo-area", "1e-6", "--quiet",
+                                 "--out", str(tmp_path / "o")])
+    assert rc == 0, err
+    o = Table.read(tmp_path / "o" / "objects.ecsv")
+    assert o.meta["snr"] == "evaluated" and o["n_windows"].sum() == 0        # magnitude ~27.7: never SNR > 3
+    assert any(r.startswith("below the SNR limit (3)") for r in o["reason"])
+    rc, _, err = _run(capsys, ["night", *SHORT, "--plan-only", "--quiet", "--out", str(tmp_path / "p")])
+    assert rc == 0 and Table.read(tmp_path / "p" / "objects.ecsv")["n_windows"].sum() > 0
