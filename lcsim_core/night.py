@@ -4,8 +4,9 @@
 catalog, one interval per target) and, for every exposure, runs the one-way chain of the design notes:
 
 1. exposures: back-to-back at the station's integration time ``dt`` (readout neglected), the first
-   starting at the window start, the last starting at or before the window end; every quantity is
-   evaluated at mid-exposure (start + dt/2), the time written to the light curve;
+   starting at the window start (rounded up to a whole UTC second), the last starting at or before
+   the window end; every quantity is evaluated at mid-exposure (start + dt/2), the time written to
+   the light curve;
 2. geometry: SGP4 -> GCRS (:func:`lcsim_core.orbit.propagate`), Sun and Moon (:mod:`lcsim_core.ephemeris`
    through :func:`lcsim_core.constraints.station_frame`), the station, and every observer constraint
    re-evaluated at the exposure times (:func:`lcsim_core.constraints.evaluate`: elevation and horizon
@@ -626,6 +627,12 @@ def _segments(plan_or_catalog, catalog, targets, start, stop):
     return [(o, [(0, t0, t1)]) for o in chosen], t0, notes
 
 
+def _whole_second(t: Time) -> Time:
+    """``t`` rounded up to the next whole UTC second (exposure times without fractions of a second)."""
+    whole = Time(t.utc.isot[:19], format="isot", scale="utc")
+    return whole if whole >= t else whole + 1 * u.s
+
+
 def simulate_night(plan_or_catalog, station, *, catalog=None, targets=None, start=None, stop=None, model=None,
                    brdf=None, attitude=None, frames: int | bool = False, rng: np.random.Generator,
                    progress: Callable[[Progress], None] | None = None, out_dir=None,
@@ -677,7 +684,7 @@ def simulate_night(plan_or_catalog, station, *, catalog=None, targets=None, star
         for obj, rows, scene in scenes:
             parts, lc_last = [], None
             for win, t0, t1 in rows:
-                t_start = time_grid(t0, t1, dt)
+                t_start = time_grid(_whole_second(t0), t1, dt)
                 if max_exposures is not None and len(t_start) > max_exposures:
                     capped.append(f"{obj.name} window {win}: {max_exposures} of {len(t_start)}")
                     t_start = t_start[:max_exposures]
