@@ -24,8 +24,8 @@ what it does:
   evaluated for a Lambertian sphere of --snr-albedo-area m^2 (default 1 m^2, about
   magnitude 12.7 at GEO range) against the sky background at the line of sight
   (--no-snr: geometric windows only).
-  Then it simulates the windows: one 10 s (the station's integration time) exposure
-  after another, each object's model and attitude (defaults: GEO -> box-wing with
+  Then it simulates the windows: one exposure of the station's integration time (10 s
+  at POGS) after another, each object's model and attitude (defaults: GEO -> box-wing with
   Sun-tracking panels, nadir-pointing bus; name with R/B or DEB -> tumbling cylinder;
   others -> box-wing nadir-pointing), rendered brightness, sky background, CCD noise
   (postage-stamp photometry) and flags. Caps keep the default run short: at most
@@ -62,9 +62,10 @@ DEFAULT_MAX_EXPOSURES = 5400
 def register(subparsers) -> None:
     """Add the ``night`` subcommand to an argparse ``subparsers``."""
     p = subparsers.add_parser(
-        "night", help="plan the coming night: observable windows per object",
+        "night", help="plan the coming night and simulate its light curves",
         description="Plan the coming night: when each satellite is observable from a station, "
-                    "and why not when it never is.",
+                    "and why not when it never is; then simulate what the telescope records in "
+                    "those windows (light curves, optionally FITS frames).",
         epilog=HELP_EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--station", default="pogs", metavar="NAME|FILE",
                    help="station preset name or a station .toml file (default: pogs)")
@@ -103,7 +104,7 @@ def register(subparsers) -> None:
                    help=f"simulate at most K objects, 0 = all (default: {DEFAULT_MAX_OBJECTS})")
     s.add_argument("--max-exposures", type=int, default=DEFAULT_MAX_EXPOSURES, metavar="N",
                    help=f"at most N exposures per window, 0 = all (default: {DEFAULT_MAX_EXPOSURES}, "
-                        "15 h of 10 s exposures)")
+                        "15 h of POGS's 10 s exposures)")
     p.set_defaults(func=run)
 
 
