@@ -260,3 +260,38 @@ def test_model_from_an_obj_path_and_gl_fallback(station, catalog, tmp_path, monk
     assert obj.engine == "convex" and math.isnan(obj.expected_rel_error)         # concave: no error bound
     assert "WITHOUT shadows" in obj.table.meta["engine_note"]
     assert obj.model.endswith("collapsed_cube.obj") and np.all(np.isfinite(np.asarray(obj.table["Ihat"], float)))
+
+
+def test_moon_and_shadow_flags_against_skyfield(station, catalog):
+    """NOAA 18 leaves the Earth's shadow at ~05:09 UTC; GOES 18 is 8-9 deg from the Moon (2024-06-17)."""
+    from skyfield.api import EarthSatellite, load, load_file, wgs84
+    from lcsim_core.ephemeris import kernel_path
+
+    res = night.simulate_night(catalog, station, targets=[28654, 51850], start="2024-06-17T05:05:00",
+                               stop="2024-06-17T05:11:00", rng=np.random.default_rng(8))
+    ts = load.timescale(builtin=True)
+    eph = load_file(str(kernel_path()))
+    site = wgs84.latlon(station.lat_deg, station.lon_deg, elevation_m=station.height_m)
+    noaa, goes = res.objects
+    for obj in (noaa, goes):
+        tle = catalog.select([obj.satnum]).objects[0].tles[-1]
+        sat = EarthSatellite(tle.line1, tle.line2, ts=ts)
+        t = ts.from_astropy(obj.table["time"])
+        obj.lit = sat.at(t).is_sunlit(eph)
+        obj.alt = (sat - site).at(t).altaz()[0].degrees
+        moon = (eph["earth"] + site).at(t).observe(eph["moon"])
+        obj.sep = (sat - site).at(t).separation_from(moon).degrees
+    flags = np.asarray(noaa.table["flags"])
+    up = noaa.alt > station.constraints.min_elevation_deg + 0.5
+    shadow, sun = up & ~noaa.lit, up & noaa.lit
+    edge = np.convolve(noaa.lit.astype(int), [1, -1], "same") != 0                 # +-1 exposure of the exit
+    edge |= np.roll(edge, 1) | np.roll(edge, -1)
+    assert (shadow & ~edge).sum() >= 10 and (sun & ~edge).sum() >= 5
+    assert np.all(flags[shadow & ~edge] & night.FLAG_ECLIPSED)
+    assert np.all(np.isnan(np.asarray(noaa.table["counts"], float)[shadow & ~edge]))
+    assert np.all(flags[sun & ~edge] & (observe.FLAG_NOT_OBSERVABLE | night.FLAG_ECLIPSED) == 0)
+    g = np.asarray(goes.table["flags"])
+    assert np.all(goes.sep < station.constraints.moon_exclusion_deg) and np.all(goes.alt > 30)
+    assert np.all(g & night.FLAG_MOON) and np.all(g & observe.FLAG_NOT_OBSERVABLE)
+    assert np.all(np.isfinite(np.asarray(goes.table["Ihat"], float)))          # the model is there, not measured
+    np.testing.assert_allclose(np.asarray(goes.table["moon_sep"]), goes.sep, atol=0.1)
