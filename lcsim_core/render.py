@@ -369,17 +369,16 @@ class ShadowRenderer:
     shadows : None (auto: only when the object can shadow itself), True or False
     bias_const, bias_slope : shadow-test bias, in depth units of the whole 2R range
         and in texels per unit tan(incidence) (see the module docstring)
-    reduce : how the per-tile sums are formed: "mipmap" (on the GPU: the atlas'
-        mip level log2(r) is one texel per tile), "readback" (read the float atlas
-        and sum in numpy), or "auto": readback on a software renderer (llvmpipe,
-        where "GPU" memory is host memory and the copy is cheaper than building
-        the mip chain; measured in tests/bench/bench_render.py), mipmap otherwise
+    reduce : how the per-tile sums are formed: "mipmap" (default; on the GPU: the
+        atlas' mip level log2(r) is one texel per tile) or "readback" (read the float
+        atlas and sum in numpy). On llvmpipe the two cost about the same (bench); on a
+        hardware GPU the mipmaps avoid copying the whole atlas to the host
     samples : MSAA samples of the observer pass (0 = off; 4 cuts the edge error
         about 3x for about 1.5-3x the shading time on llvmpipe)
     """
 
     def __init__(self, obj, resolution: int = DEFAULT_RESOLUTION, shadows: bool | None = None,
-                 bias_const: float = 1e-5, bias_slope: float = 0.25, reduce: str = "auto",
+                 bias_const: float = 1e-5, bias_slope: float = 0.25, reduce: str = "mipmap",
                  samples: int = DEFAULT_SAMPLES):
         r = int(resolution)
         if r < 16 or r > _ATLAS_MAX or r & (r - 1):
@@ -400,10 +399,8 @@ class ShadowRenderer:
         self.radius = 1.001 * (obj.bounding_radius if isinstance(obj, Assembly) else self.shape.bounding_radius)
         self.bias_const, self.bias_slope = float(bias_const), float(bias_slope)
         self.ctx = _context()
-        if reduce not in ("auto", "mipmap", "readback"):
-            raise InputError(f"reduce {reduce!r}; expected 'auto', 'mipmap' or 'readback'", field="reduce")
-        if reduce == "auto":
-            reduce = "readback" if "llvmpipe" in self.ctx.info["GL_RENDERER"].lower() else "mipmap"
+        if reduce not in ("mipmap", "readback"):
+            raise InputError(f"reduce {reduce!r}; expected 'mipmap' or 'readback'", field="reduce")
         self.reduce = reduce
         self.samples = int(samples)
         if self.samples not in (0, 2, 4, 8) or self.samples > self.ctx.max_samples:

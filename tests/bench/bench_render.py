@@ -235,8 +235,9 @@ def main() -> None:
         *red,
         "",
         "On llvmpipe the 'GPU' memory is host memory: reading the float atlas back and summing in "
-        "numpy costs about the same as building the mip chain, so `reduce='auto'` reads back on "
-        "llvmpipe and uses the mipmaps on a hardware GPU.",
+        "numpy costs about the same as building the mip chain (either is a few % of the step). "
+        "The engine sums on the GPU side (mipmaps, the default) so that a hardware GPU copies "
+        "one texel per step instead of the whole atlas.",
         "",
         "## Shadow bias (128² tiles): acne and shadow-edge error",
         "",
