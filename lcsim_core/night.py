@@ -587,14 +587,14 @@ def resolve_targets(objects: Sequence[orbit.CatalogObject], targets) -> list[orb
 
 def _segments(plan_or_catalog, catalog, targets, start, stop):
     """[(CatalogObject, [(window_no, Time start, Time end), ...])], the attitude epoch, and notes."""
-    from .plan import NightPlan, _as_catalog
+    from .plan import NightPlan, as_catalog
 
     notes = []
     if isinstance(plan_or_catalog, NightPlan):
         plan = plan_or_catalog
         if catalog is None:
             raise InputError("simulate_night with a NightPlan needs the catalog it was planned from", field="catalog")
-        cat = _as_catalog(catalog)
+        cat = as_catalog(catalog)
         objs = [o for o in cat.objects if o.satnum in set(plan.satnums)]
         w = plan.windows
         if targets:
@@ -616,7 +616,7 @@ def _segments(plan_or_catalog, catalog, targets, start, stop):
                              "with the unobservable exposures flagged")
             out.append((o, rows))
         return out, plan.start, notes
-    cat = _as_catalog(plan_or_catalog)
+    cat = as_catalog(plan_or_catalog)
     if start is None or stop is None:
         raise InputError("simulate_night with a catalog needs start and stop", field="start")
     from .time import as_time

@@ -149,7 +149,7 @@ class NightPlan:
         return paths
 
 
-def _as_catalog(catalog) -> Catalog:
+def as_catalog(catalog) -> Catalog:
     if isinstance(catalog, Catalog):
         return catalog
     if isinstance(catalog, (str, os.PathLike)):
@@ -177,7 +177,7 @@ def plan_night(catalog, station, start=None, stop=None, step_s: float = 10.0,
     about 0.4 kB per object and time step).
     ``progress``: tqdm bar on stderr (None: only on a terminal).
     """
-    cat = _as_catalog(catalog)
+    cat = as_catalog(catalog)
     if len(cat) == 0:
         raise InputError("the catalog has no objects")
     if not (np.isfinite(step_s) and step_s > 0):
