@@ -150,6 +150,7 @@ class NightPlan:
 
 
 def as_catalog(catalog) -> Catalog:
+    """A Catalog from a Catalog, a TLE file path or a list of TLE; InputError otherwise."""
     if isinstance(catalog, Catalog):
         return catalog
     if isinstance(catalog, (str, os.PathLike)):
