@@ -368,7 +368,10 @@ class ShadowRenderer:
     resolution : tile side in pixels, a power of two from 16 to 4096
     shadows : None (auto: only when the object can shadow itself), True or False
     bias_const, bias_slope : shadow-test bias, in depth units of the whole 2R range
-        and in texels per unit tan(incidence) (see the module docstring)
+        and in texels per unit tan(incidence). Default slope: 0.25 for closed meshes
+        (the Sun pass holds back faces, so the bias only moves shadow edges), 1.5 for
+        open ones (both sides go into the Sun pass and a lit face meets its own depth;
+        0.25 there darkens a plate by 27%, 1.5 leaves 0.26%: bench and tests)
     reduce : how the per-tile sums are formed: "mipmap" (default; on the GPU: the
         atlas' mip level log2(r) is one texel per tile) or "readback" (read the float
         atlas and sum in numpy). On llvmpipe the two cost about the same (bench); on a
@@ -378,7 +381,7 @@ class ShadowRenderer:
     """
 
     def __init__(self, obj, resolution: int = DEFAULT_RESOLUTION, shadows: bool | None = None,
-                 bias_const: float = 1e-5, bias_slope: float = 0.25, reduce: str = "mipmap",
+                 bias_const: float = 1e-5, bias_slope: float | None = None, reduce: str = "mipmap",
                  samples: int = DEFAULT_SAMPLES):
         r = int(resolution)
         if r < 16 or r > _ATLAS_MAX or r & (r - 1):
@@ -397,6 +400,8 @@ class ShadowRenderer:
         self.shadows = self.can_self_shadow if shadows is None else bool(shadows)
         self.two_sided = not self.shape.is_closed
         self.radius = 1.001 * (obj.bounding_radius if isinstance(obj, Assembly) else self.shape.bounding_radius)
+        if bias_slope is None:
+            bias_slope = 1.5 if self.two_sided else 0.25
         self.bias_const, self.bias_slope = float(bias_const), float(bias_slope)
         self.ctx = _context()
         if reduce not in ("mipmap", "readback"):

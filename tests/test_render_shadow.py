@@ -178,3 +178,25 @@ def test_resolution_validation():
     from lcsim_core.errors import InputError
     with pytest.raises(InputError, match="power of two"):
         render.ShadowRenderer(models.load_model("cube"), 100)
+
+
+def test_open_plate_is_two_sided(rng):
+    """An open surface (a 1 m² plate) renders both sides: the side facing the Sun and observer
+    reflects like a facet with that normal; one side lit and the other seen gives nothing."""
+    import trimesh
+    import warnings
+    from lcsim_core.shape import OpenMeshWarning, Shape
+    plate = trimesh.Trimesh([[-0.5, -0.5, 0], [0.5, -0.5, 0], [0.5, 0.5, 0], [-0.5, 0.5, 0]],
+                            [[0, 1, 2], [0, 2, 3]], process=False)
+    mat = Material("w", "lambertian", {"C_d": 0.6})
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", OpenMeshWarning)
+        up = Shape(plate, [mat])
+        down = Shape(trimesh.Trimesh(plate.vertices, plate.faces[:, ::-1], process=False), [mat])
+    L, O = _dirs(rng, 200), _dirs(rng, 200)
+    res = render.normalized_irradiance(up, L, O)
+    assert res.engine == "shadowed" and res.shadow_pass     # open: not convex, shadows on
+    # exact: whichever side faces both the Sun and the observer reflects; facet sums per side
+    exact = render.convex_irradiance(up, L, O) + render.convex_irradiance(down, L, O)
+    assert _mean_err(res.Ihat, exact) < 5e-3
+    np.testing.assert_allclose(res.Ihat[exact == 0], 0.0, atol=1e-6)
