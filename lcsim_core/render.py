@@ -225,8 +225,8 @@ def reference_irradiance(obj, sun_body, obs_body, part_rotations=None, level: in
 
 @lru_cache(maxsize=1)
 def _context():
-    import moderngl
     try:
+        import moderngl
         return moderngl.create_standalone_context(backend="egl", require=330)
     except Exception as exc_egl:  # no EGL library or no device
         raise GLUnavailableError(f"no OpenGL 3.3 context through EGL: {exc_egl}") from exc_egl
