@@ -305,3 +305,17 @@ def test_memory_for_1e7_pairs(rng):
     tracemalloc.stop()
     assert peak < 40e6, peak
     np.testing.assert_allclose(out[:50], b.g(N, L[:50], O[:50]).sum(axis=1), rtol=1e-12)
+
+
+@pytest.mark.parametrize("b", MODELS, ids=repr)
+def test_grazing_faces_are_unlit_whatever_the_rounding(b):
+    """A face at grazing Sun incidence contributes nothing to G, whichever side of zero the
+    rounding puts N.L. Printed Phong keeps a finite lobe as N.L -> 0+, so before the
+    GRAZING_COS rule a Sun-tracking panel's edge flickered on and off between exposures."""
+    N = np.array([[0.0, 0.0, 1.0]])
+    O = np.array([[-0.8, 0.0, 0.6]])                    # high phase: the lobe points at O
+    for eps in (1e-17, -1e-17, 1e-9, 0.0):
+        L = np.array([[1.0, 0.0, eps]])
+        assert b.g(N, L / np.linalg.norm(L), O)[0, 0] == 0.0
+    lit = np.array([[0.6, 0.0, 0.8]])
+    assert b.g(N, lit, O)[0, 0] > 0.0

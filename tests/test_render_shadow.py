@@ -122,6 +122,8 @@ def _high_phase(rng, n, min_deg=60.0):
     pytest.param(lambda: models.load_model("collapsed_cube"), 5, id="collapsed_cube"),
     pytest.param(lambda: models.load_model("collapsed_house"), 5, id="collapsed_house"),
     pytest.param(lambda: models.box_wing(grid=5, offset_deg=5.0), 3, id="box_wing_900"),
+    # 0 deg offset: the panel edges sit exactly at grazing Sun incidence (brdf.GRAZING_COS)
+    pytest.param(lambda: models.box_wing(grid=5, offset_deg=0.0), 3, id="box_wing_900_no_offset"),
 ])
 def test_shadowed_concave_against_ray_cast(obj, level, rng):
     """≥ 100 random high-phase geometries: mean error ≤ 0.5% of Î against ray casting with

@@ -7,6 +7,7 @@
 const float PI = 3.14159265358979;
 const float INV_PI = 0.318309886183791;
 const float TINY = 1e-12;
+const float GRAZING_COS = 1e-5;   // = lcsim_core.brdf.GRAZING_COS: faces this close to grazing are unlit
 
 float pow0(float x, float n) {            // x^n for x >= 0, with 0^0 = 1
     return n == 0.0 ? 1.0 : (x > 0.0 ? pow(x, n) : 0.0);
@@ -36,7 +37,7 @@ float beckmann(float nh, float alpha) {
 
 float fr_nl(int model, vec4 p, vec4 q, vec3 N, vec3 L, vec3 O, vec3 U) {
     float nl = dot(N, L), no = dot(N, O), lo = dot(L, O);
-    if (nl <= 0.0 || no <= 0.0) return 0.0;
+    if (nl < GRAZING_COS || no < GRAZING_COS) return 0.0;
     float cd = p.x, cs = p.y;
     float diff = cd * INV_PI * nl;
     if (model == 0) {                                   // lambertian
