@@ -11,7 +11,11 @@ raises :class:`~lcsim_core.errors.InputError` naming the file, the line number a
 Propagation (:func:`propagate`) follows thesis section 2.1.1 for TLE histories: each time is
 propagated from the nearest past and the nearest future element set of that object and the
 positions are interpolated linearly in time; with one neighbour only (before the first or
-after the last epoch) that set is used alone. The element age at each time is reported.
+after the last epoch) that set is used alone. Where the two sets' positions disagree by more
+than ``max_blend_separation_m`` (default 100 km) the linear blend would cut the chord of the
+orbit (two GEO sets years apart put a blend thousands of km inside the orbit), so the nearest
+set is used alone there; 100 km of disagreement bounds the chord's radial dip to d²/(8r),
+under 0.2 km for any Earth orbit. The element age at each time is reported.
 """
 from __future__ import annotations
 
@@ -539,12 +543,14 @@ def _sgp4_gcrs(satrecs: list[Satrec], jd: np.ndarray, fr: np.ndarray, mat: np.nd
 
 
 def propagate(catalog: Catalog, t, *, interp_tol_m: float | None = 0.01,
-              with_velocity: bool = True) -> OrbitStates:
+              with_velocity: bool = True, max_blend_separation_m: float | None = 100e3) -> OrbitStates:
     """Propagate every object of ``catalog`` to times ``t`` with SGP4 (WGS-72), rotate to GCRS.
 
     TLE histories: per time, the nearest past and future element sets are propagated and the
     states interpolated linearly in time between their epochs (thesis 2.1.1); one neighbour
-    only: that set alone.
+    only: that set alone. Where the two sets' positions are more than
+    ``max_blend_separation_m`` apart (None: no limit, the thesis as printed) the nearest set
+    is used alone (see the module docstring).
 
     Fast path: when ``t`` is a uniform grid (as :func:`lcsim_core.time.time_grid` makes) and
     ``interp_tol_m`` is not None, SGP4 runs on a coarser node grid per element set and the
@@ -614,6 +620,11 @@ def propagate(catalog: Catalog, t, *, interp_tol_m: float | None = 0.01,
         both = has_p & has_f
         p_i = np.where(has_p, past, fut)  # one neighbour only: both indices name it
         f_i = np.where(has_f, fut, past)
+        nearest = np.where(np.abs(tjd - ep[p_i]) <= np.abs(tjd - ep[f_i]), p_i, f_i)
+        if max_blend_separation_m is not None:
+            sep_km = np.linalg.norm(r_km[lut[p_i], cols] - r_km[lut[f_i], cols], axis=-1)
+            far = both & ~(sep_km <= max_blend_separation_m / 1e3)   # NaN (SGP4 error) too
+            p_i, f_i, both = np.where(far, nearest, p_i), np.where(far, nearest, f_i), both & ~far
         rp, rf = lut[p_i], lut[f_i]
         w = np.where(both, (tjd - ep[p_i]) / np.where(both, ep[f_i] - ep[p_i], 1.0), 0.0)
         r[j] = (1.0 - w[:, None]) * r_km[rp, cols] + w[:, None] * r_km[rf, cols]
@@ -621,7 +632,6 @@ def propagate(catalog: Catalog, t, *, interp_tol_m: float | None = 0.01,
             v[j] = (1.0 - w[:, None]) * v_kms[rp, cols] + w[:, None] * v_kms[rf, cols]
         e_p, e_f = err[rp, cols], err[rf, cols]
         e[j] = np.where((w < 1.0) & (e_p != 0), e_p, np.where(w > 0.0, e_f, 0))
-        nearest = np.where(np.abs(tjd - ep[p_i]) <= np.abs(tjd - ep[f_i]), p_i, f_i)
         age[j] = tjd - ep[nearest]
 
     bad = e != 0

@@ -202,7 +202,7 @@ def test_history_interpolates_between_past_and_future_sets():
     e0, e1 = obj.tles[0].epoch, obj.tles[1].epoch
     t = T.as_time([(e0 - 30 * u.day).isot, e0.isot, (e0 + 0.25 * (e1 - e0)).isot,
                    (e1 - 1 * u.s).isot, (e1 + 3 * u.day).isot])
-    st = propagate(cat, t)
+    st = propagate(cat, t, max_blend_separation_m=None)     # the thesis method as printed
     # brute force: each set alone
     a = propagate(Catalog([obj.tles[0]]), t).r_teme_m[0]
     b = propagate(Catalog([obj.tles[1]]), t).r_teme_m[0]
@@ -224,6 +224,32 @@ def test_history_interpolates_between_past_and_future_sets():
     # linear blending of far-apart sets cuts the chord of the orbit (a limitation of the
     # thesis method, fine for sets days apart): here the radius drops well below GEO
     assert np.linalg.norm(r[2]) < 0.99 * np.linalg.norm(a[2])
+    # the default guard: where the sets disagree by > 100 km the nearest set is used alone
+    g = propagate(cat, t).r_teme_m[0]
+    assert np.linalg.norm(a[2] - b[2]) > 100e3
+    assert np.allclose(g[2], a[2], atol=1e-3)             # 1/4 of the gap: the 2015 set is nearer
+    assert np.allclose(g[3], b[3], atol=1e-3)
+    assert np.allclose(g[[0, 1, 4]], r[[0, 1, 4]], atol=1e-6)
+
+
+def test_history_blends_sets_that_agree():
+    """Two GOES 16 sets a day apart (the second: epoch + 1 d, mean anomaly advanced by the
+    day's fraction of a revolution) agree to a few km, so the default blends them linearly,
+    exactly as the thesis does."""
+    l1 = "1 41866U 16071A   24169.85396544 -.00000226  00000+0  00000+0 0  9995"
+    l2 = "2 41866   0.0697 254.6263 0000473 177.8557  66.3349  1.00272294 27794"
+    m_next = 66.3349 + 360.0 * (1.00272294 % 1.0)
+    l1b = with_field(l1, 19, 32, "24170.85396544")
+    l2b = with_field(l2, 44, 51, f"{m_next:8.4f}")
+    x, y = (parse_tles(f"GOES 16\n{a}\n{b}\n")[0] for a, b in ((l1, l2), (l1b, l2b)))
+    both = Catalog([x, y])
+    assert len(both.objects) == 1 and len(both.objects[0].tles) == 2
+    t_mid = T.as_time(x.epoch + 0.5 * u.day)
+    a = propagate(Catalog([x]), t_mid).r_teme_m[0, 0]
+    b = propagate(Catalog([y]), t_mid).r_teme_m[0, 0]
+    r = propagate(both, t_mid).r_teme_m[0, 0]
+    assert 0 < np.linalg.norm(a - b) < 100e3
+    assert np.allclose(r, 0.5 * (a + b), atol=1.0)
 
 
 def test_duplicate_epochs_keep_the_later_set():
