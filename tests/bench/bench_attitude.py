@@ -28,6 +28,7 @@ sys.path.insert(0, str(HERE.parent.parent))
 
 from scipy.spatial.transform import Rotation  # noqa: E402
 
+from timing import best_of  # noqa: E402  (tests/bench is on sys.path when run)
 from lcsim_core import attitude as A  # noqa: E402
 
 R_J = Rotation.from_euler("xyz", [0.3, -0.7, 1.1]).as_matrix()
@@ -38,14 +39,9 @@ T_END = 1e4
 N_FAST = 2_000_000
 
 
+
 def _best_of(fn, repeat=3):
-    best, cpu, out = np.inf, np.inf, None
-    for _ in range(repeat):
-        t0, c0 = time.perf_counter(), time.process_time()
-        out = fn()
-        best = min(best, time.perf_counter() - t0)
-        cpu = min(cpu, time.process_time() - c0)
-    return best, cpu, out
+    return best_of(fn, repeat)
 
 
 def main() -> None:

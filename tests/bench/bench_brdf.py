@@ -25,6 +25,7 @@ import numpy as np
 HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE.parent.parent))
 
+from timing import best_of  # noqa: E402  (tests/bench is on sys.path when run)
 from lcsim_core import brdf as B  # noqa: E402
 
 N_T, N_F = 10_000, 1_000
@@ -35,14 +36,9 @@ def _unit(v):
     return v / np.linalg.norm(v, axis=-1, keepdims=True)
 
 
+
 def _best_of(fn, repeat=3):
-    best, cpu, out = np.inf, np.inf, None
-    for _ in range(repeat):
-        t0, c0 = time.perf_counter(), time.process_time()
-        out = fn()
-        best = min(best, time.perf_counter() - t0)
-        cpu = min(cpu, time.process_time() - c0)
-    return best, cpu, out
+    return best_of(fn, repeat)
 
 
 def _peak_mb(fn):

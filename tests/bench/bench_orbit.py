@@ -28,6 +28,7 @@ sys.path.insert(0, str(HERE.parent.parent))
 from astropy import units as u                                      # noqa: E402
 from astropy.coordinates import EarthLocation                       # noqa: E402
 
+from timing import best_of  # noqa: E402  (tests/bench is on sys.path when run)
 from lcsim_core import ephemeris, frames                            # noqa: E402
 from lcsim_core import time as lt                                   # noqa: E402
 from lcsim_core.orbit import Catalog, propagate, replicate_catalog  # noqa: E402
@@ -39,16 +40,9 @@ N_SKYFIELD = 10
 POGS = EarthLocation.from_geodetic(-105.533 * u.deg, 32.900 * u.deg, 2225 * u.m)
 
 
+
 def _best_of(fn, repeat=2):
-    """(min wall s, min process CPU s, result) over ``repeat`` runs. On a shared, loaded
-    machine the CPU time is the steadier figure."""
-    best, cpu, out = np.inf, np.inf, None
-    for _ in range(repeat):
-        t0, c0 = time.perf_counter(), time.process_time()
-        out = fn()
-        best = min(best, time.perf_counter() - t0)
-        cpu = min(cpu, time.process_time() - c0)
-    return best, cpu, out
+    return best_of(fn, repeat)
 
 
 def _pipeline(cat, t, tol):
