@@ -69,6 +69,20 @@ def test_closed_port_and_bad_device_are_clear_errors(tmp_path):
         Transport(str(tmp_path / "no-such-tty")).open()
 
 
+@pytest.mark.parametrize("make_error", [
+    lambda: __import__("termios").error(5, "Input/output error"),   # pty gone during tcdrain
+    lambda: OSError(5, "Input/output error"),
+])
+def test_link_lost_mid_exchange_is_disconnected(loop, monkeypatch, make_error):
+    """A port that vanishes while a command is written raises Disconnected, whatever
+    exception type the OS layer uses (termios.error is not an OSError)."""
+    def broken_flush():
+        raise make_error()
+    monkeypatch.setattr(loop._ser, "flush", broken_flush)
+    with pytest.raises(Disconnected, match="lost during"):
+        loop.exchange(":D#")
+
+
 def test_lenient_parsing_any_separator():
     assert parse_ra("12:34:56")[1] is True
     assert parse_ra("12 34 56") == parse_ra("12h34m56")

@@ -20,6 +20,12 @@ import serial
 
 from app.mount.errors import Disconnected, MountBusy, MountTimeout
 
+try:                      # a pty or USB adapter that vanishes makes tcdrain raise termios.error,
+    import termios        # which is not an OSError
+    _LINK_ERRORS: tuple = (serial.SerialException, OSError, termios.error)
+except ImportError:       # pragma: no cover - Windows
+    _LINK_ERRORS = (serial.SerialException, OSError)
+
 log = logging.getLogger("lcsim.mount.wire")
 
 NAK = 0x15
@@ -127,7 +133,7 @@ class Transport:
                     ser.write(raw)
                     ser.flush()
                     buf = b"" if reply is Reply.NONE else self._read(ser, reply, t0, timeout, command)
-                except (serial.SerialException, OSError) as e:
+                except _LINK_ERRORS as e:
                     log.error("%s  -> link lost: %s", command, e)
                     raise Disconnected(f"serial link {self.port} lost during {command!r}: {e}") from e
                 dt = time.monotonic() - t0
