@@ -119,6 +119,23 @@ def test_missing_wcs_and_date(tmp_path, goes18, station, rng):
     assert fr.pointing_deg == pytest.approx((200.375, -5.1))
 
 
+@pytest.mark.parametrize("ra, dec", [("13 21 30", "-05 06 00"), ("13h21m30s", "-5d06m00s"), (200.375, -5.1),
+                                     ("200.375", "-5.1"), ("200d22m30s", "-05:06:00")])
+@pytest.mark.parametrize("keys", [("RA", "DEC"), ("OBJCTRA", "OBJCTDEC")])
+def test_pointing_keywords_sexagesimal_hours_or_degrees(ra, dec, keys, rng):
+    """A sexagesimal RA string is hours (MaxIm DL / ACP write RA and OBJCTRA as '13 21 30'), a number degrees."""
+    h = fits.Header({"DATE-OBS": T0.isot, "EXPTIME": 5.0, "GAIN": 1.0, keys[0]: ra, keys[1]: dec})
+    fr = frame_from_array(rng.normal(100, 5, (32, 32)), h, station=load_station("POGS"), allow_station_defaults=True)
+    assert fr.pointing_deg == pytest.approx((200.375, -5.1))
+
+
+def test_bad_pointing_string_names_the_field(rng):
+    h = fits.Header({"DATE-OBS": T0.isot, "EXPTIME": 5.0, "GAIN": 1.0, "RA": "north-ish", "DEC": "-05 06 00"})
+    with pytest.raises(InputError) as e:
+        frame_from_array(rng.normal(100, 5, (32, 32)), h, source="x.fits")
+    assert e.value.field == "RA" and "x.fits" in str(e.value)
+
+
 @pytest.mark.parametrize("bad", ["zeros", "nan", "cube", "tiny"])
 def test_bad_frames_give_clear_errors(bad, goes18, station, rng):
     data, h, _ = _frame(goes18, station, rng)

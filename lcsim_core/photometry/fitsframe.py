@@ -85,6 +85,14 @@ def _angle_deg(v, hours: bool) -> float:
         return Angle(s, unit=u.hourangle if hours else u.deg).to_value(u.deg)
 
 
+def _is_number(s: str) -> bool:
+    try:
+        float(s)
+    except ValueError:
+        return False
+    return True
+
+
 def _tan_wcs(shape, ra_deg: float, dec_deg: float, scale_arcsec: float) -> WCS:
     ny, nx = shape
     w = WCS(naxis=2)
@@ -189,8 +197,14 @@ def _from_header(data, h: fits.Header, src: str, station, allow: bool) -> Frame:
     dec = _first(h, "DEC", "OBJCTDEC")
     pointing = None
     if ra is not None and dec is not None:
-        hours = isinstance(ra, str) and ":" in ra or ("OBJCTRA" in h and "RA" not in h)
-        pointing = (_angle_deg(ra, hours=hours), _angle_deg(dec, hours=False))
+        # a sexagesimal RA string ('12:30:00', '12 30 00.0' as MaxIm DL / ACP write RA and OBJCTRA) is in
+        # hours unless it carries a degree mark; a plain number is degrees
+        hours = isinstance(ra, str) and not _is_number(ra) and not any(c in ra.lower() for c in "d\u00b0")
+        try:
+            pointing = (_angle_deg(ra, hours=hours), _angle_deg(dec, hours=False))
+        except ValueError as exc:
+            raise InputError(f"pointing RA {ra!r} / DEC {dec!r} is not an angle ({exc})", source=src,
+                             field="RA") from exc
     if wcs is None:
         if tel is not None and pointing is not None:
             wcs = _tan_wcs(data.shape, *pointing, tel.pixel_scale_arcsec)
