@@ -56,6 +56,27 @@ def test_solar_and_stellar_zero_points_agree():
     assert float(t.sint(0.0)) * spectra.I0_W_M2 == pytest.approx(float(t.bint(0.0)), rel=0.10)
 
 
+# Bessell (1990, PASP 102, 1181) Johnson-Cousins V passband (photon-counting response), nm -> relative
+_BESSELL_V = np.array([[470, 0.0], [480, 0.030], [490, 0.163], [500, 0.458], [510, 0.780], [520, 0.967],
+                       [530, 1.000], [540, 0.973], [550, 0.898], [560, 0.792], [570, 0.684], [580, 0.574],
+                       [590, 0.461], [600, 0.359], [610, 0.270], [620, 0.197], [630, 0.135], [640, 0.081],
+                       [650, 0.045], [660, 0.025], [670, 0.017], [680, 0.013], [690, 0.009], [700, 0.0]])
+
+
+def test_zero_magnitude_star_and_sun_through_the_v_band():
+    """Independent anchors for the two spectra, through the Bessell V passband (not the CCD's QE):
+    a V = 0 star gives ~8.8e5 photons s^-1 cm^-2 in V (Bessell 1998 zero point: ~1000 photons
+    s^-1 cm^-2 A^-1 at 550 nm over the ~880 A band), and the Sun is V = -26.76 (Willmer 2018, ApJS 236, 47)."""
+    wl = spectra.WAVELENGTH_NM
+    v = np.interp(wl, _BESSELL_V[:, 0], _BESSELL_V[:, 1], left=0.0, right=0.0)
+    n_ph = np.sum(spectra.zero_mag_star() * v * spectra.photons_per_joule()) * spectra.DLAMBDA_NM
+    assert n_ph * 1e-4 == pytest.approx(8.8e5, rel=0.05)
+    m_sun_v = -2.5 * math.log10(np.sum(spectra.solar_irradiance() * v * wl) / np.sum(spectra.zero_mag_star() * v * wl))
+    assert m_sun_v == pytest.approx(-26.76, abs=0.03)
+    # and the magnitude system's I_0 (bolometric, IAU 2015 B2) puts the Sun at -26.83: within 0.1 mag of V
+    assert -2.5 * math.log10(spectra.I_SUN_W_M2 / spectra.I0_W_M2) == pytest.approx(m_sun_v, abs=0.1)
+
+
 def test_extinction_reduces_counts_by_the_v_band_coefficient():
     t = pogs_like()
     ratio = float(t.sint(2.0) / t.sint(1.0))
