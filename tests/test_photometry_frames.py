@@ -285,6 +285,18 @@ def test_cli(tmp_path, goes18, station, rng, capsys):
     rc = main(["photometry", str(paths[0]), "--tle", str(tle), "--out", str(out)])
     assert rc == 2
     assert "--object" in capsys.readouterr().err
+    for opt, val in (("--sint", "0"), ("--sint", "-1e10"), ("--min-stars", "0")):
+        out2 = tmp_path / f"bad{opt}{val}.csv"
+        rc = main(["photometry", str(paths[0]), "--tle", str(tle), "--object", "GOES 18", "--out", str(out2),
+                   f"{opt}={val}"])
+        assert rc == 2 and opt in capsys.readouterr().err and not out2.exists()
+
+
+def test_config_rejects_a_nonpositive_sint():
+    for kw in ({"sint_e_per_s_per_w_m2": 0.0}, {"sint_e_per_s_per_w_m2": float("nan")}, {"min_zp_stars": 0}):
+        with pytest.raises(InputError) as e:
+            PhotometryConfig(**kw)
+        assert e.value.field == next(iter(kw))
 
 
 def test_predicted_track_matches_skyfield(goes18, station):

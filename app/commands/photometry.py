@@ -83,6 +83,10 @@ def run(args) -> int:
         catalog = catalog.select([satnum])
     elif len(catalog) != 1:
         raise InputError(f"holds {len(catalog)} objects; choose one with --object", source=args.tle)
+    if args.sint is not None and not args.sint > 0:
+        raise InputError(f"must be a positive number of e-/s per W/m^2, got {args.sint}", field="--sint")
+    if args.min_stars < 1:
+        raise InputError(f"must be at least 1, got {args.min_stars}", field="--min-stars")
     cfg = PhotometryConfig(min_zp_stars=args.min_stars, sint_e_per_s_per_w_m2=args.sint)
     table = process_night(paths, args.out, tle=catalog, station=station,
                           allow_station_defaults=args.station_defaults, config=cfg, progress=not args.no_progress)

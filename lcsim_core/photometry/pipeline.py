@@ -56,6 +56,14 @@ class PhotometryConfig:
     sint_e_per_s_per_w_m2: float | None = None   # fallback calibration; else from the station if given
     default_fwhm_px: float = 2.5
 
+    def __post_init__(self):
+        s = self.sint_e_per_s_per_w_m2
+        if s is not None and not (np.isfinite(s) and s > 0):
+            raise InputError(f"SINT must be a positive number of e-/s per W/m^2, got {s!r}",
+                             field="sint_e_per_s_per_w_m2")
+        if int(self.min_zp_stars) != self.min_zp_stars or self.min_zp_stars < 1:
+            raise InputError(f"the zero point needs at least 1 star, got {self.min_zp_stars!r}", field="min_zp_stars")
+
 
 COLUMNS = ["frame", "t_start", "t_mid", "mjd_mid", "exposure_s", "tracking", "x", "y", "flux_adu", "flux_err_adu",
            "mag", "mag_err", "irradiance_w_m2", "irradiance_err_w_m2", "zp", "zp_err", "n_zp_stars", "calibration",
