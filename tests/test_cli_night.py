@@ -148,6 +148,7 @@ def test_seed_reproduces_the_light_curves(tmp_path, capsys):
     (["--brdf", "shiny"], "unknown BRDF 'shiny'"),
     (["--target", "SPUTNIK 1"], "unknown target(s) SPUTNIK 1"),
     (["--frames", "-1"], "--frames must be >= 0"),
+    (["--seed", "-1"], "--seed must be a non-negative integer"),
 ])
 def test_bad_simulation_option_one_line_no_output(tmp_path, capsys, args, what):
     out_dir = tmp_path / "out"

@@ -133,6 +133,8 @@ def run(args) -> int:
                         (args.max_exposures, "--max-exposures")):
         if value < 0:
             raise InputError(f"{name} must be >= 0, got {value}", field=name)
+    if args.seed is not None and args.seed < 0:
+        raise InputError(f"--seed must be a non-negative integer, got {args.seed}", field="--seed")
     if not args.snr_albedo_area > 0:
         raise InputError(f"--snr-albedo-area must be > 0, got {args.snr_albedo_area}", field="--snr-albedo-area")
     # every simulation option is checked before anything is computed or written
