@@ -214,15 +214,23 @@ def _parse_pair(name: str | None, l1: str, l2: str, source: str, n1: int, n2: in
     if sat.error:
         b.fail("elements", f"SGP4 rejects these elements: {SGP4_ERRORS.get(sat.error, '?')} "
                            f"(code {sat.error})")
-    # sgp4 re-reads the columns itself: make sure it saw the same numbers.
-    mismatch = [nm for nm, x, y in (
-        ("inclination", np.degrees(sat.inclo), incl), ("eccentricity", sat.ecco, ecc),
-        ("mean motion", sat.no_kozai * 1440.0 / (2 * np.pi), nmean),
-        ("epoch day", sat.epochdays, day)) if not abs(x - y) <= 1e-9 * max(1.0, abs(y))]
+    # sgp4 re-reads the columns itself: make sure it saw the same numbers. The drag terms
+    # are compared relatively (they are small): sgp4 reads a right-justified 4-digit BSTAR
+    # such as '  1027-3' as NaN, which would propagate to NaN positions with error code 0.
+    rev_day_per_rad_min = 1440.0 / (2 * np.pi)
+    mismatch = [nm for nm, x, y, scale in (
+        ("inclination", np.degrees(sat.inclo), incl, 1.0), ("eccentricity", sat.ecco, ecc, 1.0),
+        ("mean motion", sat.no_kozai * rev_day_per_rad_min, nmean, 1.0),
+        ("epoch day", sat.epochdays, day, 1.0),
+        ("ndot", sat.ndot * 1440.0 * rev_day_per_rad_min, ndot, 0.0),
+        ("nddot", sat.nddot * 1440.0 ** 2 * rev_day_per_rad_min, nddot, 0.0),
+        ("bstar", sat.bstar, bstar, 0.0))
+        if not abs(x - y) <= 1e-9 * max(scale, abs(y)) + 1e-300]
     if mismatch or sat.satnum != satnum:
-        b.fail(mismatch[0] if mismatch else "satnum",
-               "the sgp4 library reads this field differently from the TLE columns; "
-               "the line is not in the standard fixed-column format")
+        where = mismatch[0] if mismatch else "satnum"
+        (a if where in ("epoch day", "ndot", "nddot", "bstar") else b).fail(
+            where, "the sgp4 library reads this field differently from the TLE columns; "
+                   "the line is not in the standard fixed-column format")
     return TLE(name=name, satnum=satnum, line1=l1, line2=l2, source=source, lineno=n1,
                classification=classification.strip() or "U", intl_designator=intl,
                epoch_year=year, epoch_day=day, ndot_rev_day2=2.0 * ndot,

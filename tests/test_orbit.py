@@ -106,6 +106,10 @@ def test_alpha5_catalogue_number():
     (lambda l1, l2: (with_field(l1, 21, 32, "000.50000000"), l2), "epoch day", 2),
     (lambda l1, l2: (with_field(l1, 19, 20, "2x"), l2), "epoch year", 2),
     (lambda l1, l2: (with_field(l1, 54, 61, " 1539a-3"), l2), "bstar", 2),
+    # right-justified 4-digit mantissas: sgp4 reads them as NaN (NaN positions, error 0)
+    (lambda l1, l2: (with_field(l1, 54, 61, "  1539-3"), l2), "bstar", 2),
+    (lambda l1, l2: (with_field(l1, 54, 61, " -1539-3"), l2), "bstar", 2),
+    (lambda l1, l2: (with_field(l1, 45, 52, "  1234-5"), l2), "nddot", 2),
     (lambda l1, l2: (with_field(l1, 8, 8, "X"), l2), "classification", 2),
     (lambda l1, l2: (with_field(l1, 9, 9, "9"), l2), "format", 2),
     (lambda l1, l2: (with_field(l1, 1, 1, "1") , with_field(l2, 1, 1, "2")), None, None),

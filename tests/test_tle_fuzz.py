@@ -74,6 +74,11 @@ def test_mutated_sets(text):
         for x in out:
             assert 0 <= x.inclination_deg <= 180 and 0 <= x.eccentricity < 1
             assert 0 < x.mean_motion_rev_day < 20 and np.isfinite(x.bstar_per_earth_radius)
+            # sgp4 propagates what it read itself: the same drag terms (not NaN)
+            assert abs(x.satrec.bstar - x.bstar_per_earth_radius) <= 1e-9 * abs(x.bstar_per_earth_radius)
+            xpdotp = 1440.0 / (2 * np.pi)
+            assert abs(x.satrec.ndot * 1440.0 * xpdotp - x.ndot_rev_day2 / 2) <= 1e-9 * abs(x.ndot_rev_day2)
+            assert abs(x.satrec.nddot * 1440.0 ** 2 * xpdotp - x.nddot_rev_day3 / 6) <= 1e-9 * abs(x.nddot_rev_day3)
             assert len(x.line1) == 69 and len(x.line2) == 69
 
 
