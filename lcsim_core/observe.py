@@ -26,7 +26,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from . import ccd, spectra
+from . import ccd, spectra, units
 from .errors import InputError
 
 #: Flag bits of a measurement.
@@ -232,14 +232,16 @@ def lambert_sphere_irradiance(r_obj_m: np.ndarray, r_sun_m: np.ndarray, r_obs_m:
     """Irradiance [W/m^2] at the observer from a diffuse (Lambertian) sphere of albedo x cross-section
     ``albedo_area_m2``: ``I_sun f_sun (rho A) 2/(3 pi^2) [sin phi + (pi - phi) cos phi] / d^2``, with the
     Sun-object-observer phase angle phi and the object-observer distance d (positions (..., 3) m,
-    broadcast; I_sun at 1 AU). The generic brightness model of the planning SNR hook."""
+    broadcast; I_sun = 1361 W/m^2 (1 AU / r_sun)^2 at the object's distance r_sun from the Sun, as in
+    the night simulation). The generic brightness model of the planning SNR hook."""
     to_sun = np.asarray(r_sun_m, float) - r_obj_m
     to_obs = np.asarray(r_obs_m, float) - r_obj_m
     d = np.linalg.norm(to_obs, axis=-1)
     cphi = np.einsum("...i,...i->...", to_sun, to_obs) / (np.linalg.norm(to_sun, axis=-1) * d)
     phi = np.arccos(np.clip(cphi, -1.0, 1.0))
     phase = 2.0 / (3.0 * np.pi ** 2) * (np.sin(phi) + (np.pi - phi) * np.cos(phi))
-    return spectra.I_SUN_W_M2 * np.asarray(f_sun) * np.asarray(albedo_area_m2) * phase / d ** 2
+    i_sun = spectra.I_SUN_W_M2 * (units.AU_M / np.linalg.norm(to_sun, axis=-1)) ** 2
+    return i_sun * np.asarray(f_sun) * np.asarray(albedo_area_m2) * phase / d ** 2
 
 
 def make_snr_fn(station, *, telescope: ccd.Telescope | None = None, albedo_area_m2=1.0, sky_terms=None,

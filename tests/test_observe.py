@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 from scipy.optimize import brentq
 
-from lcsim_core import observe, spectra
+from lcsim_core import observe, spectra, units
 from tests.test_ccd import pogs_like
 
 N = 10_000
@@ -110,6 +110,9 @@ def test_lambert_sphere_matches_a_facet_integration():
         ref = spectra.I_SUN_W_M2 * rho / np.pi * np.sum(np.clip(n @ s, 0, None) * np.clip(n @ o, 0, None) * dA) / d ** 2
         got = observe.lambert_sphere_irradiance(np.zeros(3), s * 1.496e11, o * d, rho * math.pi * R * R)
         assert got == pytest.approx(ref, rel=2e-3)
+        # the solar irradiance at the object's own distance from the Sun (1 AU here; inverse square)
+        far = observe.lambert_sphere_irradiance(np.zeros(3), s * 1.01 * units.AU_M, o * d, rho * math.pi * R * R)
+        assert far == pytest.approx(ref / 1.01 ** 2, rel=2e-3)
 
 
 def test_airy_psf_stamp_mode_is_unbiased(rng):
