@@ -6,7 +6,8 @@ materials of the model), in the orbit of GOES 17 (NORAD 43226) from the bundled 
 element sets, propagated back 1.5 years: a valid GEO geometry over POGS, not GOES 17's 2022 slot. Everything else follows Table 2.5: start
 2022-12-09 08:00 UTC, 10 s exposures, torque-free tumbling from q0 = [0, 0, 0, 1],
 w0 = [0.00707107, 0, 0.00707107] rad/s, J = diag(1, 2, 2) kg m^2, POGS (Table 5.1), SNR >= 3,
-Moon exclusion 30 deg, elevation >= 15 deg. The thesis's "n_obs 180" is read as 180 exposures.
+Moon exclusion 30 deg, elevation >= 15 deg. The thesis's "n_obs 180" is read as 180 exposures;
+the table's times are mid-exposure (as in ``lcsim night``).
 
 Pipeline: SGP4 -> GCRS (lcsim_core.orbit) -> constraints with the SNR hook
 (lcsim_core.constraints + observe.make_snr_fn using the rendered irradiance) -> body-frame Sun
@@ -52,7 +53,8 @@ def main(argv=None) -> int:
     st = load_station("POGS")
     tel = ccd.Telescope.from_station(st)
     dt = tel.integration_time_s
-    t = Time("2022-12-09T08:00:00", scale="utc") + np.arange(a.n) * dt * u.s
+    t_start = Time("2022-12-09T08:00:00", scale="utc") + np.arange(a.n) * dt * u.s
+    t = t_start + 0.5 * dt * u.s                                          # everything at mid-exposure
     full = orbit.Catalog.from_file(TLE_DIR / "celestrak-weather-2024-06-17.tle")
     cat = orbit.Catalog([tle for o in full.objects if o.satnum == 43226 for tle in o.tles])
     states = orbit.propagate(cat, t)
@@ -71,7 +73,9 @@ def main(argv=None) -> int:
     shape = models.box_wing(grid=2, tracking="fixed")
     res = render.normalized_irradiance(shape, sun_b, obs_b)
     f_sun = constraints.penumbra_fraction(r_obj, frame.r_sun_m)
-    irr = units.irradiance_from_normalized(res.Ihat * a.scale ** 2 * f_sun, rng_m)
+    # I = I_sun(at the object's distance from the Sun) f_Sun Ihat / d^2 (Earth at 0.985 AU in December)
+    irr = units.irradiance_from_normalized(res.Ihat * a.scale ** 2 * f_sun, rng_m,
+                                           sun_distance_au=np.linalg.norm(to_sun, axis=1) / units.AU_M)
 
     # constraints, with the SNR hook fed by this rendered irradiance
     snr_fn = observe.make_snr_fn(st, telescope=tel, irradiance_fn=lambda objs, tt, g: irr[None, :])
@@ -91,7 +95,7 @@ def main(argv=None) -> int:
 
     ok = meas.flags == 0
     fig, ax = plt.subplots(3, 1, figsize=(9, 9), sharex=True)
-    tm = (t - t[0]).to_value(u.min)
+    tm = (t - t_start[0]).to_value(u.min)
     ax[0].plot(tm, observe.magnitude_from_irradiance(irr), "k-", lw=1, label="mean (rendered)")
     ax[0].errorbar(tm[ok], meas.magnitude[ok], yerr=1.0857 / meas.snr[ok], fmt=".", ms=3, label="measured")
     ax[0].invert_yaxis()
@@ -105,7 +109,7 @@ def main(argv=None) -> int:
         ax[2].plot(tm, v[0] * dt, label=k)
     ax[2].set_yscale("log")
     ax[2].set_ylabel("background e-/pix per exposure")
-    ax[2].set_xlabel(f"minutes after {t[0].isot} UTC")
+    ax[2].set_xlabel(f"minutes after {t_start[0].isot} UTC (mid-exposure times)")
     ax[2].legend(fontsize=7)
     fig.suptitle(f"Case 2: box-wing in the GOES 17 orbit from {st.name} ({res.engine} engine)")
     fig.tight_layout()
