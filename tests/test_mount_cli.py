@@ -106,3 +106,28 @@ def test_cli_track_a_tle_object(live_sim, tmp_path, capsys):
         assert rc == 0 and "geo:" in out and "window " in out
     else:                                  # Sun up and no override: the rule that refused is named
         assert rc == 2 and "'sun_up'" in err, err
+
+
+@pytest.mark.parametrize("target, field", [
+    (["--az", "10", "--el", "100"], "el"),           # would alias to az 190, el 80: the mount moved there
+    (["--ra", "12:00:00", "--dec", "95"], "dec"),    # was an astropy traceback
+    (["--ra", "nan", "--dec", "10"], "ra"),          # was a traceback in the slew-path check
+    (["--ra", "12:61:00", "--dec", "10"], "ra"),     # minutes >= 60
+    (["--ra", "24:00:00", "--dec", "10"], "ra"),
+])
+def test_cli_goto_out_of_range_target_is_one_line_and_nothing_is_sent(live_sim, tmp_path, capsys, target, field):
+    base = ["--port", live_sim.port, "--log-dir", str(tmp_path), "--timeout-s", "1", "--override-sun"]
+    mark = len(live_sim.rx)
+    assert main(["mount", "goto", *base, *target]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and f"field '{field}'" in err, err
+    assert bytes(live_sim.rx[mark:]) == b""          # the port was not even used
+
+
+def test_cli_angle_parser():
+    from app.commands.mount import _angle
+    assert _angle("05:35:17", True) == pytest.approx(math.radians((5 + 35 / 60 + 17 / 3600) * 15))
+    assert _angle("-05:23:28", False) == pytest.approx(-math.radians(5 + 23 / 60 + 28 / 3600))
+    assert _angle("-0:30", False) == pytest.approx(-math.radians(0.5))
+    assert _angle("5.5", True) == pytest.approx(math.radians(82.5))
+    assert _angle("90", False) == pytest.approx(math.pi / 2)

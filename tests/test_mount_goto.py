@@ -173,3 +173,21 @@ def test_stop_from_another_thread_ends_the_wait_without_error():
         assert time.monotonic() - t0 < 2.0
         assert m.state == MountState.TRACKING and not sim.slewing
         assert abs(p.dec - dec) > math.radians(1.0)          # it really stopped short
+
+
+def test_driver_refuses_directions_that_are_not_directions():
+    """The driver (not only the CLI) rejects |el| or |dec| > 90 deg and non-finite angles before
+    anything reaches the wire: el 100 deg would otherwise be el 80 deg on the opposite azimuth."""
+    from lcsim_core.errors import InputError
+    from test_mount_support import motion_bytes
+    with rig() as (sim, m, clock):
+        mark = len(sim.rx)
+        for call, args in ((m.goto_altaz, (math.radians(10.0), math.radians(100.0))),
+                           (m.goto_altaz, (float("nan"), math.radians(45.0))),
+                           (m.goto, (1.0, math.radians(-95.0))),
+                           (m.goto_jnow, (float("inf"), 0.3)),
+                           (m.sync, (1.0, math.radians(91.0)))):
+            with pytest.raises(InputError, match="outside \\[-90, 90\\]|not a finite"):
+                call(*args)
+        assert motion_bytes(bytes(sim.rx[mark:])) == []
+        assert m.state == MountState.TRACKING

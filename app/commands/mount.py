@@ -75,16 +75,28 @@ def register(subparsers) -> None:
 
 
 def _angle(text: str, hours: bool) -> float:
-    """RA (hours) / Dec (degrees) from 'HH:MM:SS' / 'sDD:MM:SS' or a decimal number; radians."""
+    """RA (hours, [0, 24)) / Dec (degrees, [-90, 90]) from 'HH:MM:SS' / 'sDD:MM:SS' or a decimal
+    number; radians. InputError (naming --ra/--dec) for anything else, e.g. minutes >= 60."""
     from lcsim_core.errors import InputError
+    want = "HH:MM:SS with 0 <= HH < 24, or decimal hours" if hours else \
+        "sDD:MM:SS with -90 <= sDD:MM:SS <= +90, or decimal degrees"
+
+    def bad(why: str) -> InputError:
+        return InputError(f"cannot use {text!r} ({why}): expected {want}", field="ra" if hours else "dec")
+
     try:
         parts = [float(x) for x in text.replace("h", ":").replace("m", ":").replace("s", "").split(":")]
     except ValueError:
-        raise InputError(f"cannot read {text!r}: expected {'HH:MM:SS' if hours else 'sDD:MM:SS'} or a number",
-                         field="ra" if hours else "dec") from None
+        raise bad("not a number") from None
+    if len(parts) > 3 or not all(math.isfinite(p) for p in parts):
+        raise bad("not a number")
+    if any(p != int(p) for p in parts[:-1]) or any(not 0.0 <= p < 60.0 for p in parts[1:]):
+        raise bad("minutes and seconds must be in [0, 60), the fields before the last whole numbers")
     sign = -1.0 if text.strip().startswith("-") else 1.0
-    val = abs(parts[0]) + sum(p / 60.0 ** (i + 1) for i, p in enumerate(parts[1:]))
-    return math.radians(sign * val * (15.0 if hours else 1.0))
+    val = sign * (abs(parts[0]) + sum(p / 60.0 ** (i + 1) for i, p in enumerate(parts[1:])))
+    if not (0.0 <= val < 24.0 if hours else -90.0 <= val <= 90.0):
+        raise bad("out of range")
+    return math.radians(val * (15.0 if hours else 1.0))
 
 
 def _mount(args):
@@ -106,6 +118,7 @@ def run_mount(args) -> int:
     """Handler of ``lcsim mount``."""
     from app.mount.errors import MountError
 
+    target = _goto_target(args) if args.action == "goto" else None   # bad input: no port opened
     st, m = _mount(args)
     try:
         p = m.connect()
@@ -118,7 +131,7 @@ def run_mount(args) -> int:
         elif args.action == "park":
             print(m.park())
         elif args.action == "goto":
-            print(_goto(m, args))
+            print(_goto(m, args, target))
         elif args.action == "track":
             return _track(st, m, args)
         return 0
@@ -129,17 +142,26 @@ def run_mount(args) -> int:
         m.close()
 
 
-def _goto(m, args):
+def _goto_target(args):
+    """The goto target from the options: ("altaz", az, el) or (frame, ra, dec), radians."""
     from lcsim_core.errors import InputError
     if args.az is not None or args.el is not None:
         if args.az is None or args.el is None or args.ra or args.dec:
             raise InputError("give either --az and --el, or --ra and --dec", field="goto")
-        return m.goto_altaz(math.radians(args.az), math.radians(args.el), wait=not args.no_wait,
-                            override_sun=args.override_sun)
+        if not (math.isfinite(args.az) and math.isfinite(args.el)) or not -90.0 <= args.el <= 90.0:
+            raise InputError(f"--az {args.az:g} --el {args.el:g}: expected a finite azimuth (degrees from "
+                             f"North through East) and an elevation in [-90, 90] degrees", field="el")
+        return "altaz", math.radians(args.az), math.radians(args.el)
     if not (args.ra and args.dec):
         raise InputError("give either --az and --el, or --ra and --dec", field="goto")
-    return m.goto(_angle(args.ra, True), _angle(args.dec, False), frame=args.frame, wait=not args.no_wait,
-                  override_sun=args.override_sun)
+    return args.frame, _angle(args.ra, True), _angle(args.dec, False)
+
+
+def _goto(m, args, target):
+    kind, a, b = target
+    if kind == "altaz":
+        return m.goto_altaz(a, b, wait=not args.no_wait, override_sun=args.override_sun)
+    return m.goto(a, b, frame=kind, wait=not args.no_wait, override_sun=args.override_sun)
 
 
 def _track(st, m, args) -> int:

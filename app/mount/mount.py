@@ -34,8 +34,22 @@ from app.mount.errors import (Disconnected, MountError, MountFault, MountRefused
 from app.mount.protocol import LX200
 from app.mount.safety import SafetyPolicy, slew_path
 from app.mount.transport import Transport
+from lcsim_core.errors import InputError
 
 log = logging.getLogger("lcsim.mount")
+
+
+def _check_direction(lon: float, lat: float, lon_name: str, lat_name: str) -> tuple[float, float]:
+    """(lon, lat) as floats; InputError for a non-finite value or |lat| > 90 deg (which would
+    otherwise alias to another direction: el 100 deg is el 80 deg on the opposite azimuth)."""
+    lon, lat = float(lon), float(lat)
+    if not (math.isfinite(lon) and math.isfinite(lat)):
+        raise InputError(f"target {lon_name} {lon!r}, {lat_name} {lat!r}: not a finite angle",
+                         field=lon_name if not math.isfinite(lon) else lat_name)
+    if abs(lat) > math.pi / 2:
+        raise InputError(f"target {lat_name} {math.degrees(lat):g} deg is outside [-90, 90] deg",
+                         field=lat_name)
+    return lon, lat
 
 
 class MountState(str, enum.Enum):
@@ -292,6 +306,7 @@ class Mount:
              override_sun: bool = False) -> Pointing:
         """Slew to RA/Dec (rad) in ``frame``: 'icrs' (catalogue star), 'gcrs' (topocentric direction in
         GCRS axes, as ``lcsim_core.frames.topocentric`` gives for satellites) or 'jnow'."""
+        ra, dec = _check_direction(ra, dec, "ra", "dec")
         t = self.clock.now()
         if frame == "icrs":
             ra, dec = (float(x) for x in icrs_to_jnow(ra, dec, t, self.site))
@@ -303,6 +318,7 @@ class Mount:
 
     def goto_altaz(self, az: float, el: float, *, wait: bool = True, override_sun: bool = False) -> Pointing:
         """Slew to azimuth/elevation (rad) as they will be when the slew ends (the mount then tracks)."""
+        az, el = _check_direction(az, el, "az", "el")
         cur = self.where_am_i()
         t = self.clock.now()
         ra, dec = self.site.altaz_to_jnow(az, el, t)
@@ -317,6 +333,7 @@ class Mount:
 
     def goto_jnow(self, ra: float, dec: float, *, wait: bool = True, override_sun: bool = False) -> Pointing:
         """Slew to JNow RA/Dec (rad) after every safety rule passed; see :meth:`goto`."""
+        ra, dec = _check_direction(ra, dec, "ra", "dec")
         with self._op:
             self._guard(override_sun)
             t = self.clock.now()
@@ -382,6 +399,9 @@ class Mount:
     # ------------------------------------------------------------------ other commands
     def sync(self, ra: float, dec: float, frame: str = "icrs") -> Pointing:
         """Tell the controller it points at RA/Dec (``:Sr``/``:Sd`` + ``:CM#``)."""
+        ra, dec = _check_direction(ra, dec, "ra", "dec")
+        if frame not in ("icrs", "gcrs", "jnow"):
+            raise ValueError(f"frame {frame!r}: expected 'icrs', 'gcrs' or 'jnow'")
         with self._op:
             self._guard(motion=False)
             t = self.clock.now()
