@@ -404,6 +404,8 @@ class ShadowRenderer:
             bias_slope = 1.5 if self.two_sided else 0.25
         self.bias_const, self.bias_slope = float(bias_const), float(bias_slope)
         self.ctx = _context()
+        #: most time steps in one batch (the rotation texture's height limit)
+        self.max_steps = int(self.ctx.info["GL_MAX_TEXTURE_SIZE"])
         if reduce not in ("mipmap", "readback"):
             raise InputError(f"reduce {reduce!r}; expected 'mipmap' or 'readback'", field="reduce")
         self.reduce = reduce
@@ -451,12 +453,19 @@ class ShadowRenderer:
             (self.vbo, "3f 1f", "in_pos", "in_part"),
             (self.inst, "3f 3f 3f 36x/i", "in_se1", "in_se2", "in_sun")],
             index_buffer=self.ibo, index_element_size=4)
-        _set_materials(self.progs["shade"], s.materials)
-        for prog in (self.progs["depth"], self.progs["shade"]):
-            piv = [tuple(p) for p in self.pivots] + [(0.0, 0.0, 0.0)] * (MAX_PARTS - self.n_parts)
-            prog["pivots"].value = piv
-            prog["radius"].value = self.radius
+        self._pivot_uniform = [tuple(p) for p in self.pivots] + [(0.0, 0.0, 0.0)] * (MAX_PARTS - self.n_parts)
         self._mgl = moderngl
+
+    def _bind_object(self) -> None:
+        """Set this object's uniforms (materials, pivots, half-width) on the shared programs.
+
+        The programs are cached per context and shared by every renderer, so this runs
+        before each batch: another renderer made or used in between has overwritten them.
+        """
+        _set_materials(self.progs["shade"], self.shape.materials)
+        for prog in (self.progs["depth"], self.progs["shade"]):
+            prog["pivots"].value = self._pivot_uniform
+            prog["radius"].value = self.radius
 
     def _atlas_for(self, tiles_x: int, tiles_y: int):
         key = (tiles_x, tiles_y)
@@ -500,10 +509,14 @@ class ShadowRenderer:
             rot = np.broadcast_to(np.eye(3), (1, n, 3, 3))
         r = self.resolution
         per_side = _ATLAS_MAX // r
+        # the part rotations go up as a texture one row per step: a batch holds no more steps
+        # than the GL's largest texture side (16384 on llvmpipe; r = 16 would tile 65536, and
+        # the texture would silently fail to exist, leaving the parts at garbage poses)
+        per_batch = min(per_side * per_side, self.max_steps)
         out = np.empty(n)
         self.timings["python"] += time.perf_counter() - t0
-        for s in range(0, n, per_side * per_side):
-            e = min(n, s + per_side * per_side)
+        for s in range(0, n, per_batch):
+            e = min(n, s + per_batch)
             out[s:e] = self._batch(L[s:e], O[s:e], rot[:, s:e], per_side)
         return out
 
@@ -525,6 +538,7 @@ class ShadowRenderer:
         rot_tex.filter = (self._mgl.NEAREST, self._mgl.NEAREST)
         rot_tex.use(location=1)
         first_rotated = 0 if not np.allclose(rot[0], np.eye(3), rtol=0.0, atol=1e-15) else 1
+        self._bind_object()
         for prog in (self.progs["depth"], self.progs["shade"]):
             prog["part_rot"].value = 1
             prog["tiles"].value = (tx, ty)

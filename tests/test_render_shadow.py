@@ -202,3 +202,38 @@ def test_open_plate_is_two_sided(rng):
     exact = render.convex_irradiance(up, L, O) + render.convex_irradiance(down, L, O)
     assert _mean_err(res.Ihat, exact) < 5e-3
     np.testing.assert_allclose(res.Ihat[exact == 0], 0.0, atol=1e-6)
+
+
+def test_renderers_of_different_objects_do_not_share_state(rng):
+    """The GL programs are shared by every renderer: a renderer used after another one was
+    made (or used) for a different object still renders its own object (materials, pivots,
+    orthographic half-width), also through the entry point's renderer cache."""
+    L, O = _dirs(rng, 40), _dirs(rng, 40)
+    cc = models.load_model("collapsed_cube")
+    r1 = render.ShadowRenderer(cc, 64)
+    first = r1.render(L, O)
+    r2 = render.ShadowRenderer(models.box_wing(grid=2), 64)
+    r2.render(L, O)
+    np.testing.assert_allclose(r1.render(L, O), first, rtol=1e-6, atol=1e-9)
+    ref = render.reference_irradiance(cc, L, O, level=4)
+    assert _mean_err(first, ref) < 1e-2
+    a = render.normalized_irradiance(cc, L, O).Ihat
+    render.normalized_irradiance(models.load_model("collapsed_house"), L, O)
+    np.testing.assert_allclose(render.normalized_irradiance(cc, L, O).Ihat, a, rtol=1e-6, atol=1e-9)
+
+
+def test_batches_fit_the_rotation_texture(rng):
+    """At r = 16 an atlas holds 65536 tiles, more rows than a GL texture may have (16384 on
+    llvmpipe): the part rotations must still reach the shaders, so a long call renders what
+    the same steps give in calls of at most max_steps."""
+    bw = models.box_wing(grid=1, offset_deg=3.0)
+    r = render.ShadowRenderer(bw, 16, samples=0)
+    k = r.max_steps
+    L, O = _dirs(rng, k + 64), _dirs(rng, k + 64)
+    whole = r.render(L, O)
+    parts = np.concatenate([r.render(L[:k], O[:k]), r.render(L[k:], O[k:])])
+    np.testing.assert_allclose(whole, parts, rtol=1e-6, atol=1e-9)
+    ref = render.reference_irradiance(bw, L[-64:], O[-64:], level=2)
+    # r = 16 without MSAA is coarse (~13% here), but not garbage (was 8x off before batches were capped)
+    assert _mean_err(whole[-64:], ref) < 0.3
+    r.release()
