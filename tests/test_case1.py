@@ -46,11 +46,21 @@ def test_case1_short_span(tmp_path):
     np.testing.assert_allclose(H, H[0], rtol=1e-10)
     np.testing.assert_allclose(T, T[0], rtol=1e-10)
     np.testing.assert_allclose(w[0], [0.04082483, 0.08164966, 0.04082483])
+    # body-frame vectors = DCM(q) . inertial: turned back with scipy's (active) matrix of q, the
+    # tumbling body-frame Sun direction is the fixed inertial one, which astropy's get_sun gives
+    # (to the 42,000 km parallax of GEO, 3e-4 rad, and aberration, 1e-4 rad)
+    from astropy.coordinates import get_sun
+    from scipy.spatial.transform import Rotation
+    sun_inertial = np.einsum("nij,nj->ni", Rotation.from_quat(np.asarray(tab["q"])).as_matrix(), L)
+    sun_ref = get_sun(tab["t_utc"]).cartesian.xyz.value.T
+    sun_ref /= np.linalg.norm(sun_ref, axis=1)[:, None]
+    assert np.degrees(np.arccos(np.clip(np.einsum("ij,ij->i", sun_inertial, sun_ref), -1, 1))).max() < 0.03
     # magnitude = -2.5 log10(I_s Î / r² / I0), by hand, where Î > 0
     ok = tab["Ihat_m2"] > 0
-    sun_au = 1.0  # the example uses the actual Sun distance; within ±1.7% of 1 au in March
+    # Sun distance from astropy (geocentric; the object is 42,000 km off that: < 1e-3 mag)
+    sun_au = get_sun(tab["t_utc"][ok]).distance.au
     m_hand = -2.5 * np.log10(1361.0 * tab["Ihat_m2"][ok] / tab["range_m"][ok] ** 2 / 2.518021002e-8 / sun_au ** 2)
-    np.testing.assert_allclose(tab["mag"][ok], m_hand, atol=0.04)
+    np.testing.assert_allclose(tab["mag"][ok], m_hand, atol=2e-3)
 
 
 def test_case1_rejects_bad_step(capsys):
