@@ -499,7 +499,7 @@ def _write_frames(tab: Table, idx: np.ndarray, obj, station, telescope, rng, out
     paths = []
     for k in idx:
         t_start = tab["time"][k] - 0.5 * dt * u.s
-        ends = t_start + np.array([0.0, dt]) * u.s
+        ends = t_start + np.array([0.0, 0.5 * dt, dt]) * u.s           # start, mid-exposure (frame centre), end
         r = orbit.propagate(cat, ends, with_velocity=False, interp_tol_m=None).r_gcrs_m[0]
         top = frames.topocentric(r, ends, station.location)
         fr = synth.object_frame(station, rng, t_start=t_start, ra_rad=top.ra_rad, dec_rad=top.dec_rad,

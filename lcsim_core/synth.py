@@ -278,9 +278,12 @@ def object_frame(station, rng: np.random.Generator, *, t_start, ra_rad: np.ndarr
                  faint_stars_to_mag: float | None = None) -> Frame:
     """One frame of an object for a night simulation: pointing, rates, counts and sky from geometry.
 
-    ra_rad, dec_rad (2,): the object's topocentric RA/Dec at exposure start and end; az_rad, el_rad:
-    its azimuth and elevation at mid-exposure; irradiance_w_m2: mean irradiance outside the
-    atmosphere. The frame is centred on the object at mid-exposure; object counts use SINT at the
+    ra_rad, dec_rad (2,) or (3,): the object's topocentric RA/Dec at exposure start and end, or at
+    start, mid-exposure and end; az_rad, el_rad: its azimuth and elevation at mid-exposure;
+    irradiance_w_m2: mean irradiance outside the atmosphere. The frame is centred on the object at
+    mid-exposure (given as the middle entry; with two entries, the mean of start and end, which
+    for a fast LEO pass is off the true mid-exposure position by up to ~300 px, so a WCS + TLE
+    prediction would miss the drawn object: pass three); object counts use SINT at the
     Pickering airmass; the sky is :func:`lcsim_core.sky.background_counts` at mid-exposure with the
     integrated starlight of the stars fainter than those rendered (all starlight if ``stars`` is
     False; ``sky_kw`` passes more options, e.g. ``terms``).
@@ -291,10 +294,17 @@ def object_frame(station, rng: np.random.Generator, *, t_start, ra_rad: np.ndarr
     tel = ccd.Telescope.from_station(station) if telescope is None else telescope
     dt = tel.integration_time_s
     t0 = as_time(t_start)
-    ra = np.asarray(ra_rad, dtype=np.float64)
-    dec = np.asarray(dec_rad, dtype=np.float64)
-    ra_mid = math.atan2(np.sin(ra).sum(), np.cos(ra).sum()) % (2 * math.pi)
-    dec_mid = float(dec.mean())
+    ra = np.asarray(ra_rad, dtype=np.float64).ravel()
+    dec = np.asarray(dec_rad, dtype=np.float64).ravel()
+    if ra.size not in (2, 3) or dec.size != ra.size:
+        raise InputError(f"ra_rad, dec_rad: 2 (start, end) or 3 (start, mid, end) values each, got {ra.size} and "
+                         f"{dec.size}", field="ra_rad")
+    if ra.size == 3:
+        ra_mid, dec_mid = float(ra[1]) % (2 * math.pi), float(dec[1])
+        ra, dec = ra[[0, 2]], dec[[0, 2]]
+    else:
+        ra_mid = math.atan2(np.sin(ra).sum(), np.cos(ra).sum()) % (2 * math.pi)
+        dec_mid = float(dec.mean())
     rate = sky_rate_pix_s(frame_wcs(ra_mid, dec_mid, tel), ra, dec, dt)
     x = float(ccd.pickering_airmass(math.pi / 2 - el_rad))
     if not stars:

@@ -222,6 +222,12 @@ def test_frames_carry_the_exposure(station, catalog, tmp_path):
     flux = ((box - h["PEDESTAL"]) * h["GAIN"] - sky_dark).sum()
     sigma = math.sqrt(h["OBJCNT"] + box.size * (sky_dark + h["RDNOISE"] ** 2))
     assert abs(flux - h["OBJCNT"]) < 5 * sigma + 1e-3 * h["OBJCNT"]        # PSF wings beyond 8 px: < 1e-3
+    # where the TLE and the frame's WCS put the object at mid-exposure (what the photometry predicts)
+    from astropy.wcs import WCS
+    from lcsim_core.photometry import predict_track
+    cat = Catalog(list(catalog.select([41866]).objects[0].tles))
+    pred = predict_track(cat, Time(h["DATE-OBS"], scale="utc"), dt, station.location, WCS(h))
+    assert math.hypot(pred.x_mid - h["OBJX"], pred.y_mid - h["OBJY"]) < 0.5
 
 
 def test_target_without_window_is_simulated_over_the_darkness_flagged(station, catalog):

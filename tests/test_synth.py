@@ -213,3 +213,36 @@ def test_synthetic_faint_stars_follow_the_star_count_model(tmp_path, rng):
     s_13 = sky.SkyModel(tel, starlight_from_mag=13.0, skip_fraction=0).rates(g1, terms=("starlight",)).total
     assert float(s_13[0] / s_all[0]) == pytest.approx(float(m.faint_s10(ra0, dec0, 13.0) / m.faint_s10(ra0, dec0)),
                                                       rel=1e-5)
+
+
+def test_object_frame_centres_a_fast_leo_object_at_its_mid_exposure_position(rng):
+    """With (start, mid, end) positions the drawn object sits where the frame's WCS and the TLE put it at
+    mid-exposure (the photometry's prediction), even for a LEO pass whose sky track curves within the
+    exposure (the mean of the start and end positions is off by tens of px there)."""
+    from astropy.time import TimeDelta
+    from station_config import load_station
+    from lcsim_core import frames, orbit
+    from lcsim_core.paths import TLE_DIR
+    from lcsim_core.photometry import predict_track
+    st = load_station("POGS")
+    cat = orbit.Catalog.from_file(TLE_DIR / "celestrak-weather-2024-06-17.tle").select(["NOAA 19"])
+    t = Time("2024-06-17T00:00:00", scale="utc") + TimeDelta(np.arange(0.0, 86400.0, 20.0), format="sec")
+    top = frames.topocentric(orbit.propagate(cat, t).r_gcrs_m[0], t, st.location)
+    k = int(np.flatnonzero(np.degrees(top.el_rad) > 25.0)[0])       # rising, low: the track curves most
+    tel = small_telescope(pixels=(256, 256), integration_time_s=10.0, pixel_scale_arcsec=0.72545)
+    ts = t[k] + TimeDelta([0.0, 5.0, 10.0], format="sec")
+    tp = frames.topocentric(orbit.propagate(cat, ts).r_gcrs_m[0], ts, st.location)
+    fr = synth.object_frame(st, rng, t_start=ts[0], ra_rad=tp.ra_rad, dec_rad=tp.dec_rad, az_rad=float(tp.az_rad[1]),
+                            el_rad=float(tp.el_rad[1]), irradiance_w_m2=1e-13, tracking="rate", telescope=tel,
+                            stars=False)
+    pred = predict_track(cat, ts[0], 10.0, st.location, fr.wcs)
+    assert math.hypot(pred.x_mid - fr.header["OBJX"], pred.y_mid - fr.header["OBJY"]) < 0.5
+    # the rate is the start -> end motion on the frame's WCS
+    assert fr.header["OBJRATEX"] * 10.0 == pytest.approx(pred.x_end - pred.x_start, abs=0.5)
+    assert fr.header["OBJRATEY"] * 10.0 == pytest.approx(pred.y_end - pred.y_start, abs=0.5)
+    two = synth.object_frame(st, rng, t_start=ts[0], ra_rad=tp.ra_rad[[0, 2]], dec_rad=tp.dec_rad[[0, 2]],
+                             az_rad=float(tp.az_rad[1]), el_rad=float(tp.el_rad[1]), irradiance_w_m2=1e-13,
+                             tracking="rate", telescope=tel, stars=False)
+    p2 = predict_track(cat, ts[0], 10.0, st.location, two.wcs)
+    off2 = math.hypot(p2.x_mid - two.header["OBJX"], p2.y_mid - two.header["OBJY"])
+    assert off2 > 20.0                                # why three are needed (61 px at this pass)
