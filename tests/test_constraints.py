@@ -14,7 +14,8 @@ AU = 1.495978707e11
 R_E = 6378137.0
 
 
-def brute_force_fraction(r_obj: np.ndarray, r_sun: np.ndarray, earth_radius: float, m: int = 1128) -> float:
+def brute_force_fraction(r_obj: np.ndarray, r_sun: np.ndarray, earth_radius: float, m: int = 1128,
+                         polar_radius: float | None = None) -> float:
     """Visible fraction of the solar disk by direct sampling: ~1e6 equal-solid-angle directions.
 
     Directions fill the Sun's tangent cone on a regular m x m grid of the Lambert azimuthal
@@ -22,6 +23,9 @@ def brute_force_fraction(r_obj: np.ndarray, r_sun: np.ndarray, earth_radius: flo
     each ray from the object is tested against the Earth sphere by the ray-sphere
     intersection (no angular radii involved). Midpoint grids on smooth boundaries converge
     like N^-3/4: the error at m = 1128 is ~1e-5 (checked against m = 2256 while writing).
+    With ``polar_radius`` the Earth is the oblate spheroid (earth_radius, earth_radius,
+    polar_radius) about the z axis: the ray test runs in coordinates with z stretched by
+    earth_radius / polar_radius, where the spheroid is a sphere.
     """
     s = r_sun - r_obj
     rs = np.linalg.norm(s)
@@ -41,6 +45,13 @@ def brute_force_fraction(r_obj: np.ndarray, r_sun: np.ndarray, earth_radius: flo
     rho, X, Y = rho[inside], X.ravel()[inside], Y.ravel()[inside]
     c = 2.0 * np.arcsin(rho / 2.0)
     k = np.sin(c) / rho
+    if polar_radius is not None:
+        stretch = np.array([1.0, 1.0, earth_radius / polar_radius])
+        d = np.cos(c)[:, None] * s_hat + k[:, None] * (X[:, None] * e1 + Y[:, None] * e2)
+        d, o = d * stretch, r_obj * stretch
+        dd, do = np.einsum("ij,ij->i", d, d), d @ o
+        blocked = (do < 0.0) & (do ** 2 - dd * (o @ o - earth_radius ** 2) >= 0.0)
+        return 1.0 - blocked.mean()
     # ray directions d = cos c s_hat + k (X e1 + Y e2); only d . r_obj is needed
     d_dot_r = np.cos(c) * (s_hat @ r_obj) + k * (X * (e1 @ r_obj) + Y * (e2 @ r_obj))
     disc = d_dot_r ** 2 - (r_obj @ r_obj - earth_radius ** 2)
@@ -98,6 +109,21 @@ def test_penumbra_matches_brute_force(name, radius_m, dec):
     ref = np.array([brute_force_fraction(ri, r_sun, R_E) for ri in r])
     assert np.any((ref > 0.05) & (ref < 0.95)), "scan must cross the penumbra"
     np.testing.assert_allclose(f, ref, atol=1e-4, rtol=0)
+
+
+@pytest.mark.parametrize("radius_m, dec", [
+    (42164.0e3, -8.0),         # GEO at the shadow-season edge: the limb that matters is at ~ -30 deg
+    (R_E + 500e3, 60.0),       # LEO at a high beta angle: the limb is near the pole
+])
+def test_default_limb_radius_matches_the_wgs84_ellipsoid(radius_m, dec):
+    """The default Earth (a sphere with the WGS-84 radius at the limb point facing the Sun)
+    against brute-force rays on the oblate WGS-84 spheroid itself; the equatorial radius there
+    errs by several per cent, so the scan really tests the radius choice."""
+    r, r_sun = _orbit_scan(radius_m, dec, n_pen=8, deep=False)
+    ref = np.array([brute_force_fraction(ri, r_sun, C.WGS84_A_M, polar_radius=C.WGS84_B_M) for ri in r])
+    assert np.any((ref > 0.05) & (ref < 0.95))
+    np.testing.assert_allclose(C.penumbra_fraction(r, r_sun), ref, atol=1e-4, rtol=0)
+    assert np.abs(C.penumbra_fraction(r, r_sun, earth_radius_m=C.WGS84_A_M) - ref).max() > 0.01
 
 
 def test_penumbra_exact_limits_and_annulus():
