@@ -11,6 +11,12 @@ def test_solar_constant_matches_luminosity_over_sphere():
     assert units.SOLAR_CONSTANT_W_M2 == pytest.approx(3.828e26 / (4 * np.pi * units.AU_M ** 2), rel=1e-3)
 
 
+def test_zero_point_and_solar_constant_are_the_iau_2015_pair():
+    # IAU 2015 B2: apparent bolometric magnitude zero point f0 = 2.518021002e-8 W/m^2 (the
+    # thesis' "Vega" I_0), for which the nominal 1361 W/m^2 Sun is m_bol = -26.832
+    assert units.apparent_magnitude(units.SOLAR_CONSTANT_W_M2) == pytest.approx(-26.832, abs=5e-4)
+
+
 def test_normalized_to_irradiance_and_back():
     # a 1 m^2 normalized irradiance seen from 1 m is the solar constant; from 1000 km 1e-12 of it
     assert units.irradiance_from_normalized(1.0, 1.0) == pytest.approx(1361.0)
