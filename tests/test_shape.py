@@ -264,3 +264,11 @@ def test_non_manifold_edge_flagged():
     with pytest.warns(OpenMeshWarning, match="1 edges shared by more than two faces"):
         s = Shape(trimesh.Trimesh(fin, faces, process=False), [lam()])
     assert not s.is_closed and not s.is_convex
+
+
+def test_bundled_model_files_are_what_the_code_builds(tmp_path):
+    """data/models is the output of ``python -m lcsim_core.models``: a change of a primitive or
+    a material in models.py without regenerating the files is caught here."""
+    for obj in models.write_models(tmp_path):
+        for path in (obj, obj.with_suffix(".mtl")):
+            assert path.read_text() == (models.MODEL_DIR / path.name).read_text(), path.name
