@@ -161,14 +161,15 @@ def as_catalog(catalog) -> Catalog:
 
 
 def plan_night(catalog, station, start=None, stop=None, step_s: float = 10.0,
-               sun_alt_max_deg: float = -12.0, *, snr_fn: C.SnrFn | None = None,
+               sun_alt_max_deg: float | None = None, *, snr_fn: C.SnrFn | None = None,
                max_element_age_days: float | None = None, interp_tol_m: float | None = 0.01,
                chunk: int = 128, progress: bool | None = False) -> NightPlan:
     """Plan the observations of ``catalog`` (Catalog, list of TLE or TLE file path) from ``station``.
 
     Interval: ``start`` and ``stop`` (anything :func:`~lcsim_core.time.as_time` reads) if both
     are given; otherwise the coming night from ``start`` (default now), see :func:`coming_night`.
-    ``step_s``: grid step, s. ``sun_alt_max_deg``: darkness limit, deg. ``snr_fn``: optional SNR
+    ``step_s``: grid step, s. ``sun_alt_max_deg``: darkness limit, deg (default: the station's
+    ``constraints.sun_altitude_max_deg``, -12 at POGS). ``snr_fn``: optional SNR
     model ``snr_fn(objects, times, geometry) -> (k, n)`` (see :func:`constraints.evaluate`);
     without it the SNR is reported as not evaluated. ``max_element_age_days``: objects whose
     elements are older are excluded with the reason 'stale elements' (default: only flagged
@@ -183,6 +184,8 @@ def plan_night(catalog, station, start=None, stop=None, step_s: float = 10.0,
         raise InputError("the catalog has no objects")
     if not (np.isfinite(step_s) and step_s > 0):
         raise InputError(f"step must be a positive number of seconds, got {step_s}", field="step")
+    if sun_alt_max_deg is None:
+        sun_alt_max_deg = station.constraints.sun_altitude_max_deg
     if start is not None and stop is not None:
         t_start, t_stop = as_time(start, field="start"), as_time(stop, field="stop")
     else:

@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 import astropy.units as u
 from astropy.coordinates import AltAz, get_body
+from astropy.time import Time
 
 from lcsim_core import constraints as C
 from lcsim_core.errors import InputError
@@ -168,3 +169,49 @@ def test_bad_inputs(pogs, catalog):
         plan_night(catalog, pogs, stop="2024-06-17T05:00:00")
     with pytest.raises(InputError, match="TLE file not found"):
         plan_night("/nonexistent.tle", pogs, start="2024-06-17T04:00:00")
+
+
+def _at_latitude(lat_deg: float, extra: str = ""):
+    text = (preset_dir() / "pogs.toml").read_text().replace("latitude_deg = 32.900", f"latitude_deg = {lat_deg}")
+    return parse_station(text.replace("sun_altitude_max_deg = -12.0", extra) if extra else text)
+
+
+@pytest.mark.parametrize("lat, day", [(32.9, "2024-06-17"), (65.0, "2024-03-20"), (78.0, "2024-12-21")])
+def test_coming_night_from_any_time_of_day(lat, day):
+    """From every third hour of a day: the night returned starts at the given time if it is dark
+    then, else at the first dark second after it (the Sun's altitude crosses the limit there);
+    it ends at the last dark second. 78 N at the December solstice: the Sun peaks at -11.4 deg,
+    so the nights are ~22 h long with a short break around local noon."""
+    st = _at_latitude(lat)
+    for h in range(0, 24, 3):
+        t0 = Time(day) + h * u.h
+        start, stop = coming_night(st, t0, -12.0)
+        alt = np.degrees(C.sun_altitude_rad(Time([start - 1 * u.s, start, stop, stop + 1 * u.s]), st))
+        assert (start - t0).to_value("s") >= -1e-6 and (start - t0).to_value("h") < 24.0
+        assert alt[1] <= -12.0 and alt[2] <= -12.0 and alt[3] > -12.0
+        assert abs((start - t0).to_value("s")) < 1e-6 or alt[0] > -12.0
+        assert 0.5 < (stop - start).to_value("h") < 24.0
+
+
+def test_no_darkness_at_65_north_in_summer_is_a_clear_error():
+    north = _at_latitude(65.0)
+    cat = Catalog.from_file(TLE_FILE).select([41866])
+    with pytest.raises(InputError, match=r"field 'date': no darkness \(Sun at or below -12 deg\) .* within 36 h"):
+        plan_night(cat, north, start="2024-06-21T00:00:00")
+    # the Sun dips only to -1.6 deg there (90 - 65 - 23.44): a -1 deg limit finds a short "night"
+    start, stop = coming_night(north, "2024-06-21T00:00:00", -1.0)
+    assert 0.0 < (stop - start).to_value("h") < 4.0
+    with pytest.raises(InputError, match="no darkness"):
+        coming_night(north, "2024-06-21T00:00:00", -2.0)
+
+
+def test_plan_uses_the_station_darkness_limit_by_default(catalog):
+    st18 = _at_latitude(32.9, "sun_altitude_max_deg = -18.0")
+    geo = catalog.select([41866])
+    plan = plan_night(geo, st18, start="2024-06-17T00:00:00", step_s=60.0)      # the coming night
+    assert plan.sun_alt_max_deg == -18.0
+    alt = np.degrees(C.sun_altitude_rad(plan.times, st18))
+    np.testing.assert_array_equal(plan.dark, alt <= -18.0)
+    assert plan.dark.all() and alt[0] == pytest.approx(-18.0, abs=0.01)          # night edges at -18
+    assert plan_night(geo, st18, start="2024-06-17T04:00:00", stop="2024-06-17T05:00:00", step_s=60.0,
+                      sun_alt_max_deg=-12.0).sun_alt_max_deg == -12.0
