@@ -29,6 +29,7 @@ from pathlib import Path
 import numpy as np
 import trimesh
 
+from lcsim_core.brdf import MATERIAL_PRESETS
 from lcsim_core.errors import InputError
 from lcsim_core.paths import MODEL_DIR
 from lcsim_core.shape import Assembly, Part, Shape, _orient_faces, load_obj
@@ -36,13 +37,11 @@ from lcsim_core.shape import Assembly, Part, Shape, _orient_faces, load_obj
 __all__ = ["MATERIALS", "build_meshes", "write_models", "load_model", "box_wing", "grid_box",
            "BOX_DIMS_M", "WING_DIMS_M"]
 
-#: MTL material name -> (BRDF name, parameters). Phong values from thesis Table 2.1.
+#: MTL material name -> (BRDF name, parameters): the thesis Case 1 cube (Table 2.4) and the
+#: Table 2.1 Phong presets of :data:`lcsim_core.brdf.MATERIAL_PRESETS` (one copy of the numbers).
 MATERIAL_SPECS = {
     "case1": ("phong", {"C_d": 0.7, "C_s": 0.3, "n": 5.0}),          # thesis Table 2.4
-    "white_paint": ("phong", {"C_d": 0.9, "C_s": 0.1, "n": 1.0}),
-    "bus": ("phong", {"C_d": 0.34, "C_s": 0.40, "n": 8.9}),
-    "solar_panel": ("phong", {"C_d": 0.15, "C_s": 0.25, "n": 0.26}),
-    "mli": ("phong", {"C_d": 0.1, "C_s": 0.9, "n": 20.0}),
+    **{k: (m.brdf.name, dict(m.params)) for k, m in MATERIAL_PRESETS.items()},
 }
 
 BOX_DIMS_M = (0.5, 0.5, 0.8)      # seed 002 Table 3 (a, b, c)_box
