@@ -88,6 +88,13 @@ def test_no_motion_with_sun_up_unless_override():
         _refused(m, sim, "sun_exclusion", m.goto, *near, frame="jnow", override_sun=True)
         m.goto(ra, dec, frame="jnow", override_sun=True)      # operator override: allowed
         assert b":MS#" in sim.rx
+        # parking is allowed with the Sun up; unparking starts the drive (:hR#), so it is motion
+        m.park()
+        assert m.state == MountState.PARKED
+        _refused(m, sim, "sun_up", m.unpark)
+        assert sim.parked and m.state == MountState.PARKED
+        m.unpark(override_sun=True)
+        assert not sim.parked and m.state == MountState.TRACKING
 
 
 def _path_pair(policy, t, start):

@@ -487,17 +487,22 @@ class Mount:
             self._set_state(MountState.PARKING)
         return self.wait_for_slew() if wait else None
 
-    def unpark(self) -> Pointing:
-        """Leave PARKED (model's unpark command where it has one); clears a watchdog trip when heartbeats are back."""
+    def unpark(self, *, override_sun: bool = False) -> Pointing:
+        """Leave PARKED (model's unpark command where it has one); clears a watchdog trip when heartbeats are back.
+
+        The unpark command starts the sidereal drive, so it is motion: refused while the Sun is
+        up (rule ``sun_up``) unless ``override_sun``."""
         with self._op:
             if self._state == MountState.FAULT:
                 raise SafetyError("fault", f"{self.fault_reason}; call clear_fault() after checking the mount")
-            if self.watchdog_tripped:
-                if self.watchdog_s and time.monotonic() - self._last_beat > self.watchdog_s:
-                    raise SafetyError("watchdog", "no heartbeat from the controller; cannot unpark")
-                self.watchdog_tripped = False
+            if self.watchdog_tripped and self.watchdog_s and time.monotonic() - self._last_beat > self.watchdog_s:
+                raise SafetyError("watchdog", "no heartbeat from the controller; cannot unpark")
             if self._state not in (MountState.PARKED, MountState.PARKING):
+                self.watchdog_tripped = False
                 return self.where_am_i()
+            if self.caps.unpark is not None:
+                self.safety.check_motion(self.clock.now(), override_sun)
+            self.watchdog_tripped = False
             self._cmd("unpark", self.proto.unpark)
             self._tracking = "sidereal" if self.caps.unpark else self._tracking
             self._set_state(MountState.TRACKING if self._tracking != "off" else MountState.IDLE)
