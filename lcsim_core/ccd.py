@@ -131,11 +131,13 @@ class Telescope:
     def sint(self, airmass: float | np.ndarray = 0.0) -> np.ndarray:
         """SINT (thesis 2.78): e-/s per W/m^2 of sunlight-coloured irradiance at the aperture.
 
-        ``A_eff sum(SUN/I_sun QE ATM(X) lambda/(hc) dlambda)`` with I_sun = 1361 W/m^2; X = 0 means
-        outside the atmosphere (use it for sky radiances measured at the ground).
+        ``A_eff sum(SUN/S QE ATM(X) lambda/(hc) dlambda)`` with S = 1347.9 W/m^2 the integral of the
+        whole solar spectrum (:data:`lcsim_core.spectra.SOLAR_SPECTRUM_TOTAL_W_M2`), so SUN/S is the
+        spectral distribution of one W/m^2 of sunlight; X = 0 means outside the atmosphere (use it
+        for sky radiances measured at the ground).
         """
-        return self.area_eff_m2 * spectra.band_rate(spectra.solar_irradiance() / spectra.I_SUN_W_M2, self._qe,
-                                                    airmass)
+        return self.area_eff_m2 * spectra.band_rate(spectra.solar_irradiance() / spectra.SOLAR_SPECTRUM_TOTAL_W_M2,
+                                                    self._qe, airmass)
 
     def bint(self, airmass: float | np.ndarray = 0.0) -> np.ndarray:
         """BINT (thesis 2.87, with A_eff): e-/s from a V = 0 star (A0V spectrum) at airmass X."""

@@ -30,7 +30,8 @@ Terms (each can be switched off with ``terms=``; see :data:`TERMS`):
 ``moonlight``       Daniels (1977) Rayleigh table (repaired, Appendix 5.2.2) + Mie term (2.89,
                     a1 = 75, a2 = 0.015, Psi1 = 15 deg, Psi2 = 50 deg) times the lunar phase factor
                     (repaired Table 3) at 550 nm, turned into a band radiance with the solar-spectrum
-                    factor f_corr = I_sun / SUN(550 nm) (2.90-2.92 with the pixel solid angle in sr).
+                    factor f_corr = S / SUN(550 nm), S the solar spectrum's total (2.90-2.92 with the pixel solid
+                    angle in sr).
                     0 when the Moon is below the horizon; for Moon zenith angles past the table's
                     75 deg the 75 deg value is dimmed by the extra V extinction of the Moon's light.
 ``zodiacal``        Roach (1972) table (repaired, Appendix 5.2.3) in S10 at the line of sight's
@@ -419,8 +420,8 @@ class SkyModel:
         up = np.asarray(g.moon_zenith_rad) < np.pi / 2
         if not np.any(up):
             return 0.0, None
-        f_corr = spectra.I_SUN_W_M2 / (float(np.interp(550.0, spectra.WAVELENGTH_NM, spectra.solar_irradiance()))
-                                       * 1e9)                            # m: W/m^2 per W m^-2 m^-1
+        f_corr = spectra.SOLAR_SPECTRUM_TOTAL_W_M2 / (float(np.interp(550.0, spectra.WAVELENGTH_NM,
+                                                                      spectra.solar_irradiance())) * 1e9)   # m
         kk = self.k_ground * f_corr
         psi_min = float(np.min(g.moon_sep_rad))
         mie_max = MIE_A1 * (math.exp(-psi_min / MIE_PSI1_RAD) + MIE_A2)

@@ -4,7 +4,8 @@ All spectra are resampled onto one wavelength grid, :data:`WAVELENGTH_NM` (282.5
 in 5 nm bins, the bins of the bundled ASTM G173 table), so that band integrals are plain sums
 ``sum(f * dlambda)``. Sources (each file in ``data/tables`` names its own):
 
-- solar: ASTM G173-03 extraterrestrial spectrum (``solar_astm_g173_etr.csv``), W m^-2 nm^-1;
+- solar: ASTM G173-03 extraterrestrial spectrum (``solar_astm_g173_etr.csv``), W m^-2 nm^-1, whose
+  full 280-4000 nm integral :data:`SOLAR_SPECTRUM_TOTAL_W_M2` normalises it to unit total irradiance;
 - zero-magnitude star: an A0V (Vega-like) approximation, V = 0 (``zero_mag_star_a0v.csv``);
 - quantum efficiency: ``ccd_qe_kaf16803_approx.csv`` (the names ``"krag"`` and ``"kaf16803"``
   both select it: the thesis does not tabulate Krag's curve, see the file header);
@@ -15,6 +16,7 @@ Wavelengths in these helpers are in nm (the tables' unit); everything else is SI
 """
 from __future__ import annotations
 
+import re
 from functools import lru_cache
 
 import numpy as np
@@ -24,7 +26,7 @@ from . import units as _units
 from .errors import InputError
 from .paths import TABLE_DIR
 
-#: Solar constant used to normalise the solar spectrum in SINT (thesis 2.78), W/m^2.
+#: Solar constant (total solar irradiance at 1 AU), W/m^2.
 I_SUN_W_M2 = _units.SOLAR_CONSTANT_W_M2
 #: Magnitude-zero irradiance of the project's magnitude system (lcsim_core.units), W/m^2.
 I0_W_M2 = _units.VEGA_ZERO_POINT_W_M2
@@ -61,6 +63,26 @@ def _solar() -> tuple[np.ndarray, np.ndarray]:
 
 #: The common wavelength grid (bin centres), nm.
 WAVELENGTH_NM = _solar()[0]
+
+
+def _solar_total() -> float:
+    """Integral of the whole ASTM G173 extraterrestrial spectrum (280-4000 nm), from the table's header."""
+    path = TABLE_DIR / "solar_astm_g173_etr.csv"
+    with open(path, encoding="utf-8") as f:
+        for line in f:
+            m = re.search(r"full 280-4000 nm source spectrum:\s*([0-9.]+)\s*W/m\^2", line)
+            if m:
+                return float(m.group(1))
+            if not line.startswith("#"):
+                break
+    raise InputError("header line 'Integral of the full 280-4000 nm source spectrum: X W/m^2' not found",
+                     source=str(path))
+
+
+#: Integral of the solar spectrum's full source (ASTM G173 ETR: 1347.9 W/m^2, not the 1361 W/m^2 solar
+#: constant). SUN / this is the spectral distribution per W/m^2 of total sunlight, used by SINT
+#: (thesis 2.78) and by the moonlight colour factor: dividing by 1361 instead made SINT 1 % low.
+SOLAR_SPECTRUM_TOTAL_W_M2 = _solar_total()
 
 
 def solar_irradiance() -> np.ndarray:

@@ -42,7 +42,9 @@ def test_sint_matches_an_independent_integration_of_the_raw_tables():
     qe = raw("ccd_qe_kaf16803_approx.csv")
     ext = raw("atmospheric_extinction.csv")
     wl = np.linspace(285.0, 1195.0, 20001)
-    f = (np.interp(wl, sun[:, 0], sun[:, 1]) / 1361.0 * np.interp(wl, qe[:, 0], qe[:, 1])
+    # per W/m^2 of sunlight: the G173 ETR shape over its own full 280-4000 nm integral, 1347.9 W/m^2
+    # (ASTM G173-03; the 1361 W/m^2 solar constant would make SINT 1 % low)
+    f = (np.interp(wl, sun[:, 0], sun[:, 1]) / 1347.9 * np.interp(wl, qe[:, 0], qe[:, 1])
          * 10 ** (-0.4 * np.interp(wl, ext[:, 0], ext[:, 1])) * wl * 1e-9 / (6.62607015e-34 * 299792458.0))
     ref = pogs_like().area_eff_m2 * np.trapezoid(f, wl)
     assert pogs_like().sint(1.0) == pytest.approx(ref, rel=5e-3)
@@ -71,7 +73,8 @@ def test_zero_magnitude_star_and_sun_through_the_v_band():
     v = np.interp(wl, _BESSELL_V[:, 0], _BESSELL_V[:, 1], left=0.0, right=0.0)
     n_ph = np.sum(spectra.zero_mag_star() * v * spectra.photons_per_joule()) * spectra.DLAMBDA_NM
     assert n_ph * 1e-4 == pytest.approx(8.8e5, rel=0.05)
-    m_sun_v = -2.5 * math.log10(np.sum(spectra.solar_irradiance() * v * wl) / np.sum(spectra.zero_mag_star() * v * wl))
+    sun = spectra.solar_irradiance() * (spectra.I_SUN_W_M2 / spectra.SOLAR_SPECTRUM_TOTAL_W_M2)   # 1361 W/m^2 in all
+    m_sun_v = -2.5 * math.log10(np.sum(sun * v * wl) / np.sum(spectra.zero_mag_star() * v * wl))
     assert m_sun_v == pytest.approx(-26.76, abs=0.03)
     # and the magnitude system's I_0 (bolometric, IAU 2015 B2) puts the Sun at -26.83: within 0.1 mag of V
     assert -2.5 * math.log10(spectra.I_SUN_W_M2 / spectra.I0_W_M2) == pytest.approx(m_sun_v, abs=0.1)
