@@ -170,3 +170,17 @@ def test_geo_on_a_mount_with_rates_but_no_tracking_off_tracks_at_the_apparent_ra
         assert ":Td#" not in sim.sent_commands()
         assert rep.gotos <= 2                              # held by the rates, no re-pointing needed
         _check_windows(sim, fn, rep, fov / 2, rep.windows[0].start, t0 + 1200.0, 0.9)
+
+
+def test_prediction_from_a_failing_tle_is_a_clear_input_error():
+    from astropy.time import Time as T
+
+    from app.mount.tracking import prediction_from_tle
+    from lcsim_core.errors import InputError
+    from lcsim_core.orbit import Catalog, _checksum
+    l1 = "1 99999U 24001A   24169.50000000  .01000000  00000+0  50000-2 0  999"     # decays within days
+    l2 = "2 99999  51.6000 100.0000 0005000  90.0000 270.0000 16.20000000 1000"
+    cat = Catalog.from_text(f"DECAYING\n{l1}{_checksum(l1)}\n{l2}{_checksum(l2)}\n")
+    t0 = T("2024-06-27T04:00:00").unix
+    with pytest.raises(InputError, match="field 'tle': SGP4 fails for DECAYING .*code 1"):
+        prediction_from_tle(cat, STATION.location, t0, t0 + 60.0)

@@ -365,7 +365,12 @@ def prediction_from_tle(catalog, location, t0_unix: float, t1_unix: float, step_
     t = Time(tg, format="unix", scale="utc")
     states = propagate(catalog, t)
     if np.any(states.error[0] != 0):
-        raise ValueError(f"SGP4 failed for {states.names[0]} within the requested interval")
+        from sgp4.api import SGP4_ERRORS
+
+        from lcsim_core.errors import InputError
+        code = int(states.error[0][states.error[0] != 0][0])
+        raise InputError(f"SGP4 fails for {states.names[0]} within the requested interval: "
+                         f"{SGP4_ERRORS.get(code, 'error')} (code {code})", field="tle")
     los = topocentric(states.r_gcrs_m[0], t, location).los_gcrs
     spline = CubicSpline(tg, los, axis=0)
 
