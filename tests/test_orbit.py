@@ -346,3 +346,15 @@ def test_interpolated_path_flags_decay_errors():
     assert np.all(fast.error[ref.error != 0] != 0)
     assert 0 <= first_bad - np.argmax(fast.error[0] != 0) <= 8 * 7
     assert np.all(np.isnan(fast.r_gcrs_m[0, fast.error[0] != 0]))
+
+
+@pytest.mark.parametrize("yy, year", [("57", 1957), ("99", 1999), ("00", 2000), ("56", 2056)])
+def test_epoch_year_pivot_57(yy, year):
+    """Two-digit epoch years 57-99 are 19xx, 00-56 are 20xx (the TLE convention; Sputnik 1 flew
+    in 1957); the epoch (from sgp4's Julian date) agrees with the parsed year and day."""
+    l1 = with_field(NOAA15[1], 19, 20, yy)
+    x = one("X", l1, NOAA15[2])[0]
+    assert x.epoch_year == year
+    with T.quiet_eop():                                  # 2056 is past the leap-second table
+        day0 = Time(f"{year}-01-01T00:00:00", scale="utc")
+        assert abs((x.epoch - day0).to_value(u.day) - (x.epoch_day - 1.0)) < 1e-8
