@@ -232,6 +232,18 @@ def _context():
         raise GLUnavailableError(f"no OpenGL 3.3 context through EGL: {exc_egl}") from exc_egl
 
 
+@lru_cache(maxsize=4)
+def _parking_fbo(ctx):
+    return ctx.framebuffer(color_attachments=[ctx.renderbuffer((1, 1), 1, dtype="f4")])
+
+
+def _park(ctx) -> None:
+    """Bind a framebuffer that is never released. Call before releasing the bound one:
+    moderngl re-binds the bound framebuffer after making a new one, and a deleted name
+    there raises GL_INVALID_OPERATION."""
+    _parking_fbo(ctx).use()
+
+
 def gl_unavailable_reason() -> str | None:
     """None when a GL context can be made, else why not (for skips and messages)."""
     try:
@@ -326,6 +338,7 @@ def evaluate_glsl_brdf(materials, N, L, O, U=None, material_index=None) -> np.nd
     ctx.disable(moderngl.DEPTH_TEST | moderngl.CULL_FACE)
     vao.render(moderngl.POINTS, vertices=k)
     res = np.frombuffer(fbo.read(components=1, dtype="f4"), dtype="f4")[:k].astype(np.float64)
+    _park(ctx)
     for o in (vao, vbo, fbo, tex):
         o.release()
     return res
@@ -594,6 +607,7 @@ class ShadowRenderer:
             img = np.frombuffer(color.read(), dtype="f4").reshape(ty, r, tx, r)
             sums = img.sum(axis=(1, 3), dtype=np.float64).ravel()[:k]
         t4 = time.perf_counter()
+        _park(ctx)
         fbo_shade.release()
         rot_tex.release()
         pix_area = (2.0 * self.radius / r) ** 2
@@ -604,6 +618,7 @@ class ShadowRenderer:
 
     def release(self) -> None:
         """Free the GPU objects."""
+        _park(self.ctx)
         for color, depth_rb, shadow, fbo_sun, ms in self._atlas.values():
             for o in (fbo_sun, depth_rb, color, shadow):
                 o.release()

@@ -237,3 +237,20 @@ def test_batches_fit_the_rotation_texture(rng):
     # r = 16 without MSAA is coarse (~13% here), but not garbage (was 8x off before batches were capped)
     assert _mean_err(whole[-64:], ref) < 0.3
     r.release()
+
+
+def test_no_gl_errors_across_atlases_and_renderers(rng):
+    """New atlas sizes, a second renderer and the BRDF evaluator leave no GL error behind
+    (a released framebuffer left bound made moderngl's next framebuffer raise one)."""
+    ctx = render._context()
+    ctx.error                                              # clear what earlier tests left
+    bw = models.box_wing(grid=1)
+    r = render.ShadowRenderer(bw, 64, samples=0)
+    for n in (10, 300, 2000):                              # three atlas sizes
+        r.render(_dirs(rng, n), _dirs(rng, n))
+    render.ShadowRenderer(models.load_model("collapsed_cube"), 32).render(_dirs(rng, 5), _dirs(rng, 5))
+    r.render(_dirs(rng, 5), _dirs(rng, 5))
+    N = _dirs(rng, 8)
+    render.evaluate_glsl_brdf([Material("m", get_brdf("lambertian", C_d=0.5))], N, N, N)
+    assert ctx.error == "GL_NO_ERROR"
+    r.release()
