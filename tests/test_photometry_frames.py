@@ -129,6 +129,25 @@ def test_pointing_keywords_sexagesimal_hours_or_degrees(ra, dec, keys, rng):
     assert fr.pointing_deg == pytest.approx((200.375, -5.1))
 
 
+def test_site_without_elevation_takes_the_station_height(rng):
+    """SITELAT/SITELONG without SITEELEV: the station's height (2 km of height is ~10 arcsec at GEO), said so."""
+    st = load_station("POGS")
+    h = fits.Header({"DATE-OBS": T0.isot, "EXPTIME": 5.0, "GAIN": 1.0, "SITELAT": st.lat_deg,
+                     "SITELONG": st.lon_deg})
+    h.update(pt.make_wcs((32, 32), 200.0, -5.0, 1.0).to_header())
+    fr = frame_from_array(rng.normal(100, 5, (32, 32)), h, station=st)
+    assert fr.location.height.to_value("m") == pytest.approx(st.height_m, abs=1e-3)
+    assert any(f.startswith("SITEELEV") for f in fr.filled)
+    assert frame_from_array(rng.normal(100, 5, (32, 32)), h).location.height.to_value("m") == pytest.approx(0, abs=1e-3)
+    h["SITEELEV"] = 1000.0
+    assert frame_from_array(rng.normal(100, 5, (32, 32)), h, station=st).location.height.to_value("m") == \
+        pytest.approx(1000.0, abs=1e-3)
+    h["SITELAT"] = "somewhere"
+    with pytest.raises(InputError) as e:
+        frame_from_array(rng.normal(100, 5, (32, 32)), h, source="s.fits")
+    assert e.value.field == "SITELAT"
+
+
 def test_bad_pointing_string_names_the_field(rng):
     h = fits.Header({"DATE-OBS": T0.isot, "EXPTIME": 5.0, "GAIN": 1.0, "RA": "north-ish", "DEC": "-05 06 00"})
     with pytest.raises(InputError) as e:

@@ -13,7 +13,7 @@ Keywords read (first one present wins):
 | tracking | TRACKING, TRACKMOD: SIDEREAL or RATE (TARGET, OBJECT) | inferred from the star shapes |
 | WCS | the FITS WCS keywords (astropy.wcs, celestial) | required (station: a north-up TAN WCS from the pointing and the pixel scale) |
 | pointing, deg | RA, DEC (degrees or sexagesimal), OBJCTRA, OBJCTDEC | the WCS centre |
-| site | SITELAT, SITELONG (deg, east +), SITEELEV (m) | the station's location |
+| site | SITELAT, SITELONG (deg, east +), SITEELEV (m) | the station's location (SITEELEV alone: the station's height, else 0) |
 | object | NORADID, OBJECT | chosen by the caller |
 | PSF FWHM, arcsec | FWHM (used by the pipeline as the first guess) | the station's seeing, else 2.5 px |
 
@@ -231,8 +231,17 @@ def _from_header(data, h: fits.Header, src: str, station, allow: bool) -> Frame:
     lat, lon = _first(h, "SITELAT", "LAT-OBS"), _first(h, "SITELONG", "LONG-OBS")
     location = None
     if lat is not None and lon is not None:
-        location = EarthLocation.from_geodetic(_angle_deg(lon, False) * u.deg, _angle_deg(lat, False) * u.deg,
-                                               float(_first(h, "SITEELEV", "ALT-OBS") or 0.0) * u.m)
+        elev = _first(h, "SITEELEV", "ALT-OBS")
+        if elev is None:
+            # a 2 km height error moves a GEO object by ~10 arcsec: take the station's height when given
+            elev = getattr(station, "height_m", 0.0) if station is not None else 0.0
+            filled.append("SITEELEV" + (" (station height)" if station is not None else " (0 m)"))
+        try:
+            location = EarthLocation.from_geodetic(_angle_deg(lon, False) * u.deg, _angle_deg(lat, False) * u.deg,
+                                                   float(elev) * u.m)
+        except (TypeError, ValueError) as exc:
+            raise InputError(f"site SITELAT {lat!r} / SITELONG {lon!r} / SITEELEV {elev!r} is not a location ({exc})",
+                             source=src, field="SITELAT") from exc
     elif station is not None:
         location = station.location
     obj = _first(h, "NORADID", "OBJECT")
