@@ -50,7 +50,7 @@ HEADER_KEYWORDS = {
     "RA": "= RA_PNT [deg]", "DEC": "= DEC_PNT [deg]", "NORADID": "object catalogue number (if given)",
     "TRACKMOD": "SIDEREAL (stars fixed) or RATE (object fixed, stars streak)",
     "GAIN": "e-/ADU", "RDNOISE": "read noise [e-]", "DARKCUR": "dark current [e-/pix/s]",
-    "PEDESTAL": "bias added before the ADC [ADU]; subtract it", "SATURATE": "largest valid ADU",
+    "PEDESTAL": "bias added before the ADC [ADU]; subtract it", "SATURATE": "saturation level [ADU]: the full well (less 3 sigma of read noise) or the ADC maximum",
     "FULLWELL": "full well [e-]", "PIXSCALE": "[arcsec/pix]", "FWHM": "PSF FWHM [arcsec]",
     "SKYLEVEL": "expected sky background [e-/pix] (without dark)", "AIRMASS": "airmass used for extinction",
     "STATION": "station name", "SITELAT": "[deg]", "SITELONG": "[deg, east]", "SITEELEV": "[m]",
@@ -74,6 +74,14 @@ class Frame:
     wcs: WCS
     header: fits.Header
     stars: dict[str, np.ndarray]
+
+
+def saturate_adu(telescope: ccd.Telescope) -> int:
+    """The SATURATE level [ADU]: a pixel clipped at the full well reads ``full_well / g + bias`` give or take
+    the read noise, so the level is that less 3 sigma of read noise, or the ADC maximum if lower."""
+    g = telescope.gain_e_per_adu
+    well = math.floor((telescope.full_well_e - 3.0 * telescope.read_noise_e) / g + telescope.bias_adu)
+    return int(min(telescope.adc_max_adu, well))
 
 
 def frame_wcs(ra_rad: float, dec_rad: float, telescope: ccd.Telescope) -> WCS:
@@ -220,7 +228,8 @@ def synthesize_frame(telescope: ccd.Telescope, rng: np.random.Generator, *, ra_r
         ("TRACKMOD", tracking.upper(), "SIDEREAL or RATE (object tracked)"),
         ("GAIN", telescope.gain_e_per_adu, "[e-/ADU]"), ("RDNOISE", telescope.read_noise_e, "[e-]"),
         ("DARKCUR", telescope.dark_current_e_per_s, "[e-/pix/s]"), ("PEDESTAL", telescope.bias_adu, "[ADU] bias"),
-        ("SATURATE", telescope.adc_max_adu, "[ADU]"), ("FULLWELL", telescope.full_well_e, "[e-]"),
+        ("SATURATE", saturate_adu(telescope), "[ADU] full well or ADC, whichever first"),
+        ("FULLWELL", telescope.full_well_e, "[e-]"),
         ("PIXSCALE", telescope.pixel_scale_arcsec, "[arcsec/pix]"),
         ("FWHM", telescope.fwhm_arcsec(), "[arcsec] PSF"),
         ("SKYLEVEL", float(np.mean(bg)), "[e-/pix] expected sky (no dark)"), ("AIRMASS", float(airmass), ""),

@@ -151,6 +151,18 @@ def test_saturation_in_frames(rng):
     assert fr.data.dtype == np.uint16
 
 
+def test_saturate_keyword_is_the_level_where_pixels_clip(rng):
+    """Gain 2: the 1e5 e- well clips at ~50100 ADU, well below the 16-bit ADC; SATURATE must say so, so the
+    photometry flags a saturated object (the ADC maximum 65535 would hide it)."""
+    tel = pogs_like(pixels=(128, 128), gain_e_per_adu=2.0)
+    fr = synth.synthesize_frame(tel, rng, ra_rad=1.0, dec_rad=0.3, t_start=T0, object_e=5e6, stars=False)
+    sat = fr.header["SATURATE"]
+    assert sat < tel.adc_max_adu and fr.saturated.sum() >= 5
+    assert np.all(fr.data[fr.saturated] >= sat)                   # every clipped pixel is at or above it
+    assert np.mean(fr.data[~fr.saturated] >= sat) < 1e-3           # and (almost) nothing else
+    assert synth.saturate_adu(pogs_like()) == pogs_like().adc_max_adu   # gain 1: the ADC clips first
+
+
 def test_object_frame_rates_and_counts(rng):
     """object_frame: an object moving east (RA increasing) moves to smaller x (east left) at the rate given
     by the RA change, its counts are irradiance x SINT(X) x dt, and the sky comes from the background model."""
