@@ -186,6 +186,16 @@ def test_sidereal_frame_object_streak_identified_and_calibrated(goes18, station,
     assert row["calibration"] == "sint" and np.isfinite(row["mag"])
 
 
+@pytest.mark.parametrize("fwhm", ["n/a", -1.0, 0.0])
+def test_bad_optional_fwhm_keyword_is_ignored_with_a_note(fwhm, goes18, station, rng):
+    """FWHM is only a first guess: a bad value must not turn the frame into a bad frame."""
+    data, h, p = _frame(goes18, station, rng)
+    h["FWHM"] = fwhm
+    row = process_frame(frame_from_array(data, h), _predictor(goes18), CFG, station)
+    assert "header FWHM" in row["note"] and row["confidence"] > 0.9
+    assert row["flags"] & ~(Flags.SINT_FALLBACK) == 0, row["flag_names"]
+
+
 def test_rate_tracking_object_is_the_point_among_star_trails(goes18, station, rng):
     data, h, p = _frame(goes18, station, rng, tracking="RATE")
     del h["TRACKING"]                                 # inferred from the trailed stars

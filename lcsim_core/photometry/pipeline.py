@@ -131,8 +131,17 @@ def process_frame(frame: Frame, predict=None, config: PhotometryConfig | None = 
         raise InputError(f"the frame is constant ({data[finite][0]:g} everywhere)", source=frame.source, field="data")
 
     bkg = estimate_background(data, box=cfg.mesh_px)
-    if frame.header is not None and "FWHM" in frame.header and frame.wcs is not None:   # FWHM in arcsec
-        sigma0 = float(frame.header["FWHM"]) / _pixel_scale_arcsec(frame.wcs) / FWHM_PER_SIGMA
+    fwhm_hdr = frame.header.get("FWHM") if frame.header is not None else None     # arcsec, optional
+    try:
+        fwhm_hdr = float(fwhm_hdr) if fwhm_hdr is not None else None
+    except (TypeError, ValueError):
+        fwhm_hdr = None
+    if fwhm_hdr is not None and not (np.isfinite(fwhm_hdr) and fwhm_hdr > 0):
+        fwhm_hdr = None
+    if frame.header is not None and "FWHM" in frame.header and fwhm_hdr is None:
+        notes.append(f"header FWHM {frame.header['FWHM']!r} ignored (not a positive number of arcsec)")
+    if fwhm_hdr is not None and frame.wcs is not None:
+        sigma0 = fwhm_hdr / _pixel_scale_arcsec(frame.wcs) / FWHM_PER_SIGMA
     elif station is not None:
         sigma0 = station.telescope.seeing_fwhm_arcsec / station.telescope.pixel_scale_arcsec / FWHM_PER_SIGMA
     else:
