@@ -131,3 +131,17 @@ def test_cli_angle_parser():
     assert _angle("-0:30", False) == pytest.approx(-math.radians(0.5))
     assert _angle("5.5", True) == pytest.approx(math.radians(82.5))
     assert _angle("90", False) == pytest.approx(math.pi / 2)
+
+
+@pytest.mark.parametrize("argv, field", [
+    (["status", "--model", "foo"], "model"),
+    (["track", "--tle", str(TLE_DIR / "celestrak-weather-2024-06-17.tle"), "--object", "41866",
+      "--duration-s", "nan"], "duration_s"),
+    (["track", "--tle", str(TLE_DIR / "celestrak-weather-2024-06-17.tle"), "--object", "41866",
+      "--fov-deg", "-1"], "fov_deg"),
+])
+def test_cli_bad_mount_options_are_one_line_before_the_port_opens(tmp_path, capsys, argv, field):
+    # the port does not exist: the option error must come first (these were tracebacks)
+    rc = main(["mount", *argv, "--port", str(tmp_path / "no-such-port"), "--log-dir", str(tmp_path)])
+    err = capsys.readouterr().err.strip()
+    assert rc == 2 and len(err.splitlines()) == 1 and f"field '{field}'" in err, err

@@ -118,6 +118,7 @@ def run_mount(args) -> int:
     """Handler of ``lcsim mount``."""
     from app.mount.errors import MountError
 
+    _check_options(args)
     target = _goto_target(args) if args.action == "goto" else None   # bad input: no port opened
     st, m = _mount(args)
     try:
@@ -140,6 +141,22 @@ def run_mount(args) -> int:
         return 2
     finally:
         m.close()
+
+
+def _check_options(args) -> None:
+    """One-line InputErrors, before any port is opened, for options the driver would reject
+    with a traceback: an unknown --model, a non-positive or non-finite --duration-s / --fov-deg."""
+    from app.mount.capabilities import capabilities
+    from lcsim_core.errors import InputError
+    if args.model not in (None, "auto"):
+        try:
+            capabilities(args.model)
+        except ValueError as exc:
+            raise InputError(str(exc), field="model") from None
+    for name in ("duration_s", "fov_deg"):
+        v = getattr(args, name, None)
+        if v is not None and not (math.isfinite(v) and v > 0):
+            raise InputError(f"--{name.replace('_', '-')} {v:g}: expected a positive number", field=name)
 
 
 def _goto_target(args):
