@@ -28,11 +28,12 @@ import numpy as np
 from astropy.time import Time
 from scipy.spatial import cKDTree
 
+from ..starmap import GAIA_EPOCH_JYEAR                      # one catalogue epoch everywhere
+from ..units import VEGA_ZERO_POINT_W_M2 as I0_VEGA_W_M2    # the project's magnitude zero point
+
 __all__ = ["I0_VEGA_W_M2", "ZeroPoint", "gaia_stars", "stars_in_frame", "match_nearest", "fit_zero_point",
            "magnitude_from_flux", "irradiance_from_flux", "irradiance_from_sint"]
 
-I0_VEGA_W_M2 = 2.518021002e-8
-GAIA_EPOCH_JYEAR = 2016.0
 _DT = np.dtype([("source_id", "<i8"), ("ra", "<f8"), ("dec", "<f8"), ("mag", "<f4"), ("pmra", "<f4"),
                 ("pmdec", "<f4")])
 
