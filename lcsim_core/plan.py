@@ -80,8 +80,9 @@ class NightPlan:
 
     start/stop: the planned interval (UTC); dark_start/dark_stop: the darkness inside it (None
     if none); times (n); step_s; satnums, names (k); elevation_deg (k, n) (NaN where SGP4
-    failed); observable (k, n); dark (n,); windows: one row per observable window (start, end,
-    duration_s, peak_elevation_deg, min_moon_sep_deg, sunlit_fraction = mean f_Sun in the
+    failed); observable (k, n); dark (n,); windows: one row per observable window (start, end:
+    first and last observable sample; duration_s = end - start, so a one-sample window has 0 s
+    while the object's observable_s counts samples x step), peak_elevation_deg, min_moon_sep_deg, sunlit_fraction = mean f_Sun in the
     window, element_age_days at the window start, snr = 'not evaluated' or 'passed');
     objects: one row per object with its window count, total observable time, element age at
     mid-night, stale flag and ``reason`` (:data:`OBSERVABLE` when it has a window); warnings: lines to show.
