@@ -254,3 +254,29 @@ def test_altaz_mount_path_moves_in_azimuth_the_short_way():
     daz = (aa.az.deg - 350.0 + 180.0) % 360.0 - 180.0
     assert np.all(np.diff(daz) > 0) and abs(daz[-1] - 50.0) < 0.01
     assert abs(pt[-1] - pt[0] - 10.0) < 0.01                 # 50 deg at 5 deg/s
+
+
+def test_slew_path_between_samples_cannot_enter_the_sun_cone():
+    """With coarse sampling (10 deg steps) a path whose samples all clear the cone can still cut
+    into it between them; the half-gap margin refuses it. Truth: the same path sampled at 0.05 deg."""
+    coarse = SafetyPolicy.from_station(STATION, path_step_deg=10.0)
+    t = TWILIGHT
+    rate = math.radians(5.0)
+    found = None
+    targets = [altaz_target(az, el, t) for az in np.arange(150.0, 350.0, 5.0) for el in (20.0, 30.0, 40.0)]
+    for a in targets:
+        for b in targets:
+            pt, pra, pdec = slew_path(a, b, t, SITE, rate, step_rad=math.radians(10.0))
+            samples_clear = np.min(coarse.sun_separation(pra, pdec, pt)) >= coarse.sun_exclusion
+            dt, dra, ddec = slew_path(a, b, t, SITE, rate, step_rad=math.radians(0.05))
+            true_min = float(np.min(coarse.sun_separation(dra, ddec, dt)))
+            if samples_clear and true_min < coarse.sun_exclusion:
+                found = (a, b, true_min)
+                break
+        if found:
+            break
+    assert found, "no path found that dips into the cone between coarse samples"
+    a, b, true_min = found
+    with pytest.raises(SafetyError) as e:
+        coarse.check_path(a, b, t, rate)
+    assert e.value.rule == "slew_path"

@@ -194,11 +194,17 @@ class SafetyPolicy:
         return warnings
 
     def check_path(self, start, end, t_unix: float, rate_rad_s: float, mount_type: str = "equatorial") -> None:
-        """Rule ``slew_path``: the sampled path from ``start`` to ``end`` (JNow) stays out of the Sun cone."""
+        """Rule ``slew_path``: the path from ``start`` to ``end`` (JNow) stays out of the Sun cone.
+
+        The path is sampled; any point between two samples lies within half their separation of
+        one of them, so each sample must clear the cone by that half-gap (at most ~0.35 deg for
+        0.5 deg steps): no point of the path, sampled or not, can enter the cone.
+        """
         t, ra, dec = slew_path(start, end, t_unix, self.site, rate_rad_s, mount_type, self.path_step)
         sep = self.sun_separation(ra, dec, t)
+        half_gap = 0.5 * float(np.max(separation(ra[:-1], dec[:-1], ra[1:], dec[1:]))) if len(ra) > 1 else 0.0
         i = int(np.argmin(sep))
-        if sep[i] < self.sun_exclusion:
+        if sep[i] < self.sun_exclusion + half_gap:
             az, el = self.site.jnow_to_altaz(ra[i], dec[i], t[i])
             raise SafetyError("slew_path", f"the slew would pass {math.degrees(sep[i]):.2f} deg from the Sun "
                                            f"(exclusion {math.degrees(self.sun_exclusion):.1f} deg) at az "
