@@ -72,10 +72,11 @@ _TINY = 1e-12            # clamp for cosine denominators (keeps fr finite at gra
 #: Faces whose Sun or observer cosine is below this count as unlit / unseen in ``g`` (the
 #: engines' G). Printed Phong-type models (2.20, 2.22) keep a finite reflected lobe as N.L -> 0+,
 #: so a face exactly at grazing (a Sun-tracking panel's edge, by construction) would shine or not
-#: by the sign of a rounding error, flickering the light curve. 1e-5 is 0.0006 deg from grazing,
-#: above float32 rounding in the shaders (shaders/brdf.glsl uses the same value); for models
-#: whose G vanishes at grazing the change is below 1e-5 of the face's peak G.
-GRAZING_COS = 1e-5
+#: by the sign of a rounding error, flickering the light curve. 1e-9 is far above float64
+#: rounding of unit-vector dot products (~1e-16) and moves that discontinuity of the printed
+#: models by 2e-4 arcsec; for models whose G vanishes at grazing the change is below 1e-9 of a
+#: face's peak G. The float32 shaders (shaders/brdf.glsl) use 1e-5, above their own rounding.
+GRAZING_COS = 1e-9
 _BLOCK = 1 << 17         # time x face elements processed per block (~1 MB per temporary)
 INV_PI = 1.0 / np.pi
 #: Mean angular radius of the solar disk seen from 1 au, rad (959.63 arcsec).
@@ -260,8 +261,8 @@ class BRDF:
             nl = L[s:e] @ NT
             no = O[s:e] @ NT
             if fn == self._g:
-                np.copyto(nl, 0.0, where=nl < GRAZING_COS)
-                np.copyto(no, 0.0, where=no < GRAZING_COS)
+                np.copyto(nl, 0.0, where=(nl > 0.0) & (nl < GRAZING_COS))
+                np.copyto(no, 0.0, where=(no > 0.0) & (no < GRAZING_COS))
             ctx = None
             if UT is not None:
                 ctx = (L[s:e] @ UT, O[s:e] @ UT, L[s:e] @ VT, O[s:e] @ VT)

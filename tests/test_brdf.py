@@ -314,8 +314,23 @@ def test_grazing_faces_are_unlit_whatever_the_rounding(b):
     GRAZING_COS rule a Sun-tracking panel's edge flickered on and off between exposures."""
     N = np.array([[0.0, 0.0, 1.0]])
     O = np.array([[-0.8, 0.0, 0.6]])                    # high phase: the lobe points at O
-    for eps in (1e-17, -1e-17, 1e-9, 0.0):
+    for eps in (1e-17, -1e-17, 1e-12, 0.0):
         L = np.array([[1.0, 0.0, eps]])
         assert b.g(N, L / np.linalg.norm(L), O)[0, 0] == 0.0
     lit = np.array([[0.6, 0.0, 0.8]])
     assert b.g(N, lit, O)[0, 0] > 0.0
+
+
+@pytest.mark.parametrize("b", MODELS, ids=repr)
+def test_g_is_finite_and_warning_free_over_random_geometry(b):
+    """G over 2e5 random face/Sun/observer triples (all signs of N.L, N.O, incl. L = -O
+    neighbourhoods) is finite, non-negative and overflows or divides by zero nowhere."""
+    rng = np.random.default_rng(11)
+    unit = lambda x: x / np.linalg.norm(x, axis=1, keepdims=True)   # noqa: E731
+    N = unit(rng.normal(size=(400, 3)))
+    L = unit(rng.normal(size=(500, 3)))
+    O = unit(rng.normal(size=(500, 3)))
+    O[:50] = unit(-L[:50] + 1e-7 * rng.normal(size=(50, 3)))        # near-antiparallel Sun/observer
+    with np.errstate(over="raise", invalid="raise", divide="raise", under="ignore"):   # underflow is harmless
+        g = b.g(N, L, O)
+    assert np.all(np.isfinite(g)) and np.all(g >= 0)

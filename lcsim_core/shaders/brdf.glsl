@@ -7,7 +7,8 @@
 const float PI = 3.14159265358979;
 const float INV_PI = 0.318309886183791;
 const float TINY = 1e-12;
-const float GRAZING_COS = 1e-5;   // = lcsim_core.brdf.GRAZING_COS: faces this close to grazing are unlit
+const float GRAZING_COS = 1e-5;   // faces this close to grazing are unlit (lcsim_core.brdf.GRAZING_COS is the
+                                   // float64 counterpart, 1e-9; float32 dot products need the wider band)
 
 float pow0(float x, float n) {            // x^n for x >= 0, with 0^0 = 1
     return n == 0.0 ? 1.0 : (x > 0.0 ? pow(x, n) : 0.0);
