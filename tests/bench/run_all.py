@@ -1,19 +1,19 @@
 """Run every benchmark (tests/bench/bench_*.py) and gather their tables into RESULTS.md.
 
 Each benchmark module has a ``main()`` that prints its run time against error
-table and writes ``tests/bench/results/<topic>.md``. Timings are wall-clock on
-the machine at hand; compare ratios measured in one run, not absolute figures
-across machines.
+table and writes ``tests/bench/results/<topic>.md``. Each runs in its own Python
+process, so its peak-memory figures (``ru_maxrss``) are its own, not those of the
+benchmarks before it. Timings are wall-clock on the machine at hand; compare
+ratios measured in one run, not absolute figures across machines.
 
 Usage: ``make bench`` or ``python tests/bench/run_all.py [name ...]``.
 """
 from __future__ import annotations
 
-import importlib.util
 import platform
+import subprocess
 import sys
 import time
-import traceback
 from datetime import datetime, timezone
 from pathlib import Path
 
@@ -21,16 +21,8 @@ HERE = Path(__file__).resolve().parent
 RESULTS = HERE / "results"
 
 
-def _load(path: Path):
-    spec = importlib.util.spec_from_file_location(path.stem, path)
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
-
-
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
-    sys.path.insert(0, str(HERE.parent.parent))
     benches = sorted(HERE.glob("bench_*.py"))
     if argv:
         benches = [b for b in benches if any(a in b.stem for a in argv)]
@@ -39,10 +31,8 @@ def main(argv: list[str] | None = None) -> int:
     for path in benches:
         print(f"\n=== {path.stem} ===", flush=True)
         t0 = time.perf_counter()
-        try:
-            _load(path).main()
-        except Exception:  # a broken benchmark must not hide the others' figures
-            traceback.print_exc()
+        # a broken benchmark must not hide the others' figures: note it and go on
+        if subprocess.run([sys.executable, str(path)], cwd=HERE.parent.parent).returncode != 0:
             failed.append(path.stem)
         print(f"--- {path.stem}: {time.perf_counter() - t0:.1f} s", flush=True)
     _gather()
