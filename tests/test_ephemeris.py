@@ -5,21 +5,14 @@ from __future__ import annotations
 import numpy as np
 import pytest
 from astropy import units as u
-from astropy.coordinates import (EarthLocation, get_body, get_body_barycentric,
-                                 solar_system_ephemeris)
+from astropy.coordinates import get_body, get_body_barycentric, solar_system_ephemeris
 
 from lcsim_core import ephemeris as E
 from lcsim_core import time as T
 from lcsim_core.errors import InputError
 
-ARCSEC = np.pi / 180 / 3600
-POGS = EarthLocation.from_geodetic(-105.533 * u.deg, 32.900 * u.deg, 2225 * u.m)
-
-
-def _angle_arcsec(a, b):
-    a = a / np.linalg.norm(a, axis=-1, keepdims=True)
-    b = b / np.linalg.norm(b, axis=-1, keepdims=True)
-    return np.arctan2(np.linalg.norm(np.cross(a, b), axis=-1), np.sum(a * b, axis=-1)) / ARCSEC
+from geometry_helpers import POGS
+from geometry_helpers import angle_arcsec as _angle_arcsec
 
 
 @pytest.fixture(scope="module")

@@ -18,15 +18,8 @@ from lcsim_core.errors import InputError
 from lcsim_core.orbit import Catalog, propagate
 from lcsim_core.paths import TLE_DIR
 
-ARCSEC = np.pi / 180 / 3600
-# POGS, thesis 2.6.3 / Table 5.1 (32.900 N, -105.533 E); 2225 m above the ellipsoid.
-POGS = EarthLocation.from_geodetic(-105.533 * u.deg, 32.900 * u.deg, 2225 * u.m)
-
-
-def _angle_arcsec(a, b):
-    a = a / np.linalg.norm(a, axis=-1, keepdims=True)
-    b = b / np.linalg.norm(b, axis=-1, keepdims=True)
-    return np.arctan2(np.linalg.norm(np.cross(a, b), axis=-1), np.sum(a * b, axis=-1)) / ARCSEC
+from geometry_helpers import ARCSEC, POGS
+from geometry_helpers import angle_arcsec as _angle_arcsec
 
 
 # ---------------------------------------------------------------- time
