@@ -2,7 +2,7 @@
 
 ``python -m lcsim_core.models`` (re)writes ``data/models/*.obj`` and their
 ``.mtl`` files; :func:`load_model` reads one back as a :class:`Shape` with
-the materials of :data:`MATERIALS`, and :func:`box_wing` builds the box-wing
+the materials of :data:`MATERIAL_SPECS`, and :func:`box_wing` builds the box-wing
 satellite as an :class:`Assembly` whose panels can track the Sun.
 
 Models (metres, body frame, origin at the centre of mass of a uniform solid):
@@ -34,7 +34,7 @@ from lcsim_core.errors import InputError
 from lcsim_core.paths import MODEL_DIR
 from lcsim_core.shape import Assembly, Part, Shape, _orient_faces, load_obj
 
-__all__ = ["MATERIALS", "build_meshes", "write_models", "load_model", "box_wing", "grid_box",
+__all__ = ["MATERIAL_SPECS", "materials_table", "build_meshes", "write_models", "load_model", "box_wing", "grid_box",
            "BOX_DIMS_M", "WING_DIMS_M"]
 
 #: MTL material name -> (BRDF name, parameters): the thesis Case 1 cube (Table 2.4) and the

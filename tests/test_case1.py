@@ -3,7 +3,6 @@ import importlib.util
 from pathlib import Path
 
 import numpy as np
-import pytest
 from astropy.table import Table
 
 ROOT = Path(__file__).resolve().parent.parent
