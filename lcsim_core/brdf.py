@@ -378,7 +378,29 @@ class PhongModified(BRDF):
         return s
 
 
-class BlinnPhong(BRDF):
+class _HalfVectorBRDF(BRDF):
+    """Models of the form ``fr = C_d/pi + S / (4 (N.L)(N.O))``: subclasses give
+    ``_spec4(nl, no, lo) -> S`` (the specular fr times 4 (N.L)(N.O)); the fused G follows."""
+
+    def _fr(self, nl, no, lo, ctx):
+        s = self._spec4(nl, no, lo)
+        s /= 4.0 * np.maximum(nl, _TINY) * np.maximum(no, _TINY)
+        s += self.C_d * INV_PI
+        return s
+
+    def _g(self, nl, no, lo, ctx):
+        s = self._spec4(nl, no, lo)
+        s *= 0.25
+        np.multiply(s, (nl > 0.0) & (no > 0.0), out=s)
+        np.maximum(nl, 0.0, out=nl)
+        np.maximum(no, 0.0, out=no)
+        nl *= no
+        nl *= self.C_d * INV_PI
+        s += nl
+        return s
+
+
+class BlinnPhong(_HalfVectorBRDF):
     """Blinn-Phong as printed (thesis 2.21):
 
     ``fr = C_d/pi + C_s (n+2)/(2 pi) (N.H)^n / (4 (N.L)(N.O))``, H = (L+O)/|L+O|.
@@ -392,7 +414,7 @@ class BlinnPhong(BRDF):
     energy_conserving = False
     _param_spec = Phong._param_spec
 
-    def _spec(self, nl, no, lo):       # returns specular fr * 4 (N.L)(N.O)
+    def _spec4(self, nl, no, lo):      # specular fr * 4 (N.L)(N.O)
         hl = np.sqrt(np.maximum(2.0 + 2.0 * lo, _TINY))
         nh = nl + no
         nh /= hl
@@ -401,22 +423,6 @@ class BlinnPhong(BRDF):
         nh *= self.C_s * (self.n + 2.0) / (2.0 * np.pi)
         return nh
 
-    def _fr(self, nl, no, lo, ctx):
-        s = self._spec(nl, no, lo)
-        s /= 4.0 * np.maximum(nl, _TINY) * np.maximum(no, _TINY)
-        s += self.C_d * INV_PI
-        return s
-
-    def _g(self, nl, no, lo, ctx):
-        s = self._spec(nl, no, lo)
-        s *= 0.25
-        np.multiply(s, (nl > 0.0) & (no > 0.0), out=s)
-        np.maximum(nl, 0.0, out=nl)
-        np.maximum(no, 0.0, out=no)
-        nl *= no
-        nl *= self.C_d * INV_PI
-        s += nl
-        return s
 
 
 class Glossy(BRDF):
@@ -465,7 +471,7 @@ class Glossy(BRDF):
         return s
 
 
-class CookTorrance(BRDF):
+class CookTorrance(_HalfVectorBRDF):
     """Cook-Torrance microfacet model, thesis 2.23-2.26 with the ERRATA Beckmann sign.
 
     ``fr = C_d/pi + D G F / (4 (N.L)(N.O))``, D = Beckmann(N.H; roughness alpha),
@@ -527,19 +533,6 @@ class CookTorrance(BRDF):
         d *= g
         d *= f
         return d
-
-    def _fr(self, nl, no, lo, ctx):
-        s = self._spec4(nl, no, lo)
-        s /= 4.0 * np.maximum(nl, _TINY) * np.maximum(no, _TINY)
-        s += self.C_d * INV_PI
-        return s
-
-    def _g(self, nl, no, lo, ctx):
-        s = self._spec4(nl, no, lo)
-        s *= 0.25
-        np.multiply(s, (nl > 0.0) & (no > 0.0), out=s)
-        s += np.maximum(nl, 0.0) * np.maximum(no, 0.0) * (self.C_d * INV_PI)
-        return s
 
 
 class OrenNayar(BRDF):
