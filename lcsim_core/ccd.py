@@ -19,7 +19,7 @@ Units: SI, angles in rad unless the name says otherwise; electrons (e-) and ADU.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 from functools import cached_property, lru_cache
 
 import numpy as np
@@ -83,11 +83,9 @@ class Telescope:
     def from_station(cls, station, **overrides) -> "Telescope":
         """Build from a ``station_config.Station`` (or its ``.telescope``); keywords override fields."""
         t = getattr(station, "telescope", station)
-        kw = dict(aperture_m=t.aperture_m, obstruction_m=t.obstruction_m, focal_length_m=t.focal_length_m,
-                  pixel_scale_arcsec=t.pixel_scale_arcsec, pixels=tuple(t.pixels), gain_e_per_adu=t.gain_e_per_adu,
-                  dark_current_e_per_s=t.dark_current_e_per_s, read_noise_e=t.read_noise_e,
-                  seeing_fwhm_arcsec=t.seeing_fwhm_arcsec, integration_time_s=t.integration_time_s,
-                  full_well_e=t.full_well_e, adc_bits=int(t.adc_bits), qe_curve=getattr(t, "qe_curve", "krag"))
+        # every field the station's (validated) telescope has; the rest keep their defaults
+        kw = {f.name: getattr(t, f.name) for f in fields(cls) if hasattr(t, f.name)}
+        kw["pixels"] = tuple(kw["pixels"])
         kw.update(overrides)
         return cls(**kw)
 
