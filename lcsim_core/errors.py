@@ -21,3 +21,12 @@ class InputError(LcsimError, ValueError):
         self.source, self.line, self.field = source, line, field
         self.bare_message = message
         super().__init__((": ".join([", ".join(where), message]) if where else message))
+
+
+class InternalError(RuntimeError):
+    """An internal contract check failed: a bug in lcsim, not the user's input.
+
+    Raised where the core's own invariants break (a wrong shape passed between modules, a state that
+    cannot happen). The command line reports it as a bug, with the traceback behind ``--debug``, never as
+    a bad-input line; :class:`InputError` is only for bad input at the edges (files, options, fields).
+    """

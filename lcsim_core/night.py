@@ -515,55 +515,10 @@ def _write_frames(tab: Table, idx: np.ndarray, obj, station, telescope, rng, out
 
 # --------------------------------------------------------------------------- plot
 def plot_light_curve(tab: Table, title: str = ""):
-    """Figure: measured magnitude against time with 1-sigma error bars (flagged measurements in
-    orange), the noiseless model magnitude as a line (one per window), unobservable exposures as grey
-    ticks at the bottom. The magnitude axis spans the model and the 1st-99th percentile of the
-    measurements (a few near-zero-count exposures would otherwise stretch it to hundreds of magnitudes).
-    Returns a matplotlib Figure (no pyplot state)."""
-    from matplotlib.figure import Figure
-    import matplotlib.dates as mdates
+    """The light-curve figure (:func:`lcsim_core.lightcurve.plot_lightcurve`)."""
+    from .lightcurve import plot_lightcurve
 
-    fig = Figure(figsize=(10, 4.5))
-    ax = fig.subplots()
-    x = tab["time"].utc.datetime
-    mag = np.asarray(tab["magnitude"], float)
-    err = np.asarray(tab["magnitude_err"], float)
-    flags = np.asarray(tab["flags"])
-    shown = np.isfinite(mag)
-    clean = shown & (flags == 0)
-    flagged = shown & (flags != 0)
-    nob = (flags & observe.FLAG_NOT_OBSERVABLE) != 0
-    dark = ~nob & ~shown                                    # measured, counts <= 0: no magnitude
-    model = np.asarray(tab["magnitude_true"], float)
-    win = np.asarray(tab["window"]) if "window" in tab.colnames else np.zeros(len(tab), int)
-    for k, w in enumerate(np.unique(win)):                  # one line per window: no line across the gaps
-        sel = win == w
-        ax.plot(x[sel], model[sel], color="0.2", lw=0.8, label="model (noiseless)" if k == 0 else None)
-    ax.errorbar(x[clean], mag[clean], yerr=err[clean], fmt=".", ms=3, lw=0.5, color="tab:blue",
-                label=f"measured ({int(clean.sum())})")
-    if flagged.any():
-        ax.errorbar(x[flagged], mag[flagged], yerr=err[flagged], fmt=".", ms=3, lw=0.5, color="tab:orange",
-                    label=f"measured, flagged low SNR/saturated ({int(flagged.sum())})"
-                    + (f"; {int(dark.sum())} more with counts <= 0" if dark.any() else ""))
-    if nob.any():
-        trans = ax.get_xaxis_transform()
-        ax.plot(x[nob], np.full(nob.sum(), 0.02), "|", color="0.5", ms=6, transform=trans,
-                label=f"not observable ({int(nob.sum())})")
-    span = np.concatenate([np.nanpercentile(mag[shown], [1, 99]) if shown.any() else [],
-                           model[np.isfinite(model)]])
-    if span.size:
-        lo, hi = span.min(), span.max()
-        pad = 0.1 * max(hi - lo, 0.2)
-        ax.set_ylim(hi + pad, lo - pad)
-    else:
-        ax.invert_yaxis()
-    ax.xaxis.set_major_formatter(mdates.DateFormatter("%H:%M"))
-    ax.set_xlabel(f"UTC (mid-exposure) on {tab['time'][0].utc.iso[:10]}")
-    ax.set_ylabel("apparent magnitude")
-    ax.legend(fontsize=7, loc="best")
-    ax.set_title(title, fontsize=9)
-    fig.tight_layout()
-    return fig
+    return plot_lightcurve(tab, title)
 
 
 # --------------------------------------------------------------------------- the night
