@@ -36,6 +36,7 @@ cook_torrance (2.23-26)   yes         not guaranteed: C_d + F can exceed 1
 oren_nayar (2.27-28)      yes         NO: C_d = 1, sigma ~ 0.3 gives 1.005 at grazing
 ashikhmin_shirley (2.29)  yes         yes over the tested grid (C_d, C_s <= 0.7)
 lambert_mirror (002 eq 6) NO (in lobe) yes for C_d + C_s <= 1
+gaussian_panel (001 21-23) NO         yes for C_d + C_s <= 1 (G_norm by quadrature)
 ========================  ==========  ===========================================
 
 "NO" in this table is what :func:`check_brdf` measures for the formulas *as
@@ -62,7 +63,7 @@ from .errors import InputError
 
 __all__ = [
     "BRDF", "Lambertian", "Phong", "PhongModified", "BlinnPhong", "Glossy", "CookTorrance",
-    "OrenNayar", "AshikhminShirley", "LambertMirror", "REGISTRY", "get_brdf", "Material",
+    "OrenNayar", "AshikhminShirley", "LambertMirror", "GaussianPanel", "gaussian_gnorm", "REGISTRY", "get_brdf", "Material",
     "MATERIAL_PRESETS", "get_material", "reflectance_matrix", "reflected_sum",
     "fresnel_dielectric", "fresnel_schlick", "beckmann_d", "BRDFCheck", "check_brdf",
     "SUN_ANGULAR_RADIUS_RAD",
@@ -682,9 +683,109 @@ class LambertMirror(BRDF):
         return s
 
 
+def _gaussian_lobe_integral(mu, sigma: float, n_gl: int = 8, n_phi: int = 256) -> np.ndarray:
+    """``H(mu) = integral over the upper hemisphere of g(theta*) cos(theta_r) d omega_r`` (sr).
+
+    ``g = exp(-2 sin^2(theta*)/sigma^2)`` for theta* < 90 deg (seed 001 eq 21; the forward lobe
+    about the mirror direction R only), ``mu = cos(theta_i)``. Polar quadrature centred on R:
+    psi = theta* on graded intervals of width ~sigma/2 (Gauss-Legendre), phi uniform (trapezoid,
+    exact for the periodic integrand), the horizon applied as ``max(cos theta_r, 0)`` with
+    ``cos theta_r = cos psi mu + sin psi cos phi sin theta_i``. seed 001 eq 22: G_norm = 1 / H.
+    Without the horizon H would be ``mu pi sigma^2 (1 - exp(-2/sigma^2)) / 2`` exactly
+    (substitute u = sin^2 psi); the tests compare the two.
+    """
+    mu = np.clip(np.atleast_1d(np.asarray(mu, dtype=np.float64)), 0.0, 1.0)
+    # g < 1e-20 beyond sin(psi) = 4.8 sigma: the quadrature stops there, and where the whole
+    # lobe out to psi_max clears the horizon (theta_i + psi_max < 90 deg) H is the closed form
+    psi_max = float(np.arcsin(min(1.0, 4.8 * sigma)))
+    out = mu * (0.5 * np.pi * sigma ** 2 * -np.expm1(-2.0 / sigma ** 2))
+    near = np.nonzero(mu < np.sin(psi_max) + 1e-12)[0]
+    if near.size == 0:
+        return out
+    edges = np.linspace(0.0, psi_max, max(2, int(np.ceil(psi_max / (0.25 * sigma))) + 1))
+    x, w = roots_legendre(n_gl)
+    a, b = edges[:-1, None], edges[1:, None]
+    psi = (0.5 * (b - a) * x + 0.5 * (b + a)).ravel()
+    wpsi = (0.5 * (b - a) * w).ravel() * np.sin(psi)
+    gpsi = np.exp(-2.0 * np.sin(psi) ** 2 / sigma ** 2) * wpsi
+    cphi = np.cos(2.0 * np.pi * (np.arange(n_phi) + 0.5) / n_phi)
+    cp, sp = np.cos(psi)[:, None], (np.sin(psi)[:, None] * cphi[None, :])
+    for k in near:
+        cr = cp * mu[k] + sp * np.sqrt(1.0 - mu[k] * mu[k])
+        out[k] = np.sum(gpsi * np.maximum(cr, 0.0).mean(axis=1)) * 2.0 * np.pi
+    return out
+
+
+def gaussian_gnorm(theta_i, sigma: float) -> np.ndarray:
+    """seed 001 eq 22: ``G_norm(theta_i, sigma) = 1 / H``, H the hemisphere integral of
+    g(theta*) cos(theta_r) (see :func:`_gaussian_lobe_integral`), 1/sr."""
+    return 1.0 / _gaussian_lobe_integral(np.cos(np.asarray(theta_i, dtype=np.float64)), float(sigma))
+
+
+_H_TABLES: dict = {}
+
+
+class GaussianPanel(BRDF):
+    """Gaussian solar-panel lobe of seed 001 eqs 21-23, plus an optional Lambertian part.
+
+    ``fr = C_d/pi + C_s G_norm(theta_i, sigma) g(theta*)`` with ``g = exp(-2 sin^2 theta*/sigma^2)``,
+    theta* the off-reflection angle (between the observer and the mirror direction R, eq 10/17),
+    and ``G_norm = 1/H(cos theta_i)`` the hemisphere integral of eq 22, so that the directional
+    albedo is exactly ``C_d + C_s`` at every incidence (eq 23: f = a G_norm g, a = C_s).
+    g is taken as zero for theta* > 90 deg: the printed sin^2 form has a second lobe at the
+    anti-mirror direction -R, which lies below the horizon except at grazing incidence.
+    H is tabulated once per sigma on 513 values of cos(theta_i) (linear interpolation, relative
+    error < 1e-5 where H > 1e-3 H(1)). Not reciprocal (G_norm depends on the incidence only).
+    The GLSL version (shaders/brdf.glsl ``gaussian_panel_fr_nl``) uses the closed form of H
+    without the horizon, ``cos(theta_i) pi sigma^2 (1 - exp(-2/sigma^2)) / 2``, which equals the
+    table to 1e-4 wherever the lobe clears the horizon (cos theta_i > ~2.5 sigma); closer to
+    grazing the GLSL panel is up to a few times too bright (tests state the band).
+    """
+
+    name = "gaussian_panel"
+    reciprocal = False
+    _param_spec = {
+        "C_s": (None, 0.0, 1.0, "specular albedo a of the panel lobe"),
+        "sigma": (None, 1e-3, 1.5, "lobe width parameter sigma (rad) of eq 21"),
+        "C_d": (0.0, 0.0, 1.0, "Lambertian albedo"),
+    }
+
+    def _validate(self):
+        if self.C_d + self.C_s > 1.0 + 1e-12:
+            raise InputError(f"gaussian_panel: C_d + C_s = {self.C_d + self.C_s} > 1", field="C_s")
+
+    def _h(self, mu):
+        tab = _H_TABLES.get(self.sigma)
+        if tab is None:
+            # nodes dense near grazing where H bends: mu = sin^2-spaced
+            x = np.sin(0.5 * np.pi * np.linspace(0.0, 1.0, 513)) ** 2
+            tab = _H_TABLES[self.sigma] = (x, _gaussian_lobe_integral(x, self.sigma))
+        return np.interp(mu, tab[0], tab[1])
+
+    def _lobe(self, nl, no, lo):      # C_s g(theta*) / H(N.L)
+        ro = 2.0 * nl * no - lo
+        s2 = 1.0 - ro * ro
+        np.maximum(s2, 0.0, out=s2)
+        out = np.exp(-2.0 / self.sigma ** 2 * s2)
+        out[ro <= 0.0] = 0.0
+        out *= self.C_s / self._h(np.clip(nl, 0.0, 1.0))
+        return out
+
+    def _fr(self, nl, no, lo, ctx):
+        s = self._lobe(nl, no, lo)
+        s += self.C_d * INV_PI
+        return s
+
+    def _g(self, nl, no, lo, ctx):
+        s = self._fr(nl, no, lo, ctx)
+        s *= np.maximum(nl, 0.0)
+        s *= np.maximum(no, 0.0)
+        return s
+
+
 REGISTRY: dict[str, type[BRDF]] = {c.name: c for c in (
     Lambertian, Phong, PhongModified, BlinnPhong, Glossy, CookTorrance, OrenNayar,
-    AshikhminShirley, LambertMirror)}
+    AshikhminShirley, LambertMirror, GaussianPanel)}
 
 
 def get_brdf(name: str, **params) -> BRDF:

@@ -262,7 +262,8 @@ _DEFINES = {"MAX_PARTS": MAX_PARTS, "MAX_MATS": MAX_MATS}
 
 #: lcsim_core.brdf registry name -> GLSL model id in shaders/brdf.glsl
 _GLSL_MODEL = {"lambertian": 0, "phong": 1, "phong_modified": 2, "blinn_phong": 3, "glossy": 4,
-               "cook_torrance": 5, "oren_nayar": 7, "ashikhmin_shirley": 8, "lambert_mirror": 9}
+               "cook_torrance": 5, "oren_nayar": 7, "ashikhmin_shirley": 8, "lambert_mirror": 9,
+               "gaussian_panel": 10}
 
 
 def glsl_material(brdf) -> tuple[int, tuple, tuple]:
@@ -289,6 +290,9 @@ def glsl_material(brdf) -> tuple[int, tuple, tuple]:
     elif name == "lambert_mirror":
         kappa = 4.0 / P["width_rad"] ** 2
         p = (cd, cs, kappa, cs * kappa / (2.0 * np.pi * -np.expm1(-2.0 * kappa)))
+    elif name == "gaussian_panel":      # closed-form lobe integral, see brdf.GaussianPanel
+        sg2 = P["sigma"] ** 2
+        p = (cd, cs, 2.0 / (np.pi * sg2 * -np.expm1(-2.0 / sg2)), 2.0 / sg2)
     else:
         p = (cd, 0.0, 0.0, 0.0)
     return mid, tuple(float(x) for x in p), (0.0, 0.0, 0.0, 0.0)

@@ -126,7 +126,8 @@ def test_vectorized_fr_matches_per_pair_formula(b, rng):
 
 def test_registry_and_validation():
     assert set(B.REGISTRY) == {"lambertian", "phong", "phong_modified", "blinn_phong", "glossy",
-                               "cook_torrance", "oren_nayar", "ashikhmin_shirley", "lambert_mirror"}
+                               "cook_torrance", "oren_nayar", "ashikhmin_shirley", "lambert_mirror",
+                               "gaussian_panel"}
     assert isinstance(B.get_brdf("Blinn-Phong", C_d=0.1, C_s=0.2, n=3), B.BlinnPhong)
     with pytest.raises(InputError, match="unknown BRDF"):
         B.get_brdf("velvet")
@@ -167,6 +168,7 @@ GRID = [
     ("oren_nayar", {"C_d": [1.0], "roughness": [0.0, 0.3, 1.0]}),
     ("ashikhmin_shirley", {"C_d": [0.0, 0.7], "C_s": [0.05, 0.3], "n_u": [1, 100, 10000]}),
     ("lambert_mirror", {"C_d": [0.3], "C_s": [0.7], "width_rad": [B.SUN_ANGULAR_RADIUS_RAD, 0.1]}),
+    ("gaussian_panel", {"C_d": [0.0, 0.2], "C_s": [0.8], "sigma": [0.02, 0.3, 1.0]}),
 ]
 
 

@@ -36,6 +36,18 @@ float beckmann(float nh, float alpha) {
     return exp((c2 - 1.0) / (a2 * c2)) / (PI * a2 * c2 * c2);
 }
 
+// gaussian_panel (seed 001 eqs 21-23): fr (N.L) = C_d/pi (N.L) + C_s g(theta*) / H_closed, with
+// g = exp(-2 sin^2 theta* / sigma^2) on the forward lobe (R.O > 0) and the horizon-free lobe
+// integral H_closed = (N.L) pi sigma^2 (1 - exp(-2/sigma^2)) / 2, so (N.L) cancels.
+// p = (C_d, C_s, 2 / (pi sigma^2 (1 - exp(-2/sigma^2))), 2 / sigma^2). numpy tabulates the exact
+// hemisphere integral instead; the two agree where the lobe clears the horizon (lcsim_core.brdf.GaussianPanel).
+float gaussian_panel_fr_nl(vec4 p, float nl, vec3 dRO) {
+    float d2 = dot(dRO, dRO);                           // |R - O|^2 = 2 (1 - R.O)
+    if (d2 >= 2.0) return p.x * INV_PI * nl;            // theta* >= 90 deg: no lobe
+    float s2 = 0.5 * d2 * (2.0 - 0.5 * d2);             // sin^2 theta* = (1 - R.O)(1 + R.O)
+    return p.x * INV_PI * nl + p.y * p.z * exp(-p.w * s2);
+}
+
 float fr_nl(int model, vec4 p, vec4 q, vec3 N, vec3 L, vec3 O, vec3 U) {
     float nl = dot(N, L), no = dot(N, O), lo = dot(L, O);
     if (nl < GRAZING_COS || no < GRAZING_COS) return 0.0;
@@ -100,5 +112,6 @@ float fr_nl(int model, vec4 p, vec4 q, vec3 N, vec3 L, vec3 O, vec3 U) {
         float lobe = p.w * exp(-kappa * 0.5 * dot(dRO, dRO));   // p.w = C_s kappa / (2 pi (1 - e^-2k))
         return diff + lobe * nl / no;
     }
+    if (model == 10) return gaussian_panel_fr_nl(p, nl, dRO);
     return 0.0;
 }
