@@ -523,18 +523,39 @@ def _sp_lny(sig, spo):
     return ts, ci, lnY
 
 
-def _quad_B(ts, lnY, region):
+def _quad_B(ts, lnY, region, with_rms=False):
     x, y = ts[region], lnY[region]
     if len(x) < 6:
-        return np.nan
-    s = max(np.max(np.abs(x)), 1e-9)
-    A = np.column_stack([(x / s) ** 2, x / s, np.ones(len(x))])
+        return (np.nan, np.inf) if with_rms else np.nan
+    sc = max(np.max(np.abs(x)), 1e-9)
+    A = np.column_stack([(x / sc) ** 2, x / sc, np.ones(len(x))])
     coef, *_ = np.linalg.lstsq(A, y, rcond=None)
-    return coef[1] / s
+    if with_rms:
+        return coef[1] / sc, float(np.sqrt(np.mean((A @ coef - y) ** 2)))
+    return coef[1] / sc
+
+
+def _b_root(sig, region, lo, hi, step):
+    """Roots of B(SPO) (deg) over a fixed point set on [lo, hi]: (root, rms of the quadratic) list."""
+    from scipy.optimize import brentq
+
+    def fB(spo_deg):
+        ts, _, lnY = _sp_lny(sig, spo_deg * _D)
+        return _quad_B(ts, lnY, region & np.isfinite(lnY))
+    grid = np.arange(lo, hi + 0.5 * step, step)
+    Bs = np.array([fB(g) for g in grid])
+    out = []
+    for k in range(len(grid) - 1):
+        if np.isfinite(Bs[k]) and np.isfinite(Bs[k + 1]) and Bs[k] * Bs[k + 1] <= 0:
+            r = grid[k] if Bs[k] == 0 else brentq(fB, grid[k], grid[k + 1], xtol=1e-4)
+            ts, _, lnY = _sp_lny(sig, r * _D)
+            out.append((r, _quad_B(ts, lnY, region & np.isfinite(lnY), with_rms=True)[1]))
+    return out, grid, Bs
 
 
 def solar_panel(sig: Signature, *, E_W_m2: float = SOLAR_CONSTANT_W_M2, spo_range_deg=(-30.0, 30.0),
-                spo_step_deg: float = 1.0, tol: float | None = None, min_points: int = 6) -> SolarPanelResult:
+                spo_step_deg: float = 1.0, tol: float | None = None, min_points: int = 6,
+                bright_range: float = 3.0) -> SolarPanelResult:
     """Solar-panel albedo-area (seed 001 §6.6): SPO search, theta*, LFM, SPaA = P / (E G_norm).
 
     Brightness model: a Sun-tracking panel (eq 19) with the BRDF f = a G_norm g(theta*) (eq 23,
@@ -544,64 +565,63 @@ def solar_panel(sig: Signature, *, E_W_m2: float = SOLAR_CONSTANT_W_M2, spo_rang
     with theta_i the median incidence over the specular region. E = the solar irradiance that
     RI is relative to (1361 W/m^2 for the project's simulations).
 
-    SPO search: for each guess in ``spo_range_deg`` (1 deg steps) the LFM region and a quadratic
-    A theta*^2 + B theta* + C in the SIGNED theta* over it; B(SPO) changes sign at the true offset
-    (the two halves of the glint overlay). The root is refined with brentq on B over the region
-    of the bracketing guess (a fixed point set, so B is continuous); of several roots the one with
-    the largest LFM peak P is kept. ``tol`` (ln Y): the LFM's maximum distance, default
-    max(0.1, 3 x the median relative error of RI when errors are given).
+    SPO search (step 1 of §6.6): over guesses in ``spo_range_deg`` (``spo_step_deg`` apart) a quadratic
+    A theta*^2 + B theta* + C in the SIGNED theta* (sign: which side of the glint) is fitted to ln Y,
+    and the root of B(SPO) (the two halves of the glint overlay) is refined with brentq. The seed fits
+    over each guess's LFM region; but the LFM accepts a region only within a fraction of a degree of
+    the true offset (ln g changes by 4 theta*/sigma^2 per radian of shift), so B would be undefined
+    almost everywhere. Here the region for the search is fixed: the glint's brightest points, ln RI
+    within ``bright_range`` (3, a factor 20) of the maximum; of several roots the one with the
+    smallest quadratic residual is kept. Then the LFM at that offset gives the specular region, the
+    root is refined once over it, and the final LFM gives m, b: sigma^2 = 4/m (ERRATA), P = e^(m+b).
+    ``tol`` (ln Y): the LFM's maximum distance, default max(0.1, 5 x the median relative error of RI
+    when errors are given: the two extreme points that define the line are noisy too).
     """
-    from scipy.optimize import brentq
     from lcsim_core.brdf import gaussian_gnorm
     if sig.n < min_points:
         raise InputError(f"solar-panel method: {sig.n} points; need >= {min_points}", field="signature")
     if tol is None:
-        tol = 0.1 if sig.ri_err is None else max(0.1, 3.0 * float(np.median(sig.ri_err / np.abs(sig.ri))))
-    grid = np.arange(spo_range_deg[0], spo_range_deg[1] + 0.5 * spo_step_deg, spo_step_deg)
-    Bs = np.full(len(grid), np.nan)
-    Ps = np.full(len(grid), np.nan)
-    regions = []
-    for k, spo in enumerate(grid):
-        ts, _, lnY = _sp_lny(sig, spo * _D)
-        res = linear_fit_method(np.cos(ts), lnY, tol, min_points=min_points)
-        regions.append(res.region)
-        if res.ok:
-            Bs[k] = _quad_B(ts, lnY, res.region)
-            Ps[k] = res.P
-    notes = []
-    roots = []
-    for k in range(len(grid) - 1):
-        b0, b1 = Bs[k], Bs[k + 1]
-        if np.isfinite(b0) and np.isfinite(b1) and b0 * b1 <= 0:
-            reg = regions[k] if abs(b0) <= abs(b1) else regions[k + 1]
-
-            def fB(spo_deg, reg=reg):
-                ts, _, lnY = _sp_lny(sig, spo_deg * _D)
-                return _quad_B(ts, lnY, reg & np.isfinite(lnY))
-            lo, hi = grid[k], grid[k + 1]
-            try:
-                flo, fhi = fB(lo), fB(hi)
-                r = brentq(fB, lo, hi, xtol=1e-3) if np.isfinite(flo * fhi) and flo * fhi < 0 else \
-                    (lo if abs(flo) <= abs(fhi) else hi)
-            except (ValueError, RuntimeError):
-                r = 0.5 * (lo + hi)
-            roots.append((np.nanmax([Ps[k], Ps[k + 1]]), r))
+        tol = 0.1 if sig.ri_err is None else max(0.1, 5.0 * float(np.median(sig.ri_err / np.abs(sig.ri))))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        lnri = np.where(sig.ri > 0, np.log(sig.ri), np.nan)
+    if not np.isfinite(lnri).any():
+        raise InputError("solar-panel method: no positive brightness", field="signature")
+    bright = np.isfinite(lnri) & (lnri >= np.nanmax(lnri) - bright_range)
+    if bright.sum() < min_points:
+        raise InputError(f"solar-panel method: only {int(bright.sum())} points within a factor "
+                         f"{np.exp(bright_range):.0f} of the peak: no resolved glint", field="signature")
+    roots, grid, Bs = _b_root(sig, bright, spo_range_deg[0], spo_range_deg[1], spo_step_deg)
     if not roots:
-        raise InputError("solar-panel method: no specular region with a symmetric glint (quadratic B never "
-                         f"changes sign for SPO in {spo_range_deg} deg): no usable glint in this signature",
-                         field="signature")
+        raise InputError("solar-panel method: the quadratic B never changes sign for SPO in "
+                         f"{tuple(spo_range_deg)} deg: no symmetric glint in this signature", field="signature")
+    notes = []
     if len(roots) > 1:
-        notes.append(f"{len(roots)} roots of B(SPO); kept the one with the brightest LFM peak")
-    spo = max(roots)[1]
-    ts, ci, lnY = _sp_lny(sig, spo * _D)
-    lf = linear_fit_method(np.cos(ts), lnY, tol, min_points=min_points)
+        notes.append(f"{len(roots)} roots of B(SPO); kept the best-fitting quadratic")
+    spo = min(roots, key=lambda r: r[1])[0]
+    lf = None
+    for k in range(3):
+        ts, ci, lnY = _sp_lny(sig, spo * _D)
+        lf = linear_fit_method(np.cos(ts), lnY, tol * 2 ** k, min_points=min_points)
+        if lf.ok:
+            if k:
+                notes.append(f"LFM tolerance widened to {tol * 2 ** k:.3g}")
+            break
     if not lf.ok:
-        raise InputError("solar-panel method: the LFM found no linear specular region at the found offset",
-                         field="signature")
+        raise InputError("solar-panel method: the LFM found no linear specular region at the found offset "
+                         f"{spo:.2f} deg", field="signature")
+    ref, _, _ = _b_root(sig, lf.region, spo - 1.0, spo + 1.0, 0.25)
+    if ref:
+        spo2 = min(ref, key=lambda r: abs(r[0] - spo))[0]
+        ts, ci, lnY = _sp_lny(sig, spo2 * _D)
+        lf2 = linear_fit_method(np.cos(ts), lnY, tol, min_points=min_points)
+        if lf2.ok:
+            spo, lf = spo2, lf2
+        else:
+            ts, ci, lnY = _sp_lny(sig, spo * _D)
     th_i = float(np.median(np.arccos(np.clip(ci[lf.region], -1, 1))))
     G = float(gaussian_gnorm(th_i, lf.sigma)[0])
     aA = lf.P / (E_W_m2 * G)
-    # uncertainty of ln P from the line's residual scatter (intercept at c = 1)
+    # uncertainty of ln P = m + b from the line's residual scatter
     sel = lf.region
     A = np.column_stack([np.cos(ts[sel]), np.ones(sel.sum())])
     r = lnY[sel] - A @ np.array([lf.m, lf.b])
