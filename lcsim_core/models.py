@@ -35,7 +35,7 @@ from lcsim_core.paths import MODEL_DIR
 from lcsim_core.shape import Assembly, Part, Shape, _orient_faces, load_obj
 
 __all__ = ["MATERIAL_SPECS", "materials_table", "build_meshes", "write_models", "load_model", "box_wing", "grid_box",
-           "BOX_DIMS_M", "WING_DIMS_M"]
+           "BOX_DIMS_M", "WING_DIMS_M", "flat_cone", "SEED002_OPTICS", "SEED002_TWISTS_DEG"]
 
 #: MTL material name -> (BRDF name, parameters): the thesis Case 1 cube (Table 2.4) and the
 #: Table 2.1 Phong presets of :data:`lcsim_core.brdf.MATERIAL_PRESETS` (one copy of the numbers).
@@ -51,6 +51,10 @@ SEED002_WING_ANGLE_DEG = 10.0     # seed 002 Table 3, rotation about y_b
 #: Without it the wing's end cap would be coplanar with the bus face: z-fighting in the
 #: renders and an ill-defined contact patch.
 YOKE_GAP_M = 0.1
+#: seed 002 surface parameters (c_abs, c_diff, c_spec): Table 2 (cone), Table 3 (box, wing)
+SEED002_OPTICS = {"cone": (0.0, 0.16, 0.84), "box": (0.4, 0.2, 0.4), "wing": (0.1, 0.6, 0.3)}
+#: seed 002 wing rotations about y_b (+y wing, -y wing), deg: Table 3 same-sense, §IV.C opposite-sense
+SEED002_TWISTS_DEG = {"same": (10.0, 10.0), "opposite": (30.0, -30.0)}
 
 
 def materials_table() -> dict:
@@ -133,14 +137,37 @@ def _gem() -> trimesh.Trimesh:
     return trimesh.convex.convex_hull(p)
 
 
-def _box_wing_parts(grid: int = 1) -> dict[str, trimesh.Trimesh]:
+def _box_wing_parts(grid: int = 1, yoke_gap_m: float = YOKE_GAP_M) -> dict[str, trimesh.Trimesh]:
     bx, by, bz = BOX_DIMS_M
     wx, wy, wz = WING_DIMS_M
     return {
         "box_wing_bus": grid_box(BOX_DIMS_M, grid),
-        "box_wing_panel_py": grid_box(WING_DIMS_M, grid, center=(0.0, by / 2 + YOKE_GAP_M + wy / 2, 0.0)),
-        "box_wing_panel_my": grid_box(WING_DIMS_M, grid, center=(0.0, -by / 2 - YOKE_GAP_M - wy / 2, 0.0)),
+        "box_wing_panel_py": grid_box(WING_DIMS_M, grid, center=(0.0, by / 2 + yoke_gap_m + wy / 2, 0.0)),
+        "box_wing_panel_my": grid_box(WING_DIMS_M, grid, center=(0.0, -by / 2 - yoke_gap_m - wy / 2, 0.0)),
     }
+
+
+def flat_cone(height_m: float = 0.2, radius_m: float = 2.0, n_radial: int = 20, n_circ: int = 60) -> trimesh.Trimesh:
+    """The seed 002 flat cone (Table 2, Fig 4): the open sheet z = h (1 - r/a), apex on +z, split
+    into ``n_radial`` x ``n_circ`` facets (the centre ring as triangles, the others as quads of two
+    triangles each); normals toward +z (the side facing the apex)."""
+    if n_radial < 1 or n_circ < 3 or height_m < 0 or radius_m <= 0:
+        raise InputError("flat cone needs n_radial >= 1, n_circ >= 3, h >= 0, a > 0", field="flat_cone")
+    phi = 2.0 * np.pi * np.arange(n_circ) / n_circ
+    rk = radius_m * np.arange(1, n_radial + 1) / n_radial
+    ring = np.stack([np.outer(rk, np.cos(phi)), np.outer(rk, np.sin(phi)),
+                     np.outer(height_m * (1.0 - rk / radius_m), np.ones(n_circ))], axis=-1).reshape(-1, 3)
+    verts = np.vstack([[0.0, 0.0, height_m], ring])
+    idx = 1 + np.arange(n_radial * n_circ).reshape(n_radial, n_circ)
+    nxt = np.roll(idx, -1, axis=1)
+    faces = [np.column_stack([np.zeros(n_circ, dtype=int), idx[0], nxt[0]])]
+    for k in range(n_radial - 1):
+        a, b, c, d = idx[k], nxt[k], nxt[k + 1], idx[k + 1]
+        faces += [np.column_stack([a, d, c]), np.column_stack([a, c, b])]
+    m = trimesh.Trimesh(verts, np.vstack(faces), process=False)
+    if np.mean(m.face_normals[:, 2]) < 0:
+        m.invert()
+    return m
 
 
 def build_meshes() -> dict[str, tuple[trimesh.Trimesh, str]]:
@@ -214,27 +241,43 @@ def load_model(name: str, directory: Path | str = MODEL_DIR):
 
 
 def box_wing(grid: int = 1, tracking: str = "sun", offset_deg: float = 0.0,
-             wing_angle_deg: float = SEED002_WING_ANGLE_DEG):
+             wing_angle_deg: float = SEED002_WING_ANGLE_DEG, wing_angles_deg=None,
+             yoke_gap_m: float = YOKE_GAP_M, materials: str = "thesis"):
     """The seed 002 box-wing as an :class:`~lcsim_core.shape.Assembly` (bus, +y wing, -y wing).
 
     ``grid`` splits every box face into grid × grid squares (36 grid² triangles
     in all; seed 002 used 10 × 10). ``tracking="sun"``: the wings turn about
     y_b so that their +z faces see the Sun, plus ``offset_deg``;
-    ``tracking="fixed"``: the wings stay at ``wing_angle_deg`` (seed 002: 10°).
+    ``tracking="fixed"``: the wings stay at ``wing_angle_deg`` (seed 002: 10°), or at
+    ``wing_angles_deg = (+y wing, -y wing)`` about y_b: (10, 10) same-sense (Table 3; C = 0),
+    (30, -30) opposite-sense (§IV.C, a propeller: C != 0), see :data:`SEED002_TWISTS_DEG`.
+    ``yoke_gap_m``: bus-wing gap (default 0.1 m, the bundled files; seed 002 has none: 0).
+    ``materials="thesis"``: Table 2.1 Phong bus / solar_panel (the bundled files);
+    ``"seed002"``: Lambert + mirror (brdf lambert_mirror, C_d = c_diff, C_s = c_spec) of Table 3.
     """
-    mats = materials_table()
-    parts = _box_wing_parts(grid)
+    if materials == "thesis":
+        mats = materials_table()
+        m_bus, m_wing = mats["bus"], mats["solar_panel"]
+    elif materials == "seed002":
+        from lcsim_core.brdf import Material
+        (_, bd, bs), (_, wd, ws) = SEED002_OPTICS["box"], SEED002_OPTICS["wing"]
+        m_bus = Material("box_seed002", "lambert_mirror", {"C_d": bd, "C_s": bs})
+        m_wing = Material("wing_seed002", "lambert_mirror", {"C_d": wd, "C_s": ws})
+    else:
+        raise InputError(f"unknown materials {materials!r}; expected 'thesis' or 'seed002'", field="materials")
+    parts = _box_wing_parts(grid, yoke_gap_m)
     by = BOX_DIMS_M[1]
-    bus = Part("bus", Shape(parts["box_wing_bus"], [mats["bus"]], name="box_wing_bus"))
+    angles = (wing_angle_deg, wing_angle_deg) if wing_angles_deg is None else tuple(wing_angles_deg)
+    bus = Part("bus", Shape(parts["box_wing_bus"], [m_bus], name="box_wing_bus"))
     wings = []
-    for key, sign in (("box_wing_panel_py", 1.0), ("box_wing_panel_my", -1.0)):
-        shape = Shape(parts[key], [mats["solar_panel"]], name=key)
+    for (key, sign), ang in zip((("box_wing_panel_py", 1.0), ("box_wing_panel_my", -1.0)), angles):
+        shape = Shape(parts[key], [m_wing], name=key)
         if tracking == "sun":
             wings.append(Part(key, shape, axis=(0.0, 1.0, 0.0), pivot=(0.0, sign * by / 2, 0.0),
                               tracking="sun", normal=(0.0, 0.0, 1.0), angle_rad=np.radians(offset_deg)))
         elif tracking == "fixed":
             wings.append(Part(key, shape, axis=(0.0, 1.0, 0.0), pivot=(0.0, sign * by / 2, 0.0),
-                              angle_rad=np.radians(wing_angle_deg)))
+                              angle_rad=np.radians(ang)))
         else:
             raise InputError(f"unknown tracking {tracking!r}; expected 'sun' or 'fixed'", field="tracking")
     return Assembly([bus] + wings, name=f"box_wing_g{grid}")
