@@ -607,7 +607,7 @@ def solar_panel(sig: Signature, *, E_W_m2: float = SOLAR_CONSTANT_W_M2, spo_rang
                 notes.append(f"LFM tolerance widened to {tol * 2 ** k:.3g}")
             break
     if not lf.ok:
-        raise InputError("solar-panel method: the LFM found no linear specular region at the found offset "
+        raise InputError("solar-panel method: no usable glint: the LFM found no linear specular region at the found offset "
                          f"{spo:.2f} deg", field="signature")
     ref, _, _ = _b_root(sig, lf.region, spo - 1.0, spo + 1.0, 0.25)
     if ref:
