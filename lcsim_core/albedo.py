@@ -45,7 +45,7 @@ from lcsim_core.units import SOLAR_CONSTANT_W_M2, VEGA_ZERO_POINT_W_M2
 __all__ = [
     "R_ABS_RANGE_M", "Signature", "nadir_frame_vectors", "body_angles", "orbit_angle", "longitudinal_phase_angle",
     "hat_functions", "two_facet", "TwoFacetResult", "two_facet_truth", "lambertian_projected_aA",
-    "SIGNATURE_TYPES", "BaselineCatalog", "differential", "DifferentialResult", "choose_signature_type",
+    "SIGNATURE_TYPES", "BaselineCatalog", "synthetic_catalog", "differential", "DifferentialResult", "choose_signature_type",
     "off_reflection_angle", "linear_fit_method", "LFMResult", "solar_panel", "SolarPanelResult",
     "geo_scene", "GeoScene", "geo_satellite", "simulate_signature", "plot_fit",
 ]
@@ -168,18 +168,46 @@ class Signature:
         return cls(s_body, o_body, ri, r, err)
 
     @classmethod
-    def from_lightcurve(cls, lc):
-        """From a :class:`lcsim_core.lightcurve.LightCurve` (its ``sun_body``/``obs_body`` must be
-        in the nadir frame of seed 001; only observable rows are used)."""
-        if getattr(lc, "sun_body", None) is None or getattr(lc, "obs_body", None) is None:
-            raise InputError("the light curve has no body-frame Sun/observer vectors (sun_body, obs_body): "
-                             "albedo-area needs the nadir-frame geometry", field="sun_body")
-        m = np.asarray(lc.observable, dtype=bool) if getattr(lc, "observable", None) is not None else \
-            np.ones(len(lc.irradiance), dtype=bool)
-        err = getattr(lc, "irradiance_err", None)
-        return cls.from_irradiance(np.asarray(lc.sun_body)[m], np.asarray(lc.obs_body)[m],
-                                   np.asarray(lc.irradiance, dtype=np.float64)[m], np.asarray(lc.range_m)[m],
-                                   None if err is None else np.asarray(err, dtype=np.float64)[m])
+    def from_lightcurve(cls, lc, station=None, notes: list | None = None) -> "Signature":
+        """From a :class:`lcsim_core.lightcurve.LightCurve` (observable rows only).
+
+        Preferred: the GCRS columns (sun_gcrs, obs_gcrs, vel_gcrs, range) with the station (``station``
+        or the curve's ``station`` meta, a preset name or file): r_obj = r_station - range obs_gcrs and
+        the nadir frame of :func:`attitude.nadir_pointing` from r_obj and the velocity direction. Else the
+        curve's own ``sun_body``/``obs_body``, taken to be that nadir frame (a note says so when the meta
+        attitude is not 'nadir'). ``notes`` (a list) collects such remarks.
+        """
+        notes = [] if notes is None else notes
+        m = lc.observable
+        rng = lc.range_m
+        if rng is None:
+            lc.require("range")
+        err = lc.irradiance_err
+        err = None if err is None else err[m]
+        st = station if station is not None else lc.meta.get("station")
+        have_gcrs = all(v is not None for v in (lc.sun_gcrs, lc.obs_gcrs, lc.vel_gcrs))
+        if have_gcrs and st:
+            from station_config import load_station
+            from lcsim_core.attitude import nadir_pointing, quat_to_dcm
+            from lcsim_core.frames import station_gcrs
+            stn = load_station(st) if isinstance(st, str) else st
+            r_obs = station_gcrs(stn.location, lc.time[m])
+            obs = lc.obs_gcrs[m]
+            r_obj = r_obs - rng[m][:, None] * obs
+            C = quat_to_dcm(nadir_pointing(r_obj, lc.vel_gcrs[m])[0])
+            s_b = np.einsum("nij,nj->ni", C, lc.sun_gcrs[m])
+            o_b = np.einsum("nij,nj->ni", C, obs)
+            notes.append(f"nadir frame from the GCRS columns and station {getattr(stn, 'name', st)}")
+        elif lc.has_body_vectors():
+            s_b, o_b = lc.sun_body[m], lc.obs_body[m]
+            att = str(lc.meta.get("attitude", ""))
+            if not att.startswith("nadir"):
+                notes.append(f"body vectors taken as the nadir frame (the curve's attitude is {att or 'unknown'!r})")
+        else:
+            raise InputError("albedo-area needs the nadir-frame geometry: the light curve has neither "
+                             "sun_gcrs/obs_gcrs/vel_gcrs with a station nor sun_body/obs_body",
+                             source=lc.source, field="sun_body")
+        return cls.from_irradiance(s_b, o_b, lc.irradiance[m], rng[m], err)
 
 
 # --------------------------------------------------------------------------- two-facet model
@@ -227,8 +255,13 @@ def _two_facet_mask(sig: Signature, pa_min_deg, gamma_max_deg):
     return (np.abs(sig.gamma) <= gamma_max_deg * _D + 1e-12) & (np.abs(sig.lpa) >= pa_min_deg * _D) & (c > 0), c
 
 
+#: lobes wider than this (rad) are not taken as a specular glint (a Lambertian peak fits sigma > 1)
+GLINT_SIGMA_MAX = 0.5
+
+
 def two_facet(sig: Signature, *, E_W_m2: float = SOLAR_CONSTANT_W_M2, pa_min_deg: float = 20.0,
-              gamma_max_deg: float = 75.0, min_points: int = 12) -> TwoFacetResult:
+              gamma_max_deg: float = 75.0, min_points: int = 12, clip: float | None = 5.0,
+              clip_floor: float = 0.05, glint: str | None = "auto", glint_sigmas: float = 4.0) -> TwoFacetResult:
     """Two-facet model body aA (seed 001 eqs 1-4, ERRATA).
 
     Y_i = pi RI_i / E (the observed projected albedo-area: a nadir Lambertian facet of
@@ -241,9 +274,51 @@ def two_facet(sig: Signature, *, E_W_m2: float = SOLAR_CONSTANT_W_M2, pa_min_deg
     interpolated bin values (= sum of fitted Y / sum of c). Standard errors: the residual
     variance (or the given errors, scaled by max(1, chi2_red)) propagated through the
     unconstrained least squares on the NNLS active set.
+
+    Glint rejection: a panel glint that reaches past ``pa_min_deg`` (an offset panel puts it at
+    LPA ~ 2 SPO) is not Lambertian bus light. ``glint="auto"``: when :func:`solar_panel` finds a glint,
+    the points within ``glint_sigmas`` (4) lobe widths of it (|theta*| < 4 sigma, where g < e^-30) are
+    excluded (only for a lobe narrower than :data:`GLINT_SIGMA_MAX`); then points brighter than the fit by more than max(``clip`` x the robust (MAD) scatter
+    of the relative residuals, ``clip_floor``) are dropped and the fit repeated until none is (only
+    positive outliers: extra light). Counts are in ``notes``; ``glint=None`` / ``clip=None`` turn
+    them off.
     """
-    from scipy.optimize import nnls
     used, c = _two_facet_mask(sig, pa_min_deg, gamma_max_deg)
+    notes = []
+    if glint == "auto":
+        # the panel's specular region, found by the solar-panel method, is not Lambertian bus light
+        try:
+            sp = solar_panel(sig, E_W_m2=E_W_m2)
+        except InputError:
+            sp = None
+        if sp is not None and sp.sigma <= GLINT_SIGMA_MAX:
+            near = np.abs(sp.theta_star) < glint_sigmas * sp.sigma
+            if (used & near).any():
+                notes.append(f"{int((used & near).sum())} point(s) within {glint_sigmas:g} sigma of the panel glint "
+                             f"(SP: SPO {sp.spo_deg:+.1f} deg, sigma {sp.sigma:.3f}) excluded")
+            used = used & ~near
+    n_clip = 0
+    for _ in range(20):
+        res = _two_facet_fit(sig, used, c, E_W_m2, min_points, pa_min_deg, gamma_max_deg)
+        if clip is None:
+            break
+        rel = (res.Y - res.Y_fit) / np.maximum(res.Y_fit, 1e-300)
+        scale = 1.4826 * np.median(np.abs(rel - np.median(rel)))
+        bad = rel > max(clip * scale, clip_floor)
+        if not bad.any():
+            break
+        idx = np.flatnonzero(used)
+        used = used.copy()
+        used[idx[bad]] = False
+        n_clip += int(bad.sum())
+    if n_clip:
+        notes.append(f"{n_clip} point(s) brighter than the Lambertian fit dropped")
+    res.notes[:0] = notes
+    return res
+
+
+def _two_facet_fit(sig, used, c, E_W_m2, min_points, pa_min_deg, gamma_max_deg):
+    from scipy.optimize import nnls
     n = int(used.sum())
     if n < min_points:
         raise InputError(f"two-facet model: {n} Lambertian observations (|gamma| <= {gamma_max_deg} deg, "
@@ -346,6 +421,43 @@ class BaselineCatalog:
     def size(self) -> int:
         return int(sum(len(v) for v in self.r_abs.values()))
 
+    def write(self, path):
+        """ECSV (atomic): columns type, theta_s_deg, dphi_deg, r_abs; meta aA_mean, pa_min_deg."""
+        from astropy.table import Table
+        from lcsim_core.io import write_table
+        types = list(self.points)
+        t = Table({"type": np.concatenate([[k] * len(self.r_abs[k]) for k in types]),
+                   "theta_s_deg": np.concatenate([self.points[k][:, 0] for k in types]),
+                   "dphi_deg": np.concatenate([self.points[k][:, 1] for k in types]),
+                   "r_abs": np.concatenate([self.r_abs[k] for k in types])})
+        t.meta.update({"aA_mean": {k: float(v) for k, v in self.aA_mean.items()}, "pa_min_deg": self.pa_min_deg,
+                       "lcsim": "albedo BaselineCatalog"})
+        return write_table(t, path)
+
+    @classmethod
+    def read(cls, path) -> "BaselineCatalog":
+        from astropy.table import Table
+        try:
+            t = Table.read(path)
+        except Exception as exc:            # unreadable or not a table
+            raise InputError(f"cannot read the baseline catalogue: {exc}", source=str(path)) from None
+        for c in ("type", "theta_s_deg", "dphi_deg", "r_abs"):
+            if c not in t.colnames:
+                raise InputError(f"baseline catalogue lacks column {c!r}", source=str(path), field=c)
+        am = t.meta.get("aA_mean")
+        if not isinstance(am, dict):
+            raise InputError("baseline catalogue lacks the aA_mean meta (type -> m^2)", source=str(path),
+                             field="aA_mean")
+        typ = np.asarray(t["type"]).astype(str)
+        pts, rab = {}, {}
+        for k in np.unique(typ):
+            m = typ == k
+            if k not in am:
+                raise InputError(f"no aA_mean for type {k!r}", source=str(path), field="aA_mean")
+            pts[k] = np.column_stack([np.asarray(t["theta_s_deg"])[m], np.asarray(t["dphi_deg"])[m]]).astype(float)
+            rab[k] = np.asarray(t["r_abs"], dtype=float)[m]
+        return cls(pts, rab, {k: float(am[k]) for k in pts}, float(t.meta.get("pa_min_deg", 40.0)))
+
 
 @dataclass
 class DifferentialResult:
@@ -368,6 +480,36 @@ def _dm_offsets(sig, catalog, typ, k, max_dist_deg, m):
     ok = d[:, -1] <= max_dist_deg
     mean_cat = catalog.r_abs[typ][ix].mean(axis=1)
     return sig.r_abs[m] - mean_cat, mean_cat, ok
+
+
+_SYNTH_CATALOG = {}
+
+
+def synthetic_catalog(n_points: int = 1200) -> BaselineCatalog:
+    """A baseline catalogue of simulated objects (:func:`geo_satellite`, 2 % noise): each of the four
+    types (single; double_left: an antenna tilted -35 deg, the east/leading side; double_right: +35;
+    triple: both) observed on four nights (Sun -15..15 deg from the orbit plane, stations at 20-45 deg
+    latitude, -20..20 deg from the sub-satellite longitude); per object aA = its bus truth in the 2FM
+    sense over the |PA| > 40 deg points. Built once per process."""
+    if n_points in _SYNTH_CATALOG:
+        return _SYNTH_CATALOG[n_points]
+    rng = np.random.default_rng(2026)
+    nights = [(-15.0, 35.0, 0.0), (-5.0, 45.0, 20.0), (6.0, 20.0, -20.0), (15.0, 30.0, 10.0)]
+    kinds = {"single": (), "double_left": (-35.0,), "double_right": (35.0,), "triple": (-35.0, 35.0)}
+    entries = []
+    for k, (dec, lat, dlon) in enumerate(nights):
+        sc = geo_scene(n_points, sun_dec_deg=dec, obs_lat_deg=lat, obs_dlon_deg=dlon)
+        for typ, ant in kinds.items():
+            size = 1.5 + rng.uniform(0.0, 1.5)
+            alb = rng.uniform(0.2, 0.4)
+            sat = geo_satellite(bus_dims_m=(size, size, 1.2 * size), bus_albedo=alb, antennas=ant,
+                                antenna_area_m2=size ** 2)
+            sig = simulate_signature(sc, sat, rng=rng, rel_noise=0.02)
+            bus = sat.parts[0].shape
+            m = np.abs(sig.lpa) > 40 * _D
+            entries.append((sig, typ, two_facet_truth(bus.normals, bus.areas, alb, sig, m)))
+    cat = _SYNTH_CATALOG[n_points] = BaselineCatalog.from_signatures(entries)
+    return cat
 
 
 def choose_signature_type(sig: Signature, catalog: BaselineCatalog, n_neighbors: int = 25,
@@ -619,6 +761,8 @@ def solar_panel(sig: Signature, *, E_W_m2: float = SOLAR_CONSTANT_W_M2, spo_rang
         else:
             ts, ci, lnY = _sp_lny(sig, spo * _D)
     th_i = float(np.median(np.arccos(np.clip(ci[lf.region], -1, 1))))
+    if lf.sigma > GLINT_SIGMA_MAX:
+        notes.append(f"lobe width sigma = {lf.sigma:.2f} rad > {GLINT_SIGMA_MAX}: probably not a specular glint")
     G = float(gaussian_gnorm(th_i, lf.sigma)[0])
     aA = lf.P / (E_W_m2 * G)
     # uncertainty of ln P = m + b from the line's residual scatter

@@ -96,6 +96,21 @@ def test_2fm_box_single_peak_within_10_percent(dims, albedo):
     assert 0 < r.aA_err < 0.05 * r.aA
 
 
+@pytest.mark.parametrize("spo", [-12.0, 10.0, 20.0])
+def test_2fm_excludes_an_offset_panel_glint(scene, spo):
+    """An offset panel puts its glint at LPA ~ 2 SPO, inside the 2FM's |LPA| >= 20 deg region; the
+    glint found by the SP method is excluded, so the body aA stays within 10 % (without that
+    exclusion the glint's bin absorbs it: 1.67 m^2 against 1.21 at SPO = 10 deg)."""
+    sat = A.geo_satellite(spo_deg=spo)
+    sig = _sig(scene, sat)
+    r = A.two_facet(sig)
+    bus = sat.parts[0].shape
+    truth = A.two_facet_truth(bus.normals, bus.areas, 0.3, sig, r.used)
+    assert abs(r.aA / truth - 1) < 0.10
+    assert any("panel glint" in n for n in r.notes)
+    assert A.two_facet(sig, glint=None, clip=None).aA > 1.1 * truth      # the exclusion is what works
+
+
 # ---------------------------------------------------------------- Gaussian panel BRDF and SP method
 
 def test_gaussian_panel_brdf_normalisation():
