@@ -238,3 +238,49 @@ def test_bad_input_errors_and_flags(scene):
     sc = A.geo_scene(1500, sun_dec_deg=12.0, obs_lat_deg=33.0, obs_dlon_deg=20.0)
     with pytest.raises(InputError, match="glint"):
         A.solar_panel(_sig(sc, A.geo_satellite(panel_sigma=0.02)))
+
+
+def test_dm_type_rule_all_four_types_on_a_catalogue_night():
+    """The synthetic catalogue (four types x four nights): new objects (other size and albedo, other
+    noise) observed on one of the catalogue's nights get their own type. (Across nights the rule is
+    weaker: (theta_s, |dPhi|) do not carry the observer zenith an antenna's brightness depends on.)"""
+    cat = A.synthetic_catalog()
+    assert set(cat.points) == set(A.SIGNATURE_TYPES) and cat.size > 8000
+    sc = A.geo_scene(1200, sun_dec_deg=-5.0, obs_lat_deg=45.0, obs_dlon_deg=20.0)
+    for typ, ant in {"single": (), "double_left": (-35.0,), "double_right": (35.0,), "triple": (-35.0, 35.0)}.items():
+        sat = A.geo_satellite(bus_dims_m=(2.2, 2.2, 2.64), bus_albedo=0.3, antennas=ant, antenna_area_m2=2.2 ** 2)
+        r = A.differential(_sig(sc, sat, seed=9), cat)
+        assert r.signature_type == typ, r.type_scatter
+
+
+def test_catalog_roundtrip(tmp_path):
+    cat = _dm_catalog()
+    cat.write(tmp_path / "cat.ecsv")
+    back = A.BaselineCatalog.read(tmp_path / "cat.ecsv")
+    assert back.aA_mean == pytest.approx(cat.aA_mean)
+    for k in cat.points:
+        np.testing.assert_allclose(back.points[k], cat.points[k])
+    with pytest.raises(InputError):
+        A.BaselineCatalog.read(tmp_path / "missing.ecsv")
+
+
+def test_gaussian_panel_as_truth_material_in_the_shadowed_engine():
+    """A convex box of gaussian_panel rendered by the shadowed (GLSL) engine equals the convex facet
+    sum (numpy) within the engine's stated error, for directions where the lobe clears the horizon."""
+    from lcsim_core import render
+    from lcsim_core.models import grid_box
+    from lcsim_core.shape import Shape
+    if render.gl_unavailable_reason() is not None:
+        pytest.skip("no OpenGL")
+    shp = Shape(grid_box((1.0, 1.0, 1.0)), [B.Material("gp", "gaussian_panel", {"C_s": 0.6, "C_d": 0.3, "sigma": 0.3})])
+    rng = np.random.default_rng(1)
+    L = rng.normal(size=(64, 3))
+    L /= np.linalg.norm(L, axis=1, keepdims=True)
+    O = L + 0.4 * rng.normal(size=L.shape)
+    O /= np.linalg.norm(O, axis=1, keepdims=True)
+    ref = render.convex_irradiance(shp, L, O)
+    got = render.normalized_irradiance(shp, L, O, engine="shadowed", resolution=128)
+    ok = ref > 0.05 * ref.max()
+    err = np.abs(got.Ihat[ok] - ref[ok]).mean() / ref[ok].mean()
+    # the GLSL closed-form lobe integral differs from the numpy table only near grazing incidence
+    assert err < max(3 * got.expected_rel_error, 0.02), err
