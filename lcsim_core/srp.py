@@ -230,9 +230,11 @@ def sail_normal(r, phi, dz_dr, dz_dphi):
 
 
 def spin_averaged_torque(surf: SrpSurface, s, n_spin: int = 360, r_au: float = 1.0):
-    """Mean over one turn about z_b of the SRP torque, for the Sun at s (3,) in the non-spinning
-    frame: T = (1/2pi) int R3(psi)^T-rotated torque... i.e. the body turned by psi sees the Sun at
-    R_z(-psi) s and its torque is rotated back by R_z(psi). Returns (3,) N m."""
+    """Mean over one turn about z_b of the SRP torque, for the Sun at s (3,) in the non-spinning frame.
+
+    The body turned by psi about z_b sees the Sun at R_z(-psi) s; its torque is rotated back by
+    R_z(psi) and averaged over ``n_spin`` equally spaced psi (midpoint rule, spectrally accurate for
+    this periodic integrand). Returns (3,) N m."""
     psi = 2.0 * np.pi * (np.arange(n_spin) + 0.5) / n_spin
     c, sn = np.cos(psi), np.sin(psi)
     s = np.asarray(s, dtype=np.float64)
