@@ -49,7 +49,8 @@ __all__ = ["C_LIGHT", "MU_EARTH", "SrpSurface", "facet_forces", "srp_force_torqu
            "propagate_attitude", "sail_surface", "sail_normal", "sail_parameters", "sail_parameters_printed",
            "spin_averaged_torque", "spin_averaged_flux", "xi_correction", "facet_light_curve",
            "SailParameters", "TABLE1_STATE", "low_pass_correlation", "surface_from_assembly",
-           "box_wing_surface", "cone_surface", "J_CONE", "J_BOX_WING", "pressure", "diffuse_projected_area"]
+           "box_wing_surface", "cone_surface", "J_CONE", "J_BOX_WING", "pressure", "diffuse_projected_area",
+           "simulate_table1", "SpinAveragedRun"]
 
 C_LIGHT = 299_792_458.0
 MU_EARTH = 3.986004418e14
@@ -372,3 +373,53 @@ def cone_surface(**kw) -> SrpSurface:
 #: seed 002 moments of inertia (kg m^2): Table 2 cone, Table 3 box-wing
 J_CONE = (100.0, 100.0, 150.0)
 J_BOX_WING = (80.0, 80.0, 150.0)
+
+
+@dataclass
+class SpinAveragedRun:
+    """One simulated run (:func:`simulate_table1`): times (s), the facet light curve (eq 23) and the
+    spin-averaged curve (eq 52, or eq 46 where A - C = 0), both in m^2 (normalized irradiance), their
+    low-passed versions, the glint mask, the correlation, the parameters and the attitude angles."""
+
+    t: np.ndarray
+    facet: np.ndarray
+    spin_averaged: np.ndarray
+    facet_lowpass: np.ndarray
+    spin_lowpass: np.ndarray
+    glint: np.ndarray
+    correlation: float
+    params: SailParameters
+    xi: float | None
+    angles: tuple
+    window: int
+
+
+def simulate_table1(surf: SrpSurface, J, duration_s: float, *, sun_inertial=(1.0, 0.0, 0.0),
+                    glint_factor: float = 3.0, rtol: float = 1e-9, atol: float = 1e-11) -> SpinAveragedRun:
+    """seed 002 §IV: the Table 1 start (orbit: two-body; attitude: Euler's equations with the SRP torque),
+    1 s cadence for ``duration_s``; observer at the Earth's centre, Sun fixed along ``sun_inertial``.
+    The low-pass filter is a moving average over one spin period 2 pi / |w_z| (360 s), glints (above
+    ``glint_factor`` x the running median) replaced by the median first (:func:`low_pass_correlation`)."""
+    from lcsim_core.attitude import quat_to_dcm
+    st = TABLE1_STATE
+    t = np.arange(0.0, float(duration_s) + 0.5, 1.0)
+    r, _ = propagate_orbit(np.array(st["r_km"]) * 1e3, np.array(st["v_kms"]) * 1e3, t)
+    q0 = spin_angles_to_quat(*np.radians(st["angles_deg"]))[0]
+    w0 = np.radians(st["omega_deg_s"])
+    sun = np.asarray(sun_inertial, dtype=np.float64) / np.linalg.norm(sun_inertial)
+    q, _ = propagate_attitude(surf, np.diag(np.asarray(J, dtype=float)) if np.ndim(J) == 1 else J, t, q0, w0,
+                              sun, rtol=rtol, atol=atol)
+    C = quat_to_dcm(q)
+    sb = np.einsum("nij,j->ni", C, sun)
+    ob = np.einsum("nij,nj->ni", C, -r / np.linalg.norm(r, axis=1)[:, None])
+    lc = facet_light_curve(surf, sb, ob)
+    p = sail_parameters(surf)
+    if abs(p.A - p.C) > 1e-15:
+        xi = xi_correction(p, surf)
+        F = spin_averaged_flux(p.A, p.C, xi, sb[:, 2], ob[:, 2])
+    else:                       # eq 52 is 0/0: use the eq 46 form it stands for
+        xi = None
+        F = np.maximum(sb[:, 2], 0) * np.maximum(ob[:, 2], 0) / np.pi * diffuse_projected_area(surf)
+    win = int(round(2.0 * np.pi / abs(w0[2])))
+    corr, ft, fa, glint = low_pass_correlation(lc, F, win, glint_factor)
+    return SpinAveragedRun(t, lc, F, ft, fa, glint, corr, p, xi, quat_to_spin_angles(q), win)

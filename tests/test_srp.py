@@ -191,24 +191,11 @@ def test_box_wing_low_pass_correlation(twist):
     one spin period (360 s), glints (points above 3 x the running median) replaced by the median,
     correlates with the spin-averaged curve at >= 0.9. For (10, 10) A - C = 0, so eq 52 is 0/0 and the
     eq 46 form (s_z v_z / pi) sum c_diff A_proj it stands for is used."""
-    from lcsim_core.attitude import quat_to_dcm
-    st = srp.TABLE1_STATE
-    t = np.arange(0.0, 2400.0, 1.0)
-    r, _ = srp.propagate_orbit(np.array(st["r_km"]) * 1e3, np.array(st["v_kms"]) * 1e3, t)
     surf = srp.box_wing_surface(twist, grid=4)
-    q0 = srp.spin_angles_to_quat(*np.radians(st["angles_deg"]))[0]
-    q, w = srp.propagate_attitude(surf, np.diag(srp.J_BOX_WING), t, q0, np.radians(st["omega_deg_s"]),
-                                  rtol=1e-8, atol=1e-10)
-    C = quat_to_dcm(q)
-    sb = np.einsum("nij,j->ni", C, [1.0, 0.0, 0.0])
-    ob = np.einsum("nij,nj->ni", C, -r / np.linalg.norm(r, axis=1)[:, None])
-    lc = srp.facet_light_curve(surf, sb, ob)
-    p = srp.sail_parameters(surf)
-    if abs(p.A - p.C) > 1e-12:
-        F = srp.spin_averaged_flux(p.A, p.C, srp.xi_correction(p, surf), sb[:, 2], ob[:, 2])
-    else:
-        F = np.maximum(sb[:, 2], 0) * np.maximum(ob[:, 2], 0) / np.pi * srp.diffuse_projected_area(surf)
-    corr, *_ = srp.low_pass_correlation(lc, F, window=360, glint_factor=3.0)
+    run = srp.simulate_table1(surf, srp.J_BOX_WING, 2400.0, rtol=1e-8, atol=1e-10)
+    assert run.window == 360 and len(run.t) == 2401
+    assert (run.xi is None) == (twist == (10.0, 10.0))
+    corr = run.correlation
     assert corr >= 0.9, corr
 
 

@@ -68,25 +68,12 @@ def run(args) -> int:
     if args.duration <= 0:
         return 0
     from astropy.table import Table
-    from lcsim_core.attitude import quat_to_dcm
     from lcsim_core.io import save_figure, write_table
-    st = srp.TABLE1_STATE
-    t = np.arange(0.0, float(args.duration) + 0.5, 1.0)
-    r, v = srp.propagate_orbit(np.array(st["r_km"]) * 1e3, np.array(st["v_kms"]) * 1e3, t)
-    q0 = srp.spin_angles_to_quat(*np.radians(st["angles_deg"]))[0]
-    w0 = np.radians(st["omega_deg_s"])
-    q, w = srp.propagate_attitude(surf, np.diag(J), t, q0, w0, rtol=1e-9, atol=1e-11)
-    C = quat_to_dcm(q)
-    sb = np.einsum("nij,j->ni", C, [1.0, 0.0, 0.0])
-    ob = np.einsum("nij,nj->ni", C, -r / np.linalg.norm(r, axis=1)[:, None])
-    lc = srp.facet_light_curve(surf, sb, ob)
-    if xi is not None:
-        F = srp.spin_averaged_flux(p.A, p.C, xi, sb[:, 2], ob[:, 2])
-    else:
-        F = np.maximum(sb[:, 2], 0) * np.maximum(ob[:, 2], 0) / np.pi * srp.diffuse_projected_area(surf)
-    period = int(round(2 * np.pi / abs(w0[2])))
-    corr, ft, fa, glint = srp.low_pass_correlation(lc, F, period, 3.0)
-    al, de, ps = srp.quat_to_spin_angles(q)
+    run = srp.simulate_table1(surf, J, float(args.duration))
+    t, lc, F, ft, fa, corr, period = run.t, run.facet, run.spin_averaged, run.facet_lowpass, run.spin_lowpass, \
+        run.correlation, run.window
+    al, de, ps = run.angles
+    glint = run.glint
     out = Path(args.out)
     tab = Table({"t": t, "Ihat_facets": lc, "Ihat_spin_averaged": F, "alpha_deg": np.degrees(al),
                  "delta_deg": np.degrees(de), "psi_deg": np.degrees(ps), "glint": glint})

@@ -87,6 +87,16 @@ def main() -> None:
         lines.append(f"| {ns} | {w:.3f} | {c:.3f} | {err:.1e} |")
     w, c, _ = best_of(lambda: srp.sail_parameters_printed(surf))
     lines += ["", f"Printed eqs 38-40 over the same mesh (comparison only): {w * 1e3:.1f} ms.", ""]
+    # (e): the box-wings' low-pass correlation against the simulated span (not a speed figure)
+    lines += ["Box-wing spin-averaged curve vs facet light curve (Table 1 start, grid 4, moving average over 360 s,",
+              "glints above 3 x the running median removed): Pearson correlation against the simulated span.", "",
+              "| twist | 1,200 s | 1,800 s | 2,400 s | 3,600 s | 6,000 s |", "| --- | ---: | ---: | ---: | ---: | ---: |"]
+    for tw in ((10.0, 10.0), (30.0, -30.0)):
+        s4 = srp.box_wing_surface(tw, grid=4)
+        cs = [srp.simulate_table1(s4, srp.J_BOX_WING, d, rtol=1e-8, atol=1e-10).correlation
+              for d in (1200, 1800, 2400, 3600, 6000)]
+        lines.append(f"| ({tw[0]:g}, {tw[1]:g}) | " + " | ".join(f"{c:.3f}" for c in cs) + " |")
+    lines.append("")
     text = "\n".join(lines) + "\n"
     out = HERE / "results" / "albedo.md"
     out.parent.mkdir(exist_ok=True)
