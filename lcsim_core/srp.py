@@ -50,7 +50,7 @@ __all__ = ["C_LIGHT", "MU_EARTH", "SrpSurface", "facet_forces", "srp_force_torqu
            "spin_averaged_torque", "spin_averaged_flux", "xi_correction", "facet_light_curve",
            "SailParameters", "TABLE1_STATE", "low_pass_correlation", "surface_from_assembly",
            "box_wing_surface", "cone_surface", "J_CONE", "J_BOX_WING", "pressure", "diffuse_projected_area",
-           "simulate_table1", "SpinAveragedRun"]
+           "simulate_table1", "SpinAveragedRun", "magnitude_eq22"]
 
 C_LIGHT = 299_792_458.0
 MU_EARTH = 3.986004418e14
@@ -423,3 +423,16 @@ def simulate_table1(surf: SrpSurface, J, duration_s: float, *, sun_inertial=(1.0
     win = int(round(2.0 * np.pi / abs(w0[2])))
     corr, ft, fa, glint = low_pass_correlation(lc, F, win, glint_factor)
     return SpinAveragedRun(t, lc, F, ft, fa, glint, corr, p, xi, quat_to_spin_angles(q), win)
+
+
+def magnitude_eq22(F_obs_m2, r_obs_m, m_sun: float = -26.7):
+    """seed 002 eq 22 with ERRATA: m_app = m_sun - 2.5 log10(F_obs / r^2), F_obs (m^2, the facet sum of
+    eq 23 = the project's normalized irradiance) and r (m) in the same length unit; m_sun = -26.7 (V).
+    Equals units.magnitude_from_normalized up to the constant m_sun + 2.5 log10(I_s / I_0) (0.13 mag:
+    the project's zero point relates the total solar irradiance to the Vega irradiance)."""
+    F = np.asarray(F_obs_m2, dtype=np.float64)
+    r = np.asarray(r_obs_m, dtype=np.float64)
+    if np.any(F < 0) or np.any(r <= 0):
+        raise InputError("F_obs must be >= 0 and r > 0", field="F_obs_m2")
+    with np.errstate(divide="ignore"):
+        return m_sun - 2.5 * np.log10(F / r ** 2)

@@ -226,3 +226,14 @@ def test_cook_torrance_and_ashikhmin_shirley_specular_direction():
             assert offset(B.AshikhminShirley(C_d=0, C_s=0.5, n_u=n), th) < 15.0
     assert offset(B.CookTorrance(C_d=0, C_s=0.5, roughness=1.0), 30) > 15.0
     assert offset(B.AshikhminShirley(C_d=0, C_s=0.5, n_u=3), 30) > 15.0
+
+
+def test_magnitude_eq22_matches_project_magnitudes_up_to_the_zero_point():
+    from lcsim_core.units import SOLAR_CONSTANT_W_M2, VEGA_ZERO_POINT_W_M2, magnitude_from_normalized
+    F = np.array([1e-3, 0.1, 2.0])
+    r = np.array([3.6e7, 4.0e7, 1e6])
+    off = -26.7 + 2.5 * np.log10(SOLAR_CONSTANT_W_M2 / VEGA_ZERO_POINT_W_M2)
+    np.testing.assert_allclose(srp.magnitude_eq22(F, r) - magnitude_from_normalized(F, r), off, atol=1e-12)
+    assert abs(off) < 0.2
+    # same length unit for F and r: km and km^2 give the same magnitude as m and m^2
+    np.testing.assert_allclose(srp.magnitude_eq22(F * 1e-6, r * 1e-3), srp.magnitude_eq22(F, r), atol=1e-12)
