@@ -737,9 +737,10 @@ class GaussianPanel(BRDF):
     H is tabulated once per sigma on 513 values of cos(theta_i) (linear interpolation, relative
     error < 1e-5 where H > 1e-3 H(1)). Not reciprocal (G_norm depends on the incidence only).
     The GLSL version (shaders/brdf.glsl ``gaussian_panel_fr_nl``) uses the closed form of H
-    without the horizon, ``cos(theta_i) pi sigma^2 (1 - exp(-2/sigma^2)) / 2``, which equals the
-    table to 1e-4 wherever the lobe clears the horizon (cos theta_i > ~2.5 sigma); closer to
-    grazing the GLSL panel is up to a few times too bright (tests state the band).
+    without the horizon, ``cos(theta_i) pi sigma^2 (1 - exp(-2/sigma^2)) / 2`` (equal to the table to
+    1e-5 wherever the lobe clears the horizon, cos theta_i > 2.5 sigma), plus the horizon's excess
+    near grazing approximated as ``H(0) (1 - cos(theta_i)/(1.5 sigma))^4`` (within 1.2 % of the table
+    at every incidence for sigma <= 0.2; the tests check both bands).
     """
 
     name = "gaussian_panel"

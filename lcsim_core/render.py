@@ -290,9 +290,10 @@ def glsl_material(brdf) -> tuple[int, tuple, tuple]:
     elif name == "lambert_mirror":
         kappa = 4.0 / P["width_rad"] ** 2
         p = (cd, cs, kappa, cs * kappa / (2.0 * np.pi * -np.expm1(-2.0 * kappa)))
-    elif name == "gaussian_panel":      # closed-form lobe integral, see brdf.GaussianPanel
+    elif name == "gaussian_panel":      # lobe integral: closed form + grazing excess, see shaders/brdf.glsl
         sg2 = P["sigma"] ** 2
         p = (cd, cs, 2.0 / (np.pi * sg2 * -np.expm1(-2.0 / sg2)), 2.0 / sg2)
+        return mid, tuple(float(x) for x in p), (float(brdf._h(0.0)), 1.5 * P["sigma"], 0.0, 0.0)
     else:
         p = (cd, 0.0, 0.0, 0.0)
     return mid, tuple(float(x) for x in p), (0.0, 0.0, 0.0, 0.0)

@@ -142,6 +142,16 @@ def test_gaussian_panel_glsl_matches_numpy():
     got = render.evaluate_glsl_brdf([B.Material("m", b)], N, L, O)
     want = np.array([b.fr(N[i:i + 1], L[i:i + 1], O[i:i + 1])[0, 0] for i in range(len(N))]) * L[:, 2]
     np.testing.assert_allclose(got, want, rtol=2e-4, atol=1e-6 * want.max())
+    # near grazing (cos theta_i down to 0.01) the GLSL lobe integral is the fitted approximation: 1.2 %
+    b = B.GaussianPanel(C_s=0.8, sigma=0.1)
+    th = np.arccos(np.linspace(0.01, 0.6, 400))
+    L = np.column_stack([np.sin(th), np.zeros_like(th), np.cos(th)])
+    N = np.tile([0.0, 0.0, 1.0], (400, 1))
+    O = 2 * L[:, 2:3] * N - L + np.array([0.0, 0.05, 0.05])
+    O /= np.linalg.norm(O, axis=1, keepdims=True)
+    got = render.evaluate_glsl_brdf([B.Material("m", b)], N, L, O)
+    want = b.fr(N[:1], L, O)[:, 0] * L[:, 2]
+    np.testing.assert_allclose(got, want, rtol=0.015)
 
 
 def test_lfm_slope_is_4_over_sigma2():

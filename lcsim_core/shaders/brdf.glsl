@@ -36,16 +36,24 @@ float beckmann(float nh, float alpha) {
     return exp((c2 - 1.0) / (a2 * c2)) / (PI * a2 * c2 * c2);
 }
 
-// gaussian_panel (seed 001 eqs 21-23): fr (N.L) = C_d/pi (N.L) + C_s g(theta*) / H_closed, with
-// g = exp(-2 sin^2 theta* / sigma^2) on the forward lobe (R.O > 0) and the horizon-free lobe
-// integral H_closed = (N.L) pi sigma^2 (1 - exp(-2/sigma^2)) / 2, so (N.L) cancels.
-// p = (C_d, C_s, 2 / (pi sigma^2 (1 - exp(-2/sigma^2))), 2 / sigma^2). numpy tabulates the exact
-// hemisphere integral instead; the two agree where the lobe clears the horizon (lcsim_core.brdf.GaussianPanel).
-float gaussian_panel_fr_nl(vec4 p, float nl, vec3 dRO) {
+// gaussian_panel (seed 001 eqs 21-23): fr (N.L) = C_d/pi (N.L) + C_s g(theta*) (N.L) / H(N.L), with
+// g = exp(-2 sin^2 theta* / sigma^2) on the forward lobe (R.O > 0) and H the hemisphere integral of
+// g cos(theta_r): its closed form without the horizon, (N.L) / p.z, plus the horizon's excess near
+// grazing, H(0) (1 - (N.L)/(1.5 sigma))^4 (fitted to the numpy quadrature: within 1.2 % for
+// sigma <= 0.2, exact where the lobe clears the horizon). p = (C_d, C_s, 2 / (pi sigma^2 (1 - exp(-2/sigma^2))),
+// 2 / sigma^2), q = (H(0), 1.5 sigma, 0, 0); q = 0 gives the closed form alone (lcsim_core.brdf.GaussianPanel).
+float gaussian_panel_fr_nl(vec4 p, vec4 q, float nl, vec3 dRO) {
+    float diff = p.x * INV_PI * nl;
     float d2 = dot(dRO, dRO);                           // |R - O|^2 = 2 (1 - R.O)
-    if (d2 >= 2.0) return p.x * INV_PI * nl;            // theta* >= 90 deg: no lobe
+    if (d2 >= 2.0) return diff;                         // theta* >= 90 deg: no lobe
     float s2 = 0.5 * d2 * (2.0 - 0.5 * d2);             // sin^2 theta* = (1 - R.O)(1 + R.O)
-    return p.x * INV_PI * nl + p.y * p.z * exp(-p.w * s2);
+    float H = nl / p.z;
+    if (q.y > 0.0 && nl < q.y) {
+        float u = 1.0 - nl / q.y;
+        u *= u;
+        H += q.x * u * u;
+    }
+    return diff + p.y * exp(-p.w * s2) * nl / max(H, TINY);
 }
 
 float fr_nl(int model, vec4 p, vec4 q, vec3 N, vec3 L, vec3 O, vec3 U) {
@@ -112,6 +120,6 @@ float fr_nl(int model, vec4 p, vec4 q, vec3 N, vec3 L, vec3 O, vec3 U) {
         float lobe = p.w * exp(-kappa * 0.5 * dot(dRO, dRO));   // p.w = C_s kappa / (2 pi (1 - e^-2k))
         return diff + lobe * nl / no;
     }
-    if (model == 10) return gaussian_panel_fr_nl(p, nl, dRO);
+    if (model == 10) return gaussian_panel_fr_nl(p, q, nl, dRO);
     return 0.0;
 }
