@@ -32,6 +32,7 @@ examples:
   lcsim                          plan the coming night at POGS with the bundled TLEs
   lcsim night --date 2024-06-17 --out results/night
   lcsim night --help             all options of the night planner
+  lcsim albedo LC.ecsv --method sp   albedo-area of a GEO satellite (also: lcsim srp box_wing)
 """
 
 
