@@ -130,7 +130,7 @@ def _sharp_hits(st: np.ndarray, bkg: np.ndarray, sig: np.ndarray, sigma_psf: flo
 def aperture_photometry(data: np.ndarray, x, y, r: float, r_in: float, r_out: float, gain: float, *,
                         x2=None, y2=None, x1=None, y1=None, saturation: float | None = None,
                         sigma_pix=None, exclude: np.ndarray | None = None, sigma_psf: float | None = None,
-                        labels: np.ndarray | None = None, own_label=None) -> Photometry:
+                        labels: np.ndarray | None = None, own_label=None, background=None) -> Photometry:
     """Photometry of n apertures on ``data`` (raw ADU).
 
     Points: circles of radius r at (x, y). Streaks: give the segment ends
@@ -143,6 +143,13 @@ def aperture_photometry(data: np.ndarray, x, y, r: float, r_in: float, r_out: fl
     belong to each source, e.g. a streak's fragments) give the segmentation
     map for the blend flag; ``sigma_psf`` enables the cosmic-ray test; ``sigma_pix`` (ADU,
     per source) overrides the annulus noise estimate.
+
+    ``background``: a global background instead of the annuli (Source
+    Extractor's BACKPHOTO_TYPE GLOBAL): a 2-D map (ADU, the frame's shape,
+    subtracted pixel by pixel) or one level per source. Its own error is
+    neglected (a mesh map averages thousands of pixels), so the variance is
+    max(F, 0) / g + sigma_pix^2 sum w^2; ``sigma_pix`` should then be given (the
+    RMS map at the source), else the annulus' clipped scatter is used.
     """
     data = np.asarray(data)
     x = np.atleast_1d(np.asarray(x, float))
@@ -205,12 +212,26 @@ def aperture_photometry(data: np.ndarray, x, y, r: float, r_in: float, r_out: fl
         mean, var = np.nan_to_num(mean), np.nan_to_num(std) ** 2
         bad_ap = np.any((w > 0) & ~np.isfinite(st), axis=(1, 2))
         bad_ann = np.any(~ain & ring, axis=1)
-        f = np.sum(np.where(w > 0, w * (np.nan_to_num(st) - mean[:, None, None]), 0.0), axis=(1, 2))
         sw = w.sum(axis=(1, 2))
         sw2 = (w * w).sum(axis=(1, 2))
         sp2 = var if sig_all is None else sig_all[sel] ** 2
-        ferr = np.sqrt(np.maximum(f, 0.0) / gain + sp2 * (sw2 + sw * sw / np.maximum(nann, 1)))
-        fl = np.where(bad_ap | bad_ann | (nann < 5), Flags.EDGE, 0)
+        if background is None:
+            bpix = mean[:, None, None]
+            ann_term = sw * sw / np.maximum(nann, 1)
+            edge = bad_ap | bad_ann | (nann < 5)
+        else:
+            bg = np.asarray(background, float)
+            if bg.ndim == 2:
+                bpix, _ = _gather(bg, rows, cols, np.nan)
+                bpix = np.nan_to_num(bpix.astype(np.float64))
+            else:
+                bpix = np.broadcast_to(bg, (n,))[sel][:, None, None]
+            mean = np.sum(w * bpix, axis=(1, 2)) / np.where(sw > 0, sw, 1.0)
+            ann_term = 0.0
+            edge = bad_ap | np.any((w > 0) & ~inside, axis=(1, 2))
+        f = np.sum(np.where(w > 0, w * (np.nan_to_num(st) - bpix), 0.0), axis=(1, 2))
+        ferr = np.sqrt(np.maximum(f, 0.0) / gain + sp2 * (sw2 + ann_term))
+        fl = np.where(edge, Flags.EDGE, 0)
         if saturation is not None:
             fl |= np.where(np.any((w > 0) & (np.nan_to_num(st) >= saturation), axis=(1, 2)), Flags.SATURATED, 0)
         if labels is not None:
