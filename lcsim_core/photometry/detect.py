@@ -263,7 +263,7 @@ def psf_centroid(img: np.ndarray, x: np.ndarray, y: np.ndarray, sigma: float, it
 
 
 def _deblend_component(u: np.ndarray, f: np.ndarray, own: np.ndarray, nthresh: int, mincont: float,
-                       noise_u: float, sigma_psf: float):
+                       noise_u: float, sigma_psf: float, poisson_u: float | None = None):
     """Multi-threshold split of one isophote (Source Extractor's deblending).
 
     ``u``: filtered image / detection threshold on the component's box (> 1
@@ -271,7 +271,13 @@ def _deblend_component(u: np.ndarray, f: np.ndarray, own: np.ndarray, nthresh: i
     levels are u > u_max^(l / nthresh), l = 1..nthresh-1 (exponential steps
     between the threshold and the peak). A branch (a connected piece at a
     level) is significant when it carries at least ``mincont`` of the
-    component's filtered flux; wherever two or more significant branches
+    component's filtered flux and its peak rises above the level it
+    separates at by 5 sigma of the difference of two filtered values there
+    (sky noise, plus the source's Poisson noise when ``poisson_u``, the
+    gain term, is known; without the gain the rise must also be 10 % of the
+    peak). Without this rule a streak's noise bumps would cut it into pieces;
+    two equal Gaussian stars 4 sigma apart dip 27 % between their peaks in
+    the filtered image. Wherever two or more significant branches
     appear, each is an object of its own (recursively). Pixels outside the
     branches go to the object whose Gaussian (the PSF widened by the
     branch's own spread, scaled to the branch's peak) is highest there, as
@@ -313,16 +319,22 @@ def _deblend_component(u: np.ndarray, f: np.ndarray, own: np.ndarray, nthresh: i
     for n_, p_ in zip(node, parent[node]):
         children[p_].append(n_)
     total = float(f[own].sum())
-    sig = flux >= mincont * total
+    # significant: at least mincont of the flux, and a peak rising 5 noise sigma above the level where the
+    # branch is first seen apart (a lower bound of its saddle; noise bumps along a streak carry flux, not height)
+    lvl_node = levels[level_of]
+    if poisson_u is not None:        # sky + the source's own Poisson noise at the separating level (u units)
+        noise_node = noise_u * np.sqrt(1.0 + poisson_u * lvl_node)
+        sig = (flux >= mincont * total) & (peak - lvl_node > 5 * np.sqrt(2) * noise_node)
+    else:
+        noise_node = np.full(nl + 1, noise_u)
+        sig = (flux >= mincont * total) & (peak - lvl_node > 5 * noise_u) & (peak - lvl_node > 0.1 * peak)
     unsplit = [False]
 
     def objs(n_):
         kids = children[n_]
         sk = [c for c in kids if sig[c]]
-        if len(kids) >= 2 and len(sk) < len(kids):
-            lvl = levels[level_of[kids[0]]]
-            if sum(1 for c in kids if peak[c] - lvl > 3 * noise_u) >= 2:
-                unsplit[0] = True
+        if len(kids) >= 2 and len(sk) < 2 and sum(1 for c in kids if peak[c] - lvl_node[c] > 3 * noise_node[c]) >= 2:
+            unsplit[0] = True
         if len(sk) >= 2:
             return [o for c in sk for o in objs(c)]
         if len(sk) == 1:
@@ -353,7 +365,8 @@ def _deblend_component(u: np.ndarray, f: np.ndarray, own: np.ndarray, nthresh: i
 
 
 def deblend(labels: np.ndarray, nlab: int, filt: np.ndarray, thresh: np.ndarray, stats: np.ndarray,
-            nsigma: float, sigma_psf: float, nthresh: int = 32, mincont: float = 0.005):
+            nsigma: float, sigma_psf: float, nthresh: int = 32, mincont: float = 0.005, rms=None,
+            gain: float | None = None):
     """Split blended components of ``labels`` in place (multi-threshold, :func:`_deblend_component`).
 
     Only components holding two or more local maxima of the filtered image
@@ -372,7 +385,12 @@ def deblend(labels: np.ndarray, nlab: int, filt: np.ndarray, thresh: np.ndarray,
         own = labels[sl] == c
         f = filt[sl]
         u = np.where(own, f / thresh[sl], 0.0)
-        obj, k, uns = _deblend_component(u, f, own, nthresh, mincont, 1.0 / nsigma, sigma_psf)
+        pu = None
+        if gain is not None and rms is not None:
+            # filtered variance ~ knorm^2 (rms^2 + S / gain) with S ~ the filtered level; in u = f / thresh units
+            t_c, r_c = float(np.median(thresh[sl][own])), float(np.median(rms[sl][own]))
+            pu = t_c / (gain * r_c * r_c)
+        obj, k, uns = _deblend_component(u, f, own, nthresh, mincont, 1.0 / nsigma, sigma_psf, pu)
         unsplit[c] = uns
         if obj is None:
             continue
@@ -388,11 +406,13 @@ def deblend(labels: np.ndarray, nlab: int, filt: np.ndarray, thresh: np.ndarray,
 
 def detect_sources(data: np.ndarray, bkg: Background, sigma_psf: float, nsigma: float = 5.0, min_area: int = 5,
                    saturation: float | None = None, streak_elongation: float = 1.6, deblend_nthresh: int = 32,
-                   deblend_mincont: float | None = 0.005, windowed: bool = False) -> Sources:
+                   deblend_mincont: float | None = 0.005, windowed: bool = False,
+                   gain: float | None = None) -> Sources:
     """Detect sources in ``data`` (ADU) above ``nsigma`` times the matched-filter noise.
 
     ``deblend_mincont`` (None: no deblending) and ``deblend_nthresh`` as Source Extractor's
-    DEBLEND_MINCONT / DEBLEND_NTHRESH (:func:`deblend`). ``windowed``: also Source Extractor's
+    DEBLEND_MINCONT / DEBLEND_NTHRESH (:func:`deblend`; ``gain`` in e-/ADU adds the sources' Poisson
+    noise to its significance test). ``windowed``: also Source Extractor's
     windowed centroids and half-light radii (``xwin``, ``ywin``, ``flux_radius``).
     """
     img = np.asarray(data, dtype=np.float32)
@@ -410,7 +430,7 @@ def detect_sources(data: np.ndarray, bkg: Background, sigma_psf: float, nsigma: 
     unsplit = np.zeros(nlab, bool)
     if deblend_mincont is not None and nlab > 1:
         nlab, nobj, unsplit = deblend(labels, nlab, filt, thresh, stats, nsigma, sigma_psf, deblend_nthresh,
-                                      deblend_mincont)
+                                      deblend_mincont, rms=bkg.rms, gain=gain)
     idx = np.flatnonzero(mask)
     lab = labels.ravel()[idx]
     ny, nx = img.shape

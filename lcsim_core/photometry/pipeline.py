@@ -148,7 +148,7 @@ def process_frame(frame: Frame, predict=None, config: PhotometryConfig | None = 
         sigma0 = cfg.default_fwhm_px / FWHM_PER_SIGMA
     sigma0 = max(sigma0, 0.6)
     src = detect_sources(data, bkg, sigma0, nsigma=cfg.detect_nsigma, min_area=cfg.min_area,
-                         saturation=frame.saturation_adu)
+                         saturation=frame.saturation_adu, gain=frame.gain_e_per_adu)
     sigma_eff = float(np.sqrt(src.sigma_psf ** 2 + 1.0 / 12.0)) if np.isfinite(src.sigma_psf) else sigma0
     fwhm = FWHM_PER_SIGMA * sigma_eff
     row.update(fwhm_px=fwhm)
