@@ -143,10 +143,10 @@ def test_zero_point_from_20_plus_gaia_stars_and_calibrated_object(rng):
     assert abs(row["zp"] - zp_true) <= 0.02
     assert row["zp_err"] < 0.02
     assert row["calibration"] == "gaia" and row["flags"] == 0, row["flag_names"]
-    assert abs(row["mag"] - obj_mag) < 3 * row["mag_err"] + 0.02
+    assert abs(row["magnitude"] - obj_mag) < 3 * row["magnitude_err"] + 0.02
     irr_true = I0_VEGA_W_M2 * 10 ** (-0.4 * obj_mag)
-    assert row["irradiance_w_m2"] == pytest.approx(irr_true, rel=3 * row["irradiance_err_w_m2"] / irr_true + 0.02)
-    assert row["irradiance_w_m2"] == pytest.approx(I0_VEGA_W_M2 * 10 ** (-0.4 * row["mag"]), rel=1e-9)
+    assert row["irradiance"] == pytest.approx(irr_true, rel=3 * row["irradiance_err"] / irr_true + 0.02)
+    assert row["irradiance"] == pytest.approx(I0_VEGA_W_M2 * 10 ** (-0.4 * row["magnitude"]), rel=1e-9)
 
 
 def test_equal_or_better_than_photutils(rng):
@@ -230,4 +230,4 @@ def test_zero_point_from_trailed_stars_under_rate_tracking(rng):
     assert row["n_zp_stars"] >= 20
     assert abs(row["zp"] - zp_true) <= 0.02
     assert row["calibration"] == "gaia" and row["flags"] == 0, row["flag_names"]
-    assert abs(row["mag"] - obj_mag) < 3 * row["mag_err"] + 0.02
+    assert abs(row["magnitude"] - obj_mag) < 3 * row["magnitude_err"] + 0.02

@@ -8,6 +8,7 @@ from astropy.time import Time, TimeDelta
 import photometry_truth as pt
 from lcsim_core import orbit
 from lcsim_core.errors import InputError
+from lcsim_core.lightcurve import read_lightcurve
 from lcsim_core.photometry import (Flags, PhotometryConfig, frame_from_array, predict_track, process_frame,
                                    process_night, read_frame)
 from lcsim_core.paths import TLE_DIR
@@ -182,8 +183,8 @@ def test_sidereal_frame_object_streak_identified_and_calibrated(goes18, station,
     truth = 6e4 / GAIN
     assert row["flux_adu"] == pytest.approx(truth, abs=4 * row["flux_err_adu"])
     irr = GAIN * row["flux_adu"] / (1.0e10 * EXP)
-    assert row["irradiance_w_m2"] == pytest.approx(irr, rel=1e-9)
-    assert row["calibration"] == "sint" and np.isfinite(row["mag"])
+    assert row["irradiance"] == pytest.approx(irr, rel=1e-9)
+    assert row["calibration"] == "sint" and np.isfinite(row["magnitude"])
 
 
 @pytest.mark.parametrize("fwhm", ["n/a", -1.0, 0.0])
@@ -269,53 +270,88 @@ def test_night_light_curve_survives_bad_frames(tmp_path, goes18, station, rng):
     paths = _night(tmp_path, goes18, station, rng)
     out = tmp_path / "lc.ecsv"
     tab = process_night(paths, out, tle=goes18, station=station, config=CFG)
-    back = Table.read(out)
-    assert len(back) == len(paths) == len(tab)
+    lc = read_lightcurve(out)                          # the schema's reader validates it
+    back = lc.table
+    assert len(back) == len(paths) == len(tab) and lc.kind == "measured" and back.meta["complete"]
     bad = (np.asarray(back["flags"]) & Flags.BAD_FRAME) > 0
     assert bad.tolist() == [False, False, True, True, True, False, False]
+    assert list(lc.observable) == (~bad).tolist()
     good = back[~bad]
     assert np.all(good["confidence"] > 0.9)
-    assert np.all(np.diff(good["mjd_mid"]) > 0)
+    assert np.all(np.diff(good["time"].mjd) > 0)
     assert np.allclose(good["flux_adu"], 6e4 / GAIN, atol=4 * np.max(good["flux_err_adu"]))
     assert "missing FITS keyword" in back["note"][4]
 
 
 def test_night_file_is_written_after_every_frame(tmp_path, goes18, station, rng, monkeypatch):
-    """A crash in the middle leaves the rows done so far in a complete file."""
+    """Ctrl-C in the middle leaves the rows done so far in a complete file, marked incomplete."""
     import lcsim_core.photometry.pipeline as pl
     paths = _night(tmp_path, goes18, station, rng)[:2]
     out = tmp_path / "lc.ecsv"
-    real = pl.LightCurveWriter.append
+    real = pl.process_frame
     calls = []
 
-    def crash_second(self, row):
-        calls.append(row)
+    def crash_second(*a, **k):
+        calls.append(1)
         if len(calls) == 2:
             raise KeyboardInterrupt
-        real(self, row)
+        return real(*a, **k)
 
-    monkeypatch.setattr(pl.LightCurveWriter, "append", crash_second)
-    with pytest.raises(KeyboardInterrupt):
+    monkeypatch.setattr(pl, "process_frame", crash_second)
+    with pytest.raises(KeyboardInterrupt) as info:
         process_night(paths, out, tle=goes18, station=station, config=CFG)
-    assert len(Table.read(out)) == 1
+    assert info.value.cause == "keyboard" and len(info.value.result) == 1
+    back = Table.read(out)
+    assert len(back) == 1 and back.meta["complete"] is False and back.meta["stopped"] == "keyboard"
+
+
+def test_night_reports_progress_and_stops_on_cancel(tmp_path, goes18, station, rng):
+    import threading
+    from lcsim_core.progress import Interrupted
+    paths = _night(tmp_path, goes18, station, rng)[:3]
+    out = tmp_path / "lc.ecsv"
+    stop = threading.Event()
+    events = []
+
+    def progress(ev):
+        events.append(ev)
+        if ev.done == 1:
+            stop.set()                     # ask to stop once the first frame is done
+
+    with pytest.raises(Interrupted) as info:
+        process_night(paths, out, tle=goes18, station=station, config=CFG, progress=progress, cancel=stop)
+    assert info.value.cause == "cancelled"
+    assert [e.done for e in events] == [0, 1] and all(e.total == 3 and e.stage == "photometry" for e in events)
+    back = Table.read(out)
+    assert len(back) == 1 and back.meta["complete"] is False and back.meta["frames"] == 3
+
+
+def test_output_never_overwrites_an_input_and_must_be_a_table_file(tmp_path, goes18, station, rng):
+    paths = _night(tmp_path, goes18, station, rng)[:1]
+    before = paths[0].read_bytes()
+    for out, what in ((paths[0], "overwrite an input"), (tmp_path, "directory"), (tmp_path / "lc.xyz", ".xyz"),
+                      (tmp_path / "lc.csv", ".csv")):
+        with pytest.raises(InputError, match=what):
+            process_night(paths, out, tle=goes18, station=station, config=CFG)
+    assert paths[0].read_bytes() == before and not (tmp_path / "lc.xyz").exists()
 
 
 def test_cli(tmp_path, goes18, station, rng, capsys):
     from app.cli import main
     paths = _night(tmp_path, goes18, station, rng)
-    out = tmp_path / "lc.csv"
+    out = tmp_path / "lc.ecsv"
     tle = TLE_DIR / "celestrak-weather-2024-06-17.tle"
     rc = main(["photometry", *map(str, paths), "--tle", str(tle), "--object", "GOES 18", "--out", str(out),
                "--sint", "1e10", "--no-progress"])
     assert rc == 0
-    tab = Table.read(out, format="ascii.csv")
+    tab = Table.read(out)
     assert len(tab) == len(paths)
     assert "bad frames 3" in capsys.readouterr().err
     rc = main(["photometry", str(paths[0]), "--tle", str(tle), "--out", str(out)])
     assert rc == 2
     assert "--object" in capsys.readouterr().err
     for opt, val in (("--sint", "0"), ("--sint", "-1e10"), ("--min-stars", "0")):
-        out2 = tmp_path / f"bad{opt}{val}.csv"
+        out2 = tmp_path / f"bad{opt}{val}.ecsv"
         rc = main(["photometry", str(paths[0]), "--tle", str(tle), "--object", "GOES 18", "--out", str(out2),
                    f"{opt}={val}"])
         assert rc == 2 and opt in capsys.readouterr().err and not out2.exists()

@@ -49,7 +49,7 @@ def test_synth_frame_object_flux_position_and_irradiance(setup, tracking, tmp_pa
     truth_adu = h["OBJCNT"] / h["GAIN"]
     assert abs(row["flux_adu"] - truth_adu) < 3 * row["flux_err_adu"]
     assert row["flux_err_adu"] / truth_adu < 0.05
-    assert abs(row["irradiance_w_m2"] - irr) < 3 * row["irradiance_err_w_m2"]
+    assert abs(row["irradiance"] - irr) < 3 * row["irradiance_err"]
 
 
 def test_faint_trail_found_by_the_trail_filter(setup, tmp_path):
@@ -59,4 +59,4 @@ def test_faint_trail_found_by_the_trail_filter(setup, tmp_path):
     assert "trail filter" in row["note"] and row["confidence"] > 0.9
     assert row["flags"] & ~Flags.SINT_FALLBACK == 0, row["flag_names"]
     assert abs(row["flux_adu"] - h["OBJCNT"] / h["GAIN"]) < 3 * row["flux_err_adu"]
-    assert abs(row["irradiance_w_m2"] - irr) < 3 * row["irradiance_err_w_m2"]
+    assert abs(row["irradiance"] - irr) < 3 * row["irradiance_err"]

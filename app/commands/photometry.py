@@ -88,8 +88,21 @@ def run(args) -> int:
     if args.min_stars < 1:
         raise InputError(f"must be at least 1, got {args.min_stars}", field="--min-stars")
     cfg = PhotometryConfig(min_zp_stars=args.min_stars, sint_e_per_s_per_w_m2=args.sint)
-    table = process_night(paths, args.out, tle=catalog, station=station,
-                          allow_station_defaults=args.station_defaults, config=cfg, progress=not args.no_progress)
+    bar = None
+    progress = None
+    if not args.no_progress:
+        from tqdm import tqdm
+        bar = tqdm(total=len(paths), unit="frame", desc="photometry")
+
+        def progress(ev):
+            bar.n = ev.done
+            bar.refresh()
+    try:
+        table = process_night(paths, args.out, tle=catalog, station=station,
+                              allow_station_defaults=args.station_defaults, config=cfg, progress=progress)
+    finally:
+        if bar is not None:
+            bar.close()
     flags = table["flags"] if len(table) else []
     bad = sum(1 for f in flags if int(f) & Flags.BAD_FRAME)
     found = sum(1 for f in flags if not int(f) & (Flags.BAD_FRAME | Flags.NO_MATCH | Flags.NO_PREDICTION))

@@ -282,8 +282,9 @@ def _deblend_component(u: np.ndarray, f: np.ndarray, own: np.ndarray, nthresh: i
     branches go to the object whose Gaussian (the PSF widened by the
     branch's own spread, scaled to the branch's peak) is highest there, as
     Source Extractor assigns them. Returns (object map 0..k-1 or -1 outside,
-    k, unsplit): ``unsplit`` is True when a branch rising 3 noise sigma above
-    its level stayed below ``mincont`` and was kept inside a neighbour.
+    k, unsplit): ``unsplit`` is True when a branch with a real peak (the
+    height test passed) carried less than ``mincont`` and was kept inside a
+    neighbour: a blend that could not be split.
     """
     from scipy import ndimage
     umax = float(u[own].max())
@@ -333,7 +334,7 @@ def _deblend_component(u: np.ndarray, f: np.ndarray, own: np.ndarray, nthresh: i
     def objs(n_):
         kids = children[n_]
         sk = [c for c in kids if sig[c]]
-        if len(kids) >= 2 and len(sk) < 2 and sum(1 for c in kids if peak[c] - lvl_node[c] > 3 * noise_node[c]) >= 2:
+        if len(kids) >= 2 and len(sk) < 2 and sum(1 for c in kids if peak[c] - lvl_node[c] > 5 * np.sqrt(2) * noise_node[c]) >= 2:
             unsplit[0] = True
         if len(sk) >= 2:
             return [o for c in sk for o in objs(c)]

@@ -16,6 +16,15 @@ a catalogue star are down-weighted 100-fold. The confidence of the best is
 its share of the total likelihood including a "not detected" hypothesis
 worth a 3-sigma offset, so a lone detection at the predicted spot scores
 near 1 and two equal candidates near 0.5 each.
+
+Never silently the wrong source: a detection closer to the prediction than
+the chosen one but rejected on its shape may be the object merged with
+something else (a star on a point target makes an elongated blob that
+looks like neither); each such detection adds a "the object is hidden in
+it" hypothesis worth half its position likelihood, so a far candidate
+picked past a near misfit loses its confidence. ``Match.ambiguous`` is set
+when a second candidate (or such a hidden-object hypothesis) holds at least
+a tenth of the best one's likelihood.
 """
 from __future__ import annotations
 
@@ -44,6 +53,17 @@ class Prediction:
     range_m: float
     el_rad: float
     element_age_days: float
+    az_rad: float = float("nan")
+    sun_gcrs: np.ndarray | None = None      # unit vector object -> Sun at mid-exposure (GCRS)
+    obs_gcrs: np.ndarray | None = None      # unit vector object -> observer
+    vel_gcrs: np.ndarray | None = None      # unit vector of the object's GCRS velocity
+
+    @property
+    def phase_angle_deg(self) -> float:
+        """Sun-object-observer angle at mid-exposure (deg); NaN without the geometry."""
+        if self.sun_gcrs is None or self.obs_gcrs is None:
+            return float("nan")
+        return float(np.degrees(np.arccos(np.clip(np.dot(self.sun_gcrs, self.obs_gcrs), -1.0, 1.0))))
 
     @property
     def trail_px(self) -> tuple[float, float]:
@@ -70,8 +90,16 @@ def predict_track(catalog, t_start: Time, exposure_s: float, location, wcs, satn
     dec = np.degrees(topo.dec_rad)
     x, y = wcs.world_to_pixel_values(ra, dec)
     x, y = np.asarray(x, float), np.asarray(y, float)
+    # the geometry columns of the light curve (lcsim_core.lightcurve), at mid-exposure
+    from ..ephemeris import sun_gcrs
+    r = st.r_gcrs_m[0, 1]
+    unit = lambda v: v / np.linalg.norm(v)                   # noqa: E731
+    sun = unit(sun_gcrs(t[1:2])[0] - r)
+    obs = unit(frames.station_gcrs(location, t[1:2])[0] - r)
+    vel = unit(st.v_gcrs_mps[0, 1]) if st.v_gcrs_mps is not None else None
     return Prediction(x[0], y[0], x[1], y[1], x[2], y[2], float(ra[1]), float(dec[1]), float(topo.range_m[1]),
-                      float(topo.el_rad[1]), float(st.element_age_days[0, 1]))
+                      float(topo.el_rad[1]), float(st.element_age_days[0, 1]), az_rad=float(topo.az_rad[1]),
+                      sun_gcrs=sun, obs_gcrs=obs, vel_gcrs=vel)
 
 
 @dataclass
@@ -81,6 +109,9 @@ class Match:
     confidence: float
     distance_px: float
     n_candidates: int
+    ambiguous: bool = False
+    candidates: np.ndarray | None = None    # indices into the sources within the search radius
+    likelihood: np.ndarray | None = None    # their likelihoods (position x shape)
 
 
 def identify_object(sources: Sources, x_pred: float, y_pred: float, expected_trail: tuple[float, float],
@@ -105,11 +136,16 @@ def identify_object(sources: Sources, x_pred: float, y_pred: float, expected_tra
         from scipy.spatial import cKDTree
         ds, _ = cKDTree(star_xy).query(np.column_stack([sources.x[cand], sources.y[cand]]))
         shape = shape * np.where(ds <= star_radius_px, 0.01, 1.0)
-    like = np.exp(-0.5 * (d[cand] / sigma_pos_px) ** 2) * shape
+    pos = np.exp(-0.5 * (d[cand] / sigma_pos_px) ** 2)
+    like = pos * shape
     none = np.exp(-0.5 * 9.0)
     best = int(np.argmax(like))
-    conf = float(like[best] / (like.sum() + none))
-    return Match(int(cand[best]), conf, float(d[cand[best]]), int(cand.size))
+    # nearer detections rejected on shape: the object may be merged into one of them
+    hidden = 0.5 * pos * ((pos > pos[best]) & (np.arange(cand.size) != best))
+    conf = float(like[best] / (like.sum() + none + hidden.sum()))
+    others = np.concatenate([np.delete(like, best), hidden])
+    ambiguous = bool(others.size and others.max() >= 0.1 * like[best])
+    return Match(int(cand[best]), conf, float(d[cand[best]]), int(cand.size), ambiguous, cand, like)
 
 
 def _trail_kernel(trail: tuple[float, float], sigma: float) -> np.ndarray:
@@ -138,7 +174,10 @@ def streak_filter_peak(data: np.ndarray, level: np.ndarray, rms: np.ndarray, x: 
     along the predicted trail, ``cv2.filter2D``) collects the whole trail's
     signal, so a faint streak that the point filter breaks into fragments
     still gives one clean peak at its midpoint; the centroid of the filtered
-    image above half the peak gives the sub-pixel position. Returns (x, y,
+    image above half the peak gives the sub-pixel position, taken only over
+    the connected part inside the search circle (a bright star beyond it
+    must not pull the centre out: the centroid then stays within ``radius``
+    of (x, y)). Returns (x, y,
     SNR of the peak: filtered value / (pixel RMS x the kernel's L2 norm)),
     NaNs when the search box is off the frame.
     """
@@ -156,7 +195,8 @@ def streak_filter_peak(data: np.ndarray, level: np.ndarray, rms: np.ndarray, x: 
     i, j = np.unravel_index(int(np.argmax(np.where(np.hypot(gx - x, gy - y) <= radius, f, -np.inf))), f.shape)
     # sub-pixel: the filtered trail is symmetric about its centre, so the centroid of its top half
     # (the connected region above half the peak) is the centre, whatever the trail's angle
-    top = np.maximum(f - 0.5 * f[i, j], 0.0)
+    inside = np.hypot(gx - x, gy - y) <= radius
+    top = np.where(inside, np.maximum(f - 0.5 * f[i, j], 0.0), 0.0)
     _, lab = cv2.connectedComponents((top > 0).astype(np.uint8), connectivity=8)
     top = np.where(lab == lab[i, j], top, 0.0)
     snr = f[i, j] / (rms[ya + i, xa + j] * np.sqrt(np.sum(k.astype(np.float64) ** 2)))

@@ -32,30 +32,14 @@ import numpy as np
 from scipy.special import erf, ndtr
 
 from .aperture import circular_weights, pill_weights
+from ..lightcurve import Flag
 from .background import clipped_stats
 
 __all__ = ["Flags", "Photometry", "aperture_photometry", "enclosed_fraction_circle", "enclosed_fraction_pill"]
 
 
-class Flags:
-    """Bit flags of a measurement (combine with |)."""
-    SATURATED = 1          # a pixel inside the aperture at or above the saturation level
-    EDGE = 2               # aperture or annulus reaches outside the frame or onto NaN pixels
-    BLEND = 4              # another detection or a catalogue star inside the aperture
-    COSMIC = 8             # a pixel sharper than the PSF allows (cosmic-ray-like hit)
-    NO_MATCH = 16          # no detection consistent with the predicted object position
-    LOW_CONFIDENCE = 32    # a match, but with confidence below the threshold
-    BAD_FRAME = 64         # the frame could not be measured (all zeros, NaNs, ...)
-    NO_CALIBRATION = 128   # neither catalogue stars nor a SINT: no magnitude
-    SINT_FALLBACK = 256    # magnitude from the instrumental SINT, not from the frame's stars
-    NO_PREDICTION = 512    # the object's position could not be predicted (no WCS / TLE)
-
-    NAMES = {1: "saturated", 2: "edge", 4: "blend", 8: "cosmic", 16: "no_match", 32: "low_confidence",
-             64: "bad_frame", 128: "no_calibration", 256: "sint_fallback", 512: "no_prediction"}
-
-    @classmethod
-    def describe(cls, value: int) -> str:
-        return ",".join(name for bit, name in cls.NAMES.items() if int(value) & bit) or "ok"
+# The flag bits: the light-curve schema's registry (one bit per meaning for simulated and measured curves)
+Flags = Flag
 
 
 @dataclass
