@@ -167,7 +167,8 @@ def _trail_kernel(trail: tuple[float, float], sigma: float) -> np.ndarray:
 
 
 def streak_filter_peak(data: np.ndarray, level: np.ndarray, rms: np.ndarray, x: float, y: float,
-                       trail: tuple[float, float], sigma: float, radius: float) -> tuple[float, float, float]:
+                       trail: tuple[float, float], sigma: float, radius: float,
+                       other: np.ndarray | None = None) -> tuple[float, float, float]:
     """Centre of a streak of known trail near (x, y): the peak of the trail-matched filter within ``radius``.
 
     ``data`` is the frame, ``level`` and ``rms`` its background maps. The filter (the PSF swept
@@ -175,9 +176,11 @@ def streak_filter_peak(data: np.ndarray, level: np.ndarray, rms: np.ndarray, x: 
     signal, so a faint streak that the point filter breaks into fragments
     still gives one clean peak at its midpoint; the centroid of the filtered
     image above half the peak gives the sub-pixel position, taken only over
-    the connected part inside the search circle (a bright star beyond it
-    must not pull the centre out: the centroid then stays within ``radius``
-    of (x, y)). Returns (x, y,
+    the connected part inside the search circle (the centroid stays within
+    ``radius`` of (x, y)); ``other`` (bool, frame-sized) marks the pixels
+    of other sources, and filtered pixels that take light from them are
+    left out of the peak search and the centroid (a bright star beside the
+    trail must not pull the centre onto itself). Returns (x, y,
     SNR of the peak: filtered value / (pixel RMS x the kernel's L2 norm)),
     NaNs when the search box is off the frame.
     """
@@ -192,12 +195,31 @@ def streak_filter_peak(data: np.ndarray, level: np.ndarray, rms: np.ndarray, x: 
     cut = np.nan_to_num(np.asarray(data[ya:yb, xa:xb], np.float32) - level[ya:yb, xa:xb])
     f = cv2.filter2D(cut, -1, k, borderType=cv2.BORDER_CONSTANT)
     gy, gx = np.mgrid[ya:yb, xa:xb]
-    i, j = np.unravel_index(int(np.argmax(np.where(np.hypot(gx - x, gy - y) <= radius, f, -np.inf))), f.shape)
-    # sub-pixel: the filtered trail is symmetric about its centre, so the centroid of its top half
-    # (the connected region above half the peak) is the centre, whatever the trail's angle
     inside = np.hypot(gx - x, gy - y) <= radius
-    top = np.where(inside, np.maximum(f - 0.5 * f[i, j], 0.0), 0.0)
+    # the highest local maximum inside the circle (not a point on its rim climbing towards a brighter
+    # source outside); none: the highest point
+    knorm = np.sqrt(np.sum(k.astype(np.float64) ** 2))
+    snr_map = f / (rms[ya:yb, xa:xb] * knorm)
+    usable = inside
+    if other is not None:
+        # pixels whose filtered value takes light from another source (its pixels under the kernel)
+        oc = np.asarray(other[ya:yb, xa:xb], np.float32)
+        touched = cv2.filter2D(oc, -1, (k > 0.02 * k.max()).astype(np.float32), borderType=cv2.BORDER_CONSTANT) > 0
+        if (inside & ~touched).any():
+            usable = inside & ~touched
+    i, j = np.unravel_index(int(np.argmax(np.where(usable, f, -np.inf))), f.shape)
+    # sub-pixel: the filtered trail is symmetric about its centre, so the centroid of its top half
+    # (the connected region above half the peak, within half a trail + 1 sigma of it) is the centre, whatever
+    # the trail's angle
+    reach = np.hypot(gx - (xa + j), gy - (ya + i)) <= 0.5 * np.hypot(*trail) + sigma
+    keep = usable & reach
+    if keep is not inside:            # keep only pixels whose mirror image about the peak is kept too (symmetry)
+        rr, cc = np.mgrid[0:f.shape[0], 0:f.shape[1]]
+        mr, mc = 2 * i - rr, 2 * j - cc
+        ok = (mr >= 0) & (mr < f.shape[0]) & (mc >= 0) & (mc < f.shape[1])
+        keep = keep & ok & keep[np.clip(mr, 0, f.shape[0] - 1), np.clip(mc, 0, f.shape[1] - 1)]
+    top = np.where(keep, np.maximum(f - 0.5 * f[i, j], 0.0), 0.0)
     _, lab = cv2.connectedComponents((top > 0).astype(np.uint8), connectivity=8)
     top = np.where(lab == lab[i, j], top, 0.0)
-    snr = f[i, j] / (rms[ya + i, xa + j] * np.sqrt(np.sum(k.astype(np.float64) ** 2)))
+    snr = float(snr_map[i, j])
     return float(np.sum(top * gx) / np.sum(top)), float(np.sum(top * gy) / np.sum(top)), float(snr)

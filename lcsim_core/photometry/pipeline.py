@@ -252,7 +252,15 @@ def refine_trailed(data, bkg, src, pred: Prediction, m, obj_trail, sigma_eff: fl
     obj_xy = (float(src.x[obj]), float(src.y[obj])) if obj >= 0 else None
     near = obj_xy if obj_xy is not None else (pred.x_mid, pred.y_mid)
     radius = 0.5 * np.hypot(*obj_trail) + fwhm if obj_xy is not None else cfg.search_radius_arcsec / scale
-    xs, ys, snr = streak_filter_peak(data, bkg.level, bkg.rms, *near, obj_trail, sigma_eff, radius)
+    other = None
+    if obj_xy is not None:
+        # sources off the line through the detection along the predicted trail are not the object's fragments
+        tx, ty = obj_trail
+        off = _seg_dist(src.x, src.y, obj_xy[0] - tx, obj_xy[1] - ty, obj_xy[0] + tx, obj_xy[1] + ty) >= r_ap
+        lab_off = np.zeros(int(src.labels.max()) + 1, bool)
+        lab_off[src.label[off]] = True
+        other = lab_off[src.labels]
+    xs, ys, snr = streak_filter_peak(data, bkg.level, bkg.rms, *near, obj_trail, sigma_eff, radius, other=other)
     conf = m.confidence if m is not None else 0.0
     dist = m.distance_px if m is not None else np.nan
     clear = set_ = 0
