@@ -178,9 +178,11 @@ def streak_filter_peak(data: np.ndarray, level: np.ndarray, rms: np.ndarray, x: 
     image above half the peak gives the sub-pixel position, taken only over
     the connected part inside the search circle (the centroid stays within
     ``radius`` of (x, y)); ``other`` (bool, frame-sized) marks the pixels
-    of other sources, and filtered pixels that take light from them are
-    left out of the peak search and the centroid (a bright star beside the
-    trail must not pull the centre onto itself). Returns (x, y,
+    of other sources, and filtered pixels more than 5 % of whose value
+    comes from them are left out of the peak search and of the centroid,
+    which then uses only pixels whose mirror image about the peak is used
+    too (a bright star beside the trail must not pull the centre onto
+    itself). Returns (x, y,
     SNR of the peak: filtered value / (pixel RMS x the kernel's L2 norm)),
     NaNs when the search box is off the frame.
     """
@@ -203,8 +205,9 @@ def streak_filter_peak(data: np.ndarray, level: np.ndarray, rms: np.ndarray, x: 
     usable = inside
     if other is not None:
         # pixels whose filtered value takes light from another source (its pixels under the kernel)
-        oc = np.asarray(other[ya:yb, xa:xb], np.float32)
-        touched = cv2.filter2D(oc, -1, (k > 0.02 * k.max()).astype(np.float32), borderType=cv2.BORDER_CONSTANT) > 0
+        oc = np.where(np.asarray(other[ya:yb, xa:xb], bool), cut, np.float32(0.0))
+        contam = cv2.filter2D(oc, -1, k, borderType=cv2.BORDER_CONSTANT)
+        touched = contam > 0.05 * np.maximum(f - contam, 0.0)
         if (inside & ~touched).any():
             usable = inside & ~touched
     i, j = np.unravel_index(int(np.argmax(np.where(usable, f, -np.inf))), f.shape)
