@@ -68,10 +68,19 @@ class Frame:
         return self.data.shape
 
 
-def _first(h: fits.Header, *keys):
+def _value(h: fits.Header, key: str, src: str = "<header>"):
+    """``h[key]``; an unparsable card (e.g. ``GAIN = NaN``, which FITS does not allow) is an InputError."""
+    try:
+        return h[key]
+    except (fits.VerifyError, ValueError) as exc:
+        raise InputError(f"unparsable card ({' '.join(str(exc).split())[:80]}); FITS values must be numbers "
+                         "or quoted strings (NaN and Inf are not FITS numbers)", source=src, field=key) from None
+
+
+def _first(h: fits.Header, *keys, src: str = "<header>"):
     for k in keys:
-        if k in h and h[k] not in (None, ""):
-            return h[k]
+        if k in h and _value(h, k, src) not in (None, ""):
+            return _value(h, k, src)
     return None
 
 
@@ -112,6 +121,72 @@ def _tracking(v, source: str) -> str:
     raise InputError(f"tracking mode {v!r}: expected SIDEREAL or RATE", source=source, field="TRACKING")
 
 
+_POSITIVE = ("EXPTIME", "EXPOSURE", "GAIN", "EGAIN", "SATURATE", "SATLEVEL")
+
+
+def _read_wcs(h: fits.Header, shape, src: str, filled: list):
+    """The celestial WCS in ICRS (None when the header has none). One-line errors naming the keyword.
+
+    A frame in another celestial system (CTYPE GLON/GLAT, RADESYS FK4 with EQUINOX 1950, ...) is converted:
+    a TAN WCS in ICRS is fitted (astropy.wcs.utils.fit_wcs_from_points) to a grid of the frame's pixels
+    mapped through astropy's frame transformations; kept when it reproduces them to 0.01 px, else refused.
+    """
+    if "CTYPE1" not in h:
+        return None
+    for k in ("CDELT1", "CDELT2"):
+        if k in h:
+            raw = _value(h, k, src)
+            try:
+                v = float(raw)
+            except (TypeError, ValueError):
+                raise InputError(f"{raw!r} is not a number", source=src, field=k) from None
+            if not np.isfinite(v) or v == 0:
+                raise InputError(f"{raw!r}: the pixel scale must be a non-zero number (deg/px)", source=src,
+                                 field=k)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")      # FITSFixedWarning and friends: the header is judged below
+        try:
+            wcs = WCS(h, naxis=2)
+            if not wcs.has_celestial:
+                return None
+            wcs = wcs.celestial
+            wcs.wcs.set()
+        except Exception as exc:  # astropy/wcslib raise several types for broken WCS headers
+            msg = " ".join(str(exc).split())
+            msg = msg.split("ERROR")[-1].split(":", 1)[-1].strip() if "wcslib" in msg or "ERROR" in msg else msg
+            raise InputError(f"unreadable WCS: {msg[:160]}", source=src, field="CTYPE1") from None
+    from astropy.wcs.utils import wcs_to_celestial_frame
+    try:
+        frame = wcs_to_celestial_frame(wcs)
+    except ValueError as exc:
+        raise InputError(f"celestial system not understood ({' '.join(str(exc).split())[:120]})", source=src,
+                         field="RADESYS") from None
+    name = frame.name
+    equinox = getattr(frame, "equinox", None)
+    if name == "icrs" or (name == "fk5" and equinox is not None and abs(equinox.jyear - 2000.0) < 1e-6):
+        return wcs                       # FK5 J2000 is ICRS to 20 mas (0.01 px at 2"/px)
+    from astropy.coordinates import SkyCoord
+    from astropy.wcs.utils import fit_wcs_from_points
+    ny, nx = shape
+    gx, gy = np.meshgrid(np.linspace(0, nx - 1, 9), np.linspace(0, ny - 1, 9))
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        try:
+            world = wcs.pixel_to_world(gx.ravel(), gy.ravel()).transform_to("icrs")
+            fit = fit_wcs_from_points((gx.ravel(), gy.ravel()), SkyCoord(world), projection="TAN")
+            bx, by = fit.world_to_pixel(world)
+        except Exception as exc:  # the transformation or the fit failed: refuse, saying why
+            raise InputError(f"cannot convert the {name} WCS to ICRS ({type(exc).__name__}: "
+                             f"{' '.join(str(exc).split())[:100]})", source=src, field="RADESYS") from None
+    err = float(np.max(np.hypot(bx - gx.ravel(), by - gy.ravel())))
+    if not err < 0.01:
+        raise InputError(f"the {name} WCS cannot be converted to an ICRS TAN WCS (residual {err:.3g} px)",
+                         source=src, field="RADESYS")
+    filled.append(f"WCS converted from {name}{f' {equinox.value}' if equinox is not None else ''} to ICRS "
+                  f"(TAN fit, max residual {err:.1e} px)")
+    return fit
+
+
 def _check_data(data, source: str) -> np.ndarray:
     if data is None:
         raise InputError("no image data in the primary HDU or any extension", source=source, field="data")
@@ -149,14 +224,14 @@ def _from_header(data, h: fits.Header, src: str, station, allow: bool) -> Frame:
     tel = getattr(station, "telescope", None) if (allow and station is not None) else None
     missing, filled = [], []
 
-    date = _first(h, "DATE-OBS")
+    date = _first(h, "DATE-OBS", src=src)
     t_start = None
     if date is None:
         missing.append("DATE-OBS")
     else:
         s = str(date).strip()
         if "T" not in s and ":" not in s:
-            tod = _first(h, "TIME-OBS", "UT")
+            tod = _first(h, "TIME-OBS", "UT", src=src)
             s = f"{s}T{tod}" if tod is not None else s
         try:
             t_start = Time(s, format="isot" if "T" in s else None, scale="utc")
@@ -164,12 +239,21 @@ def _from_header(data, h: fits.Header, src: str, station, allow: bool) -> Frame:
             raise InputError(f"DATE-OBS {date!r} is not an ISO date-time", source=src, field="DATE-OBS") from exc
 
     def need(keys, attr, fill=None):
-        v = _first(h, *keys)
+        v = _first(h, *keys, src=src)
         if v is not None:
+            key = next(k for k in keys if k in h and _value(h, k, src) not in (None, ""))
+            if isinstance(v, bool):
+                raise InputError(f"{v!r} is not a number", source=src, field=key)
             try:
-                return float(v)
-            except (TypeError, ValueError) as exc:
-                raise InputError(f"{v!r} is not a number", source=src, field=keys[0]) from exc
+                x = float(v)
+            except (TypeError, ValueError, OverflowError) as exc:
+                raise InputError(f"{v!r} is not a number", source=src, field=key) from exc
+            if not np.isfinite(x):
+                raise InputError(f"{v!r} is not a finite number", source=src, field=key)
+            if x < 0 or (x == 0 and key in _POSITIVE):
+                raise InputError(f"{x:g} must be {'positive' if key in _POSITIVE else 'non-negative'}",
+                                 source=src, field=key)
+            return x
         if tel is not None and (attr or fill):
             filled.append(keys[0])
             return float(fill() if fill else getattr(tel, attr))
@@ -182,19 +266,19 @@ def _from_header(data, h: fits.Header, src: str, station, allow: bool) -> Frame:
     read_noise = need(("RDNOISE", "READNOIS"), None, (lambda: tel.read_noise_e) if tel is not None else None)
     sat = need(("SATURATE", "SATLEVEL"), None,
                (lambda: min(tel.full_well_e / tel.gain_e_per_adu, 2 ** int(tel.adc_bits) - 1)) if tel is not None else None)
-    bias = _first(h, "BIASLEV", "PEDESTAL")
-
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", FITSFixedWarning)
+    bias = _first(h, "BIASLEV", "PEDESTAL", src=src)
+    if bias is not None:
         try:
-            wcs = WCS(h, naxis=2) if "CTYPE1" in h else None
-        except Exception as exc:  # astropy raises several types for broken WCS headers
-            raise InputError(f"unreadable WCS ({exc})", source=src, field="CTYPE1") from exc
-    if wcs is not None and not wcs.has_celestial:
-        wcs = None
+            bias = float(bias)
+        except (TypeError, ValueError, OverflowError) as exc:
+            raise InputError(f"{bias!r} is not a number", source=src, field="BIASLEV") from exc
+        if not np.isfinite(bias):
+            raise InputError(f"{bias!r} is not a finite number", source=src, field="BIASLEV")
 
-    ra = _first(h, "RA", "OBJCTRA")
-    dec = _first(h, "DEC", "OBJCTDEC")
+    wcs = _read_wcs(h, data.shape, src, filled)
+
+    ra = _first(h, "RA", "OBJCTRA", src=src)
+    dec = _first(h, "DEC", "OBJCTDEC", src=src)
     pointing = None
     if ra is not None and dec is not None:
         # a sexagesimal RA string ('12:30:00', '12 30 00.0' as MaxIm DL / ACP write RA and OBJCTRA) is in
@@ -218,33 +302,35 @@ def _from_header(data, h: fits.Header, src: str, station, allow: bool) -> Frame:
     if missing:
         hint = "" if allow else " (or allow the station preset's values)"
         raise InputError(f"missing FITS keyword(s): {', '.join(missing)}{hint}", source=src, field=missing[0])
-    if not exposure or exposure <= 0:
+    if not (np.isfinite(exposure) and exposure > 0):
         raise InputError(f"exposure {exposure} s must be positive", source=src, field="EXPTIME")
-    if not gain or gain <= 0:
+    if not (np.isfinite(gain) and gain > 0):
         raise InputError(f"gain {gain} e-/ADU must be positive", source=src, field="GAIN")
 
-    trk = _first(h, "TRACKING", "TRACKMOD")
+    trk = _first(h, "TRACKING", "TRACKMOD", src=src)
     tracking = _tracking(trk, src) if trk is not None else None
 
     if sat is None and "BZERO" in h and int(h.get("BITPIX", 0)) == 16:
         sat = 65535.0
-    lat, lon = _first(h, "SITELAT", "LAT-OBS"), _first(h, "SITELONG", "LONG-OBS")
+    lat, lon = _first(h, "SITELAT", "LAT-OBS", src=src), _first(h, "SITELONG", "LONG-OBS", src=src)
     location = None
     if lat is not None and lon is not None:
-        elev = _first(h, "SITEELEV", "ALT-OBS")
+        elev = _first(h, "SITEELEV", "ALT-OBS", src=src)
         if elev is None:
             # a 2 km height error moves a GEO object by ~10 arcsec: take the station's height when given
             elev = getattr(station, "height_m", 0.0) if station is not None else 0.0
             filled.append("SITEELEV" + (" (station height)" if station is not None else " (0 m)"))
         try:
-            location = EarthLocation.from_geodetic(_angle_deg(lon, False) * u.deg, _angle_deg(lat, False) * u.deg,
-                                                   float(elev) * u.m)
-        except (TypeError, ValueError) as exc:
+            lon_d, lat_d, elev_m = _angle_deg(lon, False), _angle_deg(lat, False), float(elev)
+            if not (np.isfinite([lon_d, lat_d, elev_m]).all() and abs(lat_d) <= 90 and abs(elev_m) < 1e5):
+                raise ValueError("not a place on the Earth")
+            location = EarthLocation.from_geodetic(lon_d * u.deg, lat_d * u.deg, elev_m * u.m)
+        except (TypeError, ValueError, OverflowError) as exc:
             raise InputError(f"site SITELAT {lat!r} / SITELONG {lon!r} / SITEELEV {elev!r} is not a location ({exc})",
                              source=src, field="SITELAT") from exc
     elif station is not None:
         location = station.location
-    obj = _first(h, "NORADID", "OBJECT")
+    obj = _first(h, "NORADID", "OBJECT", src=src)
     return Frame(data=data, exposure_s=exposure, t_start=t_start, gain_e_per_adu=gain, wcs=wcs, tracking=tracking,
                  read_noise_e=read_noise, saturation_adu=sat, bias_adu=float(bias or 0.0), pointing_deg=pointing,
                  location=location, object_id=None if obj is None else str(obj).strip(), source=src,

@@ -179,15 +179,15 @@ def check_frame(frame: Frame) -> np.ndarray:
 
 def first_psf_sigma(frame: Frame, station, cfg: PhotometryConfig, notes: list) -> float:
     """First guess of the PSF sigma (px): header FWHM (arcsec), else the station's seeing, else the default."""
-    fwhm_hdr = frame.header.get("FWHM") if frame.header is not None else None     # arcsec, optional
     try:
-        fwhm_hdr = float(fwhm_hdr) if fwhm_hdr is not None else None
-    except (TypeError, ValueError):
+        fwhm_hdr = frame.header.get("FWHM") if frame.header is not None else None     # arcsec, optional
+        fwhm_hdr = float(fwhm_hdr) if fwhm_hdr is not None and not isinstance(fwhm_hdr, bool) else None
+    except (TypeError, ValueError, OverflowError):          # astropy's VerifyError is a ValueError
         fwhm_hdr = None
     if fwhm_hdr is not None and not (np.isfinite(fwhm_hdr) and fwhm_hdr > 0):
         fwhm_hdr = None
     if frame.header is not None and "FWHM" in frame.header and fwhm_hdr is None:
-        notes.append(f"header FWHM {frame.header['FWHM']!r} ignored (not a positive number of arcsec)")
+        notes.append("header FWHM ignored (not a positive number of arcsec)")
     if fwhm_hdr is not None and frame.wcs is not None:
         sigma0 = fwhm_hdr / _pixel_scale_arcsec(frame.wcs) / FWHM_PER_SIGMA
     elif station is not None:
