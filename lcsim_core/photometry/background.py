@@ -122,26 +122,29 @@ def clipped_stats(rows: np.ndarray, nsigma: float = 3.0, iters: int = 10):
     return med, mean, std, n
 
 
-def mesh_mode(rows: np.ndarray, npix_mesh: np.ndarray | int, estimator: str = "mode"):
+def mesh_mode(rows: np.ndarray, npix_mesh: np.ndarray | int, estimator: str = "mode", inplace: bool = False):
     """Source Extractor's background level and sigma of each row of ``rows`` (m, k); NaN = missing.
 
     ``npix_mesh``: the number of frame pixels in each mesh (a mesh with fewer
     than half of them valid is bad). Returns (level, sigma, bad) arrays of
-    shape (m,). Module notes for the algorithm; the clipping works on the
+    shape (m,). ``inplace``: ``rows`` (float32) may be sorted in place. Module notes for the algorithm; the clipping works on the
     sorted values instead of Source Extractor's histogram, whose bins are
     10 sigma / n_pix wide (0.0025 sigma for a 64^2 mesh), so the two differ
     by less than half a bin.
     """
     if estimator not in ("mode", "median"):
         raise ValueError(f"estimator must be 'mode' or 'median', got {estimator!r}")
-    s = np.sort(np.asarray(rows, np.float32), axis=1)              # NaNs sort to the end
+    s = np.array(rows, dtype=np.float32, copy=not inplace)
+    s.sort(axis=1)                                                 # NaNs sort to the end
     m, k = s.shape
     rix = np.arange(m)
     nvalid = np.count_nonzero(np.isfinite(s), axis=1)
     bad = (nvalid < 0.5 * np.broadcast_to(np.asarray(npix_mesh, float), (m,))) | (nvalid < 2)
     nn = np.maximum(nvalid, 1)
     ref = s[rix, (nn - 1) // 2].astype(np.float64)
-    sc = np.where(np.isfinite(s), s - ref[:, None].astype(np.float32), np.float32(0.0))
+    sc = s
+    sc -= ref[:, None].astype(np.float32)                          # in place: the sorted copy is ours
+    np.nan_to_num(sc, copy=False, nan=0.0)
     c1 = np.zeros((m, k + 1), np.float32)
     c2 = np.zeros((m, k + 1), np.float32)
     np.cumsum(sc, axis=1, out=c1[:, 1:])
@@ -259,15 +262,29 @@ def estimate_background(data: np.ndarray, box: int = 64, filter_size: int = 3, n
         sub = np.where(bad_px, np.float32(np.nan), sub)
     b = -(-box // step)
     my, mx = -(-ny // box), -(-nx // box)
-    pad = np.full((my * b, mx * b), np.nan, dtype=np.float32)
-    hy, hx = min(sub.shape[0], my * b), min(sub.shape[1], mx * b)
-    pad[:hy, :hx] = sub[:hy, :hx]
-    rows = pad.reshape(my, b, mx, b).transpose(0, 2, 1, 3).reshape(my * mx, b * b)
+    if sub.shape == (my * b, mx * b):
+        pad = sub
+    else:
+        pad = np.full((my * b, mx * b), np.nan, dtype=np.float32)
+        hy, hx = min(sub.shape[0], my * b), min(sub.shape[1], mx * b)
+        pad[:hy, :hx] = sub[:hy, :hx]
+    rows = np.ascontiguousarray(pad.reshape(my, b, mx, b).transpose(0, 2, 1, 3)).reshape(my * mx, b * b)
+    if np.shares_memory(rows, data):
+        rows = rows.copy()                                      # sorted in place below: never the caller's frame
     # frame pixels (sampled) per mesh, so partial edge meshes are judged on what they hold
     cy = np.minimum(np.arange(1, my + 1) * b, sub.shape[0]) - np.arange(my) * b
     cx = np.minimum(np.arange(1, mx + 1) * b, sub.shape[1]) - np.arange(mx) * b
     npix_mesh = (cy[:, None] * cx[None, :]).ravel()
-    lev, rms, bad = mesh_mode(rows, npix_mesh, estimator=estimator)
+    if rows.size >= 2_000_000 and rows.shape[0] >= 4:
+        # two threads (numpy's sort and cumsum release the GIL): the meshes are independent
+        from concurrent.futures import ThreadPoolExecutor
+        h = rows.shape[0] // 2
+        with ThreadPoolExecutor(2) as ex:
+            parts = list(ex.map(lambda sl: mesh_mode(rows[sl], npix_mesh[sl], estimator=estimator, inplace=True),
+                                (slice(0, h), slice(h, None))))
+        lev, rms, bad = (np.concatenate([p[i] for p in parts]) for i in range(3))
+    else:
+        lev, rms, bad = mesh_mode(rows, npix_mesh, estimator=estimator, inplace=True)
     bad = bad.reshape(my, mx)
     lev = _fill_bad(lev.reshape(my, mx), bad)
     rms = _fill_bad(rms.reshape(my, mx), bad)

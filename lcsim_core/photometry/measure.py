@@ -186,16 +186,21 @@ def aperture_photometry(data: np.ndarray, x, y, r: float, r_in: float, r_out: fl
         cols = x0[:, None, None] + np.arange(shape[1])[None, None, :]
         st, inside = _gather(data, rows, cols, np.nan)
         st = st.astype(np.float64)
-        av, ain = _gather(data, arow, acol, np.nan)
-        av = av.astype(np.float64)
-        ann_ok = np.isfinite(av) & ring
-        if exclude is not None:
-            ex, _ = _gather(exclude, arow, acol, True)
-            ann_ok &= ~ex
-        _, mean, std, nann = clipped_stats(np.where(ann_ok, av, np.nan), nsigma=4.0)
-        mean, var = np.nan_to_num(mean), np.nan_to_num(std) ** 2
+        if background is None or sig_all is None:         # the annulus is needed (level or noise)
+            av, ain = _gather(data, arow, acol, np.nan)
+            av = av.astype(np.float64)
+            ann_ok = np.isfinite(av) & ring
+            if exclude is not None:
+                ex, _ = _gather(exclude, arow, acol, True)
+                ann_ok &= ~ex
+            _, mean, std, nann = clipped_stats(np.where(ann_ok, av, np.nan), nsigma=4.0)
+            mean, var = np.nan_to_num(mean), np.nan_to_num(std) ** 2
+            bad_ann = np.any(~ain & ring, axis=1)
+        else:
+            mean = var = np.zeros(sel.size)
+            nann = np.zeros(sel.size)
+            bad_ann = np.zeros(sel.size, bool)
         bad_ap = np.any((w > 0) & ~np.isfinite(st), axis=(1, 2))
-        bad_ann = np.any(~ain & ring, axis=1)
         sw = w.sum(axis=(1, 2))
         sw2 = (w * w).sum(axis=(1, 2))
         sp2 = var if sig_all is None else sig_all[sel] ** 2

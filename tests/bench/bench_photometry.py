@@ -14,6 +14,10 @@ after the other, so their ratio is fair on a loaded machine; absolute times
 are not. Flux errors are relative to the true flux inside the aperture, on
 the stars both pipelines found.
 
+Second part (issue 12): the project against SEP (``pip install .[bench]``: sep, photutils) on a crowded
+4096 x 4096 frame, both deblending, timed alternately in one process; completeness, flux bias and
+scatter against the known truth.
+
 Usage: ``python tests/bench/bench_photometry.py`` (writes tests/bench/results/photometry.md).
 """
 from __future__ import annotations
@@ -137,6 +141,105 @@ def bench_stamps(rng, n=1000):
     return min(times), size, rel, cen, ph
 
 
+def make_crowded(rng, n=4096, n_single=2300, n_pairs=100):
+    """~2,500 stars: random positions (some merge by chance) plus close pairs 4-8 px apart, flux ratio 1-5."""
+    yy, xx = np.mgrid[0:n, 0:n].astype(np.float32)
+    sky = (NOISE.sky_e + 40 * np.sin(xx / 900.0) + 30 * yy / n).astype(np.float64)
+    p = rng.uniform(20, n - 20, (n_single + n_pairs, 2))
+    sep_px = rng.uniform(4.0, 8.0, n_pairs)
+    ang = rng.uniform(0, 2 * np.pi, n_pairs)
+    comp = p[:n_pairs] + np.column_stack([sep_px * np.cos(ang), sep_px * np.sin(ang)])
+    pos = np.vstack([p, comp])
+    flux = np.exp(rng.uniform(np.log(2e3), np.log(5e5), len(pos)))
+    flux[-n_pairs:] = flux[:n_pairs] / rng.uniform(1.0, 5.0, n_pairs)
+    model = np.zeros((n, n))
+    pt.add_points(model, pos[:, 0], pos[:, 1], flux, SIGMA)
+    data = pt.expose(model, NOISE, rng, sky)
+    return pt.TruthFrame(data, np.column_stack([pos, flux]), [], SIGMA, NOISE)
+
+
+def lcsim_deblend(data, stages=None):
+    """Background, detection with deblending, global-background apertures of every detection."""
+    t0 = time.perf_counter()
+    bkg = estimate_background(data, box=64)
+    t1 = time.perf_counter()
+    src = detect_sources(data, bkg, SIGMA_EFF, saturation=65535, gain=NOISE.gain)
+    t2 = time.perf_counter()
+    iy = np.clip(np.rint(src.y).astype(int), 0, data.shape[0] - 1)
+    ix = np.clip(np.rint(src.x).astype(int), 0, data.shape[1] - 1)
+    ph = aperture_photometry(data, src.x, src.y, R_AP, R_IN, R_OUT, NOISE.gain, background=bkg.level,
+                             sigma_pix=bkg.rms[iy, ix])
+    if stages is not None:
+        for k, v in (("background", t1 - t0), ("detection", t2 - t1), ("photometry", time.perf_counter() - t2)):
+            stages.setdefault(k, []).append(v)
+    return src.x, src.y, ph.flux
+
+
+def sep_pipeline(data, stages=None):
+    """SEP (Source Extractor as a library): Background, extract (matched filter, 32-level deblending, 0.005),
+    sum_circle (exact) on the background-subtracted frame."""
+    import sep
+    t0 = time.perf_counter()
+    d = np.ascontiguousarray(data, dtype=np.float32)
+    bkg = sep.Background(d, bw=64, bh=64, fw=3, fh=3)
+    back, rms = bkg.back(), bkg.rms()
+    sub = d - back
+    t1 = time.perf_counter()
+    half = int(np.ceil(3 * SIGMA_EFF))
+    g = np.exp(-0.5 * (np.arange(-half, half + 1) / SIGMA_EFF) ** 2)
+    kern = np.outer(g, g).astype(np.float32)
+    sep.set_extract_pixstack(5_000_000)
+    obj = sep.extract(sub, 5.0, err=rms, minarea=5, filter_kernel=kern, deblend_nthresh=32, deblend_cont=0.005)
+    t2 = time.perf_counter()
+    flux, _, _ = sep.sum_circle(sub, obj["x"], obj["y"], R_AP, err=rms, gain=NOISE.gain, subpix=0)
+    if stages is not None:
+        for k, v in (("background", t1 - t0), ("detection", t2 - t1), ("photometry", time.perf_counter() - t2)):
+            stages.setdefault(k, []).append(v)
+    return obj["x"], obj["y"], flux
+
+
+def compare_sep(rng, repeats=3):
+    """The project against SEP on one crowded frame, timed alternately in one process (best of ``repeats``)."""
+    tf = make_crowded(rng)
+    data = tf.data.astype(np.float32)
+    res = {}
+    for name, fn in (("lcsim", lcsim_deblend), ("sep", sep_pipeline)):
+        res[name] = {"t": [], "stages": {}}
+    for _ in range(repeats):
+        for name, fn in (("lcsim", lcsim_deblend), ("sep", sep_pipeline)):
+            t0 = time.perf_counter()
+            out = fn(data, res[name]["stages"])
+            res[name]["t"].append(time.perf_counter() - t0)
+            res[name]["out"] = out
+    from scipy.spatial import cKDTree
+    sx, sy, sf = tf.stars.T
+    frac = float(enclosed_fraction_circle(R_AP, SIGMA_EFF))
+    tree_t = cKDTree(tf.stars[:, :2])
+    # isolated stars (no other star within 3 apertures): the flux comparison is about the photometry
+    dn, _ = tree_t.query(tf.stars[:, :2], k=2)
+    isolated = dn[:, 1] > 3 * R_AP
+    found = {}
+    for name in res:
+        x, y, f = res[name]["out"]
+        d, j = cKDTree(np.column_stack([x, y])).query(tf.stars[:, :2], distance_upper_bound=1.0)
+        ok = np.isfinite(d)
+        res[name]["completeness"] = float(ok.mean())
+        pairs = np.arange(len(sf)) >= len(sf) - 100
+        res[name]["pair_completeness"] = float(ok[pairs].mean())
+        rel = np.full(len(sf), np.nan)
+        rel[ok] = f[j[ok]] / (sf[ok] / NOISE.gain * frac) - 1
+        found[name] = rel
+    both = np.isfinite(found["lcsim"]) & np.isfinite(found["sep"]) & isolated
+    bright = both & (sf > 2e4) & (sf < 3e5)
+    for name in res:
+        r = found[name]
+        res[name]["bias"] = float(np.median(r[both]))
+        res[name]["scatter"] = float(1.4826 * np.median(np.abs(r[bright] - np.median(r[bright]))))
+        res[name]["rms_bright"] = float(np.sqrt(np.mean(r[bright] ** 2)))
+        res[name]["n"] = len(res[name]["out"][0])
+    return tf, res, int(both.sum()), int(bright.sum())
+
+
 def main() -> None:
     rng = np.random.default_rng(2026)
     tf = make_frame(rng)
@@ -160,6 +263,35 @@ def main() -> None:
     bright = (tf.stars[both, 2] > 2e4) & (tf.stars[both, 2] < 3e5)      # bright, not saturated (peak < 65535)
     st_time, st_size, st_rel, st_cen, st_ph = bench_stamps(rng)
     best = min(t_ours)
+    tf2, sr, n_both, n_bright = compare_sep(np.random.default_rng(7))
+    lo, se = sr["lcsim"], sr["sep"]
+    sep_lines = [
+        "## Against SEP on a crowded frame (issue 12 targets)",
+        "",
+        f"4096 x 4096, {len(tf2.stars)} stars (100 close pairs 4-8 px apart, flux ratio 1-5), both with "
+        "deblending (32 levels, min. contrast 0.005), 64 px meshes, 3x3 mesh filter, 5 sigma matched filter, "
+        f"exact circular apertures r = {R_AP:.2f} px on the global background map. Library calls only (no file "
+        "reads), the two alternated in one process, best of 3. SEP is single-threaded; lcsim may use both cores "
+        "(numpy/BLAS).",
+        "",
+        "| pipeline | wall (s) | background | detection | photometry | detections | completeness | pairs found "
+        "| flux bias (isolated) | robust scatter (2e4-3e5 e-) |",
+        "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |",
+    ]
+    for name, r in (("lcsim", lo), ("SEP", se)):
+        st = r["stages"]
+        sep_lines.append(f"| {name} | {min(r['t']):.3f} | {min(st['background']):.3f} | {min(st['detection']):.3f} | "
+                         f"{min(st['photometry']):.3f} | {r['n']} | {r['completeness']:.4f} | "
+                         f"{r['pair_completeness']:.3f} | {r['bias']:+.5f} | {r['scatter']:.5f} |")
+    sep_lines += [
+        "",
+        f"Time lcsim / SEP: **{min(lo['t']) / min(se['t']):.2f}** (target <= 1); completeness "
+        f"{lo['completeness']:.4f} vs {se['completeness']:.4f} (target >=); flux bias difference "
+        f"{(lo['bias'] - se['bias']) * 100:+.3f} % (target within 0.05 %); scatter ratio "
+        f"{lo['scatter'] / se['scatter']:.3f} (target <= 1.05). Flux statistics over {n_both} isolated stars "
+        f"found by both ({n_bright} bright).",
+        "",
+    ]
     lines = [
         "# Photometry benchmark",
         "",
@@ -184,7 +316,7 @@ def main() -> None:
         f"**{st_time:.3f} s** (target <= 0.5 s); flux error RMS {np.sqrt(np.mean(st_rel ** 2)):.4f} vs "
         f"reported {np.median(st_ph.flux_err / st_ph.flux):.4f}; centroid RMS {np.sqrt(np.mean(st_cen ** 2)):.4f} px.",
         "",
-    ]
+    ] + sep_lines
     text = "\n".join(lines)
     print(text)
     out = HERE / "results" / "photometry.md"
