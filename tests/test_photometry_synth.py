@@ -60,3 +60,38 @@ def test_faint_trail_found_by_the_trail_filter(setup, tmp_path):
     assert row["flags"] & ~Flags.SINT_FALLBACK == 0, row["flag_names"]
     assert abs(row["flux_adu"] - h["OBJCNT"] / h["GAIN"]) < 3 * row["flux_err_adu"]
     assert abs(row["irradiance"] - irr) < 3 * row["irradiance_err"]
+
+
+@pytest.mark.parametrize("el_deg", [90.0, 30.0])
+def test_sunlit_object_through_the_gaia_path_with_the_colour_term(setup, el_deg):
+    """Item 7: a solar-coloured object calibrated on the frame's Gaia stars (A0V-coloured in the renderer)
+    came out 1.4-5.7 % bright at airmass 0-2. Praesepe (RA 130, Dec 20) gives ~20 Gaia stars of G 6-9.5."""
+    from lcsim_core import ccd
+    from lcsim_core.photometry import PhotometryConfig, Prediction, frame_from_array
+    from lcsim_core.photometry.calibrate import colour_correction
+    synth, station, _ = setup
+    import dataclasses
+    tel = dataclasses.replace(ccd.Telescope.from_station(station), pixels=(1536, 1536))   # 0.31 deg: ~10 stars
+    x_air = float(ccd.pickering_airmass(np.radians(90.0 - el_deg)))
+    irr = 1.0e-12                                          # ~11 mag: SNR ~70 in 0.1 s (stars G > 7 unsaturated)
+    dt = 0.1
+    t0 = Time("2026-01-15T06:00:00", scale="utc")
+    fr = synth.synthesize_frame(tel, np.random.default_rng(3), ra_rad=np.radians(130.1), dec_rad=np.radians(19.7),
+                                t_start=t0, exposure_s=dt, tracking="sidereal",
+                                object_e=irr * float(tel.sint(x_air)) * dt,
+                                background_e_per_pix=30.0, airmass=x_air, station=station, object_name="sunlit")
+    frame = frame_from_array(fr.data, fr.header, station=station)
+    h = fr.header
+    pred = Prediction(h["OBJX"], h["OBJY"], h["OBJX"], h["OBJY"], h["OBJX"], h["OBJY"], 130.1, 19.7, 3.6e7,
+                      np.radians(el_deg), 0.5)
+    cfg = PhotometryConfig(min_zp_stars=3)
+    row = process_frame(frame, lambda f: pred, cfg, station=station)
+    assert row["calibration"] == "gaia" and row["n_zp_stars"] >= 3, row["note"]
+    assert not row["flags"] & (Flags.SINT_FALLBACK | Flags.NO_CALIBRATION)
+    c = float(colour_correction(station, x_air))
+    assert row["colour_factor"] == pytest.approx(c)
+    assert abs(row["irradiance"] - irr) < 3 * row["irradiance_err"] + 0.005 * irr
+    # without the colour term (PhotometryConfig(colour_term=False) gives row / c) the frame reads bright by
+    # 1 / c - 1 = 3.6 % (airmass 1) and 5.7 % (airmass 2): the bias the issue measured, reproduced
+    raw = row["irradiance"] / c
+    assert raw / irr - 1 > 0.5 * (1 / c - 1) and abs(raw - irr) > 2 * row["irradiance_err"]

@@ -10,9 +10,20 @@ aperture-corrected flux in ADU and t the exposure. Robust fit: start at the
 median, clip at 3 x 1.4826 MAD, then an inverse-variance weighted mean with
 an intrinsic scatter term (the residual variance the flux errors do not
 explain: colour terms, catalogue errors), iterated with 3-sigma clipping.
-Its error is sqrt(1 / sum w). Colour is ignored: G is taken as the
-instrument band; ``g_to_instrument`` adds a constant G -> instrument offset
-when one has been measured for the camera.
+Its error is sqrt(1 / sum w). G is taken as the instrument band for the
+stars (the project's A0V convention, as lcsim_core.synth renders them);
+``g_to_instrument`` adds a constant G -> instrument offset when one has
+been measured for the camera.
+
+Colour term (:func:`colour_correction`): the zero point holds for
+A0V-coloured light, the object reflects sunlight. Through the telescope's
+QE and the atmosphere at airmass X, a V = 0 A0V star gives BINT(X) e-/s and
+I0 W/m^2 of sunlight gives I0 SINT(X) e-/s (lcsim_core.ccd.Telescope, the
+project's own spectra), so the irradiance from the zero point is multiplied
+by c(X) = BINT(X) / (I0 SINT(X)). Without it a solar-coloured object came
+out 1.4 %, 3.6 % and 5.7 % bright at airmass 0, 1 and 2 at POGS; the
+airmass dependence is the A0V spectrum's bluer light suffering more
+extinction.
 
 Magnitude -> irradiance (thesis 2.31): I = I0 10^(-0.4 m), I0 = 2.518021002e-8
 W/m^2 (Vega). Linear in the flux, so it stays defined for faint, negative
@@ -31,7 +42,7 @@ from scipy.spatial import cKDTree
 from ..starmap import GAIA_EPOCH_JYEAR                      # one catalogue epoch everywhere
 from ..units import VEGA_ZERO_POINT_W_M2 as I0_VEGA_W_M2    # the project's magnitude zero point
 
-__all__ = ["I0_VEGA_W_M2", "ZeroPoint", "gaia_stars", "stars_in_frame", "match_nearest", "fit_zero_point",
+__all__ = ["I0_VEGA_W_M2", "ZeroPoint", "colour_correction", "gaia_stars", "stars_in_frame", "match_nearest", "fit_zero_point",
            "magnitude_from_flux", "irradiance_from_flux", "irradiance_from_sint"]
 
 _DT = np.dtype([("source_id", "<i8"), ("ra", "<f8"), ("dec", "<f8"), ("mag", "<f4"), ("pmra", "<f4"),
@@ -170,3 +181,14 @@ def irradiance_from_sint(flux_adu, flux_err, exposure_s: float, gain_e_per_adu: 
     k = gain_e_per_adu / (sint * exposure_s)
     irr = k * np.asarray(flux_adu, float)
     return irr, np.hypot(k * np.asarray(flux_err, float), irr * sint_rel_err)
+
+
+def colour_correction(telescope, airmass) -> np.ndarray:
+    """c(X) = BINT(X) / (I0 SINT(X)): multiplies a zero-point (A0V) irradiance of a sunlit object (module notes).
+
+    ``telescope``: a :class:`lcsim_core.ccd.Telescope` (or a station, whose telescope is used).
+    """
+    from ..ccd import Telescope
+    tel = telescope if isinstance(telescope, Telescope) else Telescope.from_station(telescope)
+    x = np.asarray(airmass, float)
+    return np.asarray(tel.bint(x) / (I0_VEGA_W_M2 * tel.sint(x)), float)

@@ -40,8 +40,8 @@ from ..errors import InputError
 from ..lightcurve import Flag
 from ..progress import Task, interrupted
 from .background import estimate_background
-from .calibrate import (I0_VEGA_W_M2, fit_zero_point, irradiance_from_flux, irradiance_from_sint,
-                        magnitude_from_flux, match_nearest, stars_in_frame)
+from .calibrate import (I0_VEGA_W_M2, colour_correction, fit_zero_point, irradiance_from_flux, irradiance_from_sint,
+                        match_nearest, stars_in_frame)
 from .detect import detect_sources
 from .fitsframe import Frame, read_frame
 from .identify import Prediction, identify_object, predict_track, streak_filter_peak
@@ -76,6 +76,8 @@ class PhotometryConfig:
     # predicted brightness range of the object (W/m^2 at the aperture), e.g. from a simulation; a measured
     # irradiance outside it (by more than 3 sigma) is flagged FLUX_INCONSISTENT and halves the confidence
     expected_irradiance_w_m2: tuple[float, float] | None = None
+    # the solar-vs-A0V colour term on the Gaia path (needs the station's telescope and the object's elevation)
+    colour_term: bool = True
 
     def __post_init__(self):
         s = self.sint_e_per_s_per_w_m2
@@ -110,7 +112,7 @@ MEASURED_COLUMNS = ["time", "exposure_s", "counts", "counts_err", "irradiance", 
                     "magnitude_err", "snr", "flags", "confidence", "frame", "range", "phase_angle", "airmass",
                     "elevation", "azimuth", "sun_gcrs", "obs_gcrs", "vel_gcrs",
                     "t_start", "tracking", "x", "y", "flux_adu", "flux_err_adu", "zp", "zp_err", "n_zp_stars",
-                    "calibration", "flag_names", "distance_px", "fwhm_px", "background_adu", "note"]
+                    "calibration", "colour_factor", "flag_names", "distance_px", "fwhm_px", "background_adu", "note"]
 _UNITS = {"exposure_s": "s", "counts": "electron", "counts_err": "electron", "irradiance": "W / m2",
           "irradiance_err": "W / m2", "magnitude": "mag", "magnitude_err": "mag", "range": "m", "phase_angle": "deg",
           "elevation": "deg", "azimuth": "deg"}
@@ -345,9 +347,17 @@ def calibrate_object(row: dict, f: float, fe: float, frame: Frame, zp, pred, sta
         flags |= Flags.NONPOSITIVE
     irr = irr_err = np.nan
     if zp is not None and zp.ok and zp.n >= cfg.min_zp_stars:
-        mag, mag_err = magnitude_from_flux(f, fe, frame.exposure_s, zp.zp, zp.err)
         irr, irr_err = (float(v) for v in irradiance_from_flux(f, fe, frame.exposure_s, zp.zp, zp.err))
-        row.update(magnitude=float(mag), magnitude_err=float(mag_err), calibration="gaia")
+        if cfg.colour_term and station is not None:
+            el = pred.el_rad if pred is not None and np.isfinite(pred.el_rad) else np.nan
+            if np.isfinite(el):
+                from ..ccd import pickering_airmass
+                c = float(colour_correction(station, pickering_airmass(np.array([0.5 * np.pi - el]))[0]))
+                irr, irr_err = irr * c, irr_err * c
+                row["colour_factor"] = c
+        mag = -2.5 * np.log10(irr / I0_VEGA_W_M2) if irr > 0 else np.nan
+        rel = np.hypot(fe / f, 0.4 * np.log(10) * zp.err) if f > 0 else np.nan
+        row.update(magnitude=mag, magnitude_err=2.5 / np.log(10) * rel, calibration="gaia")
     else:
         sint = _sint_for(cfg, station, pred.el_rad if pred is not None else np.nan)
         if sint is not None:
