@@ -279,6 +279,12 @@ def test_night_light_curve_survives_bad_frames(tmp_path, goes18, station, rng):
     good = back[~bad]
     assert np.all(good["confidence"] > 0.9)
     assert np.all(np.diff(good["time"].mjd) > 0)
+    # the geometry columns from the TLE prediction: unit vectors, and the phase angle between the first two
+    sun, obs = lc.sun_gcrs[~bad], lc.obs_gcrs[~bad]
+    assert np.allclose(np.linalg.norm(sun, axis=1), 1) and np.allclose(np.linalg.norm(lc.vel_gcrs[~bad], axis=1), 1)
+    assert np.allclose(np.degrees(np.arccos(np.sum(sun * obs, axis=1))), good["phase_angle"], atol=1e-9)
+    assert np.all((lc.range_m[~bad] > 3.5e7) & (lc.range_m[~bad] < 4.2e7))          # GOES 18 from POGS
+    assert np.all(good["airmass"] >= 1) and np.all(np.isnan(lc.sun_gcrs[bad]))
     assert np.allclose(good["flux_adu"], 6e4 / GAIN, atol=4 * np.max(good["flux_err_adu"]))
     assert "missing FITS keyword" in back["note"][4]
 
