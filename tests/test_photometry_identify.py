@@ -145,3 +145,32 @@ def test_faint_streak_fragments_keep_a_high_confidence():
         dx, dy = row["x"] - p.x_mid - 0.8, row["y"] - p.y_mid + 0.5
         assert abs(dx * ux + dy * uy) < 6.0 and abs(-dx * uy + dy * ux) < 1.0      # a 50 px trail at SNR ~12
     assert 8 < np.median(snrs) < 25
+
+
+def test_point_target_merged_with_a_star_trail_is_never_silently_wrong():
+    """Item 2 on a frame: rate tracking, a star trail 4.5x brighter passes 9.1 px from the point target (one
+    isophote), another point-like source sits 14.6 px away. The row either measures the target (deblended,
+    flagged as a blend) or says it may be the wrong source."""
+    import test_photometry_frames as tf
+    from lcsim_core import orbit
+    from lcsim_core.paths import TLE_DIR
+    from lcsim_core.photometry import frame_from_array, process_frame
+    from station_config import load_station
+    station = load_station("POGS")
+    cat = orbit.Catalog.from_file(TLE_DIR / "celestrak-weather-2024-06-17.tle").select(["GOES 18"])
+    rng = np.random.default_rng(21)
+    data, h, p = tf._frame(cat, station, rng, tracking="RATE")
+    ox, oy = p.x_mid + 0.8, p.y_mid - 0.5                        # where the target really is
+    dx, dy = p.trail_px
+    ux, uy = np.array([dx, dy]) / np.hypot(dx, dy)
+    model = np.zeros(tf.SHAPE)
+    sx, sy = ox - 9.1 * uy, oy + 9.1 * ux                         # the star trail's centre, 9.1 px across
+    pt.add_streak(model, sx + dx / 2, sy + dy / 2, sx - dx / 2, sy - dy / 2, 4.5 * 6e4, tf.SIGMA)
+    pt.add_points(model, np.array([ox + 14.6 * ux]), np.array([oy + 14.6 * uy]), np.array([4e4]), tf.SIGMA)
+    data = data + pt.expose(model, pt.Noise(sky_e=0.0, read_e=0.0, gain=tf.GAIN), rng)
+    row = process_frame(frame_from_array(data, h), tf._predictor(cat), tf.CFG, station)
+    right = np.hypot(row["x"] - ox, row["y"] - oy) < 1.0
+    doubt = row["flags"] & (Flags.AMBIGUOUS | Flags.LOW_CONFIDENCE | Flags.NO_MATCH)
+    assert right or doubt, (row["x"] - ox, row["y"] - oy, row["flag_names"], row["confidence"])
+    if right:
+        assert row["flags"] & (Flags.BLEND | Flags.DEBLENDED)      # the trail's light is in its aperture
