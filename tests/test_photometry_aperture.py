@@ -115,3 +115,21 @@ def test_matched_filter_noise_norm():
         k = _ksize(sigma)
         filt = cv2.GaussianBlur(noise, (k, k), sigma, borderType=cv2.BORDER_REPLICATE)[20:-20, 20:-20]
         assert filt.std() == pytest.approx(gaussian_kernel_norm(sigma), rel=0.03)
+
+
+def test_background_follows_a_gradient_to_the_frame_edges():
+    """Item 5: cv2.resize held the outer half-mesh flat (+-0.28 sigma at the x edges, spurious detections on
+    the last column). The natural bicubic spline through the mesh centres extrapolates the gradient."""
+    rng = np.random.default_rng(8)
+    ny, nx = 256, 320
+    yy, xx = np.mgrid[0:ny, 0:nx]
+    sky = 1000.0 + 0.08 * xx + 0.05 * yy
+    sigma = 10.0
+    data = (sky + rng.normal(0.0, sigma, (ny, nx))).astype(np.float32)
+    bkg = estimate_background(data, box=64)
+    err = bkg.level - sky
+    for cols in (slice(0, 8), slice(nx - 8, nx)):
+        assert abs(np.mean(err[:, cols])) < 0.05 * sigma
+    for rows in (slice(0, 8), slice(ny - 8, ny)):
+        assert abs(np.mean(err[rows, :])) < 0.05 * sigma
+    assert np.median(bkg.rms) == pytest.approx(sigma, rel=0.03)
