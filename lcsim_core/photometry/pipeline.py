@@ -542,6 +542,18 @@ class LightCurveWriter:
         return t
 
 
+def _bad_frame_time(path, rows) -> str:
+    """A time for a frame that could not be measured: its DATE-OBS when readable, else the previous frame's
+    (so the row sorts into the night), else a placeholder (the row is NOT_OBSERVABLE either way)."""
+    try:
+        from astropy.io import fits
+        from astropy.time import Time
+        v = fits.getheader(path).get("DATE-OBS")
+        return Time(str(v).strip(), scale="utc").isot
+    except Exception:  # anything unreadable: fall back
+        return rows[-1]["time"] if rows else _NO_TIME
+
+
 def _check_out_path(out_path, frame_paths) -> Path:
     """The output must be a file of a table format, and never one of the inputs."""
     out = Path(out_path)
@@ -599,7 +611,8 @@ def process_night(frame_paths, out_path, tle=None, satnum=None, station=None, al
             except Exception as exc:  # one bad frame must not stop the night; its row says why
                 row = new_row(Path(p).name)
                 bad = Flags.BAD_FRAME | Flags.NOT_OBSERVABLE
-                row.update(flags=int(bad), flag_names=Flags.describe(bad), note=f"{type(exc).__name__}: {exc}")
+                row.update(flags=int(bad), flag_names=Flags.describe(bad), note=f"{type(exc).__name__}: {exc}",
+                           time=_bad_frame_time(p, writer.rows))
             writer.rows.append(row)
             writer.write(frames_done=i + 1, complete=i + 1 == len(paths))
             task.report("photometry", i + 1, len(paths), item=Path(p).name)
