@@ -17,7 +17,7 @@ Why the mode and not the clipped median (measured on Source Extractor's own
 real frame, tests/data/sep): faint sources skew the sky's distribution
 upwards, and the clipped median of that frame's quantized data sat +3.4 ADU
 (0.05 sigma) above Source Extractor's map, 267 ADU over a 10 px aperture,
-2.3 % of an S/N-20 flux; the mode estimator matches its map to < 0.001
+2.3 % of an S/N-20 flux; the mode estimator matches its map to 0.002
 sigma (tests/test_photometry_real.py).
 
 Meshes with fewer than half of their pixels valid (NaN, masked, outside the
