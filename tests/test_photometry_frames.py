@@ -280,6 +280,9 @@ def test_night_light_curve_survives_bad_frames(tmp_path, goes18, station, rng):
     assert np.all(good["confidence"] > 0.9)
     assert np.all(np.diff(good["time"].mjd) > 0)
     assert np.all(np.abs(back["time"].mjd - back["time"].mjd[0]) < 0.1)     # bad frames sort into the night
+    flags = np.asarray(back["flags"])
+    for col in ("irradiance", "magnitude", "counts"):                         # never a NaN without a flag
+        assert np.all(np.isfinite(np.asarray(back[col], float)) | (flags != 0))
     # the geometry columns from the TLE prediction: unit vectors, and the phase angle between the first two
     sun, obs = lc.sun_gcrs[~bad], lc.obs_gcrs[~bad]
     assert np.allclose(np.linalg.norm(sun, axis=1), 1) and np.allclose(np.linalg.norm(lc.vel_gcrs[~bad], axis=1), 1)
