@@ -59,6 +59,7 @@ from typing import Any
 import numpy as np
 from scipy.special import roots_legendre
 
+from .constants import SUN_ANGULAR_RADIUS_RAD
 from .errors import InputError
 
 __all__ = [
@@ -66,7 +67,6 @@ __all__ = [
     "OrenNayar", "AshikhminShirley", "LambertMirror", "GaussianPanel", "gaussian_gnorm", "REGISTRY", "get_brdf", "Material",
     "MATERIAL_PRESETS", "get_material", "reflectance_matrix", "reflected_sum",
     "fresnel_dielectric", "fresnel_schlick", "beckmann_d", "BRDFCheck", "check_brdf",
-    "SUN_ANGULAR_RADIUS_RAD",
 ]
 
 _TINY = 1e-12            # clamp for cosine denominators (keeps fr finite at grazing)
@@ -80,8 +80,6 @@ _TINY = 1e-12            # clamp for cosine denominators (keeps fr finite at gra
 GRAZING_COS = 1e-9
 _BLOCK = 1 << 17         # time x face elements processed per block (~1 MB per temporary)
 INV_PI = 1.0 / np.pi
-#: Mean angular radius of the solar disk seen from 1 au, rad (959.63 arcsec).
-SUN_ANGULAR_RADIUS_RAD = 959.63 / 206264.80624709636
 
 
 # --------------------------------------------------------------------------- helpers

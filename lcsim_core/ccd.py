@@ -26,11 +26,14 @@ import numpy as np
 from scipy import special
 
 from . import spectra
+from .constants import ARCSEC_PER_RAD
 from .errors import InputError
 
-ARCSEC_PER_RAD = 648000.0 / math.pi
 #: Reference wavelength for diffraction and the PSF, m.
 LAMBDA_REF_M = 550e-9
+#: Largest airmass the count-conversion grid covers (Pickering's airmass is 38.1 at the horizon and
+#: finite below it, clamped): the grid of :meth:`Telescope.sint_fast` and the sky model's skip bounds.
+AIRMASS_MAX = 40.0
 #: Ratio FWHM / sigma of a Gaussian, 2 sqrt(2 ln 2).
 FWHM_PER_SIGMA = 2.0 * math.sqrt(2.0 * math.log(2.0))
 
@@ -143,7 +146,7 @@ class Telescope:
 
     @cached_property
     def _sint_grid(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        x = np.linspace(0.0, 40.0, 401)
+        x = np.linspace(0.0, AIRMASS_MAX, 401)
         return x, self.sint(x), self.bint(x)
 
     def sint_fast(self, airmass: np.ndarray) -> np.ndarray:

@@ -25,14 +25,9 @@ from typing import Any, Callable
 import numpy as np
 
 from . import ephemeris, frames
+from .constants import R_SUN_M, WGS84_A_M, WGS84_B_M
 from .errors import InputError
 
-#: Nominal solar radius (IAU 2015 Resolution B3), m.
-R_SUN_M = 6.957e8
-#: WGS-84 equatorial radius and flattening.
-WGS84_A_M = 6378137.0
-WGS84_F = 1.0 / 298.257223563
-WGS84_B_M = WGS84_A_M * (1.0 - WGS84_F)
 
 
 # --------------------------------------------------------------------------- penumbra

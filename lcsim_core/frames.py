@@ -25,14 +25,13 @@ from astropy import units as u
 from astropy.coordinates import EarthLocation
 from astropy.coordinates.builtin_frames import intermediate_rotation_transforms as _irt
 
+from .constants import OMEGA_EARTH
 from .time import as_time, check_eop, quiet_eop
 
 __all__ = ["teme_to_gcrs_matrix", "itrs_to_gcrs_matrix", "gcrs_to_itrs_matrix", "teme_to_gcrs",
            "apply_matrix", "station_itrs", "station_gcrs", "enu_matrix", "topocentric",
            "Topocentric", "OMEGA_EARTH"]
 
-OMEGA_EARTH = 7.292115146706979e-5
-"""Earth rotation rate, rad/s (IERS conventions, nominal)."""
 
 
 def _times(t):

@@ -27,6 +27,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from . import ccd, spectra, units
+from .constants import AU_M, SOLAR_CONSTANT_W_M2, VEGA_ZERO_POINT_W_M2
 from .errors import InputError
 
 #: Flag bits of a measurement.
@@ -84,7 +85,7 @@ def magnitude_from_irradiance(irradiance_w_m2: np.ndarray) -> np.ndarray:
     """Apparent magnitude -2.5 log10(I / I_0), I_0 = 2.518e-8 W/m^2 (2.108); NaN where I <= 0."""
     i = np.asarray(irradiance_w_m2, dtype=np.float64)
     with np.errstate(divide="ignore", invalid="ignore"):
-        return np.where(i > 0, -2.5 * np.log10(np.where(i > 0, i, 1.0) / spectra.I0_W_M2), np.nan)
+        return np.where(i > 0, -2.5 * np.log10(np.where(i > 0, i, 1.0) / VEGA_ZERO_POINT_W_M2), np.nan)
 
 
 def measure(mean_object_e: np.ndarray, background_e_per_pix: np.ndarray, telescope: ccd.Telescope,
@@ -240,7 +241,7 @@ def lambert_sphere_irradiance(r_obj_m: np.ndarray, r_sun_m: np.ndarray, r_obs_m:
     cphi = np.einsum("...i,...i->...", to_sun, to_obs) / (np.linalg.norm(to_sun, axis=-1) * d)
     phi = np.arccos(np.clip(cphi, -1.0, 1.0))
     phase = 2.0 / (3.0 * np.pi ** 2) * (np.sin(phi) + (np.pi - phi) * np.cos(phi))
-    i_sun = spectra.I_SUN_W_M2 * (units.AU_M / np.linalg.norm(to_sun, axis=-1)) ** 2
+    i_sun = SOLAR_CONSTANT_W_M2 * (AU_M / np.linalg.norm(to_sun, axis=-1)) ** 2
     return i_sun * np.asarray(f_sun) * np.asarray(albedo_area_m2) * phase / d ** 2
 
 

@@ -59,6 +59,7 @@ import numpy as np
 from scipy import ndimage
 
 from . import ccd, spectra
+from .constants import ARCSEC_PER_RAD, VEGA_ZERO_POINT_W_M2
 from .errors import InputError
 from .paths import TABLE_DIR
 
@@ -67,27 +68,41 @@ TERMS = ("airglow", "light_pollution", "twilight", "starlight", "moonlight", "zo
 NATURAL_ZENITH_MPSAS = 22.0
 #: Default airglow zenith brightness, V mag/arcsec^2 (see module docstring).
 AIRGLOW_ZENITH_MPSAS = 23.0
-ARCSEC2_PER_SR = (648000.0 / math.pi) ** 2
+ARCSEC2_PER_SR = ARCSEC_PER_RAD ** 2
 #: Mie parameters of thesis 2.89 (centres of Daniels' recommended ranges).
 MIE_A1, MIE_A2, MIE_PSI1_RAD, MIE_PSI2_RAD = 75.0, 0.015, math.radians(15.0), math.radians(50.0)
 #: V-band extinction used to dim a low Moon beyond the table, mag/airmass (Krag's 550 nm value).
 K_V = 0.11
 #: Mean obliquity of the ecliptic at J2000 (IAU 2006), rad.
 OBLIQUITY_J2000_RAD = math.radians(84381.406 / 3600.0)
-_PATAT_GAMMA_MAX_DEG = 95.0 + 1.518 / (2 * 0.057)     # vertex of the Patat parabola, 108.3 deg
+#: Upper bound of the Pickering airmass (38.1 at the horizon; :data:`lcsim_core.ccd.AIRMASS_MAX`), used
+#: for the skip bounds of the airmass-proportional terms.
+AIRMASS_BOUND = ccd.AIRMASS_MAX
+
+
+@lru_cache(maxsize=None)
+def _patat():
+    """(c0, c1, c2, gamma0_deg, gamma_max_deg) of the Patat V-band fit (data/tables/twilight_patat_v.csv);
+    gamma_max is the vertex of the parabola (108.3 deg), where the fit stops rising."""
+    path = TABLE_DIR / "twilight_patat_v.csv"
+    with open(path) as f:
+        rows = [line.strip().split(",") for line in f if line.strip() and not line.startswith("#")]
+    row = dict(zip(rows[0], rows[1]))
+    c0, c1, c2, g0 = (float(row[k]) for k in ("c0", "c1", "c2", "gamma0_deg"))
+    return c0, c1, c2, g0, g0 - c1 / (2.0 * c2)
 
 
 # --------------------------------------------------------------------------- unit conversions
 def mpsas_to_radiance(mpsas: np.ndarray) -> np.ndarray:
     """Surface brightness [mag/arcsec^2] -> radiance [W m^-2 sr^-1] (ERRATA 2.75)."""
-    return spectra.I0_W_M2 * 10.0 ** (-0.4 * np.asarray(mpsas, dtype=np.float64)) * ARCSEC2_PER_SR
+    return VEGA_ZERO_POINT_W_M2 * 10.0 ** (-0.4 * np.asarray(mpsas, dtype=np.float64)) * ARCSEC2_PER_SR
 
 
 def radiance_to_mpsas(radiance_w_m2_sr: np.ndarray) -> np.ndarray:
     """Radiance [W m^-2 sr^-1] -> surface brightness [mag/arcsec^2]; inf for 0."""
     r = np.asarray(radiance_w_m2_sr, dtype=np.float64)
     with np.errstate(divide="ignore"):
-        return -2.5 * np.log10(r / (spectra.I0_W_M2 * ARCSEC2_PER_SR))
+        return -2.5 * np.log10(r / (VEGA_ZERO_POINT_W_M2 * ARCSEC2_PER_SR))
 
 
 def s10_to_mpsas(s10: np.ndarray) -> np.ndarray:
@@ -208,6 +223,12 @@ def _zodi_fine():
             + (1 - wi) * wj * logv[i, j + 1] + wi * wj * logv[i + 1, j + 1])
 
 
+@lru_cache(maxsize=None)
+def _zodi_max_s10() -> float:
+    """Largest value of the Roach table, S10 (1.63e8 near the Sun): the zodiacal term's skip bound."""
+    return float(10.0 ** _zodi_table()[2].max())
+
+
 def zodiacal_s10(ecl_lat_rad: np.ndarray, dlon_from_sun_rad: np.ndarray) -> np.ndarray:
     """Zodiacal light [S10] from the Roach table at |beta| and |lambda - lambda_sun| (log-linear interpolation).
 
@@ -222,15 +243,16 @@ def zodiacal_s10(ecl_lat_rad: np.ndarray, dlon_from_sun_rad: np.ndarray) -> np.n
 
 def twilight_zenith_mpsas(solar_zenith_rad: np.ndarray) -> np.ndarray:
     """Patat et al. (2006) V-band total zenith brightness (thesis 2.85), clamped to 95 <= gamma <= 108.3 deg."""
-    g = np.clip(np.degrees(np.asarray(solar_zenith_rad, dtype=np.float64)), 95.0, _PATAT_GAMMA_MAX_DEG) - 95.0
-    return 11.84 + 1.518 * g - 0.057 * g * g
+    c0, c1, c2, g0, gmax = _patat()
+    g = np.clip(np.degrees(np.asarray(solar_zenith_rad, dtype=np.float64)), g0, gmax) - g0
+    return c0 + c1 * g + c2 * g * g
 
 
 def twilight_excess_radiance(solar_zenith_rad: np.ndarray) -> np.ndarray:
     """Twilight radiance at the zenith above the natural night sky, W m^-2 sr^-1 (0 past 108.3 deg)."""
     z = np.asarray(solar_zenith_rad, dtype=np.float64)
     ex = mpsas_to_radiance(twilight_zenith_mpsas(z)) - mpsas_to_radiance(NATURAL_ZENITH_MPSAS)
-    return np.where(np.degrees(z) < _PATAT_GAMMA_MAX_DEG, np.maximum(ex, 0.0), 0.0)
+    return np.where(np.degrees(z) < _patat()[4], np.maximum(ex, 0.0), 0.0)
 
 
 # --------------------------------------------------------------------------- geometry
@@ -388,17 +410,17 @@ class SkyModel:
     # ---- term evaluators: (bound e-/pix/s, function returning e-/pix/s)
     def _airglow(self, g, x):
         z = self.k_ground * float(mpsas_to_radiance(self.airglow_zenith_mpsas))
-        return z * 40.0, lambda: z * x
+        return z * AIRMASS_BOUND, lambda: z * x
 
     def _light_pollution(self, g, x):
         ex = max(float(mpsas_to_radiance(self.zenith_mpsas) - mpsas_to_radiance(NATURAL_ZENITH_MPSAS)), 0.0)
         z = self.k_ground * ex
-        return z * 40.0, lambda: z * x
+        return z * AIRMASS_BOUND, lambda: z * x
 
     def _twilight(self, g, x):
         tw = twilight_excess_radiance(g.sun_zenith_rad)
         z = self.k_ground * tw
-        return float(np.max(z, initial=0.0)) * 40.0, lambda: z * x
+        return float(np.max(z, initial=0.0)) * AIRMASS_BOUND, lambda: z * x
 
     def _starlight(self, g, x):
         from . import starmap
@@ -434,7 +456,7 @@ class SkyModel:
         if g.ecl_lat_rad is None:
             raise InputError("the zodiacal term needs ecliptic coordinates of the line of sight", field="ecl_lat_rad")
         k = self.k_s10
-        return (k * float(self.telescope.bint(0.0)) * 1.63e8,
+        return (k * float(self.telescope.bint(0.0)) * _zodi_max_s10(),
                 lambda: k * self._bint_x(x) * zodiacal_s10(g.ecl_lat_rad, g.dlon_sun_rad))
 
     def _bint_x(self, x: np.ndarray) -> np.ndarray:

@@ -22,14 +22,10 @@ from functools import lru_cache
 import numpy as np
 from scipy import constants as _c
 
-from . import units as _units
+from .constants import SOLAR_CONSTANT_W_M2, VEGA_ZERO_POINT_W_M2
 from .errors import InputError
 from .paths import TABLE_DIR
 
-#: Solar constant (total solar irradiance at 1 AU), W/m^2.
-I_SUN_W_M2 = _units.SOLAR_CONSTANT_W_M2
-#: Magnitude-zero irradiance of the project's magnitude system (lcsim_core.units), W/m^2.
-I0_W_M2 = _units.VEGA_ZERO_POINT_W_M2
 #: Wavelength bin width of the common grid, nm.
 DLAMBDA_NM = 5.0
 

@@ -24,6 +24,7 @@ from astropy.time import Time
 from astropy.utils import iers
 from astropy.utils.exceptions import AstropyWarning
 
+from .constants import ARCSEC_PER_RAD, OMEGA_EARTH, WGS84_A_M
 from .errors import InputError
 
 __all__ = ["as_time", "time_grid", "et", "jd_utc", "jd_tt", "gmst_rad", "check_eop", "quiet_eop",
@@ -32,9 +33,9 @@ __all__ = ["as_time", "time_grid", "et", "jd_utc", "jd_tt", "gmst_rad", "check_e
 J2000_JD = 2451545.0
 """Julian date of the J2000.0 epoch (TDB/TT), days."""
 
-# Earth rotation rate: 15.04107 arcsec per second of UT1; equatorial surface speed 465.1 m/s.
-_ROT_ARCSEC_PER_S = 15.04107
-_EQUATOR_M_PER_S = 465.1
+# Earth rotation: arcsec per second of UT1 (15.041) and equatorial surface speed (465.1 m/s).
+_ROT_ARCSEC_PER_S = OMEGA_EARTH * ARCSEC_PER_RAD
+_EQUATOR_M_PER_S = OMEGA_EARTH * WGS84_A_M
 
 
 class EOPWarning(UserWarning):

@@ -19,12 +19,7 @@ __all__ = ["SOLAR_CONSTANT_W_M2", "VEGA_ZERO_POINT_W_M2", "AU_M", "irradiance_fr
            "normalized_from_irradiance", "apparent_magnitude", "irradiance_from_magnitude",
            "magnitude_from_normalized", "normalized_from_magnitude"]
 
-#: Mean total solar irradiance at 1 au, W/m² (thesis 2.30; IAU 2015 B3 nominal 1361 W/m²).
-SOLAR_CONSTANT_W_M2 = 1361.0
-#: Irradiance of a magnitude-0 source (Vega), W/m² (thesis 2.31).
-VEGA_ZERO_POINT_W_M2 = 2.518021002e-8
-#: Astronomical unit, m (IAU 2012 exact).
-AU_M = 149_597_870_700.0
+from lcsim_core.constants import AU_M, SOLAR_CONSTANT_W_M2, VEGA_ZERO_POINT_W_M2   # noqa: E402 (sources there)
 
 
 def _positive(x, name: str) -> np.ndarray:

@@ -21,6 +21,7 @@ import numpy as np
 import astropy.units as u
 from astropy.coordinates import EarthLocation
 
+from lcsim_core.constants import ARCSEC_PER_RAD
 from lcsim_core.errors import InputError
 
 if sys.version_info >= (3, 11):
@@ -28,7 +29,6 @@ if sys.version_info >= (3, 11):
 else:  # pragma: no cover - exercised on Python 3.10 only
     import tomli as tomllib
 
-ARCSEC_PER_RAD = 180.0 / math.pi * 3600.0
 #: Relative tolerance between a given pixel scale and pixel_size / focal_length.
 PIXEL_SCALE_RTOL = 5e-3
 #: Relative tolerance between a given focal length and f_number * aperture.

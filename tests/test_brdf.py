@@ -8,6 +8,7 @@ import pytest
 from scipy.integrate import dblquad
 
 from lcsim_core import brdf as B
+from lcsim_core.constants import SUN_ANGULAR_RADIUS_RAD
 from lcsim_core.errors import InputError
 
 
@@ -167,7 +168,7 @@ GRID = [
     ("cook_torrance", {"C_d": [0.0, 0.6], "C_s": [0.05, 0.4], "roughness": [0.05, 0.5, 1.0]}),
     ("oren_nayar", {"C_d": [1.0], "roughness": [0.0, 0.3, 1.0]}),
     ("ashikhmin_shirley", {"C_d": [0.0, 0.7], "C_s": [0.05, 0.3], "n_u": [1, 100, 10000]}),
-    ("lambert_mirror", {"C_d": [0.3], "C_s": [0.7], "width_rad": [B.SUN_ANGULAR_RADIUS_RAD, 0.1]}),
+    ("lambert_mirror", {"C_d": [0.3], "C_s": [0.7], "width_rad": [SUN_ANGULAR_RADIUS_RAD, 0.1]}),
     ("gaussian_panel", {"C_d": [0.0, 0.2], "C_s": [0.8], "sigma": [0.02, 0.3, 1.0]}),
 ]
 

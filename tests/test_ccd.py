@@ -7,6 +7,7 @@ from scipy import integrate, special, stats
 from scipy.optimize import minimize_scalar
 
 from lcsim_core import ccd, spectra
+from lcsim_core.constants import SOLAR_CONSTANT_W_M2, VEGA_ZERO_POINT_W_M2
 from lcsim_core.paths import TABLE_DIR
 
 
@@ -55,7 +56,7 @@ def test_solar_and_stellar_zero_points_agree():
     nearly the same counts: the two spectra were normalised independently (solar constant vs the
     Bessell V zero point), so agreement within 10 % checks both normalisations and the colours."""
     t = pogs_like()
-    assert float(t.sint(0.0)) * spectra.I0_W_M2 == pytest.approx(float(t.bint(0.0)), rel=0.10)
+    assert float(t.sint(0.0)) * VEGA_ZERO_POINT_W_M2 == pytest.approx(float(t.bint(0.0)), rel=0.10)
 
 
 # Bessell (1990, PASP 102, 1181) Johnson-Cousins V passband (photon-counting response), nm -> relative
@@ -73,11 +74,11 @@ def test_zero_magnitude_star_and_sun_through_the_v_band():
     v = np.interp(wl, _BESSELL_V[:, 0], _BESSELL_V[:, 1], left=0.0, right=0.0)
     n_ph = np.sum(spectra.zero_mag_star() * v * spectra.photons_per_joule()) * spectra.DLAMBDA_NM
     assert n_ph * 1e-4 == pytest.approx(8.8e5, rel=0.05)
-    sun = spectra.solar_irradiance() * (spectra.I_SUN_W_M2 / spectra.SOLAR_SPECTRUM_TOTAL_W_M2)   # 1361 W/m^2 in all
+    sun = spectra.solar_irradiance() * (SOLAR_CONSTANT_W_M2 / spectra.SOLAR_SPECTRUM_TOTAL_W_M2)   # 1361 W/m^2 in all
     m_sun_v = -2.5 * math.log10(np.sum(sun * v * wl) / np.sum(spectra.zero_mag_star() * v * wl))
     assert m_sun_v == pytest.approx(-26.76, abs=0.03)
     # and the magnitude system's I_0 (bolometric, IAU 2015 B2) puts the Sun at -26.83: within 0.1 mag of V
-    assert -2.5 * math.log10(spectra.I_SUN_W_M2 / spectra.I0_W_M2) == pytest.approx(m_sun_v, abs=0.1)
+    assert -2.5 * math.log10(SOLAR_CONSTANT_W_M2 / VEGA_ZERO_POINT_W_M2) == pytest.approx(m_sun_v, abs=0.1)
 
 
 def test_extinction_reduces_counts_by_the_v_band_coefficient():

@@ -6,6 +6,7 @@ import pytest
 from scipy.optimize import brentq
 
 from lcsim_core import observe, spectra, units
+from lcsim_core.constants import SOLAR_CONSTANT_W_M2, VEGA_ZERO_POINT_W_M2
 from tests.test_ccd import pogs_like
 
 N = 10_000
@@ -47,7 +48,7 @@ def test_random_centroids_normalised_residuals(rng):
 def test_light_curve_recovers_irradiance_and_magnitude(rng):
     tel = pogs_like()
     mag = np.linspace(12.5, 15.5, 2000)            # brighter than ~11.5 saturates POGS in 10 s
-    irr = spectra.I0_W_M2 * 10 ** (-0.4 * mag)
+    irr = VEGA_ZERO_POINT_W_M2 * 10 ** (-0.4 * mag)
     lc = observe.simulate_light_curve(irr, tel, rng, background_e_per_pix_s=2.0, airmass=1.5)
     ok = lc.flags == 0
     assert ok.mean() > 0.99
@@ -107,7 +108,7 @@ def test_lambert_sphere_matches_a_facet_integration():
         a = math.radians(phase_deg)
         s = np.array([1.0, 0.0, 0.0])
         o = np.array([math.cos(a), math.sin(a), 0.0])
-        ref = spectra.I_SUN_W_M2 * rho / np.pi * np.sum(np.clip(n @ s, 0, None) * np.clip(n @ o, 0, None) * dA) / d ** 2
+        ref = SOLAR_CONSTANT_W_M2 * rho / np.pi * np.sum(np.clip(n @ s, 0, None) * np.clip(n @ o, 0, None) * dA) / d ** 2
         got = observe.lambert_sphere_irradiance(np.zeros(3), s * 1.496e11, o * d, rho * math.pi * R * R)
         assert got == pytest.approx(ref, rel=2e-3)
         # the solar irradiance at the object's own distance from the Sun (1 AU here; inverse square)

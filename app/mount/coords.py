@@ -34,10 +34,9 @@ import erfa
 import numpy as np
 
 from app.mount.errors import ProtocolError
+from lcsim_core.constants import SIDEREAL_RATE  # noqa: F401 (rate of sidereal time, rad/s; used here and by the simulator)
 
 TWO_PI = 2.0 * math.pi
-#: Rate of apparent sidereal time, rad per SI second (sidereal day 86164.0905 s).
-SIDEREAL_RATE = TWO_PI / 86164.0905
 
 
 def wrap_pi(a):

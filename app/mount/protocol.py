@@ -15,12 +15,11 @@ from app.mount.capabilities import Capabilities, capabilities
 from app.mount.coords import format_dec, format_ra, parse_dec, parse_ra
 from app.mount.errors import MountRefused, ProtocolError
 from app.mount.transport import Reply, Transport
+from lcsim_core.constants import SIDEREAL_SECOND  # noqa: F401 (also used by the simulator)
 
 #: ``:GT#`` tracking frequencies (Hz of the 60 Hz-based LX200 drive) per mode.
 TRACK_HZ = {"sidereal": 60.1, "solar": 60.0, "lunar": 57.9}
 _TRACK_CMD = {"sidereal": ":TQ#", "lunar": ":TL#", "solar": ":TS#"}
-#: One sidereal second in SI seconds.
-SIDEREAL_SECOND = 0.9972695663
 
 
 class LX200:
