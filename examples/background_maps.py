@@ -31,7 +31,7 @@ def hemisphere(n_az: int = 181, n_z: int = 46):
 
 def maps(station, t, AZ, Z):
     """Per-term electrons per pixel per exposure on the (az, zenith) grid at time t (no auto-skip)."""
-    tel = ccd.Telescope.from_station(station)
+    tel = station.telescope
     b = sky.background_counts(station, [t], AZ.reshape(-1, 1), (np.pi / 2 - Z).reshape(-1, 1), skip_fraction=0)
     c = b.counts(tel.integration_time_s)
     return {k: v.reshape(AZ.shape) for k, v in c.items()}, b.skipped

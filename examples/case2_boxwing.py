@@ -51,7 +51,7 @@ def main(argv=None) -> int:
     rng = np.random.default_rng(a.seed)
 
     st = load_station("POGS")
-    tel = ccd.Telescope.from_station(st)
+    tel = st.telescope
     dt = tel.integration_time_s
     t_start = Time("2022-12-09T08:00:00", scale="utc") + np.arange(a.n) * dt * u.s
     t = t_start + 0.5 * dt * u.s                                          # everything at mid-exposure

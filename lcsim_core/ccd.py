@@ -19,8 +19,7 @@ Units: SI, angles in rad unless the name says otherwise; electrons (e-) and ADU.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, fields
-from functools import cached_property, lru_cache
+from functools import lru_cache
 
 import numpy as np
 from scipy import special
@@ -28,149 +27,8 @@ from scipy import special
 from . import spectra
 from .constants import ARCSEC_PER_RAD
 from .errors import InputError
+from .station import AIRMASS_MAX, FWHM_PER_SIGMA, LAMBDA_REF_M, Telescope  # the one telescope type (lcsim_core.station)
 
-#: Reference wavelength for diffraction and the PSF, m.
-LAMBDA_REF_M = 550e-9
-#: Largest airmass the count-conversion grid covers (Pickering's airmass is 38.1 at the horizon and
-#: finite below it, clamped): the grid of :meth:`Telescope.sint_fast` and the sky model's skip bounds.
-AIRMASS_MAX = 40.0
-#: Ratio FWHM / sigma of a Gaussian, 2 sqrt(2 ln 2).
-FWHM_PER_SIGMA = 2.0 * math.sqrt(2.0 * math.log(2.0))
-
-
-@dataclass(frozen=True)
-class Telescope:
-    """Telescope + CCD parameters (SI; read noise as a standard deviation in e-).
-
-    ``bias_adu`` is the electronic pedestal added to every pixel before the ADC (so read noise
-    is not clipped at zero); it is subtracted again by the measurement functions and written to
-    FITS headers.
-    """
-
-    aperture_m: float
-    obstruction_m: float
-    focal_length_m: float
-    pixel_scale_arcsec: float
-    pixels: tuple[int, int]
-    gain_e_per_adu: float
-    dark_current_e_per_s: float
-    read_noise_e: float
-    seeing_fwhm_arcsec: float
-    integration_time_s: float
-    full_well_e: float
-    adc_bits: int
-    qe_curve: str = "krag"
-    bias_adu: float = 100.0
-
-    def __post_init__(self):
-        positive = ("aperture_m", "focal_length_m", "pixel_scale_arcsec", "gain_e_per_adu", "seeing_fwhm_arcsec",
-                    "integration_time_s", "full_well_e")
-        for name in positive:
-            v = getattr(self, name)
-            if not (isinstance(v, (int, float, np.floating)) and math.isfinite(v) and v > 0):
-                raise InputError(f"must be a positive number, got {v!r}", field=name)
-        for name in ("obstruction_m", "dark_current_e_per_s", "read_noise_e", "bias_adu"):
-            v = getattr(self, name)
-            if not (math.isfinite(v) and v >= 0):
-                raise InputError(f"must be a number >= 0, got {v!r}", field=name)
-        if self.obstruction_m >= self.aperture_m:
-            raise InputError(f"central obstruction {self.obstruction_m} m must be smaller than the aperture "
-                             f"{self.aperture_m} m", field="obstruction_m")
-        if len(self.pixels) != 2 or min(self.pixels) < 1:
-            raise InputError(f"pixels must be two positive integers, got {self.pixels!r}", field="pixels")
-        if not 1 <= int(self.adc_bits) <= 32:
-            raise InputError(f"adc_bits must be in [1, 32], got {self.adc_bits}", field="adc_bits")
-        spectra.quantum_efficiency(self.qe_curve)                 # unknown curve names fail here
-
-    @classmethod
-    def from_station(cls, station, **overrides) -> "Telescope":
-        """Build from a ``station_config.Station`` (or its ``.telescope``); keywords override fields."""
-        t = getattr(station, "telescope", station)
-        # every field the station's (validated) telescope has; the rest keep their defaults
-        kw = {f.name: getattr(t, f.name) for f in fields(cls) if hasattr(t, f.name)}
-        kw["pixels"] = tuple(kw["pixels"])
-        kw.update(overrides)
-        return cls(**kw)
-
-    # ---- geometry
-    @property
-    def area_eff_m2(self) -> float:
-        """Effective collecting area pi/4 (D^2 - d_obs^2), m^2 (thesis 2.72)."""
-        return math.pi / 4.0 * (self.aperture_m ** 2 - self.obstruction_m ** 2)
-
-    @property
-    def obstruction_ratio(self) -> float:
-        """Linear central obstruction ratio eps = d_obs / D."""
-        return self.obstruction_m / self.aperture_m
-
-    @property
-    def pixel_scale_rad(self) -> float:
-        """Angle spanned by one pixel side, rad."""
-        return self.pixel_scale_arcsec / ARCSEC_PER_RAD
-
-    @property
-    def pixel_solid_angle_sr(self) -> float:
-        """Solid angle of one pixel, sr (1 sr = (648000/pi)^2 arcsec^2, ERRATA 2.75)."""
-        return self.pixel_scale_rad ** 2
-
-    @property
-    def adc_max_adu(self) -> int:
-        """Largest ADC output, 2^bits - 1."""
-        return 2 ** int(self.adc_bits) - 1
-
-    @property
-    def sensor_noise_var_e2(self) -> float:
-        """Per-pixel variance of dark + read + truncation noise for one exposure, e-^2."""
-        g = self.gain_e_per_adu
-        return self.dark_current_e_per_s * self.integration_time_s + self.read_noise_e ** 2 + g * g / 12.0
-
-    # ---- count conversions
-    @cached_property
-    def _qe(self) -> np.ndarray:
-        return spectra.quantum_efficiency(self.qe_curve)
-
-    def sint(self, airmass: float | np.ndarray = 0.0) -> np.ndarray:
-        """SINT (thesis 2.78): e-/s per W/m^2 of sunlight-coloured irradiance at the aperture.
-
-        ``A_eff sum(SUN/S QE ATM(X) lambda/(hc) dlambda)`` with S = 1347.9 W/m^2 the integral of the
-        whole solar spectrum (:data:`lcsim_core.spectra.SOLAR_SPECTRUM_TOTAL_W_M2`), so SUN/S is the
-        spectral distribution of one W/m^2 of sunlight; X = 0 means outside the atmosphere (use it
-        for sky radiances measured at the ground).
-        """
-        return self.area_eff_m2 * spectra.band_rate(spectra.solar_irradiance() / spectra.SOLAR_SPECTRUM_TOTAL_W_M2,
-                                                    self._qe, airmass)
-
-    def bint(self, airmass: float | np.ndarray = 0.0) -> np.ndarray:
-        """BINT (thesis 2.87, with A_eff): e-/s from a V = 0 star (A0V spectrum) at airmass X."""
-        return self.area_eff_m2 * spectra.band_rate(spectra.zero_mag_star(), self._qe, airmass)
-
-    @cached_property
-    def _sint_grid(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        x = np.linspace(0.0, AIRMASS_MAX, 401)
-        return x, self.sint(x), self.bint(x)
-
-    def sint_fast(self, airmass: np.ndarray) -> np.ndarray:
-        """:meth:`sint` interpolated on a 0.1-airmass grid (relative error < 1e-5 for X <= 40)."""
-        x, s, _ = self._sint_grid
-        return np.interp(airmass, x, s)
-
-    def bint_fast(self, airmass: np.ndarray) -> np.ndarray:
-        """:meth:`bint` interpolated on a 0.1-airmass grid."""
-        x, _, b = self._sint_grid
-        return np.interp(airmass, x, b)
-
-    # ---- PSF width
-    def fwhm_arcsec(self, wavelength_m: float = LAMBDA_REF_M, combine: str = "quadrature") -> float:
-        """PSF FWHM in arcsec from seeing and diffraction, see :func:`fwhm_arcsec`."""
-        return fwhm_arcsec(self.seeing_fwhm_arcsec, self.aperture_m, wavelength_m, combine)
-
-    def sigma_pix(self, wavelength_m: float = LAMBDA_REF_M) -> float:
-        """Gaussian PSF standard deviation in pixels (thesis 2.66)."""
-        return self.fwhm_arcsec(wavelength_m) / FWHM_PER_SIGMA / self.pixel_scale_arcsec
-
-    def lambda_over_d_pix(self, wavelength_m: float = LAMBDA_REF_M) -> float:
-        """lambda / D in pixels (the Airy scale)."""
-        return wavelength_m / self.aperture_m / self.pixel_scale_rad
 
 
 def pickering_airmass(zenith_rad: np.ndarray) -> np.ndarray:

@@ -63,6 +63,7 @@ from astropy.time import Time
 from . import attitude as att
 from . import ccd, constraints, frames, observe, orbit, render, units
 from .errors import InputError
+from .station import Telescope
 from .io import save_figure, write_table
 from .paths import MODEL_DIR
 from .plan import STALE_WARN_DAYS
@@ -415,7 +416,7 @@ def _unit_rows(v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return v / n[:, None], n
 
 
-def simulate_exposures(obj: orbit.CatalogObject, scene: Scene, t_mid: Time, station, telescope: ccd.Telescope,
+def simulate_exposures(obj: orbit.CatalogObject, scene: Scene, t_mid: Time, station, telescope: Telescope,
                        rng: np.random.Generator, *, t_ref: Time) -> tuple[Table, render.LightCurveResult | None]:
     """The light curve of one object at mid-exposure times ``t_mid`` (steps 2-7 of the module
     docstring); ``t_ref`` is the attitude epoch. Returns (table, the engine's result or None when
@@ -614,7 +615,7 @@ def simulate_night(plan_or_catalog, station, *, catalog=None, targets=None, star
     for v, name in ((max_objects, "max_objects"), (max_exposures, "max_exposures")):
         if v is not None and int(v) < 1:
             raise InputError(f"{name} must be >= 1", field=name)
-    telescope = ccd.Telescope.from_station(station)
+    telescope = Telescope.from_station(station)
     dt = telescope.integration_time_s
     segs, t_ref, notes = _segments(plan_or_catalog, catalog, targets, start, stop)
     shared: dict = {}

@@ -29,6 +29,7 @@ import numpy as np
 from . import ccd, spectra, units
 from .constants import AU_M, SOLAR_CONSTANT_W_M2, VEGA_ZERO_POINT_W_M2
 from .errors import InputError
+from .station import Telescope
 
 #: Flag bits of a measurement.
 FLAG_SATURATED = 1       #: a pixel in the aperture reached the full well or the ADC maximum
@@ -88,7 +89,7 @@ def magnitude_from_irradiance(irradiance_w_m2: np.ndarray) -> np.ndarray:
         return np.where(i > 0, -2.5 * np.log10(np.where(i > 0, i, 1.0) / VEGA_ZERO_POINT_W_M2), np.nan)
 
 
-def measure(mean_object_e: np.ndarray, background_e_per_pix: np.ndarray, telescope: ccd.Telescope,
+def measure(mean_object_e: np.ndarray, background_e_per_pix: np.ndarray, telescope: Telescope,
             rng: np.random.Generator, *, sint: np.ndarray | float | None = None, psf: str = "gaussian",
             aperture_radius_fwhm: float = 1.0, offsets_pix: tuple[np.ndarray, np.ndarray] | None = None,
             snr_limit: float = 0.0, valid: np.ndarray | None = None) -> Measurement:
@@ -158,7 +159,7 @@ def measure(mean_object_e: np.ndarray, background_e_per_pix: np.ndarray, telesco
                        snr_mean, snr_meas, sigma, bg, full(n_ap), full(frac), flags)
 
 
-def simulate_light_curve(irradiance_w_m2: np.ndarray, telescope: ccd.Telescope, rng: np.random.Generator, *,
+def simulate_light_curve(irradiance_w_m2: np.ndarray, telescope: Telescope, rng: np.random.Generator, *,
                          background_e_per_pix_s: np.ndarray | float = 0.0, airmass: np.ndarray | float = 0.0,
                          valid: np.ndarray | None = None, snr_limit: float = 0.0, psf: str = "gaussian",
                          aperture_radius_fwhm: float = 1.0) -> Measurement:
@@ -184,7 +185,7 @@ def simulate_light_curve(irradiance_w_m2: np.ndarray, telescope: ccd.Telescope, 
 
 def station_light_curve(station, t, az_rad: np.ndarray, el_rad: np.ndarray, irradiance_w_m2: np.ndarray,
                         rng: np.random.Generator, *, valid: np.ndarray | None = None,
-                        telescope: ccd.Telescope | None = None, sky_terms: tuple[str, ...] | None = None,
+                        telescope: Telescope | None = None, sky_terms: tuple[str, ...] | None = None,
                         psf: str = "gaussian") -> tuple[Measurement, "object"]:
     """Stamp-mode light curve of one object seen from ``station`` at times t (n).
 
@@ -196,7 +197,7 @@ def station_light_curve(station, t, az_rad: np.ndarray, el_rad: np.ndarray, irra
     """
     from . import sky
 
-    tel = ccd.Telescope.from_station(station) if telescope is None else telescope
+    tel = Telescope.from_station(station) if telescope is None else telescope
     az = np.atleast_1d(np.asarray(az_rad, dtype=np.float64))
     el = np.atleast_1d(np.asarray(el_rad, dtype=np.float64))
     bg = sky.background_counts(station, t, az[None, :], el[None, :], telescope=tel, terms=sky_terms)
@@ -206,7 +207,7 @@ def station_light_curve(station, t, az_rad: np.ndarray, el_rad: np.ndarray, irra
     return meas, bg
 
 
-def expected_snr(irradiance_w_m2: np.ndarray, telescope: ccd.Telescope, background_e_per_pix_s: np.ndarray,
+def expected_snr(irradiance_w_m2: np.ndarray, telescope: Telescope, background_e_per_pix_s: np.ndarray,
                  airmass: np.ndarray | float = 0.0, aperture_radius_fwhm: float = 1.0) -> np.ndarray:
     """Formula SNR (no sampling) of an object of mean irradiance I, shape of the broadcast inputs.
 
@@ -245,7 +246,7 @@ def lambert_sphere_irradiance(r_obj_m: np.ndarray, r_sun_m: np.ndarray, r_obs_m:
     return i_sun * np.asarray(f_sun) * np.asarray(albedo_area_m2) * phase / d ** 2
 
 
-def make_snr_fn(station, *, telescope: ccd.Telescope | None = None, albedo_area_m2=1.0, sky_terms=None,
+def make_snr_fn(station, *, telescope: Telescope | None = None, albedo_area_m2=1.0, sky_terms=None,
                 aperture_radius_fwhm: float = 1.0, irradiance_fn=None):
     """An ``snr_fn(objects, t, geometry) -> snr (k, n)`` for :func:`lcsim_core.constraints.evaluate` and
     :func:`lcsim_core.plan` (the SNR hook; thesis 2.99).
@@ -260,7 +261,7 @@ def make_snr_fn(station, *, telescope: ccd.Telescope | None = None, albedo_area_
     """
     from . import sky
 
-    tel = ccd.Telescope.from_station(station) if telescope is None else telescope
+    tel = Telescope.from_station(station) if telescope is None else telescope
     model = sky.SkyModel.for_station(station, telescope=tel, terms=sky_terms)
 
     def _albedo(objects, k):

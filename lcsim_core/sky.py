@@ -61,6 +61,7 @@ from scipy import ndimage
 from . import ccd, spectra
 from .constants import ARCSEC_PER_RAD, VEGA_ZERO_POINT_W_M2
 from .errors import InputError
+from .station import Telescope
 from .paths import TABLE_DIR
 
 TERMS = ("airglow", "light_pollution", "twilight", "starlight", "moonlight", "zodiacal")
@@ -111,7 +112,7 @@ def s10_to_mpsas(s10: np.ndarray) -> np.ndarray:
         return 10.0 + 5.0 * math.log10(3600.0) - 2.5 * np.log10(np.asarray(s10, dtype=np.float64))
 
 
-def counts_to_mpsas(rate_e_per_pix_s: np.ndarray, telescope: ccd.Telescope) -> np.ndarray:
+def counts_to_mpsas(rate_e_per_pix_s: np.ndarray, telescope: Telescope) -> np.ndarray:
     """Inverse of the ground-radiance conversion: e-/pix/s -> equivalent mag/arcsec^2 (sunlike colour)."""
     rad = np.asarray(rate_e_per_pix_s, dtype=np.float64) / (telescope.pixel_solid_angle_sr * telescope.sint(0.0))
     return radiance_to_mpsas(rad)
@@ -374,12 +375,12 @@ class Background:
 class SkyModel:
     """Background model for one telescope and site brightness (see module docstring).
 
-    telescope: :class:`lcsim_core.ccd.Telescope`; zenith_mpsas: the site's total moonless zenith
+    telescope: :class:`lcsim_core.Telescope`; zenith_mpsas: the site's total moonless zenith
     brightness; airglow_zenith_mpsas; terms: the terms to use (default all); skip_fraction:
     the automatic-skip threshold as a fraction of the sensor noise variance per pixel (0 disables).
     """
 
-    def __init__(self, telescope: ccd.Telescope, zenith_mpsas: float = NATURAL_ZENITH_MPSAS, *,
+    def __init__(self, telescope: Telescope, zenith_mpsas: float = NATURAL_ZENITH_MPSAS, *,
                  airglow_zenith_mpsas: float = AIRGLOW_ZENITH_MPSAS, terms: tuple[str, ...] | None = None,
                  skip_fraction: float = 0.01, starlight_faint_only: bool = False,
                  starlight_from_mag: float | None = None):
@@ -402,9 +403,9 @@ class SkyModel:
         self._bint_cache = None
 
     @classmethod
-    def for_station(cls, station, telescope: ccd.Telescope | None = None, **kw) -> "SkyModel":
+    def for_station(cls, station, telescope: Telescope | None = None, **kw) -> "SkyModel":
         """Model for a ``station_config.Station`` (its telescope and ``[sky] zenith_mpsas``)."""
-        tel = ccd.Telescope.from_station(station) if telescope is None else telescope
+        tel = Telescope.from_station(station) if telescope is None else telescope
         return cls(tel, station.sky.zenith_mpsas, **kw)
 
     # ---- term evaluators: (bound e-/pix/s, function returning e-/pix/s)
@@ -494,7 +495,7 @@ class SkyModel:
         return Background(out, total, skipped)
 
 
-def background_counts(station, t, az_rad: np.ndarray, el_rad: np.ndarray, *, telescope: ccd.Telescope | None = None,
+def background_counts(station, t, az_rad: np.ndarray, el_rad: np.ndarray, *, telescope: Telescope | None = None,
                       terms: tuple[str, ...] | None = None, skip_fraction: float = 0.01, **model_kw) -> Background:
     """Background rates (e-/pix/s) for pointings (az, el) in rad, shape (..., n), at times t (n).
 

@@ -38,6 +38,7 @@ from astropy.wcs import WCS
 
 from . import ccd, starmap
 from .errors import InputError
+from .station import Telescope
 from .io import atomic_path
 
 TRACKING_MODES = ("sidereal", "rate")
@@ -76,7 +77,7 @@ class Frame:
     stars: dict[str, np.ndarray]
 
 
-def saturate_adu(telescope: ccd.Telescope) -> int:
+def saturate_adu(telescope: Telescope) -> int:
     """The SATURATE level [ADU]: a pixel clipped at the full well reads ``full_well / g + bias`` give or take
     the read noise, so the level is that less 3 sigma of read noise, or the ADC maximum if lower."""
     g = telescope.gain_e_per_adu
@@ -84,7 +85,7 @@ def saturate_adu(telescope: ccd.Telescope) -> int:
     return int(min(telescope.adc_max_adu, well))
 
 
-def frame_wcs(ra_rad: float, dec_rad: float, telescope: ccd.Telescope) -> WCS:
+def frame_wcs(ra_rad: float, dec_rad: float, telescope: Telescope) -> WCS:
     """TAN WCS of the sensor centred on (ra, dec), north up, east left (see module docstring)."""
     nx, ny = telescope.pixels
     w = WCS(naxis=2)
@@ -137,7 +138,7 @@ def _add(acc: np.ndarray, idx: np.ndarray, w: np.ndarray) -> None:
         np.add.at(flat, idx, w)
 
 
-def synthesize_frame(telescope: ccd.Telescope, rng: np.random.Generator, *, ra_rad: float, dec_rad: float,
+def synthesize_frame(telescope: Telescope, rng: np.random.Generator, *, ra_rad: float, dec_rad: float,
                      t_start, exposure_s: float | None = None, tracking: str = "sidereal",
                      object_e: float = 0.0, object_xy: tuple[float, float] | None = None,
                      object_rate_pix_s: tuple[float, float] = (0.0, 0.0), background_e_per_pix: float | np.ndarray = 0.0,
@@ -282,7 +283,7 @@ def sky_rate_pix_s(wcs: WCS, ra_rad: np.ndarray, dec_rad: np.ndarray, dt_s: floa
 
 def object_frame(station, rng: np.random.Generator, *, t_start, ra_rad: np.ndarray, dec_rad: np.ndarray,
                  az_rad: float, el_rad: float, irradiance_w_m2: float, tracking: str = "rate",
-                 telescope: ccd.Telescope | None = None, object_name: str = "", stars: bool = True,
+                 telescope: Telescope | None = None, object_name: str = "", stars: bool = True,
                  sky_kw: dict | None = None, norad_id: int | None = None,
                  faint_stars_to_mag: float | None = None) -> Frame:
     """One frame of an object for a night simulation: pointing, rates, counts and sky from geometry.
@@ -300,7 +301,7 @@ def object_frame(station, rng: np.random.Generator, *, t_start, ra_rad: np.ndarr
     from . import sky
     from .time import as_time
 
-    tel = ccd.Telescope.from_station(station) if telescope is None else telescope
+    tel = Telescope.from_station(station) if telescope is None else telescope
     dt = tel.integration_time_s
     t0 = as_time(t_start)
     ra = np.asarray(ra_rad, dtype=np.float64).ravel()

@@ -1,5 +1,8 @@
 """Ground-station presets (TOML files) and their validating loader.
 
+The types (:class:`Station`, :class:`Telescope`, ...) are the core's, from :mod:`lcsim_core.station`;
+this package only finds station files and parses them into those types.
+
 A station file has the sections ``[station]``, ``[constraints]``,
 ``[telescope]``, ``[sky]`` and ``[mount]``; every field is checked for type,
 unit range and consistency, and a bad one raises

@@ -1,4 +1,4 @@
-"""Load and validate station files (TOML).
+"""Load and validate station files (TOML) into the core's station types (:mod:`lcsim_core.station`).
 
 Every field is declared once in :data:`SCHEMA` with its type, unit, allowed
 range and default; the loader rejects unknown keys, wrong types, missing
@@ -13,16 +13,15 @@ import math
 import os
 import re
 import sys
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
-import astropy.units as u
-from astropy.coordinates import EarthLocation
 
 from lcsim_core.constants import ARCSEC_PER_RAD
 from lcsim_core.errors import InputError
+from lcsim_core.station import Constraints, HorizonMask, Mount, Sky, Station, Telescope
 
 if sys.version_info >= (3, 11):
     import tomllib
@@ -132,115 +131,6 @@ SCHEMA: dict[str, dict[str, Field]] = {
 }
 #: Sections that must be present; [mount] is optional (a planning-only station).
 REQUIRED_SECTIONS = ("station", "constraints", "telescope", "sky")
-
-
-# --------------------------------------------------------------------------- model
-@dataclass(frozen=True)
-class HorizonMask:
-    """Azimuth-dependent minimum elevation (terrain or dome), interpolated linearly and periodically.
-
-    ``az_deg``/``el_deg`` are the profile points (azimuth from North, clockwise).
-    Calling the mask with azimuths in radians returns the minimum elevation in radians.
-    """
-
-    az_deg: tuple[float, ...]
-    el_deg: tuple[float, ...]
-
-    def __call__(self, az_rad: np.ndarray) -> np.ndarray:
-        az = np.degrees(np.asarray(az_rad, dtype=float)) % 360.0
-        return np.radians(np.interp(az, self.az_deg, self.el_deg, period=360.0))
-
-
-@dataclass(frozen=True)
-class Constraints:
-    """Observer constraints (thesis 2.5.7): degrees, dimensionless SNR."""
-
-    min_elevation_deg: float
-    moon_exclusion_deg: float
-    snr_limit: float
-    sun_altitude_max_deg: float = -12.0
-    horizon_mask: HorizonMask | None = None
-
-    def elevation_limit_rad(self, az_rad: np.ndarray) -> np.ndarray:
-        """Minimum usable elevation (rad) at each azimuth (rad): the larger of the fixed limit and the mask."""
-        base = np.full(np.shape(az_rad), math.radians(self.min_elevation_deg))
-        if self.horizon_mask is None:
-            return base
-        return np.maximum(base, self.horizon_mask(az_rad))
-
-
-@dataclass(frozen=True)
-class Telescope:
-    """Telescope and CCD (SI units; read noise as a standard deviation in electrons)."""
-
-    aperture_m: float
-    obstruction_m: float
-    focal_length_m: float
-    f_number: float
-    pixel_size_m: float
-    pixels: tuple[int, int]
-    pixel_scale_arcsec: float
-    gain_e_per_adu: float
-    dark_current_e_per_s: float
-    read_noise_e: float
-    seeing_fwhm_arcsec: float
-    integration_time_s: float
-    full_well_e: float
-    adc_bits: int
-    qe_curve: str
-
-    @property
-    def collecting_area_m2(self) -> float:
-        """Unobstructed collecting area pi/4 (D^2 - d^2) in m^2."""
-        return math.pi / 4.0 * (self.aperture_m ** 2 - self.obstruction_m ** 2)
-
-    @property
-    def fov_deg(self) -> tuple[float, float]:
-        """Field of view (x, y) in degrees."""
-        return (self.pixels[0] * self.pixel_scale_arcsec / 3600.0, self.pixels[1] * self.pixel_scale_arcsec / 3600.0)
-
-
-@dataclass(frozen=True)
-class Sky:
-    """Site sky brightness: zenith surface brightness for light pollution (mag/arcsec^2)."""
-
-    zenith_mpsas: float
-
-
-@dataclass(frozen=True)
-class Mount:
-    """Mount serial settings and pointing limits."""
-
-    port: str
-    model: str
-    slew_rate_deg_s: float
-    baudrate: int = 9600
-    bytesize: int = 8
-    parity: str = "N"
-    stopbits: float = 1
-    timeout_s: float = 5.0
-    sun_exclusion_deg: float = 30.0
-
-
-@dataclass(frozen=True)
-class Station:
-    """A ground station: WGS-84 location, constraints, telescope, sky, mount (optional)."""
-
-    name: str
-    lat_deg: float
-    lon_deg: float
-    height_m: float
-    constraints: Constraints
-    telescope: Telescope
-    sky: Sky
-    mount: Mount | None = None
-    source: str = "<memory>"
-    location: EarthLocation = field(init=False, repr=False, compare=False)
-
-    def __post_init__(self):
-        loc = EarthLocation.from_geodetic(self.lon_deg * u.deg, self.lat_deg * u.deg, self.height_m * u.m,
-                                          ellipsoid="WGS84")
-        object.__setattr__(self, "location", loc)
 
 
 # --------------------------------------------------------------------------- loading

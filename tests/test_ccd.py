@@ -9,6 +9,7 @@ from scipy.optimize import minimize_scalar
 from lcsim_core import ccd, spectra
 from lcsim_core.constants import SOLAR_CONSTANT_W_M2, VEGA_ZERO_POINT_W_M2
 from lcsim_core.paths import TABLE_DIR
+from lcsim_core.station import Telescope
 
 
 def pogs_like(**kw):
@@ -17,7 +18,7 @@ def pogs_like(**kw):
                 pixels=(4096, 4096), gain_e_per_adu=1.0, dark_current_e_per_s=3.0, read_noise_e=3.0,
                 seeing_fwhm_arcsec=1.5, integration_time_s=10.0, full_well_e=1e5, adc_bits=16)
     base.update(kw)
-    return ccd.Telescope(**base)
+    return Telescope(**base)
 
 
 def test_effective_area_and_pixel_solid_angle():
@@ -29,7 +30,9 @@ def test_effective_area_and_pixel_solid_angle():
 
 def test_station_preset_builds_the_same_telescope():
     from station_config import load_station
-    t = ccd.Telescope.from_station(load_station("POGS"))
+    t = load_station("POGS").telescope
+    assert type(t) is Telescope and Telescope.from_station(load_station("POGS")) == t   # one telescope type
+    assert t.f_number == pytest.approx(7.2, rel=1e-12) and t.pixel_size_m == 9.009e-6
     assert t.area_eff_m2 == pytest.approx(pogs_like().area_eff_m2, rel=1e-9)
     assert t.read_noise_e == 3.0 and t.pixels == (4096, 4096)
 

@@ -61,7 +61,7 @@ def _independent_counts(tab, station, catalog):
     ihat = (4.0 * C_D / np.pi * np.clip(L @ normals.T, 0, None) * np.clip(O @ normals.T, 0, None)).sum(axis=1)
     irr = 1361.0 * ihat / d_obs ** 2 * (AU_M / d_sun) ** 2
     el = (sat - site).at(t).altaz()[0].radians
-    tel = ccd.Telescope.from_station(station)
+    tel = station.telescope
     counts = irr * tel.sint(ccd.pickering_airmass(np.pi / 2 - el)) * tel.integration_time_s
     sun_alt = (eph["earth"] + site).at(t).observe(eph["sun"]).apparent().altaz()[0].degrees
     return ihat, counts, sun_alt

@@ -6,6 +6,7 @@ import pytest
 from scipy.optimize import brentq
 
 from lcsim_core import observe, spectra, units
+from lcsim_core.station import Telescope
 from lcsim_core.constants import SOLAR_CONSTANT_W_M2, VEGA_ZERO_POINT_W_M2
 from tests.test_ccd import pogs_like
 
@@ -145,7 +146,7 @@ def test_snr_hook_in_the_constraints():
     irr = observe.lambert_sphere_irradiance(g.r_obj_m[k, n], fr.r_sun_m[n], fr.r_obs_m[n], 1.0, g.f_sun[k, n])
     from lcsim_core import sky, ccd
     bg = sky.background_counts(st, t[n:n + 1], np.array([g.az_rad[k, n]]), np.array([g.el_rad[k, n]])).total
-    tel = ccd.Telescope.from_station(st)
+    tel = Telescope.from_station(st)
     ref = observe.expected_snr(irr, tel, bg[0], airmass=ccd.pickering_airmass(np.pi / 2 - g.el_rad[k, n]))
     assert snr[k, n] == pytest.approx(float(ref), rel=1e-6)
     assert np.all(snr[~g.candidate] == 0)
@@ -166,7 +167,7 @@ def test_station_light_curve_uses_the_sky_model(rng):
     m, bg = observe.station_light_curve(st, t, az, el, irr, np.random.default_rng(5))
     ref = sky.background_counts(st, t, az[None], el[None]).total[0] * 10.0
     np.testing.assert_allclose(m.background_e_per_pix, ref, rtol=1e-12)
-    tel = ccd.Telescope.from_station(st)
+    tel = Telescope.from_station(st)
     np.testing.assert_allclose(m.mean_counts_e, irr * tel.sint(ccd.pickering_airmass(np.pi / 2 - el)) * 10.0,
                                rtol=1e-4)
     assert np.all(m.flags == 0)
