@@ -18,7 +18,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from lcsim_core import ccd, sky                   # noqa: E402
+from lcsim_core import sky                   # noqa: E402
 from lcsim_core.io import save_figure             # noqa: E402
 
 

@@ -35,7 +35,7 @@ def main(argv=None) -> int:
     import astropy.units as u
     from astropy.time import Time
 
-    from lcsim_core import attitude, ccd, constraints, models, observe, orbit, render, units
+    from lcsim_core import attitude, constraints, models, observe, orbit, render, units
     from lcsim_core.io import save_figure, write_table
     from lcsim_core.paths import TLE_DIR
     from station_config import load_station
