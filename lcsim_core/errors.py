@@ -6,10 +6,6 @@ class LcsimError(Exception):
     """Base class for errors the tool reports to the user as one clear line."""
 
 
-class InternalError(LcsimError, RuntimeError):
-    """An internal contract failed (a bug, not the user's input): reported with a traceback."""
-
-
 class InputError(LcsimError, ValueError):
     """Bad user input: a file, a field or an option. The message names where and what was expected."""
 
