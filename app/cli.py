@@ -6,20 +6,27 @@ import is skipped with a one-line note. With no command (no arguments, or option
 ``lcsim`` runs ``lcsim night``.
 
 Errors at the edge (:class:`lcsim_core.errors.LcsimError`, unreadable files) print one
-line on stderr and exit with status 2; warnings print as one line each.
+line on stderr and exit with status 2; warnings print as one line each. Anything else (an
+:class:`lcsim_core.errors.InternalError`, an unexpected exception) is a bug: one line saying so
+and exit status 3, with the traceback when ``--debug`` is given anywhere on the line (or
+``LCSIM_DEBUG=1``).
 """
 from __future__ import annotations
 
 import argparse
 import importlib
+import os
 import pkgutil
 import sys
+import traceback
 import warnings
 
 import app.commands as _commands
 
 DEFAULT_COMMAND = "night"
 EXIT_INPUT_ERROR = 2
+#: Exit status of an internal error (a bug in lcsim, not the user's input).
+EXIT_BUG = 3
 
 DESCRIPTION = """\
 lcsim: operations tool for optical satellite ground stations.
@@ -33,6 +40,7 @@ examples:
   lcsim night --date 2024-06-17 --out results/night
   lcsim night --help             all options of the night planner
   lcsim albedo LC.ecsv --method sp   albedo-area of a GEO satellite (also: lcsim srp box_wing)
+  lcsim night --debug ...        show the traceback of an internal error (a bug)
 """
 
 
@@ -69,6 +77,8 @@ def main(argv: list[str] | None = None) -> int:
     from lcsim_core.errors import LcsimError
 
     argv = list(sys.argv[1:] if argv is None else argv)
+    debug = "--debug" in argv or os.environ.get("LCSIM_DEBUG", "") not in ("", "0")
+    argv = [a for a in argv if a != "--debug"]
     if not argv or (argv[0].startswith("-") and argv[0] not in ("-h", "--help")):
         argv = [DEFAULT_COMMAND] + argv   # options without a command are the night planner's
     first = argv[0].replace("-", "_")
@@ -87,6 +97,13 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print(f"lcsim {args.command}: interrupted", file=sys.stderr)
         return 130
+    except Exception as exc:  # noqa: BLE001 - InternalError or unexpected: a bug, never reported as bad input
+        if debug:
+            traceback.print_exc()
+        print(f"lcsim {args.command}: internal error (a bug in lcsim, please report it): "
+              f"{type(exc).__name__}: {exc}" + ("" if debug else " (rerun with --debug for the traceback)"),
+              file=sys.stderr)
+        return EXIT_BUG
     finally:
         warnings.showwarning = previous
 

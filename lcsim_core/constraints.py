@@ -165,23 +165,33 @@ class StationFrame:
     sun_alt_rad: np.ndarray
 
 
-def station_frame(t, station) -> StationFrame:
-    """Compute the per-time station geometry (see :class:`StationFrame`) at times ``t``."""
+def _station_axes(t, station) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(r_obs (n,3) GCRS, GCRS -> ENU (n,3,3), geocentric Sun (n,3)) at times ``t``: one SPICE Sun call."""
     loc = station.location
     g2i = frames.gcrs_to_itrs_matrix(t)
     enu = frames.enu_matrix(loc.lat.to_value("rad"), loc.lon.to_value("rad"))
     g2e = enu[None] @ g2i
     r_obs = frames.apply_matrix(np.swapaxes(g2i, -1, -2), frames.station_itrs(loc))
     r_sun = np.asarray(ephemeris.sun_gcrs(t), dtype=np.float64).reshape(-1, 3)
-    r_moon = np.asarray(ephemeris.moon_gcrs(t), dtype=np.float64).reshape(-1, 3)
+    return r_obs, g2e, r_sun
+
+
+def _sun_alt(r_obs: np.ndarray, g2e: np.ndarray, r_sun: np.ndarray) -> np.ndarray:
     sun_rel = r_sun - r_obs
-    sun_alt = np.arcsin(np.einsum("ni,ni->n", sun_rel, g2e[:, 2, :]) / _norm(sun_rel))
-    return StationFrame(t, r_obs, g2e, r_sun, r_moon, sun_alt)
+    return np.arcsin(np.einsum("ni,ni->n", sun_rel, g2e[:, 2, :]) / _norm(sun_rel))
+
+
+def station_frame(t, station) -> StationFrame:
+    """Compute the per-time station geometry (see :class:`StationFrame`) at times ``t``: the Sun and the
+    Moon are each evaluated once."""
+    r_obs, g2e, r_sun = _station_axes(t, station)
+    r_moon = np.asarray(ephemeris.moon_gcrs(t), dtype=np.float64).reshape(-1, 3)
+    return StationFrame(t, r_obs, g2e, r_sun, r_moon, _sun_alt(r_obs, g2e, r_sun))
 
 
 def sun_altitude_rad(t, station) -> np.ndarray:
-    """Geometric topocentric altitude (rad) of the Sun's centre at the station, (n,)."""
-    return station_frame(t, station).sun_alt_rad
+    """Geometric topocentric altitude (rad) of the Sun's centre at the station, (n,) (no Moon evaluated)."""
+    return _sun_alt(*_station_axes(t, station))
 
 
 def station_dark(t, station, sun_alt_max_deg: float | None = None) -> np.ndarray:

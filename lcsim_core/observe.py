@@ -186,24 +186,30 @@ def simulate_light_curve(irradiance_w_m2: np.ndarray, telescope: Telescope, rng:
 def station_light_curve(station, t, az_rad: np.ndarray, el_rad: np.ndarray, irradiance_w_m2: np.ndarray,
                         rng: np.random.Generator, *, valid: np.ndarray | None = None,
                         telescope: Telescope | None = None, sky_terms: tuple[str, ...] | None = None,
-                        psf: str = "gaussian") -> tuple[Measurement, "object"]:
+                        psf: str = "gaussian", geometry=None) -> tuple[Measurement, "object"]:
     """Stamp-mode light curve of one object seen from ``station`` at times t (n).
 
     az_rad, el_rad (n,): the object's topocentric azimuth and elevation; irradiance_w_m2 (n,): its mean
     irradiance outside the atmosphere (engine output incl. f_Sun); valid (n,): observable mask (e.g.
     ``ConstraintResult.observable[k]``). The sky background comes from
     :func:`lcsim_core.sky.background_counts` along the line of sight, the airmass from Pickering, the SNR
-    limit from the station's constraints. Returns (Measurement, the sky Background).
+    limit from the station's constraints. ``geometry``: a :class:`~lcsim_core.geometry.SceneGeometry` at
+    these times whose pointing is (az_rad, el_rad): its station frame, lines of sight and airmass are
+    used instead of being computed again. Returns (Measurement, the sky Background).
     """
     from . import sky
 
     tel = Telescope.from_station(station) if telescope is None else telescope
     az = np.atleast_1d(np.asarray(az_rad, dtype=np.float64))
     el = np.atleast_1d(np.asarray(el_rad, dtype=np.float64))
-    bg = sky.background_counts(station, t, az[None, :], el[None, :], telescope=tel, terms=sky_terms)
-    meas = simulate_light_curve(irradiance_w_m2, tel, rng, background_e_per_pix_s=bg.total[0],
-                                airmass=ccd.pickering_airmass(np.pi / 2 - el), valid=valid,
-                                snr_limit=station.constraints.snr_limit, psf=psf)
+    if geometry is None:
+        x, kw = ccd.pickering_airmass(np.pi / 2 - el), {}
+    else:
+        x = geometry.airmass
+        kw = dict(frame=geometry.frame, airmass=x[None, :], los_enu=geometry.los_enu[None], los_gcrs=geometry.los_gcrs[None])
+    bg = sky.background_counts(station, t, az[None, :], el[None, :], telescope=tel, terms=sky_terms, **kw)
+    meas = simulate_light_curve(irradiance_w_m2, tel, rng, background_e_per_pix_s=bg.total[0], airmass=x,
+                                valid=valid, snr_limit=station.constraints.snr_limit, psf=psf)
     return meas, bg
 
 

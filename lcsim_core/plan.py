@@ -24,12 +24,12 @@ import astropy.units as u
 from astropy.table import Table
 from astropy.time import Time
 from sgp4.api import SGP4_ERRORS
-from tqdm import tqdm
 
 from . import constraints as C
 from .errors import InputError
 from .io import save_figure, write_table
 from .orbit import TLE, Catalog, propagate
+from .progress import Cancelled, CancelSpec, ProgressFn, Task, interrupted
 from .time import as_time, time_grid
 
 #: Element sets older than this (days, |t - epoch|) are flagged in the plan.
@@ -58,19 +58,14 @@ def coming_night(station, date=None, sun_alt_max_deg: float | None = None,
         raise InputError(f"no darkness (Sun at or below {lim:g} deg) at {station.name} within "
                          f"{search_h:g} h after {t0.utc.isot[:19]} UTC", field="date")
     i = int(np.argmax(dark))
-    start = t0 if i == 0 else _refine(coarse[i - 1], station, lim, rising_dark=True)
     after = np.nonzero(~dark[i:])[0]
-    stop = coarse[-1] if after.size == 0 else _refine(coarse[i + after[0] - 1], station, lim, rising_dark=False)
+    # both edges refined on 1-s grids in one Sun evaluation (the coarse grid was the other)
+    edges = ([coarse[i - 1]] if i > 0 else []) + ([coarse[i + after[0] - 1]] if after.size else [])
+    fine = [time_grid(t, t + 300 * u.s, 1.0) for t in edges]
+    fine_dark = np.split(C.sun_altitude_rad(np.concatenate(fine), station) <= math.radians(lim), len(fine)) if fine else []
+    start = t0 if i == 0 else fine[0][int(np.argmax(fine_dark[0]))]
+    stop = coarse[-1] if after.size == 0 else fine[-1][max(int(np.argmax(~fine_dark[-1])) - 1, 0)]
     return start, stop
-
-
-def _refine(t_before: Time, station, lim_deg: float, rising_dark: bool) -> Time:
-    """First 1-s sample after ``t_before`` (within 300 s) where darkness begins (or the last dark one)."""
-    fine = time_grid(t_before, t_before + 300 * u.s, 1.0)
-    dark = C.sun_altitude_rad(fine, station) <= math.radians(lim_deg)
-    if rising_dark:
-        return fine[int(np.argmax(dark))]
-    return fine[max(int(np.argmax(~dark)) - 1, 0)]
 
 
 # --------------------------------------------------------------------------- the plan
@@ -164,7 +159,7 @@ def as_catalog(catalog) -> Catalog:
 def plan_night(catalog, station, start=None, stop=None, step_s: float = 10.0,
                sun_alt_max_deg: float | None = None, *, snr_fn: C.SnrFn | None = None,
                max_element_age_days: float | None = None, interp_tol_m: float | None = 0.01,
-               chunk: int = 128, progress: bool | None = False) -> NightPlan:
+               chunk: int = 128, progress: ProgressFn | None = None, cancel: CancelSpec = None) -> NightPlan:
     """Plan the observations of ``catalog`` (Catalog, list of TLE or TLE file path) from ``station``.
 
     Interval: ``start`` and ``stop`` (anything :func:`~lcsim_core.time.as_time` reads) if both
@@ -178,7 +173,9 @@ def plan_night(catalog, station, start=None, stop=None, step_s: float = 10.0,
     interpolated SGP4 fast path (None: SGP4 at every step), see :func:`~lcsim_core.orbit.propagate`.
     ``chunk``: objects per batch (bounds memory:
     about 0.4 kB per object and time step).
-    ``progress``: tqdm bar on stderr (None: only on a terminal).
+    ``progress``/``cancel``: the long-work protocol (:mod:`lcsim_core.progress`; stage "plan", one event
+    per chunk of objects, cancellation polled between chunks). Planning writes nothing, so an
+    interruption raises :class:`~lcsim_core.progress.Interrupted` with ``result`` None.
     """
     cat = as_catalog(catalog)
     if len(cat) == 0:
@@ -205,8 +202,12 @@ def plan_night(catalog, station, start=None, stop=None, step_s: float = 10.0,
     stale_lim = max_element_age_days
     dark = frame.sun_alt_rad <= math.radians(sun_alt_max_deg)
     starts = range(0, k, chunk)
-    quiet = len(starts) < 2 or (None if progress is None else not progress)
-    for c0 in tqdm(starts, total=len(starts), desc="planning", unit="chunk", disable=quiet):
+    task = Task(progress, cancel)
+    for i_chunk, c0 in enumerate(starts):
+        try:
+            task.step("plan", i_chunk, len(starts), f"planning {len(cat)} objects")
+        except Cancelled as exc:
+            raise interrupted(None, exc) from None
         sl = slice(c0, min(c0 + chunk, k))
         fine = propagate(Catalog([x for o in cat.objects[sl] for x in o.tles]), times, interp_tol_m=interp_tol_m)
         res = C.evaluate(fine, times, station, frame=frame, objects=cat.objects[sl], snr_fn=snr_fn,
@@ -229,6 +230,7 @@ def plan_night(catalog, station, start=None, stop=None, step_s: float = 10.0,
                             "observable_s": float(obs[j].sum()) * step_s,
                             "element_age_days": float(age_mid[j]),
                             "stale": bool(abs(age_mid[j]) > STALE_WARN_DAYS), "reason": reason})
+    task.report("plan", len(starts), len(starts), f"planning {len(cat)} objects")
     windows = _window_table(rows, times)
     obj_table = Table(rows=objects, names=["satnum", "name", "n_windows", "observable_s", "element_age_days",
                                            "stale", "reason"])

@@ -31,6 +31,7 @@ shadowed engine skips the Sun pass when the object cannot shadow itself.
 """
 from __future__ import annotations
 
+import threading
 import time
 from dataclasses import dataclass, field
 from functools import lru_cache
@@ -680,15 +681,21 @@ def normalized_irradiance(shape, sun_body, obs_body, engine: str = "auto", resol
     return LightCurveResult(ihat, "shadowed", res, expected_error(res, smp), renderer.shadows, timings)
 
 
-_RENDERERS: dict = {}
+#: Renderers per thread: a GL context belongs to the thread that made it, so each worker thread (the Qt
+#: app's, the command line's main thread) gets its own cache and nothing is shared between threads.
+_LOCAL = threading.local()
 
 
 def _renderer(shape, resolution: int, shadows, samples: int) -> ShadowRenderer:
-    """A cached renderer per (object, resolution, shadows, samples); the object is kept by id."""
+    """A cached renderer per (object, resolution, shadows, samples) in this thread; the key holds the
+    object's id and the entry the object itself, so an id reused after the object died never hits."""
+    cache = getattr(_LOCAL, "renderers", None)
+    if cache is None:
+        cache = _LOCAL.renderers = {}
     key = (id(shape), resolution, shadows, samples)
-    hit = _RENDERERS.get(key)
+    hit = cache.get(key)
     if hit is None or hit.obj is not shape:
-        if len(_RENDERERS) >= 8:
-            _RENDERERS.pop(next(iter(_RENDERERS))).release()
-        hit = _RENDERERS[key] = ShadowRenderer(shape, resolution, shadows, samples=samples)
+        if len(cache) >= 8:
+            cache.pop(next(iter(cache))).release()
+        hit = cache[key] = ShadowRenderer(shape, resolution, shadows, samples=samples)
     return hit

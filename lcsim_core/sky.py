@@ -299,11 +299,29 @@ def _ecliptic(v_gcrs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return np.arctan2(ye, x), np.arcsin(np.clip(ze, -1.0, 1.0))
 
 
+def los_vectors(az_rad: np.ndarray, el_rad: np.ndarray, gcrs_to_enu: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Unit line-of-sight vectors (ENU, GCRS), each (..., n, 3), of pointings (az, el) (..., n) at n
+    times with the GCRS -> ENU rotations (n, 3, 3)."""
+    az, el = np.broadcast_arrays(np.asarray(az_rad, dtype=np.float64), np.asarray(el_rad, dtype=np.float64))
+    m = np.asarray(gcrs_to_enu, dtype=np.float64)
+    ce = np.cos(el)
+    e, nn, u = ce * np.sin(az), ce * np.cos(az), np.sin(el)
+    # ENU -> GCRS with the transposed matrix: g_i = sum_j m[n, j, i] enu_j
+    gx = e * m[:, 0, 0] + nn * m[:, 1, 0] + u * m[:, 2, 0]
+    gy = e * m[:, 0, 1] + nn * m[:, 1, 1] + u * m[:, 2, 1]
+    gz = e * m[:, 0, 2] + nn * m[:, 1, 2] + u * m[:, 2, 2]
+    return np.stack([e, nn, u], axis=-1), np.stack([gx, gy, gz], axis=-1)
+
+
 def geometry_from_azel(az_rad: np.ndarray, el_rad: np.ndarray, gcrs_to_enu: np.ndarray, sun_topo_gcrs: np.ndarray,
                        moon_topo_gcrs: np.ndarray | None = None, moon_geo_gcrs: np.ndarray | None = None,
-                       sun_geo_gcrs: np.ndarray | None = None) -> SkyGeometry:
+                       sun_geo_gcrs: np.ndarray | None = None, *, los_enu: np.ndarray | None = None,
+                       los_gcrs: np.ndarray | None = None) -> SkyGeometry:
     """Build :class:`SkyGeometry` for lines of sight given by azimuth (from North through East) and
     elevation [rad], shape (..., n), at n times.
+
+    ``los_enu``, ``los_gcrs`` (..., n, 3): the same lines of sight as unit vectors when the caller has
+    them (:class:`lcsim_core.geometry.SceneGeometry`); otherwise they are built from (az, el) here.
 
     gcrs_to_enu (n, 3, 3) rotates GCRS axes to the station's East-North-Up; sun_topo_gcrs,
     moon_topo_gcrs (n, 3): station -> Sun / Moon vectors on GCRS axes (m); moon_geo_gcrs /
@@ -314,12 +332,10 @@ def geometry_from_azel(az_rad: np.ndarray, el_rad: np.ndarray, gcrs_to_enu: np.n
     el = np.asarray(el_rad, dtype=np.float64)
     az, el = np.broadcast_arrays(az, el)
     m = np.asarray(gcrs_to_enu, dtype=np.float64)
-    ce = np.cos(el)
-    e, nn, u = ce * np.sin(az), ce * np.cos(az), np.sin(el)
-    # ENU -> GCRS with the transposed matrix: g_i = sum_j m[n, j, i] enu_j
-    gx = e * m[:, 0, 0] + nn * m[:, 1, 0] + u * m[:, 2, 0]
-    gy = e * m[:, 0, 1] + nn * m[:, 1, 1] + u * m[:, 2, 1]
-    gz = e * m[:, 0, 2] + nn * m[:, 1, 2] + u * m[:, 2, 2]
+    if los_enu is None or los_gcrs is None:
+        los_enu, los_gcrs = los_vectors(az, el, m)
+    e, nn, u = los_enu[..., 0], los_enu[..., 1], los_enu[..., 2]
+    gx, gy, gz = los_gcrs[..., 0], los_gcrs[..., 1], los_gcrs[..., 2]
     sun_enu = _unit(np.einsum("nij,nj->ni", m, sun_topo_gcrs))
     sun_z = np.arccos(np.clip(sun_enu[:, 2], -1, 1))
     ce_, se_ = math.cos(OBLIQUITY_J2000_RAD), math.sin(OBLIQUITY_J2000_RAD)
@@ -372,6 +388,18 @@ class Background:
         return out
 
 
+class _Call:
+    """Per-call state of :meth:`SkyModel.rates`: the airmass ``x`` and BINT at it (computed on first use)."""
+
+    def __init__(self, telescope: Telescope, x: np.ndarray):
+        self.telescope, self.x, self._bint = telescope, x, None
+
+    def bint(self) -> np.ndarray:
+        if self._bint is None:
+            self._bint = self.telescope.bint_fast(self.x)
+        return self._bint
+
+
 class SkyModel:
     """Background model for one telescope and site brightness (see module docstring).
 
@@ -400,7 +428,6 @@ class SkyModel:
         self.k_ground = t.pixel_solid_angle_sr * float(t.sint(0.0))
         #: arcsec^2 -> deg^2 pixel area times 1e-4 (S10 of 10th-mag stars vs the 0th-mag BINT).
         self.k_s10 = 1e-4 * (t.pixel_scale_arcsec / 3600.0) ** 2
-        self._bint_cache = None
 
     @classmethod
     def for_station(cls, station, telescope: Telescope | None = None, **kw) -> "SkyModel":
@@ -408,22 +435,23 @@ class SkyModel:
         tel = Telescope.from_station(station) if telescope is None else telescope
         return cls(tel, station.sky.zenith_mpsas, **kw)
 
-    # ---- term evaluators: (bound e-/pix/s, function returning e-/pix/s)
-    def _airglow(self, g, x):
+    # ---- term evaluators: (bound e-/pix/s, function returning e-/pix/s); ``c`` is the per-call state
+    # (:class:`_Call`: the airmass and BINT at it), so one model can serve several threads at once
+    def _airglow(self, g, c):
         z = self.k_ground * float(mpsas_to_radiance(self.airglow_zenith_mpsas))
-        return z * AIRMASS_BOUND, lambda: z * x
+        return z * AIRMASS_BOUND, lambda: z * c.x
 
-    def _light_pollution(self, g, x):
+    def _light_pollution(self, g, c):
         ex = max(float(mpsas_to_radiance(self.zenith_mpsas) - mpsas_to_radiance(NATURAL_ZENITH_MPSAS)), 0.0)
         z = self.k_ground * ex
-        return z * AIRMASS_BOUND, lambda: z * x
+        return z * AIRMASS_BOUND, lambda: z * c.x
 
-    def _twilight(self, g, x):
+    def _twilight(self, g, c):
         tw = twilight_excess_radiance(g.sun_zenith_rad)
         z = self.k_ground * tw
-        return float(np.max(z, initial=0.0)) * AIRMASS_BOUND, lambda: z * x
+        return float(np.max(z, initial=0.0)) * AIRMASS_BOUND, lambda: z * c.x
 
-    def _starlight(self, g, x):
+    def _starlight(self, g, c):
         from . import starmap
         if g.ra_rad is None:
             raise InputError("the starlight term needs the line of sight's RA/Dec", field="ra_rad")
@@ -431,13 +459,13 @@ class SkyModel:
         k = self.k_s10
         if self.starlight_from_mag is not None:
             return (k * float(self.telescope.bint(0.0)) * float(m.faint.max()),
-                    lambda: k * self._bint_x(x) * m.lookup(g.ra_rad, g.dec_rad, True)
+                    lambda: k * c.bint() * m.lookup(g.ra_rad, g.dec_rad, True)
                     * (m.faint_s10(g.ra_rad, g.dec_rad, self.starlight_from_mag) / m.faint_s10(g.ra_rad, g.dec_rad)))
         bmax = float(m.faint.max() if self.starlight_faint_only else m.total.max())
         return (k * float(self.telescope.bint(0.0)) * bmax,
-                lambda: k * self._bint_x(x) * m.lookup(g.ra_rad, g.dec_rad, self.starlight_faint_only))
+                lambda: k * c.bint() * m.lookup(g.ra_rad, g.dec_rad, self.starlight_faint_only))
 
-    def _moonlight(self, g, x):
+    def _moonlight(self, g, c):
         if g.moon_zenith_rad is None:
             raise InputError("the moonlight term needs the Moon's geometry", field="moon_zenith_rad")
         up = np.asarray(g.moon_zenith_rad) < np.pi / 2
@@ -453,33 +481,30 @@ class SkyModel:
         return bound, lambda: kk * moonlight_spectral_radiance(g.z_obs_rad, g.az_obs_rad - g.moon_az_rad,
                                                                g.moon_zenith_rad, g.moon_sep_rad, g.moon_phase_rad)
 
-    def _zodiacal(self, g, x):
+    def _zodiacal(self, g, c):
         if g.ecl_lat_rad is None:
             raise InputError("the zodiacal term needs ecliptic coordinates of the line of sight", field="ecl_lat_rad")
         k = self.k_s10
         return (k * float(self.telescope.bint(0.0)) * _zodi_max_s10(),
-                lambda: k * self._bint_x(x) * zodiacal_s10(g.ecl_lat_rad, g.dlon_sun_rad))
-
-    def _bint_x(self, x: np.ndarray) -> np.ndarray:
-        """BINT at the lines of sight's airmass, computed once per :meth:`rates` call."""
-        if self._bint_cache is None or self._bint_cache[0] is not x:
-            self._bint_cache = (x, self.telescope.bint_fast(x))
-        return self._bint_cache[1]
+                lambda: k * c.bint() * zodiacal_s10(g.ecl_lat_rad, g.dlon_sun_rad))
 
     def rates(self, geometry: SkyGeometry, terms: tuple[str, ...] | None = None,
-              skip_fraction: float | None = None) -> Background:
-        """Background rates (e-/pix/s) at ``geometry`` for the chosen terms (default: the model's)."""
+              skip_fraction: float | None = None, *, airmass: np.ndarray | None = None) -> Background:
+        """Background rates (e-/pix/s) at ``geometry`` for the chosen terms (default: the model's).
+        ``airmass``: the lines of sight's airmass when the caller has it (default: Pickering at
+        ``geometry.z_obs_rad``). Safe to call from several threads: nothing is stored on the model."""
         use = self.terms if terms is None else tuple(terms)
         frac = self.skip_fraction if skip_fraction is None else skip_fraction
         shape = geometry.shape
-        x = ccd.pickering_airmass(geometry.z_obs_rad)
+        x = ccd.pickering_airmass(geometry.z_obs_rad) if airmass is None else np.asarray(airmass, dtype=np.float64)
+        c = _Call(self.telescope, x)
         floor = self.telescope.sensor_noise_var_e2 / self.telescope.integration_time_s   # e-^2/s
         out, skipped = {}, {}
         for name in TERMS:
             if name not in use:
                 skipped[name] = "switched off"
                 continue
-            bound, fn = getattr(self, "_" + name)(geometry, x)
+            bound, fn = getattr(self, "_" + name)(geometry, c)
             if fn is None or bound <= 0.0:
                 skipped[name] = "zero for this request"
                 continue
@@ -488,7 +513,6 @@ class SkyModel:
                                  f"< {frac * floor:.3g} e-/pix/s)")
                 continue
             out[name] = np.broadcast_to(fn(), shape).astype(np.float64, copy=False)
-        self._bint_cache = None
         total = np.zeros(shape)
         for v in out.values():
             total = total + v
@@ -496,30 +520,32 @@ class SkyModel:
 
 
 def background_counts(station, t, az_rad: np.ndarray, el_rad: np.ndarray, *, telescope: Telescope | None = None,
-                      terms: tuple[str, ...] | None = None, skip_fraction: float = 0.01, **model_kw) -> Background:
+                      terms: tuple[str, ...] | None = None, skip_fraction: float = 0.01, frame=None,
+                      airmass: np.ndarray | None = None, los_enu: np.ndarray | None = None,
+                      los_gcrs: np.ndarray | None = None, **model_kw) -> Background:
     """Background rates (e-/pix/s) for pointings (az, el) in rad, shape (..., n), at times t (n).
 
-    Uses the station's location, telescope and ``[sky]`` section, the Sun and Moon from
-    :mod:`lcsim_core.ephemeris` and the frames of :mod:`lcsim_core.frames`.
+    Uses the station's location, telescope and ``[sky]`` section and the station frame
+    (:func:`lcsim_core.constraints.station_frame`: station, GCRS -> ENU, Sun and Moon); ``frame`` passes
+    one already computed for these times (e.g. a :class:`~lcsim_core.geometry.SceneGeometry`'s),
+    ``airmass`` the pointings' airmass and ``los_enu``/``los_gcrs`` their unit vectors, so none of them is
+    evaluated again.
     """
-    from . import ephemeris, frames
+    from .constraints import station_frame
     from .time import as_time
 
-    tt = as_time(t)
-    tt = tt.reshape(-1) if tt.isscalar is False else tt.reshape(1)
-    loc = station.location
-    g2i = frames.gcrs_to_itrs_matrix(tt)
-    enu = frames.enu_matrix(loc.lat.to_value("rad"), loc.lon.to_value("rad"))
-    g2e = enu[None] @ g2i
-    r_obs = np.einsum("nji,j->ni", g2i, np.asarray(frames.station_itrs(loc), float).reshape(3))
-    sun = np.asarray(ephemeris.sun_gcrs(tt), float).reshape(-1, 3)
-    moon = np.asarray(ephemeris.moon_gcrs(tt), float).reshape(-1, 3)
+    if frame is None:
+        tt = as_time(t)
+        tt = tt.reshape(-1) if tt.isscalar is False else tt.reshape(1)
+        frame = station_frame(tt, station)
+    g2e, r_obs, sun, moon = frame.gcrs_to_enu, frame.r_obs_m, frame.r_sun_m, frame.r_moon_m
+    n_t = len(r_obs)
     az = np.asarray(az_rad, dtype=np.float64)
     el = np.asarray(el_rad, dtype=np.float64)
     az, el = np.broadcast_arrays(az, el)
-    if az.shape[-1] != len(tt):
-        raise InputError(f"pointing arrays must end with the time axis (n={len(tt)}), got {az.shape}",
+    if az.shape[-1] != n_t:
+        raise InputError(f"pointing arrays must end with the time axis (n={n_t}), got {az.shape}",
                          field="az_rad")
-    geo = geometry_from_azel(az, el, g2e, sun - r_obs, moon - r_obs, moon, sun)
+    geo = geometry_from_azel(az, el, g2e, sun - r_obs, moon - r_obs, moon, sun, los_enu=los_enu, los_gcrs=los_gcrs)
     model = SkyModel.for_station(station, telescope=telescope, skip_fraction=skip_fraction, **model_kw)
-    return model.rates(geo, terms=terms)
+    return model.rates(geo, terms=terms, airmass=airmass)

@@ -8,7 +8,9 @@ import pytest
 from astropy.table import Table
 from astropy.time import Time
 
-from lcsim_core import ccd, night, observe
+from lcsim_core import ccd, night, observe, scene
+from lcsim_core.lightcurve import Flag
+from lcsim_core.progress import Interrupted
 from lcsim_core.errors import InputError
 from lcsim_core.orbit import Catalog, parse_tles
 from lcsim_core.paths import TLE_DIR
@@ -98,10 +100,10 @@ def test_unobservable_times_flagged_not_faked(goes16_cube, station, catalog):
     bright = sun_alt > lim + 0.05
     dark = sun_alt < lim - 0.05
     assert bright.sum() >= 5 and dark.sum() >= 20
-    assert np.all(flags[bright] & observe.FLAG_NOT_OBSERVABLE) and np.all(flags[bright] & night.FLAG_NOT_DARK)
+    assert np.all(flags[bright] & observe.FLAG_NOT_OBSERVABLE) and np.all(flags[bright] & Flag.NOT_DARK)
     for col in ("counts", "counts_err", "irradiance", "magnitude", "snr"):
         assert np.all(np.isnan(np.asarray(tab[col], float)[bright])), col
-    assert np.all(flags[dark] & (observe.FLAG_NOT_OBSERVABLE | night.FLAG_NOT_DARK) == 0)
+    assert np.all(flags[dark] & (observe.FLAG_NOT_OBSERVABLE | Flag.NOT_DARK) == 0)
 
 
 def test_files_written_and_readable(goes16_cube):
@@ -129,13 +131,13 @@ def test_plan_windows_and_interrupt_keeps_finished_objects(station, catalog, tmp
 
     def progress(p):
         seen.append(p)
-        if p.window == 1 and p.done == 0:
+        if p.data["window"] == 1 and p.done == 0:
             raise KeyboardInterrupt
 
-    with pytest.raises(night.SimulationInterrupted) as ei:
+    with pytest.raises(Interrupted) as ei:
         night.simulate_night(plan, station, catalog=catalog, rng=np.random.default_rng(1), progress=progress,
                              out_dir=tmp_path, max_exposures=4)
-    assert isinstance(ei.value, KeyboardInterrupt)
+    assert isinstance(ei.value, KeyboardInterrupt) and ei.value.cause == "keyboard"
     kept = ei.value.result
     assert kept.interrupted and len(kept.objects) == 1
     first = kept.objects[0]
@@ -147,20 +149,22 @@ def test_plan_windows_and_interrupt_keeps_finished_objects(station, catalog, tmp
     w = plan.windows[plan.windows["satnum"] == first.satnum][0]
     assert abs(tab["time"][0].unix - (w["start"].unix + 5.0)) < 1e-3        # first exposure at the window start
     assert any("max_exposures" in n for n in kept.notes)
+    summary = Table.read(tmp_path / "simulation.ecsv")                        # the summary says: incomplete
+    assert summary.meta["complete"] is False and summary.meta["status"].startswith("incomplete (keyboard)")
     assert seen[0].done == 0 and seen[1].done == seen[1].total == 4
 
 
 def test_default_scenes(catalog):
     geo = catalog.select([41866]).objects[0].tles[-1]
     leo = catalog.select([25338]).objects[0].tles[-1]
-    s = night.default_scene("GOES 16", geo)
+    s = scene.default_scene("GOES 16", geo)
     assert s.kind == "GEO" and s.attitude.kind == "nadir" and not s.model.is_convex
     assert [p.tracking for p in s.model.parts] == ["fixed", "sun", "sun"]
-    assert night.default_scene("NOAA 15", leo).kind == "LEO/MEO/HEO"
-    rb = night.default_scene("CZ-3B R/B", geo)
+    assert scene.default_scene("NOAA 15", leo).kind == "LEO/MEO/HEO"
+    rb = scene.default_scene("CZ-3B R/B", geo)
     assert rb.kind == "rocket body/debris" and rb.attitude.kind == "tumble" and rb.model.is_convex
-    assert night.object_kind("FENGYUN 1C DEB", leo) == "rocket body/debris"
-    assert night.object_kind("DEBUT", leo) == "LEO/MEO/HEO"
+    assert scene.object_kind("FENGYUN 1C DEB", leo) == "rocket body/debris"
+    assert scene.object_kind("DEBUT", leo) == "LEO/MEO/HEO"
 
 
 def test_tumbling_rocket_body_never_renders_and_turns(station, catalog):
@@ -182,22 +186,22 @@ def test_tumbling_rocket_body_never_renders_and_turns(station, catalog):
 @pytest.mark.parametrize("text", ["spin:fast", "tumble:1,2", "wobble", "fixed:0,0,0,0", "tumble:1,0,0:1,-2,3"])
 def test_bad_attitude(text):
     with pytest.raises(InputError):
-        night.parse_attitude(text)
+        scene.parse_attitude(text)
 
 
 def test_option_parsers():
-    a = night.parse_attitude("spin:2:1,0,0")
+    a = scene.parse_attitude("spin:2:1,0,0")
     assert a.kind == "spin" and math.isclose(a.rate_rad_s, math.radians(2)) and a.axis_body == (1.0, 0.0, 0.0)
-    assert night.parse_attitude("tumble").w0_rad_s == night.CASE2_W0_RAD_S
-    m = night.parse_brdf("phong:C_d=0.3,C_s=0.5,n=10")
+    assert scene.parse_attitude("tumble").w0_rad_s == scene.CASE2_W0_RAD_S
+    m = scene.parse_brdf("phong:C_d=0.3,C_s=0.5,n=10")
     assert m.brdf.name == "phong" and m.params["n"] == 10.0
     for bad in ("nosuch", "phong:C_d", "lambertian:albedo=0.5"):
         with pytest.raises(InputError):
-            night.parse_brdf(bad)
+            scene.parse_brdf(bad)
     with pytest.raises(InputError, match="model file not found"):
-        night.load_scene_model("/nonexistent/thing.obj")
+        scene.load_scene_model("/nonexistent/thing.obj")
     with pytest.raises(InputError, match="unknown model"):
-        night.load_scene_model("teapot")
+        scene.load_scene_model("teapot")
 
 
 def test_frames_carry_the_exposure(station, catalog, tmp_path):
@@ -238,7 +242,7 @@ def test_target_without_window_is_simulated_over_the_darkness_flagged(station, c
     res = night.simulate_night(plan, station, catalog=catalog, targets=["28912"], rng=np.random.default_rng(2))
     tab = res.objects[0].table
     flags = np.asarray(tab["flags"])
-    assert len(tab) == 31 and np.all(flags & observe.FLAG_NOT_OBSERVABLE) and np.all(flags & night.FLAG_BELOW_LIMIT)
+    assert len(tab) == 31 and np.all(flags & observe.FLAG_NOT_OBSERVABLE) and np.all(flags & Flag.BELOW_LIMIT)
     assert np.all(np.isnan(np.asarray(tab["counts"], float))) and np.all(np.isnan(np.asarray(tab["Ihat"], float)))
     assert np.all(np.asarray(tab["elevation"]) < 0)
     assert any("no observable window" in n for n in res.notes)
@@ -293,11 +297,11 @@ def test_moon_and_shadow_flags_against_skyfield(station, catalog):
     edge = np.convolve(noaa.lit.astype(int), [1, -1], "same") != 0                 # +-1 exposure of the exit
     edge |= np.roll(edge, 1) | np.roll(edge, -1)
     assert (shadow & ~edge).sum() >= 10 and (sun & ~edge).sum() >= 5
-    assert np.all(flags[shadow & ~edge] & night.FLAG_ECLIPSED)
+    assert np.all(flags[shadow & ~edge] & Flag.ECLIPSED)
     assert np.all(np.isnan(np.asarray(noaa.table["counts"], float)[shadow & ~edge]))
-    assert np.all(flags[sun & ~edge] & (observe.FLAG_NOT_OBSERVABLE | night.FLAG_ECLIPSED) == 0)
+    assert np.all(flags[sun & ~edge] & (observe.FLAG_NOT_OBSERVABLE | Flag.ECLIPSED) == 0)
     g = np.asarray(goes.table["flags"])
     assert np.all(goes.sep < station.constraints.moon_exclusion_deg) and np.all(goes.alt > 30)
-    assert np.all(g & night.FLAG_MOON) and np.all(g & observe.FLAG_NOT_OBSERVABLE)
+    assert np.all(g & Flag.MOON) and np.all(g & observe.FLAG_NOT_OBSERVABLE)
     assert np.all(np.isfinite(np.asarray(goes.table["Ihat"], float)))          # the model is there, not measured
     np.testing.assert_allclose(np.asarray(goes.table["moon_sep"]), goes.sep, atol=0.1)

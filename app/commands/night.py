@@ -113,7 +113,7 @@ def run(args) -> int:
     import astropy.units as u
     from astropy.time import Time
 
-    from lcsim_core import night, observe
+    from lcsim_core import night, observe, scene
     from lcsim_core.errors import InputError
     from lcsim_core.orbit import Catalog
     from lcsim_core.paths import TLE_DIR
@@ -139,9 +139,9 @@ def run(args) -> int:
         raise InputError(f"--snr-albedo-area must be > 0, got {args.snr_albedo_area}", field="--snr-albedo-area")
     # every simulation option is checked before anything is computed or written
     if args.model is not None:
-        night.load_scene_model(args.model)
-    night.parse_brdf(args.brdf)
-    night.parse_attitude(args.attitude)
+        scene.load_scene_model(args.model)
+    scene.parse_brdf(args.brdf)
+    scene.parse_attitude(args.attitude)
     if args.target:
         night.resolve_targets(catalog.objects, args.target)
     with quiet_eop():  # astropy/ERFA repeat 'dubious year' per call; check_eop says it once
@@ -154,9 +154,9 @@ def run(args) -> int:
             start = Time.now() if start is None else start
             stop = start + args.hours * u.h
         snr_fn = None if args.no_snr else observe.make_snr_fn(station, albedo_area_m2=args.snr_albedo_area)
-        plan = plan_night(catalog, station, start=start, stop=stop, step_s=args.step, sun_alt_max_deg=sun_alt,
-                          snr_fn=snr_fn, max_element_age_days=args.max_age,
-                          progress=None if not args.quiet else False)
+        with _bar(args.quiet, "planning", "chunk") as bar:
+            plan = plan_night(catalog, station, start=start, stop=stop, step_s=args.step, sun_alt_max_deg=sun_alt,
+                              snr_fn=snr_fn, max_element_age_days=args.max_age, progress=bar)
         paths = plan.write(args.out, plot=not args.no_plot)
         summary = None if args.quiet else plan.summary()
     if summary is not None:
@@ -174,44 +174,62 @@ def run(args) -> int:
     return _simulate(args, plan, catalog, station)
 
 
+class _bar:
+    """Progress events (:mod:`lcsim_core.progress`) -> a tqdm bar on stderr, one per item (a window, the
+    planning run); tqdm lives only in the command line. A context manager that closes the last bar."""
+
+    def __init__(self, quiet: bool, desc: str = "", unit: str = "it"):
+        self.quiet, self.desc, self.unit, self.bar, self.key = quiet, desc, unit, None, None
+
+    def __call__(self, ev) -> None:
+        from tqdm import tqdm
+
+        key = (ev.stage, ev.message)
+        if self.bar is None or key != self.key:
+            self.close()
+            self.key = key
+            self.bar = tqdm(total=ev.total, unit=self.unit, leave=False, disable=self.quiet or None,
+                            desc=(ev.message or self.desc)[:40])
+        self.bar.update(ev.done - self.bar.n)
+
+    def close(self) -> None:
+        if self.bar is not None:
+            self.bar.close()
+            self.bar = None
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
 def _simulate(args, plan, catalog, station) -> int:
     """Simulate the plan's windows (or --target); print what was written; 130 on Ctrl-C."""
     from pathlib import Path
 
     import numpy as np
-    from tqdm import tqdm
 
     from lcsim_core import night
+    from lcsim_core.progress import Interrupted
     from lcsim_core.time import quiet_eop
 
     seed = int(np.random.SeedSequence().entropy % 2 ** 32) if args.seed is None else args.seed
     out = Path(args.out) / "lightcurves"
-    bar = None
-
-    def progress(p):
-        nonlocal bar
-        if p.done == 0:
-            if bar is not None:
-                bar.close()
-            bar = tqdm(total=p.total, unit="exp", leave=False, disable=args.quiet or None,
-                       desc=f"window {p.window + 1}/{p.n_windows} {str(p.name)[:20]}")
-        else:
-            bar.update(p.done - bar.n)
-
     print(f"simulating (seed {seed}; --seed {seed} repeats it) ...")
     result = None
     try:
-        with quiet_eop():
+        with quiet_eop(), _bar(args.quiet, unit="exp") as bar:
             result = night.simulate_night(plan, station, catalog=catalog, targets=args.target, model=args.model,
                                           brdf=args.brdf, attitude=args.attitude, frames=args.frames,
-                                          rng=np.random.default_rng(seed), progress=progress, out_dir=out,
+                                          rng=np.random.default_rng(seed), seed=seed, progress=bar, out_dir=out,
                                           max_objects=args.max_objects or None,
                                           max_exposures=args.max_exposures or None)
-    except night.SimulationInterrupted as exc:
+    except Interrupted as exc:
+        if exc.cause == "error":        # an error mid-run: the finished objects are kept; report the error
+            print(exc.result.summary(), file=sys.stderr)
+            raise exc.error from None
         result = exc.result
-    finally:
-        if bar is not None:
-            bar.close()
     if result.interrupted:
         kept = result.objects
         print(result.summary())
