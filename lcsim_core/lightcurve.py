@@ -290,11 +290,12 @@ def validate(table: Table, *, source: str | None = None) -> None:
         if name not in table.colnames:
             continue
         col = table[name]
-        if spec.unit == "time":
+        kind = spec.unit if isinstance(spec.unit, str) else None   # Unit == "time" would parse "time" (slow)
+        if kind == "time":
             if not isinstance(col, Time):
                 raise InputError("column 'time' must be an astropy Time (UTC)", source=source, field=name)
             continue
-        if spec.unit == "str":
+        if kind == "str":
             continue
         shape = tuple(np.shape(col))[1:]
         if shape != spec.shape:

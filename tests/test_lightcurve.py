@@ -43,14 +43,15 @@ def test_flag_bits_are_distinct_single_bits_with_a_meaning():
 
 def test_night_bits_keep_their_pre_schema_values():
     """Files of the landed night simulation keep their meaning: the bits below 512 did not move."""
-    from lcsim_core import night, observe
+    from lcsim_core import observe
 
     assert int(lcm.Flag.SATURATED) == observe.FLAG_SATURATED
     assert int(lcm.Flag.LOW_SNR) == observe.FLAG_LOW_SNR
     assert int(lcm.Flag.NONPOSITIVE) == observe.FLAG_NONPOSITIVE
     assert int(lcm.Flag.NOT_OBSERVABLE) == observe.FLAG_NOT_OBSERVABLE
-    for name in ("NO_ORBIT", "NOT_DARK", "BELOW_LIMIT", "ECLIPSED", "MOON"):
-        assert int(getattr(lcm.Flag, name)) == getattr(night, "FLAG_" + name)
+    # the values lcsim_core/night.py wrote before the registry (night.FLAG_NO_ORBIT ... FLAG_MOON, commit a011d47)
+    for name, bit in (("NO_ORBIT", 16), ("NOT_DARK", 32), ("BELOW_LIMIT", 64), ("ECLIPSED", 128), ("MOON", 256)):
+        assert int(getattr(lcm.Flag, name)) == bit
 
 
 def test_round_trip_keeps_vectors_units_and_meta(tmp_path):

@@ -1,0 +1,198 @@
+"""Issue 9 contracts: one scene geometry per chunk, the written light curve's geometry columns, the long-work
+protocol in the night simulation and planning, thread safety of the sky model, bugs reported as bugs."""
+from __future__ import annotations
+
+import threading
+import time
+
+import astropy.units as u
+import numpy as np
+import pytest
+from astropy.table import Table
+from astropy.time import Time
+from scipy.spatial.transform import Rotation
+
+from lcsim_core import ccd, constraints, ephemeris, exposures, night, orbit, scene, sky
+from lcsim_core.lightcurve import Flag, read_lightcurve
+from lcsim_core.paths import TLE_DIR
+from lcsim_core.progress import Interrupted
+from station_config import load_station
+
+TLE_FILE = TLE_DIR / "celestrak-weather-2024-06-17.tle"
+
+
+@pytest.fixture(scope="module")
+def station():
+    return load_station("pogs")
+
+
+@pytest.fixture(scope="module")
+def catalog():
+    return orbit.Catalog.from_file(TLE_FILE)
+
+
+def _count(monkeypatch, module, name, log):
+    real = getattr(module, name)
+
+    def wrapped(*a, **kw):
+        log.append(a[0] if a else None)
+        return real(*a, **kw)
+
+    monkeypatch.setattr(module, name, wrapped)
+
+
+def test_one_sun_one_moon_one_airmass_per_chunk(station, catalog, monkeypatch):
+    """A chunk of exposures evaluates the Sun and the Moon once each and the line of sight's airmass once
+    (the sky model, the extinction and the airmass column share it)."""
+    goes = catalog.select([41866]).objects[0]
+    t_mid = Time("2024-06-17T04:00:05") + np.arange(40) * 10.0 * u.s
+    sc = scene.default_scene(goes.name, goes.tles[-1], model="cube", attitude="fixed")
+    sun, moon, airmass = [], [], []
+    _count(monkeypatch, ephemeris, "sun_gcrs", sun)
+    _count(monkeypatch, ephemeris, "moon_gcrs", moon)
+    _count(monkeypatch, ccd, "pickering_airmass", airmass)
+    tab, lc, geom = exposures.simulate_exposures(goes, sc, t_mid, station, station.telescope,
+                                                 np.random.default_rng(3), t_ref=t_mid[0])
+    assert len(sun) == 1 and len(moon) == 1
+    z_los = 0.5 * np.pi - geom.pointing_el_rad
+    los_calls = [a for a in airmass if np.shape(a) == z_los.shape and np.allclose(a, z_los, rtol=0, atol=1e-15)]
+    assert len(los_calls) == 1
+    assert np.isfinite(np.asarray(tab["counts"], float)).sum() == 40       # GEO at night: all measured
+    # the airmass column is the one evaluated airmass, and equals Pickering's formula written out here
+    h = np.degrees(geom.el_rad)
+    np.testing.assert_allclose(np.asarray(tab["airmass"]), 1 / np.sin(np.radians(h + 244 / (165 + 47 * h ** 1.1))),
+                               rtol=1e-12)
+
+
+def test_written_curve_has_consistent_geometry_columns(station, catalog, tmp_path):
+    res = night.simulate_night(catalog, station, targets=["goes 16"], start="2024-06-17T04:00:00",
+                               stop="2024-06-17T04:05:00", model="cube", attitude="spin:1:0,0,1",
+                               rng=np.random.default_rng(5), seed=5, out_dir=tmp_path)
+    lc = read_lightcurve(tmp_path / "41866_goes_16.ecsv")
+    assert lc.kind == "simulated" and lc.meta["seed"] == 5 and lc.meta["station"] == "POGS"
+    assert lc.meta["satnum"] == 41866 and lc.meta["element_epoch"].startswith("2024-06-1")
+    assert lc.meta["model"] == "cube" and lc.meta["engine"] == "convex" and "spin" in lc.meta["attitude"]
+    assert lc.meta["flag_bits"][int(Flag.ECLIPSED)] == Flag.meanings()[int(Flag.ECLIPSED)]
+    ok = lc.observable
+    assert ok.sum() == len(lc) == len(res.objects[0].table)
+    for v in (lc.sun_gcrs, lc.obs_gcrs, lc.vel_gcrs, lc.sun_body[ok], lc.obs_body[ok]):
+        np.testing.assert_allclose(np.linalg.norm(v, axis=1), 1.0, rtol=1e-12)
+    # the body vectors are the GCRS ones rotated by the written quaternion (scipy's rotation: independent)
+    C = Rotation.from_quat(lc.quaternion[ok]).as_matrix().transpose(0, 2, 1)      # GCRS -> body components
+    np.testing.assert_allclose(np.einsum("nij,nj->ni", C, lc.sun_gcrs[ok]), lc.sun_body[ok], atol=1e-12)
+    np.testing.assert_allclose(np.einsum("nij,nj->ni", C, lc.obs_gcrs[ok]), lc.obs_body[ok], atol=1e-12)
+    cos_phase = np.cos(np.radians(np.asarray(lc.table["phase_angle"], float)))
+    np.testing.assert_allclose(np.einsum("ni,ni->n", lc.sun_body, lc.obs_body)[ok], cos_phase[ok], atol=1e-12)
+    # object -> observer along the range: the station lies range metres away in that direction
+    r = orbit.propagate(orbit.Catalog(list(catalog.select([41866]).objects[0].tles)), lc.time).r_gcrs_m[0]
+    fr = constraints.station_frame(lc.time, station)
+    np.testing.assert_allclose(r + lc.obs_gcrs * lc.range_m[:, None], fr.r_obs_m, atol=1e-3)
+    # irradiance error: the counts error through the same calibration as the irradiance
+    np.testing.assert_allclose(lc.irradiance_err / lc.irradiance,
+                               np.asarray(lc.table["counts_err"]) / np.asarray(lc.table["counts"]), rtol=1e-9)
+    assert np.all(np.asarray(lc.table["exposure_s"]) == station.telescope.integration_time_s)
+
+
+def test_cancel_stops_promptly_keeps_finished_and_marks_incomplete(station, catalog, tmp_path):
+    stop = threading.Event()
+    stamps = {}
+
+    def progress(ev):
+        if ev.data["window"] == 1 and ev.done == 0 and not stop.is_set():
+            stop.set()
+            stamps["set"] = time.perf_counter()
+
+    with pytest.raises(Interrupted) as ei:
+        night.simulate_night(catalog, station, targets=["goes 16", "goes 17"], start="2024-06-17T04:00:00",
+                             stop="2024-06-17T04:02:00", model="cube", rng=np.random.default_rng(1),
+                             progress=progress, cancel=stop, out_dir=tmp_path)
+    delay = time.perf_counter() - stamps["set"]
+    assert ei.value.cause == "cancelled" and not isinstance(ei.value, KeyboardInterrupt)
+    assert delay < 5.0                                              # loose: the benchmark measures it
+    kept = ei.value.result
+    assert [o.satnum for o in kept.objects] == [41866]
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["41866_goes_16.ecsv", "41866_goes_16.png",
+                                                           "simulation.ecsv"]
+    summary = Table.read(tmp_path / "simulation.ecsv")
+    assert len(summary) == 1 and summary.meta["complete"] is False and "cancelled" in summary.meta["status"]
+
+
+def test_an_interrupted_object_leaves_no_orphan_frames(station, catalog, tmp_path, monkeypatch):
+    """Ctrl-C while the second frame of an object is written: the first frame is removed with it."""
+    real, calls = exposures.write_frames, []
+
+    def second_frame_interrupts(*a, **kw):
+        calls.append(1)
+        if len(calls) == 2:
+            raise KeyboardInterrupt
+        return real(*a, **kw)
+
+    monkeypatch.setattr(night, "write_frames", second_frame_interrupts)
+    with pytest.raises(Interrupted) as ei:
+        night.simulate_night(catalog, station, targets=["goes 16"], start="2024-06-17T04:00:00",
+                             stop="2024-06-17T04:01:00", model="cube", frames=3, rng=np.random.default_rng(2),
+                             out_dir=tmp_path)
+    assert ei.value.cause == "keyboard" and isinstance(ei.value, KeyboardInterrupt)
+    left = sorted(str(p.relative_to(tmp_path)) for p in tmp_path.rglob("*") if p.is_file())
+    assert left == ["simulation.ecsv"]
+    assert Table.read(tmp_path / "simulation.ecsv").meta["complete"] is False
+
+
+def test_coming_night_evaluates_the_sun_twice_and_never_the_moon(station, monkeypatch):
+    from lcsim_core.plan import coming_night
+
+    sun, moon = [], []
+    _count(monkeypatch, ephemeris, "sun_gcrs", sun)
+    _count(monkeypatch, ephemeris, "moon_gcrs", moon)
+    start, end = coming_night(station, "2024-06-17T00:00:00")
+    assert len(sun) == 2 and len(moon) == 0
+    # the edges are where the Sun crosses the limit, to the second (independent: a direct evaluation)
+    lim = np.radians(station.constraints.sun_altitude_max_deg)
+    alt = constraints.sun_altitude_rad(Time([start - 1 * u.s, start, end, end + 1 * u.s]), station)
+    assert alt[0] > lim >= alt[1] and alt[2] <= lim < alt[3]
+
+
+def test_sky_model_is_safe_from_several_threads(station):
+    """One SkyModel, eight threads with different lines of sight at once: each gets its serial answer."""
+    t = Time("2024-06-17T06:00:00") + np.arange(50) * u.min
+    fr = constraints.station_frame(t, station)
+    model = sky.SkyModel.for_station(station)
+    rng = np.random.default_rng(0)
+    geos = [sky.geometry_from_azel(rng.uniform(0, 2 * np.pi, 50), rng.uniform(0.3, 1.5, 50), fr.gcrs_to_enu,
+                                   fr.r_sun_m - fr.r_obs_m, fr.r_moon_m - fr.r_obs_m, fr.r_moon_m, fr.r_sun_m)
+            for _ in range(8)]
+    serial = [model.rates(g).total for g in geos]
+    out = [None] * 8
+    barrier = threading.Barrier(8)
+
+    def work(i):
+        barrier.wait()
+        for _ in range(20):
+            out[i] = model.rates(geos[i]).total
+
+    threads = [threading.Thread(target=work, args=(i,)) for i in range(8)]
+    for th in threads:
+        th.start()
+    for th in threads:
+        th.join()
+    for a, b in zip(out, serial):
+        np.testing.assert_array_equal(a, b)
+    assert len({float(s[0]) for s in serial}) == 8                  # the lines of sight really differ
+
+
+def test_cli_reports_an_internal_error_as_a_bug(monkeypatch, capsys, tmp_path):
+    from app import cli
+    from lcsim_core import plan
+    from lcsim_core.errors import InternalError
+
+    def broken(*a, **kw):
+        raise InternalError("geometry shapes disagree")
+
+    monkeypatch.setattr(plan, "plan_night", broken)
+    argv = ["night", "--date", "2024-06-17T04:00:00", "--hours", "1", "--plan-only", "--out", str(tmp_path / "o")]
+    assert cli.main(argv) == cli.EXIT_BUG
+    err = capsys.readouterr().err
+    assert "internal error (a bug" in err and "geometry shapes disagree" in err and "--debug" in err
+    assert "Traceback" not in err
+    assert cli.main(argv + ["--debug"]) == cli.EXIT_BUG
+    assert "Traceback" in capsys.readouterr().err
