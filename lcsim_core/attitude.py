@@ -1,6 +1,6 @@
 """Attitude: quaternions, DCMs, kinematics, Euler's equations and the torque-free solution.
 
-Conventions (thesis 2.1.2, fixed per shared ERRATA):
+Conventions (thesis 2.1.2, fixed per docs/ERRATA.md):
 
 * Quaternions are scalar LAST, ``q = [lambda sin(theta/2), cos(theta/2)]`` (ERRATA 2.5).
 * The DCM ``C = quat_to_dcm(q)`` maps inertial to body components, ``v_b = C v_i``

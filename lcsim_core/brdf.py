@@ -22,7 +22,7 @@ This is how the (n,m) arrays are formed from two matrix products, without
 per-face or per-time Python loops.  Times are processed in blocks of about
 ``_BLOCK`` elements so that 10^7 time-face pairs need a few MB of temporaries.
 
-Models (thesis eqs 2.19-2.29, seed 002 eqs 6 and 15, fixed per shared ERRATA):
+Models (thesis eqs 2.19-2.29, seed 002 eqs 6 and 15, fixed per docs/ERRATA.md):
 
 ========================  ==========  ===========================================
 name                      reciprocal  energy conservation (albedo <= 1)

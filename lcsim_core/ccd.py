@@ -1,8 +1,8 @@
-"""Telescope and CCD model (thesis 2.5.1-2.5.4, 2.5.6, fixed per ../shared/ERRATA.md).
+"""Telescope and CCD model (thesis 2.5.1-2.5.4, 2.5.6, fixed per docs/ERRATA.md).
 
-- :class:`Telescope`: aperture, central obstruction (effective area, thesis 2.72), pixel scale,
-  sensor noise (dark, read, gain/truncation), full well, ADC, seeing; built from a station's
-  ``[telescope]`` section with :meth:`Telescope.from_station`.
+- :class:`lcsim_core.station.Telescope` (the one telescope type; its count conversions are below):
+  aperture, central obstruction (effective area, thesis 2.72), pixel scale, sensor noise (dark,
+  read, gain/truncation), full well, ADC, seeing; a station's ``station.telescope``.
 - Count conversions by integrating the spectra (:mod:`lcsim_core.spectra`):
   :meth:`Telescope.sint` (thesis 2.78: e-/s per W/m^2 of sunlight-coloured irradiance) and
   :meth:`Telescope.bint` (2.87: e-/s from a V = 0 star), both as functions of airmass.
