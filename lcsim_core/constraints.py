@@ -26,7 +26,7 @@ import numpy as np
 
 from . import ephemeris, frames
 from .constants import R_SUN_M, WGS84_A_M, WGS84_B_M
-from .errors import InputError
+from .errors import InternalError
 
 
 
@@ -307,7 +307,7 @@ def evaluate(states, t, station, *, frame: StationFrame | None = None, objects: 
     frame = station_frame(t, station) if frame is None else frame
     r = np.asarray(states.r_gcrs_m, dtype=np.float64)
     if r.ndim != 3 or r.shape[-1] != 3 or r.shape[1] != len(frame.sun_alt_rad):
-        raise InputError(f"object positions must have shape (k, n={len(frame.sun_alt_rad)}, 3), got {r.shape}")
+        raise InternalError(f"object positions must have shape (k, n={len(frame.sun_alt_rad)}, 3), got {r.shape}")
     err = getattr(states, "error", None)
     valid = np.all(np.isfinite(r), axis=-1)
     if err is not None:
@@ -338,6 +338,6 @@ def evaluate(states, t, station, *, frame: StationFrame | None = None, objects: 
         return ConstraintResult(valid, above, dark, sunlit, moon_ok, None, False, geometric, geom)
     snr = np.asarray(snr_fn(objects, t, geom), dtype=np.float64)
     if snr.shape != valid.shape:
-        raise InputError(f"snr_fn returned shape {snr.shape}, expected {valid.shape}")
+        raise InternalError(f"snr_fn returned shape {snr.shape}, expected {valid.shape}")
     snr_ok = geometric & (snr > cons.snr_limit)
     return ConstraintResult(valid, above, dark, sunlit, moon_ok, snr_ok, True, snr_ok, geom)

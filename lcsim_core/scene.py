@@ -24,7 +24,7 @@ from typing import Any
 import numpy as np
 
 from . import attitude as att
-from .errors import InputError
+from .errors import InputError, InternalError
 from .paths import MODEL_DIR
 
 __all__ = ["AttitudeSpec", "parse_attitude", "parse_brdf", "bundled_models", "load_scene_model", "Scene",
@@ -241,4 +241,4 @@ def attitude_quaternions(spec: AttitudeSpec, t_s: np.ndarray, r_m: np.ndarray, v
     if spec.kind == "tumble":
         J = _inertia(model) if spec.J is None else np.asarray(spec.J, dtype=np.float64)
         return att.torque_free(np.asarray(spec.q0), np.asarray(spec.w0_rad_s), J, t_s)[0]
-    raise InputError(f"unknown attitude kind {spec.kind!r}", field="attitude")
+    raise InternalError(f"unknown attitude kind {spec.kind!r} (parse_attitude makes only nadir, fixed, spin, tumble)")

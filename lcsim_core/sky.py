@@ -60,7 +60,7 @@ from scipy import ndimage
 
 from . import ccd, spectra
 from .constants import ARCSEC_PER_RAD, VEGA_ZERO_POINT_W_M2
-from .errors import InputError
+from .errors import InputError, InternalError
 from .station import Telescope
 from .paths import TABLE_DIR
 
@@ -454,7 +454,7 @@ class SkyModel:
     def _starlight(self, g, c):
         from . import starmap
         if g.ra_rad is None:
-            raise InputError("the starlight term needs the line of sight's RA/Dec", field="ra_rad")
+            raise InternalError("the starlight term needs the line of sight's RA/Dec (SkyGeometry.ra_rad)")
         m = starmap.load()
         k = self.k_s10
         if self.starlight_from_mag is not None:
@@ -467,7 +467,7 @@ class SkyModel:
 
     def _moonlight(self, g, c):
         if g.moon_zenith_rad is None:
-            raise InputError("the moonlight term needs the Moon's geometry", field="moon_zenith_rad")
+            raise InternalError("the moonlight term needs the Moon's geometry (SkyGeometry.moon_zenith_rad)")
         up = np.asarray(g.moon_zenith_rad) < np.pi / 2
         if not np.any(up):
             return 0.0, None
@@ -483,7 +483,7 @@ class SkyModel:
 
     def _zodiacal(self, g, c):
         if g.ecl_lat_rad is None:
-            raise InputError("the zodiacal term needs ecliptic coordinates of the line of sight", field="ecl_lat_rad")
+            raise InternalError("the zodiacal term needs ecliptic coordinates of the line of sight (SkyGeometry.ecl_lat_rad)")
         k = self.k_s10
         return (k * float(self.telescope.bint(0.0)) * _zodi_max_s10(),
                 lambda: k * c.bint() * zodiacal_s10(g.ecl_lat_rad, g.dlon_sun_rad))

@@ -14,21 +14,8 @@ from scipy.spatial.transform import Rotation
 
 from lcsim_core import ccd, constraints, ephemeris, exposures, night, orbit, scene, sky
 from lcsim_core.lightcurve import Flag, read_lightcurve
-from lcsim_core.paths import TLE_DIR
 from lcsim_core.progress import Interrupted
-from station_config import load_station
-
-TLE_FILE = TLE_DIR / "celestrak-weather-2024-06-17.tle"
-
-
-@pytest.fixture(scope="module")
-def station():
-    return load_station("pogs")
-
-
-@pytest.fixture(scope="module")
-def catalog():
-    return orbit.Catalog.from_file(TLE_FILE)
+from tests.test_night_sim import catalog, station  # noqa: F401 (the POGS station and weather TLE fixtures)
 
 
 def _count(monkeypatch, module, name, log):
