@@ -301,8 +301,8 @@ def make_snr_fn(station, *, telescope: Telescope | None = None, albedo_area_m2=1
         el, az = geometry.el_rad[ki, ni], geometry.az_rad[ki, ni]
         geo = sky.geometry_from_azel(az, el, fr.gcrs_to_enu[ni], fr.r_sun_m[ni] - fr.r_obs_m[ni],
                                      fr.r_moon_m[ni] - fr.r_obs_m[ni], fr.r_moon_m[ni], fr.r_sun_m[ni])
-        bg = model.rates(geo).total
-        x = ccd.pickering_airmass(np.pi / 2 - el)
+        x = ccd.pickering_airmass(np.pi / 2 - el)                  # once: the sky and the extinction share it
+        bg = model.rates(geo, airmass=x).total
         out[ki, ni] = expected_snr(irr, tel, bg, airmass=x, aperture_radius_fwhm=aperture_radius_fwhm)
         return out
 

@@ -183,3 +183,31 @@ def test_cli_reports_an_internal_error_as_a_bug(monkeypatch, capsys, tmp_path):
     assert "Traceback" not in err
     assert cli.main(argv + ["--debug"]) == cli.EXIT_BUG
     assert "Traceback" in capsys.readouterr().err
+
+
+@pytest.mark.slow
+def test_simulated_and_measured_curves_of_one_object_share_the_reader(station, catalog, tmp_path):
+    """GOES 16 simulated with one FITS frame; the frame measured by the photometry pipeline; both files load
+    through lightcurve.read_lightcurve with the one Flag registry, and the measured irradiance agrees with
+    the simulated one at that exposure."""
+    from lcsim_core.photometry import process_night
+
+    res = night.simulate_night(catalog, station, targets=["goes 16"], start="2024-06-17T04:00:00",
+                               stop="2024-06-17T04:03:00", model="cube", frames=1, rng=np.random.default_rng(4),
+                               seed=4, out_dir=tmp_path / "sim")
+    (frame,) = res.objects[0].paths["frames"]
+    process_night([frame], tmp_path / "measured.ecsv", tle=catalog, satnum=41866, station=station)
+    sim = read_lightcurve(tmp_path / "sim" / "41866_goes_16.ecsv")
+    meas = read_lightcurve(tmp_path / "measured.ecsv")
+    assert sim.kind == "simulated" and meas.kind == "measured" and len(meas) == 1
+    assert sim.meta["flag_bits"] == Flag.meanings()
+    for lc in (sim, meas):                                  # one registry: every bit set has a meaning
+        assert all(int(f) in Flag.meanings() for v in lc.flags for f in Flag if v & int(f))
+    assert meas.observable[0], Flag.describe(int(meas.flags[0]))
+    k = int(np.argmin(np.abs((sim.time - meas.time[0]).to_value("s"))))
+    assert abs((sim.time[k] - meas.time[0]).to_value("s")) < 1e-3             # the same mid-exposure time
+    truth = float(np.asarray(sim.table["irradiance_true"])[k])
+    # a sanity bound only: the Gaia zero point calibrates a sunlight-coloured object with stars' colours
+    # (measured here 16 % low at seed 4, a colour term); the calibration itself is tested in
+    # test_photometry_accuracy
+    assert abs(meas.irradiance[0] / truth - 1) < 0.25
