@@ -24,10 +24,9 @@ from functools import lru_cache
 import numpy as np
 from scipy import special
 
-from . import spectra
 from .constants import ARCSEC_PER_RAD
 from .errors import InputError
-from .station import AIRMASS_MAX, FWHM_PER_SIGMA, LAMBDA_REF_M, Telescope  # the one telescope type (lcsim_core.station)
+from .station import LAMBDA_REF_M, Telescope  # the one telescope type (lcsim_core.station)
 
 
 

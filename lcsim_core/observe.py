@@ -26,7 +26,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from . import ccd, spectra, units
+from . import ccd
 from .constants import AU_M, SOLAR_CONSTANT_W_M2, VEGA_ZERO_POINT_W_M2
 from .errors import InputError
 from .station import Telescope

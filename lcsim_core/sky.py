@@ -61,7 +61,7 @@ from scipy import ndimage
 from . import ccd, spectra
 from .constants import ARCSEC_PER_RAD, VEGA_ZERO_POINT_W_M2
 from .errors import InputError, InternalError
-from .station import Telescope
+from .station import AIRMASS_MAX, Telescope
 from .paths import TABLE_DIR
 
 TERMS = ("airglow", "light_pollution", "twilight", "starlight", "moonlight", "zodiacal")
@@ -76,9 +76,9 @@ MIE_A1, MIE_A2, MIE_PSI1_RAD, MIE_PSI2_RAD = 75.0, 0.015, math.radians(15.0), ma
 K_V = 0.11
 #: Mean obliquity of the ecliptic at J2000 (IAU 2006), rad.
 OBLIQUITY_J2000_RAD = math.radians(84381.406 / 3600.0)
-#: Upper bound of the Pickering airmass (38.1 at the horizon; :data:`lcsim_core.ccd.AIRMASS_MAX`), used
+#: Upper bound of the Pickering airmass (38.1 at the horizon; :data:`lcsim_core.station.AIRMASS_MAX`), used
 #: for the skip bounds of the airmass-proportional terms.
-AIRMASS_BOUND = ccd.AIRMASS_MAX
+AIRMASS_BOUND = AIRMASS_MAX
 
 
 @lru_cache(maxsize=None)

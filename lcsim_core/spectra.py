@@ -22,7 +22,6 @@ from functools import lru_cache
 import numpy as np
 from scipy import constants as _c
 
-from .constants import SOLAR_CONSTANT_W_M2, VEGA_ZERO_POINT_W_M2
 from .errors import InputError
 from .paths import TABLE_DIR
 
