@@ -222,15 +222,24 @@ def reference_irradiance(obj, sun_body, obs_body, part_rotations=None, level: in
 
 
 # --------------------------------------------------------------------------- GL context
+#: Per-thread GL state: the context and the renderer cache. A GL context belongs to the thread that made it,
+#: so each worker thread (the Qt app's, the command line's main thread) gets its own; nothing is shared.
+_LOCAL = threading.local()
 
 
-@lru_cache(maxsize=1)
 def _context():
-    try:
-        import moderngl
-        return moderngl.create_standalone_context(backend="egl", require=330)
-    except Exception as exc_egl:  # no EGL library or no device
-        raise GLUnavailableError(f"no OpenGL 3.3 context through EGL: {exc_egl}") from exc_egl
+    """This thread's standalone GL context (made on first use). An EGL context is current in the thread
+    that made it, so each thread gets its own: a second thread using the first one's context fails
+    ("cannot create buffer"). Programs and framebuffers are cached per context."""
+    ctx = getattr(_LOCAL, "context", None)
+    if ctx is None:
+        try:
+            import moderngl
+            ctx = moderngl.create_standalone_context(backend="egl", require=330)
+        except Exception as exc_egl:  # no EGL library or no device
+            raise GLUnavailableError(f"no OpenGL 3.3 context through EGL: {exc_egl}") from exc_egl
+        _LOCAL.context = ctx
+    return ctx
 
 
 @lru_cache(maxsize=4)
@@ -679,11 +688,6 @@ def normalized_irradiance(shape, sun_body, obs_body, engine: str = "auto", resol
     timings = {k: renderer.timings[k] - before[k] for k in before}
     timings["total"] = time.perf_counter() - t0
     return LightCurveResult(ihat, "shadowed", res, expected_error(res, smp), renderer.shadows, timings)
-
-
-#: Renderers per thread: a GL context belongs to the thread that made it, so each worker thread (the Qt
-#: app's, the command line's main thread) gets its own cache and nothing is shared between threads.
-_LOCAL = threading.local()
 
 
 def _renderer(shape, resolution: int, shadows, samples: int) -> ShadowRenderer:

@@ -211,3 +211,37 @@ def test_simulated_and_measured_curves_of_one_object_share_the_reader(station, c
     # (measured here 16 % low at seed 4, a colour term); the calibration itself is tested in
     # test_photometry_accuracy
     assert abs(meas.irradiance[0] / truth - 1) < 0.25
+
+
+@pytest.mark.gl
+def test_shadowed_engine_from_several_threads_matches_the_main_thread():
+    """Each worker thread renders with its own GL context (an EGL context is current in one thread only):
+    three threads at once give the main thread's answer to the bit."""
+    from lcsim_core import render
+    from lcsim_core.models import box_wing
+
+    reason = render.gl_unavailable_reason()
+    if reason:
+        pytest.skip(reason)
+    m = box_wing()
+    rng = np.random.default_rng(0)
+    L = rng.normal(size=(64, 3))
+    O = rng.normal(size=(64, 3))
+    L, O = L / np.linalg.norm(L, axis=1)[:, None], O / np.linalg.norm(O, axis=1)[:, None]
+    ref = render.normalized_irradiance(m, L, O, engine="shadowed").Ihat
+    out = {}
+
+    def work(i):
+        try:
+            out[i] = render.normalized_irradiance(m, L, O, engine="shadowed").Ihat
+        except Exception as exc:   # noqa: BLE001 - reported by the assertion below
+            out[i] = exc
+
+    threads = [threading.Thread(target=work, args=(i,)) for i in range(3)]
+    for th in threads:
+        th.start()
+    for th in threads:
+        th.join()
+    for i in range(3):
+        assert isinstance(out[i], np.ndarray), out[i]
+        np.testing.assert_array_equal(out[i], ref)

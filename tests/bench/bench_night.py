@@ -79,7 +79,9 @@ def cancel_delay(repeats: int = 3) -> list[float]:
                                          start="2024-06-17T04:00:00", stop="2024-06-17T08:00:00",
                                          rng=np.random.default_rng(k), progress=progress, cancel=stop, out_dir=d)
             except Interrupted as exc:
-                box["t"], box["cause"] = time.perf_counter(), exc.cause
+                box["t"], box["cause"], box["error"] = time.perf_counter(), exc.cause, repr(exc.error)
+            finally:
+                started.set()
 
         th = threading.Thread(target=work)
         th.start()
@@ -99,7 +101,11 @@ def main(argv=None) -> int:
     ap.add_argument("--repeats", type=int, default=2)
     ap.add_argument("--base-commit", default="a011d47")
     ap.add_argument("--keep", type=Path, default=None, help="keep both outputs under this directory")
+    ap.add_argument("--cancel-only", action="store_true", help="only measure the cancellation delay")
     a = ap.parse_args(argv)
+    if a.cancel_only:
+        print("cancel delays, s:", ", ".join(f"{d:.2f}" for d in cancel_delay()))
+        return 0
     work = Path(tempfile.mkdtemp(prefix="bench_night_")) if a.keep is None else a.keep
     base_src = _export(a.base_commit, work / "base_src")
     times = {"base": [], "new": []}
