@@ -40,7 +40,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from lcsim_core.errors import InputError
-from lcsim_core.units import SOLAR_CONSTANT_W_M2, VEGA_ZERO_POINT_W_M2
+from lcsim_core.constants import SOLAR_CONSTANT_W_M2, VEGA_ZERO_POINT_W_M2
 
 __all__ = [
     "R_ABS_RANGE_M", "Signature", "nadir_frame_vectors", "body_angles", "orbit_angle", "longitudinal_phase_angle",

@@ -25,7 +25,8 @@ from astropy.coordinates import EarthLocation
 from spiceypy.utils.exceptions import SpiceyError
 
 from .errors import InputError
-from .frames import OMEGA_EARTH, apply_matrix, itrs_to_gcrs_matrix, station_itrs
+from .constants import OMEGA_EARTH
+from .frames import apply_matrix, itrs_to_gcrs_matrix, station_itrs
 from .time import as_time, et as _et
 
 __all__ = ["kernel_path", "body_gcrs", "sun_gcrs", "moon_gcrs", "ABCORR"]

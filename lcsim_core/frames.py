@@ -30,7 +30,7 @@ from .time import as_time, check_eop, quiet_eop
 
 __all__ = ["teme_to_gcrs_matrix", "itrs_to_gcrs_matrix", "gcrs_to_itrs_matrix", "teme_to_gcrs",
            "apply_matrix", "station_itrs", "station_gcrs", "enu_matrix", "topocentric",
-           "Topocentric", "OMEGA_EARTH"]
+           "Topocentric"]
 
 
 

@@ -1,5 +1,5 @@
 """Solar radiation pressure (SRP), the generalised sail parameters A, B, C and the spin-averaged
-light curve: seed 002 (Yoshimura et al. 2020), checked against physics (shared ERRATA).
+light curve: seed 002 (Yoshimura et al. 2020), checked against physics (docs/ERRATA.md).
 
 Force on one facet (eq 30, Lambertian diffuse + perfect mirror, the Sun lit side only):
 
@@ -42,7 +42,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from lcsim_core.errors import InputError
-from lcsim_core.units import AU_M, SOLAR_CONSTANT_W_M2
+from lcsim_core.constants import AU_M, SOLAR_CONSTANT_W_M2
 
 __all__ = ["C_LIGHT", "MU_EARTH", "SrpSurface", "facet_forces", "srp_force_torque", "flat_plate_force",
            "propagate_orbit", "spin_angles_to_quat", "quat_to_spin_angles", "spin_angle_rates",

@@ -36,7 +36,7 @@ for p in sorted(q for q in paths.TABLE_DIR.glob("*.csv") if q.name != "twilight_
     spectra.load_table(p.name)
 spectra.solar_irradiance(); spectra.zero_mag_star(); spectra.quantum_efficiency("krag")
 sky._phase_table(); sky._moon_table(); sky._zodi_table(); sky._patat(); starmap.load()
-from lcsim_core.night import bundled_models, load_scene_model
+from lcsim_core.scene import bundled_models, load_scene_model
 for name in bundled_models():
     load_scene_model(name)
 for p in sorted(paths.TLE_DIR.glob("*.tle")):

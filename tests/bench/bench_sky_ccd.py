@@ -163,7 +163,7 @@ def bench_background(st, tel, rows, notes):
 def main() -> None:
     from station_config import load_station
     st = load_station("POGS")
-    tel = ccd.Telescope.from_station(st)
+    tel = st.telescope
     rows, notes = [], []
     bench_light_curve(tel, rows)
     bench_frame(tel, st, rows, notes)
