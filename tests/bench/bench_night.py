@@ -53,6 +53,32 @@ def _run(src: Path, out: Path) -> tuple[float, float]:
     return wall, (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
 
 
+CHAIN = r"""
+import sys, tempfile, time
+import numpy as np
+from lcsim_core import night
+from lcsim_core.orbit import Catalog
+from lcsim_core.paths import TLE_DIR
+from station_config import load_station
+st, cat = load_station("pogs"), Catalog.from_file(TLE_DIR / "celestrak-weather-2024-06-17.tle")
+def run(out):
+    night.simulate_night(cat, st, targets=["goes 16", "goes 17"], start="2024-06-17T03:30:00",
+                         stop="2024-06-17T10:30:00", model="cube", rng=np.random.default_rng(1), out_dir=out)
+run(None)
+for label, out in (("chain", None), ("chain + files", tempfile.mkdtemp())):
+    best = min((lambda c: (run(out), time.process_time() - c)[1])(time.process_time()) for _ in range(3))
+    print(label, best)
+"""
+
+
+def chain_cpu(src: Path) -> dict[str, float]:
+    """CPU s of the exposure chain without GL (GOES 16 and 17 as convex cubes, 5,040 exposures), without
+    and with writing the files, best of 3 in one process of the code at ``src``."""
+    env = dict(os.environ, PYTHONPATH=str(src), MPLBACKEND="Agg")
+    r = subprocess.run([sys.executable, "-c", CHAIN], cwd=src, env=env, capture_output=True, text=True, check=True)
+    return {ln.rsplit(" ", 1)[0]: float(ln.rsplit(" ", 1)[1]) for ln in r.stdout.strip().splitlines()}
+
+
 def cancel_delay(repeats: int = 3) -> list[float]:
     """Seconds from ``cancel.set()`` to ``Interrupted`` in a worker thread running simulate_night."""
     import numpy as np
@@ -102,7 +128,15 @@ def main(argv=None) -> int:
     ap.add_argument("--base-commit", default="a011d47")
     ap.add_argument("--keep", type=Path, default=None, help="keep both outputs under this directory")
     ap.add_argument("--cancel-only", action="store_true", help="only measure the cancellation delay")
+    ap.add_argument("--chain-only", action="store_true", help="only the CPU of the chain without GL")
     a = ap.parse_args(argv)
+    if a.chain_only:
+        with tempfile.TemporaryDirectory() as d:
+            base = chain_cpu(_export(a.base_commit, Path(d)))
+        new = chain_cpu(ROOT)
+        for k in base:
+            print(f"{k}: base {base[k]:.2f} s CPU, new {new[k]:.2f} s CPU, new / base {new[k] / base[k]:.3f}")
+        return 0
     if a.cancel_only:
         print("cancel delays, s:", ", ".join(f"{d:.2f}" for d in cancel_delay()))
         return 0
