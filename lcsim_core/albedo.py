@@ -800,7 +800,7 @@ def geo_scene(n: int = 3000, gamma_deg=(-80.0, 80.0), sun_dec_deg: float = -5.0,
     of the sub-satellite point, on a sphere of 6378.137 km. Body frame from
     :func:`lcsim_core.attitude.nadir_pointing`. No eclipse test (choose d away from 0 for gamma ~ 0).
     """
-    from lcsim_core.units import AU_M
+    from lcsim_core.constants import AU_M
     g = np.linspace(gamma_deg[0], gamma_deg[1], int(n)) * _D
     u = np.pi + g
     r = radius_m * np.column_stack([np.cos(u), np.sin(u), np.zeros_like(u)])

@@ -51,7 +51,7 @@ def run(args) -> int:
     from lcsim_core import albedo as A
     from lcsim_core.io import save_figure
     from lcsim_core.lightcurve import read_lightcurve
-    from lcsim_core.units import SOLAR_CONSTANT_W_M2
+    from lcsim_core.constants import SOLAR_CONSTANT_W_M2
 
     lc = read_lightcurve(args.lightcurve)
     notes: list = []
