@@ -207,9 +207,8 @@ def test_simulated_and_measured_curves_of_one_object_share_the_reader(station, c
     k = int(np.argmin(np.abs((sim.time - meas.time[0]).to_value("s"))))
     assert abs((sim.time[k] - meas.time[0]).to_value("s")) < 1e-3             # the same mid-exposure time
     truth = float(np.asarray(sim.table["irradiance_true"])[k])
-    # a sanity bound only: the Gaia zero point calibrates a sunlight-coloured object with stars' colours
-    # (measured here 16 % low at seed 4, a colour term); the calibration itself is tested in
-    # test_photometry_accuracy
+    # a sanity bound only: measured here 16 % low at seed 4 (error 0.13 %), with the photometry's colour term
+    # applied; reported to the photometry owner. The calibration itself is tested in test_photometry_accuracy
     assert abs(meas.irradiance[0] / truth - 1) < 0.25
 
 
