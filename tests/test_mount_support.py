@@ -65,3 +65,34 @@ def altaz_target(az_deg, el_deg, t):
 def wrap_diff(a, b):
     """a - b wrapped to [-pi, pi)."""
     return (np.asarray(a) - np.asarray(b) + math.pi) % (2 * math.pi) - math.pi
+
+
+def sun_jnow(t):
+    """Apparent (TETE, topocentric) RA/Dec of the Sun from astropy, rad; scalar or array t."""
+    import astropy.units as u
+    from astropy.coordinates import TETE, get_sun
+    tt = Time(t, format="unix")
+    s = get_sun(tt).transform_to(TETE(obstime=tt, location=STATION.location))
+    return s.ra.to_value(u.rad), s.dec.to_value(u.rad)
+
+
+def sun_sep_deg(ra, dec, t):
+    """Separation (deg) of JNow direction(s) from astropy's Sun at time(s) t (Sun sampled at most
+    every 10 minutes of the span and interpolated: it moves < 0.01 deg against the stars in that time)."""
+    t = np.atleast_1d(np.asarray(t, float))
+    ra, dec = np.broadcast_to(ra, t.shape), np.broadcast_to(dec, t.shape)
+    nodes = np.linspace(t.min(), t.max(), max(2, int((t.max() - t.min()) / 600.0) + 2))
+    sra, sdec = sun_jnow(nodes)
+    sra = np.interp(t, nodes, np.unwrap(sra))
+    sdec = np.interp(t, nodes, sdec)
+    c = np.sin(dec) * np.sin(sdec) + np.cos(dec) * np.cos(sdec) * np.cos(ra - sra)
+    return np.degrees(np.arccos(np.clip(c, -1.0, 1.0)))
+
+
+def el_deg(ra, dec, t):
+    """Elevation (deg, no refraction) of a JNow direction at time t, through astropy's AltAz."""
+    import astropy.units as u
+    from astropy.coordinates import TETE, AltAz, SkyCoord
+    tt = Time(t, format="unix")
+    c = SkyCoord(ra=np.asarray(ra) * u.rad, dec=np.asarray(dec) * u.rad, frame=TETE(obstime=tt, location=STATION.location))
+    return c.transform_to(AltAz(obstime=tt, location=STATION.location, pressure=0 * u.hPa)).alt.deg
