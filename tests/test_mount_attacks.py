@@ -114,17 +114,16 @@ def test_attack3_dawn_secures_the_mount_off_the_suns_path():
 def test_attack4_target_is_checked_as_it_goes_onto_the_wire():
     """Low precision (RA 0.1 min, Dec 1 arcmin): a target 18 arcsec above the 15 deg limit whose
     encoded form lies below it must be refused by the driver, not by the controller."""
-    with rig(sim_kw=dict(high_precision=False), mount_kw=dict(high_precision=False)) as (sim, m, clock):
+    with rig(scale=1.0, sim_kw=dict(high_precision=False), mount_kw=dict(high_precision=False)) as (sim, m, clock):
         assert m.proto.high_precision is False
-        t = clock.now() + 2.0
-        best = None
-        for az in np.arange(0.0, 360.0, 0.25):
-            ra, dec = altaz_target(az, 15.0 + 18.0 / 3600.0, t)
-            ra_w = round(math.degrees(ra) / 15.0 * 600.0) / 600.0 * 15.0      # tenths of a minute of RA
-            dec_w = round(math.degrees(dec) * 60.0) / 60.0                    # whole arcmin of Dec
-            e = el_deg(math.radians(ra_w), math.radians(dec_w), t)
-            if best is None or e < best[0]:
-                best = (e, ra, dec)
+        t = clock.now()
+        az = np.arange(178.0, 182.0, 0.002)               # near the meridian: the elevation barely moves
+        ra, dec = altaz_target(az, np.full(az.shape, 15.0 + 18.0 / 3600.0), t)
+        ra_w = np.round(np.degrees(ra) / 15.0 * 600.0) / 600.0 * 15.0         # tenths of a minute of RA
+        dec_w = np.round(np.degrees(dec) * 60.0) / 60.0                       # whole arcmin of Dec
+        e = el_deg(np.radians(ra_w), np.radians(dec_w), t)
+        i = int(np.argmin(e))
+        best = (e[i], float(ra[i]), float(dec[i]))
         e_wire, ra, dec = best
         assert e_wire < 15.0 - 0.001                                  # the encoded target is below
         mark = len(sim.rx)

@@ -39,7 +39,8 @@ def rig(start=NIGHT, scale=20.0, timeout_s=1.0, sim_kw=None, mount_kw=None, poli
     sim = MountSimulator(SITE, clock, **(sim_kw or {}))
     sim.start()
     policy = SafetyPolicy.from_station(STATION, **(policy_kw or {}))
-    mkw = dict(model="auto", clock=clock, poll_s=0.01, slew_timeout_s=20.0)
+    mkw = dict(model="auto", clock=clock, poll_s=0.01, slew_timeout_s=20.0,
+               park_altaz_deg=(0.0, STATION.lat_deg))              # the simulator parks at the pole
     mkw.update(mount_kw or {})
     m = Mount(Transport(sim.port, timeout_s=timeout_s, nak_backoff_s=0.01), policy, **mkw)
     try:

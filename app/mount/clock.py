@@ -54,3 +54,44 @@ class ScaledClock:
         """Sleep ``seconds`` of sky time (``seconds / scale`` of real time)."""
         if seconds > 0:
             time.sleep(seconds / self.scale)
+
+
+class VirtualClock:
+    """Sky time that moves only when someone sleeps on it: ``sleep(s)`` returns at once, ``s`` later.
+
+    For tests of long sky intervals (hours of dawn, hundreds of random scenarios) with the
+    in-process link (:class:`app.mount.transport.LocalTransport`): the driver's real-time
+    polls (:meth:`pause`) advance it by ``pause_scale`` sky seconds per real second asked.
+    """
+
+    scale = float("inf")
+
+    def __init__(self, start_unix: float, pause_scale: float = 20.0):
+        self._t = float(start_unix)
+        self.start_unix = float(start_unix)
+        self.pause_scale = float(pause_scale)
+        self._lock = threading.Lock()
+
+    def now(self) -> float:
+        """Current sky time, Unix seconds."""
+        with self._lock:
+            return self._t
+
+    def sleep(self, seconds: float) -> None:
+        """Advance sky time by ``seconds`` (no real waiting)."""
+        if seconds > 0:
+            with self._lock:
+                self._t += float(seconds)
+
+    def pause(self, real_s: float) -> None:
+        """A real-time poll interval: advances sky time by ``real_s * pause_scale``."""
+        self.sleep(real_s * self.pause_scale)
+
+
+def pause(clock, real_s: float) -> None:
+    """Wait ``real_s`` real seconds between polls (a :class:`VirtualClock` advances instead)."""
+    p = getattr(clock, "pause", None)
+    if p is not None:
+        p(real_s)
+    else:
+        time.sleep(real_s)

@@ -37,6 +37,8 @@ from app.mount.errors import ProtocolError
 from lcsim_core.constants import SIDEREAL_RATE  # noqa: F401 (rate of sidereal time, rad/s; used here and by the simulator)
 
 TWO_PI = 2.0 * math.pi
+#: Drive rates of the LX200 tracking modes (rad/s of hour angle): sidereal, solar (mean Sun), lunar (mean Moon).
+DRIVE_RATES = {"sidereal": SIDEREAL_RATE, "solar": TWO_PI / 86400.0, "lunar": TWO_PI / 89428.3, "off": 0.0}
 
 
 def wrap_pi(a):

@@ -29,6 +29,10 @@ class Disconnected(TransportError):
     """The serial link is gone (port closed, adapter unplugged, I/O error)."""
 
 
+class PortBusy(Disconnected):
+    """The serial port is held by another program (opened exclusively there, or here)."""
+
+
 class ProtocolError(MountError):
     """A reply arrived but could not be understood (garbled, out of range)."""
 

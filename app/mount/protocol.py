@@ -56,10 +56,27 @@ class LX200:
         dec, _ = parse_dec(self.t.exchange(":GD#"))
         return dec
 
+    def target_text(self, ra: float, dec: float) -> tuple[str, str]:
+        """The ``:Sr``/``:Sd`` commands that :meth:`set_target` would send for (ra, dec) now."""
+        high = self.high_precision if self.high_precision is not None else True
+        return f":Sr{format_ra(ra, high)}#", f":Sd{format_dec(dec, high)}#"
+
+    def encode_target(self, ra: float, dec: float) -> tuple[float, float]:
+        """(ra, dec) rad as the controller will receive them: rounded to the wire format in force
+        (high precision 1 s of RA / 1 arcsec, low 0.1 min of RA / 1 arcmin)."""
+        r, d = self.target_text(ra, dec)
+        return parse_ra(r[3:-1])[0], parse_dec(d[3:-1].replace("*", "\xdf"))[0]
+
+    def encode_rates(self, ra_rate_rad_s: float, dec_rate_rad_s: float) -> tuple[float, float]:
+        """Rate offsets (rad/s) as the controller will receive them (``:RR``/``:RD`` to 4 decimals);
+        MountRefused beyond the model's limit."""
+        cmds = self._rate_commands(ra_rate_rad_s, dec_rate_rad_s)
+        ra_s, dec_as = float(cmds[0][3:-1]), float(cmds[1][3:-1])
+        return (math.radians(ra_s / 240.0) / SIDEREAL_SECOND, math.radians(dec_as / 3600.0) / SIDEREAL_SECOND)
+
     def set_target(self, ra: float, dec: float) -> None:
         """``:Sr``/``:Sd`` at the current precision; a '0' reply raises :class:`MountRefused`."""
-        high = self.high_precision if self.high_precision is not None else True
-        for cmd in (f":Sr{format_ra(ra, high)}#", f":Sd{format_dec(dec, high)}#"):
+        for cmd in self.target_text(ra, dec):
             r = self.t.exchange(cmd, Reply.CHAR)
             if r != "1":
                 if r == "0":
@@ -114,8 +131,9 @@ class LX200:
         if r != "1":
             raise MountRefused(f"controller rejected {cmd!r} (reply {r!r})")
 
-    def set_rates(self, ra_rate_rad_s: float, dec_rate_rad_s: float) -> None:
-        """Rate offsets from sidereal (``:RR``/``:RD``): RA as d(RA)/dt relative to sidereal, rad/s."""
+    def _rate_commands(self, ra_rate_rad_s: float, dec_rate_rad_s: float) -> tuple[str, str]:
+        if not (math.isfinite(ra_rate_rad_s) and math.isfinite(dec_rate_rad_s)):
+            raise ValueError(f"rate offsets must be finite, got ({ra_rate_rad_s!r}, {dec_rate_rad_s!r})")
         if not self.caps.custom_rates:
             raise MountRefused(f"mount model {self.caps.model!r} has no custom tracking rates")
         lim = math.radians(self.caps.max_rate_deg_s)
@@ -126,7 +144,11 @@ class LX200:
         # RA in seconds of RA per sidereal second, Dec in arcsec per sidereal second.
         ra_s = math.degrees(ra_rate_rad_s) * 240.0 * SIDEREAL_SECOND
         dec_as = math.degrees(dec_rate_rad_s) * 3600.0 * SIDEREAL_SECOND
-        for cmd in (f":RR{ra_s:+09.4f}#", f":RD{dec_as:+09.4f}#"):
+        return f":RR{ra_s:+09.4f}#", f":RD{dec_as:+09.4f}#"
+
+    def set_rates(self, ra_rate_rad_s: float, dec_rate_rad_s: float) -> None:
+        """Rate offsets from sidereal (``:RR``/``:RD``): RA as d(RA)/dt relative to sidereal, rad/s."""
+        for cmd in self._rate_commands(ra_rate_rad_s, dec_rate_rad_s):
             r = self.t.exchange(cmd, Reply.CHAR)
             if r != "1":
                 raise MountRefused(f"controller rejected {cmd!r} (reply {r!r})")

@@ -22,7 +22,15 @@ replaced by garbage), ``"nak"`` (answered 0x15 busy, not executed), and
 :meth:`MountSimulator.disconnect` (the link dies; the mount keeps moving).
 Every byte received is kept in :attr:`MountSimulator.rx` with the commands
 parsed from it in :attr:`MountSimulator.commands`; the true pointing is
-recorded in :attr:`MountSimulator.trajectory` (the last ``trajectory_len`` ticks).
+recorded in :attr:`MountSimulator.trajectory` (every physics step of at most
+``max_step_s``, the last ``trajectory_len`` of them).
+
+Options: ``park_altaz_deg`` (where ``:hP#`` goes; default the celestial pole);
+``sun_limit_deg``, a Sun rule of the simulator's own (``:MS#`` to a target closer
+than that to the Sun answers "1Too close to the Sun#"), off by default, because many
+real controllers have none and the driver's tests must show the driver is the guard.
+:meth:`MountSimulator.open_local` with :class:`app.mount.transport.LocalTransport`
+serves the same protocol in-process, without the pty (fast property tests).
 """
 from __future__ import annotations
 
@@ -38,8 +46,8 @@ import tty
 import numpy as np
 
 from app.mount.capabilities import Capabilities, capabilities
-from app.mount.coords import (SIDEREAL_RATE, TWO_PI, Site, format_ra, parse_dec, parse_ra, wrap_2pi,
-                              wrap_pi)
+from app.mount.coords import (SIDEREAL_RATE, TWO_PI, Site, altaz_to_hadec, format_ra, parse_dec, parse_ra,
+                              wrap_2pi, wrap_pi)
 from app.mount.errors import ProtocolError
 from app.mount.protocol import SIDEREAL_SECOND, TRACK_HZ
 
@@ -58,11 +66,20 @@ class MountSimulator:
                  pointing_error_arcsec: float = 0.5, drift_arcsec_s: float = 0.0,
                  lower_limit_deg: float = 0.0, upper_limit_deg: float = 90.0, high_precision: bool = False,
                  tick_s: float = 0.005, max_step_s: float = 0.1, seed: int = 0,
-                 trajectory_len: int = 500_000):
+                 trajectory_len: int = 500_000, park_altaz_deg: tuple[float, float] | None = None,
+                 sun_limit_deg: float | None = None):
         self.site, self.clock = site, clock
-        self.caps: Capabilities = capabilities(model)
-        self.slew_rate = math.radians(slew_rate_deg_s if slew_rate_deg_s is not None
-                                      else self.caps.slew_rate_deg_s)
+        try:
+            self.caps: Capabilities = capabilities(model)
+        except ValueError as e:
+            from lcsim_core.errors import InputError
+            raise InputError(str(e), field="model") from None
+        rate = slew_rate_deg_s if slew_rate_deg_s is not None else self.caps.slew_rate_deg_s
+        if not (math.isfinite(rate) and 0 < rate <= 100):
+            from lcsim_core.errors import InputError
+            raise InputError(f"slew rate {rate!r} deg/s: expected a number in (0, 100] degrees per second",
+                             field="slew_rate_deg_s")
+        self.slew_rate = math.radians(rate)
         self.pointing_error = math.radians(pointing_error_arcsec / 3600.0)
         self.drift = math.radians(drift_arcsec_s / 3600.0)
         self.lower_limit, self.upper_limit = math.radians(lower_limit_deg), math.radians(upper_limit_deg)
@@ -70,8 +87,16 @@ class MountSimulator:
         self.tick_s, self.max_step_s = tick_s, max_step_s
         self._rng = np.random.default_rng(seed)
         self._lock = threading.RLock()
-        pole = math.copysign(math.pi / 2, site.lat_deg if site.lat_deg != 0 else 1.0)
-        self.park_hadec = (0.0, pole)
+        if park_altaz_deg is None:                # the celestial pole (a fork mount's usual park)
+            pole = math.copysign(math.pi / 2, site.lat_deg if site.lat_deg != 0 else 1.0)
+            self.park_hadec = (0.0, pole)
+        else:
+            h, d = altaz_to_hadec(math.radians(park_altaz_deg[0]), math.radians(park_altaz_deg[1]), site.lat)
+            self.park_hadec = (float(h), float(d))
+        self.sun_limit = None if sun_limit_deg is None else math.radians(sun_limit_deg)
+        self.sun_refusals = 0
+        self._sun_key = None
+        self._sun_radec = (0.0, 0.0)
         self.ha, self.dec = self.park_hadec
         self.tracking: str | None = "sidereal"
         self._rate_mode = "sidereal"
@@ -87,6 +112,8 @@ class MountSimulator:
         self.trajectory: collections.deque = collections.deque(maxlen=trajectory_len)
         self._faults: collections.deque = collections.deque()
         self._buf = b""
+        self._sink: bytearray | None = None
+        self._local = self._local_up = False
         self._master = self._slave = None
         self.port: str | None = None
         self._thread: threading.Thread | None = None
@@ -124,6 +151,7 @@ class MountSimulator:
         """Kill the link (as an unplugged adapter): the driver's next read/write fails; motion goes on."""
         with self._lock:
             self._close_fds()
+            self._local_up = False
         log.info("simulated disconnect")
 
     def _close_fds(self) -> None:
@@ -169,6 +197,8 @@ class MountSimulator:
             self._step(self._t + h, h)
             self._t += h
             dt -= h
+            if dt > 1e-9:
+                self.trajectory.append((self._t, float(wrap_2pi(self.site.last(self._t) - self.ha)), self.dec))
         self.trajectory.append((self._t, float(wrap_2pi(self.site.last(self._t) - self.ha)), self.dec))
 
     def _step(self, t_end: float, h: float) -> None:
@@ -255,6 +285,9 @@ class MountSimulator:
         self._write(b)
 
     def _write(self, b: bytes) -> None:
+        if self._sink is not None:
+            self._sink += b
+            return
         if self._master is None:
             return
         try:
@@ -293,6 +326,9 @@ class MountSimulator:
                 return b"1Object Below Horizon#"
             if el > self.upper_limit:
                 return b"2Object Below Higher#"
+            if self.sun_limit is not None and self._sun_sep(*self.target) < self.sun_limit:
+                self.sun_refusals += 1
+                return b"1Too close to the Sun#"
             self.slewing, self.parking = True, False
             self.rate_ra = self.rate_dec = 0.0
             return b"0"
@@ -360,6 +396,40 @@ class MountSimulator:
         if body == "GVP":
             return (c.model + "#").encode()
         return None                              # unknown commands get no reply, as on real controllers
+
+    def _sun_sep(self, ra: float, dec: float) -> float:
+        """The simulator's own Sun rule (an option, as some controllers have one): astropy's Sun, hourly."""
+        key = math.floor(self._t / 3600.0)
+        if key != self._sun_key:
+            import astropy.units as u
+            from astropy.coordinates import TETE, get_sun
+            from astropy.time import Time
+            tt = Time(key * 3600.0 + 1800.0, format="unix")
+            c = get_sun(tt).transform_to(TETE(obstime=tt, location=self.site.location))
+            self._sun_key, self._sun_radec = key, (c.ra.to_value(u.rad), c.dec.to_value(u.rad))
+        sra, sdec = self._sun_radec
+        c = math.sin(dec) * math.sin(sdec) + math.cos(dec) * math.cos(sdec) * math.cos(ra - sra)
+        return math.acos(max(-1.0, min(1.0, c)))
+
+    # ------------------------------------------------------------------ in-process link
+    def open_local(self) -> None:
+        """Serve an in-process link (:class:`app.mount.transport.LocalTransport`) instead of the pty."""
+        with self._lock:
+            self._advance(self.clock.now())
+            self._local = self._local_up = True
+
+    def local_exchange(self, data: bytes) -> bytes:
+        """Bytes in, reply bytes out, synchronously (the in-process link). OSError when disconnected."""
+        with self._lock:
+            if not (self._local and self._local_up):
+                raise OSError(5, "simulated link is down")
+            self._advance(self.clock.now())
+            self._sink = bytearray()
+            try:
+                self._receive(data)
+                return bytes(self._sink)
+            finally:
+                self._sink = None
 
     def _dec_text(self, dec: float) -> str:
         deg = math.degrees(dec)

@@ -245,12 +245,16 @@ class SatelliteTracker:
             {"geo": self._run_geo, "leapfrog": self._run_leapfrog, "rates": self._run_rates}[mode](t_end, report)
         except _SkyStop as stop:
             e = stop.error
-            report.stopped_by = str(e)                     # check_sky stopped the mount
+            report.stopped_by = str(e)                     # check_sky made the mount safe
             if report.windows and report.windows[-1].end > self.clock.now():
                 report.windows[-1].end, report.windows[-1].cut_short = self.clock.now(), True
             log.error("track ended: %s", e)
+        except BaseException as e:                          # Ctrl-C, a failing prediction, a bug: stop first
+            if self.mount.state != MountState.FAULT:
+                self.mount.emergency_stop(f"track interrupted by {type(e).__name__}: {e}")
+            raise
         finally:
-            if mode == "rates" and self.mount.state != MountState.FAULT:
+            if self.mount.state != MountState.FAULT and self.mount.rates != (0.0, 0.0):
                 try:
                     self.mount.clear_rates()
                 except MountError as e:
@@ -262,7 +266,7 @@ class SatelliteTracker:
         while self.clock.now() < t_end:
             self.mount.heartbeat()
             if self.mount.tracking_mode == "custom":
-                self.mount.set_tracking("sidereal", override_sun=self.override_sun)
+                self.mount.clear_rates()
             if not self._goto(report, self._aim_time(0.0)):
                 self.clock.sleep(self.check_s)
                 continue
@@ -340,8 +344,9 @@ class SatelliteTracker:
                     report.skipped.append(f"{p.t_unix:.1f}: {e}")
                     if w is not None:
                         w.end, w.cut_short = p.t_unix, True
-                    self.mount.set_tracking("sidereal", override_sun=self.override_sun)
-                    return
+                    self.mount.clear_rates()                  # the refused rates' predecessors too
+                    self._check_sky()                         # and what is left must be safe as well
+                    break
                 report.rate_updates += 1
                 self.mount.heartbeat()
                 self.clock.sleep(h)

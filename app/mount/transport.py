@@ -12,13 +12,16 @@ times while the controller answers NAK (0x15, busy). Every exchange is logged
 from __future__ import annotations
 
 import enum
+import errno
 import logging
+import math
+import os
 import threading
 import time
 
 import serial
 
-from app.mount.errors import Disconnected, MountBusy, MountTimeout
+from app.mount.errors import Disconnected, MountBusy, MountTimeout, PortBusy
 
 try:                      # a pty or USB adapter that vanishes makes tcdrain raise termios.error,
     import termios        # which is not an OSError
@@ -62,9 +65,15 @@ class Transport:
 
     def __init__(self, port: str, *, baudrate: int = 9600, bytesize: int = 8, parity: str = "N",
                  stopbits: float = 1, timeout_s: float = 5.0, nak_retries: int = 5,
-                 nak_backoff_s: float = 0.1):
-        if timeout_s <= 0:
-            raise ValueError(f"timeout_s must be > 0, got {timeout_s}")
+                 nak_backoff_s: float = 0.1, exclusive: bool = True):
+        timeout_s = float(timeout_s)
+        if not (math.isfinite(timeout_s) and timeout_s > 0):
+            raise ValueError(f"timeout_s must be a positive number of seconds, got {timeout_s!r}")
+        if not (isinstance(port, str) and port.strip()):
+            raise ValueError(f"port must be a non-empty device path or URL, got {port!r}")
+        if int(baudrate) <= 0:
+            raise ValueError(f"baudrate must be > 0, got {baudrate!r}")
+        self.exclusive = exclusive
         self.port, self.baudrate, self.bytesize = port, int(baudrate), int(bytesize)
         self.parity, self.stopbits, self.timeout_s = parity, stopbits, float(timeout_s)
         self.nak_retries, self.nak_backoff_s = int(nak_retries), float(nak_backoff_s)
@@ -84,12 +93,19 @@ class Transport:
         with self._lock:
             if self._ser is not None and self._ser.is_open:
                 return
+            kw = dict(baudrate=self.baudrate, bytesize=self.bytesize, parity=self.parity, stopbits=self.stopbits,
+                      timeout=min(_POLL_S, self.timeout_s), write_timeout=self.timeout_s)
+            if self.exclusive and os.name == "posix" and "://" not in self.port:
+                kw["exclusive"] = True           # flock(LOCK_EX | LOCK_NB): a second client is refused
             try:
-                self._ser = serial.serial_for_url(
-                    self.port, baudrate=self.baudrate, bytesize=self.bytesize, parity=self.parity,
-                    stopbits=self.stopbits, timeout=min(_POLL_S, self.timeout_s), write_timeout=self.timeout_s)
+                self._ser = serial.serial_for_url(self.port, **kw)
             except (serial.SerialException, OSError, ValueError) as e:
                 self._ser = None
+                text = str(e)
+                if "exclusively lock" in text or getattr(e, "errno", None) in (errno.EAGAIN, errno.EBUSY):
+                    raise PortBusy(f"mount port {self.port} is busy: another program (another lcsim, a "
+                                   f"planetarium or the mount's vendor tool) has it open; close that "
+                                   f"first ({text})") from e
                 raise Disconnected(f"cannot open mount port {self.port}: {e}") from e
             log.info("opened %s (%d %d%s%g, timeout %.3g s)", self.port, self.baudrate, self.bytesize,
                      self.parity, self.stopbits, self.timeout_s)
@@ -163,3 +179,60 @@ class Transport:
                 log.error("%s  <- timeout, partial %r", command, buf)
                 raise MountTimeout(f"no complete reply to {command!r} from {self.port} within "
                                    f"{timeout:.3g} s (received {buf!r})")
+
+
+class _LocalPort:
+    """A pyserial-like port whose other end is a :class:`~app.mount.simulator.MountSimulator` in
+    this process: each write is handed to the simulator, its reply becomes readable at once."""
+
+    def __init__(self, sim):
+        self.sim = sim
+        self._buf = bytearray()
+        self.is_open = True
+
+    @property
+    def in_waiting(self) -> int:
+        return len(self._buf)
+
+    def reset_input_buffer(self) -> None:
+        self._buf.clear()
+
+    def write(self, data: bytes) -> int:
+        if not self.is_open:
+            raise OSError(9, "port closed")
+        self._buf += self.sim.local_exchange(bytes(data))
+        return len(data)
+
+    def flush(self) -> None:
+        pass
+
+    def read(self, n: int = 1) -> bytes:
+        out = bytes(self._buf[:n])
+        del self._buf[:n]
+        if not out:
+            time.sleep(0.001)
+        return out
+
+    def close(self) -> None:
+        self.is_open = False
+
+
+class LocalTransport(Transport):
+    """The :class:`Transport` protocol over an in-process link to a simulator (no pty, no thread):
+    the same framing, NAK retries, timeouts and logging, for fast tests with a
+    :class:`~app.mount.clock.VirtualClock`. ``sim.disconnect()`` makes the link fail as a lost port."""
+
+    def __init__(self, sim, **kw):
+        kw.setdefault("timeout_s", 0.2)
+        super().__init__("sim://local", exclusive=False, **kw)
+        self.sim = sim
+
+    def open(self) -> None:
+        with self._lock:
+            if self._ser is not None and self._ser.is_open:
+                return
+            if self.sim._master is None and not self.sim._local:
+                self.sim.open_local()
+            if not self.sim._local_up:
+                raise Disconnected(f"cannot open mount port {self.port}: the simulated link is down")
+            self._ser = _LocalPort(self.sim)
