@@ -89,7 +89,8 @@ def test_leo_leapfrog_keeps_object_in_field_in_every_window():
         assert tr.classify(t0, t0 + 90) == "moving"
         rep = tr.run(t0 + 90.0, mode="leapfrog")
         assert rep.mode == "leapfrog" and rep.gotos >= 5
-        assert not any(c.startswith((":RR", ":RD")) for c in sim.sent_commands())
+        rr = [c for c in sim.sent_commands() if c.startswith((":RR", ":RD"))]
+        assert all(float(c[3:-1]) == 0.0 for c in rr)           # only the zeroing at connect
         _check_windows(sim, fn, rep, fov / 2, t0, t0 + 90.0, 0.25)
 
 
@@ -117,20 +118,24 @@ def test_geo_on_a_mount_without_tracking_off_repoints_against_drift():
         _check_windows(sim, fn, rep, fov / 2, rep.windows[0].start, t0 + 1200.0, 0.6)
 
 
-def test_sunrise_during_a_geo_track_stops_the_mount_and_says_why():
+def test_dawn_during_a_geo_track_secures_the_mount_before_sunrise_and_says_why():
     from astropy.time import Time as T
+    from test_mount_support import sun_jnow, el_deg
     start = T("2026-12-14T13:45:00").unix                 # Sun at -3 deg, rising at about 13:57
+    grid = start + np.arange(0.0, 1800.0, 10.0)
+    rise = grid[np.argmax(el_deg(*sun_jnow(grid), grid) > -0.833)]     # astropy: upper limb at the horizon
     with rig(start=start, scale=300.0) as (sim, m, clock):
         fn = geo_track(start, az0_deg=250.0, el0_deg=40.0, drift_deg_s=0.0)
         rep = SatelliteTracker(m, Prediction(fn, "altaz"), 0.5, check_s=20.0).run(start + 1800.0)
-        assert rep.stopped_by and "'sun_up'" in rep.stopped_by
+        assert rep.stopped_by and "'sun_up'" in rep.stopped_by and "rises within" in rep.stopped_by
         t_stop = rep.windows[-1].end
-        assert T("2026-12-14T13:55:00").unix < t_stop < T("2026-12-14T14:02:00").unix
-        assert sim.tracking is None and not sim.slewing   # truth: the drive is off, nothing moves
+        assert rise - m.dawn_lead_s - 60.0 < t_stop < rise      # secured before sunrise, not long before
+        assert sim.parked and not sim.slewing and sim.tracking is None   # truth: parked, drive off
+        assert "parked at az 0.0 deg" in rep.stopped_by
         n = len(sim.rx)
         ra, dec = m.where_am_i().ra, m.where_am_i().dec
-        with pytest.raises(Exception, match="'sun_up'"):
-            m.goto(ra, dec + 0.1, frame="jnow")
+        with pytest.raises(Exception, match="'parked'"):
+            m.goto(ra, dec - 0.1, frame="jnow")
         assert b":MS#" not in sim.rx[n:]
 
 
@@ -165,7 +170,7 @@ def test_geo_on_a_mount_with_rates_but_no_tracking_off_tracks_at_the_apparent_ra
         fn = geo_track(t0, drift_deg_s=0.0)
         rep = SatelliteTracker(m, Prediction(fn, "altaz"), fov, check_s=30.0).run(t0 + 1200.0)
         assert m.caps.model == "10micron" and rep.mode == "geo"
-        rr = [c for c in sim.sent_commands() if c.startswith(":RR")]
+        rr = [c for c in sim.sent_commands() if c.startswith(":RR") and float(c[3:-1]) != 0.0]
         assert rr and abs(float(rr[0][3:-1]) - 1.0) < 0.01   # RA grows 1 s per sidereal s: Earth-fixed
         assert ":Td#" not in sim.sent_commands()
         assert rep.gotos <= 2                              # held by the rates, no re-pointing needed

@@ -705,17 +705,17 @@ class Mount:
     def set_tracking(self, mode: str, *, override_sun: bool = False) -> None:
         """Drive 'sidereal', 'lunar', 'solar' or 'off' (off needs a model that can); zeroes any rate
         offsets first. A drive mode is motion: its look-ahead from the current pointing must pass
-        the Sun cone and the horizon (turning the drive off: the Sun cone)."""
+        the Sun cone and the horizon. Turning the drive off is not checked here (it stops the
+        motion; the Sun's approach to a resting pointing is :meth:`check_sky`'s and :meth:`secure`'s)."""
         if mode not in DRIVE_RATES:
             raise ValueError(f"tracking mode {mode!r}: expected one of {', '.join(DRIVE_RATES)}")
         with self._op:
             self._guard(override_sun, motion=(mode != "off"))
             if mode == "off" and not self.caps.tracking_off:
                 raise MountRefused(f"mount model {self.caps.model!r} has no command to turn tracking off")
-            if self._state != MountState.SLEWING:
+            if mode != "off" and self._state != MountState.SLEWING:
                 p = self.where_am_i()
-                self._check_swept(p.ra, p.dec, p.t_unix, f"{mode} tracking" if mode != "off" else "resting",
-                                  drive=mode, rates=(0.0, 0.0))
+                self._check_swept(p.ra, p.dec, p.t_unix, f"{mode} tracking", drive=mode, rates=(0.0, 0.0))
             if self._rates != (0.0, 0.0):
                 self._zero_rates()
             if mode == "off":

@@ -277,9 +277,11 @@ class SatelliteTracker:
                 (r0, d0), (r1, d1) = self._point(t), self._point(t + 60.0)
                 self.mount.set_rates(float(wrap_pi(r1 - r0)) / 60.0, (d1 - d0) / 60.0,
                                      override_sun=self.override_sun)
-            w = self._predict_window(self.clock.now(), t_end, "geo")
-            if w is None:
-                continue
+            now = self.clock.now()
+            w = self._predict_window(now, t_end, "geo")
+            if w is None or w.start > now + self.settle_s + 1.0:
+                log.info("object not in the field after the slew (late arrival): re-pointing")
+                continue                                   # pointing too late for this aim: aim again
             self._report(report, w)
             while self.clock.now() < w.end:
                 self.clock.sleep(min(self.check_s, w.end - self.clock.now()))
@@ -288,7 +290,7 @@ class SatelliteTracker:
                 ora, odec = self._point(p.t_unix)
                 sep = float(separation(ora, odec, p.ra, p.dec))
                 if sep > self.radius / 2.0 and p.t_unix < t_end:
-                    w.end, w.cut_short = min(w.end, p.t_unix), sep > self.radius   # the slew ends the window
+                    w.end, w.cut_short = max(w.start, min(w.end, p.t_unix)), sep > self.radius   # the slew ends it
                     log.info("object %.1f arcsec off centre: re-pointing", math.degrees(sep) * 3600)
                     break
 
