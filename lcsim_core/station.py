@@ -233,6 +233,10 @@ class Mount:
     stopbits: float = 1
     timeout_s: float = 5.0
     sun_exclusion_deg: float = 30.0
+    sun_exclusion_off: bool = False      # the loud opt-out that allows sun_exclusion_deg < 10
+    settle_s: float = 2.0                # slew end -> exposure start, s (station_config.loader.MOUNT_SETTLE_S)
+    park_az_deg: float | None = None     # where the controller parks the telescope (both or neither)
+    park_el_deg: float | None = None
 
 
 @dataclass(frozen=True)

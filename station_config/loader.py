@@ -81,6 +81,13 @@ class Field:
 
 
 F = Field
+#: Mount models the driver knows (app.mount.capabilities.CAPABILITIES; a test keeps the two equal), or "auto".
+MOUNT_MODELS = ("auto", "generic-lx200", "lx200-classic", "autostar2", "onstep", "10micron", "lcsim-sim")
+#: Default [mount] settle_s: seconds from the end of a slew to the start of an exposure (vibrations
+#: damped). An assumption for a 0.35 m fork mount; measure it on the real mount.
+MOUNT_SETTLE_S = 2.0
+#: Below this a [mount] sun_exclusion_deg needs the explicit opt-out sun_exclusion_off = true.
+MIN_SUN_EXCLUSION_DEG = 10.0
 SCHEMA: dict[str, dict[str, Field]] = {
     "station": {
         "name": F("str"),
@@ -124,9 +131,13 @@ SCHEMA: dict[str, dict[str, Field]] = {
         "parity": F("choice", required=False, default="N", choices=("N", "E", "O", "M", "S")),
         "stopbits": F("choice", required=False, default=1, choices=(1, 1.5, 2)),
         "timeout_s": F("float", "seconds", 0, 3600, lo_open=True, required=False, default=5.0),
-        "model": F("str"),
+        "model": F("choice", choices=MOUNT_MODELS),
         "sun_exclusion_deg": F("float", "degrees", 0, 180, required=False, default=30.0),
+        "sun_exclusion_off": F("choice", required=False, default=False, choices=(True, False)),
         "slew_rate_deg_s": F("float", "degrees per second", 0, 100, lo_open=True),
+        "settle_s": F("float", "seconds", 0, 600, required=False, default=MOUNT_SETTLE_S),
+        "park_az_deg": F("float", "degrees from North through East", 0, 360, hi_open=True, required=False),
+        "park_el_deg": F("float", "degrees", -90, 90, required=False),
     },
 }
 #: Sections that must be present; [mount] is optional (a planning-only station).
@@ -169,7 +180,7 @@ def _check_value(ctx: _Ctx, section: str, key: str, spec: Field, value: Any) -> 
             raise bad(f"got {value!r}")
         return value.strip()
     if spec.kind == "choice":
-        if isinstance(value, bool) or value not in spec.choices:
+        if isinstance(value, bool) != any(isinstance(c, bool) for c in spec.choices) or value not in spec.choices:
             raise bad(f"got {value!r}")
         return value
     if spec.kind == "pixels":
@@ -253,6 +264,9 @@ def parse_station(text: str, source: str = "<string>") -> Station:
     sky = _section(ctx, data, "sky")
     mount = _section(ctx, data, "mount") if "mount" in data else None
 
+    if mount is not None:
+        _check_mount(ctx, mount)
+
     # height: ellipsoidal, or MSL plus an explicit geoid offset (h = H + N), not both
     if "height_m" in st:
         if "height_msl_m" in st or "geoid_offset_m" in st:
@@ -294,6 +308,25 @@ def parse_station(text: str, source: str = "<string>") -> Station:
     return Station(name=st["name"], lat_deg=st["latitude_deg"], lon_deg=st["longitude_deg"], height_m=height,
                    constraints=Constraints(**cons), telescope=Telescope(**tel), sky=Sky(**sky),
                    mount=Mount(**mount) if mount is not None else None, source=source)
+
+
+def _check_mount(ctx: _Ctx, mount: dict[str, Any]) -> None:
+    """Cross-field rules of [mount]: the Sun cone needs a loud opt-out to go below
+    MIN_SUN_EXCLUSION_DEG; the park position is both fields or neither."""
+    sun = mount.get("sun_exclusion_deg", 30.0)
+    if mount.get("sun_exclusion_off"):
+        import warnings
+        warnings.warn(f"{ctx.source}: [mount] sun_exclusion_off = true: the Sun exclusion cone is "
+                      f"{sun:g} deg. THE DRIVER WILL POINT CLOSE TO THE SUN; only for a telescope with a "
+                      f"full-aperture solar filter")
+    elif sun < MIN_SUN_EXCLUSION_DEG:
+        raise ctx.error("mount", "sun_exclusion_deg", f"got {sun!r}: a Sun exclusion cone below "
+                        f"{MIN_SUN_EXCLUSION_DEG:g} deg (0 switches it off) needs the explicit opt-out "
+                        f"sun_exclusion_off = true in [mount]")
+    if ("park_az_deg" in mount) != ("park_el_deg" in mount):
+        key = "park_el_deg" if "park_az_deg" in mount else "park_az_deg"
+        raise ctx.error("mount", key, "give both park_az_deg and park_el_deg (where the controller parks "
+                        "the telescope) or neither")
 
 
 def _known() -> dict[str, Path]:

@@ -141,7 +141,7 @@ def _mount(args):
 
 def run_mount(args) -> int:
     """Handler of ``lcsim mount``."""
-    from app.mount.errors import MountError, MountFault, SafetyError
+    from app.mount.errors import MountError, MountFault, MountRefused, SafetyError
 
     _check_options(args)
     target = _goto_target(args) if args.action == "goto" else None   # bad input: no port opened
@@ -159,7 +159,7 @@ def run_mount(args) -> int:
         elif args.action == "park":
             print(m.park())
         elif args.action == "unpark":
-            print(m.unpark(override_sun=args.override_sun))
+            print(m.unpark(override_sun=args.override_sun, assume_parked=True))
         elif args.action == "goto":
             print(_goto(m, args, target))
         elif args.action == "track":
@@ -170,7 +170,7 @@ def run_mount(args) -> int:
             print(f"lcsim mount {args.action}: interrupted: {_stop_quietly(m, 'interrupted (Ctrl-C)')}",
                   file=sys.stderr)
         raise
-    except (SafetyError, MountFault) as e:          # a refusal sent nothing; a FAULT already tried the stop
+    except (SafetyError, MountRefused, MountFault) as e:   # refused: nothing moved; a FAULT tried the stop
         print(f"lcsim mount {args.action}: error: {e}", file=sys.stderr)
         return 2
     except MountError as e:

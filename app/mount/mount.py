@@ -803,18 +803,20 @@ class Mount:
             self._set_state(MountState.PARKING)
         return self.wait_for_slew() if wait else None
 
-    def unpark(self, *, override_sun: bool = False) -> Pointing:
+    def unpark(self, *, override_sun: bool = False, assume_parked: bool = False) -> Pointing:
         """Leave PARKED (model's unpark command where it has one); clears a watchdog trip when heartbeats are back.
 
         The unpark command starts the sidereal drive, so it is motion: refused while the Sun is
         up (rule ``sun_up``) unless ``override_sun``, and its look-ahead from the park position
-        must pass the Sun cone and the horizon."""
+        must pass the Sun cone and the horizon. ``assume_parked``: send the unpark command even
+        though this session did not park the mount (LX200 has no "are you parked" query: a new
+        session after ``lcsim mount park`` cannot know)."""
         with self._op:
             if self._state == MountState.FAULT:
                 raise SafetyError("fault", f"{self.fault_reason}; call clear_fault() after checking the mount")
             if self.watchdog_tripped and self.watchdog_s and time.monotonic() - self._last_beat > self.watchdog_s:
                 raise SafetyError("watchdog", "no heartbeat from the controller; cannot unpark")
-            if self._state not in (MountState.PARKED, MountState.PARKING):
+            if self._state not in (MountState.PARKED, MountState.PARKING) and not assume_parked:
                 self.watchdog_tripped = False
                 return self.where_am_i()
             if self.caps.unpark is not None:

@@ -88,6 +88,9 @@ class LX200:
         r = self.t.exchange(":MS#", Reply.GOTO)
         if r == "0":
             return
+        if r[:1] == "1" and "park" in r.lower():
+            raise MountRefused(f"controller refused the goto: the mount is parked ({r[1:].strip()!r}); "
+                               f"unpark it first (lcsim mount unpark)")
         if r[:1] == "1":
             raise MountRefused(f"controller refused the goto: below its horizon limit ({r[1:].strip()!r})")
         if r[:1] == "2":
