@@ -218,7 +218,7 @@ class MountSimulator:
                 else:
                     e = self._rng.uniform(-1.0, 1.0, 2) * self.pointing_error / math.sqrt(2)
                     self.ha += e[0] / max(math.cos(self.dec), 1e-6)
-                    self.dec += e[1]
+                    self.dec = max(-math.pi / 2, min(math.pi / 2, self.dec + e[1]))
             return
         if self.parked or self.tracking is None:
             return
