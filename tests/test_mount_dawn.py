@@ -23,6 +23,7 @@ from app.mount.mount import Mount
 from app.mount.safety import SafetyPolicy
 from app.mount.simulator import MountSimulator
 from app.mount.transport import LocalTransport
+from test_mount_support import FastSky
 
 pytestmark = pytest.mark.timeout(120)
 CONE, LIMIT = 30.0, 15.0
@@ -30,34 +31,6 @@ CONE, LIMIT = 30.0, 15.0
 
 def _loc(lat):
     return EarthLocation.from_geodetic(0.0 * u.deg, lat * u.deg, 0.0 * u.m)
-
-
-class _Sky:
-    """astropy truth for one site and span: the Sun (TETE) and the apparent sidereal time at 20-minute
-    nodes, interpolated (the Sun moves < 0.02 deg against the stars in that time)."""
-
-    def __init__(self, loc, t0, t1):
-        self.loc, self.lat = loc, loc.lat.rad
-        self.nodes = np.arange(t0 - 1200.0, t1 + 2400.0, 1200.0)
-        tt = Time(self.nodes, format="unix")
-        sun = get_sun(tt).transform_to(TETE(obstime=tt, location=loc))
-        self.sra, self.sdec = np.unwrap(sun.ra.rad), sun.dec.rad
-        self.lst_nodes = np.unwrap(tt.sidereal_time("apparent", longitude=loc.lon).rad)
-
-    def sun(self, t):
-        return np.interp(t, self.nodes, self.sra), np.interp(t, self.nodes, self.sdec)
-
-    def lst(self, t):
-        """Apparent sidereal time: astropy at the nodes, linear between them (nutation changes the
-        equation of the equinoxes by < 1e-4 s in 20 minutes)."""
-        return np.interp(t, self.nodes, self.lst_nodes)
-
-    def el_deg(self, ra, dec, t):
-        ha = self.lst(t) - ra
-        return np.degrees(np.arcsin(np.sin(self.lat) * np.sin(dec) + np.cos(self.lat) * np.cos(dec) * np.cos(ha)))
-
-    def sun_el_deg(self, t):
-        return self.el_deg(*self.sun(t), t)
 
 
 def _sep_deg(ra, dec, sra, sdec):
@@ -68,7 +41,7 @@ def _sep_deg(ra, dec, sra, sdec):
 def test_the_tests_fast_sky_agrees_with_astropy_altaz():
     loc = _loc(-45.0)
     t = Time("2026-06-21T00:00:00").unix + np.arange(0.0, 86400.0, 3600.0)
-    sky = _Sky(loc, t[0], t[-1])
+    sky = FastSky(loc, t[0], t[-1])
     tt = Time(t, format="unix")
     aa = get_sun(tt).transform_to(AltAz(obstime=tt, location=loc, pressure=0 * u.hPa))
     assert np.max(np.abs(sky.sun_el_deg(t) - aa.alt.deg)) < 0.01
@@ -94,7 +67,7 @@ def test_dawn_rest_is_clear_of_the_suns_path_for_24h(lat, date, zenith_ok, on_pa
         pytest.skip("off-path starts only at two latitudes (the rest is chosen the same way)")
     loc = _loc(lat)
     t_noon = Time(f"{date}T00:00:00").unix - 43200.0
-    sky = _Sky(loc, t_noon, t_noon + 86400.0 * 3.0)
+    sky = FastSky(loc, t_noon, t_noon + 86400.0 * 3.0)
     rise = _sunrise(sky, t_noon)
     # zenith park truth: least Sun separation from the zenith (HA 0, Dec = lat) over the day
     tday = rise + np.arange(0.0, 86400.0, 120.0)

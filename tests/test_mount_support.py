@@ -97,3 +97,32 @@ def el_deg(ra, dec, t):
     tt = Time(t, format="unix")
     c = SkyCoord(ra=np.asarray(ra) * u.rad, dec=np.asarray(dec) * u.rad, frame=TETE(obstime=tt, location=STATION.location))
     return c.transform_to(AltAz(obstime=tt, location=STATION.location, pressure=0 * u.hPa)).alt.deg
+
+
+class FastSky:
+    """astropy truth for one site and span: the Sun (TETE) and the apparent sidereal time at 20-minute
+    nodes, interpolated (the Sun moves < 0.02 deg against the stars in that time)."""
+
+    def __init__(self, loc, t0, t1):
+        from astropy.coordinates import TETE, get_sun
+        self.loc, self.lat = loc, loc.lat.rad
+        self.nodes = np.arange(t0 - 1200.0, t1 + 2400.0, 1200.0)
+        tt = Time(self.nodes, format="unix")
+        sun = get_sun(tt).transform_to(TETE(obstime=tt, location=loc))
+        self.sra, self.sdec = np.unwrap(sun.ra.rad), sun.dec.rad
+        self.lst_nodes = np.unwrap(tt.sidereal_time("apparent", longitude=loc.lon).rad)
+
+    def sun(self, t):
+        return np.interp(t, self.nodes, self.sra), np.interp(t, self.nodes, self.sdec)
+
+    def lst(self, t):
+        """Apparent sidereal time: astropy at the nodes, linear between them (nutation changes the
+        equation of the equinoxes by < 1e-4 s in 20 minutes)."""
+        return np.interp(t, self.nodes, self.lst_nodes)
+
+    def el_deg(self, ra, dec, t):
+        ha = self.lst(t) - ra
+        return np.degrees(np.arcsin(np.sin(self.lat) * np.sin(dec) + np.cos(self.lat) * np.cos(dec) * np.cos(ha)))
+
+    def sun_el_deg(self, t):
+        return self.el_deg(*self.sun(t), t)

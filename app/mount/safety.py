@@ -284,15 +284,18 @@ class SafetyPolicy:
                                            f"{t[i] - t_unix:.1f} s into the slew")
         if not horizon:
             return
+        t, ra, dec = slew_path(start, end, t_unix, self.site, rate_rad_s, mount_type, self.path_step / 10.0)
         az, el = self.site.jnow_to_altaz(ra, dec, t)
         short = el - self.elevation_limit(az)
+        gap = float(np.max(separation(ra[:-1], dec[:-1], ra[1:], dec[1:]))) if len(ra) > 1 else 0.0
+        dt = float(np.max(np.diff(t))) if len(t) > 1 else 0.0
         margin = 0.5 * (gap + dt * SIDEREAL_RATE)
         # the end points are the targets themselves, checked exactly by check_target
         inner = short[1:-1] if len(short) > 2 else short[:0]
-        if inner.size and np.min(inner) < -margin:
+        if inner.size and np.min(inner) < margin:
             j = int(np.argmin(inner)) + 1
-            raise SafetyError("slew_path", f"the slew would dip to el {math.degrees(el[j]):.1f} deg at az "
-                                           f"{math.degrees(az[j]):.1f} deg, below the horizon limit "
+            raise SafetyError("slew_path", f"the slew would dip to el {math.degrees(el[j]):.2f} deg at az "
+                                           f"{math.degrees(az[j]):.1f} deg, at or below the horizon limit "
                                            f"{math.degrees(el[j] - short[j]):.1f} deg, {t[j] - t_unix:.1f} s "
                                            f"into the slew")
 

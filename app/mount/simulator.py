@@ -192,24 +192,30 @@ class MountSimulator:
     # ------------------------------------------------------------------ physics
     def _advance(self, now: float) -> None:
         dt = now - self._t
+        t_ref, lst_ref = self._t, float(self.site.last(self._t))   # LAST is linear over an advance
+
+        def lst(t):
+            return (lst_ref + SIDEREAL_RATE * (t - t_ref)) % TWO_PI
+        rec = self.trajectory.append
         while dt > 1e-9:
             h = min(dt, self.max_step_s)
-            self._step(self._t + h, h)
+            self._step(self._t + h, h, lst(self._t + h))
             self._t += h
             dt -= h
             if dt > 1e-9:
-                self.trajectory.append((self._t, float(wrap_2pi(self.site.last(self._t) - self.ha)), self.dec))
-        self.trajectory.append((self._t, float(wrap_2pi(self.site.last(self._t) - self.ha)), self.dec))
+                rec((self._t, (lst(self._t) - self.ha) % TWO_PI, self.dec))
+        rec((self._t, (lst(self._t) - self.ha) % TWO_PI, self.dec))
 
-    def _step(self, t_end: float, h: float) -> None:
+    def _step(self, t_end: float, h: float, lst_end: float) -> None:
         if self.slewing:
             if self.parking:
                 ha_t, dec_t = self.park_hadec
             else:
-                ha_t, dec_t = float(wrap_pi(self.site.last(t_end) - self.target[0])), self.target[1]
+                ha_t, dec_t = (lst_end - self.target[0] + math.pi) % TWO_PI - math.pi, self.target[1]
             step = self.slew_rate * h
-            dha, ddec = ha_t - float(wrap_pi(self.ha)), dec_t - self.dec
-            self.ha = float(wrap_pi(self.ha)) + math.copysign(min(abs(dha), step), dha)
+            ha = (self.ha + math.pi) % TWO_PI - math.pi
+            dha, ddec = ha_t - ha, dec_t - self.dec
+            self.ha = ha + math.copysign(min(abs(dha), step), dha)
             self.dec += math.copysign(min(abs(ddec), step), ddec)
             if abs(dha) <= step and abs(ddec) <= step:
                 self.slewing = False

@@ -249,6 +249,8 @@ class SatelliteTracker:
             if report.windows and report.windows[-1].end > self.clock.now():
                 report.windows[-1].end, report.windows[-1].cut_short = self.clock.now(), True
             log.error("track ended: %s", e)
+        except SafetyError:                                 # refused before anything was sent
+            raise
         except BaseException as e:                          # Ctrl-C, a failing prediction, a bug: stop first
             if self.mount.state != MountState.FAULT:
                 self.mount.emergency_stop(f"track interrupted by {type(e).__name__}: {e}")
