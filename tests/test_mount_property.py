@@ -63,7 +63,7 @@ scenario = st.fixed_dictionaries({
     "start": st.tuples(st.floats(0, 360), st.floats(20, 85)),
     "start_off": st.floats(31.0, 70.0),
     "kind": st.sampled_from(["goto", "altaz", "rates", "mode", "track_rates", "track_leapfrog"]),
-    "near_sun": st.booleans(),
+    "near_sun": st.sampled_from([True, True, False]),
     "az": st.floats(0, 360), "el": st.floats(-10, 90),
     "off": st.floats(0, 60), "pa": st.floats(0, 2 * math.pi),
     "rates": st.tuples(st.floats(-1.5, 1.5), st.floats(-1.5, 1.5)),
@@ -148,6 +148,17 @@ def check_truth(sim, sky, t_from):
     return float(sep.min()), float(el.min())
 
 
+def check_reported_state(m, sim):
+    """What the driver reports is what the controller has: rate offsets, drive on or off, parked."""
+    from app.mount.mount import MountState
+    assert m.rates == pytest.approx((sim.rate_ra, sim.rate_dec), abs=1e-12), (m.rates, sim.rate_ra, sim.rate_dec)
+    assert (m.state == MountState.PARKED) == sim.parked
+    if not sim.parked:
+        assert (m.drive == "off") == (sim.tracking is None), (m.drive, sim.tracking)
+        if sim.tracking is not None:
+            assert m.drive == sim.tracking
+
+
 def _driver(sim, clock, model, transport):
     return Mount(transport, POLICY, model="auto", clock=clock, poll_s=0.01, slew_timeout_s=30.0,
                  park_altaz_deg=(0.0, STATION.lat_deg))
@@ -169,6 +180,7 @@ def test_true_pointing_never_enters_the_sun_cone_or_goes_below_the_limit(s):
     m.connect()
     t_from = run_scenario(s, clock, sim, m)
     smin, _ = check_truth(sim, SKIES[s["day"]], t_from)
+    check_reported_state(m, sim)
     STATS["n"] += 1
     STATS["near"] += smin < CONE + 5.0                   # came within 5 deg of the cone's edge
 
@@ -177,6 +189,7 @@ def test_the_scenarios_did_approach_the_sun():
     """The property above is only worth something if many scenarios came close to the cone."""
     if STATS["n"] < 100:
         pytest.skip("run with the property test")
+    print(f"scenarios: {STATS}")
     assert STATS["near"] >= 0.08 * STATS["n"], STATS
 
 
@@ -197,6 +210,7 @@ def test_a_few_scenarios_end_to_end_over_the_pty(s):
         try:
             m.connect()
             t_from = run_scenario(s, clock, sim, m)
+            check_reported_state(m, sim)
         finally:
             m.close()
         check_truth(sim, SKIES[s["day"]], t_from)
