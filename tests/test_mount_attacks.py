@@ -59,7 +59,7 @@ def test_attack1_rates_through_the_sun_are_refused():
 def test_attack2_rate_tracker_through_the_sun_clears_its_offsets():
     """A rates-mode track of an object that passes through the Sun: when the tracker is refused
     it must zero the :RR/:RD offsets, and the driver must report what the controller has."""
-    with rig(start=NOON, scale=20.0) as (sim, m, clock):
+    with rig(start=NOON, scale=40.0) as (sim, m, clock):
         t0 = clock.now()
         sra, sdec = sun_jnow(t0)
         speed = math.radians(0.4)                                 # deg/s along RA at the Sun's Dec
@@ -100,7 +100,6 @@ def test_attack3_dawn_secures_the_mount_off_the_suns_path():
         rep = SatelliteTracker(m, Prediction(fn, "altaz"), 0.5, check_s=20.0).run(start + 3600.0)
         assert rep.stopped_by and "'sun_up'" in rep.stopped_by
         t_end = clock.now()
-        _, ra_sun_now, dec_sun_now = None, *sun_jnow(t_end)
         assert not sim.slewing and (sim.parked or sim.tracking is None)   # at rest, drive off
         ha, dec = sim.ha, sim.dec
         tgrid = t_end + np.arange(0.0, 86400.0, 120.0)

@@ -13,7 +13,7 @@ import math
 import astropy.units as u
 import numpy as np
 import pytest
-from astropy.coordinates import TETE, AltAz, EarthLocation, get_sun
+from astropy.coordinates import AltAz, EarthLocation, get_sun
 from astropy.time import Time
 
 from app.mount.clock import VirtualClock

@@ -3,25 +3,21 @@ the element-age warning, interruption and lost-link safety, the simulator's own 
 from __future__ import annotations
 
 import math
-import time
-from pathlib import Path
 
 import numpy as np
 import pytest
-from astropy.time import Time
 
 from app.cli import main
 from app.mount.capabilities import CAPABILITIES
 from app.mount.clock import ScaledClock, VirtualClock
 from app.mount.errors import PortBusy, SafetyError
-from app.mount.mount import Mount, MountState
 from app.mount.safety import SafetyPolicy
 from app.mount.simulator import MountSimulator
 from app.mount.transport import LocalTransport, Transport
 from lcsim_core.errors import InputError
 from lcsim_core.paths import TLE_DIR
 from station_config.loader import MOUNT_MODELS, parse_station, preset_dir
-from test_mount_support import NIGHT, NOON, SITE, STATION, altaz_target, motion_bytes, rig, sun_jnow, sun_sep_deg
+from test_mount_support import NIGHT, NOON, SITE, altaz_target, motion_bytes, rig, sun_jnow
 
 pytestmark = pytest.mark.timeout(60)
 POGS_TOML = (preset_dir() / "pogs.toml").read_text()

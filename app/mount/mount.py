@@ -47,8 +47,7 @@ import numpy as np
 
 from app.mount.capabilities import Capabilities, capabilities
 from app.mount.clock import SystemClock, pause
-from app.mount.coords import (DRIVE_RATES, SIDEREAL_RATE, altaz_to_hadec, gcrs_dir_to_jnow, hadec_to_altaz,
-                              icrs_to_jnow, separation)
+from app.mount.coords import DRIVE_RATES, SIDEREAL_RATE, altaz_to_hadec, gcrs_dir_to_jnow, icrs_to_jnow, separation
 from app.mount.errors import (Disconnected, MountError, MountFault, MountRefused, ProtocolError,
                               SafetyError, TransportError)
 from app.mount.protocol import LX200

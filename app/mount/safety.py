@@ -10,19 +10,25 @@ names the rule (one of :data:`RULES`). The rules that look at the sky:
   (default 30 deg) from the Sun;
 * ``slew_path``: every point of the path the mount will actually take (both
   axes moving at once at the slew rate, see :func:`slew_path`) must stay out
-  of the Sun cone;
+  of the Sun cone and above the horizon limit;
 * ``sun_up``: no motion at all while the Sun is above ``sun_up_deg`` (default
   -0.833 deg, upper limb at the horizon) unless the operator gives the override.
   The override lifts only this rule; the Sun cone still holds.
+
+:meth:`SafetyPolicy.check_swept` applies ``horizon`` and ``sun_exclusion`` to the
+swept path of any commanded motion (rates, tracking) over a look-ahead, the Sun
+moving; :meth:`SafetyPolicy.rest_sun_clearance` and :meth:`SafetyPolicy.rest_candidates`
+find resting pointings (drive off) that the Sun's path misses for the next 24 h (the
+dawn procedure). A cone below 10 deg needs the explicit ``sun_exclusion_off`` opt-out.
 
 The Moon cone is a warning for the camera (logged and returned), not a refusal.
 The state rules (``fault``, ``parked``, ``watchdog``) are applied by
 :class:`app.mount.mount.Mount`.
 
 Sun and Moon come from astropy (``get_sun``/``get_body`` -> TETE, apparent,
-topocentric); their RA/Dec are cached (Sun one hour, Moon ten minutes; they
-move < 0.1 deg and < 0.2 deg relative to the stars in that time, against a 30
-deg cone) while the Earth's rotation is applied exactly through the sidereal time.
+topocentric) at nodes (Sun every hour, Moon every ten minutes), interpolated
+linearly between them, while the Earth's rotation is applied exactly through the
+sidereal time.
 """
 from __future__ import annotations
 
