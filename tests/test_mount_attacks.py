@@ -18,7 +18,7 @@ from astropy.time import Time
 
 from app.mount.errors import SafetyError
 from app.mount.tracking import Prediction, SatelliteTracker
-from test_mount_support import (NOON, SITE, STATION, altaz_target, el_deg, motion_bytes, rig, sun_jnow,
+from test_mount_support import (NOON, SITE, STATION, FastSky, altaz_target, el_deg, motion_bytes, rig, sun_jnow,
                                 sun_sep_deg)
 
 pytestmark = pytest.mark.timeout(90)
@@ -103,7 +103,8 @@ def test_attack3_dawn_secures_the_mount_off_the_suns_path():
         assert not sim.slewing and (sim.parked or sim.tracking is None)   # at rest, drive off
         ha, dec = sim.ha, sim.dec
         tgrid = t_end + np.arange(0.0, 86400.0, 120.0)
-        ra_rest = SITE.last(tgrid) - ha                           # a resting mount is fixed in HA/Dec
+        sky = FastSky(STATION.location, t_end, t_end + 86400.0)  # astropy's Sun and sidereal time
+        ra_rest = sky.lst(tgrid) - ha                             # a resting mount is fixed in HA/Dec
         assert sun_sep_deg(ra_rest, np.full(tgrid.shape, dec), tgrid).min() > CONE
         assert el_deg(ra_rest[0], dec, tgrid[0]) >= STATION.constraints.min_elevation_deg
         tr, rra, rdec = _after(sim, start)
