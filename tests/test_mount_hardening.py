@@ -17,7 +17,8 @@ from app.mount.transport import LocalTransport, Transport
 from lcsim_core.errors import InputError
 from lcsim_core.paths import TLE_DIR
 from station_config.loader import MOUNT_MODELS, parse_station, preset_dir
-from test_mount_support import NIGHT, NOON, SITE, altaz_target, motion_bytes, rig, sun_jnow
+from app.mount.mount import Mount
+from test_mount_support import NIGHT, NOON, SITE, STATION, altaz_target, motion_bytes, rig, sun_jnow
 
 pytestmark = pytest.mark.timeout(60)
 POGS_TOML = (preset_dir() / "pogs.toml").read_text()
@@ -216,3 +217,17 @@ def test_simulator_sun_rule_is_an_option_and_off_by_default():
             lx.slew()
             assert sim.slewing
         tr.close()
+
+
+def test_leaving_a_with_block_on_an_error_stops_the_slew():
+    clock = VirtualClock(NIGHT)
+    sim = MountSimulator(SITE, clock)
+    with pytest.raises(RuntimeError, match="controller crashed"):
+        with Mount(LocalTransport(sim), SafetyPolicy.from_station(STATION), clock=clock, poll_s=0.01) as m:
+            m.connect()
+            ra, dec = altaz_target(200.0, 30.0, clock.now())
+            m.goto(ra, dec, frame="jnow", wait=False)
+            clock.sleep(1.0)
+            assert sim.position() and sim.slewing
+            raise RuntimeError("controller crashed")
+    assert not sim.slewing and ":Q#" in sim.sent_commands()[-3:]
