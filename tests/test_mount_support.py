@@ -10,12 +10,12 @@ import math
 import numpy as np
 from astropy.time import Time
 
-from app.mount.clock import ScaledClock
+from app.mount.clock import ScaledClock, VirtualClock
 from app.mount.coords import Site
 from app.mount.mount import Mount
 from app.mount.safety import SafetyPolicy
 from app.mount.simulator import MountSimulator
-from app.mount.transport import Transport
+from app.mount.transport import LocalTransport, Transport
 from station_config import load_station
 
 STATION = load_station("POGS")
@@ -33,16 +33,21 @@ def motion_bytes(rx: bytes) -> list[bytes]:
 
 
 @contextlib.contextmanager
-def rig(start=NIGHT, scale=20.0, timeout_s=1.0, sim_kw=None, mount_kw=None, policy_kw=None, connect=True):
-    """Simulator + connected Mount sharing one scaled clock; closes both."""
-    clock = ScaledClock(start, scale)
+def rig(start=NIGHT, scale=20.0, timeout_s=1.0, sim_kw=None, mount_kw=None, policy_kw=None, connect=True,
+        virtual=False):
+    """Simulator + connected Mount sharing one scaled clock (over the pty); closes both.
+    ``virtual``: a VirtualClock and the in-process link instead (no real time: deterministic)."""
+    clock = VirtualClock(start) if virtual else ScaledClock(start, scale)
     sim = MountSimulator(SITE, clock, **(sim_kw or {}))
-    sim.start()
+    if not virtual:
+        sim.start()
     policy = SafetyPolicy.from_station(STATION, **(policy_kw or {}))
     mkw = dict(model="auto", clock=clock, poll_s=0.01, slew_timeout_s=20.0,
                park_altaz_deg=(0.0, STATION.lat_deg))              # the simulator parks at the pole
     mkw.update(mount_kw or {})
-    m = Mount(Transport(sim.port, timeout_s=timeout_s, nak_backoff_s=0.01), policy, **mkw)
+    link = (LocalTransport(sim, timeout_s=timeout_s, nak_backoff_s=0.01) if virtual else
+            Transport(sim.port, timeout_s=timeout_s, nak_backoff_s=0.01))
+    m = Mount(link, policy, **mkw)
     try:
         if connect:
             m.connect()

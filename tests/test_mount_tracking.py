@@ -1,7 +1,8 @@
 """GEO and LEO tracking against the simulator: the object stays inside the field in every reported window.
 
 Truth is independent of the driver: the object's JNow position comes from astropy (AltAz -> TETE) of the
-synthetic track, the mount's from the simulator's recorded trajectory.
+synthetic track, the mount's from the simulator's recorded trajectory. The tracks run on the in-process
+link with a virtual clock (``rig(virtual=True)``), so they do not depend on how busy the machine is.
 """
 from __future__ import annotations
 
@@ -67,7 +68,7 @@ def _check_windows(sim, fn, report, half_fov_deg, t_from, t_to, min_cover):
 
 def test_geo_track_keeps_object_in_field():
     fov = 0.5
-    with rig(start=NIGHT, scale=300.0) as (sim, m, clock):
+    with rig(start=NIGHT, virtual=True) as (sim, m, clock):
         t0 = clock.now()
         fn = geo_track(t0)
         seen = []
@@ -82,7 +83,7 @@ def test_geo_track_keeps_object_in_field():
 
 def test_leo_leapfrog_keeps_object_in_field_in_every_window():
     fov = 1.0
-    with rig(start=NIGHT, scale=12.0) as (sim, m, clock):
+    with rig(start=NIGHT, virtual=True) as (sim, m, clock):
         t0 = clock.now()
         fn = leo_track(t0 + 45.0)
         tr = SatelliteTracker(m, Prediction(fn, "altaz"), fov)
@@ -96,7 +97,7 @@ def test_leo_leapfrog_keeps_object_in_field_in_every_window():
 
 def test_leo_rate_tracking_keeps_object_in_field():
     fov = 1.0
-    with rig(start=NIGHT, scale=12.0) as (sim, m, clock):
+    with rig(start=NIGHT, virtual=True) as (sim, m, clock):
         t0 = clock.now()
         fn = leo_track(t0 + 40.0)
         tr = SatelliteTracker(m, Prediction(fn, "altaz"), fov, update_s=0.5)
@@ -108,7 +109,7 @@ def test_leo_rate_tracking_keeps_object_in_field():
 
 def test_geo_on_a_mount_without_tracking_off_repoints_against_drift():
     fov = 0.5
-    with rig(start=NIGHT, scale=300.0, sim_kw=dict(model="lx200-classic", drift_arcsec_s=0.5)) as (sim, m, clock):
+    with rig(start=NIGHT, virtual=True, sim_kw=dict(model="lx200-classic", drift_arcsec_s=0.5)) as (sim, m, clock):
         t0 = clock.now()
         fn = geo_track(t0, drift_deg_s=0.0)
         rep = SatelliteTracker(m, Prediction(fn, "altaz"), fov, check_s=10.0).run(t0 + 1200.0)
@@ -156,7 +157,7 @@ def test_leapfrog_on_a_real_leo_pass_from_a_tle():
         return topo.az_rad, topo.el_rad
 
     fov = 1.0
-    with rig(start=tc - 45.0, scale=12.0) as (sim, m, clock):
+    with rig(start=tc - 45.0, virtual=True) as (sim, m, clock):
         t0 = clock.now()
         rep = SatelliteTracker(m, pred, fov).run(t0 + 90.0, mode="leapfrog")
         assert rep.gotos >= 5 and rep.stopped_by is None
@@ -165,7 +166,7 @@ def test_leapfrog_on_a_real_leo_pass_from_a_tle():
 
 def test_geo_on_a_mount_with_rates_but_no_tracking_off_tracks_at_the_apparent_rate():
     fov = 0.5
-    with rig(start=NIGHT, scale=300.0, sim_kw=dict(model="10micron")) as (sim, m, clock):
+    with rig(start=NIGHT, virtual=True, sim_kw=dict(model="10micron")) as (sim, m, clock):
         t0 = clock.now()
         fn = geo_track(t0, drift_deg_s=0.0)
         rep = SatelliteTracker(m, Prediction(fn, "altaz"), fov, check_s=30.0).run(t0 + 1200.0)

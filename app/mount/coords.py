@@ -155,10 +155,20 @@ class Site:
         return wrap_pi(self.last(t_unix) - np.asarray(ra, float))
 
 
+#: The bias-precession-nutation matrix is evaluated on this grid of times (s) and reused within it:
+#: nutation moves the pole by < 0.01 arcsec per minute, below the wire's 1 arcsec resolution.
+PNM_GRID_S = 60.0
+
+
 def gcrs_to_tete_matrix(t_unix):
-    """Bias-precession-nutation matrix (IAU 2006/2000A) GCRS -> TETE at t, (3, 3) or (n, 3, 3)."""
-    tt = _time(t_unix).tt
-    return erfa.pnm06a(tt.jd1, tt.jd2)
+    """Bias-precession-nutation matrix (IAU 2006/2000A) GCRS -> TETE at t, (3, 3) or (n, 3, 3)
+    (ERFA ``pnm06a`` at t rounded to :data:`PNM_GRID_S`; each distinct grid time computed once)."""
+    t = np.asarray(t_unix, float)
+    key = np.round(t / PNM_GRID_S) * PNM_GRID_S
+    uniq, inv = np.unique(np.ravel(key), return_inverse=True)
+    tt = _time(uniq).tt
+    m = erfa.pnm06a(tt.jd1, tt.jd2)
+    return m[inv].reshape(t.shape + (3, 3))
 
 
 def gcrs_dir_to_jnow(ra, dec, t_unix):
