@@ -186,30 +186,81 @@ def test_cli_reports_an_internal_error_as_a_bug(monkeypatch, capsys, tmp_path):
 
 
 @pytest.mark.slow
-def test_simulated_and_measured_curves_of_one_object_share_the_reader(station, catalog, tmp_path):
-    """GOES 16 simulated with one FITS frame; the frame measured by the photometry pipeline; both files load
-    through lightcurve.read_lightcurve with the one Flag registry, and the measured irradiance agrees with
-    the simulated one at that exposure."""
+def _sim_and_measure(catalog, station, tmp_path, target, satnum, brdf=None):
+    """One frame of ``target`` simulated at 2024-06-17T04:00 (rate tracking, seed 4) and measured by
+    lcsim_core.photometry.process_night: (simulated lc, measured lc, sim row index, frame path)."""
     from lcsim_core.photometry import process_night
 
-    res = night.simulate_night(catalog, station, targets=["goes 16"], start="2024-06-17T04:00:00",
-                               stop="2024-06-17T04:03:00", model="cube", frames=1, rng=np.random.default_rng(4),
-                               seed=4, out_dir=tmp_path / "sim")
+    res = night.simulate_night(catalog, station, targets=[target], start="2024-06-17T04:00:00",
+                               stop="2024-06-17T04:03:00", model="cube", brdf=brdf, frames=1,
+                               rng=np.random.default_rng(4), seed=4, out_dir=tmp_path / "sim")
     (frame,) = res.objects[0].paths["frames"]
-    process_night([frame], tmp_path / "measured.ecsv", tle=catalog, satnum=41866, station=station)
-    sim = read_lightcurve(tmp_path / "sim" / "41866_goes_16.ecsv")
+    process_night([frame], tmp_path / "measured.ecsv", tle=catalog, satnum=satnum, station=station)
+    sim = read_lightcurve(res.objects[0].paths["lightcurve"])
     meas = read_lightcurve(tmp_path / "measured.ecsv")
+    k = int(np.argmin(np.abs((sim.time - meas.time[0]).to_value("s"))))
+    assert abs((sim.time[k] - meas.time[0]).to_value("s")) < 1e-3             # the same mid-exposure time
+    return sim, meas, k, frame
+
+
+#: systematic allowance of a simulated-frame round trip (relative): the aperture correction's model of the
+#: pixel-integrated Gaussian (sigma_eff^2 = sigma^2 + 1/12; at r = 1.75 FWHM both enclose > 99.9 %), the
+#: background mesh and the TLE-predicted airmass (vs the simulation's) each well below 0.5 %; 1 % in all
+ROUND_TRIP_SYSTEMATIC = 0.01
+
+
+def test_simulated_and_measured_curves_of_one_object_share_the_reader(station, catalog, tmp_path):
+    """GOES 16 simulated with one FITS frame; the frame measured by the photometry pipeline; both files load
+    through lightcurve.read_lightcurve with the one Flag registry.
+
+    With the default scene GOES 16 is bright (686 000 e- in 10 s; noiseless peak pixel 92 600 e-) and the
+    16-bit ADC clips at 65535 ADU = 65435 e- above the bias (below the 100 000 e- well), so the frame keeps
+    only 84 % of the object's electrons: that was the "16 % low" measurement. Both curves must flag the
+    exposure SATURATED, and the measured irradiance must be the clipped fraction of the truth, computed
+    independently here from the noiseless pixel-integrated PSF clipped at the ADC (measured 0.8396 +- 0.0011
+    vs 0.8415 expected at seed 4): the pipeline measures what is in the frame."""
+    sim, meas, k, frame = _sim_and_measure(catalog, station, tmp_path, "goes 16", 41866)
     assert sim.kind == "simulated" and meas.kind == "measured" and len(meas) == 1
     assert sim.meta["flag_bits"] == Flag.meanings()
     for lc in (sim, meas):                                  # one registry: every bit set has a meaning
         assert all(int(f) in Flag.meanings() for v in lc.flags for f in Flag if v & int(f))
     assert meas.observable[0], Flag.describe(int(meas.flags[0]))
-    k = int(np.argmin(np.abs((sim.time - meas.time[0]).to_value("s"))))
-    assert abs((sim.time[k] - meas.time[0]).to_value("s")) < 1e-3             # the same mid-exposure time
+    assert int(meas.flags[0]) & int(Flag.SATURATED) and int(sim.flags[k]) & int(Flag.SATURATED)
     truth = float(np.asarray(sim.table["irradiance_true"])[k])
-    # a sanity bound only: measured here 16 % low at seed 4 (error 0.13 %), with the photometry's colour term
-    # applied; reported to the photometry owner. The calibration itself is tested in test_photometry_accuracy
-    assert abs(meas.irradiance[0] / truth - 1) < 0.25
+    from astropy.io import fits
+    hdr = fits.getheader(frame)
+    tel = ccd.Telescope.from_station(station)
+    cap = min(tel.full_well_e, (2 ** tel.adc_bits - 1 - hdr["PEDESTAL"]) * hdr["GAIN"])   # e- above the bias
+    ox, oy = hdr["OBJX"], hdr["OBJY"]
+    psf = ccd.gaussian_stamp(np.array([ox - round(ox)]), np.array([oy - round(oy)]), tel.sigma_pix(), 20)[0]
+    base = hdr["SKYLEVEL"] + hdr["DARKCUR"] * hdr["EXPTIME"]
+    kept = float(np.sum(np.minimum(psf * hdr["OBJCNT"] + base, cap) - base) / hdr["OBJCNT"])
+    assert 0.6 < kept < 0.95                                # the case does clip (a change of scene would show)
+    ratio, rel_err = meas.irradiance[0] / truth, meas.irradiance_err[0] / meas.irradiance[0]
+    assert abs(ratio / kept - 1) < 3 * rel_err + ROUND_TRIP_SYSTEMATIC, (ratio, kept, rel_err)
+
+
+@pytest.mark.parametrize("target, satnum, brdf, calibration, airmass", [
+    ("goes 16", 41866, "lambertian:C_d=0.05", "sint", 1.561),    # 2 frame stars: the SINT fallback
+    ("arktika-m 2", 58584, None, "gaia", 2.662),                 # 13 unsaturated Gaia stars, 176 px saturated
+])
+def test_simulated_frame_round_trips_through_the_photometry(station, catalog, tmp_path, target, satnum, brdf,
+                                                            calibration, airmass):
+    """An unsaturated simulated frame measured by the project's pipeline gives the simulation's noiseless
+    irradiance within 3 sigma of its stated error plus ROUND_TRIP_SYSTEMATIC (1 %), at two airmasses and
+    through both calibration paths: GOES 16 as a dim Lambertian cube (30 400 e-, X = 1.56, SINT fallback:
+    measured 1.0055 +- 0.0064 of the truth at seed 4) and ARKTIKA-M 2 with the default scene (14 100 e-,
+    X = 2.66, Gaia zero point with the solar colour term 0.935: measured 0.9980 +- 0.0101; without the
+    colour term it would be 1.067, 6.6 sigma off)."""
+    sim, meas, k, _ = _sim_and_measure(catalog, station, tmp_path, target, satnum, brdf)
+    row = meas.table
+    assert str(row["calibration"][0]) == calibration
+    assert int(meas.flags[0]) & int(Flag.SATURATED) == 0 and int(sim.flags[k]) & int(Flag.SATURATED) == 0
+    assert abs(float(row["airmass"][0]) - airmass) < 2e-3 and abs(float(sim.table["airmass"][k]) - airmass) < 2e-3
+    truth = float(np.asarray(sim.table["irradiance_true"])[k])
+    ratio, rel_err = meas.irradiance[0] / truth, meas.irradiance_err[0] / meas.irradiance[0]
+    assert 0 < rel_err < 0.02                               # a bound that can fail: the stated error is small
+    assert abs(ratio - 1) < 3 * rel_err + ROUND_TRIP_SYSTEMATIC, (ratio, rel_err)
 
 
 @pytest.mark.gl
