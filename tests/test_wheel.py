@@ -111,7 +111,11 @@ def test_wheel_has_every_data_file_and_runs_outside_the_repo(tmp_path):
     assert len(ours) >= 20
     outside = [p for p in ours if not Path(p).resolve().is_relative_to(target.resolve())]
     assert not outside, f"opened outside the installed wheel: {outside}"
-    assert not any(str(ROOT) in p for p in info["opened"])
+    # nothing from the repository itself (the dependencies' venv may lie inside it, as `make test` makes it)
+    deps = Path(sys.prefix).resolve()
+    from_repo = [p for p in info["opened"] if Path(p).resolve().is_relative_to(ROOT.resolve())
+                 and not Path(p).resolve().is_relative_to(deps)]
+    assert not from_repo, from_repo
 
     out = tmp_path / "night"
     r = subprocess.run([str(target / "bin" / "lcsim"), "night", "--plan-only", "--date", "2026-12-14", "--step", "120",
