@@ -18,7 +18,7 @@ $(STAMP): pyproject.toml
 	touch $(STAMP)
 
 night: $(STAMP)  ## plan (and simulate) tonight at POGS with the bundled TLEs
-	$(VENV)/bin/lcsim night --out $(OUT)
+	$(VENV)/bin/lcsim night --out $(OUT) --overwrite
 
 test: $(STAMP)   ## the pytest suite (no GPU, no display, no network)
 	$(PY) -m pytest -q

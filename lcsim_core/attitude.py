@@ -426,10 +426,31 @@ class _TorqueFreeSolution:
         self.M = _left_matrix(Vq) @ _right_matrix(right)
         self.table = None
 
+    def _jacobi(self, tau):
+        """sn, cn, dn, am at tau, and am, tau reduced to one half period [-K, K].
+
+        The argument is reduced first (sn, cn change sign every 2K, am gains pi, dn repeats):
+        Jacobi functions at a large argument (tau ~ 1e9 after 1e6 s of a fast spin) lose the
+        invariants. Near the separatrix (1 - m < 1e-9) scipy's ellipj switches to an expansion
+        in 1 - m that is wrong away from u = 0 (it returned |w| 1e8 times too large for a spin
+        close to the intermediate axis); there the AGM of :func:`_ellipj_agm` is used with the
+        accurate 1 - m."""
+        if not np.isfinite(self.K):                  # on the separatrix: hyperbolic functions, no period
+            sn, cn, dn, am = ellipj(tau, self.m)
+            return sn, cn, dn, am, am, tau
+        j = np.round(tau / (2.0 * self.K))
+        r = tau - 2.0 * self.K * j
+        if self.m1 < 1e-9:
+            sn, cn, dn, am_r = _ellipj_agm(r, self.m1)
+        else:
+            sn, cn, dn, am_r = ellipj(r, self.m)
+        sgn = 1.0 - 2.0 * np.mod(j, 2.0)
+        return sn * sgn, cn * sgn, dn, am_r + np.pi * j, am_r, r
+
     def _periodic(self, tau):
         """Exact periodic part at tau: Qper (n,4) = quaternion of R3(psi) R1(theta) R3(coef g)
         in axes (a, b, c), anti-periodic with period 4K, and principal rates w (n,3)."""
-        sn, cn, dn, am = ellipj(tau, self.m)
+        sn, cn, dn, am, am_r, tau_r = self._jacobi(tau)
         A, I = self.A, self.I
         if self.case1:
             w = np.stack([A[0] * cn, A[1] * sn, A[2] * dn], axis=-1)
@@ -449,7 +470,7 @@ class _TorqueFreeSolution:
                                                 self.ra * ca * ca + self.rb * sa * sa)
         else:             # psi = atan2(ra sin am, rb cos am)
             psi = am + np.arctan2((self.ra - self.rb) * sa * ca, self.rb * ca * ca + self.ra * sa * sa)
-        gphi = self.coef * (_carlson_pi(am, self.nn, self.m1, self.pi_c) - self.slope * tau)
+        gphi = self.coef * (_carlson_pi(am_r, self.nn, self.m1, self.pi_c) - self.slope * tau_r)   # period 2K
         hp, hm = 0.5 * (gphi + psi), 0.5 * (gphi - psi)
         q = np.empty(tau.shape + (4,))
         q[..., 0] = st2 * np.cos(hm)
@@ -549,9 +570,31 @@ class _TorqueFreeSolution:
                 qs /= np.sqrt(np.einsum("ij,ij->i", qs, qs))[:, None]
                 q[s:s + step] = qs
                 w[s:s + step] = v[:, 8:]
-            else:
-                q[s:s + step], w[s:s + step] = self._compose(*self._periodic(tau), ts)
+            else:      # (_periodic reduces tau to one half period: see _jacobi)
+                qs, w[s:s + step] = self._compose(*self._periodic(tau), ts)
+                qs /= np.sqrt(np.einsum("ij,ij->i", qs, qs))[:, None]
+                q[s:s + step] = qs
         return q, w
+
+
+def _ellipj_agm(u, m1):
+    """Jacobi sn, cn, dn, am(u | m) with the complementary parameter ``m1 = 1 - m`` given exactly
+    (Abramowitz & Stegun 16.4: descending AGM from b0 = sqrt(m1)); for |u| up to about K."""
+    u = np.asarray(u, dtype=np.float64)
+    a, b, c = 1.0, np.sqrt(m1), np.sqrt(1.0 - m1)
+    cs, as_ = [c], [a]
+    n = 0
+    while abs(c) > 1e-16 * a and n < 40:
+        a, b, c = 0.5 * (a + b), np.sqrt(a * b), 0.5 * (a - b)
+        cs.append(c)
+        as_.append(a)
+        n += 1
+    phi = (2.0 ** n) * as_[-1] * u
+    for k in range(n, 0, -1):
+        phi = 0.5 * (phi + np.arcsin(np.clip(cs[k] / as_[k] * np.sin(phi), -1.0, 1.0)))
+    sn, cn = np.sin(phi), np.cos(phi)
+    dn = np.sqrt(cn * cn + m1 * sn * sn)            # 1 - m sn^2 without cancellation
+    return sn, cn, dn, phi
 
 
 def _incomplete_f(phi, m1, K):

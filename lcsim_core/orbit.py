@@ -244,19 +244,34 @@ def _is_line(text: str, which: str) -> bool:
     return len(text) >= 2 and text[0] == which and text[1] == " "
 
 
-def parse_tles(text: str, source: str = "<string>") -> list[TLE]:
+#: Lines between two progress reports of :func:`parse_tles`.
+PROGRESS_EVERY_LINES = 30_000
+
+
+def parse_tles(text: str, source: str = "<string>", progress=None) -> list[TLE]:
     """Parse 2-line and 3-line element sets from ``text``; ``source`` names it in errors.
 
     A name line is any line that is not a TLE line 1/2 and is followed by a line 1; a
-    leading ``"0 "`` on it is dropped. Raises :class:`InputError` on the first problem.
+    leading ``"0 "`` on it is dropped; a leading UTF-8 byte-order mark is ignored. Raises
+    :class:`InputError` on the first problem. ``progress`` (the :mod:`lcsim_core.progress`
+    protocol) gets a ``ProgressEvent("read TLE", done_lines, total_lines, item=source)`` every
+    :data:`PROGRESS_EVERY_LINES` lines and at the end (a 200 MB file has ~3.8 M lines).
     """
     if not isinstance(text, str):
         raise InputError(f"expected text, got {type(text).__name__}", source=source)
+    if text.startswith("\ufeff"):
+        text = text[1:]
     lines = [(i + 1, ln.rstrip()) for i, ln in enumerate(text.splitlines())]
     lines = [(n, ln) for n, ln in lines if ln.strip()]
     out: list[TLE] = []
     i = 0
+    next_report = PROGRESS_EVERY_LINES
+    if progress is not None:
+        from .progress import ProgressEvent
     while i < len(lines):
+        if progress is not None and i >= next_report:
+            progress(ProgressEvent("read TLE", i, len(lines), item=source))
+            next_report = i + PROGRESS_EVERY_LINES
         n0, ln0 = lines[i]
         name = None
         full_line1 = _is_line(ln0, "1") and len(ln0) == TLE_LINE_LENGTH
@@ -289,23 +304,32 @@ def parse_tles(text: str, source: str = "<string>") -> list[TLE]:
                              f"{ln1[:20]!r}", source=source, line=n1, field="line number")
         out.append(_parse_pair(name, ln0, ln1, source, n0, n1))
         i += 2
+    if progress is not None:
+        progress(ProgressEvent("read TLE", len(lines), len(lines), item=source))
     return out
 
 
-def read_tle_file(path) -> list[TLE]:
-    """Read a 2-line or 3-line TLE file; errors name the file and line."""
+_BOM = b"\xef\xbb\xbf"
+
+
+def read_tle_file(path, progress=None) -> list[TLE]:
+    """Read a 2-line or 3-line TLE file (ASCII; a leading UTF-8 BOM is ignored); errors name the
+    file and line. ``progress``: see :func:`parse_tles`."""
     p = Path(path)
     try:
-        text = p.read_text(encoding="ascii", errors="strict")
+        raw = p.read_bytes()
     except FileNotFoundError:
         raise InputError("TLE file not found", source=str(p)) from None
-    except UnicodeDecodeError as exc:
-        line = p.read_bytes()[:exc.start].count(b"\n") + 1
-        raise InputError("TLE file is not ASCII text", source=str(p), line=line,
-                         field="encoding") from None
     except OSError as exc:
         raise InputError(f"cannot read TLE file: {exc.strerror}", source=str(p)) from None
-    tles = parse_tles(text, source=str(p))
+    body = raw[len(_BOM):] if raw.startswith(_BOM) else raw
+    try:
+        text = body.decode("ascii", errors="strict")
+    except UnicodeDecodeError as exc:
+        line = body[:exc.start].count(b"\n") + 1
+        raise InputError("TLE file is not ASCII text", source=str(p), line=line,
+                         field="encoding") from None
+    tles = parse_tles(text, source=str(p), progress=progress)
     if not tles:
         raise InputError("no element sets in TLE file", source=str(p))
     return tles
@@ -342,9 +366,9 @@ class Catalog:
             self.objects.append(CatalogObject(satnum, ordered[-1].label, ordered))
 
     @classmethod
-    def from_file(cls, path) -> "Catalog":
-        """Catalog of all element sets in a TLE file."""
-        return cls(read_tle_file(path))
+    def from_file(cls, path, progress=None) -> "Catalog":
+        """Catalog of all element sets in a TLE file (``progress``: see :func:`read_tle_file`)."""
+        return cls(read_tle_file(path, progress=progress))
 
     @classmethod
     def from_text(cls, text: str, source: str = "<string>") -> "Catalog":

@@ -27,10 +27,10 @@ from sgp4.api import SGP4_ERRORS
 
 from . import constraints as C
 from .errors import InputError
-from .io import save_figure, write_table
+from .io import check_memory, save_figure, write_table
 from .orbit import TLE, Catalog, propagate
 from .progress import Cancelled, CancelSpec, ProgressFn, Task, interrupted
-from .time import as_time, time_grid
+from .time import as_time, quiet_eop, time_grid
 
 #: Element sets older than this (days, |t - epoch|) are flagged in the plan.
 STALE_WARN_DAYS = 30.0
@@ -38,6 +38,39 @@ STALE_WARN_DAYS = 30.0
 OBSERVABLE = "observable"
 #: How far ahead :func:`coming_night` looks for darkness, hours.
 NIGHT_SEARCH_H = 36.0
+#: The coarse grid of the darkness search, s (shorter darkness is found at the Sun's altitude minima).
+NIGHT_COARSE_S = 300.0
+#: The largest planning step, s: a LEO pass lasts minutes, so a coarser grid judges objects on a
+#: handful of samples (the step must also be shorter than the planned interval).
+MAX_STEP_S = 3600.0
+#: Memory of a plan (measured with tracemalloc on the bundled catalog, 2024, numpy 1.26/astropy 6):
+#: per time step (station frame, Sun, Moon, grid), per object-step inside a batch of ``chunk``
+#: objects (positions, geometry, constraint masks) and per object-step kept for the whole plan
+#: (elevation float64 + observable bool).
+PLAN_BYTES_PER_STEP = 400.0
+PLAN_BYTES_PER_BATCH_OBJECT_STEP = 160.0
+PLAN_BYTES_PER_OBJECT_STEP = 9.0
+
+
+def plan_memory_bytes(n_objects: int, n_steps: int, chunk: int = 128) -> float:
+    """Estimated peak memory (bytes) of :func:`plan_night` for ``n_objects`` on ``n_steps`` times,
+    with a 25 % margin over the measured coefficients (see :data:`PLAN_BYTES_PER_STEP`)."""
+    k, n = float(n_objects), float(n_steps)
+    return 1.25 * n * (PLAN_BYTES_PER_STEP + PLAN_BYTES_PER_BATCH_OBJECT_STEP * min(k, chunk)
+                       + PLAN_BYTES_PER_OBJECT_STEP * k)
+
+
+@dataclass(frozen=True)
+class Night:
+    """The darkness :func:`find_night` found: ``start``, ``stop`` (1-s edges) and whether it was cut:
+    ``cut_start`` (it was already dark at the search start) and ``cut_stop`` (still dark at the
+    search limit, e.g. polar night)."""
+
+    start: Time
+    stop: Time
+    cut_start: bool
+    cut_stop: bool
+    search_h: float
 
 
 # --------------------------------------------------------------------------- night interval
@@ -46,26 +79,77 @@ def coming_night(station, date=None, sun_alt_max_deg: float | None = None,
     """(start, end) of the next interval, from ``date`` (default now, UTC), with the Sun's
     geometric altitude at or below ``sun_alt_max_deg`` (default: the station's limit) at the station.
 
-    If it is already dark at ``date`` the night starts at ``date``. Edges are found on a
-    5-minute grid and refined to 1 s. A night still running ``search_h`` hours later ends
-    there (polar night). Raises :class:`InputError` when there is no darkness in that span.
+    If it is already dark at ``date`` the night starts at ``date``. Edges are found to 1 s,
+    also for darkness shorter than the search grid (see :func:`find_night`). A night still
+    running ``search_h`` hours later ends there (polar night; :func:`find_night` says so).
+    Raises :class:`InputError` when there is no darkness in that span.
     """
+    night = find_night(station, date, sun_alt_max_deg, search_h)
+    return night.start, night.stop
+
+
+def find_night(station, date=None, sun_alt_max_deg: float | None = None,
+               search_h: float = NIGHT_SEARCH_H) -> Night:
+    """The coming darkness as a :class:`Night` (see :func:`coming_night`).
+
+    The Sun's altitude is sampled every :data:`NIGHT_COARSE_S`; around every local minimum of
+    the samples that is not dark, the true minimum is found (bounded scalar minimisation), so a
+    darkness shorter than the grid (a few minutes near the summer solstice at 54-55 deg N) is not
+    skipped. Each edge is then bisected to whole seconds from the search start.
+    """
+    from scipy.optimize import minimize_scalar
+
     t0 = Time.now() if date is None else as_time(date, field="date")
     lim = station.constraints.sun_altitude_max_deg if sun_alt_max_deg is None else sun_alt_max_deg
-    coarse = time_grid(t0, t0 + search_h * u.h, 300.0)
-    dark = C.sun_altitude_rad(coarse, station) <= math.radians(lim)
-    if not dark.any():
-        raise InputError(f"no darkness (Sun at or below {lim:g} deg) at {station.name} within "
-                         f"{search_h:g} h after {t0.utc.isot[:19]} UTC", field="date")
-    i = int(np.argmax(dark))
-    after = np.nonzero(~dark[i:])[0]
-    # both edges refined on 1-s grids in one Sun evaluation (the coarse grid was the other)
-    edges = ([coarse[i - 1]] if i > 0 else []) + ([coarse[i + after[0] - 1]] if after.size else [])
-    fine = [time_grid(t, t + 300 * u.s, 1.0) for t in edges]
-    fine_dark = np.split(C.sun_altitude_rad(np.concatenate(fine), station) <= math.radians(lim), len(fine)) if fine else []
-    start = t0 if i == 0 else fine[0][int(np.argmax(fine_dark[0]))]
-    stop = coarse[-1] if after.size == 0 else fine[-1][max(int(np.argmax(~fine_dark[-1])) - 1, 0)]
-    return start, stop
+    lim_rad = math.radians(lim)
+    span = float(search_h) * 3600.0
+
+    with quiet_eop():
+        def excess(sec):                 # Sun altitude minus the limit, rad; <= 0 is dark
+            sec = np.atleast_1d(np.asarray(sec, dtype=float))
+            return C.sun_altitude_rad(t0 + sec * u.s, station) - lim_rad
+
+        s = np.arange(0.0, span + 0.5, NIGHT_COARSE_S)
+        a = excess(s)
+        extra = []
+        for i in range(1, s.size - 1):   # local minima of the coarse samples that are not dark
+            if a[i] > 0 and a[i] <= a[i - 1] and a[i] <= a[i + 1]:
+                r = minimize_scalar(lambda x: float(excess(x)[0]), bounds=(s[i - 1], s[i + 1]),
+                                    method="bounded", options={"xatol": 0.5})
+                if r.fun <= 0:
+                    extra.append(float(np.round(r.x)))
+        if extra:
+            s = np.concatenate([s, extra])
+            order = np.argsort(s, kind="stable")
+            s, a = s[order], np.concatenate([a, excess(np.asarray(extra))])[order]
+        dark = a <= 0
+        if not dark.any():
+            raise InputError(f"no darkness (Sun at or below {lim:g} deg) at {station.name} within "
+                             f"{search_h:g} h after {t0.utc.isot[:19]} UTC", field="date")
+        i = int(np.argmax(dark))
+        start_s = 0.0 if i == 0 else _bisect_edge(excess, s[i - 1], s[i], dark_at_hi=True)
+        after = np.nonzero(~dark[i:])[0]
+        if after.size == 0:
+            stop_s, cut_stop = s[-1], True
+        else:
+            j = i + int(after[0])
+            stop_s, cut_stop = _bisect_edge(excess, s[j - 1], s[j], dark_at_hi=False), False
+        return Night(t0 + start_s * u.s, t0 + stop_s * u.s, cut_start=i == 0, cut_stop=cut_stop,
+                     search_h=float(search_h))
+
+
+def _bisect_edge(excess, lo: float, hi: float, dark_at_hi: bool) -> float:
+    """The darkness edge between ``lo`` and ``hi`` (s, one side dark, the other not) to whole
+    seconds: the first dark second (``dark_at_hi``) or the last dark one."""
+    lo_i, hi_i = int(round(lo)), int(round(hi))    # grid points are whole seconds
+    # invariant: dark(lo_i) != dark_at_hi and dark(hi_i) == dark_at_hi
+    while hi_i - lo_i > 1:
+        mid = (lo_i + hi_i) // 2
+        if (excess(mid)[0] <= 0) == dark_at_hi:
+            hi_i = mid
+        else:
+            lo_i = mid
+    return float(hi_i) if dark_at_hi else float(lo_i)
 
 
 # --------------------------------------------------------------------------- the plan
@@ -171,8 +255,11 @@ def plan_night(catalog, station, start=None, stop=None, step_s: float = 10.0,
     elements are older are excluded with the reason 'stale elements' (default: only flagged
     when older than :data:`STALE_WARN_DAYS`). ``interp_tol_m``: position tolerance of the
     interpolated SGP4 fast path (None: SGP4 at every step), see :func:`~lcsim_core.orbit.propagate`.
-    ``chunk``: objects per batch (bounds memory:
-    about 0.4 kB per object and time step).
+    ``chunk``: objects per batch (bounds memory: about 0.16 kB per object and time step in a
+    batch, plus 0.4 kB per time step and 9 B per object-step for the whole plan, measured; see
+    :func:`plan_memory_bytes`). A request whose estimate exceeds the memory budget
+    (:func:`lcsim_core.io.check_memory`) is refused with the figure before anything is allocated.
+    ``step_s`` must be at most :data:`MAX_STEP_S` and shorter than the interval.
     ``progress``/``cancel``: the long-work protocol (:mod:`lcsim_core.progress`; stage "plan", one event
     per chunk of objects, cancellation polled between chunks). Planning writes nothing, so an
     interruption raises :class:`~lcsim_core.progress.Interrupted` with ``result`` None.
@@ -180,18 +267,38 @@ def plan_night(catalog, station, start=None, stop=None, step_s: float = 10.0,
     cat = as_catalog(catalog)
     if len(cat) == 0:
         raise InputError("the catalog has no objects")
-    if not (np.isfinite(step_s) and step_s > 0):
-        raise InputError(f"step must be a positive number of seconds, got {step_s}", field="step")
+    if not (np.isfinite(step_s) and 0 < step_s <= MAX_STEP_S):
+        raise InputError(f"step must be a number of seconds in (0, {MAX_STEP_S:g}], got {step_s}", field="step")
     if sun_alt_max_deg is None:
         sun_alt_max_deg = station.constraints.sun_altitude_max_deg
+    if not (np.isfinite(sun_alt_max_deg) and -90.0 <= sun_alt_max_deg <= 0.0):
+        raise InputError(f"the darkness limit must be a Sun altitude in [-90, 0] deg, got {sun_alt_max_deg}",
+                         field="sun_alt")
+    if max_element_age_days is not None and not (np.isfinite(max_element_age_days) and max_element_age_days >= 0):
+        raise InputError(f"must be a number of days >= 0, got {max_element_age_days}", field="max_age")
+    night = None
     if start is not None and stop is not None:
         t_start, t_stop = as_time(start, field="start"), as_time(stop, field="stop")
     else:
         if stop is not None:
             raise InputError("give stop together with start (or neither, for the coming night)", field="stop")
-        t_start, t_stop = coming_night(station, start, sun_alt_max_deg)
+        night = find_night(station, start, sun_alt_max_deg)
+        t_start, t_stop = night.start, night.stop
+    with quiet_eop():
+        span_s = float((t_stop - t_start).to_value(u.s))
+    if not span_s >= 0:
+        raise InputError(f"stop {t_stop.utc.isot} is before start {t_start.utc.isot}", field="stop")
+    if step_s > span_s:
+        raise InputError(f"step {step_s:g} s is longer than the planned interval ({span_s:.4g} s, "
+                         f"{t_start.utc.isot[:19]} .. {t_stop.utc.isot[:19]} UTC): every object would be "
+                         "judged on one sample", field="step")
+    n_est, k = int(math.floor(span_s / step_s + 1e-9)) + 1, len(cat)      # as time_grid counts
+    n_txt = f"{n_est}" if n_est < 10 ** 12 else f"{float(n_est):.3g}"
+    check_memory(plan_memory_bytes(k, n_est, chunk), f"a plan of {k} objects x {n_txt} time steps "
+                 f"({span_s / 3600:.3g} h at {step_s:g} s)", field="step",
+                 hint="use a larger step or a shorter interval")
     times = time_grid(t_start, t_stop, step_s)
-    n, k = len(times), len(cat)
+    n = len(times)
     frame = C.station_frame(times, station)
 
     elevation = np.full((k, n), np.nan)
@@ -216,7 +323,7 @@ def plan_night(catalog, station, start=None, stop=None, step_s: float = 10.0,
         obs = res.observable.copy()
         age_mid = fine.element_age_days[:, n // 2]
         excluded = np.zeros(obs.shape[0], dtype=bool)
-        if stale_lim is not None:
+        if stale_lim is not None:      # elements too far from the night, before (old) or after it (future epoch)
             excluded = np.abs(age_mid) > stale_lim
             obs[excluded] = False
         elevation[sl] = np.degrees(np.where(res.valid, g.el_rad, np.nan))
@@ -224,7 +331,7 @@ def plan_night(catalog, station, start=None, stop=None, step_s: float = 10.0,
         rows += _windows(obs, g, fine.element_age_days, step_s, c0, cat, snr_evaluated)
         for j in range(obs.shape[0]):
             obj = cat.objects[c0 + j]
-            reason = (f"stale elements ({abs(age_mid[j]):.0f} d old > {stale_lim:g} d)" if excluded[j]
+            reason = (_stale_reason(age_mid[j], stale_lim) if excluded[j]
                       else _reason(j, res, fine.error[j], station, sun_alt_max_deg))
             objects.append({"satnum": obj.satnum, "name": obj.name, "n_windows": 0,
                             "observable_s": float(obs[j].sum()) * step_s,
@@ -241,11 +348,19 @@ def plan_night(catalog, station, start=None, stop=None, step_s: float = 10.0,
     obj_table["element_age_days"].unit = u.day
 
     warnings = []
-    ages = np.abs(np.asarray(obj_table["element_age_days"]))
-    if np.any(ages > STALE_WARN_DAYS):
-        warnings.append(f"element sets are up to {ages.max():.0f} days old ({int(np.sum(ages > STALE_WARN_DAYS))} of "
+    if night is not None and night.cut_stop:
+        warnings.append(f"darkness lasts beyond the {night.search_h:g} h search limit (polar night?): the night "
+                        f"was cut at {t_stop.utc.isot[:19]} UTC; give --date/--hours (start/stop) to plan further")
+    ages = np.asarray(obj_table["element_age_days"], dtype=float)
+    old, future = ages > STALE_WARN_DAYS, ages < -STALE_WARN_DAYS
+    if np.any(old):
+        warnings.append(f"element sets are up to {ages[old].max():.0f} days old ({int(old.sum())} of "
                         f"{k} objects > {STALE_WARN_DAYS:g} d): predicted positions may be off by tens to "
                         f"thousands of km; fetch fresh TLEs before observing")
+    if np.any(future):
+        warnings.append(f"element epochs up to {-ages[future].min():.0f} days AFTER the night ({int(future.sum())} "
+                        f"of {k} objects > {STALE_WARN_DAYS:g} d): propagating backwards this far is as unreliable "
+                        f"as old elements; use elements from before the night")
     if not snr_evaluated:
         warnings.append("SNR not evaluated (no SNR model supplied): windows are geometric only")
     dark_idx = np.nonzero(dark)[0]
@@ -299,6 +414,13 @@ def _window_table(rows: list[dict], times: Time) -> Table:
     return t
 
 
+def _stale_reason(age_days: float, limit: float) -> str:
+    """The reason of an object excluded for its element epoch (``age_days`` < 0: epoch after the night)."""
+    if age_days < 0:
+        return f"stale elements (epoch {-age_days:.0f} d after the night > {limit:g} d)"
+    return f"stale elements ({age_days:.0f} d old > {limit:g} d)"
+
+
 def _reason(j: int, res: C.ConstraintResult, err: np.ndarray, station, sun_alt_max_deg: float) -> str:
     """Why object j (a row of ``res``; ``err`` its SGP4 codes) is never observable; 'observable' when it is.
 
@@ -329,10 +451,41 @@ def _reason(j: int, res: C.ConstraintResult, err: np.ndarray, station, sun_alt_m
 
 
 # --------------------------------------------------------------------------- plot
+#: Time bins per row of the plan figure: the 11 in figure at 110 dpi is ~1200 pixels wide, so more
+#: samples than this cannot be seen (each bin is drawn by its min and max elevation).
+PLOT_BINS = 1500
+
+
+def _decimate(n: int, bins: int = PLOT_BINS) -> np.ndarray | None:
+    """Bin edges (indices) splitting ``n`` samples into at most ``bins`` bins; None when n <= 2 bins."""
+    if n <= 2 * bins:
+        return None
+    return np.unique(np.linspace(0, n, bins + 1).round().astype(int))
+
+
+def _binned(edges: np.ndarray | None, x: np.ndarray, how: str) -> np.ndarray:
+    """``x`` (n,) reduced per bin of ``edges``: 'minmax' -> (2 m,) min, max interleaved (NaN-aware);
+    'any' -> (2 m,) each bin's any() twice; 'first' -> (2 m,) the bin's first and last element."""
+    if edges is None:
+        return x
+    lo, hi = edges[:-1], edges[1:]
+    if how == "minmax":
+        with np.errstate(invalid="ignore"):
+            v = np.where(np.isfinite(x), x, np.nan)
+            mn = np.fmin.reduceat(v, lo)
+            mx = np.fmax.reduceat(v, lo)
+        return np.column_stack([mn, mx]).ravel()
+    if how == "any":
+        a = np.logical_or.reduceat(np.asarray(x, dtype=bool), lo)
+        return np.repeat(a, 2)
+    return np.column_stack([x[lo], x[hi - 1]]).ravel()
+
+
 def plot_plan(plan: NightPlan, max_objects: int = 40):
     """Figure: elevation against time per object (small multiples), observable windows shaded,
     the elevation limit dashed, darkness outside the grey bands. At most ``max_objects`` rows
-    (the objects with the most observable time first, then by peak elevation)."""
+    (the objects with the most observable time first, then by peak elevation). Long grids are
+    drawn per time bin (:data:`PLOT_BINS`, min and max elevation of each), what the figure can show."""
     from matplotlib.figure import Figure
     import matplotlib.dates as mdates
 
@@ -343,13 +496,17 @@ def plot_plan(plan: NightPlan, max_objects: int = 40):
     rows = max(len(order), 1)
     fig = Figure(figsize=(11, 1.0 + 0.55 * rows))
     axes = fig.subplots(rows, 1, sharex=True, squeeze=False)[:, 0]
-    x = plan.times.utc.datetime
+    edges = _decimate(len(plan.times))
+    idx = _binned(edges, np.arange(len(plan.times)), "first")
+    with quiet_eop():
+        x = plan.times[idx].utc.datetime
     lim = plan.station.constraints.min_elevation_deg
-    night = plan.dark
+    not_dark = _binned(edges, ~plan.dark, "any")
     for ax, j in zip(axes, order):
-        ax.fill_between(x, 0, 90, where=~night, color="0.85", step="mid", linewidth=0)
-        ax.fill_between(x, 0, 90, where=plan.observable[j], color="tab:green", alpha=0.35, step="mid", linewidth=0)
-        ax.plot(x, plan.elevation_deg[j], color="tab:blue", linewidth=0.9)
+        ax.fill_between(x, 0, 90, where=not_dark, color="0.85", step="mid", linewidth=0)
+        ax.fill_between(x, 0, 90, where=_binned(edges, plan.observable[j], "any"), color="tab:green", alpha=0.35,
+                        step="mid", linewidth=0)
+        ax.plot(x, _binned(edges, plan.elevation_deg[j], "minmax"), color="tab:blue", linewidth=0.9)
         ax.axhline(lim, color="tab:red", linestyle="--", linewidth=0.7)
         for edge in (plan.dark_start, plan.dark_stop):
             if edge is not None:

@@ -121,12 +121,16 @@ def parse_brdf(text):
     params = {}
     for item in filter(None, (x.strip() for x in rest.split(","))):
         key, eq, val = item.partition("=")
+        key, val = key.strip(), val.strip()
+        if not eq or not key or not val:
+            raise InputError(f"cannot read BRDF parameter {item!r}; expected KEY=NUMBER or KEY=WORD "
+                             "(e.g. fresnel=full)", field="brdf")
         try:
-            params[key.strip()] = float(val)
-        except ValueError:
-            eq = ""
-        if not eq:
-            raise InputError(f"cannot read BRDF parameter {item!r}; expected KEY=NUMBER", field="brdf")
+            params[key] = float(val)
+        except ValueError:          # a word option such as cook_torrance's fresnel=full
+            params[key] = val
+        if isinstance(params[key], float) and not math.isfinite(params[key]):
+            raise InputError(f"BRDF parameter {key} must be finite, got {val!r}", field="brdf")
     try:
         brdf = get_brdf(name, **params)
     except TypeError as exc:

@@ -22,6 +22,8 @@ the per-time part rotations.
 """
 from __future__ import annotations
 
+import math
+
 import warnings
 from dataclasses import dataclass, field
 from functools import cached_property
@@ -354,7 +356,15 @@ def load_obj(path: str | Path, material_table: Mapping | None = None, thesis_rgb
             if not 0.0 <= r <= 1.0:
                 raise InputError(f"material {mname!r}: red channel {r} outside [0, 1]", source=str(path),
                                  field="Kd")
-            key, material = f"thesis_rgb:{mname}", Material(mname, "phong", {"C_d": r, "C_s": 1.0 - r, "n": ns})
+            mtl_src = str(path.parent / mtllibs[0]) if mtllibs else str(path)
+            if not math.isfinite(ns):
+                raise InputError(f"material {mname!r}: Ns {ns} is not a finite number", source=mtl_src, field="Ns")
+            try:
+                material = Material(mname, "phong", {"C_d": r, "C_s": 1.0 - r, "n": ns})
+            except InputError as exc:      # an out-of-range Ns: name the MTL file and the material
+                raise InputError(f"material {mname!r}: {exc.bare_message}", source=mtl_src,
+                                 field="Ns" if exc.field == "n" else exc.field) from None
+            key = f"thesis_rgb:{mname}"
         elif mname is not None and material_table is not None and not user_default:
             raise InputError(f"material {mname!r} is not in the material table (pass default= to "
                              f"allow it)", source=str(path), field="usemtl")
@@ -364,13 +374,34 @@ def load_obj(path: str | Path, material_table: Mapping | None = None, thesis_rgb
             index_of[key] = len(materials)
             materials.append(material)
         v = np.asarray(g["vertices"], dtype=np.float64)
-        f = np.asarray(g["faces"], dtype=np.int64)
+        f = _triangulate_polygons(g["faces"], str(path))
         verts.append(v)
         faces.append(f + offset)
-        mat_idx.append(np.full(len(f), index_of[key]))
+        mat_idx.append(np.full(len(f), index_of[key]))    # one entry per triangle, after triangulation
         offset += len(v)
     mesh = trimesh.Trimesh(np.vstack(verts), np.vstack(faces), process=False)
     return Shape(mesh, materials, np.concatenate(mat_idx), name=name or path.stem, source=str(path))
+
+
+def _triangulate_polygons(faces, source: str) -> np.ndarray:
+    """Triangles (m, 3) from the faces trimesh's OBJ reader returns: triangles as they are, quads
+    and n-gons (an (m, k) array, or rows of different lengths) as fans (v0, vi, vi+1), the split
+    trimesh itself uses for mixed n-gons, so each polygon's material covers all of its triangles."""
+    try:
+        f = np.asarray(faces, dtype=np.int64)
+        rows = None if f.ndim == 2 else [np.asarray(r, dtype=np.int64).ravel() for r in faces]
+    except (ValueError, TypeError):
+        rows = [np.asarray(r, dtype=np.int64).ravel() for r in faces]
+    if rows is None:
+        if f.shape[1] == 3:
+            return f
+        rows = list(f)
+    tris = []
+    for r in rows:
+        if r.size < 3:
+            raise InputError(f"a face has {r.size} vertices; faces need at least 3", source=source, field="f")
+        tris.extend((r[0], r[i], r[i + 1]) for i in range(1, r.size - 1))
+    return np.asarray(tris, dtype=np.int64).reshape(-1, 3)
 
 
 # --------------------------------------------------------------------------- parts

@@ -63,9 +63,25 @@ def as_time(t, *, source: str | None = None, field: str | None = None) -> Time:
             return Time(t, scale="utc")
     except (ValueError, TypeError) as exc:
         raise InputError(f"cannot read {t!r} as a time (expected ISO 8601 such as "
-                         f"'2024-06-17T03:00:00', a datetime or an astropy Time): "
-                         f"{str(exc).splitlines()[0]}",
+                         f"'2024-06-17T03:00:00', a datetime or an astropy Time)"
+                         f"{_time_error_detail(t, exc)}",
                          source=source, field=field) from None
+
+
+def _time_error_detail(t, exc: Exception) -> str:
+    """': <why>' for a time that does not parse: the ISO parser's own reason (bad month, bad hour, ...)
+    rather than astropy's multi-line 'did not match any of the formats ... optional:' preamble."""
+    if isinstance(t, str):
+        try:
+            with quiet_eop():
+                Time(t.strip(), format="isot" if "T" in t else "iso", scale="utc")
+        except (ValueError, TypeError) as iso_exc:
+            last = [x for x in str(iso_exc).splitlines() if x.strip()][-1]
+            if '"bad ' in last:                      # ERFA dtf2d: 'yielded 1 of "bad month"'
+                return ": bad " + last.rsplit('"bad ', 1)[1].rstrip('"')
+            return ": not in ISO 8601 form YYYY-MM-DD[THH:MM[:SS]]"
+        return ""
+    return ""
 
 
 def time_grid(start, stop, step_s: float) -> Time:

@@ -19,7 +19,7 @@ override presets of the same name or add new ones.
 from __future__ import annotations
 
 from station_config.loader import (Constraints, HorizonMask, Mount, Sky, Station, Telescope,
-                                   list_stations, load_station, preset_dir, user_dir)
+                                   list_stations, load_station, preset_dir, scan_stations, user_dir)
 
 __all__ = ["Station", "Constraints", "Telescope", "Sky", "Mount", "HorizonMask",
-           "load_station", "list_stations", "preset_dir", "user_dir"]
+           "load_station", "list_stations", "scan_stations", "preset_dir", "user_dir"]

@@ -32,6 +32,9 @@ else:  # pragma: no cover - exercised on Python 3.10 only
 PIXEL_SCALE_RTOL = 5e-3
 #: Relative tolerance between a given focal length and f_number * aperture.
 FOCAL_RTOL = 5e-3
+#: Largest sensor side, pixels (a 65536 x 65536 frame is already ~200 GB to synthesize; the
+#: frame memory is estimated again before frames are simulated).
+MAX_PIXELS_PER_SIDE = 65536
 
 
 def preset_dir() -> Path:
@@ -67,7 +70,7 @@ class Field:
         if self.kind == "str":
             return "a non-empty string"
         if self.kind == "pixels":
-            return "two positive integers [nx, ny]"
+            return f"two integers [nx, ny] in [1, {MAX_PIXELS_PER_SIDE}]"
         if self.kind == "mask":
             return "a list of [azimuth_deg, elevation_deg] pairs, azimuth in [0, 360), elevation in [-90, 90]"
         what = "an integer" if self.kind == "int" else "a number"
@@ -101,7 +104,7 @@ SCHEMA: dict[str, dict[str, Field]] = {
         "min_elevation_deg": F("float", "degrees", -10, 90, hi_open=True),
         "moon_exclusion_deg": F("float", "degrees", 0, 180),
         "snr_limit": F("float", "(dimensionless)", 0, None),
-        "sun_altitude_max_deg": F("float", "degrees", -90, 10, required=False, default=-12.0),
+        "sun_altitude_max_deg": F("float", "degrees", -90, 0, required=False, default=-12.0),
         "horizon_mask": F("mask", required=False),
     },
     "telescope": {
@@ -185,7 +188,8 @@ def _check_value(ctx: _Ctx, section: str, key: str, spec: Field, value: Any) -> 
         return value
     if spec.kind == "pixels":
         if (not isinstance(value, list) or len(value) != 2
-                or not all(isinstance(v, int) and not isinstance(v, bool) and v > 0 for v in value)):
+                or not all(isinstance(v, int) and not isinstance(v, bool) and 0 < v <= MAX_PIXELS_PER_SIDE
+                           for v in value)):
             raise bad(f"got {value!r}")
         return (int(value[0]), int(value[1]))
     if spec.kind == "mask":
@@ -248,8 +252,21 @@ def _section(ctx: _Ctx, data: dict, name: str) -> dict[str, Any]:
     return out
 
 
+def _check_qe_curve(ctx: _Ctx, name: str) -> None:
+    """The named QE curve must exist (and load) now, not later in the middle of a simulation."""
+    from lcsim_core import spectra
+
+    try:
+        spectra.quantum_efficiency(name)
+    except InputError as exc:
+        raise ctx.error("telescope", "qe_curve", exc.bare_message) from None
+
+
 def parse_station(text: str, source: str = "<string>") -> Station:
-    """Validate the TOML text of a station file and build a :class:`Station`."""
+    """Validate the TOML text of a station file and build a :class:`Station` (a leading UTF-8 BOM,
+    as some Windows editors write, is ignored)."""
+    if text.startswith("\ufeff"):
+        text = text[1:]
     ctx = _Ctx(source, text)
     try:
         data = tomllib.loads(text)
@@ -261,6 +278,7 @@ def parse_station(text: str, source: str = "<string>") -> Station:
     st = _section(ctx, data, "station")
     cons = _section(ctx, data, "constraints")
     tel = _section(ctx, data, "telescope")
+    _check_qe_curve(ctx, tel["qe_curve"])
     sky = _section(ctx, data, "sky")
     mount = _section(ctx, data, "mount") if "mount" in data else None
 
@@ -344,6 +362,18 @@ def list_stations() -> list[str]:
     return sorted(_known())
 
 
+def scan_stations() -> list[tuple[str, Station | None, InputError | None]]:
+    """Every available station file, loaded: ``(name, station, None)`` for a good file and
+    ``(name, None, error)`` for a bad one, so one bad file does not hide the others."""
+    out = []
+    for name in list_stations():
+        try:
+            out.append((name, load_station(name), None))
+        except InputError as exc:
+            out.append((name, None, exc))
+    return out
+
+
 def load_station(name_or_path: str | os.PathLike) -> Station:
     """Load a station by preset name (case-insensitive, e.g. ``"pogs"``) or from a TOML file path.
 
@@ -360,7 +390,7 @@ def load_station(name_or_path: str | os.PathLike) -> Station:
                              f"(or give a path to a .toml file; user stations go in {user_dir()})")
         p = known[text_name.lower()]
     try:
-        text = p.read_text(encoding="utf-8")
+        text = p.read_text(encoding="utf-8-sig")
     except FileNotFoundError:
         raise InputError("station file not found", source=str(p)) from None
     except (OSError, UnicodeDecodeError) as exc:

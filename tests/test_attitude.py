@@ -246,10 +246,11 @@ def test_sun_tracking_matches_seed001_eq19(rng):
 
 
 def test_on_the_separatrix():
-    """H^2 = 2 E I2 to rounding (m = 1 - 1e-17: hyperbolic functions, the period diverges).
-    The problem is ill-conditioned there: a 1-ulp change of w0 moves the attitude like
-    m1 e^{2 tau}.  The exact solution agrees with tight integration to 1e-9 rad over 50 s,
-    and at 100 s to within the spread that a 1-ulp change of w0 causes."""
+    """H^2 = 2 E I2 to rounding (m = 1 - 1e-17: the period diverges).
+    The exact solution agrees with tight integration to 1e-9 rad over 50 s and 1e-7 rad at 100 s
+    (scipy's ellipj expansion near m = 1 once made this 1.3e-5 rad, and a 1-ulp change of w0 moved
+    the solution by 4e-5 rad, far more than it moves the integrated motion, 3e-11 rad; the
+    solution's own 1-ulp spread is now small too)."""
     I = np.array([1.0, 2.0, 3.5])
     w1 = 0.05
     w3 = np.sqrt(I[0] * (I[1] - I[0]) * w1 ** 2 / (I[2] * (I[2] - I[1])))
@@ -265,7 +266,7 @@ def test_on_the_separatrix():
     for dw in (np.nextafter(w3, 1.0) - w3, np.nextafter(w3, 0.0) - w3):
         qa2, _ = A.torque_free(Q0, w0 + [0, 0, dw], np.diag(I), t)
         spread = max(spread, A.quat_angle_between(qa2, qa)[-1])
-    assert spread > 1e-7 and err[-1] < 10 * spread
+    assert err[-1] < 1e-7 and spread < 1e-7
 
 
 _finite = st.floats(-1.0, 1.0, allow_nan=False)

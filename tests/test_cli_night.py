@@ -181,8 +181,10 @@ def test_ctrl_c_keeps_finished_objects_and_exits_130(tmp_path, capsys, monkeypat
     stem = f"{calls[0]}_"
     assert len(files) == 3 and files[-1] == "simulation.ecsv" and all(f.startswith(stem) for f in files[:2])
     assert len(Table.read(lc / files[0])) == 3 and len(Table.read(lc / "simulation.ecsv")) == 1
-    assert sorted(p.name for p in out_dir.iterdir()) == ["elevation.png", "lightcurves", "objects.ecsv",
-                                                         "windows.ecsv"]
+    # the set is marked incomplete (issue 16): the marker says it was interrupted
+    assert sorted(p.name for p in out_dir.iterdir()) == ["INCOMPLETE.txt", "elevation.png", "lightcurves",
+                                                         "objects.ecsv", "windows.ecsv"]
+    assert "interrupted" in (out_dir / "INCOMPLETE.txt").read_text() and "INCOMPLETE.txt" in err
 
 
 def test_snr_constraint_is_active_by_default(tmp_path, capsys):

@@ -7,10 +7,16 @@ prints a summary. Unless ``--plan-only``, the observable windows are then simula
 ``--out/lightcurves``, FITS frames with ``--frames N``, a summary ``simulation.ecsv``. Every
 input is checked before anything is written, and each file is written atomically, so a bad
 input leaves no output and Ctrl-C keeps every finished object (exit status 130).
+
+The output directory is one run's: it is locked while the run writes (a second run into it is
+refused), a non-empty one is refused unless ``--overwrite`` (then it is replaced whole, and only
+if it holds nothing but lcsim's own outputs), and while a run writes it holds ``INCOMPLETE.txt``,
+removed when the set is complete; an interrupted or failed run leaves it saying why.
 """
 from __future__ import annotations
 
 import argparse
+import contextlib
 import sys
 
 DEFAULT_TLE = "celestrak-weather-2024-06-17.tle"
@@ -57,6 +63,13 @@ in station_config/presets, your own in $LCSIM_STATIONS or ~/.config/lcsim/statio
 #: Default caps of the simulation (the default run finishes in well under a minute of CPU).
 DEFAULT_MAX_OBJECTS = 5
 DEFAULT_MAX_EXPOSURES = 5400
+#: Peak memory of one synthesized FITS frame per pixel (synth.synthesize_frame + write_fits, measured
+#: with tracemalloc at 2048^2: 29 B/pixel; with a margin).
+FRAME_BYTES_PER_PIXEL = 48.0
+#: The marker of an output set that is not complete (being written, interrupted or failed).
+INCOMPLETE = "INCOMPLETE.txt"
+#: What an lcsim night run writes at the top of --out; lightcurves/ holds .ecsv/.png and frames/*.fits.
+_TOP_OUTPUTS = {"windows.ecsv", "objects.ecsv", "elevation.png", "lightcurves", INCOMPLETE}
 
 
 def register(subparsers) -> None:
@@ -83,7 +96,10 @@ def register(subparsers) -> None:
     p.add_argument("--max-age", type=float, default=None, metavar="DAYS",
                    help="exclude objects whose elements are older than DAYS (default: only warn)")
     p.add_argument("--out", default="results/night", metavar="DIR",
-                   help="output directory (default: results/night)")
+                   help="output directory (default: results/night); must be new or empty unless --overwrite")
+    p.add_argument("--overwrite", action="store_true",
+                   help="replace the previous run's outputs in --out (all of them; refused when --out holds "
+                        "files lcsim did not write)")
     p.add_argument("--no-plot", action="store_true", help="do not write the elevation plot")
     p.add_argument("--quiet", action="store_true", help="no summary table and no progress bar")
     p.add_argument("--list-stations", action="store_true", help="list the available stations and exit")
@@ -110,33 +126,34 @@ def register(subparsers) -> None:
 
 def run(args) -> int:
     """Handler of ``lcsim night``; returns the exit status."""
+    from pathlib import Path
+
     import astropy.units as u
     from astropy.time import Time
 
     from lcsim_core import night, observe, scene
     from lcsim_core.errors import InputError
+    from lcsim_core.io import check_memory, output_lock
     from lcsim_core.orbit import Catalog
     from lcsim_core.paths import TLE_DIR
     from lcsim_core.plan import plan_night
     from lcsim_core.time import as_time, quiet_eop
-    from station_config import list_stations, load_station
+    from station_config import load_station
 
     if args.list_stations:
-        for name in list_stations():
-            st = load_station(name)
-            print(f"{name:<16} {st.name:<24} {st.lat_deg:8.3f} {st.lon_deg:9.3f}  {st.source}")
-        return 0
+        return _list_stations()
+    _check_numbers(args)
+    out_dir = Path(args.out)
+    _check_out_dir(out_dir, args.overwrite)           # before the work, so a refusal is quick
     station = load_station(args.station)
-    catalog = Catalog.from_file(args.tle if args.tle else TLE_DIR / DEFAULT_TLE)
+    tle_path = Path(args.tle) if args.tle else TLE_DIR / DEFAULT_TLE
+    with _tle_bar(tle_path, args.quiet) as tle_progress:
+        catalog = Catalog.from_file(tle_path, progress=tle_progress)
     sun_alt = station.constraints.sun_altitude_max_deg if args.sun_alt is None else args.sun_alt
-    for value, name in ((args.frames, "--frames"), (args.max_objects, "--max-objects"),
-                        (args.max_exposures, "--max-exposures")):
-        if value < 0:
-            raise InputError(f"{name} must be >= 0, got {value}", field=name)
-    if args.seed is not None and args.seed < 0:
-        raise InputError(f"--seed must be a non-negative integer, got {args.seed}", field="--seed")
-    if not args.snr_albedo_area > 0:
-        raise InputError(f"--snr-albedo-area must be > 0, got {args.snr_albedo_area}", field="--snr-albedo-area")
+    if args.frames and not args.plan_only:
+        nx, ny = station.telescope.pixels
+        check_memory(FRAME_BYTES_PER_PIXEL * nx * ny, f"one {nx} x {ny} FITS frame of station {station.name}",
+                     field="--frames", hint="use --frames 0 or a station with fewer pixels")
     # every simulation option is checked before anything is computed or written
     if args.model is not None:
         scene.load_scene_model(args.model)
@@ -149,16 +166,261 @@ def run(args) -> int:
         if args.date is not None:
             start = as_time(args.date, field="--date")
         if args.hours is not None:
-            if not args.hours > 0:
-                raise InputError(f"--hours must be positive, got {args.hours}", field="--hours")
             start = Time.now() if start is None else start
             stop = start + args.hours * u.h
+        _check_ephemeris_span(start, stop)
         snr_fn = None if args.no_snr else observe.make_snr_fn(station, albedo_area_m2=args.snr_albedo_area)
-        with _bar(args.quiet, "planning", "chunk") as bar:
-            plan = plan_night(catalog, station, start=start, stop=stop, step_s=args.step, sun_alt_max_deg=sun_alt,
-                              snr_fn=snr_fn, max_element_age_days=args.max_age, progress=bar)
-        paths = plan.write(args.out, plot=not args.no_plot)
+        try:
+            with _bar(args.quiet, "planning", "chunk") as bar:
+                plan = plan_night(catalog, station, start=start, stop=stop, step_s=args.step,
+                                  sun_alt_max_deg=sun_alt, snr_fn=snr_fn, max_element_age_days=args.max_age,
+                                  progress=bar)
+        except InputError as exc:      # name the command-line option rather than the library argument
+            raise InputError(exc.bare_message, source=exc.source, line=exc.line,
+                             field=_OPTION.get(exc.field, exc.field)) from None
         summary = None if args.quiet else plan.summary()
+    with output_lock(out_dir, "--out directory"):
+        _prepare_out_dir(out_dir, args.overwrite)
+        with _incomplete_marker(out_dir) as marker:
+            with quiet_eop():
+                paths = plan.write(out_dir, plot=not args.no_plot)
+            rc = _report_plan(args, plan, paths, summary, snr_fn, station)
+            if args.plan_only:
+                return rc
+            return _simulate(args, plan, catalog, station, marker)
+
+
+#: plan_night's argument names -> the options that set them
+_OPTION = {"step": "--step", "sun_alt": "--sun-alt", "max_age": "--max-age", "date": "--date", "start": "--date",
+           "stop": "--hours", "time": "--date"}
+
+
+#: TLE files larger than this (bytes) show a reading bar on a terminal (a 200 MB file takes ~80 s).
+TLE_BAR_MIN_BYTES = 10_000_000
+
+
+@contextlib.contextmanager
+def _tle_bar(path, quiet: bool):
+    """A progress callable (tqdm on a terminal) for reading a big TLE file; None for small ones."""
+    try:
+        big = not quiet and path.stat().st_size > TLE_BAR_MIN_BYTES
+    except OSError:
+        big = False
+    if not big:
+        yield None
+        return
+    from tqdm import tqdm
+
+    bar = tqdm(unit="line", desc=f"reading {path.name}", disable=None, leave=False)
+
+    def progress(ev):
+        bar.total = ev.total
+        bar.update(ev.done - bar.n)
+
+    try:
+        yield progress
+    finally:
+        bar.close()
+
+
+#: The span of the bundled DE421 ephemeris (lcsim_core.ephemeris), less the coming-night search (36 h).
+EPHEMERIS_SPAN_UTC = ("1899-07-29T00:00:00", "2053-10-07T00:00:00")
+
+
+def _check_ephemeris_span(start, stop) -> None:
+    """A --date (or --date + --hours) outside the ephemeris is refused at once, before any warning."""
+    from astropy.time import Time
+
+    from lcsim_core.errors import InputError
+    from lcsim_core.time import quiet_eop
+
+    lo, hi = (Time(x, scale="utc") for x in EPHEMERIS_SPAN_UTC)
+    with quiet_eop():
+        for t, name in ((start, "--date"), (stop, "--hours")):
+            if t is not None and not (lo <= t <= hi):
+                raise InputError(f"{t.utc.isot[:19]} UTC is outside the bundled DE421 ephemeris "
+                                 f"({EPHEMERIS_SPAN_UTC[0][:10]} to {EPHEMERIS_SPAN_UTC[1][:10]})", field=name)
+
+
+def _list_stations() -> int:
+    """Every station file: the good ones, and each bad one with its error (exit 2 if any is bad)."""
+    from station_config import scan_stations
+
+    bad = 0
+    for name, st, err in scan_stations():
+        if st is not None:
+            print(f"{name:<16} {st.name:<24} {st.lat_deg:8.3f} {st.lon_deg:9.3f}  {st.source}")
+        else:
+            bad += 1
+            print(f"{name:<16} BAD FILE: {err}")
+    if bad:
+        print(f"lcsim night: error: {bad} station file(s) cannot be loaded (listed above)", file=sys.stderr)
+    return 2 if bad else 0
+
+
+def _check_numbers(args) -> None:
+    """Every numeric option in its range (finite), before anything is read or computed."""
+    import math
+
+    from lcsim_core.errors import InputError
+    from lcsim_core.plan import MAX_STEP_S
+
+    for value, name in ((args.frames, "--frames"), (args.max_objects, "--max-objects"),
+                        (args.max_exposures, "--max-exposures")):
+        if value < 0:
+            raise InputError(f"{name} must be >= 0, got {value}", field=name)
+    if args.seed is not None and args.seed < 0:
+        raise InputError(f"--seed must be a non-negative integer, got {args.seed}", field="--seed")
+    if not (math.isfinite(args.snr_albedo_area) and args.snr_albedo_area > 0):
+        raise InputError(f"--snr-albedo-area must be a finite number > 0 (m^2), got {args.snr_albedo_area}",
+                         field="--snr-albedo-area")
+    if not (math.isfinite(args.step) and 0 < args.step <= MAX_STEP_S):
+        raise InputError(f"--step must be a number of seconds in (0, {MAX_STEP_S:g}], got {args.step:g}",
+                         field="--step")
+    if args.sun_alt is not None and not (math.isfinite(args.sun_alt) and -90 <= args.sun_alt <= 0):
+        raise InputError(f"--sun-alt must be a Sun altitude in [-90, 0] deg (darkness), got {args.sun_alt:g}",
+                         field="--sun-alt")
+    if args.max_age is not None and not (math.isfinite(args.max_age) and args.max_age >= 0):
+        raise InputError(f"--max-age must be a number of days >= 0, got {args.max_age:g}", field="--max-age")
+    if not str(args.out).strip():
+        raise InputError("must name a directory, got an empty string", field="--out")
+    if args.hours is not None and not (math.isfinite(args.hours) and args.hours > 0):
+        raise InputError(f"--hours must be a positive number of hours, got {args.hours:g}", field="--hours")
+
+
+def _foreign_files(out: Path) -> list[Path]:
+    """Entries of ``out`` an lcsim night run does not write (stale temporaries count as lcsim's)."""
+    from lcsim_core.io import stale_temporaries
+
+    temps = set(stale_temporaries(out))
+    foreign = []
+    for p in out.iterdir():
+        if p in temps:
+            continue
+        if p.name not in _TOP_OUTPUTS or (p.name == "lightcurves") != p.is_dir():
+            foreign.append(p)
+    lc = out / "lightcurves"
+    if lc.is_dir():
+        for p in lc.rglob("*"):
+            if p in temps or (p.is_dir() and p == lc / "frames"):
+                continue
+            rel = p.relative_to(lc)
+            ok = (p.is_file() and ((len(rel.parts) == 1 and p.suffix in (".ecsv", ".png"))
+                                   or (rel.parts[0] == "frames" and len(rel.parts) == 2 and p.suffix == ".fits")))
+            if not ok:
+                foreign.append(p)
+    return foreign
+
+
+def _check_out_dir(out: Path, overwrite: bool) -> None:
+    """Refuse an --out that is a file, in use, or (without --overwrite) not empty."""
+    from lcsim_core.errors import InputError
+    from lcsim_core.io import output_lock, stale_temporaries
+
+    if out.exists() and not out.is_dir():
+        raise InputError("exists and is not a directory", source=str(out), field="--out")
+    if not out.is_dir():
+        return
+    with output_lock(out, "--out directory"):     # only to say 'in use' now rather than later
+        pass
+    temps = set(stale_temporaries(out))
+    entries = [p for p in out.rglob("*") if p not in temps and not p.is_dir()]
+    if not entries:
+        return
+    if not overwrite:
+        what = ("holds an incomplete earlier run" if (out / INCOMPLETE).exists()
+                else f"is not empty ({len(entries)} files)")
+        raise InputError(f"{what}; pass --overwrite to replace that run's outputs, or choose a new directory",
+                         source=str(out), field="--out")
+    foreign = _foreign_files(out)
+    if foreign:
+        raise InputError(f"holds files lcsim did not write (e.g. {foreign[0].relative_to(out)}); --overwrite "
+                         "only replaces lcsim's own outputs: choose an empty or new directory",
+                         source=str(out), field="--out")
+
+
+def _prepare_out_dir(out: Path, overwrite: bool) -> None:
+    """Under the lock: check again, then empty the directory (the previous run's set, stale temporaries)."""
+    import shutil
+
+    from lcsim_core.io import remove_stale_temporaries
+
+    _check_out_dir_locked(out, overwrite)
+    remove_stale_temporaries(out)
+    for p in out.iterdir():
+        if p.is_dir():
+            shutil.rmtree(p)
+        else:
+            p.unlink()
+
+
+def _check_out_dir_locked(out: Path, overwrite: bool) -> None:
+    from lcsim_core.errors import InputError
+    from lcsim_core.io import stale_temporaries
+
+    temps = set(stale_temporaries(out))
+    entries = [p for p in out.rglob("*") if p not in temps and not p.is_dir()]
+    if entries and not overwrite:
+        raise InputError("is not empty (another run wrote into it meanwhile); pass --overwrite or choose a new "
+                         "directory", source=str(out), field="--out")
+    foreign = _foreign_files(out) if entries else []
+    if foreign:
+        raise InputError(f"holds files lcsim did not write (e.g. {foreign[0].relative_to(out)})",
+                         source=str(out), field="--out")
+
+
+class _Marker:
+    """``INCOMPLETE.txt`` of an output set: written at the start, rewritten with the reason when the
+    run stops early, removed when the set is complete."""
+
+    def __init__(self, out: Path):
+        self.path = out / INCOMPLETE
+        self.done = False
+        self.interrupted: str | None = None    # set by the simulation when Ctrl-C stopped it
+
+    def write(self, text: str) -> None:
+        from lcsim_core.io import atomic_path
+
+        with contextlib.suppress(OSError):     # a full disk must not hide the original error
+            with atomic_path(self.path) as tmp:
+                tmp.write_text(text + "\n")
+
+    def complete(self) -> None:
+        with contextlib.suppress(FileNotFoundError):
+            self.path.unlink()
+        self.done = True
+
+
+@contextlib.contextmanager
+def _incomplete_marker(out: Path):
+    import datetime
+    import os
+
+    m = _Marker(out)
+    started = datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds")
+    m.write(f"lcsim night: this output set is INCOMPLETE: a run (pid {os.getpid()}) started writing it at "
+            f"{started} and has not finished (if no run is going on, it was killed): do not use these files as a "
+            "complete night")
+    try:
+        yield m
+    except KeyboardInterrupt:
+        m.write(f"lcsim night: this output set is INCOMPLETE: the run started at {started} was interrupted "
+                "(Ctrl-C); the files present are complete, but objects after the interruption are missing")
+        raise
+    except BaseException as exc:
+        m.write(f"lcsim night: this output set is INCOMPLETE: the run started at {started} failed: "
+                f"{type(exc).__name__}: {exc}")
+        raise
+    else:
+        if m.interrupted:
+            m.write(f"lcsim night: this output set is INCOMPLETE: the run started at {started} was interrupted "
+                    f"(Ctrl-C) {m.interrupted}")
+        else:
+            m.complete()
+
+
+def _report_plan(args, plan, paths, summary, snr_fn, station) -> int:
+    """Print the plan's summary (or its warnings) and what was written."""
     if summary is not None:
         print(summary)
         print()
@@ -169,9 +431,7 @@ def run(args) -> int:
     if snr_fn is not None:
         print(f"SNR constraint: a Lambertian sphere of albedo-area {args.snr_albedo_area:g} m^2 against the sky at the "
               f"line of sight, limit {station.constraints.snr_limit:g} (--snr-albedo-area, --no-snr)")
-    if args.plan_only:
-        return 0
-    return _simulate(args, plan, catalog, station)
+    return 0
 
 
 class _bar:
@@ -204,7 +464,7 @@ class _bar:
         self.close()
 
 
-def _simulate(args, plan, catalog, station) -> int:
+def _simulate(args, plan, catalog, station, marker) -> int:
     """Simulate the plan's windows (or --target); print what was written; 130 on Ctrl-C."""
     from pathlib import Path
 
@@ -234,8 +494,10 @@ def _simulate(args, plan, catalog, station) -> int:
         kept = result.objects
         print(result.summary())
         files = [str(p) for o in kept for k, p in o.paths.items() if k != "frames"]
+        marker.interrupted = (f"after {len(kept)} finished object(s); the unfinished object's files were removed")
         print(f"lcsim night: interrupted; kept {len(kept)} finished object(s)"
-              + (": " + ", ".join(files) if files else "") + "; nothing partial was written", file=sys.stderr)
+              + (": " + ", ".join(files) if files else "") + "; nothing partial was written; the set is marked "
+              f"incomplete in {marker.path}", file=sys.stderr)
         return 130
     print(result.summary())
     if not result.objects:

@@ -3,13 +3,21 @@
 The light-curve file is rewritten atomically after every frame, so an
 interrupted run keeps every frame measured so far. A frame that cannot be
 read or measured gets a row flagged ``bad_frame`` with the reason, and the
-run goes on.
+run goes on. Before anything is measured: every frame path must exist, the
+output must be a table file (.ecsv, .csv, .fits) that is none of the inputs
+(frames, TLE, station file). When no frame could be measured at all the
+command exits 1 and leaves no light-curve file.
 """
 from __future__ import annotations
 
 import argparse
 import glob
+import os
 import sys
+from pathlib import Path
+
+#: Exit status when every frame was bad (nothing measured).
+EXIT_NOTHING_MEASURED = 1
 
 HELP_EPILOG = """\
 what it does:
@@ -62,8 +70,37 @@ def register(subparsers) -> None:
     p.set_defaults(func=run)
 
 
+def _same_file(a: Path, b: Path) -> bool:
+    """True when ``a`` and ``b`` name one file (hard links and symlinks too), or one path once resolved."""
+    try:
+        if a.exists() and b.exists():
+            return os.path.samefile(a, b)
+    except OSError:
+        pass
+    return os.path.realpath(a) == os.path.realpath(b)
+
+
+def check_output(out: str, inputs: list[tuple[str, str]]) -> Path:
+    """``--out`` must be a table file name (not a directory, a known extension) that is none of
+    ``inputs`` (``(path, what)`` pairs): writing it must never overwrite an input."""
+    from lcsim_core.errors import InputError
+    from lcsim_core.io import table_format
+
+    target = Path(out)
+    table_format(target, field="--out")
+    for path, what in inputs:
+        if _same_file(target, Path(path)):
+            raise InputError(f"is also an input ({what}); the light curve would overwrite it: choose another "
+                             "--out", source=str(target), field="--out")
+    parent = target.parent if str(target.parent) else Path(".")
+    if parent.exists() and not parent.is_dir():
+        raise InputError("the output's parent is not a directory", source=str(target), field="--out")
+    return target
+
+
 def run(args) -> int:
     from lcsim_core.errors import InputError
+    from lcsim_core.io import remove_stale_temporaries
     from lcsim_core.photometry import Flags, PhotometryConfig, process_night
     from station_config import load_station
 
@@ -72,7 +109,15 @@ def run(args) -> int:
         hits = sorted(glob.glob(f)) if any(c in f for c in "*?[") else [f]
         if not hits:
             raise InputError("no file matches", source=f)
+        for h in hits:
+            if not Path(h).is_file():
+                raise InputError("frame file not found" if not Path(h).exists() else "frame is not a file",
+                                 source=h)
         paths.extend(hits)
+    inputs = [(p, "a frame") for p in paths] + [(args.tle, "the --tle file")]
+    if args.station.lower().endswith(".toml") or os.sep in args.station:
+        inputs.append((args.station, "the --station file"))
+    out = check_output(args.out, inputs)
     station = load_station(args.station)
     satnum = None
     if args.object is not None:
@@ -88,6 +133,8 @@ def run(args) -> int:
     if args.min_stars < 1:
         raise InputError(f"must be at least 1, got {args.min_stars}", field="--min-stars")
     cfg = PhotometryConfig(min_zp_stars=args.min_stars, sint_e_per_s_per_w_m2=args.sint)
+    if out.parent.is_dir():           # hidden temporaries of a killed earlier run writing this file
+        remove_stale_temporaries(out.parent, recursive=False, name=out.name)
     bar = None
     progress = None
     if not args.no_progress:
@@ -98,7 +145,7 @@ def run(args) -> int:
             bar.n = ev.done
             bar.refresh()
     try:
-        table = process_night(paths, args.out, tle=catalog, station=station,
+        table = process_night(paths, out, tle=catalog, station=station,
                               allow_station_defaults=args.station_defaults, config=cfg, progress=progress)
     finally:
         if bar is not None:
@@ -106,6 +153,13 @@ def run(args) -> int:
     flags = table["flags"] if len(table) else []
     bad = sum(1 for f in flags if int(f) & Flags.BAD_FRAME)
     found = sum(1 for f in flags if not int(f) & (Flags.BAD_FRAME | Flags.NO_MATCH | Flags.NO_PREDICTION))
-    print(f"lcsim photometry: {len(table)} frames -> {args.out}: object measured in {found}, "
+    if len(table) and bad == len(table):
+        # nothing was measured: no light-curve file (it would hold only failure rows); say the first reason
+        out.unlink(missing_ok=True)
+        first = (str(table["note"][0]).splitlines() or [""])[0] if "note" in table.colnames else ""
+        print(f"lcsim photometry: error: every frame is bad ({bad} of {len(table)}), no light curve written; "
+              f"first: {Path(paths[0]).name}: {first}", file=sys.stderr)
+        return EXIT_NOTHING_MEASURED
+    print(f"lcsim photometry: {len(table)} frames -> {out}: object measured in {found}, "
           f"bad frames {bad}", file=sys.stderr)
     return 0
