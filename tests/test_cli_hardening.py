@@ -90,7 +90,8 @@ def test_huge_sensor_refused_at_load_with_file_and_line(tmp_path, capsys):
     st = _station(tmp_path, "pixels = [4096, 4096]", "pixels = [1000000, 1000000]")
     rc, _, err = _run(capsys, ["night", *SHORT, "--station", str(st), "--frames", "1", "--out", str(tmp_path / "o")])
     line = _one_error_line(err)
-    assert rc == 2 and "st.toml" in line and "line 40" in line and "telescope.pixels" in line
+    n = POGS.splitlines().index("pixels = [4096, 4096]") + 1
+    assert rc == 2 and "st.toml" in line and f"line {n}," in line and "telescope.pixels" in line
     assert not (tmp_path / "o").exists()
 
 
@@ -107,7 +108,8 @@ def test_unknown_qe_curve_caught_at_station_load(tmp_path, capsys):
     st = _station(tmp_path, 'qe_curve = "krag"', 'qe_curve = "nonexistent"')
     rc, _, err = _run(capsys, ["night", *SHORT, "--station", str(st), "--out", str(tmp_path / "o")])
     line = _one_error_line(err)
-    assert rc == 2 and "st.toml" in line and "line 49" in line and "telescope.qe_curve" in line
+    n = POGS.splitlines().index('qe_curve = "krag"') + 1
+    assert rc == 2 and "st.toml" in line and f"line {n}," in line and "telescope.qe_curve" in line
     assert "nonexistent" in line and not (tmp_path / "o").exists()
 
 
@@ -277,6 +279,9 @@ def test_ctrl_c_while_writing_frames_leaves_no_frame_of_the_unfinished_object(tm
                                "--out", str(out_dir)])
     assert rc == 130 and written and not Path(written[0]).exists()      # the first frame was removed again
     lc = out_dir / "lightcurves"
-    assert not list(lc.rglob("*.fits")) and not list(lc.glob("*.ecsv")) and not list(out_dir.rglob(".*"))
+    assert not list(lc.rglob("*.fits")) and not list(out_dir.rglob(".*"))
+    assert [p.name for p in lc.glob("*.ecsv")] in ([], ["simulation.ecsv"])          # no object's light curve
+    if (lc / "simulation.ecsv").exists():                                           # the summary: no object
+        assert len(Table.read(lc / "simulation.ecsv")) == 0
     assert "kept 0 finished object(s)" in err and "nothing partial was written" in err
     assert "interrupted" in (out_dir / "INCOMPLETE.txt").read_text()
