@@ -92,64 +92,63 @@ def find_night(station, date=None, sun_alt_max_deg: float | None = None,
                search_h: float = NIGHT_SEARCH_H) -> Night:
     """The coming darkness as a :class:`Night` (see :func:`coming_night`).
 
-    The Sun's altitude is sampled every :data:`NIGHT_COARSE_S`; around every local minimum of
-    the samples that is not dark, the true minimum is found (bounded scalar minimisation), so a
-    darkness shorter than the grid (a few minutes near the summer solstice at 54-55 deg N) is not
-    skipped. Each edge is then bisected to whole seconds from the search start.
+    The Sun's altitude is sampled every :data:`NIGHT_COARSE_S`. Around every local minimum of
+    those samples that is not dark, the 1-s samples between its neighbours are checked too, so a
+    darkness shorter than the grid (a few minutes near the summer solstice at 54-55 deg N) is found,
+    with its edges to the second. The edges of a longer darkness are refined on 1-s grids. At most
+    three Sun evaluations (the grid, the minima, both edges together), two for an ordinary night.
     """
-    from scipy.optimize import minimize_scalar
-
     t0 = Time.now() if date is None else as_time(date, field="date")
     lim = station.constraints.sun_altitude_max_deg if sun_alt_max_deg is None else sun_alt_max_deg
     lim_rad = math.radians(lim)
     span = float(search_h) * 3600.0
+    step = int(NIGHT_COARSE_S)
 
     with quiet_eop():
-        def excess(sec):                 # Sun altitude minus the limit, rad; <= 0 is dark
-            sec = np.atleast_1d(np.asarray(sec, dtype=float))
-            return C.sun_altitude_rad(t0 + sec * u.s, station) - lim_rad
+        def dark_at(sec):                # dark (Sun at or below the limit) at these offsets, s
+            sec = np.asarray(sec, dtype=float)
+            return C.sun_altitude_rad(t0 + sec * u.s, station) <= lim_rad, sec
 
         s = np.arange(0.0, span + 0.5, NIGHT_COARSE_S)
-        a = excess(s)
-        extra = []
-        for i in range(1, s.size - 1):   # local minima of the coarse samples that are not dark
-            if a[i] > 0 and a[i] <= a[i - 1] and a[i] <= a[i + 1]:
-                r = minimize_scalar(lambda x: float(excess(x)[0]), bounds=(s[i - 1], s[i + 1]),
-                                    method="bounded", options={"xatol": 0.5})
-                if r.fun <= 0:
-                    extra.append(float(np.round(r.x)))
-        if extra:
-            s = np.concatenate([s, extra])
-            order = np.argsort(s, kind="stable")
-            s, a = s[order], np.concatenate([a, excess(np.asarray(extra))])[order]
-        dark = a <= 0
-        if not dark.any():
+        alt = C.sun_altitude_rad(t0 + s * u.s, station)
+        dark = alt <= lim_rad
+        # darkness between coarse samples: only near a local minimum of the altitude that is not dark
+        mins = [i for i in range(1, s.size - 1)
+                if not dark[i] and alt[i] <= alt[i - 1] and alt[i] <= alt[i + 1]]
+        short = []                       # (first dark s, last dark s) found between coarse samples
+        if mins:
+            grids = [np.arange(s[i - 1] + 1, s[i + 1]) for i in mins]
+            d, sec = dark_at(np.concatenate(grids))
+            for part_d, part_s in zip(np.split(d, np.cumsum([g.size for g in grids])[:-1]),
+                                      np.split(sec, np.cumsum([g.size for g in grids])[:-1])):
+                if part_d.any():
+                    idx = np.flatnonzero(part_d)
+                    short.append((float(part_s[idx[0]]), float(part_s[idx[-1]])))
+        if not dark.any() and not short:
             raise InputError(f"no darkness (Sun at or below {lim:g} deg) at {station.name} within "
                              f"{search_h:g} h after {t0.utc.isot[:19]} UTC", field="date")
-        i = int(np.argmax(dark))
-        start_s = 0.0 if i == 0 else _bisect_edge(excess, s[i - 1], s[i], dark_at_hi=True)
+        i = int(np.argmax(dark)) if dark.any() else None
+        if short and (i is None or short[0][0] < s[i]):          # a short darkness comes first
+            a0, a1 = short[0]
+            return Night(t0 + a0 * u.s, t0 + a1 * u.s, cut_start=False, cut_stop=False, search_h=float(search_h))
         after = np.nonzero(~dark[i:])[0]
-        if after.size == 0:
-            stop_s, cut_stop = s[-1], True
+        j = None if after.size == 0 else i + int(after[0])
+        grids = ([np.arange(s[i - 1] + 1, s[i] + 1)] if i > 0 else []) + \
+                ([np.arange(s[j - 1], s[j])] if j is not None else [])
+        if grids:                        # both edges on 1-s grids in one evaluation
+            d, sec = dark_at(np.concatenate(grids))
+            parts = list(zip(np.split(d, [grids[0].size]), np.split(sec, [grids[0].size])))[:len(grids)]
+        start_s = 0.0
+        if i > 0:
+            pd, ps = parts[0]
+            start_s = float(ps[int(np.argmax(pd))])                # first dark second
+        if j is None:
+            stop_s, cut_stop = float(s[-1]), True
         else:
-            j = i + int(after[0])
-            stop_s, cut_stop = _bisect_edge(excess, s[j - 1], s[j], dark_at_hi=False), False
+            pd, ps = parts[-1]
+            stop_s, cut_stop = float(ps[np.flatnonzero(pd)[-1]]), False   # last dark second
         return Night(t0 + start_s * u.s, t0 + stop_s * u.s, cut_start=i == 0, cut_stop=cut_stop,
                      search_h=float(search_h))
-
-
-def _bisect_edge(excess, lo: float, hi: float, dark_at_hi: bool) -> float:
-    """The darkness edge between ``lo`` and ``hi`` (s, one side dark, the other not) to whole
-    seconds: the first dark second (``dark_at_hi``) or the last dark one."""
-    lo_i, hi_i = int(round(lo)), int(round(hi))    # grid points are whole seconds
-    # invariant: dark(lo_i) != dark_at_hi and dark(hi_i) == dark_at_hi
-    while hi_i - lo_i > 1:
-        mid = (lo_i + hi_i) // 2
-        if (excess(mid)[0] <= 0) == dark_at_hi:
-            hi_i = mid
-        else:
-            lo_i = mid
-    return float(hi_i) if dark_at_hi else float(lo_i)
 
 
 # --------------------------------------------------------------------------- the plan
