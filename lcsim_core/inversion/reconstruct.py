@@ -1,0 +1,306 @@
+"""Convex reconstruction from a closed EGI: Little's support optimisation and the dual transform.
+
+**Dual transform** (thesis 2.121-2.123, derived here because the printed forms disagree).
+A convex polytope with outward unit face normals n_i and supports h_i > 0 (origin
+inside) is P = {x : n_i·x <= h_i}. A vertex v lies on (at least) three face planes,
+n_i·v = h_i, i.e. (n_i/h_i)·v = 1. So with the dual points d_i = n_i/h_i (2.122 read as
+E_i/(|E_i| h_i)) the vertex solves the 3×3 system with the dual points as ROWS,
+
+    [d_i; d_j; d_k] v = [1, 1, 1]ᵀ,
+
+not 2.123's matrix of columns nor 2.121's "+1" (that is the plane A x + B y + C z = 1
+written with the sign of the dual). The triples (i, j, k) are the facets of the convex
+hull of the dual points (polar duality: a dual point inside that hull is a redundant
+plane, a face of zero area). Qhull returns each dual facet as a plane
+``a·d + b = 0`` through its three points; the same vertex is ``v = -a/b`` (rows·v = 1
+holds because every facet point satisfies a·d = -b). The primal convex hull of the
+vertices then gives the faces (triangulated).
+
+**Support optimisation** (Little 1983; thesis 2.124): minimise Σ a_i h_i over h subject
+to V(h) = 1, with a the target (EGI) areas. By Minkowski's first inequality the optimum
+is the polytope whose face areas are proportional to a; ∂V/∂h_i = A_i(h), the face area
+of the current polytope, which is the constraint's exact gradient. Solved with scipy's
+trust-region ``trust-constr`` (thesis: trust-region methods), h₀ = 1, at most 100
+iterations (see :func:`optimize_supports` for the two forms); then scaled so the total area equals Σ a (the albedo-area) and centred on
+its centroid (the translation is not observable).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+import trimesh
+from scipy.optimize import Bounds, NonlinearConstraint, minimize
+from scipy.spatial import ConvexHull, QhullError
+
+from lcsim_core.errors import LcsimError
+from lcsim_core.inversion.egi import EGI
+
+__all__ = ["ReconstructionError", "Polytope", "dual_vertices", "polytope", "SupportResult",
+           "optimize_supports", "reconstruct"]
+
+
+class ReconstructionError(LcsimError):
+    """The EGI does not define a bounded convex polytope (too few or coplanar normals, not closed)."""
+
+
+def dual_vertices(normals, h) -> tuple[np.ndarray, np.ndarray]:
+    """Vertices of {x : n_i·x <= h_i} by the dual transform; also the dual facets (k, 3) they came from.
+
+    Raises :class:`ReconstructionError` if the origin is not strictly inside (h <= 0)
+    or the normals do not bound a polytope (dual hull does not contain the origin).
+    """
+    n = np.asarray(normals, dtype=np.float64)
+    h = np.asarray(h, dtype=np.float64)
+    if len(n) < 4:
+        raise ReconstructionError(f"{len(n)} face normals cannot bound a polytope (need >= 4)")
+    if np.any(~np.isfinite(h)) or np.any(h <= 0):
+        raise ReconstructionError("supports must be finite and > 0 (origin inside the polytope)")
+    d = n / h[:, None]
+    try:
+        hull = ConvexHull(d)
+    except QhullError as exc:
+        raise ReconstructionError(f"the face normals are (nearly) coplanar: {str(exc).splitlines()[0]}") from None
+    a, b = hull.equations[:, :3], hull.equations[:, 3]
+    # origin strictly inside the dual hull <=> the primal is bounded
+    if np.any(b >= -1e-12 * np.abs(d).max()):
+        raise ReconstructionError("the EGI normals lie in a closed hemisphere: the polytope is unbounded "
+                                  "(EGI not closed?)")
+    v = -a / b[:, None]
+    return v, hull.simplices
+
+
+@dataclass
+class Polytope:
+    vertices: np.ndarray          # (k, 3) unique vertices
+    faces: np.ndarray             # (t, 3) triangles (outward winding)
+    face_plane: np.ndarray        # (t,) index of the plane each triangle lies in
+    plane_areas: np.ndarray       # (m,) area of each face plane (0: redundant)
+    volume: float
+    edges: np.ndarray = None      # (e, 2) plane pairs sharing an edge
+    edge_length: np.ndarray = None
+
+    def volume_hessian(self, normals) -> np.ndarray:
+        """∂²V/∂h_i∂h_j = ∂A_i/∂h_j: ℓ_ij / sin θ_ij for adjacent faces, -Σ_j ℓ_ij cot θ_ij on the diagonal.
+
+        (Face i's polygon has in-plane edge supports s_ij = (h_j - h_i cos θ_ij)/sin θ_ij and area
+        ½ Σ_j ℓ_ij s_ij, with ∂A_i/∂s_ij = ℓ_ij.)
+        """
+        n = np.asarray(normals)
+        m = len(n)
+        H = np.zeros((m, m))
+        if self.edges is None or len(self.edges) == 0:
+            return H
+        i, j = self.edges[:, 0], self.edges[:, 1]
+        c = np.clip(np.einsum("ij,ij->i", n[i], n[j]), -1.0, 1.0)
+        sn = np.sqrt(np.maximum(1.0 - c * c, 1e-24))
+        off = self.edge_length / sn
+        np.add.at(H, (i, j), off)
+        np.add.at(H, (j, i), off)
+        diag = -self.edge_length * c / sn
+        np.add.at(H, (i, i), diag)
+        np.add.at(H, (j, j), diag)
+        return H
+
+    def mesh(self) -> trimesh.Trimesh:
+        return trimesh.Trimesh(self.vertices, self.faces, process=False)
+
+
+def polytope(normals, h) -> Polytope:
+    """The polytope {n_i·x <= h_i}: vertices (dual transform), triangulated hull, areas per plane, volume."""
+    n = np.asarray(normals, dtype=np.float64)
+    h = np.asarray(h, dtype=np.float64)
+    v, _ = dual_vertices(n, h)
+    scale = np.abs(v).max()
+    key = np.round(v / (scale * 1e-9)).astype(np.int64)
+    _, first = np.unique(key, axis=0, return_index=True)
+    v = v[np.sort(first)]
+    try:
+        hull = ConvexHull(v)
+    except QhullError as exc:
+        raise ReconstructionError(f"degenerate polytope: {str(exc).splitlines()[0]}") from None
+    tri = hull.simplices.copy()
+    # outward winding: Qhull's equations give the outward facet normals
+    p0, p1, p2 = v[tri[:, 0]], v[tri[:, 1]], v[tri[:, 2]]
+    cr = np.cross(p1 - p0, p2 - p0)
+    flip = np.einsum("ij,ij->i", cr, hull.equations[:, :3]) < 0
+    tri[flip] = tri[flip][:, ::-1]
+    cr[flip] *= -1
+    tri_area = 0.5 * np.linalg.norm(cr, axis=1)
+    centroid = (p0 + p1 + p2) / 3.0
+    plane = np.argmin(np.abs(centroid @ n.T - h[None, :]) + (1.0 - hull.equations[:, :3] @ n.T), axis=1)
+    areas = np.bincount(plane, weights=tri_area, minlength=len(n))
+    # true edges: triangle edges whose two triangles lie in different planes
+    e = np.vstack([tri[:, [0, 1]], tri[:, [1, 2]], tri[:, [2, 0]]])
+    owner = np.tile(np.arange(len(tri)), 3)
+    e_sorted = np.sort(e, axis=1)
+    order = np.lexsort((e_sorted[:, 1], e_sorted[:, 0]))
+    es, ow = e_sorted[order], owner[order]
+    pair = np.all(es[1:] == es[:-1], axis=1)
+    k = np.flatnonzero(pair)
+    pa, pb = plane[ow[k]], plane[ow[k + 1]]
+    real = pa != pb
+    edges = np.column_stack([pa[real], pb[real]])
+    length = np.linalg.norm(v[es[k[real], 0]] - v[es[k[real], 1]], axis=1)
+    used = np.unique(hull.vertices)
+    remap = -np.ones(len(v), dtype=np.int64)
+    remap[used] = np.arange(len(used))
+    return Polytope(v[used], remap[tri], plane, areas, float(hull.volume), edges, length)
+
+
+@dataclass
+class SupportResult:
+    h: np.ndarray
+    iterations: int
+    converged: bool
+    status: str
+    objective: float
+    area_misfit: float            # max |A_i/ΣA - a_i/Σa| at the solution (0 = Minkowski solution)
+    history: list = field(default_factory=list)
+
+
+def optimize_supports(egi: EGI, *, h0: float = 1.0, maxiter: int = 100, gtol: float = 1e-10,
+                      method: str = "trust-exact") -> SupportResult:
+    """Little's problem (2.124): min a·h s.t. V(h) = 1, by a trust-region method.
+
+    ``method="trust-exact"`` (default): the equivalent convex form
+    Ψ(h) = a·h − log V(h) (V^(1/3) is concave in h by Brunn-Minkowski, so Ψ is convex; its
+    stationary point a = A(h)/V(h) is 2.124's KKT condition up to scale), minimised with
+    scipy's exact-Hessian trust region (∇Ψ = a − A/V, ∇²Ψ = −∇²V/V + A Aᵀ/V²) plus a
+    quadratic term on the translation part of h (Ψ does not depend on it; the term fixes
+    Nᵀh = 0 so the origin stays near the middle). The result is rescaled to V = 1.
+    ``method="trust-constr"``: 2.124 literally (linear objective, equality constraint
+    V = 1 with exact Jacobian A and Hessian ∇²V), scipy trust-constr; slower and stops at
+    100 iterations on smooth shapes.
+    """
+    n, a = egi.normals, egi.areas / egi.areas.sum()      # normalised target areas
+    m = len(a)
+    cache: dict = {}
+
+    def poly(h):
+        k = h.tobytes()
+        if k not in cache:
+            if len(cache) > 8:
+                cache.clear()
+            try:
+                cache[k] = polytope(n, h)
+            except ReconstructionError:
+                cache[k] = None
+        return cache[k]
+
+    history = []
+    h_start = np.full(m, float(h0))
+    p0 = poly(h_start)
+    if p0 is None or p0.volume <= 0:
+        raise ReconstructionError("the EGI normals do not bound a polytope at h = h0")
+
+    def cb(xk, *args):
+        history.append(float(a @ xk))
+        return False
+
+    if method == "trust-exact":
+        P = n @ np.linalg.pinv(n)                       # projector onto translations N t
+        rho = 1.0
+
+        def f(h):
+            p = poly(h)
+            if p is None or p.volume <= 0:
+                return np.inf
+            th = P @ h
+            return float(a @ h - np.log(p.volume) + 0.5 * rho * th @ th)
+
+        def g(h):
+            p = poly(h)
+            if p is None or p.volume <= 0:
+                return np.zeros(m)
+            return a - p.plane_areas / p.volume + rho * (P @ h)
+
+        def H(h):
+            p = poly(h)
+            if p is None or p.volume <= 0:
+                return np.eye(m)
+            A = p.plane_areas
+            return -p.volume_hessian(n) / p.volume + np.outer(A, A) / p.volume ** 2 + rho * P
+
+        import warnings
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            res = minimize(f, h_start, jac=g, hess=H, method="trust-exact",
+                           options={"maxiter": int(maxiter), "gtol": gtol}, callback=cb)
+        h = np.asarray(res.x, dtype=np.float64)
+        p = poly(h)
+        if p is None:
+            raise ReconstructionError(f"support optimisation failed: {res.message}")
+        h = h / p.volume ** (1.0 / 3.0)                  # V = 1 as 2.124
+        converged = bool(res.success)
+    elif method == "trust-constr":
+        h_start = h_start / p0.volume ** (1.0 / 3.0)
+
+        def vol(h):
+            p = poly(h)
+            return p.volume if p is not None else 0.0
+
+        def vol_jac(h):
+            p = poly(h)
+            return (p.plane_areas if p is not None else np.zeros(m))[None, :]
+
+        def vol_hess(h, lam):
+            p = poly(h)
+            return (lam[0] * p.volume_hessian(n)) if p is not None else np.zeros((m, m))
+
+        import warnings
+        con = NonlinearConstraint(vol, 1.0, 1.0, jac=vol_jac, hess=vol_hess)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            res = minimize(lambda h: float(a @ h), h_start, jac=lambda h: a, hess=lambda h: np.zeros((m, m)),
+                           method="trust-constr", constraints=[con],
+                           bounds=Bounds(np.full(m, 1e-6), np.full(m, np.inf)),
+                           options={"maxiter": int(maxiter), "gtol": gtol, "xtol": 1e-12, "verbose": 0},
+                           callback=cb)
+        h = np.asarray(res.x, dtype=np.float64)
+        converged = bool(res.status in (1, 2))
+    else:
+        raise ValueError(f"unknown method {method!r}")
+    p = poly(h)
+    misfit = float("nan")
+    if p is not None:
+        misfit = float(np.abs(p.plane_areas / p.plane_areas.sum() - a).max())
+    # trust-exact stops with "bad approximation" when it reaches float precision: that is converged
+    converged = converged or (np.isfinite(misfit) and misfit < 1e-6)
+    return SupportResult(h, int(res.nit), converged, str(res.message), float(a @ h), misfit, history)
+
+
+def hull_mesh(vertices, rel_tol: float = 1e-6) -> trimesh.Trimesh:
+    """Convex hull mesh of ``vertices`` after fusing vertices closer than rel_tol × extent
+    (where four or more planes meet, the solver leaves near-coincident vertices that would
+    make slivers)."""
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+    from scipy.spatial import cKDTree
+
+    v = np.asarray(vertices, dtype=np.float64)
+    r = rel_tol * float(np.ptp(v, axis=0).max())
+    pairs = cKDTree(v).query_pairs(r, output_type="ndarray")
+    if len(pairs):
+        g = coo_matrix((np.ones(len(pairs)), (pairs[:, 0], pairs[:, 1])), shape=(len(v), len(v)))
+        k, lab = connected_components(g, directed=False)
+        v = np.vstack([v[lab == c].mean(axis=0) for c in range(k)])
+    mesh = trimesh.convex.convex_hull(v)
+    mesh.update_faces(mesh.nondegenerate_faces(height=r))
+    mesh.remove_unreferenced_vertices()
+    if not mesh.is_volume:
+        mesh = trimesh.convex.convex_hull(mesh.vertices)
+    return mesh
+
+
+def reconstruct(egi: EGI, *, h0: float = 1.0, maxiter: int = 100, method: str = "trust-exact") -> tuple[trimesh.Trimesh, SupportResult]:
+    """Closed EGI -> convex trimesh scaled to total area Σa (albedo-area) and centred on its centroid."""
+    nz = egi.nonzero()
+    if len(nz) < 4:
+        raise ReconstructionError(f"the EGI has {len(nz)} non-zero entries: a polytope needs at least 4")
+    sup = optimize_supports(nz, h0=h0, maxiter=maxiter, method=method)
+    p = polytope(nz.normals, sup.h)
+    mesh = hull_mesh(p.vertices)
+    mesh.apply_scale(np.sqrt(nz.total_area / mesh.area))
+    mesh.apply_translation(-mesh.center_mass)
+    return mesh, sup
