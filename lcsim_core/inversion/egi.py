@@ -125,8 +125,8 @@ def fit_egi(G, ihat, normals, *, closure_weight: float | None = None, weights=No
 class Observability:
     """How well the light curve constrains the EGI (2.7.1.3).
 
-    ``rank`` and ``condition`` of GᵀG (from the singular values of G: cond(GᵀG) =
-    (s_max/s_min)², infinite when rank-deficient), ``unobservable`` the candidate
+    ``rank`` and ``condition`` of GᵀG (from the eigenvalues of the smaller Gram matrix;
+    cond is infinite when rank-deficient, always so for more candidates than observations), ``unobservable`` the candidate
     normals that are never lit and seen at the same time (an all-zero column of G:
     their area cannot be recovered), ``unobservable_fraction`` their share of the
     sphere (candidates are uniform).
@@ -161,11 +161,14 @@ def observability(G, normals, *, col_tol: float = 1e-12, compute_rank: bool = Tr
     scale = colmax.max() if m and colmax.size else 0.0
     dead = np.flatnonzero(colmax <= col_tol * max(scale, 1e-300)) if scale > 0 else np.arange(m)
     if compute_rank and n and m:
-        from scipy.linalg import svdvals
-        s = svdvals(G)
-        tol = s.max() * max(n, m) * np.finfo(float).eps if s.size else 0.0
-        rank = int((s > tol).sum())
-        cond = float((s.max() / s.min()) ** 2) if rank == min(n, m) == m and s.min() > 0 else float("inf")
+        # eigenvalues of the smaller Gram matrix (GGᵀ or GᵀG) = squared singular values of G:
+        # a BLAS product and a symmetric eigensolve, several times cheaper than an SVD of G
+        from scipy.linalg import eigvalsh
+        gram = G @ G.T if m > n else G.T @ G
+        lam = np.clip(eigvalsh(gram), 0.0, None)
+        tol = lam.max() * max(n, m) * np.finfo(float).eps * 10 if lam.size else 0.0
+        rank = int((lam > tol).sum())
+        cond = float(lam.max() / lam.min()) if m <= n and rank == m and lam.min() > 0 else float("inf")
     else:
         rank, cond = (0, float("inf")) if not (n and m) else (-1, float("nan"))
     return Observability(n, m, rank, cond, dead, np.asarray(normals)[dead])

@@ -1,0 +1,288 @@
+"""The inversion entry point: light curve -> EGI -> resample -> merge -> close -> supports -> mesh.
+
+:func:`invert` runs the convex pipeline of thesis 2.7.1 (and, with ``concavity=True``,
+the concavity search of 2.7.2) and returns an :class:`InversionResult` whose
+:meth:`~InversionResult.report` gives the fit residual, the observability (rank and
+condition of GᵀG, candidate normals never lit and seen together), the time per stage
+and, with a truth mesh, IoU and Hausdorff distance. Progress and cancel follow the
+project protocol (``progress=`` callable of ProgressEvent, ``cancel=`` Event/callable).
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+import trimesh
+
+from lcsim_core.brdf import get_brdf
+from lcsim_core.errors import InputError, LcsimError
+from lcsim_core.inversion import metrics
+from lcsim_core.inversion._progress import Task
+from lcsim_core.inversion.egi import EGI, design_matrix, fibonacci_sphere, fit_egi, observability
+from lcsim_core.inversion.input import InversionData
+from lcsim_core.inversion.reconstruct import ReconstructionError, SupportResult, reconstruct
+from lcsim_core.inversion.resample import close_mean, merge, resample_candidates
+
+__all__ = ["THESIS_BRDF", "InversionConfig", "InversionResult", "LowObservabilityError", "invert",
+           "fit_stages"]
+
+
+def THESIS_BRDF():
+    """The thesis's inversion BRDF (2.8-2.13): Phong C_d 0.5, C_s 0.5, n 10."""
+    return get_brdf("phong", C_d=0.5, C_s=0.5, n=10.0)
+
+
+class LowObservabilityError(LcsimError):
+    """The light curve does not constrain a shape (rank-deficient GᵀG, no signal, too few faces)."""
+
+    def __init__(self, message, observability=None):
+        super().__init__(message)
+        self.observability = observability
+
+
+@dataclass
+class InversionConfig:
+    """Settings (thesis defaults: 2,000 candidates, cones of π/20 with 100 samples, θ_merge π/8)."""
+
+    n_candidates: int = 2000
+    cone_half_angle_rad: float = np.pi / 20
+    per_cone: int = 100
+    resample_budget: int | None = 2000   # cap on resampled candidates (per cone = min(per_cone, budget/nnz))
+    merge_angle_rad: float | str = "auto"   # a number, or "auto": the largest of merge_angles_auto
+    merge_angles_auto: tuple = (np.pi / 8, np.pi / 10, np.pi / 16, np.pi / 24)   # whose residual <= target
+    residual_target: float = 0.01       # RMS / mean Î for "auto" (else the least residual wins)
+    resample: bool = True
+    closure: str = "mean"               # "mean" (ERRATA 2.120), "nnls" (closure rows), "none"
+    closure_weight: float = 100.0       # for closure="nnls"
+    support_maxiter: int = 100
+    support_method: str = "trust-exact"
+    h0: float = 1.0
+    observability_rank: bool = True     # SVD of the candidate G (the costliest report item)
+    unobservable_fraction_limit: float = 0.05
+    concavity: bool = False
+    concavity_kw: dict = field(default_factory=dict)
+
+
+@dataclass
+class InversionResult:
+    mesh: trimesh.Trimesh | None
+    egi_initial: EGI
+    egi_resampled: EGI | None
+    egi_merged: EGI
+    egi_closed: EGI
+    supports: SupportResult | None
+    observability: dict
+    residual_rms: float                 # re-simulated model vs the data, RMS / mean Î
+    fit_residual_rms: float             # NNLS fit (G a vs Î) of the merged EGI, RMS / mean Î
+    timings: dict
+    flags: list
+    complete: bool = True
+    iou: float | None = None
+    hausdorff: float | None = None
+    convex_mesh: trimesh.Trimesh | None = None
+    concavity: object = None
+    n_obs: int = 0
+    dropped: dict = field(default_factory=dict)
+
+    @property
+    def low_observability(self) -> bool:
+        return any(f.startswith("low_observability") for f in self.flags)
+
+    def report(self) -> dict:
+        r = {
+            "complete": self.complete,
+            "n_obs": self.n_obs, "dropped": dict(self.dropped),
+            "residual_rms_rel": self.residual_rms, "fit_residual_rms_rel": self.fit_residual_rms,
+            "faces": {"initial": len(self.egi_initial.nonzero()),
+                      "resampled": None if self.egi_resampled is None else len(self.egi_resampled.nonzero()),
+                      "merged": len(self.egi_merged), "closed": len(self.egi_closed)},
+            "closure_sum_before": self.egi_merged.closure_sum.tolist(),
+            "closure_sum_after": self.egi_closed.closure_sum.tolist(),
+            "observability": self.observability,
+            "timings_s": dict(self.timings),
+            "flags": list(self.flags),
+        }
+        if self.supports is not None:
+            r["supports"] = {"iterations": self.supports.iterations, "converged": self.supports.converged,
+                             "area_misfit": self.supports.area_misfit, "message": self.supports.status}
+        if self.mesh is not None:
+            r["mesh"] = {"vertices": int(len(self.mesh.vertices)), "faces": int(len(self.mesh.faces)),
+                         "volume_m3": float(self.mesh.volume), "area_m2": float(self.mesh.area)}
+        if self.iou is not None:
+            r["iou"] = self.iou
+            r["hausdorff_rel"] = self.hausdorff
+        if self.concavity is not None:
+            r["concavity"] = self.concavity.report()
+        return r
+
+    def summary(self) -> str:
+        r = self.report()
+        lines = [f"inversion {'complete' if self.complete else 'INCOMPLETE'}: {self.n_obs} observations"
+                 + (f" ({', '.join(f'{k} {v}' for k, v in self.dropped.items())} dropped)" if self.dropped else ""),
+                 f"  faces: initial {r['faces']['initial']}, resampled {r['faces']['resampled']}, "
+                 f"merged {r['faces']['merged']}",
+                 f"  fit residual {self.fit_residual_rms:.4%} RMS of mean Î; re-simulated {self.residual_rms:.4%}"]
+        o = self.observability
+        lines.append(f"  observability: rank(GᵀG) {o.get('rank_GtG')} of {o.get('n_normals')} candidates, "
+                     f"cond {o.get('cond_GtG'):.3g}, never lit and seen together: {o.get('n_never_lit_and_seen')} "
+                     f"({o.get('fraction_never_lit_and_seen', 0):.1%}); merged EGI rank "
+                     f"{o.get('merged_rank')} of {o.get('merged_faces')}, cond {o.get('merged_cond', float('nan')):.3g}")
+        if self.supports is not None:
+            lines.append(f"  supports: {self.supports.iterations} iterations, "
+                         f"{'converged' if self.supports.converged else 'NOT converged'}")
+        if self.iou is not None:
+            lines.append(f"  truth: IoU {self.iou:.4f}, Hausdorff {self.hausdorff:.4f} of the diameter")
+        if self.concavity is not None:
+            lines.append(f"  concavity: {self.concavity.summary()}")
+        lines.append("  time: " + ", ".join(f"{k} {v:.3f} s" for k, v in self.timings.items()))
+        if self.flags:
+            lines.append("  flags: " + ", ".join(self.flags))
+        return "\n".join(lines)
+
+
+def _brdf(brdf):
+    if brdf is None:
+        return THESIS_BRDF()
+    if isinstance(brdf, str):
+        from lcsim_core.night import parse_brdf
+        return parse_brdf(brdf).brdf
+    return getattr(brdf, "brdf", brdf)
+
+
+def fit_stages(data: InversionData, brdf, cfg: InversionConfig, task: Task, timings: dict):
+    """Initial NNLS and resampling + re-fit. Returns (initial, resampled or None, observability dict)."""
+    t = time.perf_counter()
+    task.report("egi", 0, 4, "initial NNLS")
+    N0 = fibonacci_sphere(cfg.n_candidates)
+    G0 = design_matrix(N0, data, brdf)
+    cw = cfg.closure_weight if cfg.closure == "nnls" else None
+    e0 = fit_egi(G0, data.ihat, N0, closure_weight=cw, weights=data.weights)
+    timings["egi_nnls"] = time.perf_counter() - t
+    t = time.perf_counter()
+    obs = observability(G0, N0, compute_rank=cfg.observability_rank).as_dict()
+    timings["observability"] = time.perf_counter() - t
+    task.check()
+    e1 = None
+    egi = e0
+    if cfg.resample and len(e0.nonzero()):
+        t = time.perf_counter()
+        task.report("egi", 1, 4, "resampling in cones")
+        k = cfg.per_cone
+        nnz = len(e0.nonzero())
+        if cfg.resample_budget:
+            k = max(4, min(k, int(cfg.resample_budget) // max(nnz, 1)))
+        N1 = resample_candidates(e0, cfg.cone_half_angle_rad, k)
+        obs["resample_candidates"] = int(len(N1))
+        obs["resample_per_cone"] = int(k)
+        G1 = design_matrix(N1, data, brdf)
+        e1 = fit_egi(G1, data.ihat, N1, closure_weight=cw, weights=data.weights)
+        egi = e1
+        timings["resample_nnls"] = time.perf_counter() - t
+    return e0, e1, obs
+
+
+def _merge_close(egi: EGI, theta: float, closure: str):
+    em = merge(egi, theta)
+    em.meta["merge_angle_rad"] = float(theta)
+    return em, (close_mean(em) if closure == "mean" else em)
+
+
+def invert(data: InversionData, brdf=None, *, truth: trimesh.Trimesh | None = None, progress=None, cancel=None,
+           config: InversionConfig | None = None, **overrides) -> InversionResult:
+    """Invert one light curve (or several concatenated) for a convex (optionally concave) shape.
+
+    ``brdf``: a BRDF / Material / "NAME:K=V" string (default: the thesis Phong). ``truth``:
+    a mesh to score against (IoU, Hausdorff). Settings: :class:`InversionConfig` fields as
+    keywords. Raises :class:`LowObservabilityError` when the data cannot define a shape, and
+    ``Cancelled`` when ``cancel`` is set (nothing is left half-done: no file is written here).
+    """
+    cfg = config or InversionConfig()
+    for k, v in overrides.items():
+        if not hasattr(cfg, k):
+            raise InputError(f"unknown inversion setting {k!r}", field=k)
+        setattr(cfg, k, v)
+    if cfg.closure not in ("mean", "nnls", "none"):
+        raise InputError(f"closure {cfg.closure!r}; expected 'mean', 'nnls' or 'none'", field="closure")
+    brdf = _brdf(brdf)
+    task = Task(progress, cancel)
+    timings: dict = {}
+    t_all = time.perf_counter()
+    flags: list = []
+    if not np.any(data.ihat > 0):
+        raise LowObservabilityError("the light curve has no signal (every normalized irradiance is <= 0): "
+                                    "no shape can be fitted")
+    e0, e1, obs = fit_stages(data, brdf, cfg, task, timings)
+    fitted = e1 if e1 is not None else e0
+    angles = (list(cfg.merge_angles_auto) if isinstance(cfg.merge_angle_rad, str) else [cfg.merge_angle_rad])
+    if isinstance(cfg.merge_angle_rad, str) and cfg.merge_angle_rad != "auto":
+        raise InputError(f"merge angle {cfg.merge_angle_rad!r}; expected a number or 'auto'", field="merge_angle")
+    task.report("merge", 2, 4, "merging, closure and supports")
+    tried = []
+    last_exc = None
+    t_merge = t_sup = t_sim = 0.0
+    for theta in sorted(angles, reverse=True):
+        task.check()
+        t = time.perf_counter()
+        em, ec = _merge_close(fitted, theta, cfg.closure)
+        t_merge += time.perf_counter() - t
+        t = time.perf_counter()
+        try:
+            mesh, sup = reconstruct(ec, h0=cfg.h0, maxiter=cfg.support_maxiter, method=cfg.support_method)
+        except ReconstructionError as exc:
+            last_exc = exc
+            t_sup += time.perf_counter() - t
+            continue
+        t_sup += time.perf_counter() - t
+        t = time.perf_counter()
+        res_rms = metrics.residual_rms(metrics.simulate(mesh, data.sun_body, data.obs_body, brdf, "convex"),
+                                       data.ihat)
+        t_sim += time.perf_counter() - t
+        tried.append((theta, res_rms, em, ec, mesh, sup))
+        if res_rms <= cfg.residual_target:
+            break                      # the largest angle (fewest faces) that meets the target
+    timings["merge_close"], timings["supports"], timings["resimulate"] = t_merge, t_sup, t_sim
+    if not tried:
+        raise LowObservabilityError(
+            f"no convex shape: {last_exc} (rank(GᵀG) {obs.get('rank_GtG')} of {obs['n_normals']} candidates, "
+            f"{obs['n_never_lit_and_seen']} never lit and seen together)", obs)
+    ok = [x for x in tried if x[1] <= cfg.residual_target]
+    theta, res_rms, em, ec, mesh, sup = ok[0] if ok else min(tried, key=lambda x: x[1])
+    obs["merge_angle_rad"] = float(theta)
+    obs["merge_angles_tried"] = {round(float(x[0]), 6): x[1] for x in tried}
+    # observability of the merged faces
+    t = time.perf_counter()
+    Gm = design_matrix(em.normals, data, brdf)
+    om = observability(Gm, em.normals)
+    obs.update({"merged_faces": len(em), "merged_rank": om.rank, "merged_cond": om.condition})
+    fit_res = metrics.residual_rms((Gm @ em.areas) / (1 if data.weights is None else data.weights), data.ihat)
+    timings["observability"] += time.perf_counter() - t
+    if obs.get("rank_GtG", 0) >= 0 and obs.get("rank_GtG", 0) < min(4, obs["n_normals"]):
+        flags.append("low_observability:rank")
+    if obs["fraction_never_lit_and_seen"] > cfg.unobservable_fraction_limit:
+        flags.append("low_observability:unlit_normals")
+    if obs["merged_rank"] < obs["merged_faces"]:
+        flags.append("low_observability:merged_rank_deficient")
+    if not sup.converged:
+        flags.append("supports_not_converged")
+    if res_rms > cfg.residual_target:
+        flags.append("residual_above_target")
+    result = InversionResult(mesh, e0, e1, em, ec, sup, obs, res_rms, fit_res, timings, flags, True,
+                             convex_mesh=mesh, n_obs=len(data), dropped=dict(data.dropped))
+    if cfg.concavity:
+        from lcsim_core.inversion.concavity import add_concavity
+        t = time.perf_counter()
+        conc = add_concavity(mesh, e0, data, brdf, task=task, **cfg.concavity_kw)
+        timings["concavity"] = time.perf_counter() - t
+        result.concavity = conc
+        if conc.best_mesh is not None and conc.best_residual < res_rms:
+            result.mesh = conc.best_mesh
+            result.residual_rms = conc.best_residual
+    if truth is not None:
+        t = time.perf_counter()
+        result.iou = metrics.iou(result.mesh, truth)
+        result.hausdorff = metrics.hausdorff(result.mesh, truth)
+        timings["truth_metrics"] = time.perf_counter() - t
+    timings["total"] = time.perf_counter() - t_all
+    task.report("done", 4, 4, "inversion finished")
+    return result
