@@ -41,6 +41,7 @@ examples:
   lcsim night --help             all options of the night planner
   lcsim albedo LC.ecsv --method sp   albedo-area of a GEO satellite (also: lcsim srp box_wing)
   lcsim night --debug ...        show the traceback of an internal error (a bug)
+  lcsim invert LC.ecsv --out shape.obj   shape inversion from light curves
 """
 
 

@@ -286,3 +286,101 @@ def invert(data: InversionData, brdf=None, *, truth: trimesh.Trimesh | None = No
     timings["total"] = time.perf_counter() - t_all
     task.report("done", 4, 4, "inversion finished")
     return result
+
+
+def load_light_curves(sources, *, attitude=None, snr_limit: float | None = None,
+                      keep_low_snr: bool = False) -> InversionData:
+    """Read light curves (paths to ECSV/FITS/CSV tables, astropy Tables or LightCurve objects) and
+    concatenate them into one :class:`InversionData` (several nights of one object, one body frame).
+
+    ``attitude``: an attitude spec string (``lcsim night --attitude`` syntax: fixed, spin, tumble with J)
+    or a callable t_s -> q (n, 4), for tables without body-frame vectors (they need sun_gcrs,
+    obs_gcrs and time); the clock starts at the first point of the first light curve.
+    """
+    from astropy.table import Table
+
+    from lcsim_core.inversion.input import from_lightcurve, from_table
+
+    if isinstance(sources, (str, bytes)) or hasattr(sources, "__fspath__") or hasattr(sources, "colnames"):
+        sources = [sources]
+    att = attitude
+    if isinstance(attitude, str):
+        from lcsim_core.night import attitude_quaternions, parse_attitude
+        spec = parse_attitude(attitude)
+        if spec.kind == "nadir":
+            raise InputError("a nadir attitude needs the orbit; give body-frame vectors or a quaternion column",
+                             field="attitude")
+        if spec.kind == "tumble" and spec.J is None:
+            raise InputError("a tumble attitude for inversion needs the inertia (tumble:WX,WY,WZ:J1,J2,J3)",
+                             field="attitude")
+        att = spec
+    parts = []
+    t0 = None
+    for src in sources:
+        name = str(src) if not hasattr(src, "colnames") else getattr(src, "meta", {}).get("source", "table")
+        if hasattr(src, "colnames"):
+            table = src
+        elif hasattr(src, "irradiance") and not isinstance(src, (str, bytes)) and not hasattr(src, "__fspath__"):
+            parts.append(from_lightcurve(src, snr_limit=snr_limit, keep_low_snr=keep_low_snr))
+            continue
+        else:
+            try:
+                table = Table.read(str(src))
+            except FileNotFoundError:
+                raise InputError("no such light-curve file", source=name) from None
+            except Exception as exc:          # astropy raises many types for unreadable files
+                raise InputError(f"cannot read the light curve ({type(exc).__name__}: {exc})", source=name) from None
+        fn = None
+        if att is not None:
+            if "time" not in table.colnames:
+                raise InputError("an attitude needs the time column", source=name, field="time")
+            from astropy.time import Time
+            tt = table["time"] if isinstance(table["time"], Time) else Time(table["time"])
+            t0 = tt[0] if t0 is None else t0
+            t_s = (tt - t0).sec
+            if callable(att):
+                q = np.asarray(att(t_s), dtype=np.float64)
+            else:
+                q = attitude_quaternions(att, t_s, None, None)
+            fn = q
+        parts.append(from_table(table, attitude=fn, snr_limit=snr_limit, keep_low_snr=keep_low_snr, source=name))
+    if not parts:
+        raise InputError("no light curves given", field="LIGHTCURVE")
+    return parts[0] if len(parts) == 1 else InversionData.concatenate(parts)
+
+
+def write_mesh(mesh: trimesh.Trimesh, path) -> None:
+    """Write a mesh atomically (format from the extension: .obj, .stl, .ply)."""
+    from pathlib import Path
+
+    from lcsim_core.io import atomic_path
+    path = Path(path)
+    with atomic_path(path) as tmp:
+        mesh.export(tmp, file_type=path.suffix.lstrip(".").lower() or "obj")
+
+
+def invert_light_curves(sources, brdf=None, *, out=None, truth=None, attitude=None, snr_limit=None,
+                        keep_low_snr: bool = False, progress=None, cancel=None, **settings) -> InversionResult:
+    """The library front door: light curves -> :class:`InversionResult`; the mesh is written to ``out``
+    (atomically) when given. ``truth``: a mesh, an OBJ path or a bundled model name."""
+    data = load_light_curves(sources, attitude=attitude, snr_limit=snr_limit, keep_low_snr=keep_low_snr)
+    if isinstance(truth, str) or hasattr(truth, "__fspath__"):
+        truth = load_truth(truth)
+    result = invert(data, brdf, truth=truth, progress=progress, cancel=cancel, **settings)
+    if out is not None and result.mesh is not None:
+        write_mesh(result.mesh, out)
+    return result
+
+
+def load_truth(name_or_path) -> trimesh.Trimesh:
+    """A truth mesh: a bundled model name or a mesh file."""
+    from pathlib import Path
+
+    from lcsim_core.models import load_model
+    p = Path(str(name_or_path))
+    if p.suffix:
+        if not p.is_file():
+            raise InputError("no such mesh file", source=str(p), field="truth")
+        from lcsim_core.shape import load_obj
+        return load_obj(p).mesh if p.suffix.lower() == ".obj" else trimesh.load_mesh(p)
+    return load_model(str(name_or_path)).mesh
