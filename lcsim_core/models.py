@@ -13,6 +13,9 @@ Models (metres, body frame, origin at the centre of mass of a uniform solid):
 - ``gem``: an asymmetric convex solid, the hull of 24 fixed points.
 - ``collapsed_cube``: the cube with its +z face pushed in as a square pyramid
   (internal angle 90°), thesis 2.7.2 / Fig 2.50 style.
+- ``collapsed_icosahedron``: the icosahedron with its vertex (0, 0.526, 0.851) (index 5 of
+  ``trimesh.creation.icosahedron``) moved inward along its radius to 40 % of its length: the
+  five faces around it become a pentagonal pit (concavity axis along that vertex).
 - ``collapsed_house``: a house (2×2×2 m box and a gable roof) whose ridge is
   pushed below the eaves, so the roof becomes a V valley (internal angle 90°).
 - ``box_wing_bus``, ``box_wing_panel_py``, ``box_wing_panel_my`` (and
@@ -128,6 +131,20 @@ def _collapsed_house(psi_deg: float = 90.0) -> trimesh.Trimesh:
     return trimesh.Trimesh(m.vertices, _orient_faces(m), process=False)
 
 
+COLLAPSED_ICOSAHEDRON_VERTEX = 5      # the vertex moved inward
+COLLAPSED_ICOSAHEDRON_FRACTION = 0.4  # ... to this fraction of its radius
+
+
+def _collapsed_icosahedron(vertex: int = COLLAPSED_ICOSAHEDRON_VERTEX,
+                           fraction: float = COLLAPSED_ICOSAHEDRON_FRACTION) -> trimesh.Trimesh:
+    """Icosahedron (circumradius 1) with one vertex pulled in along its radius to ``fraction`` of it."""
+    ico = trimesh.creation.icosahedron()
+    v = ico.vertices.copy()
+    v[vertex] *= fraction
+    m = trimesh.Trimesh(v, ico.faces, process=False)
+    return trimesh.Trimesh(m.vertices, _orient_faces(m), process=False)
+
+
 def _gem() -> trimesh.Trimesh:
     """Convex hull of 24 fixed points on a stretched, sheared ellipsoid: asymmetric about every axis."""
     rng = np.random.default_rng(20240601)
@@ -179,6 +196,7 @@ def build_meshes() -> dict[str, tuple[trimesh.Trimesh, str]]:
         "gem": (_gem(), "white_paint"),
         "collapsed_cube": (_collapsed_cube(), "white_paint"),
         "collapsed_house": (_collapsed_house(), "white_paint"),
+        "collapsed_icosahedron": (_collapsed_icosahedron(), "white_paint"),
     }
     parts = _box_wing_parts()
     out["box_wing_bus"] = (parts["box_wing_bus"], "bus")

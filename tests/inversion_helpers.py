@@ -21,8 +21,8 @@ def tumble_geometry(n: int = 1080, step_s: float = 10.0, phase0: float = 0.4, dp
     return quat_rotate(q, sun), quat_rotate(q, obs)
 
 
-def light_curve(shape, brdf, n: int = 1080, step_s: float = 10.0, engine: str = "convex"):
+def light_curve(shape, brdf, n: int = 1080, step_s: float = 10.0, engine: str = "convex", resolution=None):
     from lcsim_core.render import normalized_irradiance
     L, O = tumble_geometry(n, step_s)
-    ihat = normalized_irradiance(shape, L, O, engine=engine).Ihat
+    ihat = normalized_irradiance(shape, L, O, engine=engine, resolution=resolution).Ihat
     return prepare(L, O, ihat=ihat)

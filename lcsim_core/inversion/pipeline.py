@@ -272,12 +272,14 @@ def invert(data: InversionData, brdf=None, *, truth: trimesh.Trimesh | None = No
     if cfg.concavity:
         from lcsim_core.inversion.concavity import add_concavity
         t = time.perf_counter()
-        conc = add_concavity(mesh, e0, data, brdf, task=task, **cfg.concavity_kw)
+        conc = add_concavity(mesh, e1 if e1 is not None else e0, data, brdf, task=task, **cfg.concavity_kw)
         timings["concavity"] = time.perf_counter() - t
         result.concavity = conc
-        if conc.best_mesh is not None and conc.best_residual < res_rms:
+        # both sides of the comparison come from the same (cheap) shadowed render: psi = 180 is the
+        # convex guess itself, so a smaller angle wins only if it fits better in that engine
+        if conc.best_mesh is not None and conc.best_psi_deg < 180.0:
             result.mesh = conc.best_mesh
-            result.residual_rms = conc.best_residual
+            flags.append(f"concavity:psi={conc.best_psi_deg:.0f}")
     if truth is not None:
         t = time.perf_counter()
         result.iou = metrics.iou(result.mesh, truth)

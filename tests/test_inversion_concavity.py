@@ -1,0 +1,91 @@
+"""Concavities from the EGI closure error (thesis 2.7.2), scored with the shadowed engine."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import trimesh
+
+from lcsim_core.brdf import Material, get_brdf
+from lcsim_core.inversion import concavity as C
+from lcsim_core.inversion import metrics
+from lcsim_core.inversion.egi import fibonacci_sphere, design_matrix, fit_egi
+from lcsim_core.inversion.input import prepare
+from lcsim_core.inversion.pipeline import THESIS_BRDF, invert
+from lcsim_core.models import _collapsed_cube, load_model
+from lcsim_core.render import gl_unavailable_reason, normalized_irradiance
+from lcsim_core.shape import Shape
+
+from tests.inversion_helpers import light_curve
+
+pytestmark = pytest.mark.gl
+needs_gl = pytest.mark.skipif(gl_unavailable_reason() is not None, reason=str(gl_unavailable_reason()))
+THESIS = Material("thesis", "phong", {"C_d": 0.5, "C_s": 0.5, "n": 10.0})
+QUICK = dict(psi_deg=[180, 150, 120, 90, 60], refine=0, linear=2)
+
+
+def test_displacement_makes_the_valley_angle():
+    """A flat-topped box: free vertices drop by p cot(psi/2) (2.128); both modes agree on a flat top."""
+    box = trimesh.creation.box(extents=(2, 2, 2))
+    sub = C.subdivide(box, 3)
+    axis = np.array([0, 0, 1.0])
+    ff, fv, ra = C.classify(sub, axis, 0.5)
+    assert np.all(np.isclose(sub.vertices[fv | ra][:, 2], 1.0))          # only the top face
+    assert np.all(np.isclose(np.abs(sub.vertices[ra][:, :2]).max(axis=1), 1.0))   # the rim
+    for mode in ("thesis", "rim"):
+        m = C.displace(sub, axis, np.radians(90), fv, ra, mode=mode)
+        centre = np.argmin(np.linalg.norm(m.vertices[:, :2], axis=1) + 10 * (sub.vertices[:, 2] < 0.5))
+        assert np.isclose(m.vertices[centre, 2], 0.0, atol=1e-9)          # p = 1, cot 45 = 1
+        # the result is the collapsed cube of the models (a pyramid pit of internal angle 90)
+        assert metrics.iou(m, _collapsed_cube(90.0), align=False) > 0.99     # p to the nearest rim VERTEX
+    assert np.allclose(C.displace(sub, axis, np.pi, fv, ra).vertices, sub.vertices)
+
+
+@needs_gl
+def test_collapsed_cube_is_recovered():
+    truth = load_model("collapsed_cube").with_materials([THESIS])
+    brdf = THESIS_BRDF()
+    data = light_curve(truth, brdf, n=540, step_s=20.0, engine="shadowed")
+    r = invert(data, brdf, truth=truth.mesh, concavity=True, concavity_kw=QUICK,
+               n_candidates=600, resample_budget=600, observability_rank=False)
+    c = r.concavity
+    assert np.degrees(np.arccos(c.axis @ [0, 0, 1.0])) < 10.0
+    assert c.best_psi_deg < 180.0
+    convex_iou = metrics.iou(r.convex_mesh, truth.mesh)
+    assert r.iou > convex_iou + 0.05, (r.iou, convex_iou, c.summary())
+    assert c.best_residual < c.residual[0]
+
+
+@needs_gl
+def test_convex_truth_keeps_psi_180():
+    truth = load_model("cube").with_materials([THESIS])
+    brdf = THESIS_BRDF()
+    data = light_curve(truth, brdf, n=300, step_s=36.0)
+    r = invert(data, brdf, truth=truth.mesh, concavity=True, concavity_kw=QUICK,
+               n_candidates=600, resample_budget=600, observability_rank=False)
+    assert r.concavity.closure_rel < 0.01
+    assert r.concavity.best_psi_deg == 180.0
+    assert r.mesh is r.convex_mesh
+
+
+@needs_gl
+def test_closure_error_grows_as_the_valley_deepens_lambertian_random_geometry():
+    """Fig 2.42: Lambertian BRDF, random Sun/observer: sqrt(|e_EGI|/|E|) rises as psi falls."""
+    rng = np.random.default_rng(7)
+    L = rng.normal(size=(400, 3))
+    L /= np.linalg.norm(L, axis=1)[:, None]
+    O = rng.normal(size=(400, 3))
+    O /= np.linalg.norm(O, axis=1)[:, None]
+    lam = get_brdf("lambertian", C_d=0.5)
+    N = fibonacci_sphere(400)
+    out = []
+    for psi in (170.0, 140.0, 110.0, 80.0, 50.0):
+        shape = Shape(_collapsed_cube(psi), [Material("l", lam)])
+        ihat = normalized_irradiance(shape, L, O, engine="shadowed", resolution=64).Ihat
+        d = prepare(L, O, ihat=ihat)
+        e = fit_egi(design_matrix(N, d, lam), d.ihat, N)
+        axis, rel = C.closure_axis(e)
+        out.append(np.sqrt(rel))
+        if psi <= 110:
+            assert axis @ [0, 0, 1.0] > np.cos(np.radians(15))      # 400 coarse candidates
+    assert np.all(np.diff(out) > 0), out
+    assert out[0] < 0.4 * out[-1]
