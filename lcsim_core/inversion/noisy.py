@@ -1,0 +1,193 @@
+"""Noisy, multi-night inversion (thesis 2.7.3): per-face uncertainty, spherical weights, SDF merge.
+
+- Uncertainty (2.133-2.139): H_ij = a_j G_ij; data quantity u_quant,j = 1 − minmax(Σ_i H_ij);
+  data quality from the residual of the WHOLE model, |Σ_k G_ik a_k − Î_i| (ERRATA 2.137; the
+  printed G_ij a_j is one face only): δ_j = Σ_i |r_i| H_ij (the printed extra factor a_j is
+  dropped: H already carries the area), u_qual,j = minmax(δ_j); u_j = (u_qual,j + u_quant,j)/2.
+- Spherical weights (2.140 with ERRATA): a query point takes the weight of the NEAREST reference
+  point on the unit sphere (scipy cKDTree; the printed w_q = min distance is the distance, not
+  the weight). Reference points: the directions of the face centroids from the shape's
+  centroid, weight w_j = 1 − u_j, floored at ``w_min`` > 0 (2.132 needs w > 0 everywhere).
+- SDF merge (Alg. 3 generalised, 2.132): SDF_interp = Σ_i w_i(x) SDF_i(x) / Σ_i w_i(x) (the
+  weights normalised to sum to 1 at each point, as Alg. 3 requires), zero level set by
+  marching cubes (scikit-image). Each SDF is sampled on a regular grid: for a convex
+  candidate max_i(n_i·x − h_i) (exact inside, the nearest face plane's distance outside);
+  otherwise the Euclidean distance transform (scipy.ndimage) of the solid voxelised by
+  trimesh's containment test, good to about half a voxel.
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+import trimesh
+from scipy import ndimage
+from scipy.spatial import cKDTree
+
+from lcsim_core.brdf import reflectance_matrix
+from lcsim_core.inversion import metrics
+from lcsim_core.inversion._progress import Task
+
+__all__ = ["face_uncertainty", "sphere_weights", "sdf_on_grid", "sdf_merge", "MultiNightResult",
+           "invert_nights"]
+
+
+def _minmax(x, atol: float = 0.0):
+    x = np.asarray(x, dtype=np.float64)
+    span = x.max() - x.min()
+    return np.zeros_like(x) if span <= atol else (x - x.min()) / span
+
+
+def face_uncertainty(mesh: trimesh.Trimesh, data, brdf, model_ihat=None) -> dict:
+    """{"u", "u_quant", "u_qual"} per face of ``mesh`` for the light curve ``data`` (2.133-2.139)."""
+    G = reflectance_matrix(mesh.face_normals, data.sun_body, data.obs_body, brdf)
+    a = mesh.area_faces
+    H = G * a[None, :]
+    quantity = H.sum(axis=0)
+    u_quant = 1.0 - _minmax(quantity)
+    model = H.sum(axis=1) if model_ihat is None else np.asarray(model_ihat)
+    r = np.abs(model - data.ihat)
+    # a residual at rounding level (a noiseless fit) is no information: the quality term is 0
+    u_qual = _minmax(r @ H, atol=1e-9 * float(np.abs(data.ihat) @ H.max(axis=1)))
+    return {"u": 0.5 * u_qual + 0.5 * u_quant, "u_quant": u_quant, "u_qual": u_qual}
+
+
+def sphere_weights(ref_dirs, ref_weights, query_dirs) -> np.ndarray:
+    """The weight of the nearest reference direction for each query direction (ERRATA 2.140)."""
+    ref = np.asarray(ref_dirs, dtype=np.float64)
+    ref = ref / np.linalg.norm(ref, axis=1)[:, None]
+    q = np.asarray(query_dirs, dtype=np.float64)
+    nq = np.linalg.norm(q, axis=1)
+    q = np.where(nq[:, None] > 0, q / np.where(nq > 0, nq, 1.0)[:, None], ref[:1])
+    idx = cKDTree(ref).query(q)[1]
+    return np.asarray(ref_weights, dtype=np.float64)[idx]
+
+
+def _inside(mesh: trimesh.Trimesh, X: np.ndarray) -> np.ndarray:
+    if mesh.is_convex:
+        n = mesh.face_normals
+        h = np.einsum("ij,ij->i", n, mesh.triangles_center)
+        out = np.zeros(len(X), dtype=bool)
+        for s in range(0, len(X), 65536):
+            out[s:s + 65536] = np.all(X[s:s + 65536] @ n.T <= h[None, :], axis=1)
+        return out
+    return mesh.contains(X)
+
+
+def sdf_on_grid(mesh: trimesh.Trimesh, axes) -> np.ndarray:
+    """Signed distance (negative inside, m) of ``mesh`` on the grid ``axes`` = (x, y, z) 1-D arrays.
+
+    Convex mesh: max_i (n_i·x − h_i), exact inside and on the surface, the distance to the
+    nearest face plane outside (a lower bound near edges and corners). Otherwise the Euclidean
+    distance transform of the voxelised solid (about half a voxel)."""
+    X = np.stack(np.meshgrid(*axes, indexing="ij"), -1).reshape(-1, 3)
+    if mesh.is_convex:
+        n = mesh.face_normals
+        h = np.einsum("ij,ij->i", n, mesh.triangles_center)
+        out = np.empty(len(X))
+        for s in range(0, len(X), 32768):
+            out[s:s + 32768] = (X[s:s + 32768] @ n.T - h[None, :]).max(axis=1)
+        return out.reshape(len(axes[0]), len(axes[1]), len(axes[2]))
+    inside = _inside(mesh, X).reshape(len(axes[0]), len(axes[1]), len(axes[2]))
+    sp = [float(a[1] - a[0]) for a in axes]
+    d_out = ndimage.distance_transform_edt(~inside, sampling=sp)
+    d_in = ndimage.distance_transform_edt(inside, sampling=sp)
+    # half-voxel offset so the zero level sits on the boundary between the voxels
+    return np.where(inside, -(d_in - 0.5 * sp[0]), d_out - 0.5 * sp[0])
+
+
+def sdf_merge(meshes, weight_fns=None, resolution: int = 64, margin: float = 0.1) -> trimesh.Trimesh:
+    """Weighted SDF average of ``meshes`` (each centred on its centroid first) and its zero surface.
+
+    ``weight_fns``: per mesh a function of the grid points (k, 3) -> (k,) weights > 0 (None: equal).
+    """
+    from skimage.measure import marching_cubes
+
+    ms = [m.copy() for m in meshes]
+    for m in ms:
+        m.apply_translation(-m.center_mass)
+    lo = np.min([m.bounds[0] for m in ms], axis=0)
+    hi = np.max([m.bounds[1] for m in ms], axis=0)
+    pad = margin * float((hi - lo).max())
+    lo, hi = lo - pad, hi + pad
+    step = float((hi - lo).max()) / (resolution - 1)
+    axes = [np.arange(lo[k], hi[k] + step, step) for k in range(3)]
+    shape = tuple(len(a) for a in axes)
+    X = np.stack(np.meshgrid(*axes, indexing="ij"), -1).reshape(-1, 3)
+    num = np.zeros(len(X))
+    den = np.zeros(len(X))
+    for i, m in enumerate(ms):
+        w = np.ones(len(X)) if weight_fns is None or weight_fns[i] is None else np.asarray(weight_fns[i](X))
+        if np.any(w <= 0):
+            raise ValueError("SDF weights must be > 0 everywhere (2.132)")
+        num += w * sdf_on_grid(m, axes).reshape(-1)
+        den += w
+    sdf = (num / den).reshape(shape)
+    if not (sdf.min() < 0 < sdf.max()):
+        raise ValueError("the merged SDF has no zero level inside the grid")
+    # EDT distances are multiples of half voxels: grid values exactly at 0 make marching cubes
+    # emit degenerate pieces, so the level sits a hair off zero
+    verts, faces, _, _ = marching_cubes(sdf, level=1e-6 * step, spacing=(step, step, step),
+                                        allow_degenerate=False)
+    out = trimesh.Trimesh(verts + lo, faces[:, ::-1], process=True)
+    if out.volume < 0:
+        out.invert()
+    return out
+
+
+@dataclass
+class MultiNightResult:
+    merged: trimesh.Trimesh
+    nights: list                       # InversionResult per night
+    uncertainties: list                # dict per night
+    merged_iou: float | None = None
+    merged_hausdorff: float | None = None
+    night_iou: list = field(default_factory=list)
+    timings: dict = field(default_factory=dict)
+
+    def report(self) -> dict:
+        r = {"nights": len(self.nights), "timings_s": dict(self.timings),
+             "night_residual_rms_rel": [n.residual_rms for n in self.nights]}
+        if self.merged_iou is not None:
+            r.update({"merged_iou": self.merged_iou, "merged_hausdorff_rel": self.merged_hausdorff,
+                      "night_iou": list(self.night_iou), "median_night_iou": float(np.median(self.night_iou))})
+        return r
+
+
+def invert_nights(datasets, brdf=None, *, truth=None, resolution: int = 64, w_min: float = 1e-3,
+                  progress=None, cancel=None, **settings) -> MultiNightResult:
+    """2.7.3.4: a shape per night (convex; concave with ``concavity=True``), per-face uncertainty,
+    spherical weights, SDF-weighted merge. ``datasets``: InversionData per night."""
+    from lcsim_core.inversion.pipeline import LowObservabilityError, _brdf, invert
+
+    brdf = _brdf(brdf)
+    task = Task(progress, cancel)
+    t0 = time.perf_counter()
+    nights, unc, fns = [], [], []
+    for k, d in enumerate(datasets):
+        task.report("nights", k, len(datasets), f"night {k + 1}")
+        try:
+            r = invert(d, brdf, truth=truth, **settings)
+        except LowObservabilityError:
+            continue
+        u = face_uncertainty(r.mesh, d, brdf)
+        c = r.mesh.center_mass
+        dirs = r.mesh.triangles_center - c
+        w = np.maximum(1.0 - u["u"], w_min)
+        fns.append(lambda X, dirs=dirs, w=w: sphere_weights(dirs, w, X))
+        nights.append(r)
+        unc.append(u)
+    if not nights:
+        raise LowObservabilityError("no night gave a shape")
+    t1 = time.perf_counter()
+    task.report("merge", len(datasets), len(datasets) + 1, "SDF merge")
+    merged = sdf_merge([n.mesh for n in nights], fns, resolution=resolution)
+    timings = {"nights": t1 - t0, "sdf_merge": time.perf_counter() - t1}
+    res = MultiNightResult(merged, nights, unc, timings=timings)
+    if truth is not None:
+        res.merged_iou = metrics.iou(merged, truth)
+        res.merged_hausdorff = metrics.hausdorff(merged, truth)
+        res.night_iou = [n.iou for n in nights]
+    timings["total"] = time.perf_counter() - t0
+    return res
