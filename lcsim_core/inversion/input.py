@@ -121,9 +121,9 @@ def prepare(sun_body, obs_body, *, ihat=None, irradiance=None, range_m=None, f_s
                 s2[k] = normalized_from_irradiance(np.abs(sig[k]), r[k], sun_distance_au) / fs[k]
         y, sig = y2, s2
     else:
-        y = y / fs
+        y = np.where(keep, y / np.where(keep, fs, 1.0), np.nan)
         if sig is not None:
-            sig = sig / fs
+            sig = np.where(keep, sig / np.where(keep, fs, 1.0), np.nan)
     if not keep.any():
         raise InputError(f"no usable points ({', '.join(f'{k}: {v}' for k, v in dropped.items())})",
                          source=source, field="irradiance")

@@ -70,6 +70,18 @@ def dual_vertices(normals, h) -> tuple[np.ndarray, np.ndarray]:
     return v, hull.simplices
 
 
+def chebyshev_centre(normals, h) -> np.ndarray:
+    """Centre of the largest ball inside {n_i·x <= h_i} (linear programme); error if it is empty."""
+    from scipy.optimize import linprog
+    n = np.asarray(normals, dtype=np.float64)
+    A = np.column_stack([n, np.linalg.norm(n, axis=1)])
+    res = linprog(c=[0, 0, 0, -1.0], A_ub=A, b_ub=np.asarray(h, dtype=np.float64),
+                  bounds=[(None, None)] * 3 + [(0, None)], method="highs")
+    if not res.success or res.x[3] <= 1e-12 * max(np.abs(h).max(), 1e-300):
+        raise ReconstructionError("the supports give an empty polytope")
+    return res.x[:3]
+
+
 @dataclass
 class Polytope:
     vertices: np.ndarray          # (k, 3) unique vertices
@@ -110,7 +122,13 @@ def polytope(normals, h) -> Polytope:
     """The polytope {n_i·x <= h_i}: vertices (dual transform), triangulated hull, areas per plane, volume."""
     n = np.asarray(normals, dtype=np.float64)
     h = np.asarray(h, dtype=np.float64)
-    v, _ = dual_vertices(n, h)
+    c = np.zeros(3)
+    if np.any(h <= 1e-9 * np.abs(h).max()):
+        # the origin is not inside: dualise about the Chebyshev centre instead (the polytope, its
+        # areas and volume do not depend on where the origin is)
+        c = chebyshev_centre(n, h)
+    v, _ = dual_vertices(n, h - n @ c)
+    v = v + c
     scale = np.abs(v).max()
     key = np.round(v / (scale * 1e-9)).astype(np.int64)
     _, first = np.unique(key, axis=0, return_index=True)

@@ -1,0 +1,397 @@
+"""Benchmark: shape inversion (lcsim_core.inversion), the thesis's experiments (2.8-2.13) reproduced.
+
+Geometry: thesis Table 2.6: GOES 15 (data/tle/goes15-2023.tle, epoch 2023-05-05) from POGS,
+1,080 samples at 10 s from 2023-03-26 05:00 UTC (the table's time; the text says 10:00),
+torque-free tumble q0 = [0, 0, 0, 1], w0 = [0.04082483, 0.08164966, 0.04082483] rad/s,
+J = diag(1, 2, 3); Phong C_d 0.5, C_s 0.5, n 10 for truth and inversion.
+
+Sections (each prints a table; all go to tests/bench/results/inversion.md, figures beside it):
+  A  geometry (samples lit, observable)
+  B  Fig 2.49: noiseless convex shapes, thesis settings (2,000 candidates, cones pi/20 x 100):
+     IoU, Hausdorff, re-simulated residual, faces, support iterations, time per stage;
+     the <= 3 s target for 1,080 observations and 2,000 candidates
+  C  Fig 2.47: shapes from the initial, resampled and merged EGIs, and one NNLS with the
+     same total candidates
+  D  IoU against run time over candidate counts 200-5,000 and merge angles (figure)
+  E  Fig 2.50: concavities (collapsed cube, collapsed icosahedron, collapsed house, box-wing),
+     8 psi values, cheap render's ranking against the reference render; the <= 20 s target
+  F  Fig 2.48: the noise boundary: cubes 0.02-0.06 m with the project's CCD noise, 10
+     inversions per width; IoU against mean SNR (figure)
+  G  Fig 2.53: 16 nights of a 1 m cylinder from 2023-01-01 05:00 UTC, 3 h a night at 10 s,
+     with noise: SDF-weighted merge against the nights; the <= 60 s merge target
+
+Usage: ``python tests/bench/bench_inversion.py [--quick] [--only BCD]``. The machine is
+shared: compare times within one run.
+"""
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+HERE = Path(__file__).resolve().parent
+sys.path.insert(0, str(HERE.parent.parent))
+
+import astropy.units as u  # noqa: E402
+from astropy.time import Time  # noqa: E402
+
+from lcsim_core import attitude, ccd, constraints, observe, orbit, units  # noqa: E402
+from lcsim_core.brdf import Material, reflectance_matrix  # noqa: E402
+from lcsim_core.inversion import concavity as C  # noqa: E402
+from lcsim_core.inversion import metrics  # noqa: E402
+from lcsim_core.inversion.egi import EGI, design_matrix, fibonacci_sphere, fit_egi  # noqa: E402
+from lcsim_core.inversion.input import prepare  # noqa: E402
+from lcsim_core.inversion.noisy import invert_nights  # noqa: E402
+from lcsim_core.inversion.pipeline import THESIS_BRDF, LowObservabilityError, invert  # noqa: E402
+from lcsim_core.inversion.reconstruct import reconstruct  # noqa: E402
+from lcsim_core.inversion.resample import close_mean, merge  # noqa: E402
+from lcsim_core.models import box_wing, load_model  # noqa: E402
+from lcsim_core.paths import TLE_DIR  # noqa: E402
+from lcsim_core.render import normalized_irradiance  # noqa: E402
+
+W0 = np.array([0.04082483, 0.08164966, 0.04082483])
+J = np.diag([1.0, 2.0, 3.0])
+THESIS = Material("thesis", "phong", {"C_d": 0.5, "C_s": 0.5, "n": 10.0})
+OUT = HERE / "results"
+LINES: list[str] = []
+
+
+def say(s=""):
+    print(s, flush=True)
+    LINES.append(s)
+
+
+def table(header, rows):
+    say("| " + " | ".join(header) + " |")
+    say("| " + " | ".join("---" for _ in header) + " |")
+    for r in rows:
+        say("| " + " | ".join(str(x) for x in r) + " |")
+    say()
+
+
+def geometry(start="2023-03-26T05:00:00", n=1080, step=10.0, q0=(0, 0, 0, 1.0), clock0=None):
+    """Body-frame vectors, range, f_Sun, az/el, observable mask for GOES 15 from POGS."""
+    from station_config import load_station
+    st = load_station("POGS")
+    tel = ccd.Telescope.from_station(st)
+    t = Time(start, scale="utc") + np.arange(n) * step * u.s
+    cat = orbit.Catalog.from_file(TLE_DIR / "goes15-2023.tle")
+    states = orbit.propagate(cat, t)
+    r_obj = states.r_gcrs_m[0]
+    frame = constraints.station_frame(t, st)
+    t_att = (t - (clock0 if clock0 is not None else t[0])).to_value(u.s)
+    q, _ = attitude.torque_free(np.asarray(q0, float), W0, J, t_att)
+    Cm = attitude.quat_to_dcm(q)
+    to_sun = frame.r_sun_m - r_obj
+    to_obs = frame.r_obs_m - r_obj
+    rng_m = np.linalg.norm(to_obs, axis=1)
+    L = np.einsum("nij,nj->ni", Cm, to_sun / np.linalg.norm(to_sun, axis=1)[:, None])
+    O = np.einsum("nij,nj->ni", Cm, to_obs / rng_m[:, None])
+    f_sun = constraints.penumbra_fraction(r_obj, frame.r_sun_m)
+    sun_au = np.linalg.norm(to_sun, axis=1) / units.AU_M
+    cres = constraints.evaluate(states, t, st, frame=frame, objects=cat.objects)
+    g = cres.geometry
+    return dict(t=t, L=L, O=O, range=rng_m, f_sun=f_sun, sun_au=sun_au, az=g.az_rad[0], el=g.el_rad[0],
+                observable=cres.observable[0], station=st, telescope=tel)
+
+
+def noiseless(geo, shape, engine="auto"):
+    ihat = normalized_irradiance(shape, geo["L"], geo["O"], engine=engine).Ihat
+    keep = geo["f_sun"] > 0
+    return prepare(geo["L"], geo["O"], ihat=ihat * geo["f_sun"], f_sun=geo["f_sun"],
+                   observable=keep)
+
+
+def noisy(geo, shape, rng, scale=1.0):
+    ihat = normalized_irradiance(shape, geo["L"], geo["O"]).Ihat * scale ** 2
+    irr = units.irradiance_from_normalized(ihat * geo["f_sun"], geo["range"], sun_distance_au=geo["sun_au"])
+    valid = geo["observable"] & (geo["f_sun"] > 0)
+    meas, _ = observe.station_light_curve(geo["station"], geo["t"], geo["az"], geo["el"], irr, rng,
+                                          valid=valid, telescope=geo["telescope"])
+    ok = np.isfinite(meas.irradiance_W_m2)
+    snr_limit = geo["station"].constraints.snr_limit
+    d = prepare(geo["L"], geo["O"], irradiance=np.where(ok, meas.irradiance_W_m2, np.nan), range_m=geo["range"],
+                f_sun=geo["f_sun"], sun_distance_au=geo["sun_au"], observable=valid & ok, snr=meas.snr,
+                snr_limit=snr_limit)
+    return d, float(np.nanmean(meas.snr[valid & ok]))
+
+
+def section_a(geo):
+    say("## A. Geometry (thesis Table 2.6)")
+    n = len(geo["t"])
+    say(f"GOES 15 from POGS, {n} samples at 10 s from {geo['t'][0].isot} UTC (Table 2.6's 05:00; the text says "
+        f"10:00). Elevation {np.degrees(geo['el']).min():.1f}-{np.degrees(geo['el']).max():.1f} deg; "
+        f"{int((geo['f_sun'] <= 0).sum())} samples in the Earth's umbra (f_Sun = 0, first at "
+        f"{geo['t'][np.argmax(geo['f_sun'] <= 0)].isot[11:19] if (geo['f_sun'] <= 0).any() else '-'}), "
+        f"{int(((geo['f_sun'] > 0) & (geo['f_sun'] < 1)).sum())} in penumbra; observable (all four "
+        f"constraints, geometric): {int(geo['observable'].sum())}. Unlit samples are dropped from the "
+        f"noiseless inversions; the noisy ones drop every unobservable or under-SNR-3 sample.")
+    say()
+
+
+def section_b(geo, quick):
+    say("## B. Fig 2.49: noiseless convex inversions (thesis settings)")
+    say("2,000 Fibonacci candidates, cones pi/20 with 100 samples (capped at 2,000 resampled candidates in "
+        "all), merge angle: the largest of pi/8, pi/10, pi/16, pi/24 whose re-simulated residual is <= 1 % "
+        "('auto'), or pi/8 fixed (the thesis's); supports: exact-Hessian trust region, h0 = 1, <= 100 "
+        "iterations. IoU: exact mesh booleans (manifold3d) after equal-volume scaling and centring; "
+        "Hausdorff: 20,000 surface samples per mesh, relative to the truth's diameter.")
+    rows = []
+    for name in ["cube", "icosahedron", "cylinder", "gem"]:
+        s = load_model(name).with_materials([THESIS])
+        d = noiseless(geo, s)
+        for label, kw in [("auto, mean closure", {}), ("pi/8, mean closure", {"merge_angle_rad": np.pi / 8}),
+                          ("auto, closure rows in NNLS", {"closure": "nnls"})]:
+            r = invert(d, THESIS_BRDF(), truth=s.mesh, **kw)
+            tm = r.timings
+            core = tm["total"] - tm.get("truth_metrics", 0) - tm["observability"]
+            rows.append([name, label, f"{r.iou:.4f}", f"{r.hausdorff:.4f}", f"{r.residual_rms:.3%}",
+                         f"{r.observability['merge_angle_rad']:.3f}", r.report()["faces"]["merged"],
+                         r.supports.iterations, f"{core:.2f}", f"{tm['observability']:.2f}",
+                         f"{tm['egi_nnls']:.2f}", f"{tm.get('resample_nnls', 0):.2f}", f"{tm['supports']:.2f}"])
+            if quick:
+                break
+    table(["shape", "setting", "IoU", "Hausdorff", "residual", "merge angle", "faces", "support it.",
+           "pipeline s (no rank)", "rank/cond s", "NNLS s", "resample NNLS s", "supports s"], rows)
+    say("Target: <= 3 s for 1,080 observations and 2,000 candidates ('pipeline s' excludes the optional "
+        "rank/condition of the 1,080 x 2,000 Gram matrix and the truth scoring; both are listed).")
+    say()
+
+
+def section_c(geo, quick):
+    say("## C. Fig 2.47: initial, resampled and merged EGIs; one NNLS with the same candidates")
+    rows = []
+    brdf = THESIS_BRDF()
+    for name in ["cube", "icosahedron", "cylinder", "gem"][: 2 if quick else 4]:
+        s = load_model(name).with_materials([THESIS])
+        d = noiseless(geo, s)
+        r = invert(d, brdf, truth=s.mesh, observability_rank=False)
+        for label, e in [("initial (2,000)", r.egi_initial), ("resampled", r.egi_resampled),
+                         ("merged", r.egi_merged)]:
+            t0 = time.perf_counter()
+            mesh, sup = reconstruct(close_mean(e.nonzero()))
+            dt = time.perf_counter() - t0
+            res = metrics.residual_rms(metrics.simulate(mesh, d.sun_body, d.obs_body, brdf, "convex"), d.ihat)
+            rows.append([name, label, len(e.nonzero()), f"{metrics.iou(mesh, s.mesh):.4f}", f"{res:.3%}",
+                         sup.iterations, "yes" if sup.converged else "no", f"{dt:.2f}"])
+        total = 2000 + r.observability["resample_candidates"]
+        t0 = time.perf_counter()
+        one = invert(d, brdf, truth=s.mesh, n_candidates=total, resample=False, merge_angle_rad=1e-6,
+                     observability_rank=False)
+        rows.append([name, f"one NNLS, {total} candidates", len(one.egi_merged), f"{one.iou:.4f}",
+                     f"{one.residual_rms:.3%}", one.supports.iterations, "yes" if one.supports.converged else "no",
+                     f"{time.perf_counter() - t0:.2f}"])
+    table(["shape", "EGI", "faces", "IoU", "residual", "support it.", "converged", "s"], rows)
+
+
+def section_d(geo, quick):
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from lcsim_core.io import save_figure
+    say("## D. IoU against run time over candidate counts and merge angles (gem, cylinder)")
+    counts = [200, 500, 1000, 2000, 5000] if not quick else [200, 1000]
+    angles = {"pi/8": np.pi / 8, "pi/16": np.pi / 16, "pi/24": np.pi / 24}
+    rows = []
+    fig, ax = plt.subplots(1, 2, figsize=(10, 4))
+    for k, name in enumerate(["gem", "cylinder"]):
+        s = load_model(name).with_materials([THESIS])
+        d = noiseless(geo, s)
+        for alab, a in angles.items():
+            xs, ys = [], []
+            for m in counts:
+                r = invert(d, THESIS_BRDF(), truth=s.mesh, n_candidates=m, resample_budget=m, merge_angle_rad=a,
+                           observability_rank=False)
+                tt = r.timings["total"] - r.timings["truth_metrics"]
+                xs.append(tt)
+                ys.append(r.iou)
+                rows.append([name, alab, m, f"{r.iou:.4f}", f"{r.residual_rms:.3%}", len(r.egi_merged), f"{tt:.2f}"])
+            ax[k].plot(xs, ys, "o-", label=f"merge {alab}")
+            for x, y, m in zip(xs, ys, counts):
+                ax[k].annotate(str(m), (x, y), fontsize=7)
+        ax[k].set_xscale("log")
+        ax[k].set_xlabel("run time s (labels: initial candidates = resample budget)")
+        ax[k].set_ylabel("IoU")
+        ax[k].set_title(name)
+        ax[k].legend(fontsize=8)
+    fig.tight_layout()
+    save_figure(fig, OUT / "inversion_iou_vs_time.png", dpi=110)
+    table(["shape", "merge", "candidates", "IoU", "residual", "faces", "s"], rows)
+    say("Figure: results/inversion_iou_vs_time.png")
+    say()
+
+
+def section_e(geo, quick):
+    say("## E. Fig 2.50: concavities (8 psi values: 180, 160, ..., 40; cheap render: 32 px tiles, no MSAA)")
+    brdf = THESIS_BRDF()
+    rows, rank_rows = [], []
+    cases = [("collapsed_cube", load_model("collapsed_cube"), np.array([0, 0, 1.0])),
+             ("collapsed_icosahedron", load_model("collapsed_icosahedron"),
+              np.array([0, 0.526, 0.851]) / np.linalg.norm([0, 0.526, 0.851])),
+             ("collapsed_house", load_model("collapsed_house"), np.array([0, 0, 1.0])),
+             ("box_wing (fixed wings)", None, None)]
+    if quick:
+        cases = cases[:1]
+    psi = list(np.arange(180.0, 39.0, -20.0))
+    for name, shape, axis in cases:
+        if shape is None:
+            asm = box_wing(grid=1, tracking="fixed")
+            truth_mesh = asm.merged.mesh
+            ihat = normalized_irradiance(asm, geo["L"], geo["O"]).Ihat
+            keep = geo["f_sun"] > 0
+            d = prepare(geo["L"], geo["O"], ihat=ihat, observable=keep)
+        else:
+            s = shape.with_materials([THESIS])
+            truth_mesh = s.mesh
+            d = noiseless(geo, s, engine="shadowed")
+        try:
+            r = invert(d, brdf, concavity=True, concavity_kw=dict(psi_deg=psi, refine=0), observability_rank=False)
+        except LowObservabilityError as exc:
+            rows.append([name, "-", "-", "-", "-", "-", str(exc)[:60], "-"])
+            continue
+        c = r.concavity
+        ax_err = f"{np.degrees(np.arccos(np.clip(c.axis @ axis, -1, 1))):.1f}" if axis is not None else "-"
+        try:
+            iou_cvx = metrics.iou(r.convex_mesh, truth_mesh)
+            iou_fin = metrics.iou(r.mesh, truth_mesh)
+            ious = f"{iou_cvx:.3f} -> {iou_fin:.3f}"
+        except ValueError:
+            ious = "(truth not a volume)"
+        rows.append([name, ax_err, f"{c.closure_rel:.3f}", f"{c.best_psi_deg:.0f}",
+                     f"{c.residual[0]:.2%} -> {c.best_residual:.2%}", ious, c.n_faces,
+                     f"{c.timings['search']:.1f}"])
+        if name == "collapsed_cube":
+            ref = []
+            for ang in psi:
+                m = C.displace(*_sub(r, c), np.radians(ang), *_cls(r, c))
+                ref.append(metrics.residual_rms(metrics.simulate(m, d.sun_body, d.obs_body, brdf, "shadowed",
+                                                                 resolution=128), d.ihat))
+            from scipy.stats import spearmanr
+            rank_rows.append([name, " ".join(f"{x:.3f}" for x in c.residual), " ".join(f"{x:.3f}" for x in ref),
+                              f"{spearmanr(c.residual, ref)[0]:.3f}",
+                              f"{psi[int(np.argmin(c.residual))]:.0f} / {psi[int(np.argmin(ref))]:.0f}"])
+    table(["truth", "axis error deg", "|e|/sum a", "best psi", "residual psi=180 -> best", "IoU convex -> final",
+           "faces searched", "search s"], rows)
+    if rank_rows:
+        table(["truth", "cheap residuals (psi 180..40)", "reference 128 px residuals", "Spearman", "best cheap / ref"],
+              rank_rows)
+    say("Target: 8 psi values on a ~5k-face subdivided mesh over 1,080 observations <= 20 s ('search s').")
+    say()
+
+
+def _sub(r, c):
+    sub = C.subdivide(r.convex_mesh, 3)
+    return sub, c.axis
+
+
+def _cls(r, c):
+    sub = C.subdivide(r.convex_mesh, 3)
+    _, fv, ra = C.classify(sub, c.axis, 0.5)
+    return fv, ra
+
+
+def section_f(geo, quick):
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from lcsim_core.io import save_figure
+    say("## F. Fig 2.48: noise boundary (cube widths 0.02-0.06 m, the project's CCD noise, POGS)")
+    widths = [0.02, 0.03, 0.035, 0.04, 0.05, 0.06] if not quick else [0.03, 0.05]
+    n_inv = 10 if not quick else 2
+    cube = load_model("cube").with_materials([THESIS])      # 2 m: scale = width / 2
+    rows, pts = [], []
+    for w in widths:
+        ious, snrs, fails = [], [], 0
+        for k in range(n_inv):
+            rng = np.random.default_rng(1000 + k)
+            d, snr = noisy(geo, cube, rng, scale=w / 2.0)
+            snrs.append(snr)
+            try:
+                r = invert(d, THESIS_BRDF(), truth=cube.mesh, n_candidates=1000, resample_budget=1000,
+                           observability_rank=False)
+                ious.append(r.iou)
+                pts.append((snr, r.iou))
+            except LowObservabilityError:
+                fails += 1
+        rows.append([w, f"{np.mean(snrs):.2f}", len(d), f"{np.median(ious) if ious else float('nan'):.3f}",
+                     f"{np.min(ious) if ious else float('nan'):.3f}", fails])
+    table(["width m", "mean SNR", "points kept (last run)", "median IoU", "min IoU", "no shape"], rows)
+    fig, ax = plt.subplots(figsize=(6, 4))
+    if pts:
+        p = np.array(pts)
+        ax.semilogx(p[:, 0], p[:, 1], "o", ms=4)
+    ax.set_xlabel("mean SNR of the measured points")
+    ax.set_ylabel("IoU")
+    ax.set_title("cube inversions with CCD noise (Table 2.6 geometry)")
+    fig.tight_layout()
+    save_figure(fig, OUT / "inversion_noise_boundary.png", dpi=110)
+    say("Figure: results/inversion_noise_boundary.png. Points under SNR 3 and unobservable points are dropped "
+        "(thesis 2.102); 1,000 candidates, resample budget 1,000.")
+    say()
+
+
+def section_g(quick):
+    say("## G. Fig 2.53: 16 nights of a 1 m cylinder (noisy), SDF-weighted merge")
+    nights = 16 if not quick else 3
+    cyl = load_model("cylinder").with_materials([THESIS])   # radius 1, height 2: scaled 0.5 -> 1 m
+    scale = 0.5
+    truth = cyl.mesh.copy()
+    truth.apply_scale(scale)
+    data = []
+    snrs = []
+    t0 = time.perf_counter()
+    clock0 = Time("2023-01-01T05:00:00", scale="utc")
+    for k in range(nights):
+        start = (clock0 + k * u.day).isot
+        geo = geometry(start=start, n=1080, step=10.0, clock0=clock0)
+        d, snr = noisy(geo, cyl, np.random.default_rng(500 + k), scale=scale)
+        data.append(d)
+        snrs.append(snr)
+    t_sim = time.perf_counter() - t0
+    res = invert_nights(data, THESIS_BRDF(), truth=truth, resolution=64, n_candidates=1000, resample_budget=1000,
+                        observability_rank=False)
+    rep = res.report()
+    say(f"{nights} nights simulated in {t_sim:.1f} s (not counted); mean SNR per night "
+        f"{np.min(snrs):.1f}-{np.max(snrs):.1f}. Night IoUs: " + ", ".join(f"{x:.3f}" for x in rep["night_iou"]))
+    say(f"Median night IoU {rep['median_night_iou']:.4f}, merged IoU {rep['merged_iou']:.4f} (Hausdorff "
+        f"{rep['merged_hausdorff_rel']:.4f} of the diameter). Time: nights' inversions {rep['timings_s']['nights']:.1f} s "
+        f"+ SDF merge {rep['timings_s']['sdf_merge']:.1f} s = {rep['timings_s']['total']:.1f} s (target <= 60 s).")
+    say()
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser()
+    p.add_argument("--quick", action="store_true")
+    p.add_argument("--only", default="ABCDEFG")
+    a = p.parse_args(argv)
+    OUT.mkdir(parents=True, exist_ok=True)
+    say("# Shape inversion benchmark (thesis 2.8-2.13)")
+    say(f"Machine: {os.cpu_count()} CPUs, load average {os.getloadavg()[0]:.1f} at the start (shared; compare "
+        f"within this run). {'QUICK run. ' if a.quick else ''}")
+    say()
+    t0 = time.perf_counter()
+    geo = geometry()
+    if "A" in a.only:
+        section_a(geo)
+    for key, fn in (("B", section_b), ("C", section_c), ("D", section_d), ("E", section_e), ("F", section_f)):
+        if key in a.only:
+            ts = time.perf_counter()
+            fn(geo, a.quick)
+            print(f"[section {key}: {time.perf_counter() - ts:.0f} s]", flush=True)
+    if "G" in a.only:
+        section_g(a.quick)
+    say(f"Benchmark wall time {time.perf_counter() - t0:.0f} s; load average {os.getloadavg()[0]:.1f} at the end.")
+    from lcsim_core.io import atomic_path
+    with atomic_path(OUT / "inversion.md") as tmp:
+        tmp.write_text("\n".join(LINES) + "\n")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
