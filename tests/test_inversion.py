@@ -220,7 +220,7 @@ def test_convex_pipeline_noiseless(name, iou_min):
     s = load_model(name)
     brdf = THESIS_BRDF()
     data = light_curve(s.with_materials([_thesis_material()]), brdf)
-    r = invert(data, brdf, truth=s.mesh, **FAST)
+    r = invert(data, brdf, truth=s.mesh, closure="mean", **FAST)
     assert r.iou >= iou_min, r.summary()
     assert r.residual_rms <= 0.02, r.summary()
     rows = invert(data, brdf, truth=s.mesh, closure="nnls", **FAST)
@@ -243,10 +243,10 @@ def test_resample_and_merge_beat_one_nnls_with_the_same_candidates(name):
     s = load_model(name)
     brdf = THESIS_BRDF()
     data = light_curve(s.with_materials([_thesis_material()]), brdf)
-    r = invert(data, brdf, truth=s.mesh, **FAST)
+    r = invert(data, brdf, truth=s.mesh, closure="mean", **FAST)
     total = FAST["n_candidates"] + r.observability["resample_candidates"]
     one = invert(data, brdf, truth=s.mesh, n_candidates=total, resample=False, merge_angle_rad=1e-6,
-                 observability_rank=False)
+                 observability_rank=False, closure="mean")
     assert len(r.mesh.faces) < len(one.mesh.faces)
     assert len(r.egi_merged) < len(one.egi_merged)
     assert r.iou >= one.iou - 1e-3, (r.iou, one.iou)
@@ -256,10 +256,13 @@ def test_closure_inside_nnls_is_comparable():
     s = load_model("cube")
     brdf = THESIS_BRDF()
     data = light_curve(s.with_materials([_thesis_material()]), brdf)
-    mean = invert(data, brdf, truth=s.mesh, **FAST)
+    mean = invert(data, brdf, truth=s.mesh, closure="mean", **FAST)
     rows = invert(data, brdf, truth=s.mesh, closure="nnls", **FAST)
     assert np.linalg.norm(rows.egi_merged.closure_sum) < 0.02 * rows.egi_merged.total_area
     assert mean.iou > 0.98 and rows.iou > 0.98
+    auto = invert(data, brdf, truth=s.mesh, **FAST)               # default: both, the better residual
+    assert auto.observability["closure"] == min(("mean", mean), ("nnls", rows), key=lambda x: x[1].residual_rms)[0]
+    assert np.isclose(auto.residual_rms, min(mean.residual_rms, rows.residual_rms))
 
 
 def test_report_progress_and_cancel():
@@ -294,8 +297,12 @@ def test_one_geometry_repeated_is_low_observability():
     O[:] = O[0]
     data = prepare(L, O, ihat=np.full(100, 1.0))
     with pytest.raises(LowObservabilityError) as exc:
-        invert(data, n_candidates=300)
+        invert(data, n_candidates=300, closure="mean")
     assert exc.value.observability["rank_GtG"] == 1
+    # closure rows can still close an EGI: then a shape comes back, flagged
+    r = invert(data, n_candidates=300)
+    assert r.low_observability and "low_observability:rank" in r.flags
+    assert r.observability["rank_GtG"] == 1
 
 
 def test_unobservable_faces_are_flagged():

@@ -41,8 +41,9 @@ def register(subparsers) -> None:
     p.add_argument("--merge-angle-deg", default="auto",
                    help="merge angle in degrees, or 'auto' (largest of 22.5, 18, 11.25, 7.5 meeting --residual-target)")
     p.add_argument("--residual-target", type=float, default=0.01, help="RMS / mean for 'auto' (default 0.01)")
-    p.add_argument("--closure", choices=("mean", "nnls", "none"), default="mean",
-                   help="mean correction (ERRATA 2.120, default) or closure rows inside the NNLS")
+    p.add_argument("--closure", choices=("auto", "mean", "nnls", "none"), default="auto",
+                   help="mean correction (ERRATA 2.120), closure rows inside the NNLS, or auto (default: "
+                        "both, the lower re-simulated residual wins)")
     p.add_argument("--no-resample", action="store_true", help="skip the cone resampling step")
     p.add_argument("--concavity", action="store_true", help="search for a concavity along the closure error (2.7.2)")
     p.add_argument("--snr-limit", type=float, default=None, help="drop points under this SNR (default: file meta)")

@@ -53,7 +53,8 @@ class InversionConfig:
     merge_angles_auto: tuple = (np.pi / 8, np.pi / 10, np.pi / 16, np.pi / 24)   # whose residual <= target
     residual_target: float = 0.01       # RMS / mean Î for "auto" (else the least residual wins)
     resample: bool = True
-    closure: str = "mean"               # "mean" (ERRATA 2.120), "nnls" (closure rows), "none"
+    closure: str = "auto"               # "mean" (ERRATA 2.120), "nnls" (closure rows), "none", or
+                                        # "auto": both mean and nnls, the lower re-simulated residual wins
     closure_weight: float = 100.0       # for closure="nnls"
     support_maxiter: int = 100
     support_method: str = "trust-exact"
@@ -202,8 +203,38 @@ def invert(data: InversionData, brdf=None, *, truth: trimesh.Trimesh | None = No
         if not hasattr(cfg, k):
             raise InputError(f"unknown inversion setting {k!r}", field=k)
         setattr(cfg, k, v)
-    if cfg.closure not in ("mean", "nnls", "none"):
-        raise InputError(f"closure {cfg.closure!r}; expected 'mean', 'nnls' or 'none'", field="closure")
+    if cfg.closure not in ("mean", "nnls", "none", "auto"):
+        raise InputError(f"closure {cfg.closure!r}; expected 'auto', 'mean', 'nnls' or 'none'", field="closure")
+    if cfg.closure == "auto" and cfg.concavity:
+        # 2.7.2.1: concavities are found from the open EGI with the closure correction after the
+        # fit; closure rows would close the convex guess over the concavity (a flat lid that fits
+        # the light curve better but is a worse shape: tests/bench), so the concavity path uses "mean"
+        import dataclasses
+        cfg = dataclasses.replace(cfg, closure="mean")
+    if cfg.closure == "auto":
+        # ERRATA 2.120's mean correction is exact when the open EGI is nearly closed, but bends the
+        # small faces when it is far from closed (weakly observed normals: a GEO night's narrow
+        # phase-angle range); closure rows inside the NNLS do not. Run both, keep the better fit.
+        import dataclasses
+        t_all = time.perf_counter()
+        out = {}
+        for mode in ("mean", "nnls"):
+            sub = dataclasses.replace(cfg, closure=mode, concavity=False)
+            try:
+                out[mode] = invert(data, brdf, progress=progress, cancel=cancel, config=sub)
+            except LowObservabilityError as exc:
+                out[mode] = exc
+        ok = {k: v for k, v in out.items() if isinstance(v, InversionResult)}
+        if not ok:
+            raise out["mean"]
+        best_mode = min(ok, key=lambda k: ok[k].residual_rms)
+        result = ok[best_mode]
+        result.observability["closure"] = best_mode
+        result.observability["closure_tried"] = {k: v.residual_rms for k, v in ok.items()}
+        for k, v in ok.items():
+            if k != best_mode:
+                result.timings.update({f"{key}[{k}]": val for key, val in v.timings.items() if key != "total"})
+        return _finish(result, data, _brdf(brdf), cfg, Task(progress, cancel), truth, t_all)
     brdf = _brdf(brdf)
     task = Task(progress, cancel)
     timings: dict = {}
@@ -267,12 +298,26 @@ def invert(data: InversionData, brdf=None, *, truth: trimesh.Trimesh | None = No
         flags.append("supports_not_converged")
     if res_rms > cfg.residual_target:
         flags.append("residual_above_target")
+    obs["closure"] = cfg.closure
     result = InversionResult(mesh, e0, e1, em, ec, sup, obs, res_rms, fit_res, timings, flags, True,
                              convex_mesh=mesh, n_obs=len(data), dropped=dict(data.dropped))
+    return _finish(result, data, brdf, cfg, task, truth, t_all)
+
+
+def _finish(result: InversionResult, data, brdf, cfg: InversionConfig, task: Task, truth, t_all) -> InversionResult:
+    """Concavity search (optional), truth scores, total time, the final progress event."""
+    timings, flags = result.timings, result.flags
+    mesh = result.convex_mesh
+    e0, e1 = result.egi_initial, result.egi_resampled
     if cfg.concavity:
         from lcsim_core.inversion.concavity import add_concavity
         t = time.perf_counter()
-        conc = add_concavity(mesh, e1 if e1 is not None else e0, data, brdf, task=task, **cfg.concavity_kw)
+        open_egi = e1 if e1 is not None else e0
+        if result.observability.get("closure") == "nnls":
+            # closure rows closed the fit: the closure-error vector needs the OPEN fit (2.7.2.1)
+            open_egi = fit_egi(design_matrix(open_egi.normals, data, brdf), data.ihat, open_egi.normals,
+                               weights=data.weights)
+        conc = add_concavity(mesh, open_egi, data, brdf, task=task, **cfg.concavity_kw)
         timings["concavity"] = time.perf_counter() - t
         result.concavity = conc
         # both sides of the comparison come from the same (cheap) shadowed render: psi = 180 is the

@@ -65,6 +65,12 @@ def say(s=""):
     LINES.append(s)
 
 
+def flush_md():
+    from lcsim_core.io import atomic_path
+    with atomic_path(OUT / "inversion.md") as tmp:
+        tmp.write_text("\n".join(LINES) + "\n")
+
+
 def table(header, rows):
     say("| " + " | ".join(header) + " |")
     say("| " + " | ".join("---" for _ in header) + " |")
@@ -196,10 +202,10 @@ def section_d(geo, quick):
     from lcsim_core.io import save_figure
     say("## D. IoU against run time over candidate counts and merge angles (gem, cylinder)")
     counts = [200, 500, 1000, 2000, 5000] if not quick else [200, 1000]
-    angles = {"pi/8": np.pi / 8, "pi/16": np.pi / 16, "pi/24": np.pi / 24}
+    angles = {"pi/8": np.pi / 8, "pi/24": np.pi / 24}
     rows = []
     fig, ax = plt.subplots(1, 2, figsize=(10, 4))
-    for k, name in enumerate(["gem", "cylinder"]):
+    for k, name in enumerate(["gem", "cylinder"][: 1 if quick else 2]):
         s = load_model(name).with_materials([THESIS])
         d = noiseless(geo, s)
         for alab, a in angles.items():
@@ -267,32 +273,23 @@ def section_e(geo, quick):
                      f"{c.timings['search']:.1f}"])
         if name == "collapsed_cube":
             ref = []
-            for ang in psi:
-                m = C.displace(*_sub(r, c), np.radians(ang), *_cls(r, c))
+            sub = C.subdivide(r.convex_mesh, 3)
+            _, fv, ra = C.classify(sub, c.axis, 0.5)
+            for ang in c.psi_deg:
+                m = sub if ang >= 180 else C.displace(sub, c.axis, np.radians(ang), fv, ra, mode="rim")
                 ref.append(metrics.residual_rms(metrics.simulate(m, d.sun_body, d.obs_body, brdf, "shadowed",
                                                                  resolution=128), d.ihat))
             from scipy.stats import spearmanr
             rank_rows.append([name, " ".join(f"{x:.3f}" for x in c.residual), " ".join(f"{x:.3f}" for x in ref),
                               f"{spearmanr(c.residual, ref)[0]:.3f}",
-                              f"{psi[int(np.argmin(c.residual))]:.0f} / {psi[int(np.argmin(ref))]:.0f}"])
+                              f"{c.psi_deg[int(np.argmin(c.residual))]:.0f} / {c.psi_deg[int(np.argmin(ref))]:.0f}"])
     table(["truth", "axis error deg", "|e|/sum a", "best psi", "residual psi=180 -> best", "IoU convex -> final",
            "faces searched", "search s"], rows)
     if rank_rows:
-        table(["truth", "cheap residuals (psi 180..40)", "reference 128 px residuals", "Spearman", "best cheap / ref"],
+        table(["truth", "cheap residuals (psi 180 = convex guess, 179.999 = flattened, 160..40)", "reference 128 px residuals", "Spearman", "best cheap / ref"],
               rank_rows)
     say("Target: 8 psi values on a ~5k-face subdivided mesh over 1,080 observations <= 20 s ('search s').")
     say()
-
-
-def _sub(r, c):
-    sub = C.subdivide(r.convex_mesh, 3)
-    return sub, c.axis
-
-
-def _cls(r, c):
-    sub = C.subdivide(r.convex_mesh, 3)
-    _, fv, ra = C.classify(sub, c.axis, 0.5)
-    return fv, ra
 
 
 def section_f(geo, quick):
@@ -303,6 +300,7 @@ def section_f(geo, quick):
     from lcsim_core.io import save_figure
     say("## F. Fig 2.48: noise boundary (cube widths 0.02-0.06 m, the project's CCD noise, POGS)")
     widths = [0.02, 0.03, 0.035, 0.04, 0.05, 0.06] if not quick else [0.03, 0.05]
+    kw = dict(n_candidates=600, resample_budget=600, observability_rank=False)
     n_inv = 10 if not quick else 2
     cube = load_model("cube").with_materials([THESIS])      # 2 m: scale = width / 2
     rows, pts = [], []
@@ -313,8 +311,7 @@ def section_f(geo, quick):
             d, snr = noisy(geo, cube, rng, scale=w / 2.0)
             snrs.append(snr)
             try:
-                r = invert(d, THESIS_BRDF(), truth=cube.mesh, n_candidates=1000, resample_budget=1000,
-                           observability_rank=False)
+                r = invert(d, THESIS_BRDF(), truth=cube.mesh, **kw)
                 ious.append(r.iou)
                 pts.append((snr, r.iou))
             except LowObservabilityError:
@@ -332,7 +329,7 @@ def section_f(geo, quick):
     fig.tight_layout()
     save_figure(fig, OUT / "inversion_noise_boundary.png", dpi=110)
     say("Figure: results/inversion_noise_boundary.png. Points under SNR 3 and unobservable points are dropped "
-        "(thesis 2.102); 1,000 candidates, resample budget 1,000.")
+        "(thesis 2.102); 600 candidates, resample budget 600 (reduced to fit the run).")
     say()
 
 
@@ -383,13 +380,16 @@ def main(argv=None) -> int:
         if key in a.only:
             ts = time.perf_counter()
             fn(geo, a.quick)
-            print(f"[section {key}: {time.perf_counter() - ts:.0f} s]", flush=True)
+            say(f"(section {key}: {time.perf_counter() - ts:.0f} s)")
+            say()
+            flush_md()
     if "G" in a.only:
+        ts = time.perf_counter()
         section_g(a.quick)
+        say(f"(section G: {time.perf_counter() - ts:.0f} s)")
+        flush_md()
     say(f"Benchmark wall time {time.perf_counter() - t0:.0f} s; load average {os.getloadavg()[0]:.1f} at the end.")
-    from lcsim_core.io import atomic_path
-    with atomic_path(OUT / "inversion.md") as tmp:
-        tmp.write_text("\n".join(LINES) + "\n")
+    flush_md()
     return 0
 
 
