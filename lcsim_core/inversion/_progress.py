@@ -2,7 +2,7 @@
 
 Until the lead lands ``lcsim_core/progress.py``, this module provides the same names
 (``ProgressEvent(stage, done, total, message)``, ``Task(progress, cancel)`` with
-``.report`` and ``.check``, ``Cancelled``) so the inversion is written against them.
+``.report``, ``.check`` and ``.step`` (check, then report), ``Cancelled``) so the inversion is written against them.
 """
 from __future__ import annotations
 
@@ -31,9 +31,12 @@ except ImportError:                    # pragma: no cover - until the contract l
             self.progress, self.cancel = progress, cancel
 
         def report(self, stage: str, done: int, total: int, message: str = "") -> None:
-            self.check()
             if self.progress is not None:
                 self.progress(ProgressEvent(stage, int(done), int(total), message))
+
+        def step(self, stage: str, done: int, total: int, message: str = "") -> None:
+            self.check()
+            self.report(stage, done, total, message)
 
         def cancelled(self) -> bool:
             c = self.cancel

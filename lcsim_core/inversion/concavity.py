@@ -168,7 +168,7 @@ def add_concavity(convex_mesh: trimesh.Trimesh, open_egi, data, brdf, *, psi_deg
     total = len(psi) + int(refine) * 2
 
     def score(ang):
-        task.report("concavity", len(angles), total, f"psi {ang:.1f} deg")
+        task.step("concavity", len(angles), total, f"psi {ang:.1f} deg")
         m = sub if ang >= 180.0 and mode == "rim" else displace(sub, axis, np.radians(ang), free_v, root_adj, mode)
         angles.append(float(ang))
         meshes.append(m)

@@ -166,7 +166,7 @@ def invert_nights(datasets, brdf=None, *, truth=None, resolution: int = 64, w_mi
     t0 = time.perf_counter()
     nights, unc, fns = [], [], []
     for k, d in enumerate(datasets):
-        task.report("nights", k, len(datasets), f"night {k + 1}")
+        task.step("nights", k, len(datasets), f"night {k + 1}")
         try:
             r = invert(d, brdf, truth=truth, **settings)
         except LowObservabilityError:
@@ -181,7 +181,7 @@ def invert_nights(datasets, brdf=None, *, truth=None, resolution: int = 64, w_mi
     if not nights:
         raise LowObservabilityError("no night gave a shape")
     t1 = time.perf_counter()
-    task.report("merge", len(datasets), len(datasets) + 1, "SDF merge")
+    task.step("merge", len(datasets), len(datasets) + 1, "SDF merge")
     merged = sdf_merge([n.mesh for n in nights], fns, resolution=resolution)
     timings = {"nights": t1 - t0, "sdf_merge": time.perf_counter() - t1}
     res = MultiNightResult(merged, nights, unc, timings=timings)

@@ -154,7 +154,7 @@ def _brdf(brdf):
 def fit_stages(data: InversionData, brdf, cfg: InversionConfig, task: Task, timings: dict):
     """Initial NNLS and resampling + re-fit. Returns (initial, resampled or None, observability dict)."""
     t = time.perf_counter()
-    task.report("egi", 0, 4, "initial NNLS")
+    task.step("egi", 0, 4, "initial NNLS")
     N0 = fibonacci_sphere(cfg.n_candidates)
     G0 = design_matrix(N0, data, brdf)
     cw = cfg.closure_weight if cfg.closure == "nnls" else None
@@ -168,7 +168,7 @@ def fit_stages(data: InversionData, brdf, cfg: InversionConfig, task: Task, timi
     egi = e0
     if cfg.resample and len(e0.nonzero()):
         t = time.perf_counter()
-        task.report("egi", 1, 4, "resampling in cones")
+        task.step("resample", 1, 4, "resampling in cones")
         k = cfg.per_cone
         nnz = len(e0.nonzero())
         if cfg.resample_budget:
@@ -248,7 +248,7 @@ def invert(data: InversionData, brdf=None, *, truth: trimesh.Trimesh | None = No
     angles = (list(cfg.merge_angles_auto) if isinstance(cfg.merge_angle_rad, str) else [cfg.merge_angle_rad])
     if isinstance(cfg.merge_angle_rad, str) and cfg.merge_angle_rad != "auto":
         raise InputError(f"merge angle {cfg.merge_angle_rad!r}; expected a number or 'auto'", field="merge_angle")
-    task.report("merge", 2, 4, "merging, closure and supports")
+    task.step("merge", 2, 4, "merging, closure and supports")
     tried = []
     last_exc = None
     t_merge = t_sup = t_sim = 0.0

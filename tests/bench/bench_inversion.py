@@ -150,8 +150,10 @@ def section_b(geo, quick):
     for name in ["cube", "icosahedron", "cylinder", "gem"]:
         s = load_model(name).with_materials([THESIS])
         d = noiseless(geo, s)
-        for label, kw in [("auto, mean closure", {}), ("pi/8, mean closure", {"merge_angle_rad": np.pi / 8}),
-                          ("auto, closure rows in NNLS", {"closure": "nnls"})]:
+        for label, kw in [("auto merge, auto closure (default)", {}),
+                          ("auto merge, mean closure (ERRATA 2.120)", {"closure": "mean"}),
+                          ("auto merge, closure rows in NNLS", {"closure": "nnls"}),
+                          ("pi/8 merge (thesis), mean closure", {"merge_angle_rad": np.pi / 8, "closure": "mean"})]:
             r = invert(d, THESIS_BRDF(), truth=s.mesh, **kw)
             tm = r.timings
             core = tm["total"] - tm.get("truth_metrics", 0) - tm["observability"]
@@ -175,7 +177,7 @@ def section_c(geo, quick):
     for name in ["cube", "icosahedron", "cylinder", "gem"][: 2 if quick else 4]:
         s = load_model(name).with_materials([THESIS])
         d = noiseless(geo, s)
-        r = invert(d, brdf, truth=s.mesh, observability_rank=False)
+        r = invert(d, brdf, truth=s.mesh, observability_rank=False, closure="mean")
         for label, e in [("initial (2,000)", r.egi_initial), ("resampled", r.egi_resampled),
                          ("merged", r.egi_merged)]:
             t0 = time.perf_counter()
@@ -187,7 +189,7 @@ def section_c(geo, quick):
         total = 2000 + r.observability["resample_candidates"]
         t0 = time.perf_counter()
         one = invert(d, brdf, truth=s.mesh, n_candidates=total, resample=False, merge_angle_rad=1e-6,
-                     observability_rank=False)
+                     observability_rank=False, closure="mean")
         rows.append([name, f"one NNLS, {total} candidates", len(one.egi_merged), f"{one.iou:.4f}",
                      f"{one.residual_rms:.3%}", one.supports.iterations, "yes" if one.supports.converged else "no",
                      f"{time.perf_counter() - t0:.2f}"])
@@ -200,7 +202,7 @@ def section_d(geo, quick):
     import matplotlib.pyplot as plt
 
     from lcsim_core.io import save_figure
-    say("## D. IoU against run time over candidate counts and merge angles (gem, cylinder)")
+    say("## D. IoU against run time over candidate counts and merge angles (gem, cylinder; closure rows in the NNLS)")
     counts = [200, 500, 1000, 2000, 5000] if not quick else [200, 1000]
     angles = {"pi/8": np.pi / 8, "pi/24": np.pi / 24}
     rows = []
@@ -212,7 +214,7 @@ def section_d(geo, quick):
             xs, ys = [], []
             for m in counts:
                 r = invert(d, THESIS_BRDF(), truth=s.mesh, n_candidates=m, resample_budget=m, merge_angle_rad=a,
-                           observability_rank=False)
+                           observability_rank=False, closure="nnls")
                 tt = r.timings["total"] - r.timings["truth_metrics"]
                 xs.append(tt)
                 ys.append(r.iou)
