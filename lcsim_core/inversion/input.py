@@ -154,7 +154,8 @@ def from_table(table, *, attitude=None, snr_limit: float | None = None, keep_low
                source: str = "") -> InversionData:
     """From a light-curve table (the project schema's column names).
 
-    Uses ``Ihat`` if present, else ``irradiance`` with ``range`` and ``f_sun``; ``sun_body`` /
+    Uses ``irradiance`` with ``range`` and ``f_sun`` (a night file's ``Ihat`` is the noise-free truth and
+    is used only when there is no irradiance column); ``sun_body`` /
     ``obs_body``, or ``sun_gcrs`` / ``obs_gcrs`` rotated by ``quaternion`` (GCRS->body, scalar
     last) or by ``attitude`` (a callable t_s -> q (n, 4), or q (n, 4)); ``flags`` bit 8 (not
     observable) drops points; ``snr`` against ``snr_limit`` (default: table meta
@@ -198,23 +199,31 @@ def from_table(table, *, attitude=None, snr_limit: float | None = None, keep_low
                          source=source, field="sun_body")
     observable = None
     if "flags" in cols:
-        observable = (np.asarray(table["flags"]).astype(np.int64) & 8) == 0
+        try:                                   # the project's flag registry: bits meaning "no value"
+            from lcsim_core.lightcurve import NO_MEASUREMENT
+            bad = int(NO_MEASUREMENT)
+        except ImportError:                    # pragma: no cover - before the schema module
+            bad = 8
+        observable = (np.asarray(table["flags"]).astype(np.int64) & bad) == 0
     f_sun = col("f_sun") if "f_sun" in cols else None
     snr = col("snr") if "snr" in cols else None
     if snr_limit is None and "snr_limit" in meta:
         snr_limit = float(meta["snr_limit"])
+    if "irradiance" in cols:
+        # the measured (or noisy simulated) irradiance; a night file's Ihat column is the noise-free
+        # rendered truth and must not be fitted in its place
+        if "range" not in cols:
+            raise InputError("missing column range (observer-object distance) for Î = r² I / (I_s f_Sun)",
+                             source=source, field="range")
+        return prepare(L, O, irradiance=col("irradiance"), range_m=col("range"), f_sun=f_sun,
+                       observable=observable, snr=snr, snr_limit=snr_limit, keep_low_snr=keep_low_snr,
+                       irradiance_err=col("irradiance_err") if "irradiance_err" in cols else None,
+                       source=source)
     if "Ihat" in cols:
         return prepare(L, O, ihat=col("Ihat"), f_sun=None, observable=observable, snr=snr,
                        snr_limit=snr_limit, keep_low_snr=keep_low_snr,
                        ihat_err=col("Ihat_err") if "Ihat_err" in cols else None, source=source)
-    if "irradiance" not in cols:
-        raise InputError("missing column irradiance (or Ihat)", source=source, field="irradiance")
-    if "range" not in cols:
-        raise InputError("missing column range (observer-object distance) for Î = r² I / (I_s f_Sun)",
-                         source=source, field="range")
-    return prepare(L, O, irradiance=col("irradiance"), range_m=col("range"), f_sun=f_sun, observable=observable,
-                   snr=snr, snr_limit=snr_limit, keep_low_snr=keep_low_snr,
-                   irradiance_err=col("irradiance_err") if "irradiance_err" in cols else None, source=source)
+    raise InputError("missing column irradiance (or Ihat)", source=source, field="irradiance")
 
 
 def from_lightcurve(lc, *, attitude=None, snr_limit: float | None = None, keep_low_snr: bool = False) -> InversionData:
