@@ -181,6 +181,11 @@ def test_input_normalisation_2_109_round_trip(rng):
     irr = irradiance_from_normalized(ihat * f_sun, r)
     d = prepare(L, O, irradiance=irr, range_m=r, f_sun=f_sun)
     assert np.allclose(d.ihat, ihat, rtol=1e-12)
+    au = rng.uniform(0.98, 1.02, 200)                     # per-point Sun distance, with points dropped
+    irr_au = irradiance_from_normalized(ihat * f_sun, r, sun_distance_au=au)
+    mask = np.arange(200) % 3 > 0
+    d = prepare(L, O, irradiance=irr_au, range_m=r, f_sun=f_sun, sun_distance_au=au, observable=mask)
+    assert np.allclose(d.ihat, ihat[mask], rtol=1e-12)
     obs = np.ones(200, bool)
     obs[:10] = False
     f2 = f_sun.copy()

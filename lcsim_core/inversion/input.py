@@ -114,11 +114,12 @@ def prepare(sun_body, obs_body, *, ihat=None, irradiance=None, range_m=None, f_s
         y2 = np.full(n, np.nan)
         s2 = None if sig is None else np.full(n, np.nan)
         k = keep
+        sd = np.broadcast_to(np.asarray(sun_distance_au, dtype=np.float64), (n,))
         if k.any():
             yk = np.maximum(y[k], 0.0)          # negative measured irradiance: noise around 0
-            y2[k] = normalized_from_irradiance(yk, r[k], sun_distance_au) / fs[k]
+            y2[k] = normalized_from_irradiance(yk, r[k], sd[k]) / fs[k]
             if sig is not None:
-                s2[k] = normalized_from_irradiance(np.abs(sig[k]), r[k], sun_distance_au) / fs[k]
+                s2[k] = normalized_from_irradiance(np.abs(sig[k]), r[k], sd[k]) / fs[k]
         y, sig = y2, s2
     else:
         y = np.where(keep, y / np.where(keep, fs, 1.0), np.nan)
