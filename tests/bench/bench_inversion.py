@@ -40,15 +40,14 @@ import astropy.units as u  # noqa: E402
 from astropy.time import Time  # noqa: E402
 
 from lcsim_core import attitude, ccd, constraints, observe, orbit, units  # noqa: E402
-from lcsim_core.brdf import Material, reflectance_matrix  # noqa: E402
+from lcsim_core.brdf import Material  # noqa: E402
 from lcsim_core.inversion import concavity as C  # noqa: E402
 from lcsim_core.inversion import metrics  # noqa: E402
-from lcsim_core.inversion.egi import EGI, design_matrix, fibonacci_sphere, fit_egi  # noqa: E402
 from lcsim_core.inversion.input import prepare  # noqa: E402
 from lcsim_core.inversion.noisy import invert_nights  # noqa: E402
 from lcsim_core.inversion.pipeline import THESIS_BRDF, LowObservabilityError, invert  # noqa: E402
 from lcsim_core.inversion.reconstruct import reconstruct  # noqa: E402
-from lcsim_core.inversion.resample import close_mean, merge  # noqa: E402
+from lcsim_core.inversion.resample import close_mean  # noqa: E402
 from lcsim_core.models import box_wing, load_model  # noqa: E402
 from lcsim_core.paths import TLE_DIR  # noqa: E402
 from lcsim_core.render import normalized_irradiance  # noqa: E402
