@@ -146,7 +146,7 @@ def _brdf(brdf):
     if brdf is None:
         return THESIS_BRDF()
     if isinstance(brdf, str):
-        from lcsim_core.night import parse_brdf
+        from lcsim_core.scene import parse_brdf
         return parse_brdf(brdf).brdf
     return getattr(brdf, "brdf", brdf)
 
@@ -352,7 +352,7 @@ def load_light_curves(sources, *, attitude=None, snr_limit: float | None = None,
         sources = [sources]
     att = attitude
     if isinstance(attitude, str):
-        from lcsim_core.night import attitude_quaternions, parse_attitude
+        from lcsim_core.scene import attitude_quaternions, parse_attitude
         spec = parse_attitude(attitude)
         if spec.kind == "nadir":
             raise InputError("a nadir attitude needs the orbit; give body-frame vectors or a quaternion column",
