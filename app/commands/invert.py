@@ -39,7 +39,7 @@ def register(subparsers) -> None:
     p.add_argument("--truth", default=None, metavar="MODEL|FILE", help="truth mesh to score against (IoU, Hausdorff)")
     p.add_argument("--candidates", type=int, default=2000, help="initial candidate normals (default 2000)")
     p.add_argument("--merge-angle-deg", default="auto",
-                   help="merge angle in degrees, or 'auto' (largest of 22.5, 18, 11.25, 7.5 meeting --residual-target)")
+                   help="merge angle in degrees, or 'auto' (largest of 22.5, 18, 11.25, 7.5, 5.6 meeting --residual-target)")
     p.add_argument("--residual-target", type=float, default=0.01, help="RMS / mean for 'auto' (default 0.01)")
     p.add_argument("--closure", choices=("auto", "mean", "nnls", "none"), default="auto",
                    help="mean correction (ERRATA 2.120), closure rows inside the NNLS, or auto (default: "

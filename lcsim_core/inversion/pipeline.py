@@ -50,7 +50,7 @@ class InversionConfig:
     per_cone: int = 100
     resample_budget: int | None = 2000   # cap on resampled candidates (per cone = min(per_cone, budget/nnz))
     merge_angle_rad: float | str = "auto"   # a number, or "auto": the largest of merge_angles_auto
-    merge_angles_auto: tuple = (np.pi / 8, np.pi / 10, np.pi / 16, np.pi / 24)   # whose residual <= target
+    merge_angles_auto: tuple = (np.pi / 8, np.pi / 10, np.pi / 16, np.pi / 24, np.pi / 32)  # residual <= target
     residual_target: float = 0.01       # RMS / mean Î for "auto" (else the least residual wins)
     resample: bool = True
     closure: str = "auto"               # "mean" (ERRATA 2.120), "nnls" (closure rows), "none", or

@@ -141,7 +141,7 @@ def section_a(geo):
 def section_b(geo, quick):
     say("## B. Fig 2.49: noiseless convex inversions (thesis settings)")
     say("2,000 Fibonacci candidates, cones pi/20 with 100 samples (capped at 2,000 resampled candidates in "
-        "all), merge angle: the largest of pi/8, pi/10, pi/16, pi/24 whose re-simulated residual is <= 1 % "
+        "all), merge angle: the largest of pi/8, pi/10, pi/16, pi/24, pi/32 whose re-simulated residual is <= 1 % "
         "('auto'), or pi/8 fixed (the thesis's); supports: exact-Hessian trust region, h0 = 1, <= 100 "
         "iterations. IoU: exact mesh booleans (manifold3d) after equal-volume scaling and centring; "
         "Hausdorff: 20,000 surface samples per mesh, relative to the truth's diameter.")
