@@ -1,18 +1,16 @@
-"""The Qt desktop planner (not built yet).
-
-`make app` runs this module. The planner window is a later issue; until then
-this entry point says so instead of pretending. The night planning itself is
-available from the command line: `lcsim night --help`.
-"""
+"""The Qt desk planner: ``make app`` (``python -m app.planner``) opens its window (app/qt)."""
 from __future__ import annotations
 
 import sys
 
 
-def main() -> int:
-    print("The Qt planner is not built yet; plan a night from the command line with: "
-          "lcsim night --help", file=sys.stderr)
-    return 0
+def main(argv=None) -> int:
+    try:
+        from app.qt.app import main as run
+    except ImportError as exc:  # PySide6 or pyqtgraph missing: say what to install
+        print(f"the Qt planner needs the 'app' extra (pip install -e '.[app]'): {exc}", file=sys.stderr)
+        return 2
+    return run(argv)
 
 
 if __name__ == "__main__":

@@ -1,0 +1,109 @@
+"""Workers: run a core call off the UI thread with progress and cancel.
+
+A :class:`Job` runs ``fn(task)`` on a :class:`~PySide6.QtCore.QThreadPool` thread;
+``task.report(stage, done, total, message)`` emits ``progress`` (queued to the UI thread),
+``task.check()`` raises :class:`Cancelled` once ``cancel()`` was asked, and the result or the
+error comes back through ``finished`` / ``failed`` on the UI thread. The same ``task`` is the
+``progress=`` callback of ``lcsim_core.night.simulate_night`` (it receives ``night.Progress``)
+and of the shared progress protocol (``ProgressEvent(stage, done, total, message)``): cancel is
+obeyed at the next report by raising from the callback.
+"""
+from __future__ import annotations
+
+import threading
+import traceback
+
+from PySide6.QtCore import QObject, QRunnable, QThreadPool, Signal
+
+
+class Cancelled(KeyboardInterrupt):
+    """The user cancelled the job (raised inside the worker at the next progress report).
+
+    A KeyboardInterrupt on purpose: core functions that keep their finished work on Ctrl-C
+    (``night.simulate_night`` raises ``SimulationInterrupted`` with the finished objects, files
+    intact) then do exactly the same on a cancel from the window."""
+
+
+try:  # the shared protocol, once it is on main
+    from lcsim_core.progress import Cancelled as _CoreCancelled  # type: ignore
+    CANCELLED = (Cancelled, _CoreCancelled)
+except Exception:  # noqa: BLE001 - absent until the contracts issue lands
+    CANCELLED = (Cancelled,)
+
+
+class _Signals(QObject):
+    progress = Signal(str, int, int, str)      # stage, done, total, message
+    finished = Signal(object)
+    failed = Signal(object, str)               # exception, traceback text
+    cancelled = Signal(object)                 # partial result or None
+
+
+class Task:
+    """What the worker function sees: ``report`` and ``check``; also callable as a progress callback."""
+
+    def __init__(self, signals: _Signals, cancel: threading.Event):
+        self._signals, self.cancel_event = signals, cancel
+        self.partial = None
+
+    def cancelled(self) -> bool:
+        return self.cancel_event.is_set()
+
+    def check(self) -> None:
+        if self.cancel_event.is_set():
+            raise Cancelled("cancelled by the user")
+
+    def report(self, stage: str, done: int = 0, total: int = 0, message: str = "") -> None:
+        self._signals.progress.emit(str(stage), int(done), int(total), str(message))
+        self.check()
+
+    def __call__(self, ev) -> None:
+        """A progress callback for core functions: night.Progress or progress.ProgressEvent."""
+        if hasattr(ev, "stage"):
+            self.report(ev.stage, ev.done, ev.total, getattr(ev, "message", ""))
+        elif hasattr(ev, "window"):
+            self.report(f"window {ev.window + 1}/{ev.n_windows}: {ev.name}", ev.done, ev.total,
+                        f"{ev.name} ({ev.satnum})")
+        else:
+            self.report(str(ev))
+
+
+class Job(QRunnable):
+    """One unit of long work. Connect to ``signals`` before :meth:`start`."""
+
+    def __init__(self, fn, name: str = "job"):
+        super().__init__()
+        self.setAutoDelete(False)
+        self.fn, self.name = fn, name
+        self.signals = _Signals()
+        self._cancel = threading.Event()
+        self.task = Task(self.signals, self._cancel)
+        self.done = threading.Event()
+
+    def cancel(self) -> None:
+        self._cancel.set()
+
+    def run(self) -> None:  # worker thread
+        try:
+            result = self.fn(self.task)
+        except CANCELLED:
+            self.signals.cancelled.emit(self.task.partial)
+        except KeyboardInterrupt as exc:  # night.SimulationInterrupted carries the finished part
+            self.signals.cancelled.emit(getattr(exc, "result", self.task.partial))
+        except BaseException as exc:  # noqa: BLE001 - every error goes to the window
+            if _is_cancel(exc):
+                self.signals.cancelled.emit(getattr(exc, "result", self.task.partial))
+            else:
+                self.signals.failed.emit(exc, traceback.format_exc())
+        else:
+            self.signals.finished.emit(result)
+        finally:
+            self.done.set()
+
+    def start(self, pool: QThreadPool | None = None) -> "Job":
+        (pool or QThreadPool.globalInstance()).start(self)
+        return self
+
+
+def _is_cancel(exc: BaseException) -> bool:
+    c = exc.__cause__ or exc.__context__
+    return isinstance(c, CANCELLED) or isinstance(exc, CANCELLED)

@@ -1,0 +1,216 @@
+"""Photometry: a folder of FITS frames (real or simulated) and a TLE -> lcsim_core.photometry.process_night
+in a worker with progress; the image with detections, the identified object and its aperture; the
+measured light curve over the prediction (the Simulate tab's) with residuals."""
+from __future__ import annotations
+
+import tempfile
+from pathlib import Path
+
+import numpy as np
+import pyqtgraph as pg
+from PySide6.QtCore import Qt
+from PySide6.QtGui import QColor
+from PySide6.QtWidgets import (QFileDialog, QHBoxLayout, QLabel, QLineEdit, QPushButton, QSplitter, QVBoxLayout,
+                               QWidget)
+
+from . import plots
+from .frame_view import FrameView, stretch
+from .night_view import _table
+from .tablemodel import RowsModel
+
+ROW_COLS = ["frame", "t_mid", "x", "y", "mag", "mag_err", "calibration", "n_zp_stars", "confidence", "flag_names", "note"]
+FITS_GLOBS = ("*.fits", "*.fit", "*.fts", "*.fits.gz")
+
+
+def frame_paths(folder) -> list[Path]:
+    d = Path(folder)
+    return sorted({p for g in FITS_GLOBS for p in d.glob(g)})
+
+
+def run_photometry(paths, tle, station, out_path, task):
+    """Worker: process_night one frame at a time (so progress and cancel act between frames; each call
+    is the pipeline itself, bad frames become bad_frame rows), then the image overlays of each frame."""
+    from astropy.table import vstack
+
+    from lcsim_core.io import write_table
+    from lcsim_core.photometry import PhotometryConfig, process_night
+    from lcsim_core.photometry.background import estimate_background
+    from lcsim_core.photometry.detect import detect_sources
+    from lcsim_core.photometry.fitsframe import read_frame
+
+    cfg = PhotometryConfig()
+    parts, views = [], []
+    tmp = Path(tempfile.mkdtemp(prefix="lcsim-phot-"))
+    for i, p in enumerate(paths):
+        task.report("photometry", i, len(paths), Path(p).name)
+        parts.append(process_night([p], tmp / f"{i}.ecsv", tle=tle, station=station, config=cfg))
+        row = parts[-1][0]
+        view = dict(path=str(p), ok=not str(row["note"]).startswith(("InputError", "OSError")) or np.isfinite(row["x"]))
+        try:
+            fr = read_frame(p, station=station)
+            bkg = estimate_background(fr.data, box=cfg.mesh_px)
+            fwhm = float(row["fwhm_px"]) if np.isfinite(row["fwhm_px"]) else cfg.default_fwhm_px
+            src = detect_sources(fr.data, bkg, fwhm / 2.3548, nsigma=cfg.detect_nsigma, min_area=cfg.min_area)
+            view.update(data=fr.data, display=stretch(fr.data), wcs=fr.wcs, det=(np.asarray(src.x), np.asarray(src.y)),
+                        aperture=(float(row["x"]), float(row["y"]), cfg.aperture_fwhm * fwhm)
+                        if np.isfinite(row["x"]) else None)
+        except Exception as exc:  # noqa: BLE001 - the row already says why the frame is bad
+            view.update(data=None, error=f"{type(exc).__name__}: {exc}")
+        views.append(view)
+    task.report("photometry", len(paths), len(paths))
+    table = vstack(parts) if parts else None
+    if table is not None and out_path is not None:
+        write_table(table, out_path)
+    return table, views
+
+
+class PhotometryView(QWidget):
+    def __init__(self, window):
+        super().__init__()
+        self.win = window
+        self.table = None
+        self.views = []
+        self.folder = QLineEdit()
+        self.folder.setPlaceholderText("folder of FITS frames")
+        self.folder_btn = QPushButton("Frames folder…")
+        self.tle = QLineEdit()
+        self.tle.setPlaceholderText("TLE file (default: the current catalogue)")
+        self.tle_btn = QPushButton("TLE…")
+        self.run_btn = QPushButton("Extract photometry")
+        self.run_btn.setObjectName("phot_run")
+        self.status = QLabel("Open a folder of frames (a simulation's frames/ folder works).")
+        self.status.setWordWrap(True)
+        self.status.setObjectName("phot_status")
+        top = QHBoxLayout()
+        for w in (self.folder, self.folder_btn, self.tle, self.tle_btn, self.run_btn):
+            top.addWidget(w)
+        self.model = RowsModel(ROW_COLS)
+        self.rows = _table(self.model)
+        self.rows.setObjectName("phot_table")
+        self.rows.clicked.connect(lambda ix: self.show_frame(ix.row()))
+        self.frame_view = FrameView()
+        self.lc = pg.PlotWidget(axisItems={"bottom": plots.time_axis()})
+        self.lc.setLabel("left", "magnitude")
+        self.lc.invertY(True)
+        self.res = pg.PlotWidget(axisItems={"bottom": plots.time_axis()})
+        self.res.setLabel("left", "measured − predicted (mag)")
+        self.res.setXLink(self.lc)
+        right = QSplitter(Qt.Vertical)
+        right.addWidget(self.lc)
+        right.addWidget(self.res)
+        right.addWidget(self.rows)
+        split = QSplitter(Qt.Horizontal)
+        split.addWidget(self.frame_view)
+        split.addWidget(right)
+        lay = QVBoxLayout(self)
+        lay.addLayout(top)
+        lay.addWidget(self.status)
+        lay.addWidget(split, 1)
+        self.folder_btn.clicked.connect(self._pick_folder)
+        self.tle_btn.clicked.connect(self._pick_tle)
+        self.run_btn.clicked.connect(lambda: self.start())
+        last = self.win.settings.value("frames_folder")
+        if last:
+            self.folder.setText(str(last))
+
+    def _pick_folder(self):
+        d = QFileDialog.getExistingDirectory(self, "Frames folder", self.folder.text())
+        if d:
+            self.folder.setText(d)
+
+    def _pick_tle(self):
+        path, _ = QFileDialog.getOpenFileName(self, "TLE file", "", "TLE (*.tle *.txt);;All files (*)")
+        if path:
+            self.tle.setText(path)
+
+    def start(self, folder=None, tle=None):
+        folder = folder or self.folder.text().strip()
+        if folder:
+            self.folder.setText(str(folder))
+        paths = frame_paths(folder) if folder and Path(folder).is_dir() else []
+        if not paths:
+            self.win.errors.report(f"no FITS frames in {folder or '(no folder chosen)'}")
+            return None
+        self.win.settings.setValue("frames_folder", str(folder))
+        tle = tle or self.tle.text().strip() or self.win.station_view.catalog
+        station = self.win.station_view.station
+        out = Path(folder) / "photometry.ecsv" if Path(folder).is_dir() else None
+        try:
+            import os
+            if out is not None and not os.access(folder, os.W_OK):
+                out = None
+        except OSError:
+            out = None
+        self.run_btn.setEnabled(False)
+        self.status.setText(f"measuring {len(paths)} frame(s)…")
+        return self.win.run_job(lambda task: run_photometry(paths, tle, station, out, task), "photometry",
+                                on_done=self._done, on_end=lambda: self.run_btn.setEnabled(True),
+                                on_progress=lambda s, d, t, m: self.status.setText(f"{s} {d}/{t}: {m}"))
+
+    def _done(self, out):
+        table, views = out
+        self.table, self.views = table, views
+        colors = {i: QColor(255, 220, 220) for i, r in enumerate(table) if int(r["flags"]) & 64 or not np.isfinite(r["mag"])}
+        self.model.set_table(table, ROW_COLS, colors)
+        n_bad = int(sum(1 for v in views if v.get("data") is None))
+        n_ok = int(np.sum(np.isfinite(np.asarray(table["mag"], float))))
+        notes = [f"{r['frame']}: {r['note']}" for r in table if r["note"]]
+        self.status.setText(f"{len(table)} frame(s): {n_ok} measured, {n_bad} unreadable"
+                            + ("".join(f"<br>{n}" for n in notes[:5])))
+        self._plot()
+        first = next((i for i, v in enumerate(views) if v.get("data") is not None), None)
+        if first is not None:
+            self.show_frame(first)
+        for n in notes:
+            if "Error" in n:
+                self.win.log("photometry: " + n)
+
+    def _plot(self):
+        lc, rs = self.lc.getPlotItem(), self.res.getPlotItem()
+        lc.clear()
+        rs.clear()
+        plots.fresh_legend(lc)
+        t = self.table
+        ok = np.isfinite(np.asarray(t["mag"], float))
+        if not ok.any():
+            return
+        from astropy.time import Time
+        x = Time(list(t["t_mid"][ok]), scale="utc").unix
+        mag = np.asarray(t["mag"], float)[ok]
+        err = np.nan_to_num(np.asarray(t["mag_err"], float)[ok])
+        lc.addItem(pg.ErrorBarItem(x=x, y=mag, height=2 * err, pen=pg.mkPen((60, 60, 60))))
+        lc.plot(x, mag, pen=None, symbol="o", symbolSize=6, symbolBrush=(20, 90, 200), name="measured")
+        pred = self._prediction()
+        if pred is not None:
+            px, pm = pred
+            lc.plot(px, pm, pen=pg.mkPen((200, 60, 0)), name="predicted (Simulate tab, noise-free)")
+            inside = (x >= px.min()) & (x <= px.max())
+            if inside.any():
+                r = mag[inside] - np.interp(x[inside], px, pm)
+                rs.addItem(pg.InfiniteLine(pos=0, angle=0, pen=pg.mkPen((150, 150, 150))))
+                rs.addItem(pg.ErrorBarItem(x=x[inside], y=r, height=2 * err[inside], pen=pg.mkPen((60, 60, 60))))
+                rs.plot(x[inside], r, pen=None, symbol="o", symbolSize=6, symbolBrush=(20, 90, 200))
+
+    def _prediction(self):
+        res = getattr(self.win.simulate_view, "result", None)
+        if res is None or not res.objects:
+            return None
+        t = res.objects[0].table
+        col = "magnitude_true" if "magnitude_true" in t.colnames else "magnitude"
+        m = np.asarray(t[col], float)
+        ok = np.isfinite(m)
+        if not ok.any():
+            return None
+        return np.asarray(t["time"].unix)[ok], m[ok]
+
+    def show_frame(self, i):
+        if not (0 <= i < len(self.views)):
+            return
+        v = self.views[i]
+        if v.get("data") is None:
+            self.frame_view.title.setText(f"{Path(v['path']).name}: cannot be shown ({v.get('error', '')})")
+            return
+        ap = v.get("aperture")
+        self.frame_view.set_frame(v["data"], v["display"], v["wcs"],
+                                  title=f"{Path(v['path']).name} (□ detections, + object, ○ aperture)",
+                                  detections_xy=v["det"], object_xy=ap[:2] if ap else None, aperture=ap)
