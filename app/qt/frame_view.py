@@ -11,8 +11,8 @@ def stretch(data: np.ndarray) -> np.ndarray:
     """zscale limits, then asinh (astropy.visualization), as float32 in [0, 1] for display."""
     from astropy.visualization import AsinhStretch, ImageNormalize, ZScaleInterval
     norm = ImageNormalize(data, interval=ZScaleInterval(), stretch=AsinhStretch(), clip=True)
-    return np.asarray(norm(data), dtype=np.float32).filled(0) if np.ma.isMaskedArray(norm(data)) else \
-        np.asarray(norm(data), dtype=np.float32)
+    out = norm(data)
+    return np.asarray(np.ma.filled(out, 0.0) if np.ma.isMaskedArray(out) else out, dtype=np.float32)
 
 
 class FrameView(QWidget):

@@ -107,3 +107,48 @@ class Job(QRunnable):
 def _is_cancel(exc: BaseException) -> bool:
     c = exc.__cause__ or exc.__context__
     return isinstance(c, CANCELLED) or isinstance(exc, CANCELLED)
+
+
+class _OneThread:
+    """A single Python thread that lives as long as the process and runs jobs in order
+    (QThreadPool does not promise the same thread twice, even with one thread and no expiry)."""
+
+    def __init__(self, name):
+        import queue
+        self._q = queue.Queue()
+        self._idle = threading.Event()
+        self._idle.set()
+        self._t = threading.Thread(target=self._loop, name=name, daemon=True)
+        self._t.start()
+
+    def _loop(self):
+        while True:
+            job = self._q.get()
+            self._idle.clear()
+            try:
+                job.run()
+            finally:
+                if self._q.empty():
+                    self._idle.set()
+
+    def start(self, job):
+        self._idle.clear()
+        self._q.put(job)
+
+    def waitForDone(self, ms: int = -1) -> bool:
+        return self._idle.wait(None if ms < 0 else ms / 1000.0)
+
+
+_GL_POOL = None
+
+
+def gl_pool() -> _OneThread:
+    """One long-lived worker thread for everything that renders with OpenGL (the simulation).
+
+    ``lcsim_core.render`` keeps one moderngl/EGL context for the process, and an EGL context is
+    current on the thread that made it: a simulation on another thread fails with 'cannot create
+    buffer'. So every simulation runs on this one thread."""
+    global _GL_POOL
+    if _GL_POOL is None:
+        _GL_POOL = _OneThread("lcsim-gl")
+    return _GL_POOL

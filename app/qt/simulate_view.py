@@ -14,6 +14,7 @@ from PySide6.QtWidgets import (QComboBox, QFileDialog, QFormLayout, QHBoxLayout,
 
 from . import plots
 from .frame_view import FrameView, stretch
+from .jobs import gl_pool
 
 ALL_WINDOWS = "__all__"
 
@@ -201,7 +202,8 @@ class SimulateView(QWidget):
         self.cancel_btn.setEnabled(True)
         self.status.setText(f"simulating into {out} …")
         self.job = self.win.run_job(lambda task: run_simulation(*args, task), "simulate", on_done=self._done,
-                                    on_cancel=self._cancelled, on_end=self._end, on_progress=self._progress)
+                                    on_cancel=self._cancelled, on_end=self._end, on_progress=self._progress,
+                                    pool=gl_pool())
         return self.job
 
     def cancel(self):

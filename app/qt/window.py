@@ -144,7 +144,7 @@ class MainWindow(QMainWindow):
         self.log("ERROR: " + text)
 
     # ---------------------------------------------------------------- jobs
-    def run_job(self, fn, name, on_done=None, on_end=None, on_cancel=None, on_progress=None) -> Job:
+    def run_job(self, fn, name, on_done=None, on_end=None, on_cancel=None, on_progress=None, pool=None) -> Job:
         job = Job(fn, name)
         self.jobs.append(job)
         self.progress.setRange(0, 0)
@@ -196,7 +196,7 @@ class MainWindow(QMainWindow):
         job.signals.finished.connect(done)
         job.signals.failed.connect(failed)
         job.signals.cancelled.connect(cancelled)
-        job.start(self.pool)
+        job.start(pool or self.pool)
         return job
 
     def cancel_jobs(self):
@@ -211,4 +211,6 @@ class MainWindow(QMainWindow):
         self.cancel_jobs()
         self.mount_view.shutdown()
         self.pool.waitForDone(5000)
+        from .jobs import gl_pool
+        gl_pool().waitForDone(5000)
         super().closeEvent(ev)
