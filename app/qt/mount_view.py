@@ -230,8 +230,9 @@ class MountView(QWidget):
                     start_unix = time.time()
             self.stop_simulator()
             self.clock = ScaledClock(start_unix, float(scale or self.scale.value()))
-            slew = self.station.mount.slew_rate_deg_s if self.station.mount is not None else None
-            self.sim = MountSimulator(Site.from_station(self.station), self.clock, slew_rate_deg_s=slew, **sim_kw)
+            if self.station.mount is not None:
+                sim_kw.setdefault("slew_rate_deg_s", self.station.mount.slew_rate_deg_s)
+            self.sim = MountSimulator(Site.from_station(self.station), self.clock, **sim_kw)
             port = self.sim.start()
         except Exception as exc:  # noqa: BLE001
             self.win.errors.report(exc)

@@ -27,7 +27,7 @@ def frame_paths(folder) -> list[Path]:
     return sorted({p for g in FITS_GLOBS for p in d.glob(g)})
 
 
-def run_photometry(paths, tle, station, out_path, task):
+def run_photometry(paths, tle, station, out_path, task, satnum=None):
     """Worker: process_night one frame at a time (so progress and cancel act between frames; each call
     is the pipeline itself, bad frames become bad_frame rows), then the image overlays of each frame."""
     from astropy.table import vstack
@@ -43,7 +43,8 @@ def run_photometry(paths, tle, station, out_path, task):
     tmp = Path(tempfile.mkdtemp(prefix="lcsim-phot-"))
     for i, p in enumerate(paths):
         task.report("photometry", i, len(paths), Path(p).name)
-        parts.append(process_night([p], tmp / f"{i}.ecsv", tle=tle, station=station, config=cfg))
+        parts.append(process_night([p], tmp / f"{i}.ecsv", tle=tle, satnum=satnum, station=station,
+                                   config=cfg))
         row = parts[-1][0]
         view = dict(path=str(p), ok=not str(row["note"]).startswith(("InputError", "OSError")) or np.isfinite(row["x"]))
         try:
@@ -76,13 +77,15 @@ class PhotometryView(QWidget):
         self.tle = QLineEdit()
         self.tle.setPlaceholderText("TLE file (default: the current catalogue)")
         self.tle_btn = QPushButton("TLE…")
+        self.object = QLineEdit()
+        self.object.setPlaceholderText("object: NORAD number (needed when the TLE file holds several)")
         self.run_btn = QPushButton("Extract photometry")
         self.run_btn.setObjectName("phot_run")
         self.status = QLabel("Open a folder of frames (a simulation's frames/ folder works).")
         self.status.setWordWrap(True)
         self.status.setObjectName("phot_status")
         top = QHBoxLayout()
-        for w in (self.folder, self.folder_btn, self.tle, self.tle_btn, self.run_btn):
+        for w in (self.folder, self.folder_btn, self.tle, self.tle_btn, self.object, self.run_btn):
             top.addWidget(w)
         self.model = RowsModel(ROW_COLS)
         self.rows = _table(self.model)
@@ -123,7 +126,7 @@ class PhotometryView(QWidget):
         if path:
             self.tle.setText(path)
 
-    def start(self, folder=None, tle=None):
+    def start(self, folder=None, tle=None, satnum=None):
         folder = folder or self.folder.text().strip()
         if folder:
             self.folder.setText(str(folder))
@@ -133,6 +136,14 @@ class PhotometryView(QWidget):
             return None
         self.win.settings.setValue("frames_folder", str(folder))
         tle = tle or self.tle.text().strip() or self.win.station_view.catalog
+        if satnum is not None:
+            self.object.setText(str(satnum))
+        txt = self.object.text().strip()
+        try:
+            satnum = int(txt) if txt else None
+        except ValueError:
+            self.win.errors.report(f"object {txt!r}: give the NORAD catalogue number")
+            return None
         station = self.win.station_view.station
         out = Path(folder) / "photometry.ecsv" if Path(folder).is_dir() else None
         try:
@@ -143,7 +154,7 @@ class PhotometryView(QWidget):
             out = None
         self.run_btn.setEnabled(False)
         self.status.setText(f"measuring {len(paths)} frame(s)…")
-        return self.win.run_job(lambda task: run_photometry(paths, tle, station, out, task), "photometry",
+        return self.win.run_job(lambda task: run_photometry(paths, tle, station, out, task, satnum), "photometry",
                                 on_done=self._done, on_end=lambda: self.run_btn.setEnabled(True),
                                 on_progress=lambda s, d, t, m: self.status.setText(f"{s} {d}/{t}: {m}"))
 
