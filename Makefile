@@ -7,7 +7,7 @@ OUT    ?= results/night
 export QT_QPA_PLATFORM ?= offscreen
 export MPLBACKEND ?= Agg
 
-.PHONY: night test bench app clean venv
+.PHONY: night test bench app screenshots clean venv
 
 venv: $(STAMP)
 
@@ -26,8 +26,11 @@ test: $(STAMP)   ## the pytest suite (no GPU, no display, no network)
 bench: $(STAMP)  ## benchmarks: run time against error, figures in tests/bench/RESULTS.md
 	$(PY) tests/bench/run_all.py
 
-app: $(STAMP)    ## the Qt desktop planner
-	$(PY) -m app.planner
+app: $(STAMP)    ## the Qt desktop planner (on your display: the offscreen default above is for tests only)
+	$(if $(filter file,$(origin QT_QPA_PLATFORM)),env -u QT_QPA_PLATFORM) $(PY) -m app.planner
+
+screenshots: $(STAMP)  ## a PNG of each desk-app view in docs/screenshots/ (under Xvfb)
+	PY=$(PY) sh scripts/screenshots.sh
 
 clean:
 	rm -rf $(VENV) results build *.egg-info

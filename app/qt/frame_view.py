@@ -28,7 +28,7 @@ class FrameView(QWidget):
                                         name="catalogue stars")
         self.detections = pg.ScatterPlotItem(symbol="s", size=10, pen=pg.mkPen((255, 140, 0), width=1), brush=None,
                                              name="detections")
-        self.obj = pg.ScatterPlotItem(symbol="+", size=28, pen=pg.mkPen((255, 0, 0), width=2), brush=None,
+        self.obj = pg.ScatterPlotItem(symbol="o", size=26, pen=pg.mkPen((255, 0, 0), width=2), brush=None,
                                       name="object")
         self.aperture = pg.PlotDataItem(pen=pg.mkPen((0, 220, 0), width=1.5), name="aperture")
         for it in (self.stars, self.detections, self.obj, self.aperture):

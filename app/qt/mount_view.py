@@ -178,7 +178,7 @@ class MountView(QWidget):
         self.goto_radec_btn.clicked.connect(self._goto_radec)
         self.track_btn.clicked.connect(lambda: self._op("track", lambda m: m.set_tracking(
             "sidereal", override_sun=self.override.isChecked())))
-        self.park_btn.clicked.connect(lambda: self._op("park", lambda m: m.park(wait=False)))
+        self.park_btn.clicked.connect(lambda: self._op("park", lambda m: m.park(wait=True)))
         self.unpark_btn.clicked.connect(lambda: self._op("unpark", lambda m: m.unpark(
             override_sun=self.override.isChecked())))
         self.stop_btn.clicked.connect(self.stop)
@@ -230,6 +230,7 @@ class MountView(QWidget):
                     start_unix = time.time()
             self.stop_simulator()
             self.clock = ScaledClock(start_unix, float(scale or self.scale.value()))
+            self.scale.setValue(self.clock.scale)
             if self.station.mount is not None:
                 sim_kw.setdefault("slew_rate_deg_s", self.station.mount.slew_rate_deg_s)
             self.sim = MountSimulator(Site.from_station(self.station), self.clock, **sim_kw)
@@ -334,7 +335,7 @@ class MountView(QWidget):
 
     def goto_altaz(self, az_deg: float, el_deg: float):
         ov = self.override.isChecked()
-        return self._op("goto az/el", lambda m: m.goto_altaz(math.radians(az_deg), math.radians(el_deg), wait=False,
+        return self._op("goto az/el", lambda m: m.goto_altaz(math.radians(az_deg), math.radians(el_deg), wait=True,
                                                              override_sun=ov))
 
     def _goto_radec(self):
@@ -346,7 +347,7 @@ class MountView(QWidget):
             self.win.errors.report(f"RA/Dec not readable: {exc}")
             return None
         ov = self.override.isChecked()
-        return self._op("goto RA/Dec", lambda m: m.goto(float(ra), float(dec), "icrs", wait=False, override_sun=ov))
+        return self._op("goto RA/Dec", lambda m: m.goto(float(ra), float(dec), "icrs", wait=True, override_sun=ov))
 
     def stop(self):
         """Stop now, on its own thread (not queued behind a running schedule)."""

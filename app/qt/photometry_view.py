@@ -223,5 +223,5 @@ class PhotometryView(QWidget):
             return
         ap = v.get("aperture")
         self.frame_view.set_frame(v["data"], v["display"], v["wcs"],
-                                  title=f"{Path(v['path']).name} (□ detections, + object, ○ aperture)",
+                                  title=f"{Path(v['path']).name} (□ detections, red ○ object, green ○ aperture)",
                                   detections_xy=v["det"], object_xy=ap[:2] if ap else None, aperture=ap)

@@ -282,4 +282,4 @@ class SimulateView(QWidget):
         h = f["header"]
         obj = (float(h["OBJX"]), float(h["OBJY"])) if "OBJX" in h and "OBJY" in h else None
         self.frame_view.set_frame(f["data"], f["display"], f["wcs"], title=f"{f['name']}: {Path(f['path']).name} "
-                                  "(zscale + asinh; + object, ○ Gaia stars)", stars_xy=f["stars"], object_xy=obj)
+                                  "(zscale + asinh; red ○ object, blue ○ Gaia stars)", stars_xy=f["stars"], object_xy=obj)
