@@ -59,6 +59,7 @@ def test_schedule_from_the_window_and_export(qtbot, tmp_path):
         c = sv.schedule.conflicts[0]
         win.station_view.set_priority(c["satnum"], 10)
         sv.build()
+        wait_jobs(qtbot, win, 60)
         assert any(o.satnum == c["satnum"] for o in sv.schedule.observations)
 
 

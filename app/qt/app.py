@@ -17,4 +17,6 @@ def main(argv=None) -> int:
     win = MainWindow(errors=errors)
     win.restore()
     win.show()
+    from .procworker import worker
+    app.aboutToQuit.connect(lambda: worker().stop())
     return app.exec()

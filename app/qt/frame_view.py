@@ -8,11 +8,13 @@ from PySide6.QtWidgets import QLabel, QVBoxLayout, QWidget
 
 
 def stretch(data: np.ndarray) -> np.ndarray:
-    """zscale limits, then asinh (astropy.visualization), as float32 in [0, 1] for display."""
+    """zscale limits, then asinh (astropy.visualization), as 8-bit grey levels for display."""
     from astropy.visualization import AsinhStretch, ImageNormalize, ZScaleInterval
     norm = ImageNormalize(data, interval=ZScaleInterval(), stretch=AsinhStretch(), clip=True)
     out = norm(data)
-    return np.asarray(np.ma.filled(out, 0.0) if np.ma.isMaskedArray(out) else out, dtype=np.float32)
+    out = np.asarray(np.ma.filled(out, 0.0) if np.ma.isMaskedArray(out) else out, dtype=np.float32)
+    # 8-bit for the screen (computed in the worker): Qt then shows it without a per-pixel pass on the UI thread
+    return np.round(out * 255.0).astype(np.uint8)
 
 
 class FrameView(QWidget):
@@ -52,7 +54,7 @@ class FrameView(QWidget):
     def set_frame(self, data, display, wcs, title="", stars_xy=None, object_xy=None, detections_xy=None,
                   aperture=None):
         self.data, self.wcs = data, wcs
-        self.image.setImage(display, levels=(0.0, 1.0), autoLevels=False)
+        self.image.setImage(display, levels=(0, 255) if display.dtype == np.uint8 else (0.0, 1.0), autoLevels=False)
         self.stars.setData(*(stars_xy if stars_xy is not None else ([], [])))
         self.detections.setData(*(detections_xy if detections_xy is not None else ([], [])))
         self.obj.setData(*([[object_xy[0]], [object_xy[1]]] if object_xy is not None else ([], [])))

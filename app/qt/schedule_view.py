@@ -77,22 +77,28 @@ class ScheduleView(QWidget):
         self.build()
 
     def build(self):
+        """Build the schedule (lcsim_core.schedule) in a worker; the view fills in when it is done."""
         if self.result is None:
             self.win.errors.report("plan the night first (Night tab)")
             return None
         from lcsim_core import schedule as S
-        st = self.result.plan.station
-        try:
+        result = self.result
+        st = result.plan.station
+        prio = dict(self.win.station_view.priorities)
+        mn, mx = float(self.min_dwell.value()), float(self.max_dwell.value()) or None
+
+        def work(task):
             rate, settle, notes = S.mount_timing(st)
-            mx = float(self.max_dwell.value()) or None
-            self.schedule = S.greedy_schedule(self.result.plan.windows, S.catalog_pointing(self.result.catalog, st),
-                                              priorities=dict(self.win.station_view.priorities),
-                                              slew_rate_deg_s=rate, settle_s=settle,
-                                              min_dwell_s=float(self.min_dwell.value()), max_dwell_s=mx, notes=notes)
-        except Exception as exc:  # noqa: BLE001
-            self.win.errors.report(exc)
-            return None
-        sc = self.schedule
+            return S.greedy_schedule(result.plan.windows, S.catalog_pointing(result.catalog, st), priorities=prio,
+                                     slew_rate_deg_s=rate, settle_s=settle, min_dwell_s=mn, max_dwell_s=mx,
+                                     notes=notes)
+        self.build_btn.setEnabled(False)
+        self.note.setText("building the schedule…")
+        return self.win.run_job(work, "schedule", on_done=self.show_schedule,
+                                on_end=lambda: self.build_btn.setEnabled(True))
+
+    def show_schedule(self, sc):
+        self.schedule = sc
         self.model.set_table(sc.table(), SCHED_COLS)
         self.conf_model.set_rows(CONFLICT_COLS, [[c[k] for k in CONFLICT_COLS] for c in sc.conflicts],
                                  {i: QColor(255, 210, 210) if c["dropped"] else QColor(255, 240, 200)

@@ -14,26 +14,39 @@ from PySide6.QtWidgets import (QComboBox, QFileDialog, QFormLayout, QHBoxLayout,
 
 from . import plots
 from .frame_view import FrameView, stretch
-from .jobs import gl_pool
 
 ALL_WINDOWS = "__all__"
 
 
+def simulate(plan, catalog, station, choice, model, brdf, attitude, frames, max_exposures, max_objects, seed, out_dir,
+             progress=None):
+    """One window (choice = window row) or every planned window (ALL_WINDOWS): lcsim_core.night.simulate_night.
+    Runs in the worker process (:mod:`app.qt.procworker`)."""
+    from lcsim_core.night import simulate_night
+    from lcsim_core.orbit import Catalog
+    if isinstance(catalog, str):
+        catalog = Catalog.from_text(catalog)
+    kw = dict(model=model or None, brdf=brdf or None, attitude=attitude or None, frames=int(frames),
+              rng=np.random.default_rng(int(seed)), progress=progress, out_dir=out_dir,
+              max_exposures=int(max_exposures) or None)
+    if choice == ALL_WINDOWS:
+        return simulate_night(plan, station, catalog=catalog, max_objects=int(max_objects) or None, **kw)
+    w = plan.windows[int(choice)]
+    return simulate_night(catalog.select([int(w["satnum"])]), station, start=w["start"], stop=w["end"], **kw)
+
+
 def run_simulation(plan_result, choice, model, brdf, attitude, frames, max_exposures, max_objects, seed, out_dir,
                    task):
-    """The worker: one window (choice = window row) or every planned window (ALL_WINDOWS)."""
-    from lcsim_core.night import simulate_night
-    from lcsim_core.night import SimulationInterrupted  # noqa: F401  (raised through on cancel)
-    p, cat, st = plan_result.plan, plan_result.catalog, plan_result.plan.station
-    kw = dict(model=model or None, brdf=brdf or None, attitude=attitude or None, frames=int(frames),
-              rng=np.random.default_rng(int(seed)), progress=task, out_dir=out_dir,
-              max_exposures=int(max_exposures) or None)
+    """The pool-thread side: the simulation in the worker process, then its frames read for display."""
+    from .procworker import worker
     task.report("scene", 0, 0, "setting up")
-    if choice == ALL_WINDOWS:
-        res = simulate_night(p, st, catalog=cat, max_objects=int(max_objects) or None, **kw)
-    else:
-        w = p.windows[int(choice)]
-        res = simulate_night(cat.select([int(w["satnum"])]), st, start=w["start"], stop=w["end"], **kw)
+    p = plan_result.plan
+    # the catalogue travels as its own element lines (sgp4's Satrec objects do not pickle)
+    lines = "\n".join(x for o in plan_result.catalog.objects for t in o.tles
+                      for x in ((t.name,) if t.name else ()) + (t.line1, t.line2))
+    args = (p, lines, p.station, choice, model, brdf, attitude, frames, max_exposures, max_objects,
+            seed, str(out_dir))
+    res = worker().call("app.qt.simulate_view.simulate", args, task)
     task.report("frames", 0, 0, "reading frames")
     return res, load_frames(res, task)
 
@@ -158,15 +171,24 @@ class SimulateView(QWidget):
         self.cancel_btn.clicked.connect(self.cancel)
         self.obj_btn.clicked.connect(self._pick_obj)
         self.frame_box.currentIndexChanged.connect(self._show_frame)
-        self._fill_models()
-
-    def _fill_models(self):
-        from lcsim_core.night import bundled_models
-        self.model_box.clear()
         self.model_box.addItem("default (by object kind)", "")
         self.model_box.addItem("box_wing (Sun-tracking panels)", "box_wing")
-        for m in bundled_models():
-            self.model_box.addItem(m, m)
+
+    def warm_up(self):
+        """Import the simulation chain (lcsim_core.night: trimesh, scipy, moderngl; seconds cold) in a worker
+        after the window is up, then list the bundled models: the start stays fast and the UI never waits."""
+        def load(task):
+            from .procworker import worker
+            worker().start()                         # the simulation process imports in parallel
+            from lcsim_core.night import bundled_models
+            return bundled_models()
+        return self.win.run_job(load, "loading the simulation modules", on_done=self._fill_models)
+
+    def _fill_models(self, names):
+        have = {self.model_box.itemData(i) for i in range(self.model_box.count())}
+        for m in names:
+            if m not in have:
+                self.model_box.addItem(m, m)
 
     def _pick_obj(self):
         path, _ = QFileDialog.getOpenFileName(self, "Model", "", "Wavefront OBJ (*.obj)")
@@ -202,8 +224,7 @@ class SimulateView(QWidget):
         self.cancel_btn.setEnabled(True)
         self.status.setText(f"simulating into {out} …")
         self.job = self.win.run_job(lambda task: run_simulation(*args, task), "simulate", on_done=self._done,
-                                    on_cancel=self._cancelled, on_end=self._end, on_progress=self._progress,
-                                    pool=gl_pool())
+                                    on_cancel=self._cancelled, on_end=self._end, on_progress=self._progress)
         return self.job
 
     def cancel(self):

@@ -114,6 +114,7 @@ class MainWindow(QMainWindow):
             except (TypeError, ValueError):
                 pass
         self.tabs.currentChanged.connect(lambda i: self.settings.setValue("tab", int(i)))
+        self.simulate_view.warm_up()
 
     def _shortcuts(self):
         def add(seq, fn, text):
@@ -211,6 +212,5 @@ class MainWindow(QMainWindow):
         self.cancel_jobs()
         self.mount_view.shutdown()
         self.pool.waitForDone(5000)
-        from .jobs import gl_pool
-        gl_pool().waitForDone(5000)
+        # the simulation process (app.qt.procworker) stays for the process's life: app.py stops it at quit
         super().closeEvent(ev)
