@@ -90,7 +90,9 @@ class Job(QRunnable):
         except KeyboardInterrupt as exc:  # night.SimulationInterrupted carries the finished part
             self.signals.cancelled.emit(getattr(exc, "result", self.task.partial))
         except BaseException as exc:  # noqa: BLE001 - every error goes to the window
-            if _is_cancel(exc):
+            if _is_interrupted(exc):                 # lcsim_core.progress.Interrupted: partial result kept
+                self.signals.cancelled.emit(exc.result)
+            elif _is_cancel(exc):
                 self.signals.cancelled.emit(getattr(exc, "result", self.task.partial))
             else:
                 self.signals.failed.emit(exc, traceback.format_exc())
@@ -102,6 +104,14 @@ class Job(QRunnable):
     def start(self, pool: QThreadPool | None = None) -> "Job":
         (pool or QThreadPool.globalInstance()).start(self)
         return self
+
+
+def _is_interrupted(exc: BaseException) -> bool:
+    try:
+        from lcsim_core.progress import Interrupted
+    except Exception:  # noqa: BLE001
+        return False
+    return isinstance(exc, Interrupted) and getattr(exc, "cause", "") != "error"
 
 
 def _is_cancel(exc: BaseException) -> bool:
