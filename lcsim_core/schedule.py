@@ -129,25 +129,61 @@ def mount_timing(station) -> tuple[float, float, list[str]]:
     return rate, float(settle), notes
 
 
-def catalog_pointing(catalog, station) -> Callable[[int, Time], tuple[float, float]]:
+def catalog_pointing(catalog, station, start=None, stop=None, step_s: float = 10.0
+                     ) -> Callable[[int, Time], tuple[float, float]]:
     """``pointing(satnum, t) -> (az_rad, el_rad)`` of a catalogue object from the station (SGP4, true
-    topocentric direction as the planner computes it)."""
+    topocentric direction as the planner computes it).
+
+    With ``start``/``stop`` (the night's interval) each object is propagated once on a ``step_s`` grid
+    and its topocentric unit vector interpolated with a cubic spline (renormalised): the direction
+    error is ~ (omega step)^4 / 384 rad, under 1e-5 rad for a LEO pass at 1 deg/s and 10 s steps, far
+    below what a slew time notices; a time outside the interval is evaluated exactly. Without an
+    interval every call propagates exactly (a few ms to tens of ms each)."""
+    from scipy.interpolate import CubicSpline
+
     from . import constraints as C
     from .orbit import propagate
     from .plan import as_catalog
+    from .time import as_time, time_grid
 
     cat = as_catalog(catalog)
     cache: dict = {}
+    splines: dict = {}
+    t0 = t1 = None
+    if start is not None and stop is not None:
+        t0, t1 = as_time(start).utc, as_time(stop).utc
+
+    frames: dict = {}
+
+    def azel(satnum, tt, grid_key=None):
+        st = propagate(cat.select([int(satnum)]), tt, interp_tol_m=None if len(tt) < 8 else 0.01,
+                       with_velocity=False)
+        if grid_key is None:
+            frame = C.station_frame(tt, station)
+        else:                                     # one station frame (Sun, Moon, rotations) for every object
+            if grid_key not in frames:
+                frames[grid_key] = C.station_frame(tt, station)
+            frame = frames[grid_key]
+        el, _ = C.elevation_rad(st.r_gcrs_m, frame)
+        az = C.azimuth_rad(st.r_gcrs_m, frame)
+        return az[0], el[0]
 
     def pointing(satnum: int, t: Time) -> tuple[float, float]:
-        key = (int(satnum), round(float(t.utc.jd) * 86400.0, 3))
+        sat = int(satnum)
+        if t0 is not None and t0.jd <= t.utc.jd <= t1.jd:
+            if sat not in splines:
+                grid = time_grid(t0, t1 + step_s * u.s, step_s)
+                az, el = azel(sat, grid, grid_key="grid")
+                enu = np.stack([np.sin(az) * np.cos(el), np.cos(az) * np.cos(el), np.sin(el)], axis=-1)
+                splines[sat] = (float(grid[0].jd), CubicSpline((grid.jd - grid[0].jd) * 86400.0, enu, axis=0))
+            jd0, spl = splines[sat]
+            v = spl((float(t.utc.jd) - jd0) * 86400.0)
+            v = v / np.linalg.norm(v)
+            return float(np.arctan2(v[0], v[1]) % (2 * math.pi)), float(np.arcsin(np.clip(v[2], -1.0, 1.0)))
+        key = (sat, round(float(t.utc.jd) * 86400.0, 3))
         if key not in cache:
-            tt = Time([t.utc.isot], scale="utc")
-            st = propagate(cat.select([int(satnum)]), tt, interp_tol_m=None, with_velocity=False)
-            frame = C.station_frame(tt, station)
-            el, _ = C.elevation_rad(st.r_gcrs_m, frame)
-            az = C.azimuth_rad(st.r_gcrs_m, frame)
-            cache[key] = (float(az[0, 0]), float(el[0, 0]))
+            az, el = azel(sat, Time([t.utc.isot], scale="utc"))
+            cache[key] = (float(az[0]), float(el[0]))
         return cache[key]
 
     return pointing

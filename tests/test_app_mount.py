@@ -12,9 +12,10 @@ pytestmark = pytest.mark.timeout(150)
 
 def test_mount_panel_goto_refusal_and_schedule_run(qtbot, tmp_path):
     from lcsim_core import schedule as S
-    win = make_window(qtbot, tmp_path, plan=True)
+    win = make_window(qtbot, tmp_path, plan="inject")
     res = win.night_view.result
-    sched = S.greedy_schedule(res.plan.windows, S.catalog_pointing(res.catalog, res.plan.station), max_dwell_s=40,
+    sched = S.greedy_schedule(res.plan.windows, S.catalog_pointing(res.catalog, res.plan.station, res.plan.start,
+                                                                      res.plan.stop), max_dwell_s=40,
                               min_dwell_s=20, settle_s=2.0)
     mv = win.mount_view
     mv.set_schedule(sched, res.catalog)

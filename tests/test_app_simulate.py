@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from test_app_support import Ticker, make_window, wait_jobs
+from test_app_support import Ticker, make_window, small_station_file, wait_jobs
 
 pytestmark = pytest.mark.timeout(180)
 
@@ -19,7 +19,7 @@ def _pick_window(sv, name_part):
 
 
 def test_simulation_runs_in_a_worker_and_the_ui_keeps_ticking(qtbot, tmp_path):
-    win = make_window(qtbot, tmp_path, plan=True)
+    win = make_window(qtbot, tmp_path, plan="inject", station=small_station_file(tmp_path))
     sv = win.simulate_view
     _pick_window(sv, "NOAA 18")
     sv.n_frames.setValue(1)
@@ -55,7 +55,7 @@ def test_simulation_runs_in_a_worker_and_the_ui_keeps_ticking(qtbot, tmp_path):
 
 def test_cancel_keeps_finished_objects_and_nothing_of_the_unfinished(qtbot, tmp_path):
     from astropy.table import Table
-    win = make_window(qtbot, tmp_path, plan=True)
+    win = make_window(qtbot, tmp_path, plan="inject")
     sv = win.simulate_view
     sv.window_box.setCurrentIndex(sv.window_box.count() - 1)      # every planned window
     sv.n_frames.setValue(0)

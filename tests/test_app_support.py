@@ -14,7 +14,35 @@ NIGHT = "2024-06-17"          # the bundled TLEs' epoch: elements are fresh for 
 STEP_S = 60.0
 
 
-def make_window(qtbot, tmp_path, plan=False):
+def small_station_file(directory) -> str:
+    """POGS with a 512 x 512 sensor (same optics and pixels): frames 64x smaller, the plan unchanged."""
+    from station_config import load_station
+    src = open(load_station("pogs").source).read().replace("pixels = [4096, 4096]", "pixels = [512, 512]")
+    assert "pixels = [512, 512]" in src
+    path = directory / "pogs512.toml"
+    path.write_text(src)
+    return str(path)
+
+
+_PLANS: dict = {}
+
+
+def planned(station_path: str):
+    """One plan per station file for the whole test session (the window test checks the click path)."""
+    key = open(station_path).read() if station_path != "pogs" else "pogs"
+    if key not in _PLANS:
+        from app.qt import session
+        from lcsim_core.orbit import Catalog
+        from lcsim_core.paths import TLE_DIR
+        from station_config import load_station
+        _PLANS[key] = session.plan(Catalog.from_file(TLE_DIR / "celestrak-weather-2024-06-17.tle"),
+                                   load_station(station_path), NIGHT, STEP_S)
+    return _PLANS[key]
+
+
+def make_window(qtbot, tmp_path, plan=False, station="pogs"):
+    """plan: False, True (click Plan and wait) or "inject" (show the session's cached plan, as the
+    worker would hand it over)."""
     from PySide6.QtCore import QSettings
 
     from app.qt.window import MainWindow
@@ -23,10 +51,15 @@ def make_window(qtbot, tmp_path, plan=False):
     win = MainWindow(settings=settings)
     win.errors.dialogs = False
     qtbot.addWidget(win)
-    win.restore(station="pogs", catalog=str(TLE_DIR / "celestrak-weather-2024-06-17.tle"), date=NIGHT)
+    win.restore(station=station, catalog=str(TLE_DIR / "celestrak-weather-2024-06-17.tle"), date=NIGHT)
     win.night_view.step.setValue(STEP_S)
     win.show()
-    if plan:
+    if plan == "inject":
+        result = planned(station)
+        assert win.station_view.station == result.plan.station
+        win.night_view.show_result(result)
+        wait_jobs(qtbot, win, 60)
+    elif plan:
         win.night_view.start_plan()
         wait_jobs(qtbot, win, 60)
     return win

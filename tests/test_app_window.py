@@ -47,7 +47,7 @@ def test_plan_in_the_window_equals_plan_night(qtbot, tmp_path):
 
 def test_schedule_from_the_window_and_export(qtbot, tmp_path):
     from astropy.table import Table
-    win = make_window(qtbot, tmp_path, plan=True)
+    win = make_window(qtbot, tmp_path, plan="inject")
     sv = win.schedule_view
     assert sv.schedule is not None and len(sv.model.raw) == len(sv.schedule.observations) > 3
     out = sv.export(tmp_path / "sched.ecsv")

@@ -89,7 +89,7 @@ class ScheduleView(QWidget):
 
         def work(task):
             rate, settle, notes = S.mount_timing(st)
-            return S.greedy_schedule(result.plan.windows, S.catalog_pointing(result.catalog, st), priorities=prio,
+            return S.greedy_schedule(result.plan.windows, S.catalog_pointing(result.catalog, st, result.plan.start, result.plan.stop), priorities=prio,
                                      slew_rate_deg_s=rate, settle_s=settle, min_dwell_s=mn, max_dwell_s=mx,
                                      notes=notes)
         self.build_btn.setEnabled(False)
