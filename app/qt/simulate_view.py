@@ -177,12 +177,15 @@ class SimulateView(QWidget):
     def warm_up(self):
         """Import the simulation chain (lcsim_core.night: trimesh, scipy, moderngl; seconds cold) in a worker
         after the window is up, then list the bundled models: the start stays fast and the UI never waits."""
+        if getattr(self, "_warm", None) is not None:
+            return self._warm
         def load(task):
             from .procworker import worker
             worker().start()                         # the simulation process imports in parallel
             from lcsim_core.night import bundled_models
             return bundled_models()
-        return self.win.run_job(load, "loading the simulation modules", on_done=self._fill_models)
+        self._warm = self.win.run_job(load, "loading the simulation modules", on_done=self._fill_models)
+        return self._warm
 
     def _fill_models(self, names):
         have = {self.model_box.itemData(i) for i in range(self.model_box.count())}

@@ -114,7 +114,11 @@ class MainWindow(QMainWindow):
             except (TypeError, ValueError):
                 pass
         self.tabs.currentChanged.connect(lambda i: self.settings.setValue("tab", int(i)))
-        self.simulate_view.warm_up()
+        # the simulation chain (seconds of imports, a worker process) loads once the window is idle:
+        # after the first plan is drawn, or when the Simulate tab is opened, whichever comes first
+        self.night_view.planned.connect(lambda _r: self.simulate_view.warm_up())
+        self.tabs.currentChanged.connect(lambda i: self.tabs.widget(i) is self.simulate_view
+                                         and self.simulate_view.warm_up())
 
     def _shortcuts(self):
         def add(seq, fn, text):
