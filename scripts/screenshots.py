@@ -37,6 +37,9 @@ def main() -> int:
 
     def pump(cond=lambda: True, timeout=120.0):
         t0 = time.time()
+        for _ in range(40):                  # follow-up jobs start a moment after a plan
+            app.processEvents()
+            time.sleep(0.02)
         while time.time() - t0 < timeout:
             app.processEvents()
             if not win.jobs and cond():

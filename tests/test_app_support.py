@@ -66,6 +66,8 @@ def make_window(qtbot, tmp_path, plan=False, station="pogs"):
 
 
 def wait_jobs(qtbot, win, timeout_s: float):
+    """Until no worker job runs (the plan's follow-ups start 0.3-0.6 s after it: wait past them too)."""
+    qtbot.wait(700)
     qtbot.waitUntil(lambda: not win.jobs, timeout=int(timeout_s * 1000))
     qtbot.wait(50)
 

@@ -4,7 +4,7 @@ from __future__ import annotations
 import datetime as dt
 import time
 
-from PySide6.QtCore import QDate, QSettings, Qt, QThreadPool
+from PySide6.QtCore import QDate, QSettings, Qt, QThreadPool, QTimer
 from PySide6.QtGui import QAction, QKeySequence, QShortcut
 from PySide6.QtWidgets import (QDockWidget, QLabel, QMainWindow, QPlainTextEdit, QProgressBar, QPushButton,
                                QTabWidget)
@@ -50,7 +50,8 @@ class MainWindow(QMainWindow):
                         (self.inversion_view, TABS[5]), (self.albedo_view, TABS[6]), (self.mount_view, TABS[7])):
             self.tabs.addTab(v, name)
         self.setCentralWidget(self.tabs)
-        self.night_view.planned.connect(self.schedule_view.set_plan)
+        # the schedule (a worker) starts once the drawn night view had its first paint
+        self.night_view.planned.connect(lambda r: QTimer.singleShot(300, lambda: self.schedule_view.set_plan(r)))
         self.night_view.planned.connect(self.simulate_view.set_plan)
         self.station_view.station_changed.connect(self.mount_view.set_station)
 
@@ -116,7 +117,7 @@ class MainWindow(QMainWindow):
         self.tabs.currentChanged.connect(lambda i: self.settings.setValue("tab", int(i)))
         # the simulation chain (seconds of imports, a worker process) loads once the window is idle:
         # after the first plan is drawn, or when the Simulate tab is opened, whichever comes first
-        self.night_view.planned.connect(lambda _r: self.simulate_view.warm_up())
+        self.night_view.planned.connect(lambda _r: QTimer.singleShot(600, self.simulate_view.warm_up))
         self.tabs.currentChanged.connect(lambda i: self.tabs.widget(i) is self.simulate_view
                                          and self.simulate_view.warm_up())
 

@@ -57,11 +57,14 @@ def child() -> None:
     # plan + draw: from the click to the drawn night view
     t0 = time.perf_counter()
     win.night_view.plan_btn.click()
-    pump_until(lambda: not win.jobs and win.night_view.result is not None)
-    app.processEvents()
+    pump_until(lambda: win.night_view.result is not None)     # show_result has drawn the night view
     win.night_view.timeline.grab()          # force the paint of the timeline and the polar view
     win.night_view.polar.grab()
     out["plan_and_draw_s"] = time.perf_counter() - t0
+    # then the background work the plan starts (the schedule, loading the simulation chain) finishes
+    t_follow = time.perf_counter() + 1.0
+    pump_until(lambda: time.perf_counter() > t_follow and not win.jobs)
+    out["background_after_plan_s"] = time.perf_counter() - t0
     out["plan_only_s"] = win.night_view.result.timings["plan_s"]
     out["n_windows"] = len(win.night_view.result.plan.windows)
     out["step_s"] = win.night_view.result.plan.step_s
@@ -114,7 +117,8 @@ def main() -> int:
     load = os.getloadavg()[0]
     rows = []
     for k, r in enumerate(runs):
-        rows.append(f"| {k + 1} | {r['cold_start_s']:.2f} | {r['plan_and_draw_s']:.2f} ({r['plan_only_s']:.2f} plan) "
+        rows.append(f"| {k + 1} | {r['cold_start_s']:.2f} | {r['plan_and_draw_s']:.2f} ({r['plan_only_s']:.2f} plan; "
+                    f"schedule + sim modules ready at {r['background_after_plan_s']:.1f}) "
                     f"| {r['stall_max_ms']:.0f} | {r['stall_p99_ms']:.0f} | {r['stall_over_100ms']} | {r['sim_s']:.1f} "
                     f"| {r['idle_rss_after_start_mb']:.0f} / {r['idle_rss_after_plan_mb']:.0f} | {r['rss_after_sim_mb']:.0f} |")
     r0 = runs[0]
@@ -123,7 +127,7 @@ def main() -> int:
         "",
         f"Offscreen Qt, a fresh process per run; POGS, the bundled catalogue ({r0['n_windows']} windows), night of "
         f"{NIGHT}, step {r0['step_s']:g} s, SNR constraint on. Simulation: {r0['sim_window']}, "
-        f"{r0['sim_exposures']} exposures, {r0['sim_frames']} frame(s) of 4096², on the app's GL worker thread "
+        f"{r0['sim_exposures']} exposures, {r0['sim_frames']} frame(s) of 4096², in the app's simulation process "
         f"while a 10 ms UI-thread QTimer records its gaps. Load average {load:.1f} on 2 shared CPUs. "
         "Targets: start <= 3 s, plan + draw <= 3 s, stall <= 100 ms, idle <= 500 MB.",
         "",
