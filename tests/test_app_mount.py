@@ -20,7 +20,7 @@ def test_mount_panel_goto_refusal_and_schedule_run(qtbot, tmp_path):
     mv = win.mount_view
     mv.set_schedule(sched, res.catalog)
     assert len(mv.run_model.raw) == len(sched.observations) >= 2
-    port = mv.start_simulator(start_unix=float(sched.observations[0].start.unix) - 20.0, scale=20.0,
+    port = mv.start_simulator(start_unix=float(sched.observations[0].start.unix) - 20.0, scale=40.0,
                               slew_rate_deg_s=30.0)
     assert port and mv.sim is not None, win.errors.messages
     try:
