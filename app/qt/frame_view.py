@@ -54,7 +54,8 @@ class FrameView(QWidget):
     def set_frame(self, data, display, wcs, title="", stars_xy=None, object_xy=None, detections_xy=None,
                   aperture=None):
         self.data, self.wcs = data, wcs
-        self.image.setImage(display, levels=(0, 255) if display.dtype == np.uint8 else (0.0, 1.0), autoLevels=False)
+        # 8-bit grey with no levels: pyqtgraph's direct path (10 ms for 4096^2; 65 ms with levels (0, 255))
+        self.image.setImage(display, levels=None if display.dtype == np.uint8 else (0.0, 1.0), autoLevels=False)
         self.stars.setData(*(stars_xy if stars_xy is not None else ([], [])))
         self.detections.setData(*(detections_xy if detections_xy is not None else ([], [])))
         self.obj.setData(*([[object_xy[0]], [object_xy[1]]] if object_xy is not None else ([], [])))

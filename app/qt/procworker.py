@@ -20,6 +20,11 @@ class _Stop(KeyboardInterrupt):
 
 def _serve(requests, responses, cancel):
     import importlib
+    import os
+    try:
+        os.nice(10)              # background work: the window's process keeps the CPU when cores are short
+    except (AttributeError, OSError):
+        pass
     try:
         importlib.import_module("lcsim_core.night")          # warm: the first job does not pay the imports
     except Exception:  # noqa: BLE001 - reported by the job that needs it

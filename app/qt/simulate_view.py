@@ -30,9 +30,19 @@ def simulate(plan, catalog, station, choice, model, brdf, attitude, frames, max_
               rng=np.random.default_rng(int(seed)), progress=progress, out_dir=out_dir,
               max_exposures=int(max_exposures) or None)
     if choice == ALL_WINDOWS:
-        return simulate_night(plan, station, catalog=catalog, max_objects=int(max_objects) or None, **kw)
-    w = plan.windows[int(choice)]
-    return simulate_night(catalog.select([int(w["satnum"])]), station, start=w["start"], stop=w["end"], **kw)
+        res = simulate_night(plan, station, catalog=catalog, max_objects=int(max_objects) or None, **kw)
+    else:
+        w = plan.windows[int(choice)]
+        res = simulate_night(catalog.select([int(w["satnum"])]), station, start=w["start"], stop=w["end"], **kw)
+    # the catalogue stars of each frame are looked up here too: the first Gaia load holds the
+    # interpreter lock for a second, which the window's process must not feel
+    from lcsim_core.synth import read_frame
+    stars = {}
+    for o in res.objects:
+        for path in list(o.paths.get("frames", []))[:FRAME_LIMIT]:
+            data, header, wcs = read_frame(path)
+            stars[str(path)] = frame_stars(wcs, data.shape, header)
+    return res, stars
 
 
 def run_simulation(plan_result, choice, model, brdf, attitude, frames, max_exposures, max_objects, seed, out_dir,
@@ -46,12 +56,15 @@ def run_simulation(plan_result, choice, model, brdf, attitude, frames, max_expos
                       for x in ((t.name,) if t.name else ()) + (t.line1, t.line2))
     args = (p, lines, p.station, choice, model, brdf, attitude, frames, max_exposures, max_objects,
             seed, str(out_dir))
-    res = worker().call("app.qt.simulate_view.simulate", args, task)
+    res, stars = worker().call("app.qt.simulate_view.simulate", args, task)
     task.report("frames", 0, 0, "reading frames")
-    return res, load_frames(res, task)
+    return res, load_frames(res, task, stars=stars)
 
 
-def load_frames(res, task=None, limit=12):
+FRAME_LIMIT = 12
+
+
+def load_frames(res, task=None, limit=FRAME_LIMIT, stars=None):
     """Read the result's FITS frames (lcsim_core.synth.read_frame) and stretch them for display."""
     from lcsim_core.synth import read_frame
     out = []
@@ -61,7 +74,8 @@ def load_frames(res, task=None, limit=12):
                 task.check()
             data, header, wcs = read_frame(path)
             out.append(dict(path=str(path), name=o.name, data=data, display=stretch(data), wcs=wcs, header=header,
-                            stars=frame_stars(wcs, data.shape, header)))
+                            stars=(stars or {}).get(str(path)) if stars is not None
+                            else frame_stars(wcs, data.shape, header)))
     return out
 
 
