@@ -47,8 +47,8 @@ def child() -> None:
                 return
             time.sleep(0.002)
 
-    def rss_mb():
-        for line in open("/proc/self/status"):
+    def rss_mb(pid="self"):
+        for line in open(f"/proc/{pid}/status"):
             if line.startswith("VmRSS:"):
                 return int(line.split()[1]) / 1024.0
         return float("nan")
@@ -71,6 +71,9 @@ def child() -> None:
     time.sleep(0.5)
     app.processEvents()
     out["idle_rss_after_plan_mb"] = rss_mb()
+    from app.qt.procworker import worker
+    proc = worker()._proc
+    out["sim_process_idle_rss_mb"] = rss_mb(proc.pid) if proc is not None and proc.is_alive() else float("nan")
     # the longest UI stall during a simulation (the default Simulate settings, one window with a frame)
     sv = win.simulate_view
     which = os.environ.get("BENCH_WINDOW", "GOES 16")
@@ -97,6 +100,8 @@ def child() -> None:
                sim_exposures=int(sv.max_exp.value()), sim_frames=int(sv.n_frames.value()),
                errors=list(win.errors.messages))
     out["rss_after_sim_mb"] = rss_mb()
+    proc = worker()._proc
+    out["sim_process_rss_after_sim_mb"] = rss_mb(proc.pid) if proc is not None and proc.is_alive() else float("nan")
     win.close()
     print("BENCH " + json.dumps(out), flush=True)
 
@@ -120,7 +125,8 @@ def main() -> int:
         rows.append(f"| {k + 1} | {r['cold_start_s']:.2f} | {r['plan_and_draw_s']:.2f} ({r['plan_only_s']:.2f} plan; "
                     f"schedule + sim modules ready at {r['background_after_plan_s']:.1f}) "
                     f"| {r['stall_max_ms']:.0f} | {r['stall_p99_ms']:.0f} | {r['stall_over_100ms']} | {r['sim_s']:.1f} "
-                    f"| {r['idle_rss_after_start_mb']:.0f} / {r['idle_rss_after_plan_mb']:.0f} | {r['rss_after_sim_mb']:.0f} |")
+                    f"| {r['idle_rss_after_start_mb']:.0f} / {r['idle_rss_after_plan_mb']:.0f} + {r['sim_process_idle_rss_mb']:.0f} "
+                    f"| {r['rss_after_sim_mb']:.0f} + {r['sim_process_rss_after_sim_mb']:.0f} |")
     r0 = runs[0]
     text = "\n".join([
         "# Desk app benchmark (app/qt)",
@@ -132,7 +138,7 @@ def main() -> int:
         "Targets: start <= 3 s, plan + draw <= 3 s, stall <= 100 ms, idle <= 500 MB.",
         "",
         "| run | cold start s | plan + draw s | longest stall ms | p99 gap ms | gaps > 100 ms | simulation s "
-        "| idle RSS MB (start / after plan) | RSS after simulation MB |",
+        "| idle RSS MB (start / after plan + simulation process) | RSS after simulation MB (window + simulation process) |",
         "| ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |",
         *rows,
         "",
