@@ -45,8 +45,9 @@ def test_photometry_view_measures_a_synthetic_frame_and_survives_a_corrupt_one(q
     rows = {r["frame"]: r for r in pv.table}
     good, bad = rows["goes18_000.fits"], rows["broken.fits"]
     assert np.hypot(good["x"] - h["OBJX"], good["y"] - h["OBJY"]) < 0.5, (good["note"], good["flag_names"])
-    assert np.isfinite(good["mag"])
-    assert bad["flags"] & 64 and "broken.fits" not in "" and bad["note"]     # a bad-frame row saying why
+    assert np.isfinite(good["magnitude"])
+    from lcsim_core.lightcurve import Flag
+    assert bad["flags"] & int(Flag.BAD_FRAME) and bad["note"]                 # a bad-frame row saying why
     assert "broken.fits" in pv.status.text() or "unreadable" in pv.status.text()
     # the shown image: the good frame, its detections and the aperture around the object
     assert pv.frame_view.data is not None and pv.frame_view.data.shape == (512, 512)

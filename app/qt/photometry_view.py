@@ -18,7 +18,8 @@ from .frame_view import FrameView, stretch
 from .night_view import _table
 from .tablemodel import RowsModel
 
-ROW_COLS = ["frame", "t_mid", "x", "y", "mag", "mag_err", "calibration", "n_zp_stars", "confidence", "flag_names", "note"]
+ROW_COLS = ["frame", "time", "x", "y", "magnitude", "magnitude_err", "calibration", "n_zp_stars", "confidence",
+            "flag_names", "note"]
 FITS_GLOBS = ("*.fits", "*.fit", "*.fts", "*.fits.gz")
 
 
@@ -28,25 +29,24 @@ def frame_paths(folder) -> list[Path]:
 
 
 def run_photometry(paths, tle, station, out_path, task, satnum=None):
-    """Worker: process_night one frame at a time (so progress and cancel act between frames; each call
-    is the pipeline itself, bad frames become bad_frame rows), then the image overlays of each frame."""
-    from astropy.table import vstack
-
-    from lcsim_core.io import write_table
+    """Worker: lcsim_core.photometry.process_night over the frames (its progress and cancel protocol; a bad
+    frame is a bad_frame row), then each frame's overlays (background, detections, aperture)."""
     from lcsim_core.photometry import PhotometryConfig, process_night
     from lcsim_core.photometry.background import estimate_background
     from lcsim_core.photometry.detect import detect_sources
     from lcsim_core.photometry.fitsframe import read_frame
 
     cfg = PhotometryConfig()
-    parts, views = [], []
-    tmp = Path(tempfile.mkdtemp(prefix="lcsim-phot-"))
-    for i, p in enumerate(paths):
-        task.report("photometry", i, len(paths), Path(p).name)
-        parts.append(process_night([p], tmp / f"{i}.ecsv", tle=tle, satnum=satnum, station=station,
-                                   config=cfg))
-        row = parts[-1][0]
-        view = dict(path=str(p), ok=not str(row["note"]).startswith(("InputError", "OSError")) or np.isfinite(row["x"]))
+    if out_path is None:
+        out_path = Path(tempfile.mkdtemp(prefix="lcsim-phot-")) / "photometry.ecsv"
+    relay = lambda ev: task._signals.progress.emit(ev.stage, int(ev.done), int(ev.total or 0),  # noqa: E731
+                                                   str(ev.message or ev.item))
+    table = process_night(paths, out_path, tle=tle, satnum=satnum, station=station, config=cfg, progress=relay,
+                          cancel=task.cancel_event)
+    views = []
+    for i, (p, row) in enumerate(zip(paths, table)):
+        task.report("overlays", i, len(paths), Path(p).name)
+        view = dict(path=str(p))
         try:
             fr = read_frame(p, station=station)
             bkg = estimate_background(fr.data, box=cfg.mesh_px)
@@ -58,10 +58,7 @@ def run_photometry(paths, tle, station, out_path, task, satnum=None):
         except Exception as exc:  # noqa: BLE001 - the row already says why the frame is bad
             view.update(data=None, error=f"{type(exc).__name__}: {exc}")
         views.append(view)
-    task.report("photometry", len(paths), len(paths))
-    table = vstack(parts) if parts else None
-    if table is not None and out_path is not None:
-        write_table(table, out_path)
+    table.meta["written_to"] = str(out_path)
     return table, views
 
 
@@ -145,28 +142,27 @@ class PhotometryView(QWidget):
             self.win.errors.report(f"object {txt!r}: give the NORAD catalogue number")
             return None
         station = self.win.station_view.station
-        out = Path(folder) / "photometry.ecsv" if Path(folder).is_dir() else None
-        try:
-            import os
-            if out is not None and not os.access(folder, os.W_OK):
-                out = None
-        except OSError:
-            out = None
+        import os
+        out = Path(folder) / "photometry.ecsv" if os.access(folder, os.W_OK) else None
         self.run_btn.setEnabled(False)
         self.status.setText(f"measuring {len(paths)} frame(s)…")
         return self.win.run_job(lambda task: run_photometry(paths, tle, station, out, task, satnum), "photometry",
                                 on_done=self._done, on_end=lambda: self.run_btn.setEnabled(True),
+                                on_cancel=self._cancelled,
                                 on_progress=lambda s, d, t, m: self.status.setText(f"{s} {d}/{t}: {m}"))
 
     def _done(self, out):
         table, views = out
         self.table, self.views = table, views
-        colors = {i: QColor(255, 220, 220) for i, r in enumerate(table) if int(r["flags"]) & 64 or not np.isfinite(r["mag"])}
-        self.model.set_table(table, ROW_COLS, colors)
+        from lcsim_core.lightcurve import Flag
+        colors = {i: QColor(255, 220, 220) for i, r in enumerate(table)
+                  if int(r["flags"]) & int(Flag.BAD_FRAME) or not np.isfinite(r["magnitude"])}
+        self.model.set_table(table, [c for c in ROW_COLS if c in table.colnames], colors)
         n_bad = int(sum(1 for v in views if v.get("data") is None))
-        n_ok = int(np.sum(np.isfinite(np.asarray(table["mag"], float))))
+        n_ok = int(np.sum(np.isfinite(np.asarray(table["magnitude"], float))))
         notes = [f"{r['frame']}: {r['note']}" for r in table if r["note"]]
-        self.status.setText(f"{len(table)} frame(s): {n_ok} measured, {n_bad} unreadable"
+        self.status.setText(f"{len(table)} frame(s): {n_ok} measured, {n_bad} unreadable; light curve in "
+                            f"{table.meta.get('written_to', '?')}"
                             + ("".join(f"<br>{n}" for n in notes[:5])))
         self._plot()
         first = next((i for i, v in enumerate(views) if v.get("data") is not None), None)
@@ -176,19 +172,27 @@ class PhotometryView(QWidget):
             if "Error" in n:
                 self.win.log("photometry: " + n)
 
+    def _cancelled(self, partial):
+        n = 0 if partial is None else len(partial)
+        self.status.setText(f"INCOMPLETE (cancelled): {n} finished frame(s) kept in the light-curve file")
+        if partial is not None and len(partial):
+            self.table, self.views = partial, []
+            self.model.set_table(partial, [c for c in ROW_COLS if c in partial.colnames])
+            self._plot()
+
     def _plot(self):
         lc, rs = self.lc.getPlotItem(), self.res.getPlotItem()
         lc.clear()
         rs.clear()
         plots.fresh_legend(lc)
         t = self.table
-        ok = np.isfinite(np.asarray(t["mag"], float))
+        ok = np.isfinite(np.asarray(t["magnitude"], float))
         if not ok.any():
             return
         from astropy.time import Time
-        x = Time(list(t["t_mid"][ok]), scale="utc").unix
-        mag = np.asarray(t["mag"], float)[ok]
-        err = np.nan_to_num(np.asarray(t["mag_err"], float)[ok])
+        x = Time(t["time"][ok]).unix
+        mag = np.asarray(t["magnitude"], float)[ok]
+        err = np.nan_to_num(np.asarray(t["magnitude_err"], float)[ok])
         lc.addItem(pg.ErrorBarItem(x=x, y=mag, height=2 * err, pen=pg.mkPen((60, 60, 60))))
         lc.plot(x, mag, pen=None, symbol="o", symbolSize=6, symbolBrush=(20, 90, 200), name="measured")
         pred = self._prediction()
