@@ -3,8 +3,6 @@ curve in a worker and can hand its albedo-area to the planning SNR proxy of that
 core module is absent says plainly that it is not available yet."""
 from __future__ import annotations
 
-from pathlib import Path
-
 import numpy as np
 import pyqtgraph as pg
 from PySide6.QtCore import Qt

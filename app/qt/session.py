@@ -70,9 +70,7 @@ def plan(catalog, station, date, step_s=DEFAULT_STEP_S, albedo=None, use_snr=Tru
     """Plan the coming night from ``date`` (lcsim_core.plan.plan_night) and the tracks for the views."""
     import time
 
-    from lcsim_core import constraints as C
     from lcsim_core.observe import make_snr_fn
-    from lcsim_core.orbit import propagate
     from lcsim_core.plan import plan_night
 
     t0 = time.perf_counter()

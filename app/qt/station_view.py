@@ -5,12 +5,12 @@ from __future__ import annotations
 
 from PySide6.QtCore import QSortFilterProxyModel, Qt, Signal
 from PySide6.QtGui import QColor
-from PySide6.QtWidgets import (QComboBox, QDateEdit, QFileDialog, QFormLayout, QGroupBox, QHBoxLayout, QHeaderView,
+from PySide6.QtWidgets import (QComboBox, QDateEdit, QFileDialog, QGroupBox, QHBoxLayout, QHeaderView,
                                QLabel, QLineEdit, QPlainTextEdit, QPushButton, QSplitter, QTableView, QVBoxLayout,
                                QWidget)
 
 from .session import DEFAULT_ALBEDO_AREA_M2, DEFAULT_PRIORITY, bundled_tle_files, target_rows
-from .tablemodel import RowsModel, fmt
+from .tablemodel import RowsModel
 
 STALE = QColor(255, 220, 200)
 

@@ -5,7 +5,7 @@ import datetime as dt
 import time
 
 from PySide6.QtCore import QDate, QSettings, Qt, QThreadPool, QTimer
-from PySide6.QtGui import QAction, QKeySequence, QShortcut
+from PySide6.QtGui import QAction, QKeySequence
 from PySide6.QtWidgets import (QDockWidget, QLabel, QMainWindow, QPlainTextEdit, QProgressBar, QPushButton,
                                QTabWidget)
 
