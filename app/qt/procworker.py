@@ -2,8 +2,8 @@
 builds, framebuffer copies; 0.35 s measured at a simulation's start, over 1 s under load), which a
 thread worker cannot hide from the UI thread. One spawned process, started at warm-up and kept,
 imports the simulation chain once and runs one job at a time; progress comes back on a queue, cancel
-is a shared event (obeyed at the next progress report, by the same KeyboardInterrupt path as Ctrl-C,
-so ``simulate_night`` keeps the finished objects), the result is pickled back.
+is a shared event handed to the core function as its ``cancel=`` (lcsim_core.progress: it stops at the
+next poll, keeps the finished objects and raises ``Interrupted`` with them), the result is pickled back.
 
 Also keeps the OpenGL (EGL) context on one thread of one process, as moderngl needs.
 """
@@ -15,7 +15,8 @@ import traceback
 
 
 class _Stop(KeyboardInterrupt):
-    """Cancel inside the worker process (a KeyboardInterrupt: see the module docstring)."""
+    """Cancel inside the worker process for a core function without ``cancel=`` (raised from its
+    progress callback; a KeyboardInterrupt so that it keeps its finished work as on Ctrl-C)."""
 
 
 def _serve(requests, responses, cancel):
@@ -37,23 +38,26 @@ def _serve(requests, responses, cancel):
         cancel.clear()
 
         def progress(ev, job_id=job_id):
-            if hasattr(ev, "window"):
+            if hasattr(ev, "window"):                                  # night.Progress (before the protocol)
                 msg = (f"window {ev.window + 1}/{ev.n_windows}: {ev.name}", ev.done, ev.total, f"{ev.name} ({ev.satnum})")
-            elif hasattr(ev, "stage"):
-                msg = (ev.stage, ev.done, ev.total, getattr(ev, "message", ""))
+            elif hasattr(ev, "stage"):                                 # lcsim_core.progress.ProgressEvent
+                label = ev.message if (ev.stage == "simulate" and ev.message) else ev.stage
+                msg = (label, ev.done, ev.total or 0, getattr(ev, "item", "") or getattr(ev, "message", ""))
             else:
                 msg = (str(ev), 0, 0, "")
             responses.put((job_id, "progress", msg))
-            if cancel.is_set():
-                raise _Stop("cancelled by the user")
         try:
             mod, _, name = fn_path.rpartition(".")
             fn = getattr(importlib.import_module(mod), name)
-            result = fn(*args, progress=progress)
-        except KeyboardInterrupt as exc:
-            responses.put((job_id, "cancelled", getattr(exc, "result", None)))
-        except BaseException as exc:  # noqa: BLE001 - every error goes back to the window
-            responses.put((job_id, "failed", (type(exc).__name__, str(exc), traceback.format_exc())))
+            result = fn(*args, progress=progress, cancel=cancel.is_set)
+        except BaseException as exc:  # noqa: BLE001 - every outcome goes back to the window
+            cause = getattr(exc, "cause", None)
+            if cause in ("cancelled", "keyboard") or isinstance(exc, KeyboardInterrupt):
+                responses.put((job_id, "cancelled", getattr(exc, "result", None)))
+            else:
+                err = getattr(exc, "error", None) if cause == "error" else None
+                e = err if err is not None else exc
+                responses.put((job_id, "failed", (type(e).__name__, str(e), traceback.format_exc())))
         else:
             try:
                 responses.put((job_id, "done", result))

@@ -19,16 +19,27 @@ ALL_WINDOWS = "__all__"
 
 
 def simulate(plan, catalog, station, choice, model, brdf, attitude, frames, max_exposures, max_objects, seed, out_dir,
-             progress=None):
+             progress=None, cancel=None):
     """One window (choice = window row) or every planned window (ALL_WINDOWS): lcsim_core.night.simulate_night.
     Runs in the worker process (:mod:`app.qt.procworker`)."""
     from lcsim_core.night import simulate_night
     from lcsim_core.orbit import Catalog
     if isinstance(catalog, str):
         catalog = Catalog.from_text(catalog)
+    import inspect
     kw = dict(model=model or None, brdf=brdf or None, attitude=attitude or None, frames=int(frames),
               rng=np.random.default_rng(int(seed)), progress=progress, out_dir=out_dir,
               max_exposures=int(max_exposures) or None)
+    if "cancel" in inspect.signature(simulate_night).parameters:
+        kw["cancel"] = cancel
+    elif cancel is not None:                  # before the protocol: stop from the progress callback
+        from .procworker import _Stop
+
+        def relay(ev, _p=progress):
+            _p(ev)
+            if cancel():
+                raise _Stop("cancelled by the user")
+        kw["progress"] = relay
     if choice == ALL_WINDOWS:
         res = simulate_night(plan, station, catalog=catalog, max_objects=int(max_objects) or None, **kw)
     else:
@@ -196,7 +207,11 @@ class SimulateView(QWidget):
         def load(task):
             from .procworker import worker
             worker().start()                         # the simulation process imports in parallel
-            from lcsim_core.night import bundled_models
+            import lcsim_core.night  # noqa: F401  (the chain a simulation needs)
+            try:
+                from lcsim_core.scene import bundled_models
+            except ImportError:      # before the scene module split
+                from lcsim_core.night import bundled_models
             return bundled_models()
         self._warm = self.win.run_job(load, "loading the simulation modules", on_done=self._fill_models)
         return self._warm
@@ -272,7 +287,8 @@ class SimulateView(QWidget):
             self.show_result(partial, [], incomplete=True)
 
     def show_result(self, res, frames, incomplete=False):
-        from lcsim_core.night import FLAG_BITS
+        from lcsim_core.lightcurve import Flag
+        flag_names = {int(f): f.name.lower() for f in Flag if f.value and (f.value & (f.value - 1)) == 0}
         self.result, self.frames = res, frames
         mp, sp = self.mag_plot.getPlotItem(), self.snr_plot.getPlotItem()
         mp.clear()
@@ -294,7 +310,7 @@ class SimulateView(QWidget):
             if fl.any():
                 fy = np.where(np.isfinite(mag[fl]), mag[fl], np.nanmax(mag) if np.isfinite(mag).any() else 0)
                 mp.plot(x[fl], fy, pen=None, symbol="x", symbolSize=9, symbolPen=pg.mkPen((200, 0, 0)))
-            for bit, name in FLAG_BITS.items():
+            for bit, name in flag_names.items():
                 n = int(np.sum((flags.astype(int) & int(bit)) != 0))
                 if n:
                     flag_counts[name] = flag_counts.get(name, 0) + n
