@@ -42,9 +42,10 @@ from .errors import InputError
 __all__ = ["DEFAULT_SETTLE_S", "DEFAULT_SLEW_RATE_DEG_S", "Observation", "Schedule", "greedy_schedule",
            "catalog_pointing", "mount_timing"]
 
-#: Settle time after a slew when the station's ``[mount]`` has no ``settle_s``, s. A stated
-#: assumption (typical of small German-equatorial and fork mounts: a few seconds of ringing
-#: after a slew at a few deg/s); replace with the measured value of the real mount.
+#: Settle time after a slew when the station has no ``[mount]`` settle time at all (no ``[mount]``
+#: section, or a loader without ``settle_s``), s. A stated assumption (typical of small
+#: German-equatorial and fork mounts: a few seconds of ringing after a slew at a few deg/s);
+#: the station file's ``[mount] settle_s`` takes precedence.
 DEFAULT_SETTLE_S = 5.0
 #: Slew rate when the station has no ``[mount]`` section at all, deg/s (a stated assumption).
 DEFAULT_SLEW_RATE_DEG_S = 4.0
