@@ -23,7 +23,11 @@ night: $(STAMP)  ## plan (and simulate) tonight at POGS with the bundled TLEs
 test: $(STAMP)   ## the pytest suite (no GPU, no display, no network)
 	$(PY) -m pytest -q
 
-bench: $(STAMP)  ## benchmarks: run time against error, figures in tests/bench/RESULTS.md
+$(VENV)/.bench: $(STAMP) pyproject.toml
+	$(PY) -m pip install -q -e '.[test,app,bench]'
+	touch $(VENV)/.bench
+
+bench: $(VENV)/.bench  ## benchmarks (with SEP and photutils as references): run time against error, tests/bench/RESULTS.md
 	$(PY) tests/bench/run_all.py
 
 app: $(STAMP)    ## the Qt desktop planner (on your display: the offscreen default above is for tests only)
