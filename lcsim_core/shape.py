@@ -156,24 +156,44 @@ class Shape:
         return self.normals * self.areas[:, None]
 
     @cached_property
+    def hull(self):
+        """scipy ConvexHull of the vertices (Qhull, O(V log V)); computed once per Shape."""
+        from scipy.spatial import ConvexHull
+        return ConvexHull(self.vertices)
+
+    @cached_property
     def is_convex(self) -> bool:
         """True when closed and every face plane has the whole mesh behind it.
 
-        Tested directly: all vertices satisfy n_i . x <= h_i + tol with a
-        tolerance of 1e-9 of the mesh size, so that coplanar triangulations
-        count as convex. A convex mesh cannot shadow itself.
+        Tested against the convex hull (computed once, :attr:`hull`): every face must lie
+        in the plane of a hull facet, i.e. all three of its vertices within 1e-9 of the
+        mesh size of the plane of one of the 8 hull facets whose normals are nearest to
+        its own (KD-tree). A hull facet plane has every vertex behind it, so this is the
+        direct test "n_i . x <= h_i + tol for all x" without the V x m products:
+        O(m log m) time and O(m) memory, so 10^6-face meshes are checked in seconds.
+        Coplanar triangulations count as convex. A convex mesh cannot shadow itself.
         """
         if not self.is_closed:
             return False
+        from scipy.spatial import cKDTree
         scale = float(np.ptp(self.vertices, axis=0).max())
         tol = 1e-9 * max(scale, 1e-300)
-        from scipy.spatial import ConvexHull
-        hull_v = self.vertices[ConvexHull(self.vertices).vertices] if len(self.vertices) > 64 \
-            else self.vertices
-        # dot of every (hull) vertex with every face plane, chunked over faces
-        for s in range(0, self.n_faces, 4096):
-            d = hull_v @ self.normals[s:s + 4096].T - self.supports[s:s + 4096]
-            if d.max() > tol:
+        try:
+            eq = self.hull.equations                                  # (h,4): n . x + off <= 0 inside
+        except Exception:  # flat or degenerate point set (Qhull error): a closed mesh cannot be flat
+            return False
+        tree = cKDTree(eq[:, :3])
+        k = min(8, len(eq))
+        tri = self.vertices[self.faces]                               # (m,3,3)
+        ok = np.zeros(self.n_faces, dtype=bool)
+        for s in range(0, self.n_faces, 1 << 16):                    # chunks keep temporaries small
+            e = min(self.n_faces, s + (1 << 16))
+            _, cand = tree.query(self.normals[s:e], k=k)
+            cand = cand.reshape(e - s, k)
+            n_c, off_c = eq[cand, :3], eq[cand, 3]                    # (c,k,3), (c,k)
+            d = np.einsum("ckx,cvx->ckv", n_c, tri[s:e]) + off_c[..., None]
+            ok[s:e] = (np.abs(d).max(axis=2) <= tol).any(axis=1)
+            if not ok[s:e].all():
                 return False
         return True
 
