@@ -57,6 +57,12 @@ MAX_MATS = 32
 DEFAULT_RESOLUTION = 128
 DEFAULT_SAMPLES = 4
 _ATLAS_MAX = 4096     # atlas side, pixels (tiles per batch = (4096 / r)^2)
+_COUNT_BYTES = 1 << 26   # facet method: most bytes of (step, face) counts per batch
+#: facet method error model (fraction of a face's a_i G_ij): per penumbra fragment and per
+#: sqrt(pixels) of a partly hidden face, relative to its fragment count (calibrated in
+#: tests/bench/bench_render.py on development shapes, checked on held-out ones)
+ERR_PENUMBRA = 0.5
+ERR_EDGE = 0.5
 
 
 class GLUnavailableError(LcsimError):
@@ -235,7 +241,10 @@ def _context():
     if ctx is None:
         try:
             import moderngl
-            ctx = moderngl.create_standalone_context(backend="egl", require=330)
+            try:      # 4.3 for the facet method's storage buffers; llvmpipe gives 4.5
+                ctx = moderngl.create_standalone_context(backend="egl", require=430)
+            except Exception:
+                ctx = moderngl.create_standalone_context(backend="egl", require=330)
         except Exception as exc_egl:  # no EGL library or no device
             raise GLUnavailableError(f"no OpenGL 3.3 context through EGL: {exc_egl}") from exc_egl
         _LOCAL.context = ctx
@@ -263,8 +272,8 @@ def gl_unavailable_reason() -> str | None:
     return None
 
 
-def _source(*names: str, defines: dict | None = None) -> str:
-    head = "#version 330\n" + "".join(f"#define {k} {v}\n" for k, v in (defines or {}).items())
+def _source(*names: str, defines: dict | None = None, version: int = 330) -> str:
+    head = f"#version {version}\n" + "".join(f"#define {k} {v}\n" for k, v in (defines or {}).items())
     return head + "\n".join((_SHADER_DIR / n).read_text() for n in names)
 
 
@@ -369,6 +378,19 @@ def _programs(ctx):
                                                      defines=_DEFINES)),
         "eval": ctx.program(vertex_shader=_source("eval_brdf.vert", defines=_DEFINES),
                             fragment_shader=_source("brdf.glsl", "eval_brdf.frag", defines=_DEFINES)),
+        **(_facet_programs(ctx) if ctx.version_code >= 430 else {}),
+    }
+
+
+def _facet_programs(ctx):
+    src = {"defines": _DEFINES, "version": 430}
+    return {
+        "ids": ctx.program(vertex_shader=_source("common.glsl", "depth.vert", **src),
+                           fragment_shader=_source("ids.frag", **src)),
+        "count": ctx.program(vertex_shader=_source("common.glsl", "shade.vert", **src),
+                             fragment_shader=_source("common.glsl", "count.frag", **src)),
+        "cen": ctx.program(vertex_shader=_source("common.glsl", "cen.vert", **src),
+                           fragment_shader=_source("common.glsl", "cen.frag", **src)),
     }
 
 
@@ -410,11 +432,10 @@ class ShadowRenderer:
 
     def __init__(self, obj, resolution: int = DEFAULT_RESOLUTION, shadows: bool | None = None,
                  bias_const: float = 1e-5, bias_slope: float | None = None, reduce: str = "mipmap",
-                 samples: int = DEFAULT_SAMPLES):
-        r = int(resolution)
-        if r < 16 or r > _ATLAS_MAX or r & (r - 1):
-            raise InputError(f"resolution {resolution} must be a power of two in [16, {_ATLAS_MAX}]",
-                             field="resolution")
+                 samples: int = DEFAULT_SAMPLES, method: str = "facet"):
+        r = _check_resolution(resolution)
+        if method not in ("facet", "pixel"):
+            raise InputError(f"method {method!r}; expected 'facet' or 'pixel'", field="method")
         self.obj = obj
         self.resolution = r
         self.shape = obj.merged if isinstance(obj, Assembly) else obj
@@ -424,8 +445,9 @@ class ShadowRenderer:
         if n_parts > MAX_PARTS:
             raise InputError(f"{n_parts} parts; the shadowed engine takes at most {MAX_PARTS}",
                              field="parts")
-        self.can_self_shadow = not obj.is_convex
-        self.shadows = self.can_self_shadow if shadows is None else bool(shadows)
+        if shadows is None:         # the convexity test runs only when asked to decide
+            shadows = not obj.is_convex
+        self.shadows = bool(shadows)
         self.two_sided = not self.shape.is_closed
         self.radius = 1.001 * (obj.bounding_radius if isinstance(obj, Assembly) else self.shape.bounding_radius)
         if bias_slope is None:
@@ -437,14 +459,17 @@ class ShadowRenderer:
         if reduce not in ("mipmap", "readback"):
             raise InputError(f"reduce {reduce!r}; expected 'mipmap' or 'readback'", field="reduce")
         self.reduce = reduce
-        self.samples = int(samples)
-        if self.samples not in (0, 2, 4, 8) or self.samples > self.ctx.max_samples:
-            raise InputError(f"samples {samples}: expected 0 or a power of two up to "
-                             f"{self.ctx.max_samples}", field="samples")
+        self.samples = _check_samples(samples, self.ctx.max_samples)
         self.progs = _programs(self.ctx)
+        if method == "facet" and "count" not in self.progs:
+            raise GLUnavailableError("the facet method needs OpenGL 4.3 (storage buffers); this context "
+                                     f"is {self.ctx.version_code}: use method='pixel'")
+        self.method = method
         self._build_buffers(obj)
         self._atlas: dict = {}
         self.timings = {"upload": 0.0, "sun_pass": 0.0, "shade_pass": 0.0, "reduce": 0.0, "python": 0.0}
+        #: (n,) error estimate of the last render(), m² (facet method; see :meth:`render`)
+        self.last_error = None
 
     # -- set-up
     def _build_buffers(self, obj) -> None:
@@ -467,8 +492,9 @@ class ShadowRenderer:
         rows = -(-m // cols)
         fd = np.zeros((rows * cols, 2, 4), dtype="f4")
         fd[:m, 0, :3] = s.normals
-        fd[:m, 0, 3] = s.material_index
+        fd[:m, 0, 3] = s.material_index + 64 * face_part       # material + 64 part (MAX_MATS <= 64)
         fd[:m, 1, :3] = default_tangents(s.normals)
+        fd[:m, 1, 3] = s.supports                               # plane offset n . x, reference pose
         self.face_tex = ctx.texture((2 * cols, rows), 4, fd.reshape(rows, 2 * cols, 4).tobytes(), dtype="f4")
         self.face_tex.filter = (moderngl.NEAREST, moderngl.NEAREST)
         self.face_cols = cols
@@ -481,8 +507,40 @@ class ShadowRenderer:
             (self.vbo, "3f 1f", "in_pos", "in_part"),
             (self.inst, "3f 3f 3f 36x/i", "in_se1", "in_se2", "in_sun")],
             index_buffer=self.ibo, index_element_size=4)
+        if self.method == "facet":
+            self._build_facet_buffers(face_part)
         self._pivot_uniform = [tuple(p) for p in self.pivots] + [(0.0, 0.0, 0.0)] * (MAX_PARTS - self.n_parts)
         self._mgl = moderngl
+
+    def _build_facet_buffers(self, face_part) -> None:
+        """Face-ID pass (observer view, depth program fed the observer basis), counting pass
+        and centroid points of the faces small enough to fall between pixel centres."""
+        ctx, s = self.ctx, self.shape
+        m = s.n_faces
+        self.vao_ids = ctx.vertex_array(self.progs["ids"], [
+            (self.vbo, "3f 1f", "in_pos", "in_part"),
+            (self.inst, "36x 3f 3f 3f/i", "in_se1", "in_se2", "in_sun")],
+            index_buffer=self.ibo, index_element_size=4)
+        self.vao_count = ctx.vertex_array(self.progs["count"], [
+            (self.vbo, "3f 1f", "in_pos", "in_part"),
+            (self.inst, "3f 3f 3f 3f 3f 3f/i", "in_se1", "in_se2", "in_sun", "in_oe1", "in_oe2", "in_obs")],
+            index_buffer=self.ibo, index_element_size=4)
+        # any face can cover no pixel centre (small, or nearly edge-on to the observer): every
+        # face gets a centroid sample, used only when the counting pass gave it no fragment
+        self.small = np.arange(m)
+        self.vao_cen = None
+        if len(self.small):
+            cen = s.vertices[s.faces[self.small]].mean(axis=1)
+            data = np.hstack([cen, face_part[self.small, None], self.small[:, None]]).astype("f4")
+            self.cen_vbo = ctx.buffer(data.tobytes())
+            self.vao_cen = ctx.vertex_array(self.progs["cen"], [
+                (self.cen_vbo, "3f 1f 1f", "in_cen", "in_part", "in_face"),
+                (self.inst, "3f 3f 3f 3f 3f 3f/i", "in_se1", "in_se2", "in_sun", "in_oe1", "in_oe2", "in_obs")])
+        # counts per (step, face): 16 + 4 bytes; a batch holds at most _COUNT_BYTES of them
+        self.facet_steps = max(1, min(self.max_steps, _COUNT_BYTES // (20 * m)))
+        self.cnt_buf = ctx.buffer(reserve=16 * m * min(self.facet_steps, 64))
+        self.cen_buf = ctx.buffer(reserve=4 * max(1, len(self.small)) * min(self.facet_steps, 64))
+        self._face_part = np.asarray(face_part)
 
     def _bind_object(self) -> None:
         """Set this object's uniforms (materials, pivots, half-width) on the shared programs.
@@ -491,12 +549,34 @@ class ShadowRenderer:
         before each batch: another renderer made or used in between has overwritten them.
         """
         _set_materials(self.progs["shade"], self.shape.materials)
-        for prog in (self.progs["depth"], self.progs["shade"]):
+        for prog in self._geometry_programs():
             prog["pivots"].value = self._pivot_uniform
             prog["radius"].value = self.radius
 
+    def _geometry_programs(self):
+        names = ("depth", "shade") if self.method == "pixel" else ("depth", "ids", "count", "cen")
+        return [self.progs[n] for n in names]
+
     def _atlas_for(self, tiles_x: int, tiles_y: int):
         key = (tiles_x, tiles_y)
+        if key not in self._atlas and self.method == "facet":
+            ctx, r = self.ctx, self.resolution
+            size = (tiles_x * r, tiles_y * r)
+            shadow = ctx.depth_texture(size)
+            shadow.compare_func = "<="
+            shadow.filter = (self._mgl.LINEAR, self._mgl.LINEAR)
+            shadow.repeat_x = shadow.repeat_y = False
+            fbo_sun = ctx.framebuffer(depth_attachment=shadow)
+            ids = ctx.texture(size, 1, dtype="i4")
+            ids.filter = (self._mgl.NEAREST, self._mgl.NEAREST)
+            obs_depth = ctx.depth_texture(size)
+            obs_depth.compare_func = ""
+            obs_depth.filter = (self._mgl.NEAREST, self._mgl.NEAREST)
+            fbo_ids = ctx.framebuffer(color_attachments=[ids], depth_attachment=obs_depth)
+            dummy = ctx.renderbuffer(size, 1, dtype="f1")
+            fbo_count = ctx.framebuffer(color_attachments=[dummy])
+            fbo_count.color_mask = (False, False, False, False)
+            self._atlas[key] = (None, None, shadow, fbo_sun, None, (ids, obs_depth, fbo_ids, dummy, fbo_count))
         if key not in self._atlas:
             ctx, r = self.ctx, self.resolution
             size = (tiles_x * r, tiles_y * r)
@@ -516,12 +596,18 @@ class ShadowRenderer:
             shadow.filter = (self._mgl.LINEAR, self._mgl.LINEAR)
             shadow.repeat_x = shadow.repeat_y = False
             fbo_sun = ctx.framebuffer(depth_attachment=shadow)
-            self._atlas[key] = (color, depth_rb, shadow, fbo_sun, ms)
+            self._atlas[key] = (color, depth_rb, shadow, fbo_sun, ms, None)
         return self._atlas[key]
 
     # -- main entry
     def render(self, sun_body, obs_body, part_rotations=None) -> np.ndarray:
-        """Î (n,) m² for body-frame unit vectors (n,3); part rotations (P,n,3,3) or from the object."""
+        """Î (n,) m² for body-frame unit vectors (n,3); part rotations (P,n,3,3) or from the object.
+
+        Facet method: Î_j = Σ_i a_i G_ij f_ij with the exact float64 G (BRDF and both
+        cosines) and f_ij the visible-and-lit fraction of face i from the GPU counts; it is
+        formed as the exact unshadowed sum minus the deficit of the faces with f < 1, so a
+        fully lit and visible face adds exactly its facet-sum term. :attr:`last_error`
+        then holds the per-step error estimate (m²) from the partially covered faces."""
         t0 = time.perf_counter()
         L = _dirs(sun_body, "sun_body")
         O = _dirs(obs_body, "obs_body")
@@ -542,18 +628,172 @@ class ShadowRenderer:
         # the texture would silently fail to exist, leaving the parts at garbage poses)
         per_batch = min(per_side * per_side, self.max_steps)
         out = np.empty(n)
+        if self.method == "facet":
+            per_batch = min(per_batch, self.facet_steps)
+            err = np.empty(n)
+            t1 = time.perf_counter()
+            exact = self._exact_sum(L, O, rot)
+            self.timings["python"] += time.perf_counter() - t1
         self.timings["python"] += time.perf_counter() - t0
         for s in range(0, n, per_batch):
             e = min(n, s + per_batch)
-            out[s:e] = self._batch(L[s:e], O[s:e], rot[:, s:e], per_side)
+            res = self._batch(L[s:e], O[s:e], rot[:, s:e], per_side)
+            if self.method == "facet":
+                out[s:e], err[s:e] = exact[s:e] - res[0], res[1]
+            else:
+                out[s:e] = res
+        if self.method == "facet":
+            self.last_error = err
         return out
+
+    # -- facet method
+    def _exact_sum(self, L, O, rot) -> np.ndarray:
+        """Σ_i a_i G_ij over every face, float64: the facet sum without shadows, with each
+        face's parts posed (L, O turned into the part frame) and, for open surfaces, both
+        sides (only the side facing the observer has G > 0)."""
+        s = self.shape
+        mats = s.face_materials()
+        N, a = s.normals, s.areas
+        if self.two_sided:
+            N, a, mats = np.vstack([N, -N]), np.r_[a, a], mats + mats
+        part = np.r_[self._face_part, self._face_part] if self.two_sided else self._face_part
+        out = np.zeros(len(L))
+        for p in range(rot.shape[0]):
+            ix = np.flatnonzero(part == p)
+            if p == 0 and rot.shape[0] == 1 and np.allclose(rot[0], np.eye(3), rtol=0.0, atol=0.0):
+                Lp, Op = L, O
+            else:
+                Lp = np.einsum("nji,nj->ni", rot[p], L)
+                Op = np.einsum("nji,nj->ni", rot[p], O)
+            out += reflected_sum(N[ix], Lp, Op, [mats[i] for i in ix], a[ix])
+        return out
+
+    def _pair_g(self, j, i, L, O, rot) -> np.ndarray:
+        """a_i G_ij (float64) for pairs (step j, face i), same conventions as :meth:`_exact_sum`."""
+        s = self.shape
+        Lj, Oj = L[j], O[j]
+        if rot.shape[0] > 1 or not np.allclose(rot[0], np.eye(3), rtol=0.0, atol=0.0):
+            R = rot[self._face_part[i], j]                       # (p,3,3)
+            Lj = np.einsum("pji,pj->pi", R, Lj)
+            Oj = np.einsum("pji,pj->pi", R, Oj)
+        N = s.normals[i]
+        no = np.einsum("pi,pi->p", N, Oj)
+        if self.two_sided:
+            N = N * np.where(no < 0.0, -1.0, 1.0)[:, None]
+            no = np.abs(no)
+        nl = np.einsum("pi,pi->p", N, Lj)
+        lo = np.einsum("pi,pi->p", Lj, Oj)
+        out = np.zeros(len(i))
+        mi = s.material_index[i]
+        for k in np.unique(mi):
+            sel = np.flatnonzero(mi == k)
+            out[sel] = _brdf_g_pairs(s.materials[k].brdf, N[sel], Lj[sel], Oj[sel], nl[sel].copy(),
+                                     no[sel].copy(), lo[sel].copy())
+        return out * s.areas[i]
+
+    def _facet_passes(self, L, O, rot, k, shadow, facet):
+        """Face-ID, counting and centroid passes for one batch; (deficit (k,), error (k,)) m²."""
+        ctx, mgl, m = self.ctx, self._mgl, self.shape.n_faces
+        ids, obs_depth, fbo_ids, _, fbo_count = facet
+        t2 = time.perf_counter()
+        fbo_ids.use()
+        fbo_ids.clear(0.0, 0.0, 0.0, 0.0, depth=1.0)
+        ctx.enable(mgl.DEPTH_TEST)
+        if self.two_sided:
+            ctx.disable(mgl.CULL_FACE)
+        else:
+            ctx.enable(mgl.CULL_FACE)
+            ctx.front_face = "ccw"
+            ctx.cull_face = "back"
+        self.vao_ids.render(mgl.TRIANGLES, instances=k)
+        nbytes = 16 * k * m
+        if self.cnt_buf.size < nbytes:
+            self.cnt_buf.orphan(nbytes)
+        self.cnt_buf.clear(size=nbytes)
+        self.cnt_buf.bind_to_storage_buffer(0)
+        fbo_count.use()
+        ctx.disable(mgl.DEPTH_TEST)
+        shadow.use(location=0)
+        self.face_tex.use(location=2)
+        ids.use(location=3)
+        obs_depth.use(location=4)
+        for name in ("count", "cen"):
+            prog = self.progs[name]
+            for u, v in (("shadow_map", 0), ("face_data", 2), ("id_map", 3), ("obs_depth", 4),
+                         ("face_cols", self.face_cols), ("n_faces", m), ("n_small", len(self.small)),
+                         ("use_shadow", int(self.shadows)), ("two_sided", int(self.two_sided)),
+                         ("bias_const", self.bias_const), ("bias_slope", self.bias_slope)):
+                if u in prog:
+                    prog[u].value = v
+        self.vao_count.render(mgl.TRIANGLES, instances=k)
+        ms = len(self.small)
+        if self.vao_cen is not None:
+            cbytes = 4 * k * ms
+            if self.cen_buf.size < cbytes:
+                self.cen_buf.orphan(cbytes)
+            self.cen_buf.clear(size=cbytes)
+            self.cen_buf.bind_to_storage_buffer(1)
+            ctx.enable(mgl.PROGRAM_POINT_SIZE)
+            self.vao_cen.render(mgl.POINTS, instances=k)
+        ctx.memory_barrier()
+        ctx.finish()
+        t3 = time.perf_counter()
+        cnt = np.frombuffer(self.cnt_buf.read(size=nbytes), dtype=np.uint32).reshape(k, m, 4)
+        cen = None
+        if self.vao_cen is not None:
+            cen = np.frombuffer(self.cen_buf.read(size=4 * k * ms), dtype=np.uint32).reshape(k, ms)
+        t4 = time.perf_counter()
+        _park(ctx)
+        deficit, err = self._facet_reduce(cnt, cen, L, O, rot)
+        t5 = time.perf_counter()
+        self.timings["shade_pass"] += t3 - t2
+        self.timings["reduce"] += t4 - t3
+        self.timings["python"] += t5 - t4
+        return deficit, err
+
+    def _facet_reduce(self, cnt, cen, L, O, rot):
+        """Deficit Σ a_i G_ij (1 - f_ij) over the faces not fully visible and lit, and the error estimate.
+
+        f_ij = lit sum / (255 fragments) for a face with fragments; a face without any
+        (under a pixel in projection) takes its centroid sample when it has one, else
+        counts as fully visible and lit. Error per face (fraction of a_i G_ij):
+        ``ERR_PENUMBRA`` per fragment inside the shadow filter's penumbra plus
+        ``ERR_EDGE`` sqrt(min(hidden, seen)) for faces partly hidden from the observer
+        (pixel sampling of the hiding edge), relative to the fragment count; a centroid
+        sample left undecided (shadow filter or observer depth within the bias) counts as
+        f = 0.5 +- 0.5. The per-step estimate is
+        the sum over faces (errors are not assumed to cancel)."""
+        k, m = cnt.shape[:2]
+        frag, lit = cnt[..., 0], cnt[..., 1]
+        flat = np.flatnonzero(lit != 255 * frag)               # faces with some fragment not lit+seen
+        j, i = np.divmod(flat, m)
+        c = cnt.reshape(-1, 4)[flat].astype(np.float64)
+        f = c[:, 1] / (255.0 * c[:, 0])
+        hidden = c[:, 0] - c[:, 2]
+        e = (ERR_PENUMBRA * c[:, 3] + ERR_EDGE * np.sqrt(np.minimum(hidden, c[:, 2]))) / c[:, 0]
+        e = np.minimum(e, 1.0)
+        if cen is not None:
+            val = np.where(frag == 0, cen, 0)           # small = every face, in face order
+            fail = np.flatnonzero((val == 1) | (val == 3) | (val == 4))
+            if len(fail):
+                jc, sc = np.divmod(fail, len(self.small))
+                v = val.ravel()[fail]
+                j, i = np.r_[j, jc], np.r_[i, self.small[sc]]
+                f = np.r_[f, np.where(v == 1, 0.0, 0.5)]          # undecided: 0.5 +- 0.5
+                e = np.r_[e, np.where(v == 1, 0.0, 0.5)]
+        if len(j) == 0:
+            return np.zeros(k), np.zeros(k)
+        ag = self._pair_g(j, i, L, O, rot)
+        deficit = np.bincount(j, weights=ag * (1.0 - f), minlength=k)
+        err = np.bincount(j, weights=ag * e, minlength=k)
+        return deficit, err
 
     def _batch(self, L, O, rot, per_side) -> np.ndarray:
         t0 = time.perf_counter()
         ctx, r, k = self.ctx, self.resolution, len(L)
         tx = min(per_side, 1 << max(0, int(np.ceil(np.log2(k)))))       # power-of-two tile grid
         ty = 1 << max(0, int(np.ceil(np.log2(-(-k // tx)))))
-        color, depth_rb, shadow, fbo_sun, ms = self._atlas_for(tx, ty)
+        color, depth_rb, shadow, fbo_sun, ms, facet = self._atlas_for(tx, ty)
         inst = np.hstack(_camera_basis(L) + _camera_basis(O)).astype("f4")
         if self.inst.size < inst.nbytes:
             self.inst.orphan(inst.nbytes)
@@ -567,7 +807,7 @@ class ShadowRenderer:
         rot_tex.use(location=1)
         first_rotated = 0 if not np.allclose(rot[0], np.eye(3), rtol=0.0, atol=1e-15) else 1
         self._bind_object()
-        for prog in (self.progs["depth"], self.progs["shade"]):
+        for prog in self._geometry_programs():
             prog["part_rot"].value = 1
             prog["tiles"].value = (tx, ty)
             prog["first_rotated"].value = first_rotated
@@ -588,6 +828,12 @@ class ShadowRenderer:
             self.vao_depth.render(mgl.TRIANGLES, instances=k)
             ctx.finish()
         t2 = time.perf_counter()
+        self.timings["sun_pass"] += t2 - t1
+        if self.method == "facet":
+            try:
+                return self._facet_passes(L, O, rot, k, shadow, facet)
+            finally:
+                rot_tex.release()
         fbo_shade = ctx.framebuffer(color_attachments=[color], depth_attachment=depth_rb)
         target = fbo_shade if ms is None else ms
         target.use()
@@ -626,7 +872,6 @@ class ShadowRenderer:
         fbo_shade.release()
         rot_tex.release()
         pix_area = (2.0 * self.radius / r) ** 2
-        self.timings["sun_pass"] += t2 - t1
         self.timings["shade_pass"] += t3 - t2
         self.timings["reduce"] += t4 - t3
         return pix_area * sums
@@ -634,16 +879,62 @@ class ShadowRenderer:
     def release(self) -> None:
         """Free the GPU objects."""
         _park(self.ctx)
-        for color, depth_rb, shadow, fbo_sun, ms in self._atlas.values():
-            for o in (fbo_sun, depth_rb, color, shadow):
-                o.release()
+        for color, depth_rb, shadow, fbo_sun, ms, facet in self._atlas.values():
+            for o in (fbo_sun, depth_rb, color, shadow) + (() if facet is None else facet):
+                if o is not None:
+                    o.release()
             if ms is not None:
                 for att in (*ms.color_attachments, ms.depth_attachment):
                     att.release()
                 ms.release()
         self._atlas.clear()
-        for o in (self.vao_shade, self.vao_depth, self.vbo, self.ibo, self.inst, self.face_tex):
+        extra = ()
+        if self.method == "facet":
+            extra = (self.vao_ids, self.vao_count, self.cnt_buf, self.cen_buf)
+            if self.vao_cen is not None:
+                extra += (self.vao_cen, self.cen_vbo)
+        for o in (self.vao_shade, self.vao_depth, self.vbo, self.ibo, self.inst, self.face_tex) + extra:
             o.release()
+
+
+def _brdf_g_pairs(brdf, N, L, O, nl, no, lo) -> np.ndarray:
+    """G = fr (N.L)+ (N.O)+ for (p,) pairs of (N, L, O) rows, float64: the element-wise form
+    of :meth:`lcsim_core.brdf.BRDF.g` (the same ``_g`` kernels and grazing cut, one
+    value per pair instead of a times x faces matrix)."""
+    from lcsim_core.brdf import GRAZING_COS
+    np.copyto(nl, 0.0, where=(nl > 0.0) & (nl < GRAZING_COS))
+    np.copyto(no, 0.0, where=(no > 0.0) & (no < GRAZING_COS))
+    ctx = None
+    if not brdf.isotropic:
+        U = default_tangents(N)
+        V = np.cross(N, U)
+        ctx = tuple(np.einsum("pi,pi->p", a, b) for a, b in ((L, U), (O, U), (L, V), (O, V)))
+    return brdf._g(nl, no, lo, ctx)
+
+
+def _check_resolution(resolution) -> int:
+    """A power-of-two tile side in [16, 4096] given as an integer (128.7 or 'abc' are errors)."""
+    if isinstance(resolution, (bool, np.bool_)) or not isinstance(resolution, (int, np.integer, float,
+                                                                                 np.floating)):
+        raise InputError(f"resolution {resolution!r} must be an integer power of two in [16, {_ATLAS_MAX}]",
+                         field="resolution")
+    if not np.isfinite(resolution) or float(resolution) != int(resolution):
+        raise InputError(f"resolution {resolution!r} must be an integer power of two in [16, {_ATLAS_MAX}]",
+                         field="resolution")
+    r = int(resolution)
+    if r < 16 or r > _ATLAS_MAX or r & (r - 1):
+        raise InputError(f"resolution {resolution} must be a power of two in [16, {_ATLAS_MAX}]",
+                         field="resolution")
+    return r
+
+
+def _check_samples(samples, max_samples: int = 8) -> int:
+    """MSAA samples of the pixel method: 0, 2, 4 or 8 (up to what the GL offers)."""
+    ok = isinstance(samples, (int, np.integer)) and not isinstance(samples, (bool, np.bool_))
+    if not ok or int(samples) not in (0, 2, 4, 8) or int(samples) > max_samples:
+        raise InputError(f"samples {samples!r}: expected 0 or a power of two up to {max_samples}",
+                         field="samples")
+    return int(samples)
 
 
 def _camera_basis(D: np.ndarray) -> list:

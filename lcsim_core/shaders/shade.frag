@@ -1,5 +1,5 @@
 uniform sampler2DShadow shadow_map;
-uniform sampler2D face_data;     // per face: (normal, material), (tangent, unused); 2 texels
+uniform sampler2D face_data;     // per face: (normal, material + 64 part), (tangent, plane offset); 2 texels
 uniform int face_cols;           // faces per row of face_data
 uniform int use_shadow;
 uniform float bias_const;        // in depth units (1 = the whole 2 R depth range)
@@ -32,6 +32,6 @@ void main() {
         float bias = bias_const + bias_slope * texel * min(tan_i, 10.0);
         vis = texture(shadow_map, vec3(v_shadow.xy, v_shadow.z - bias));
     }
-    int m = int(a.w + 0.5);
+    int m = int(a.w + 0.5) % 64;      // a.w = material + 64 part
     value = vis * fr_nl(mat_model[m], mat_p[m], mat_q[m], N, v_sun, v_obs, U);
 }

@@ -9,6 +9,7 @@ in vec3 in_obs;
 flat out mat3 v_rot;     // the part's rotation (same for every vertex of a part)
 flat out vec3 v_sun;
 flat out vec3 v_obs;
+flat out int v_k;        // time step in the batch (the counting pass)
 out vec3 v_shadow;       // atlas texture coordinates and depth in the Sun view
 void main() {
     int k = gl_InstanceID;
@@ -20,6 +21,7 @@ void main() {
         p = pivots[part] + R * (in_pos - pivots[part]);
     }
     v_rot = R;
+    v_k = k;
     v_sun = in_sun;
     v_obs = in_obs;
     vec4 s = tile_clip(p, in_se1, in_se2, in_sun, k);

@@ -1,0 +1,48 @@
+// Centroid sample: 1 = drawn, +1 when it is seen (observer depth of the face-ID pass,
+// slope-scaled bias) and lit (shadow map), +2 when the shadow filter is undecided.
+layout(std430, binding = 1) buffer Cen { uint cen[]; };
+uniform sampler2DShadow shadow_map;
+uniform sampler2D obs_depth;
+uniform isampler2D id_map;
+uniform sampler2D face_data;
+uniform int face_cols;
+flat in int v_face;
+uniform int n_small;
+uniform int use_shadow;
+uniform float bias_const;
+uniform float bias_slope;
+flat in int v_k;
+flat in int v_slot;
+flat in float v_nl;
+flat in float v_no;
+in vec3 v_shadow;
+void main() {
+    float texel = 1.0 / float(textureSize(obs_depth, 0).x / tiles.x);
+    float tan_o = sqrt(max(1.0 - v_no * v_no, 0.0)) / max(v_no, 1e-3);
+    float d = texelFetch(obs_depth, ivec2(gl_FragCoord.xy), 0).r;
+    // the depth at this pixel centre is another face's (this one covers no centre): a
+    // coplanar neighbour differs by the slope times the offset (up to 0.71 px). Seen: the
+    // pixel is background, or the centroid is in front within a small bias; undecided when
+    // that differs from the test with the full slope-scaled bias
+    int g = texelFetch(id_map, ivec2(gl_FragCoord.xy), 0).r - 1;
+    bool bg = g < 0;
+    bool coplanar = false;      // the pixel's face lies in this face's plane (same part)
+    if (!bg) {
+        ivec2 ag = ivec2(2 * (g % face_cols), g / face_cols), af = ivec2(2 * (v_face % face_cols), v_face / face_cols);
+        vec4 ng = texelFetch(face_data, ag, 0), nf = texelFetch(face_data, af, 0);
+        float hg = texelFetch(face_data, ag + ivec2(1, 0), 0).w, hf = texelFetch(face_data, af + ivec2(1, 0), 0).w;
+        coplanar = int(ng.w + 0.5) / 64 == int(nf.w + 0.5) / 64 && dot(ng.xyz, nf.xyz) > 0.999999
+                   && abs(hg - hf) <= 1e-5 * radius;
+    }
+    float dz = gl_FragCoord.z - d - bias_const;
+    bool seen = bg || coplanar || dz <= texel * (0.5 + 0.75 * min(tan_o, 1.0));
+    bool tie = !bg && !coplanar && (seen != (dz <= texel * (0.5 + 0.75 * min(tan_o, 50.0))));
+    float vis = 1.0;
+    if (use_shadow == 1) {
+        float tan_i = sqrt(max(1.0 - v_nl * v_nl, 0.0)) / v_nl;
+        float stexel = 1.0 / float(textureSize(shadow_map, 0).x / tiles.x);
+        vis = texture(shadow_map, vec3(v_shadow.xy, v_shadow.z - bias_const - bias_slope * stexel * min(tan_i, 10.0)));
+    }
+    uint v = 1u + ((seen && vis >= 0.5) ? 1u : 0u) + ((tie || (vis > 0.0 && vis < 1.0)) ? 2u : 0u);
+    cen[uint(v_k) * uint(n_small) + uint(v_slot)] = v;
+}
