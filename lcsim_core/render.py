@@ -62,6 +62,9 @@ _COUNT_BYTES = 1 << 26   # facet method: most bytes of (step, face) counts per b
 #: sqrt(pixels) of a partly hidden face, relative to its fragment count (calibrated in
 #: tests/bench/bench_render.py on development shapes, checked on held-out ones)
 ERR_PENUMBRA = 0.5
+#: facet method shadow test: lookup offset along the normal (Sun-view texels) and slope bias
+FACET_NORMAL_OFFSET = 1.0
+FACET_BIAS_SLOPE = 0.0
 ERR_EDGE = 0.5
 
 
@@ -385,7 +388,7 @@ def _programs(ctx):
 def _facet_programs(ctx):
     src = {"defines": _DEFINES, "version": 430}
     return {
-        "ids": ctx.program(vertex_shader=_source("common.glsl", "depth.vert", **src),
+        "ids": ctx.program(vertex_shader=_source("common.glsl", "shade.vert", **src),
                            fragment_shader=_source("ids.frag", **src)),
         "count": ctx.program(vertex_shader=_source("common.glsl", "shade.vert", **src),
                              fragment_shader=_source("common.glsl", "count.frag", **src)),
@@ -432,7 +435,7 @@ class ShadowRenderer:
 
     def __init__(self, obj, resolution: int = DEFAULT_RESOLUTION, shadows: bool | None = None,
                  bias_const: float = 1e-5, bias_slope: float | None = None, reduce: str = "mipmap",
-                 samples: int = DEFAULT_SAMPLES, method: str = "facet"):
+                 samples: int = DEFAULT_SAMPLES, method: str = "facet", normal_offset: float | None = None):
         r = _check_resolution(resolution)
         if method not in ("facet", "pixel"):
             raise InputError(f"method {method!r}; expected 'facet' or 'pixel'", field="method")
@@ -451,7 +454,8 @@ class ShadowRenderer:
         self.two_sided = not self.shape.is_closed
         self.radius = 1.001 * (obj.bounding_radius if isinstance(obj, Assembly) else self.shape.bounding_radius)
         if bias_slope is None:
-            bias_slope = 1.5 if self.two_sided else 0.25
+            bias_slope = (1.5 if self.two_sided else 0.25) if method == "pixel" else FACET_BIAS_SLOPE
+        self.normal_offset = float(FACET_NORMAL_OFFSET if normal_offset is None else normal_offset)
         self.bias_const, self.bias_slope = float(bias_const), float(bias_slope)
         self.ctx = _context()
         #: most time steps in one batch (the rotation texture's height limit)
@@ -519,8 +523,8 @@ class ShadowRenderer:
         m = s.n_faces
         self.vao_ids = ctx.vertex_array(self.progs["ids"], [
             (self.vbo, "3f 1f", "in_pos", "in_part"),
-            (self.inst, "36x 3f 3f 3f/i", "in_se1", "in_se2", "in_sun")],
-            index_buffer=self.ibo, index_element_size=4)
+            (self.inst, "3f 3f 3f 3f 3f 3f/i", "in_se1", "in_se2", "in_sun", "in_oe1", "in_oe2", "in_obs")],
+            index_buffer=self.ibo, index_element_size=4, skip_errors=True)   # Sun image axes unused
         self.vao_count = ctx.vertex_array(self.progs["count"], [
             (self.vbo, "3f 1f", "in_pos", "in_part"),
             (self.inst, "3f 3f 3f 3f 3f 3f/i", "in_se1", "in_se2", "in_sun", "in_oe1", "in_oe2", "in_obs")],
@@ -574,9 +578,13 @@ class ShadowRenderer:
             obs_depth.filter = (self._mgl.NEAREST, self._mgl.NEAREST)
             fbo_ids = ctx.framebuffer(color_attachments=[ids], depth_attachment=obs_depth)
             dummy = ctx.renderbuffer(size, 1, dtype="f1")
-            fbo_count = ctx.framebuffer(color_attachments=[dummy])
+            fbo_count = ctx.framebuffer(color_attachments=[dummy], depth_attachment=obs_depth)
             fbo_count.color_mask = (False, False, False, False)
-            self._atlas[key] = (None, None, shadow, fbo_sun, None, (ids, obs_depth, fbo_ids, dummy, fbo_count))
+            fbo_count.depth_mask = False
+            fbo_cen = ctx.framebuffer(color_attachments=[dummy])
+            fbo_cen.color_mask = (False, False, False, False)
+            self._atlas[key] = (None, None, shadow, fbo_sun, None,
+                                (ids, obs_depth, fbo_ids, dummy, fbo_count, fbo_cen))
         if key not in self._atlas:
             ctx, r = self.ctx, self.resolution
             size = (tiles_x * r, tiles_y * r)
@@ -694,11 +702,28 @@ class ShadowRenderer:
     def _facet_passes(self, L, O, rot, k, shadow, facet):
         """Face-ID, counting and centroid passes for one batch; (deficit (k,), error (k,)) m²."""
         ctx, mgl, m = self.ctx, self._mgl, self.shape.n_faces
-        ids, obs_depth, fbo_ids, _, fbo_count = facet
+        ids, obs_depth, fbo_ids, _, fbo_count, fbo_cen = facet
         t2 = time.perf_counter()
+        nbytes = 16 * k * m
+        if self.cnt_buf.size < nbytes:
+            self.cnt_buf.orphan(nbytes)
+        self.cnt_buf.clear(size=nbytes)
+        self.cnt_buf.bind_to_storage_buffer(0)
+        shadow.use(location=0)
+        self.face_tex.use(location=2)
+        for name in ("ids", "count", "cen"):
+            prog = self.progs[name]
+            for u, v in (("shadow_map", 0), ("face_data", 2), ("id_map", 3), ("obs_depth", 4),
+                         ("face_cols", self.face_cols), ("n_faces", m), ("n_small", len(self.small)),
+                         ("use_shadow", int(self.shadows)), ("two_sided", int(self.two_sided)),
+                         ("bias_const", self.bias_const), ("bias_slope", self.bias_slope),
+                         ("normal_offset", self.normal_offset), ("texel_m", 2.0 * self.radius / self.resolution)):
+                if u in prog:
+                    prog[u].value = v
         fbo_ids.use()
         fbo_ids.clear(0.0, 0.0, 0.0, 0.0, depth=1.0)
         ctx.enable(mgl.DEPTH_TEST)
+        ctx.depth_func = "<"
         if self.two_sided:
             ctx.disable(mgl.CULL_FACE)
         else:
@@ -706,26 +731,15 @@ class ShadowRenderer:
             ctx.front_face = "ccw"
             ctx.cull_face = "back"
         self.vao_ids.render(mgl.TRIANGLES, instances=k)
-        nbytes = 16 * k * m
-        if self.cnt_buf.size < nbytes:
-            self.cnt_buf.orphan(nbytes)
-        self.cnt_buf.clear(size=nbytes)
-        self.cnt_buf.bind_to_storage_buffer(0)
+        ctx.memory_barrier()
         fbo_count.use()
-        ctx.disable(mgl.DEPTH_TEST)
-        shadow.use(location=0)
-        self.face_tex.use(location=2)
+        ctx.depth_func = "<="
         ids.use(location=3)
-        obs_depth.use(location=4)
-        for name in ("count", "cen"):
-            prog = self.progs[name]
-            for u, v in (("shadow_map", 0), ("face_data", 2), ("id_map", 3), ("obs_depth", 4),
-                         ("face_cols", self.face_cols), ("n_faces", m), ("n_small", len(self.small)),
-                         ("use_shadow", int(self.shadows)), ("two_sided", int(self.two_sided)),
-                         ("bias_const", self.bias_const), ("bias_slope", self.bias_slope)):
-                if u in prog:
-                    prog[u].value = v
         self.vao_count.render(mgl.TRIANGLES, instances=k)
+        ctx.depth_func = "<"
+        fbo_cen.use()
+        ctx.disable(mgl.DEPTH_TEST)
+        obs_depth.use(location=4)
         ms = len(self.small)
         if self.vao_cen is not None:
             cbytes = 4 * k * ms
@@ -760,8 +774,8 @@ class ShadowRenderer:
         ``ERR_PENUMBRA`` per fragment inside the shadow filter's penumbra plus
         ``ERR_EDGE`` sqrt(min(hidden, seen)) for faces partly hidden from the observer
         (pixel sampling of the hiding edge), relative to the fragment count; a centroid
-        sample left undecided (shadow filter or observer depth within the bias) counts as
-        f = 0.5 +- 0.5. The per-step estimate is
+        sample left undecided (shadow filter between 0 and 1, or its two observer tests
+        disagreeing, cen.frag) keeps its result with an error of its whole a_i G_ij. The per-step estimate is
         the sum over faces (errors are not assumed to cancel)."""
         k, m = cnt.shape[:2]
         frag, lit = cnt[..., 0], cnt[..., 1]
@@ -779,8 +793,8 @@ class ShadowRenderer:
                 jc, sc = np.divmod(fail, len(self.small))
                 v = val.ravel()[fail]
                 j, i = np.r_[j, jc], np.r_[i, self.small[sc]]
-                f = np.r_[f, np.where(v == 1, 0.0, 0.5)]          # undecided: 0.5 +- 0.5
-                e = np.r_[e, np.where(v == 1, 0.0, 0.5)]
+                f = np.r_[f, np.where(v == 4, 1.0, 0.0)]          # undecided: kept, +- 1
+                e = np.r_[e, np.where(v == 1, 0.0, 1.0)]
         if len(j) == 0:
             return np.zeros(k), np.zeros(k)
         ag = self._pair_g(j, i, L, O, rot)
@@ -824,7 +838,9 @@ class ShadowRenderer:
             else:
                 ctx.enable(mgl.CULL_FACE)
                 ctx.front_face = "ccw"
-                ctx.cull_face = "front"            # back faces only: no acne on lit faces
+                # pixel method: back faces only (no acne on lit faces); facet method: front
+                # faces (the surface nearest the Sun) with normal-offset lookups
+                ctx.cull_face = "front" if self.method == "pixel" else "back"
             self.vao_depth.render(mgl.TRIANGLES, instances=k)
             ctx.finish()
         t2 = time.perf_counter()

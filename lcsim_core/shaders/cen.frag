@@ -13,6 +13,7 @@ uniform float bias_const;
 uniform float bias_slope;
 flat in int v_k;
 flat in int v_slot;
+flat in vec3 v_off;
 flat in float v_nl;
 flat in float v_no;
 in vec3 v_shadow;
@@ -20,23 +21,27 @@ void main() {
     float texel = 1.0 / float(textureSize(obs_depth, 0).x / tiles.x);
     float tan_o = sqrt(max(1.0 - v_no * v_no, 0.0)) / max(v_no, 1e-3);
     float d = texelFetch(obs_depth, ivec2(gl_FragCoord.xy), 0).r;
-    // the depth at this pixel centre is another face's (this one covers no centre): a
-    // coplanar neighbour differs by the slope times the offset (up to 0.71 px). Seen: the
-    // pixel is background, or the centroid is in front within a small bias; undecided when
-    // that differs from the test with the full slope-scaled bias
+    // Seen? Two tests, as this face covers no pixel centre of its own: (a) the centroid
+    // against the face-ID pass at its pixel: seen when the pixel is background, holds a
+    // coplanar neighbour, or a surface less than half a pixel (+ slope) in front; (b) the
+    // point one pixel off the face along N (v_off) against the depth at its own pixel
+    // (like the Sun test's normal offset). (b) decides; they disagree: undecided.
     int g = texelFetch(id_map, ivec2(gl_FragCoord.xy), 0).r - 1;
-    bool bg = g < 0;
-    bool coplanar = false;      // the pixel's face lies in this face's plane (same part)
-    if (!bg) {
+    bool coplanar = false;
+    if (g >= 0) {
         ivec2 ag = ivec2(2 * (g % face_cols), g / face_cols), af = ivec2(2 * (v_face % face_cols), v_face / face_cols);
         vec4 ng = texelFetch(face_data, ag, 0), nf = texelFetch(face_data, af, 0);
         float hg = texelFetch(face_data, ag + ivec2(1, 0), 0).w, hf = texelFetch(face_data, af + ivec2(1, 0), 0).w;
         coplanar = int(ng.w + 0.5) / 64 == int(nf.w + 0.5) / 64 && dot(ng.xyz, nf.xyz) > 0.999999
                    && abs(hg - hf) <= 1e-5 * radius;
     }
-    float dz = gl_FragCoord.z - d - bias_const;
-    bool seen = bg || coplanar || dz <= texel * (0.5 + 0.75 * min(tan_o, 1.0));
-    bool tie = !bg && !coplanar && (seen != (dz <= texel * (0.5 + 0.75 * min(tan_o, 50.0))));
+    bool seen_c = g < 0 || coplanar
+                  || gl_FragCoord.z - d - bias_const <= texel * (0.5 + 0.75 * min(tan_o, 1.0));
+    ivec2 size = textureSize(id_map, 0);
+    ivec2 po = clamp(ivec2((0.5 * v_off.xy + 0.5) * vec2(size)), ivec2(0), size - 1);
+    bool seen = texelFetch(id_map, po, 0).r == 0
+                || 0.5 * v_off.z + 0.5 - bias_const <= texelFetch(obs_depth, po, 0).r;
+    bool tie = seen != seen_c;
     float vis = 1.0;
     if (use_shadow == 1) {
         float tan_i = sqrt(max(1.0 - v_nl * v_nl, 0.0)) / v_nl;

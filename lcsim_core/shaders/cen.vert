@@ -3,6 +3,8 @@
 uniform sampler2D face_data;
 uniform int face_cols;
 uniform int two_sided;
+uniform float normal_offset;   // in tile pixels (see count.frag)
+uniform float texel_m;         // tile pixel size, m
 in vec3 in_cen;
 in float in_part;
 in float in_face;
@@ -15,6 +17,7 @@ in vec3 in_obs;
 flat out int v_k;
 flat out int v_slot;
 flat out int v_face;
+flat out vec3 v_off;    // observer-view clip coordinates of the point one pixel off the face along N
 flat out float v_nl;
 flat out float v_no;
 out vec3 v_shadow;
@@ -36,7 +39,9 @@ void main() {
     v_slot = gl_VertexID;
     v_face = f;
     vec4 s = tile_clip(p, in_se1, in_se2, in_sun, k);
-    v_shadow = vec3(0.5 * s.xy + 0.5, 0.5 * s.z + 0.5);
+    v_shadow = vec3(0.5 * s.xy + 0.5, 0.5 * s.z + 0.5)
+               + shadow_shift(N * (normal_offset * texel_m), in_se1, in_se2, in_sun);
+    v_off = tile_clip(p + N * (normal_offset * texel_m), in_oe1, in_oe2, in_obs, k).xyz;
     gl_PointSize = 1.0;
     if (v_nl <= 0.0 || v_no <= 0.0) gl_Position = vec4(2.0, 2.0, 2.0, 1.0);   // clipped away
     else gl_Position = tile_clip(p, in_oe1, in_oe2, in_obs, k);

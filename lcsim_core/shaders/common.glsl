@@ -21,3 +21,8 @@ vec4 tile_clip(vec3 p, vec3 e1, vec3 e2, vec3 D, int k) {
     vec2 xy = (t + 0.5 + 0.5 * uv) / vec2(tiles) * 2.0 - 1.0;
     return vec4(xy, -dot(p, D) / radius, 1.0);
 }
+
+// Shadow-map coordinates moved by the body-frame offset dp (normal-offset shadow lookups).
+vec3 shadow_shift(vec3 dp, vec3 e1, vec3 e2, vec3 D) {
+    return vec3(0.5 * vec2(dot(dp, e1), dot(dp, e2)) / (radius * vec2(tiles)), -0.5 * dot(dp, D) / radius);
+}

@@ -1,8 +1,11 @@
-// Counting pass of the facet engine: every fragment of every face lit by the Sun adds,
-// for its (time step, face) pair, one to the fragment count, and when it is the face
-// the observer sees at that pixel (face-ID pass), one to the visible count and its
+// Counting pass of the facet engine, drawn with the face-ID pass's depth buffer and an
+// early LEQUAL depth test, so it runs only where a face is (nearly) in front: a fragment
+// of the face the observer sees at that pixel (face-ID pass; the same vertex shader, so
+// the same pixels) adds, for its (time step, face) pair, one to the visible count and its
 // shadow-map visibility (0..255 fixed point) to the lit sum; fragments whose
-// percentage-closer filter lands strictly between 0 and 1 count as penumbra.
+// percentage-closer filter lands strictly between 0 and 1 count as penumbra. (The
+// fragment count, hidden fragments included, comes from the face-ID pass.)
+layout(early_fragment_tests) in;
 // The host turns the counts into the face's visible-and-lit fraction f and
 // multiplies it by the exact float64 a_i G_ij (lcsim_core.render, "facet" method).
 layout(std430, binding = 0) buffer Counts { uint cnt[]; };
@@ -14,11 +17,15 @@ uniform int n_faces;
 uniform int use_shadow;
 uniform float bias_const;
 uniform float bias_slope;
+uniform float texel_m;           // tile pixel size, m
+uniform float normal_offset;    // shadow lookups start this many Sun-view texels off the face, along N
 uniform int two_sided;
 flat in mat3 v_rot;
 flat in vec3 v_sun;
 flat in vec3 v_obs;
 flat in int v_k;
+flat in vec3 v_se1;
+flat in vec3 v_se2;
 in vec3 v_shadow;
 void main() {
     int f = gl_PrimitiveID;
@@ -28,15 +35,17 @@ void main() {
     float nl = dot(N, v_sun);
     if (nl <= 0.0) discard;                       // unlit side: G = 0, nothing to count
     uint base = 4u * (uint(v_k) * uint(n_faces) + uint(f));
-    atomicAdd(cnt[base], 1u);
     if (texelFetch(id_map, ivec2(gl_FragCoord.xy), 0).r != f + 1) return;
     atomicAdd(cnt[base + 2u], 1u);
     float vis = 1.0;
     if (use_shadow == 1) {
+        // the Sun pass holds the faces nearest the Sun; the lookup starts off the surface
+        // along N (normal offset: no acne on lit faces, and a face grazed by the Sun is
+        // looked up outside its own sliver), plus a small slope-scaled depth bias
+        vec3 sc = v_shadow + shadow_shift(N * (normal_offset * texel_m), v_se1, v_se2, v_sun);
         float tan_i = sqrt(max(1.0 - nl * nl, 0.0)) / nl;
         float texel = 1.0 / float(textureSize(shadow_map, 0).x / tiles.x);
-        float bias = bias_const + bias_slope * texel * min(tan_i, 10.0);
-        vis = texture(shadow_map, vec3(v_shadow.xy, v_shadow.z - bias));
+        vis = texture(shadow_map, vec3(sc.xy, sc.z - bias_const - bias_slope * texel * min(tan_i, 10.0)));
     }
     uint q = uint(vis * 255.0 + 0.5);
     atomicAdd(cnt[base + 1u], q);

@@ -10,6 +10,8 @@ flat out mat3 v_rot;     // the part's rotation (same for every vertex of a part
 flat out vec3 v_sun;
 flat out vec3 v_obs;
 flat out int v_k;        // time step in the batch (the counting pass)
+flat out vec3 v_se1;     // Sun image axes (normal-offset shadow lookups)
+flat out vec3 v_se2;
 out vec3 v_shadow;       // atlas texture coordinates and depth in the Sun view
 void main() {
     int k = gl_InstanceID;
@@ -22,6 +24,8 @@ void main() {
     }
     v_rot = R;
     v_k = k;
+    v_se1 = in_se1;
+    v_se2 = in_se2;
     v_sun = in_sun;
     v_obs = in_obs;
     vec4 s = tile_clip(p, in_se1, in_se2, in_sun, k);

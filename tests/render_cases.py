@@ -1,0 +1,211 @@
+"""A broad concave test set for the light curve engines and an adaptive ray-cast reference.
+
+Shapes (trimesh primitives and manifold3d booleans; none of them is among the project's
+bundled models, which the engine was developed on):
+
+- ``wall_on_plate``: a tall thin wall standing on a large plate (a wall shadowing a large face)
+- ``open_box``: a box hollowed from the top (a deep rectangular interior)
+- ``cup``: a cylinder hollowed from the top (a round cup interior)
+- ``hollow_sphere``: a sphere with a closed spherical cavity opened by a narrow bore
+- ``plate_stack``: three thin parallel plates, not touching (thin plates, multi-body)
+- ``cross``: three orthogonal boxes (concave corners everywhere)
+- ``open_sheet``: an open, one-sided square sheet hovering over a box (two-sided faces)
+- ``sat_panels``: a bus with two Sun-tracking panels on booms and a fixed dish (moving parts)
+- ``gear``: a 40-tooth gear with a hub bore, ~10^4 faces (high face count)
+- ``torus``: a torus (a smooth self-shadowing ring)
+
+The reference (:func:`ray_reference`) is a ray cast through trimesh/Embree: every lit and
+facing face is sampled at the 4**2 equal-area sub-triangle centroids; a face whose
+samples disagree (partly shadowed or hidden) is resampled at 4**5 = 1024 points, and the
+difference between its level-4 and level-5 fractions is the reference's own uncertainty.
+Faces are split beforehand so that no edge is longer than R/6 (R the bounding radius),
+so 16 samples resolve a shadow sliver wider than about R/25.
+"""
+from __future__ import annotations
+
+import numpy as np
+import trimesh
+
+from lcsim_core.brdf import Material, reflectance_matrix
+from lcsim_core.shape import Assembly, Part, Shape
+
+LAMBERT = Material("lambert", "lambertian", {"C_d": 0.6})
+PAINT = Material("paint", "phong_modified", {"C_d": 0.5, "C_s": 0.3, "n": 8.0})
+PANEL = Material("panel", "cook_torrance", {"C_d": 0.15, "C_s": 0.5, "roughness": 0.3})
+
+
+def _bool(op, *meshes):
+    return trimesh.boolean.boolean_manifold(list(meshes), op)
+
+
+def _box(ext, at=(0.0, 0.0, 0.0)):
+    return trimesh.creation.box(ext, trimesh.transformations.translation_matrix(at))
+
+
+def _shape(mesh, name, mat=PAINT, max_edge=None):
+    if max_edge is not None:
+        v, f = trimesh.remesh.subdivide_to_size(mesh.vertices, mesh.faces, max_edge)
+        mesh = trimesh.Trimesh(v, f, process=True)
+    return Shape(mesh, [mat], name=name)
+
+
+def build_cases(include=None) -> dict:
+    """name -> Shape or Assembly (built in a second or two; manifold3d for the booleans)."""
+    c = {}
+    want = (lambda n: True) if include is None else (lambda n: n in include)
+    if want("wall_on_plate"):
+        m = _bool("union", _box((2.0, 2.0, 0.1)), _box((0.1, 1.6, 1.0), (0.3, 0.0, 0.55)))
+        c["wall_on_plate"] = _shape(m, "wall_on_plate", LAMBERT, 0.25)
+    if want("open_box"):
+        m = _bool("difference", _box((1.6, 1.2, 1.0)), _box((1.4, 1.0, 1.0), (0.0, 0.0, 0.15)))
+        c["open_box"] = _shape(m, "open_box", PAINT, 0.25)
+    if want("cup"):
+        outer = trimesh.creation.cylinder(0.8, 1.2, sections=48)
+        inner = trimesh.creation.cylinder(0.65, 1.2, sections=48,
+                                          transform=trimesh.transformations.translation_matrix((0, 0, 0.2)))
+        c["cup"] = _shape(_bool("difference", outer, inner), "cup", LAMBERT, 0.25)
+    if want("hollow_sphere"):
+        bore = trimesh.creation.cylinder(0.2, 2.0, sections=32,
+                                         transform=trimesh.transformations.translation_matrix((0, 0, 0.6)))
+        m = _bool("difference", trimesh.creation.icosphere(3, 1.0), trimesh.creation.icosphere(3, 0.8), bore)
+        c["hollow_sphere"] = _shape(m, "hollow_sphere", PAINT)
+    if want("plate_stack"):
+        m = trimesh.util.concatenate([_box((1.6, 1.2, 0.04), (0.1 * k, 0.0, 0.35 * k)) for k in (-1, 0, 1)])
+        c["plate_stack"] = _shape(m, "plate_stack", PAINT, 0.25)
+    if want("cross"):
+        m = _bool("union", _box((1.8, 0.3, 0.3)), _box((0.3, 1.4, 0.3)), _box((0.3, 0.3, 1.0)))
+        c["cross"] = _shape(m, "cross", LAMBERT, 0.2)
+    if want("open_sheet"):
+        sheet = trimesh.Trimesh([[-0.8, -0.8, 0.5], [0.8, -0.8, 0.5], [0.8, 0.8, 0.6], [-0.8, 0.8, 0.6]],
+                                [[0, 1, 2], [0, 2, 3]])
+        m = trimesh.util.concatenate([sheet, _box((0.8, 0.8, 0.6), (0.1, 0.0, -0.2))])
+        v, f = trimesh.remesh.subdivide_to_size(m.vertices, m.faces, 0.25)
+        import warnings
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            c["open_sheet"] = Shape(trimesh.Trimesh(v, f, process=False), [PAINT], name="open_sheet")
+    if want("sat_panels"):
+        bus = _bool("union", _box((0.8, 0.8, 1.0)), _box((0.06, 2.6, 0.06)))
+        dish = _bool("difference", trimesh.creation.icosphere(3, 0.5),
+                     trimesh.creation.icosphere(3, 0.46), _box((1.2, 1.2, 1.2), (0.0, 0.0, 0.85)))
+        dish.apply_translation((0.0, 0.0, 0.3))
+        bus = _bool("union", bus, dish)
+        parts = [Part("bus", _shape(bus, "bus", PAINT, 0.3))]
+        for sign in (1.0, -1.0):
+            panel = _box((0.7, 0.9, 0.03), (0.0, sign * 1.0, 0.0))
+            parts.append(Part(f"panel{sign:+.0f}", _shape(panel, f"panel{sign:+.0f}", PANEL, 0.2),
+                              axis=(0.0, 1.0, 0.0), pivot=(0.0, sign * 0.5, 0.0), tracking="sun",
+                              normal=(0.0, 0.0, 1.0), angle_rad=np.radians(10.0)))
+        c["sat_panels"] = Assembly(parts, name="sat_panels")
+    if want("gear"):
+        teeth = [_box((0.16, 0.12, 0.25), (np.cos(t) * 0.95, np.sin(t) * 0.95, 0.0)) for t in
+                 np.linspace(0, 2 * np.pi, 40, endpoint=False)]
+        for t, b in zip(np.linspace(0, 2 * np.pi, 40, endpoint=False), teeth):
+            b.apply_transform(trimesh.transformations.rotation_matrix(t, (0, 0, 1), (np.cos(t) * 0.95,
+                                                                                   np.sin(t) * 0.95, 0)))
+        disk = trimesh.creation.cylinder(0.9, 0.25, sections=160)
+        bore = trimesh.creation.cylinder(0.3, 0.6, sections=64)
+        hub = trimesh.creation.cylinder(0.45, 0.6, sections=64)
+        m = _bool("difference", _bool("union", disk, hub, *teeth), bore)
+        c["gear"] = _shape(m, "gear", PAINT, 0.12)
+    if want("torus"):
+        c["torus"] = _shape(trimesh.creation.torus(0.7, 0.3, major_sections=64, minor_sections=32), "torus",
+                            LAMBERT)
+    return c
+
+
+def random_geometries(rng, n, grazing_share=0.25, high_phase_share=0.25):
+    """(L, O) body-frame unit vectors: uniform pairs, plus pairs at phase angles 120-175 deg
+    and pairs where L or O lies within 5 deg of a body axis plane (grazing on box faces)."""
+    def unit(k):
+        v = rng.normal(size=(k, 3))
+        return v / np.linalg.norm(v, axis=1)[:, None]
+    L, O = unit(n), unit(n)
+    k1, k2 = int(n * high_phase_share), int(n * grazing_share)
+    # high phase: O at 120-175 deg from L
+    ph = np.radians(rng.uniform(120.0, 175.0, k1))
+    perp = np.cross(L[:k1], unit(k1))
+    perp /= np.linalg.norm(perp, axis=1)[:, None]
+    O[:k1] = np.cos(ph)[:, None] * L[:k1] + np.sin(ph)[:, None] * perp
+    # grazing: one component of L near 0 (Sun within 5 deg of a face plane of the boxes)
+    g = slice(k1, k1 + k2)
+    ax = rng.integers(0, 3, k2)
+    Lg = L[g].copy()
+    Lg[np.arange(k2), ax] = np.sin(np.radians(rng.uniform(-5.0, 5.0, k2)))
+    L[g] = Lg / np.linalg.norm(Lg, axis=1)[:, None]
+    return L, O
+
+
+def _centroids(level):
+    n = 2 ** level
+    pts = []
+    for i in range(n):
+        for j in range(n - i):
+            pts.append(((i + 1 / 3) / n, (j + 1 / 3) / n))
+            if i + j < n - 1:
+                pts.append(((i + 2 / 3) / n, (j + 2 / 3) / n))
+    uv = np.array(pts)
+    return np.column_stack([1.0 - uv.sum(axis=1), uv])
+
+
+def ray_reference(obj, L, O, part_rotations=None):
+    """(Î (n,), uncertainty (n,)) m² by adaptive Embree ray casting (see the module docstring).
+
+    Open surfaces are two-sided (each face reflects from the side facing the observer),
+    as the shadowed engine treats them.
+    """
+    from lcsim_core.render import _ray_intersector
+    if isinstance(obj, Assembly):
+        shape, fp, piv = obj.merged, obj.face_part, obj.pivots
+        rot = obj.rotations(L) if part_rotations is None else part_rotations
+    else:
+        shape, fp, piv = obj, np.zeros(obj.n_faces, dtype=int), np.zeros((1, 3))
+        rot = np.broadcast_to(np.eye(3), (1, len(L), 3, 3))
+    two_sided = not shape.is_closed
+    mats = shape.face_materials()
+    tri0 = shape.vertices[shape.faces]
+    radius = float(np.linalg.norm(tri0.reshape(-1, 3), axis=1).max()) + float(np.linalg.norm(piv, axis=1).max())
+    eps = 1e-6 * radius
+    b_lo, b4, b5 = _centroids(2), _centroids(4), _centroids(5)
+    static = rot.shape[0] == 1 and np.allclose(rot[0], np.eye(3))
+    inter = _ray_intersector(shape.mesh) if static else None
+    out, unc = np.zeros(len(L)), np.zeros(len(L))
+    for j in range(len(L)):
+        R = rot[:, j][fp]
+        p0 = piv[fp][:, None, :]
+        tri = p0 + np.einsum("mab,mvb->mva", R, tri0 - p0)
+        nrm = np.einsum("mab,mb->ma", R, shape.normals)
+        if not static:
+            inter = _ray_intersector(trimesh.Trimesh(tri.reshape(-1, 3), np.arange(3 * len(tri)).reshape(-1, 3),
+                                                     process=False))
+        if two_sided:
+            nrm = nrm * np.where(nrm @ O[j] < 0.0, -1.0, 1.0)[:, None]
+        G = np.zeros(len(tri))
+        for mat in set(mats):
+            ix = np.flatnonzero([mm is mat for mm in mats])
+            G[ix] = reflectance_matrix(nrm[ix], L[j:j + 1], O[j:j + 1], mat)[0]
+        act = np.flatnonzero(G > 0.0)
+        if len(act) == 0:
+            continue
+
+        def frac(bary, faces):
+            pts = (np.einsum("kv,mva->mka", bary, tri[faces]) + eps * nrm[faces][:, None, :]).reshape(-1, 3)
+            ok = ~inter.intersects_any(pts, np.broadcast_to(L[j], pts.shape))
+            ok &= ~inter.intersects_any(pts, np.broadcast_to(O[j], pts.shape))
+            return ok.reshape(len(faces), len(bary)).mean(axis=1)
+
+        f = frac(b_lo, act)
+        part = np.flatnonzero((f > 0.0) & (f < 1.0))
+        if len(part):
+            f4 = frac(b4, act[part])
+            f5 = frac(b5, act[part])
+            f[part] = f5
+            unc[j] = np.sum(shape.areas[act[part]] * G[act[part]] * np.abs(f5 - f4))
+        out[j] = np.sum(shape.areas[act] * G[act] * f)
+    return out, unc
+
+
+def error_metric(got, ref):
+    """|Î - Î_ref| / max(Î_ref, 0.1 median Î_ref) (the issue's metric)."""
+    floor = 0.1 * np.median(ref)
+    return np.abs(got - ref) / np.maximum(ref, floor)
