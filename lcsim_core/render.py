@@ -64,7 +64,7 @@ _COUNT_BYTES = 1 << 26   # facet method: most bytes of (step, face) counts per b
 ERR_PENUMBRA = 0.5
 #: facet method shadow test: lookup offset along the normal (Sun-view texels) and slope bias
 FACET_NORMAL_OFFSET = 1.0
-FACET_BIAS_SLOPE = 0.0
+FACET_BIAS_SLOPE = 0.1
 ERR_EDGE = 0.5
 
 
@@ -78,7 +78,9 @@ class LightCurveResult:
 
     ``Ihat`` (n,) m²; ``engine`` "convex" or "shadowed"; ``resolution`` tile side in
     pixels (None for convex); ``expected_rel_error`` the expected relative error of
-    the total Î against an exact computation (0 for convex on a convex mesh);
+    the total Î against an exact computation (0 for convex on a convex mesh; facet
+    method: the largest per-step estimate over max(Î, 0.1 median Î), the bench's
+    metric; pixel method: the bench-fitted :func:`expected_error`);
     ``shadow_pass`` whether the Sun depth pass ran; ``timings`` seconds per stage.
     """
 
@@ -88,6 +90,13 @@ class LightCurveResult:
     expected_rel_error: float
     shadow_pass: bool = False
     timings: dict = field(default_factory=dict)
+    #: (n,) error estimate per step, m² (facet method: from the partly covered faces; 0 for
+    #: the convex engine on a convex mesh; None where there is none, e.g. the pixel method)
+    error_estimate: np.ndarray | None = None
+    #: "facet" or "pixel" for the shadowed engine, None for convex
+    method: str | None = None
+    #: what :func:`fidelity_irradiance` decided per step and why (None for a plain call)
+    decisions: dict | None = None
 
 
 # --------------------------------------------------------------------------- inputs
@@ -774,8 +783,11 @@ class ShadowRenderer:
         ``ERR_PENUMBRA`` per fragment inside the shadow filter's penumbra plus
         ``ERR_EDGE`` sqrt(min(hidden, seen)) for faces partly hidden from the observer
         (pixel sampling of the hiding edge), relative to the fragment count; a centroid
-        sample left undecided (shadow filter between 0 and 1, or its two observer tests
-        disagreeing, cen.frag) keeps its result with an error of its whole a_i G_ij. The per-step estimate is
+        sample counts with ``ERR_SUBPIXEL`` of its a_i G_ij, or ``ERR_UNDECIDED`` when the
+        sample was undecided (shadow filter between 0 and 1, or its two observer tests
+        disagreeing, cen.frag). The constants were fitted on five of the ten shapes of
+        tests/render_cases.py (coverage >= 95 % there) and checked on the other five
+        (bench_render.py). The per-step estimate is
         the sum over faces (errors are not assumed to cancel)."""
         k, m = cnt.shape[:2]
         frag, lit = cnt[..., 0], cnt[..., 1]
@@ -788,13 +800,13 @@ class ShadowRenderer:
         e = np.minimum(e, 1.0)
         if cen is not None:
             val = np.where(frag == 0, cen, 0)           # small = every face, in face order
-            fail = np.flatnonzero((val == 1) | (val == 3) | (val == 4))
-            if len(fail):
-                jc, sc = np.divmod(fail, len(self.small))
-                v = val.ravel()[fail]
+            drawn = np.flatnonzero(val > 0)
+            if len(drawn):
+                jc, sc = np.divmod(drawn, len(self.small))
+                v = val.ravel()[drawn]
                 j, i = np.r_[j, jc], np.r_[i, self.small[sc]]
-                f = np.r_[f, np.where(v == 4, 1.0, 0.0)]          # undecided: kept, +- 1
-                e = np.r_[e, np.where(v == 1, 0.0, 1.0)]
+                f = np.r_[f, np.where((v == 2) | (v == 4), 1.0, 0.0)]
+                e = np.r_[e, np.where(v >= 3, ERR_UNDECIDED, ERR_SUBPIXEL)]
         if len(j) == 0:
             return np.zeros(k), np.zeros(k)
         ag = self._pair_g(j, i, L, O, rot)
@@ -966,47 +978,216 @@ def _camera_basis(D: np.ndarray) -> list:
 
 def normalized_irradiance(shape, sun_body, obs_body, engine: str = "auto", resolution: int | None = None,
                           part_rotations=None, shadows: bool | None = None,
-                          samples: int | None = None) -> LightCurveResult:
+                          samples: int | None = None, method: str | None = None) -> LightCurveResult:
     """Normalized irradiance Î (m²) per time step: the one entry point.
 
     ``engine``: "auto" (convex facet sum for a convex object, else shadowed),
     "convex" (facet sum, ignoring shadows even for a concave object: an
-    approximation; reported with expected_rel_error NaN) or "shadowed".
-    ``resolution``: tile side for the shadowed engine (default
-    :data:`DEFAULT_RESOLUTION`), ``samples`` its MSAA samples (0 or 4; default
-    :data:`DEFAULT_SAMPLES`). ``part_rotations`` (P,n,3,3) overrides the
+    approximation; reported with expected_rel_error NaN unless the object's convexity
+    is already known) or "shadowed". Only "auto" runs the convexity test (once per
+    Shape, :attr:`lcsim_core.shape.Shape.is_convex`).
+    ``method`` (shadowed engine): "facet" (default where the GL has storage buffers:
+    exact float64 facet terms times per-face visible-and-lit fractions, with a per-step
+    error estimate) or "pixel" (the shading pass summed over pixels, with MSAA).
+    ``resolution``: tile side, an integer power of two in [16, 4096] (default
+    :data:`DEFAULT_RESOLUTION`); ``samples``: MSAA samples of the pixel method (0, 2, 4, 8;
+    default :data:`DEFAULT_SAMPLES`). ``part_rotations`` (P,n,3,3) overrides the
     rotations an :class:`Assembly` computes from its parts' motion. ``shadows``
     (shadowed engine): None = only if the object can shadow itself.
     """
     if engine not in ("auto", "convex", "shadowed"):
         raise InputError(f"engine {engine!r}; expected 'auto', 'convex' or 'shadowed'", field="engine")
-    convex = shape.is_convex
-    if engine == "convex" or (engine == "auto" and convex):
+    if method not in (None, "facet", "pixel"):
+        raise InputError(f"method {method!r}; expected 'facet' or 'pixel'", field="method")
+    res = DEFAULT_RESOLUTION if resolution is None else _check_resolution(resolution)
+    if samples is not None:
+        _check_samples(samples)
+    if engine == "convex" or (engine == "auto" and shape.is_convex):
         t0 = time.perf_counter()
         ihat = convex_irradiance(shape, sun_body, obs_body, part_rotations)
-        return LightCurveResult(ihat, "convex", None, 0.0 if convex else float("nan"),
-                                timings={"total": time.perf_counter() - t0})
-    res = DEFAULT_RESOLUTION if resolution is None else int(resolution)
+        known = _known_convexity(shape)
+        return LightCurveResult(ihat, "convex", None, 0.0 if known else float("nan"),
+                                timings={"total": time.perf_counter() - t0},
+                                error_estimate=np.zeros(len(ihat)) if known else None)
+    if method is None:
+        method = "facet" if samples is None and _context().version_code >= 430 else "pixel"
+    if method == "facet" and samples is not None:
+        raise InputError("samples (MSAA) apply to method='pixel' only; the facet method takes none",
+                         field="samples")
     smp = DEFAULT_SAMPLES if samples is None else int(samples)
-    renderer = _renderer(shape, res, shadows, smp)
+    renderer = _renderer(shape, res, shadows, smp, method)
     t0 = time.perf_counter()
     before = dict(renderer.timings)
     ihat = renderer.render(sun_body, obs_body, part_rotations)
     timings = {k: renderer.timings[k] - before[k] for k in before}
     timings["total"] = time.perf_counter() - t0
-    return LightCurveResult(ihat, "shadowed", res, expected_error(res, smp), renderer.shadows, timings)
+    if method == "facet":
+        err = renderer.last_error
+        exp = float(np.max(err / np.maximum(ihat, 0.1 * np.median(ihat) + 1e-300))) if len(ihat) else 0.0
+    else:
+        err, exp = None, expected_error(res, smp)
+    return LightCurveResult(ihat, "shadowed", res, exp, renderer.shadows, timings, err, method)
 
 
-def _renderer(shape, resolution: int, shadows, samples: int) -> ShadowRenderer:
-    """A cached renderer per (object, resolution, shadows, samples) in this thread; the key holds the
-    object's id and the entry the object itself, so an id reused after the object died never hits."""
+def _known_convexity(obj) -> bool:
+    """True when the object is known to be convex without running the test now."""
+    if isinstance(obj, Shape):
+        return bool(obj.__dict__.get("is_convex", False))
+    if isinstance(obj, Assembly):
+        return obj.n_parts == 1 and _known_convexity(obj.parts[0].shape) and obj.is_convex
+    return False
+
+
+def _renderer(shape, resolution: int, shadows, samples: int, method: str | None = None) -> ShadowRenderer:
+    """A cached renderer per (object, resolution, shadows, samples, method) in this thread; the key holds
+    the object's id and the entry the object itself, so an id reused after the object died never hits."""
     cache = getattr(_LOCAL, "renderers", None)
     if cache is None:
         cache = _LOCAL.renderers = {}
-    key = (id(shape), resolution, shadows, samples)
+    key = (id(shape), resolution, shadows, samples, method)
     hit = cache.get(key)
     if hit is None or hit.obj is not shape:
         if len(cache) >= 8:
             cache.pop(next(iter(cache))).release()
-        hit = cache[key] = ShadowRenderer(shape, resolution, shadows, samples=samples)
+        hit = cache[key] = ShadowRenderer(shape, resolution, shadows, samples=samples, method=method)
     return hit
+
+
+# --------------------------------------------------------------------------- fidelity from the noise
+
+#: resolutions :func:`fidelity_irradiance` tries, cheapest first
+FIDELITY_RESOLUTIONS = (64, 128, 256, 512)
+
+
+def _angle_deg(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    return np.degrees(np.arccos(np.clip(np.einsum("ij,ij->i", a, b), -1.0, 1.0)))
+
+
+def fidelity_irradiance(shape, sun_body, obs_body, sigma, fraction: float = 0.1, part_rotations=None,
+                        resolutions=FIDELITY_RESOLUTIONS, max_span_deg: float = 3.0,
+                        interpolate: bool = True) -> LightCurveResult:
+    """Î (m²) per exposure at the cheapest engine setting whose error stays below
+    ``fraction`` of that exposure's photometric σ (``sigma`` (n,), in the same m² units
+    as Î: σ_Î = Î σ_flux / flux).
+
+    Decisions, per exposure (reported in ``result.decisions``):
+
+    1. Convex object: the exact facet sum, nothing rendered (error 0).
+    2. Otherwise the exact unshadowed facet sum C_j is formed for every exposure (float64,
+       cheap) and only the shadow deficit D_j = C_j - Î_j needs the GPU. Exposures are
+       cut into runs where the Sun and observer directions (body frame) move less than
+       ``max_span_deg`` from the run's first exposure; the ends of each run are rendered
+       and the run is bisected: its middle exposure is rendered and compared with the
+       deficit interpolated linearly (in exposure index) from the ends; when the
+       difference (plus the rendered steps' own error estimates) is under half the
+       budget of every exposure in the run, the others are interpolated (``skipped``),
+       else both halves are bisected in turn. ``interpolate=False`` renders every
+       exposure.
+    3. Every rendered exposure starts at the cheapest of ``resolutions``; one whose
+       facet-method error estimate exceeds its budget is rendered again at the next,
+       up to the last (then flagged ``over_budget``).
+
+    ``decisions``: ``rendered`` (n,) bool, ``resolution`` (n,) int (0 = interpolated or
+    not rendered), ``budget`` (n,) m², ``estimate`` (n,) m² (per exposure: the engine's
+    estimate for a rendered one, the bisection check plus its ends' estimates for an
+    interpolated one), ``over_budget`` (n,) bool, ``reason`` one line, ``renders``
+    (steps rendered, per resolution) and ``skipped`` (exposures interpolated).
+    The skips are tested against the full path (every exposure at the top resolution)
+    in tests/test_render_fidelity.py.
+    """
+    t0 = time.perf_counter()
+    L = _dirs(sun_body, "sun_body")
+    O = _dirs(obs_body, "obs_body")
+    n = len(L)
+    sig = np.broadcast_to(np.asarray(sigma, dtype=np.float64), (n,)).copy()
+    if not np.all(np.isfinite(sig)) or np.any(sig <= 0.0):
+        raise InputError("sigma must be finite and positive for every exposure", field="sigma")
+    if not (0.0 < float(fraction) < 1.0):
+        raise InputError(f"fraction {fraction} must lie in (0, 1)", field="fraction")
+    res_list = [_check_resolution(r) for r in resolutions]
+    if not res_list:
+        raise InputError("resolutions is empty", field="resolutions")
+    budget = float(fraction) * sig
+    decisions = {"rendered": np.zeros(n, dtype=bool), "resolution": np.zeros(n, dtype=np.int64),
+                 "budget": budget, "estimate": np.zeros(n), "over_budget": np.zeros(n, dtype=bool),
+                 "renders": {r: 0 for r in res_list}, "skipped": 0}
+    if shape.is_convex:
+        ihat = convex_irradiance(shape, L, O, part_rotations)
+        decisions["reason"] = "convex object: exact facet sum, nothing rendered"
+        return LightCurveResult(ihat, "convex", None, 0.0, timings={"total": time.perf_counter() - t0},
+                                error_estimate=np.zeros(n), decisions=decisions)
+    if isinstance(shape, Assembly):
+        rot = shape.rotations(L) if part_rotations is None else np.asarray(part_rotations, dtype=np.float64)
+    else:
+        rot = np.broadcast_to(np.eye(3), (1, n, 3, 3))
+    first = _renderer(shape, res_list[0], None, DEFAULT_SAMPLES, "facet")
+    exact = first._exact_sum(L, O, rot)
+    deficit = np.full(n, np.nan)
+    est = np.zeros(n)
+
+    def render_steps(ix):
+        """Render steps ix, each at the cheapest resolution meeting its budget."""
+        todo = np.asarray(ix, dtype=np.int64)
+        for k, r in enumerate(res_list):
+            if len(todo) == 0:
+                break
+            rr = _renderer(shape, r, None, DEFAULT_SAMPLES, "facet")
+            got = rr.render(L[todo], O[todo], rot[:, todo])
+            err = rr.last_error
+            deficit[todo] = exact[todo] - got
+            est[todo] = err
+            decisions["resolution"][todo] = r
+            decisions["renders"][r] += len(todo)
+            ok = err <= budget[todo]
+            if k == len(res_list) - 1:
+                decisions["over_budget"][todo[~ok]] = True
+            todo = todo[~ok]
+        decisions["rendered"][np.asarray(ix, dtype=np.int64)] = True
+
+    if not interpolate or n <= 2:
+        render_steps(np.arange(n))
+    else:
+        # runs: a new run starts where L or O has moved max_span_deg from the run's start
+        starts = [0]
+        for j in range(1, n):
+            s0 = starts[-1]
+            if _angle_deg(L[s0:s0 + 1], L[j:j + 1])[0] > max_span_deg or \
+                    _angle_deg(O[s0:s0 + 1], O[j:j + 1])[0] > max_span_deg:
+                starts.append(j)
+        ends = np.unique(np.r_[starts, np.array(starts[1:]) - 1, n - 1])
+        render_steps(ends)
+        segs = [(int(a), int(b)) for a, b in zip(ends[:-1], ends[1:]) if b - a > 1]
+        while segs:
+            mids = np.array([(a + b) // 2 for a, b in segs])
+            render_steps(mids)
+            nxt = []
+            for (a, b), m in zip(segs, mids):
+                w = (m - a) / (b - a)
+                pred = (1 - w) * deficit[a] + w * deficit[b]
+                resid = abs(pred - deficit[m]) + max(est[a], est[b], est[m])
+                if resid <= 0.5 * budget[a:b + 1].min():
+                    inner = np.setdiff1d(np.arange(a + 1, b), [m])
+                    ww = (inner - a) / (b - a)
+                    # interpolate each half from its own ends (m is rendered)
+                    for lo, hi in ((a, m), (m, b)):
+                        sel = inner[(inner > lo) & (inner < hi)]
+                        if len(sel):
+                            wv = (sel - lo) / (hi - lo)
+                            deficit[sel] = (1 - wv) * deficit[lo] + wv * deficit[hi]
+                            est[sel] = resid
+                    decisions["skipped"] += len(inner)
+                    del ww
+                else:
+                    nxt += [(a, int(m)), (int(m), b)]
+            segs = [(a, b) for a, b in nxt if b - a > 1]
+    ihat = exact - deficit
+    decisions["estimate"] = est
+    n_r = int(decisions["rendered"].sum())
+    decisions["reason"] = (f"{n_r} of {n} exposures rendered ({', '.join(f'{v} at {r}px' for r, v in decisions['renders'].items() if v)}), "
+                           f"{decisions['skipped']} interpolated where the bisection check stayed under half the "
+                           f"budget ({fraction:.0%} of sigma); {int(decisions['over_budget'].sum())} over budget at "
+                           f"{res_list[-1]}px")
+    floor = 0.1 * np.median(ihat) + 1e-300
+    exp = float(np.max(est / np.maximum(ihat, floor))) if n else 0.0
+    return LightCurveResult(ihat, "shadowed", int(decisions["resolution"].max()), exp, True,
+                            {"total": time.perf_counter() - t0}, est, "facet", decisions)
