@@ -50,22 +50,30 @@ __all__ = ["LightCurveResult", "normalized_irradiance", "convex_irradiance", "Sh
 _SHADER_DIR = Path(__file__).resolve().parent / "shaders"
 MAX_PARTS = 8
 MAX_MATS = 32
-#: Tile resolution and MSAA samples the shadowed engine uses unless told: the cheapest
-#: setting that keeps the mean error below 0.5% on concave models and 0.2% on convex ones
-#: (tests/bench/bench_render.py), well under the few-percent photometric noise of a
-#: real light curve (SNR 20-100).
+#: Tile resolution the shadowed engine uses unless told (and MSAA samples of its pixel
+#: method). What it achieves is measured, per shape, in tests/bench/bench_render.py
+#: (RESULTS.md); :func:`fidelity_irradiance` picks the resolution per exposure instead.
 DEFAULT_RESOLUTION = 128
 DEFAULT_SAMPLES = 4
+#: Shadowed-engine method unless told. "pixel" stays the default: on the box-wing (thin
+#: Sun-tracking panels, the night's model) the facet method at 128 px errs about 3x more
+#: (mean 1.1 % against 0.37 %, tests/bench/bench_render.py) although it runs faster and on
+#: most of the concave test set it is several times more accurate; "facet" is the method
+#: with a per-step error estimate, which :func:`fidelity_irradiance` needs.
+DEFAULT_METHOD = "pixel"
 _ATLAS_MAX = 4096     # atlas side, pixels (tiles per batch = (4096 / r)^2)
 _COUNT_BYTES = 1 << 26   # facet method: most bytes of (step, face) counts per batch
 #: facet method error model (fraction of a face's a_i G_ij): per penumbra fragment and per
 #: sqrt(pixels) of a partly hidden face, relative to its fragment count (calibrated in
 #: tests/bench/bench_render.py on development shapes, checked on held-out ones)
-ERR_PENUMBRA = 0.5
+ERR_PENUMBRA = 0.25
+ERR_EDGE = 1.0
+#: ... and of a face with no fragment, judged by its centroid sample: decided, undecided
+ERR_SUBPIXEL = 0.1
+ERR_UNDECIDED = 0.5
 #: facet method shadow test: lookup offset along the normal (Sun-view texels) and slope bias
 FACET_NORMAL_OFFSET = 1.0
 FACET_BIAS_SLOPE = 0.1
-ERR_EDGE = 0.5
 
 
 class GLUnavailableError(LcsimError):
@@ -444,8 +452,9 @@ class ShadowRenderer:
 
     def __init__(self, obj, resolution: int = DEFAULT_RESOLUTION, shadows: bool | None = None,
                  bias_const: float = 1e-5, bias_slope: float | None = None, reduce: str = "mipmap",
-                 samples: int = DEFAULT_SAMPLES, method: str = "facet", normal_offset: float | None = None):
+                 samples: int = DEFAULT_SAMPLES, method: str | None = None, normal_offset: float | None = None):
         r = _check_resolution(resolution)
+        method = DEFAULT_METHOD if method is None else method
         if method not in ("facet", "pixel"):
             raise InputError(f"method {method!r}; expected 'facet' or 'pixel'", field="method")
         self.obj = obj
@@ -532,8 +541,8 @@ class ShadowRenderer:
         m = s.n_faces
         self.vao_ids = ctx.vertex_array(self.progs["ids"], [
             (self.vbo, "3f 1f", "in_pos", "in_part"),
-            (self.inst, "3f 3f 3f 3f 3f 3f/i", "in_se1", "in_se2", "in_sun", "in_oe1", "in_oe2", "in_obs")],
-            index_buffer=self.ibo, index_element_size=4, skip_errors=True)   # Sun image axes unused
+            (self.inst, "24x 3f 3f 3f 3f/i", "in_sun", "in_oe1", "in_oe2", "in_obs")],   # Sun image axes unused
+            index_buffer=self.ibo, index_element_size=4)
         self.vao_count = ctx.vertex_array(self.progs["count"], [
             (self.vbo, "3f 1f", "in_pos", "in_part"),
             (self.inst, "3f 3f 3f 3f 3f 3f/i", "in_se1", "in_se2", "in_sun", "in_oe1", "in_oe2", "in_obs")],
@@ -986,9 +995,9 @@ def normalized_irradiance(shape, sun_body, obs_body, engine: str = "auto", resol
     approximation; reported with expected_rel_error NaN unless the object's convexity
     is already known) or "shadowed". Only "auto" runs the convexity test (once per
     Shape, :attr:`lcsim_core.shape.Shape.is_convex`).
-    ``method`` (shadowed engine): "facet" (default where the GL has storage buffers:
-    exact float64 facet terms times per-face visible-and-lit fractions, with a per-step
-    error estimate) or "pixel" (the shading pass summed over pixels, with MSAA).
+    ``method`` (shadowed engine, default :data:`DEFAULT_METHOD`): "facet" (exact float64
+    facet terms times per-face visible-and-lit fractions, with a per-step error estimate;
+    needs GL 4.3) or "pixel" (the shading pass summed over pixels, with MSAA).
     ``resolution``: tile side, an integer power of two in [16, 4096] (default
     :data:`DEFAULT_RESOLUTION`); ``samples``: MSAA samples of the pixel method (0, 2, 4, 8;
     default :data:`DEFAULT_SAMPLES`). ``part_rotations`` (P,n,3,3) overrides the
@@ -1010,7 +1019,7 @@ def normalized_irradiance(shape, sun_body, obs_body, engine: str = "auto", resol
                                 timings={"total": time.perf_counter() - t0},
                                 error_estimate=np.zeros(len(ihat)) if known else None)
     if method is None:
-        method = "facet" if samples is None and _context().version_code >= 430 else "pixel"
+        method = DEFAULT_METHOD if samples is None and _context().version_code >= 430 else "pixel"
     if method == "facet" and samples is not None:
         raise InputError("samples (MSAA) apply to method='pixel' only; the facet method takes none",
                          field="samples")

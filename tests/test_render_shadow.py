@@ -139,6 +139,7 @@ def test_shadowed_concave_against_ray_cast(obj, level, rng):
     err = _mean_err(res.Ihat, ref)
     assert err < 5e-3, err
     assert abs(res.Ihat.sum() / ref.sum() - 1) < 5e-3
+    assert res.method == "pixel"
     assert res.expected_rel_error == pytest.approx(render.expected_error(render.DEFAULT_RESOLUTION))
 
 
