@@ -71,9 +71,13 @@ ERR_EDGE = 1.0
 #: ... and of a face with no fragment, judged by its centroid sample: decided, undecided
 ERR_SUBPIXEL = 0.1
 ERR_UNDECIDED = 0.5
-#: facet method shadow test: lookup offset along the normal (Sun-view texels) and slope bias
+#: facet method shadow test: lookup offset along the normal (Sun-view texels, times 1 - N.L),
+#: slope bias of the back-face test and of the front-face test (texels per unit tan(incidence));
+#: swept on the concave set and the box-wing against the ray cast, and for acne on the gem
 FACET_NORMAL_OFFSET = 1.0
+FACET_NORMAL_OFFSET_OPEN = 1.0
 FACET_BIAS_SLOPE = 0.1
+FACET_BIAS_FRONT = 1.5
 
 
 class GLUnavailableError(LcsimError):
@@ -452,7 +456,8 @@ class ShadowRenderer:
 
     def __init__(self, obj, resolution: int = DEFAULT_RESOLUTION, shadows: bool | None = None,
                  bias_const: float = 1e-5, bias_slope: float | None = None, reduce: str = "mipmap",
-                 samples: int = DEFAULT_SAMPLES, method: str | None = None, normal_offset: float | None = None):
+                 samples: int = DEFAULT_SAMPLES, method: str | None = None, normal_offset: float | None = None,
+                 bias_front: float | None = None):
         r = _check_resolution(resolution)
         method = DEFAULT_METHOD if method is None else method
         if method not in ("facet", "pixel"):
@@ -473,7 +478,13 @@ class ShadowRenderer:
         self.radius = 1.001 * (obj.bounding_radius if isinstance(obj, Assembly) else self.shape.bounding_radius)
         if bias_slope is None:
             bias_slope = (1.5 if self.two_sided else 0.25) if method == "pixel" else FACET_BIAS_SLOPE
-        self.normal_offset = float(FACET_NORMAL_OFFSET if normal_offset is None else normal_offset)
+        #: facet method, closed meshes: the lookup starts normal_offset texels off the face and
+        #: must pass the front-face map with a slope-scaled bias of bias_front texels per unit
+        #: tan(incidence) and the back-face map with bias_const (two_sided: one map, no front test)
+        if normal_offset is None:
+            normal_offset = FACET_NORMAL_OFFSET_OPEN if self.two_sided else FACET_NORMAL_OFFSET
+        self.normal_offset = float(normal_offset)
+        self.bias_front = float(FACET_BIAS_FRONT if bias_front is None else bias_front)
         self.bias_const, self.bias_slope = float(bias_const), float(bias_slope)
         self.ctx = _context()
         #: most time steps in one batch (the rotation texture's height limit)
@@ -601,8 +612,13 @@ class ShadowRenderer:
             fbo_count.depth_mask = False
             fbo_cen = ctx.framebuffer(color_attachments=[dummy])
             fbo_cen.color_mask = (False, False, False, False)
+            back = ctx.depth_texture(size)
+            back.compare_func = "<="
+            back.filter = (self._mgl.LINEAR, self._mgl.LINEAR)
+            back.repeat_x = back.repeat_y = False
+            fbo_back = ctx.framebuffer(depth_attachment=back)
             self._atlas[key] = (None, None, shadow, fbo_sun, None,
-                                (ids, obs_depth, fbo_ids, dummy, fbo_count, fbo_cen))
+                                (ids, obs_depth, fbo_ids, dummy, fbo_count, fbo_cen, fbo_back, back))
         if key not in self._atlas:
             ctx, r = self.ctx, self.resolution
             size = (tiles_x * r, tiles_y * r)
@@ -720,7 +736,8 @@ class ShadowRenderer:
     def _facet_passes(self, L, O, rot, k, shadow, facet):
         """Face-ID, counting and centroid passes for one batch; (deficit (k,), error (k,)) m²."""
         ctx, mgl, m = self.ctx, self._mgl, self.shape.n_faces
-        ids, obs_depth, fbo_ids, _, fbo_count, fbo_cen = facet
+        ids, obs_depth, fbo_ids, _, fbo_count, fbo_cen, _, back = facet
+        back.use(location=5)
         t2 = time.perf_counter()
         nbytes = 16 * k * m
         if self.cnt_buf.size < nbytes:
@@ -731,7 +748,8 @@ class ShadowRenderer:
         self.face_tex.use(location=2)
         for name in ("ids", "count", "cen"):
             prog = self.progs[name]
-            for u, v in (("shadow_map", 0), ("face_data", 2), ("id_map", 3), ("obs_depth", 4),
+            for u, v in (("shadow_map", 0), ("face_data", 2), ("id_map", 3), ("obs_depth", 4), ("shadow_back", 5),
+                         ("closed", int(not self.two_sided)), ("bias_front", self.bias_front),
                          ("face_cols", self.face_cols), ("n_faces", m), ("n_small", len(self.small)),
                          ("use_shadow", int(self.shadows)), ("two_sided", int(self.two_sided)),
                          ("bias_const", self.bias_const), ("bias_slope", self.bias_slope),
@@ -860,9 +878,15 @@ class ShadowRenderer:
                 ctx.enable(mgl.CULL_FACE)
                 ctx.front_face = "ccw"
                 # pixel method: back faces only (no acne on lit faces); facet method: front
-                # faces (the surface nearest the Sun) with normal-offset lookups
+                # faces (the surface nearest the Sun) here, back faces in a second map
                 ctx.cull_face = "front" if self.method == "pixel" else "back"
             self.vao_depth.render(mgl.TRIANGLES, instances=k)
+            if self.method == "facet" and not self.two_sided:
+                fbo_back = facet[6]
+                fbo_back.use()
+                fbo_back.clear(depth=1.0)
+                ctx.cull_face = "front"
+                self.vao_depth.render(mgl.TRIANGLES, instances=k)
             ctx.finish()
         t2 = time.perf_counter()
         self.timings["sun_pass"] += t2 - t1

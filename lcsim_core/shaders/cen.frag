@@ -1,7 +1,10 @@
 // Centroid sample: 1 = drawn, +1 when it is seen (observer depth of the face-ID pass,
 // slope-scaled bias) and lit (shadow map), +2 when the shadow filter is undecided.
 layout(std430, binding = 1) buffer Cen { uint cen[]; };
-uniform sampler2DShadow shadow_map;
+uniform sampler2DShadow shadow_map;   // nearest surface to the Sun (front faces; both sides when open)
+uniform sampler2DShadow shadow_back;  // closed meshes: nearest back faces (the far side of each solid)
+uniform int closed;
+uniform float bias_front;             // texels per unit tan(incidence), front-face test
 uniform sampler2D obs_depth;
 uniform isampler2D id_map;
 uniform sampler2D face_data;
@@ -46,7 +49,11 @@ void main() {
     if (use_shadow == 1) {
         float tan_i = sqrt(max(1.0 - v_nl * v_nl, 0.0)) / v_nl;
         float stexel = 1.0 / float(textureSize(shadow_map, 0).x / tiles.x);
-        vis = texture(shadow_map, vec3(v_shadow.xy, v_shadow.z - bias_const - bias_slope * stexel * min(tan_i, 10.0)));
+        float b = bias_const + bias_slope * stexel * min(tan_i, 10.0);
+        vis = texture(shadow_map, vec3(v_shadow.xy, v_shadow.z - b));
+        if (closed == 1)     // as count.frag
+            vis = min(texture(shadow_back, vec3(v_shadow.xy, v_shadow.z - b)),
+                      texture(shadow_map, vec3(v_shadow.xy, v_shadow.z - bias_const - bias_front * stexel * min(tan_i, 10.0))));
     }
     uint v = 1u + ((seen && vis >= 0.5) ? 1u : 0u) + ((tie || (vis > 0.0 && vis < 1.0)) ? 2u : 0u);
     cen[uint(v_k) * uint(n_small) + uint(v_slot)] = v;

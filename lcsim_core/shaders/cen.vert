@@ -40,8 +40,8 @@ void main() {
     v_face = f;
     vec4 s = tile_clip(p, in_se1, in_se2, in_sun, k);
     v_shadow = vec3(0.5 * s.xy + 0.5, 0.5 * s.z + 0.5)
-               + shadow_shift(N * (normal_offset * texel_m), in_se1, in_se2, in_sun);
-    v_off = tile_clip(p + N * (normal_offset * texel_m), in_oe1, in_oe2, in_obs, k).xyz;
+               + shadow_shift(N * (normal_offset * (1.0 - max(v_nl, 0.0)) * texel_m), in_se1, in_se2, in_sun);
+    v_off = tile_clip(p + N * texel_m, in_oe1, in_oe2, in_obs, k).xyz;     // one pixel off, along N
     gl_PointSize = 1.0;
     if (v_nl <= 0.0 || v_no <= 0.0) gl_Position = vec4(2.0, 2.0, 2.0, 1.0);   // clipped away
     else gl_Position = tile_clip(p, in_oe1, in_oe2, in_obs, k);

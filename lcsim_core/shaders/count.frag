@@ -9,7 +9,10 @@ layout(early_fragment_tests) in;
 // The host turns the counts into the face's visible-and-lit fraction f and
 // multiplies it by the exact float64 a_i G_ij (lcsim_core.render, "facet" method).
 layout(std430, binding = 0) buffer Counts { uint cnt[]; };
-uniform sampler2DShadow shadow_map;
+uniform sampler2DShadow shadow_map;   // nearest surface to the Sun (front faces; both sides when open)
+uniform sampler2DShadow shadow_back;  // closed meshes: nearest back faces (the far side of each solid)
+uniform int closed;
+uniform float bias_front;             // texels per unit tan(incidence), front-face test
 uniform isampler2D id_map;
 uniform sampler2D face_data;     // per face: (normal, material), (tangent, unused); 2 texels
 uniform int face_cols;
@@ -42,10 +45,18 @@ void main() {
         // the Sun pass holds the faces nearest the Sun; the lookup starts off the surface
         // along N (normal offset: no acne on lit faces, and a face grazed by the Sun is
         // looked up outside its own sliver), plus a small slope-scaled depth bias
-        vec3 sc = v_shadow + shadow_shift(N * (normal_offset * texel_m), v_se1, v_se2, v_sun);
+        vec3 sc = v_shadow + shadow_shift(N * (normal_offset * (1.0 - nl) * texel_m), v_se1, v_se2, v_sun);
         float tan_i = sqrt(max(1.0 - nl * nl, 0.0)) / nl;
         float texel = 1.0 / float(textureSize(shadow_map, 0).x / tiles.x);
-        vis = texture(shadow_map, vec3(sc.xy, sc.z - bias_const - bias_slope * texel * min(tan_i, 10.0)));
+        if (closed == 1) {
+            // lit: in front of the back-face map (exact for a lit face, which meets the far
+            // side of its own solid) and of the front-face map within a slope-scaled bias
+            // (which a face grazed by the Sun fails where a solid's footprint lies beyond it)
+            vis = min(texture(shadow_back, vec3(sc.xy, sc.z - bias_const - bias_slope * texel * min(tan_i, 10.0))),
+                      texture(shadow_map, vec3(sc.xy, sc.z - bias_const - bias_front * texel * min(tan_i, 10.0))));
+        } else {
+            vis = texture(shadow_map, vec3(sc.xy, sc.z - bias_const - bias_slope * texel * min(tan_i, 10.0)));
+        }
     }
     uint q = uint(vis * 255.0 + 0.5);
     atomicAdd(cnt[base + 1u], q);
