@@ -94,6 +94,18 @@ def _as_dirs(x, name: str) -> np.ndarray:
     return a
 
 
+def _unit_dirs(x, name: str) -> np.ndarray:
+    """_as_dirs, and every row finite with unit length (within 1e-6)."""
+    a = _as_dirs(x, name)
+    nrm = np.sqrt(np.einsum("ij,ij->i", a, a))
+    bad = ~np.isfinite(nrm) | (np.abs(nrm - 1.0) > 1e-6)
+    if bad.any():
+        k = int(np.flatnonzero(bad)[0])
+        raise InputError(f"{int(bad.sum())} rows are not finite unit vectors (first: row {k}, {a[k].tolist()})",
+                         field=name)
+    return a
+
+
 def _ipow(x: np.ndarray, n: float) -> np.ndarray:
     """x**n for x >= 0; may overwrite x, use the returned array.  Small integer n uses
     left-to-right binary exponentiation (n = 5: three multiplications), much faster than
@@ -877,12 +889,18 @@ def reflectance_matrix(N, L, O, brdf_per_face, U=None) -> np.ndarray:
 def reflected_sum(N, L, O, brdf_per_face, a, U=None) -> np.ndarray:
     """``G @ a`` without storing G: (n,) for weights ``a`` (m,) (face areas, m^2).
 
-    Evaluated in time blocks, so memory stays a few MB for any n x m.
+    Evaluated in time blocks, so memory stays a few MB for any n x m. N, L and O must be
+    finite unit vectors (|v| within 1e-6 of 1; zero, NaN or unnormalised rows would give
+    silent garbage) and ``a`` finite: InputError otherwise.
     """
-    N = _as_dirs(N, "N")
-    L = _as_dirs(L, "L")
-    O = _as_dirs(O, "O")
+    N = _unit_dirs(N, "N")
+    L = _unit_dirs(L, "L")
+    O = _unit_dirs(O, "O")
+    if L.shape != O.shape:
+        raise InputError(f"L {L.shape} and O {O.shape} must have the same shape", field="O")
     a = np.asarray(a, dtype=np.float64)
+    if not np.all(np.isfinite(a)):
+        raise InputError("weights (face areas) must be finite", field="a")
     if a.shape != (N.shape[0],):
         raise InputError(f"weights shape {a.shape}, expected ({N.shape[0]},)", field="a")
     groups = _groups(brdf_per_face, N.shape[0])

@@ -1112,18 +1112,18 @@ def fidelity_irradiance(shape, sun_body, obs_body, sigma, fraction: float = 0.1,
        ``max_span_deg`` from the run's first exposure; the ends of each run are rendered
        and the run is bisected: its middle exposure is rendered and compared with the
        deficit interpolated linearly (in exposure index) from the ends; when the
-       difference (plus the rendered steps' own error estimates) is under half the
-       budget of every exposure in the run, the others are interpolated (``skipped``),
-       else both halves are bisected in turn. ``interpolate=False`` renders every
+       difference is under half the budget of every exposure in the run, the others are
+       interpolated (``skipped``), else both halves are bisected in turn. ``interpolate=False`` renders every
        exposure.
     3. Every rendered exposure starts at the cheapest of ``resolutions``; one whose
-       facet-method error estimate exceeds its budget is rendered again at the next,
-       up to the last (then flagged ``over_budget``).
+       facet-method error estimate exceeds half its budget (the estimate bounds ~90 % of
+       cases on the held-out shapes, not all) is rendered again at the next, up to the
+       last (then flagged ``over_budget``).
 
     ``decisions``: ``rendered`` (n,) bool, ``resolution`` (n,) int (0 = interpolated or
     not rendered), ``budget`` (n,) m², ``estimate`` (n,) m² (per exposure: the engine's
-    estimate for a rendered one, the bisection check plus its ends' estimates for an
-    interpolated one), ``over_budget`` (n,) bool, ``reason`` one line, ``renders``
+    estimate for a rendered one, the bisection check plus its ends' interpolated estimates
+    for an interpolated one), ``over_budget`` (n,) bool, ``reason`` one line, ``renders``
     (steps rendered, per resolution) and ``skipped`` (exposures interpolated).
     The skips are tested against the full path (every exposure at the top resolution)
     in tests/test_render_fidelity.py.
@@ -1171,7 +1171,7 @@ def fidelity_irradiance(shape, sun_body, obs_body, sigma, fraction: float = 0.1,
             est[todo] = err
             decisions["resolution"][todo] = r
             decisions["renders"][r] += len(todo)
-            ok = err <= budget[todo]
+            ok = err <= 0.5 * budget[todo]     # half the budget: the estimate bounds ~90 % of cases
             if k == len(res_list) - 1:
                 decisions["over_budget"][todo[~ok]] = True
             todo = todo[~ok]
@@ -1197,7 +1197,7 @@ def fidelity_irradiance(shape, sun_body, obs_body, sigma, fraction: float = 0.1,
             for (a, b), m in zip(segs, mids):
                 w = (m - a) / (b - a)
                 pred = (1 - w) * deficit[a] + w * deficit[b]
-                resid = abs(pred - deficit[m]) + max(est[a], est[b], est[m])
+                resid = abs(pred - deficit[m])          # the interpolation's error at m
                 if resid <= 0.5 * budget[a:b + 1].min():
                     inner = np.setdiff1d(np.arange(a + 1, b), [m])
                     ww = (inner - a) / (b - a)
@@ -1207,7 +1207,7 @@ def fidelity_irradiance(shape, sun_body, obs_body, sigma, fraction: float = 0.1,
                         if len(sel):
                             wv = (sel - lo) / (hi - lo)
                             deficit[sel] = (1 - wv) * deficit[lo] + wv * deficit[hi]
-                            est[sel] = resid
+                            est[sel] = resid + (1 - wv) * est[lo] + wv * est[hi]
                     decisions["skipped"] += len(inner)
                     del ww
                 else:

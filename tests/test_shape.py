@@ -272,3 +272,21 @@ def test_bundled_model_files_are_what_the_code_builds(tmp_path):
     for obj in models.write_models(tmp_path):
         for path in (obj, obj.with_suffix(".mtl")):
             assert path.read_text() == (models.MODEL_DIR / path.name).read_text(), path.name
+
+
+def test_convexity_against_the_hull_on_large_meshes():
+    """The hull-based convexity test: an 81,920-face sphere is convex, a torus and a sphere
+    with one vertex pushed in by 1e-6 of its size are not, a box triangulated into many
+    coplanar faces is. (Before: V x m products; 300 s and 9.8 GB at 2e5 faces.)"""
+    import time
+    t0 = time.perf_counter()
+    sphere = Shape(trimesh.creation.icosphere(6))
+    assert sphere.n_faces == 81920 and sphere.is_convex
+    assert time.perf_counter() - t0 < 20.0                      # generous: a shared 2-core machine
+    assert not Shape(trimesh.creation.torus(1.0, 0.3)).is_convex
+    m = trimesh.creation.icosphere(3)
+    v = m.vertices.copy()
+    v[0] *= 1.0 - 1e-6
+    assert not Shape(trimesh.Trimesh(v, m.faces, process=False)).is_convex
+    assert Shape(models.grid_box((1.0, 2.0, 3.0), grid=6)).is_convex
+    assert sphere.hull is sphere.hull                            # computed once per Shape
