@@ -276,8 +276,10 @@ def test_bundled_model_files_are_what_the_code_builds(tmp_path):
 
 def test_convexity_against_the_hull_on_large_meshes():
     """The hull-based convexity test: an 81,920-face sphere is convex, a torus and a sphere
-    with one vertex pushed in by 1e-6 of its size are not, a box triangulated into many
-    coplanar faces is. (Before: V x m products; 300 s and 9.8 GB at 2e5 faces.)"""
+    with one vertex pushed in by 1 % of the radius (twice the sagitta of its ring: a dimple)
+    are not, while a 1e-4 push leaves it convex (the vertex stays above its ring's plane), and
+    a box triangulated into many coplanar faces is convex. (Before: V x m products; 300 s and
+    9.8 GB at 2e5 faces.)"""
     import time
     t0 = time.perf_counter()
     sphere = Shape(trimesh.creation.icosphere(6))
@@ -285,8 +287,9 @@ def test_convexity_against_the_hull_on_large_meshes():
     assert time.perf_counter() - t0 < 20.0                      # generous: a shared 2-core machine
     assert not Shape(trimesh.creation.torus(1.0, 0.3)).is_convex
     m = trimesh.creation.icosphere(3)
-    v = m.vertices.copy()
-    v[0] *= 1.0 - 1e-6
-    assert not Shape(trimesh.Trimesh(v, m.faces, process=False)).is_convex
+    for push, convex in ((1e-2, False), (1e-4, True)):
+        v = np.array(m.vertices)
+        v[0] *= 1.0 - push
+        assert Shape(trimesh.Trimesh(v, m.faces, process=False)).is_convex == convex
     assert Shape(models.grid_box((1.0, 2.0, 3.0), grid=6)).is_convex
     assert sphere.hull is sphere.hull                            # computed once per Shape
