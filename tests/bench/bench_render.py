@@ -10,8 +10,14 @@
 4. Shadow-bias sweep: acne on a convex mesh (full path vs skipped Sun pass) and error
    on the collapsed cube.
 
+5. (``--concave``) the facet and pixel methods on the concave set of tests/render_cases.py
+   (10 shapes + the box-wing, 200 random geometries each) against the adaptive Embree ray
+   cast timed in the same run; the facet error estimate's coverage on development and
+   held-out shapes; steps/s of both methods at 900 and 10,404 faces; 2e5- and 1.3e6-face
+   meshes (load + checks, peak memory, steps/s).
+
 Run: ``python tests/bench/bench_render.py`` (or ``make bench``). Writes
-tests/bench/results/render.md and render.png. The machine is shared: absolute times
+tests/bench/results/render.md and render.png; ``--concave`` writes render_concave.md/png. The machine is shared: absolute times
 move with the load; compare ratios measured in one run.
 """
 from __future__ import annotations
@@ -256,5 +262,249 @@ def main() -> None:
     print(f"wrote {RESULTS / 'render.md'} and render.png")
 
 
+# --------------------------------------------------------------------------- concave set, facet method
+
+N_CONCAVE = 8 if QUICK else 200      # random geometries per shape (11 shapes: 2,200 in all)
+SETTINGS = [("pixel", 128), ("pixel", 512), ("facet", 64), ("facet", 128), ("facet", 256), ("facet", 512)]
+#: shapes the facet error model was fitted on; the others are held out (tests/render_cases.py)
+DEV_SHAPES = ("wall_on_plate", "cup", "plate_stack", "sat_panels", "torus")
+
+
+def bench_concave(rng):
+    """Every shape of tests/render_cases.py plus the night's box-wing: ray cast (timed) and the
+    engine settings on the same geometries; per shape: max / mean of the issue's metric, mean
+    plain relative error (where Î_ref > 1 % of its median), estimate coverage and tightness."""
+    sys.path.insert(0, str(HERE.parent))
+    import render_cases as rc
+    cases = rc.build_cases()
+    cases["box_wing_g1"] = models.box_wing(grid=1, tracking="sun")
+    rows, points, est_rows = [], [], []
+    pooled = {k: [] for k in SETTINGS}
+    cover = {"dev": [], "held": []}
+    ratio = {"dev": [], "held": []}
+    for name, obj in cases.items():
+        m = (obj.merged if hasattr(obj, "merged") else obj).n_faces
+        L, O = rc.random_geometries(rng, N_CONCAVE)
+        t0 = time.perf_counter()
+        ref, unc = rc.ray_reference(obj, L, O)
+        t_ref = (time.perf_counter() - t0) / len(L)
+        floor = np.maximum(ref, 0.1 * np.median(ref))
+        lit = ref > 0.01 * np.median(ref)
+        rows.append(f"| {name} | {m} | ray cast (adaptive, 16-1024 pts/face) | {1 / t_ref:,.1f} | "
+                    f"±{(unc / floor).max() * 100:.3f} (max), ±{(unc / floor).mean() * 100:.4f} (mean) | | | | |")
+        print(rows[-1], flush=True)
+        points.append((name, "ray cast", 0, 1 / t_ref, float("nan")))
+        for method, r in SETTINGS:
+            rend = render.ShadowRenderer(obj, r, method=method)
+            rend.render(L[:4], O[:4])
+            t0 = time.perf_counter()
+            got = rend.render(L, O)
+            sps = len(L) / (time.perf_counter() - t0)
+            e = np.abs(got - ref) / floor
+            plain = np.abs(got - ref)[lit] / ref[lit]
+            cov = rat = ""
+            if rend.last_error is not None:
+                est = (rend.last_error + unc) / floor
+                c = est >= e
+                cov = f"{c.mean() * 100:.0f} %"
+                big = e > 1e-4
+                rat = f"{np.median(est[big] / e[big]):.1f}" if big.any() else "-"
+                if r == render.DEFAULT_RESOLUTION:
+                    key = "dev" if name in DEV_SHAPES else "held"
+                    cover[key] += list(c)
+                    ratio[key] += list(est[big] / e[big])
+            rows.append(f"| {name} | {m} | {method} {r}² | {sps:,.0f} | {e.max() * 100:.3f} | {e.mean() * 100:.4f} | "
+                        f"{plain.mean() * 100:.4f} | {cov} | {rat} |")
+            print(rows[-1], flush=True)
+            pooled[(method, r)].append((e.max(), e.mean(), 1 / sps))
+            points.append((name, method, r, sps, e.mean()))
+            rend.release()
+    summary = []
+    for (method, r), v in pooled.items():
+        a = np.array(v)
+        summary.append(f"| {method} {r}² | {a[:, 0].max() * 100:.3f} | {a[:, 1].mean() * 100:.4f} | "
+                       f"{1 / a[:, 2].mean():,.0f} |")
+    for key in ("dev", "held"):
+        est_rows.append(f"| {key} | {len(cover[key])} | {np.mean(cover[key]) * 100:.1f} % | "
+                        f"{np.median(ratio[key]):.1f} |")
+    return rows, summary, est_rows, points
+
+
+def bench_facet_speed(rng):
+    """Steps per second of the two methods at the default resolution, box-wing at 900 and
+    10,404 faces, 4096 random steps (same run, same machine)."""
+    rows = []
+    for grid in (5, 17):
+        obj = models.box_wing(grid=grid, offset_deg=5.0)
+        n = 512 if QUICK else 4096
+        L, O = _dirs(rng, n), _dirs(rng, n)
+        for method in ("pixel", "facet"):
+            rend = render.ShadowRenderer(obj, render.DEFAULT_RESOLUTION, method=method)
+            rend.render(L[:64], O[:64])
+            for k in rend.timings:
+                rend.timings[k] = 0.0
+            t0 = time.perf_counter()
+            rend.render(L, O)
+            dt = time.perf_counter() - t0
+            tm = {k: v / dt * 100 for k, v in rend.timings.items()}
+            rows.append(f"| {obj.merged.n_faces} | {method} | {n / dt:,.0f} | {tm['sun_pass']:.0f} / "
+                        f"{tm['shade_pass']:.0f} / {tm['reduce']:.0f} / {tm['upload'] + tm['python']:.0f} |")
+            print(rows[-1], flush=True)
+            rend.release()
+    return rows
+
+
+_LARGE = """
+import resource, sys, time, json, numpy as np, trimesh
+sys.path.insert(0, {root!r})
+from lcsim_core.shape import Shape
+from lcsim_core import render
+kind = {kind!r}
+t0 = time.perf_counter()
+if kind == "torus_200k":
+    mesh = trimesh.creation.torus(1.0, 0.3, major_sections=500, minor_sections=200)
+else:
+    mesh = trimesh.creation.icosphere(8)
+t_make = time.perf_counter() - t0
+t0 = time.perf_counter()
+s = Shape(mesh)
+convex = s.is_convex
+t_load = time.perf_counter() - t0
+out = dict(faces=s.n_faces, convex=convex, make_s=t_make, load_check_s=t_load)
+rng = np.random.default_rng(0)
+L = rng.normal(size=(16, 3)); L /= np.linalg.norm(L, axis=1)[:, None]
+O = rng.normal(size=(16, 3)); O /= np.linalg.norm(O, axis=1)[:, None]
+t0 = time.perf_counter()
+render.convex_irradiance(s, L, O)
+out["convex_steps_s"] = 16 / (time.perf_counter() - t0)
+for method in ("pixel", "facet"):
+    rend = render.ShadowRenderer(s, 128, shadows=True, method=method)
+    rend.render(L[:2], O[:2])
+    t0 = time.perf_counter()
+    rend.render(L, O)
+    out[method + "_steps_s"] = 16 / (time.perf_counter() - t0)
+    rend.release()
+out["peak_rss_gb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1e6
+print(json.dumps(out))
+"""
+
+
+def bench_large():
+    """200k- and 1.3M-face meshes, each in a fresh process: mesh checks + convexity (the
+    hull), steps per second of the convex sum and of the shadowed engine (Sun pass forced), peak RSS."""
+    import json
+    import subprocess
+    rows = []
+    for kind in ("torus_200k", "sphere_1.3M"):
+        code = _LARGE.format(root=str(HERE.parent.parent), kind=kind)
+        proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=1800)
+        if proc.returncode != 0:
+            rows.append(f"| {kind} | failed: {proc.stderr.strip().splitlines()[-1] if proc.stderr else proc.returncode} |"
+                        " | | | | | |")
+        else:
+            d = json.loads(proc.stdout.strip().splitlines()[-1])
+            rows.append(f"| {kind} | {d['faces']:,} | {d['convex']} | {d['load_check_s']:.1f} s | "
+                        f"{d['peak_rss_gb']:.2f} GB | {d['convex_steps_s']:,.1f} | {d['pixel_steps_s']:,.1f} | "
+                        f"{d['facet_steps_s']:,.1f} |")
+        print(rows[-1], flush=True)
+    return rows
+
+
+def _plot_concave(points, path: Path) -> None:
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    fig, ax = plt.subplots(figsize=(8, 5.5))
+    names = sorted({p[0] for p in points})
+    for k, name in enumerate(names):
+        for method, ls in (("pixel", ":"), ("facet", "-")):
+            pts = sorted((p for p in points if p[0] == name and p[1] == method), key=lambda p: p[2])
+            if pts:
+                ax.plot([p[3] for p in pts], [p[4] * 100 for p in pts], ls, marker="o", color=f"C{k % 10}",
+                        label=f"{name}" if method == "facet" else None, ms=3)
+        ray = [p for p in points if p[0] == name and p[1] == "ray cast"]
+        for p in ray:
+            ax.axvline(p[3], color=f"C{k % 10}", lw=0.4, alpha=0.5)
+    ax.set_xscale("log")
+    ax.set_yscale("log")
+    ax.axhline(0.15, color="k", lw=0.6, ls="--")
+    ax.set_xlabel("steps per second (llvmpipe, shared 2-core machine); thin verticals: ray cast")
+    ax.set_ylabel("mean |Î - Î_ref| / max(Î_ref, 0.1 median)  [%]")
+    ax.set_title("Concave set: facet (solid, 64-512 px) and pixel (dotted, 128/512 px) methods")
+    ax.legend(fontsize=6, ncol=2)
+    ax.grid(alpha=0.3, which="both")
+    fig.tight_layout()
+    save_figure(fig, path, dpi=110)
+    plt.close(fig)
+
+
+def main_concave() -> None:
+    rng = np.random.default_rng(2026)
+    RESULTS.mkdir(exist_ok=True)
+    ctx = render._context()
+    load = os.getloadavg()[0]
+    print("facet speed", flush=True)
+    speed = bench_facet_speed(rng)
+    print("large meshes", flush=True)
+    large = bench_large()
+    print("concave set", flush=True)
+    rows, summary, est_rows, points = bench_concave(rng)
+    _plot_concave(points, RESULTS / "render_concave.png")
+    text = "\n".join([
+        "# Light curve engines: concave set, facet method, large meshes (bench_render.py --concave)",
+        "",
+        f"Renderer: {ctx.info['GL_RENDERER']}; {os.cpu_count()} cores, 1-min load average at start {load:.1f} "
+        "(shared machine: compare figures within one table).",
+        "",
+        "## Speed at the default resolution, box-wing (4096 random steps)",
+        "",
+        "| faces | method | steps/s | sun / shading+counting / readback / other % |",
+        "| --- | --- | --- | --- |",
+        *speed,
+        "",
+        "## Large meshes (fresh process each; Sun pass forced for the shadowed rows)",
+        "",
+        "| mesh | faces | convex | load + checks | peak RSS | convex sum steps/s | pixel 128 steps/s | "
+        "facet 128 steps/s |",
+        "| --- | --- | --- | --- | --- | --- | --- | --- |",
+        *large,
+        "",
+        f"## Concave set against the ray cast ({N_CONCAVE} geometries per shape)",
+        "",
+        "Metric: |Î - Î_ref| / max(Î_ref, 0.1 median Î_ref); 'plain': |Î - Î_ref| / Î_ref where Î_ref > 1 % "
+        "of its median. Geometries: half uniform, a quarter at phase 120-175°, a quarter with the Sun "
+        "within 5° of a box face plane. Reference: tests/render_cases.py (its uncertainty in the ray-cast "
+        "row: |level-4 - level-5| fraction differences of the partly covered faces). Estimate: the facet "
+        "method's per-step error estimate (+ the reference's uncertainty) >= the actual error, share of "
+        "steps; tightness: median estimate / actual where the actual error > 1e-4.",
+        "",
+        "| shape | faces | engine | steps/s | max % | mean % | plain mean % | estimate covers | est / actual |",
+        "| --- | --- | --- | --- | --- | --- | --- | --- | --- |",
+        *rows,
+        "",
+        "Pooled over all shapes:",
+        "",
+        "| engine | max % | mean % | mean steps/s |",
+        "| --- | --- | --- | --- |",
+        *summary,
+        "",
+        f"Error estimate at {render.DEFAULT_RESOLUTION}², shapes the error model was fitted on (dev: "
+        f"{', '.join(DEV_SHAPES)}) and the others (held out):",
+        "",
+        "| shapes | steps | estimate covers | median est / actual |",
+        "| --- | --- | --- | --- |",
+        *est_rows,
+        "",
+        "![run time vs error](render_concave.png)",
+        "",
+    ])
+    with atomic_path(RESULTS / "render_concave.md") as tmp:
+        tmp.write_text(text)
+    print(f"wrote {RESULTS / 'render_concave.md'} and render_concave.png")
+
+
 if __name__ == "__main__":
-    main()
+    if "--concave" in sys.argv:
+        main_concave()
+    else:
+        main()
