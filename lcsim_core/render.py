@@ -563,11 +563,16 @@ class ShadowRenderer:
         self.small = np.arange(m)
         self.vao_cen = None
         if len(self.small):
-            cen = s.vertices[s.faces[self.small]].mean(axis=1)
-            data = np.hstack([cen, face_part[self.small, None], self.small[:, None]]).astype("f4")
+            tri = s.vertices[s.faces[self.small]]
+            cen = tri.mean(axis=1)
+            # inradius 2A / perimeter: a face whose projected inradius (>= inradius x N.O)
+            # exceeds 0.75 px surely covers a pixel centre, and its sample is skipped (cen.vert)
+            per = sum(np.linalg.norm(tri[:, a] - tri[:, b], axis=1) for a, b in ((0, 1), (1, 2), (2, 0)))
+            r_in = 2.0 * s.areas[self.small] / per
+            data = np.hstack([cen, face_part[self.small, None], self.small[:, None], r_in[:, None]]).astype("f4")
             self.cen_vbo = ctx.buffer(data.tobytes())
             self.vao_cen = ctx.vertex_array(self.progs["cen"], [
-                (self.cen_vbo, "3f 1f 1f", "in_cen", "in_part", "in_face"),
+                (self.cen_vbo, "3f 1f 1f 1f", "in_cen", "in_part", "in_face", "in_rin"),
                 (self.inst, "3f 3f 3f 3f 3f 3f/i", "in_se1", "in_se2", "in_sun", "in_oe1", "in_oe2", "in_obs")])
         # counts per (step, face): 16 + 4 bytes; a batch holds at most _COUNT_BYTES of them
         self.facet_steps = max(1, min(self.max_steps, _COUNT_BYTES // (20 * m)))

@@ -8,6 +8,7 @@ uniform float texel_m;         // tile pixel size, m
 in vec3 in_cen;
 in float in_part;
 in float in_face;
+in float in_rin;        // the face's inradius, m
 in vec3 in_se1;
 in vec3 in_se2;
 in vec3 in_sun;
@@ -43,6 +44,8 @@ void main() {
                + shadow_shift(N * (normal_offset * (1.0 - max(v_nl, 0.0)) * texel_m), in_se1, in_se2, in_sun);
     v_off = tile_clip(p + N * texel_m, in_oe1, in_oe2, in_obs, k).xyz;     // one pixel off, along N
     gl_PointSize = 1.0;
-    if (v_nl <= 0.0 || v_no <= 0.0) gl_Position = vec4(2.0, 2.0, 2.0, 1.0);   // clipped away
+    // clipped away: unlit, facing away, or sure to have fragments of its own (projected
+    // inradius >= inradius x N.O > 0.75 px: the face contains a pixel centre)
+    if (v_nl <= 0.0 || v_no <= 0.0 || in_rin * v_no > 0.75 * texel_m) gl_Position = vec4(2.0, 2.0, 2.0, 1.0);
     else gl_Position = tile_clip(p, in_oe1, in_oe2, in_obs, k);
 }
