@@ -695,25 +695,7 @@ class ShadowRenderer:
 
     # -- facet method
     def _exact_sum(self, L, O, rot) -> np.ndarray:
-        """Σ_i a_i G_ij over every face, float64: the facet sum without shadows, with each
-        face's parts posed (L, O turned into the part frame) and, for open surfaces, both
-        sides (only the side facing the observer has G > 0)."""
-        s = self.shape
-        mats = s.face_materials()
-        N, a = s.normals, s.areas
-        if self.two_sided:
-            N, a, mats = np.vstack([N, -N]), np.r_[a, a], mats + mats
-        part = np.r_[self._face_part, self._face_part] if self.two_sided else self._face_part
-        out = np.zeros(len(L))
-        for p in range(rot.shape[0]):
-            ix = np.flatnonzero(part == p)
-            if p == 0 and rot.shape[0] == 1 and np.allclose(rot[0], np.eye(3), rtol=0.0, atol=0.0):
-                Lp, Op = L, O
-            else:
-                Lp = np.einsum("nji,nj->ni", rot[p], L)
-                Op = np.einsum("nji,nj->ni", rot[p], O)
-            out += reflected_sum(N[ix], Lp, Op, [mats[i] for i in ix], a[ix])
-        return out
+        return exact_facet_sum(self.obj, L, O, rot)
 
     def _pair_g(self, j, i, L, O, rot) -> np.ndarray:
         """a_i G_ij (float64) for pairs (step j, face i), same conventions as :meth:`_exact_sum`."""
@@ -963,6 +945,31 @@ class ShadowRenderer:
             o.release()
 
 
+def exact_facet_sum(obj, L, O, rot) -> np.ndarray:
+    """Σ_i a_i G_ij over every face, float64: the facet sum without shadows, with each
+    face's part posed (L, O turned into the part frame by ``rot`` (P,n,3,3)) and, for open
+    surfaces, both sides (only the side facing the observer has G > 0). The facet method's
+    starting point: Î = this minus the deficit of the faces not fully visible and lit."""
+    s = obj.merged if isinstance(obj, Assembly) else obj
+    face_part = obj.face_part if isinstance(obj, Assembly) else np.zeros(s.n_faces, dtype=np.int64)
+    mats = s.face_materials()
+    N, a = s.normals, s.areas
+    two_sided = not s.is_closed
+    if two_sided:
+        N, a, mats = np.vstack([N, -N]), np.r_[a, a], mats + mats
+        face_part = np.r_[face_part, face_part]
+    out = np.zeros(len(L))
+    for p in range(rot.shape[0]):
+        ix = np.flatnonzero(face_part == p)
+        if rot.shape[0] == 1 and np.allclose(rot[0], np.eye(3), rtol=0.0, atol=0.0):
+            Lp, Op = L, O
+        else:
+            Lp = np.einsum("nji,nj->ni", rot[p], L)
+            Op = np.einsum("nji,nj->ni", rot[p], O)
+        out += reflected_sum(N[ix], Lp, Op, [mats[i] for i in ix], a[ix])
+    return out
+
+
 def _brdf_g_pairs(brdf, N, L, O, nl, no, lo) -> np.ndarray:
     """G = fr (N.L)+ (N.O)+ for (p,) pairs of (N, L, O) rows, float64: the element-wise form
     of :meth:`lcsim_core.brdf.BRDF.g` (the same ``_g`` kernels and grazing cut, one
@@ -1158,8 +1165,7 @@ def fidelity_irradiance(shape, sun_body, obs_body, sigma, fraction: float = 0.1,
         rot = shape.rotations(L) if part_rotations is None else np.asarray(part_rotations, dtype=np.float64)
     else:
         rot = np.broadcast_to(np.eye(3), (1, n, 3, 3))
-    first = _renderer(shape, res_list[0], None, DEFAULT_SAMPLES, "facet")
-    exact = first._exact_sum(L, O, rot)
+    exact = exact_facet_sum(shape, L, O, rot)
     deficit = np.full(n, np.nan)
     est = np.zeros(n)
 
@@ -1169,9 +1175,10 @@ def fidelity_irradiance(shape, sun_body, obs_body, sigma, fraction: float = 0.1,
         for k, r in enumerate(res_list):
             if len(todo) == 0:
                 break
-            rr = _renderer(shape, r, None, DEFAULT_SAMPLES, "facet")
-            got = rr.render(L[todo], O[todo], rot[:, todo])
-            err = rr.last_error
+            one = normalized_irradiance(shape, L[todo], O[todo], engine="shadowed", resolution=r,
+                                        part_rotations=rot[:, todo] if isinstance(shape, Assembly) else None,
+                                        method="facet")
+            got, err = one.Ihat, one.error_estimate
             deficit[todo] = exact[todo] - got
             est[todo] = err
             decisions["resolution"][todo] = r
