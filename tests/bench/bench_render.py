@@ -503,8 +503,100 @@ def main_concave() -> None:
     print(f"wrote {RESULTS / 'render_concave.md'} and render_concave.png")
 
 
+# --------------------------------------------------------------------------- the default night
+
+_NIGHT = """
+import sys, time
+t0 = time.perf_counter()
+sys.path.insert(0, {root!r})
+from lcsim_core import night, render
+night.FIDELITY_FRACTION = {fraction!r}
+if {full!r}:
+    render.DEFAULT_RESOLUTION = {full_res!r}
+from app import cli
+cli.main(['night', '--date', '2026-12-14', '--seed', '7', '--out', {out!r}])
+print('WALL', time.perf_counter() - t0)
+"""
+
+
+def bench_night(tmp: Path):
+    """`lcsim night --date 2026-12-14 --seed 7` end to end (fresh process each, one after the
+    other): today's engine path (every exposure rendered, pixel method 128² 4x MSAA),
+    fidelity from the noise (night.FIDELITY_FRACTION = 0.1), and a high-fidelity run
+    (pixel method 512² 4x MSAA on every exposure: 1024² did not fit the session's time on
+    the shared machine). Compared on irradiance_true (noiseless), in units of each exposure's
+    sigma (irradiance_true x counts_err / counts)."""
+    import glob
+    import subprocess
+    from astropy.table import Table
+    runs = {}
+    for name, frac, full in (("today", 0.0, False), ("fidelity", 0.1, False), ("high", 0.0, True)):
+        out = tmp / name
+        code = _NIGHT.format(root=str(HERE.parent.parent), fraction=frac, full=full, full_res=512, out=str(out))
+        t0 = time.perf_counter()
+        proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=3600,
+                              cwd=str(tmp))
+        wall = time.perf_counter() - t0
+        if proc.returncode != 0:
+            raise RuntimeError(proc.stderr[-2000:])
+        tabs = {Path(f).name: Table.read(f) for f in sorted(glob.glob(str(out / "lightcurves" / "*.ecsv")))}
+        runs[name] = (wall, tabs)
+        print(name, f"{wall:.1f} s", flush=True)
+    rows = []
+    base = runs["today"][0]
+    for name in ("today", "fidelity", "high"):
+        rows.append(f"| {name} | {runs[name][0]:.1f} s | {base / runs[name][0]:.2f}x |")
+    cmp_rows = []
+    for other in ("fidelity", "today"):
+        dev = []
+        for f, th in runs["high"][1].items():
+            to = runs[other][1][f]
+            a = np.asarray(to["irradiance_true"], float)
+            b = np.asarray(th["irradiance_true"], float)
+            c = np.asarray(th["counts"], float)
+            ce = np.asarray(th["counts_err"], float)
+            ok = np.isfinite(a) & np.isfinite(b) & (c > 0) & (ce > 0)
+            sig = b[ok] * ce[ok] / c[ok]
+            dev.append(np.abs(a[ok] - b[ok]) / sig)
+        d = np.concatenate(dev)
+        cmp_rows.append(f"| {other} | {len(d)} | {np.max(d):.3f} | {np.mean(d > 0.1) * 100:.2f} % | "
+                        f"{np.median(d):.4f} |")
+    return rows, cmp_rows
+
+
+def main_night() -> None:
+    import tempfile
+    RESULTS.mkdir(exist_ok=True)
+    load = os.getloadavg()[0]
+    with tempfile.TemporaryDirectory() as d:
+        rows, cmp_rows = bench_night(Path(d))
+    text = "\n".join([
+        "# The default night with fidelity from the noise (bench_render.py --night)",
+        "",
+        f"`lcsim night --date 2026-12-14 --seed 7`, end to end, each in a fresh process, one after the other; "
+        f"1-min load average at start {load:.1f} (shared 2-core machine).",
+        "",
+        "| run | wall | speed-up vs today |",
+        "| --- | --- | --- |",
+        *rows,
+        "",
+        "Light-curve points (irradiance_true, noiseless) against the high-fidelity run, in units of "
+        "each exposure's sigma:",
+        "",
+        "| run | points | max |dI|/sigma | share > 0.1 sigma | median |",
+        "| --- | --- | --- | --- | --- |",
+        *cmp_rows,
+        "",
+    ])
+    with atomic_path(RESULTS / "render_night.md") as tmp:
+        tmp.write_text(text)
+    print(text)
+
+
 if __name__ == "__main__":
-    if "--concave" in sys.argv:
+    if "--night" in sys.argv:
+        main_night()
+    elif "--concave" in sys.argv:
         main_concave()
     else:
         main()
