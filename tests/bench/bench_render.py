@@ -213,7 +213,7 @@ def main() -> None:
         "| --- | --- | --- | --- | --- | --- |",
         *conv,
         "",
-        "## Shadowed engine: box-wing, sun-tracking wings (offset 5°), random geometries",
+        "## Shadowed engine (pixel method): box-wing, sun-tracking wings (offset 5°), random geometries",
         "",
         f"Error: mean |Î - Î_ref| / mean Î_ref over {N_ERR} uniformly random Sun/observer pairs "
         "(all phase angles), and the bias of the sum; reference: ray casting (trimesh + Embree) "
