@@ -26,8 +26,30 @@ Two engines:
   The hardware 2×2 percentage-closer filter smooths shadow edges, and 4× MSAA in the
   observer pass (the default) samples silhouette and face edges at 4 points per pixel.
 
+  That is the ``pixel`` method. The ``facet`` method (GL 4.3 storage buffers) replaces
+  the shading pass: Î_j = Σ_i a_i G_ij f_ij with the exact float64 G of the convex engine
+  and f_ij the visible-and-lit fraction of face i, formed as the exact unshadowed sum
+  minus the deficit of the faces with f < 1, so a fully lit and visible face adds its
+  exact facet term and the error lives in the partly covered faces. Passes per batch: a
+  Sun depth pass of the front faces and one of the back faces (closed meshes); an
+  observer face-ID pass whose fragment shader also counts every fragment of every lit
+  face, hidden or not (ids.frag); a counting pass with the ID pass's depth buffer that
+  adds, per visible fragment, its shadow visibility (count.frag: lit = in front of the
+  back-face map, and of the front-face map within a slope-scaled bias, looked up one
+  texel x (1 - N.L) off the face along N); and one centroid point per face too small or
+  too edge-on to be sure of a fragment (cen.vert/cen.frag). The (step, face) counts come
+  back from a storage buffer; the per-step error estimate sums, over partly covered
+  faces, a share of a_i G_ij set by penumbra fragments, the hidden/seen split and the
+  centroid samples' doubts (constants fitted on half of tests/render_cases.py, checked
+  on the other half in tests/bench/bench_render.py --concave). The BRDF is evaluated in
+  numpy only (the GLSL registry is used by the pixel method), so a new BRDF needs nothing
+  here for the facet method.
+
 :func:`normalized_irradiance` picks the engine: convex meshes never render, and the
 shadowed engine skips the Sun pass when the object cannot shadow itself.
+:func:`fidelity_irradiance` chooses, per exposure, the cheapest facet resolution (or an
+interpolation between rendered exposures) whose error stays under a fraction of that
+exposure's photometric sigma, and reports what it decided and why.
 """
 from __future__ import annotations
 
@@ -44,6 +66,7 @@ from lcsim_core.errors import InputError, LcsimError
 from lcsim_core.shape import Assembly, Shape
 
 __all__ = ["LightCurveResult", "normalized_irradiance", "convex_irradiance", "ShadowRenderer",
+           "fidelity_irradiance", "exact_facet_sum", "FIDELITY_RESOLUTIONS", "DEFAULT_METHOD",
            "reference_irradiance", "evaluate_glsl_brdf", "gl_unavailable_reason", "GLUnavailableError",
            "DEFAULT_RESOLUTION", "DEFAULT_SAMPLES", "expected_error"]
 
