@@ -551,11 +551,13 @@ def bench_night(tmp: Path):
         dev = []
         for f, th in runs["high"][1].items():
             to = runs[other][1][f]
+            if "irradiance_true" not in th.colnames:           # simulation.ecsv: the summary
+                continue
             a = np.asarray(to["irradiance_true"], float)
             b = np.asarray(th["irradiance_true"], float)
             c = np.asarray(th["counts"], float)
             ce = np.asarray(th["counts_err"], float)
-            ok = np.isfinite(a) & np.isfinite(b) & (c > 0) & (ce > 0)
+            ok = np.isfinite(a) & np.isfinite(b) & (c > 0) & (ce > 0) & (b > 0)
             sig = b[ok] * ce[ok] / c[ok]
             dev.append(np.abs(a[ok] - b[ok]) / sig)
         d = np.concatenate(dev)
@@ -568,8 +570,12 @@ def main_night() -> None:
     import tempfile
     RESULTS.mkdir(exist_ok=True)
     load = os.getloadavg()[0]
-    with tempfile.TemporaryDirectory() as d:
-        rows, cmp_rows = bench_night(Path(d))
+    keep = os.environ.get("LCSIM_BENCH_NIGHT_DIR")
+    if keep:
+        rows, cmp_rows = bench_night(Path(keep))
+    else:
+        with tempfile.TemporaryDirectory() as d:
+            rows, cmp_rows = bench_night(Path(d))
     text = "\n".join([
         "# The default night with fidelity from the noise (bench_render.py --night)",
         "",
