@@ -3,6 +3,7 @@
 uniform sampler2D face_data;
 uniform int face_cols;
 uniform int two_sided;
+uniform int closed;             // closed mesh (count.frag)
 uniform float normal_offset;   // in tile pixels (see count.frag)
 uniform float texel_m;         // tile pixel size, m
 in vec3 in_cen;
@@ -41,7 +42,7 @@ void main() {
     v_face = f;
     vec4 s = tile_clip(p, in_se1, in_se2, in_sun, k);
     v_shadow = vec3(0.5 * s.xy + 0.5, 0.5 * s.z + 0.5)
-               + shadow_shift(N * (normal_offset * (1.0 - max(v_nl, 0.0)) * texel_m), in_se1, in_se2, in_sun);
+               + shadow_shift(N * (normal_offset * (closed == 1 ? 1.0 - max(v_nl, 0.0) : 1.0) * texel_m), in_se1, in_se2, in_sun);
     v_off = tile_clip(p + N * texel_m, in_oe1, in_oe2, in_obs, k).xyz;     // one pixel off, along N
     gl_PointSize = 1.0;
     // clipped away: unlit, facing away, or sure to have fragments of its own (projected

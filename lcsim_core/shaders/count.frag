@@ -45,7 +45,10 @@ void main() {
         // the Sun pass holds the faces nearest the Sun; the lookup starts off the surface
         // along N (normal offset: no acne on lit faces, and a face grazed by the Sun is
         // looked up outside its own sliver), plus a small slope-scaled depth bias
-        vec3 sc = v_shadow + shadow_shift(N * (normal_offset * (1.0 - nl) * texel_m), v_se1, v_se2, v_sun);
+        // offset x (1 - N.L) for closed meshes (the back-face map already spares lit faces);
+        // the full offset for open ones, whose one map holds the lit face itself
+        float off = normal_offset * (closed == 1 ? 1.0 - nl : 1.0);
+        vec3 sc = v_shadow + shadow_shift(N * (off * texel_m), v_se1, v_se2, v_sun);
         float tan_i = sqrt(max(1.0 - nl * nl, 0.0)) / nl;
         float texel = 1.0 / float(textureSize(shadow_map, 0).x / tiles.x);
         if (closed == 1) {
