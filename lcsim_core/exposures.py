@@ -37,6 +37,51 @@ from .station import Telescope
 __all__ = ["simulate_exposures", "write_frames"]
 
 
+#: Fidelity from the noise (lcsim_core.render.fidelity_irradiance): a concave model's Î is rendered
+#: only as finely, and as often, as keeps its error under this fraction of each exposure's photometric
+#: sigma; 0 renders every exposure at the engine's default instead.
+FIDELITY_FRACTION = 0.1
+#: tile resolutions the night may use, cheapest first (an exposure whose budget 256 px cannot meet is
+#: rendered there and flagged over budget in the decisions)
+FIDELITY_RESOLUTIONS = (64, 128, 256)
+
+
+def _fidelity_render(model, sun_b, obs_b, geom, ix, station, t_mid, telescope):
+    """Î by :func:`lcsim_core.render.fidelity_irradiance` with each exposure's sigma in Î units: from
+    the formula SNR (:func:`lcsim_core.observe.expected_snr`, no random draws) of the sky background
+    along the line of sight and the brightness, first of the unshadowed facet sum (an upper bound of
+    Î), then, where the rendered Î asks for more, of the rendered Î."""
+    x = geom.airmass
+    bg = _background(station, t_mid, geom, telescope)[ix]
+    scale = units.irradiance_from_normalized(geom.f_sun[ix], geom.obs_dist_m[ix], sun_distance_au=geom.sun_dist_m[ix] / AU_M)
+
+    def sigma_of(ihat):
+        irr = np.maximum(ihat, 0.0) * scale
+        snr = observe.expected_snr(irr, telescope, bg, airmass=x[ix])
+        with np.errstate(divide="ignore", invalid="ignore"):
+            sig = np.where((snr > 0) & np.isfinite(snr), np.maximum(ihat, 0.0) / snr, np.inf)
+        floor = 1e-9 * max(float(np.max(ihat)), 1e-30)     # dark steps: a tiny absolute budget
+        return np.where(np.isfinite(sig), np.maximum(sig, floor), floor)
+
+    upper = render.convex_irradiance(model, sun_b, obs_b)
+    lc = render.fidelity_irradiance(model, sun_b, obs_b, sigma_of(upper), fraction=FIDELITY_FRACTION,
+                                    resolutions=FIDELITY_RESOLUTIONS)
+    sig = sigma_of(lc.Ihat)
+    if np.any((lc.decisions["estimate"] > FIDELITY_FRACTION * sig) & ~lc.decisions["over_budget"]):
+        lc = render.fidelity_irradiance(model, sun_b, obs_b, sig, fraction=FIDELITY_FRACTION,
+                                        resolutions=FIDELITY_RESOLUTIONS)
+    return lc
+
+
+def _background(station, t_mid, geom, telescope):
+    """Sky rate per pixel (n,) e-/s along the line of sight, as station_light_curve computes it."""
+    from . import sky
+    x = geom.airmass
+    return sky.background_counts(station, t_mid, geom.pointing_az_rad[None, :], geom.pointing_el_rad[None, :],
+                                 telescope=telescope, frame=geom.frame, airmass=x[None, :],
+                                 los_enu=geom.los_enu[None], los_gcrs=geom.los_gcrs[None]).total[0]
+
+
 def simulate_exposures(obj: orbit.CatalogObject, scene: Scene, t_mid: Time, station, telescope: Telescope,
                        rng: np.random.Generator, *, t_ref: Time
                        ) -> tuple[Table, render.LightCurveResult | None, SceneGeometry]:
@@ -59,7 +104,11 @@ def simulate_exposures(obj: orbit.CatalogObject, scene: Scene, t_mid: Time, stat
     if ix.size:
         sun_b, obs_b = geom.sun_body[ix], geom.obs_body[ix]
         try:
-            lc = render.normalized_irradiance(scene.model, sun_b, obs_b, engine="auto")
+            if FIDELITY_FRACTION and not scene.model.is_convex:
+                lc = _fidelity_render(scene.model, sun_b, obs_b, geom, ix, station, t_mid, telescope)
+                notes["engine_decisions"] = lc.decisions["reason"]
+            else:
+                lc = render.normalized_irradiance(scene.model, sun_b, obs_b, engine="auto")
         except render.GLUnavailableError as exc:       # no GL: facet sum without shadows, said so
             lc = render.normalized_irradiance(scene.model, sun_b, obs_b, engine="convex")
             notes["engine_note"] = f"shadowed engine unavailable ({exc}); convex facet sum WITHOUT shadows"

@@ -509,8 +509,8 @@ _NIGHT = """
 import sys, time
 t0 = time.perf_counter()
 sys.path.insert(0, {root!r})
-from lcsim_core import night, render
-night.FIDELITY_FRACTION = {fraction!r}
+from lcsim_core import exposures, render
+exposures.FIDELITY_FRACTION = {fraction!r}
 if {full!r}:
     render.DEFAULT_RESOLUTION = {full_res!r}
 from app import cli
@@ -522,7 +522,7 @@ print('WALL', time.perf_counter() - t0)
 def bench_night(tmp: Path):
     """`lcsim night --date 2026-12-14 --seed 7` end to end (fresh process each, one after the
     other): today's engine path (every exposure rendered, pixel method 128² 4x MSAA),
-    fidelity from the noise (night.FIDELITY_FRACTION = 0.1), and a high-fidelity run
+    fidelity from the noise (exposures.FIDELITY_FRACTION = 0.1), and a high-fidelity run
     (pixel method 512² 4x MSAA on every exposure: 1024² did not fit the session's time on
     the shared machine). Compared on irradiance_true (noiseless), in units of each exposure's
     sigma (irradiance_true x counts_err / counts)."""
