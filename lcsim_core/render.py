@@ -26,8 +26,30 @@ Two engines:
   The hardware 2×2 percentage-closer filter smooths shadow edges, and 4× MSAA in the
   observer pass (the default) samples silhouette and face edges at 4 points per pixel.
 
+  That is the ``pixel`` method. The ``facet`` method (GL 4.3 storage buffers) replaces
+  the shading pass: Î_j = Σ_i a_i G_ij f_ij with the exact float64 G of the convex engine
+  and f_ij the visible-and-lit fraction of face i, formed as the exact unshadowed sum
+  minus the deficit of the faces with f < 1, so a fully lit and visible face adds its
+  exact facet term and the error lives in the partly covered faces. Passes per batch: a
+  Sun depth pass of the front faces and one of the back faces (closed meshes); an
+  observer face-ID pass whose fragment shader also counts every fragment of every lit
+  face, hidden or not (ids.frag); a counting pass with the ID pass's depth buffer that
+  adds, per visible fragment, its shadow visibility (count.frag: lit = in front of the
+  back-face map, and of the front-face map within a slope-scaled bias, looked up one
+  texel x (1 - N.L) off the face along N); and one centroid point per face too small or
+  too edge-on to be sure of a fragment (cen.vert/cen.frag). The (step, face) counts come
+  back from a storage buffer; the per-step error estimate sums, over partly covered
+  faces, a share of a_i G_ij set by penumbra fragments, the hidden/seen split and the
+  centroid samples' doubts (constants fitted on half of tests/render_cases.py, checked
+  on the other half in tests/bench/bench_render.py --concave). The BRDF is evaluated in
+  numpy only (the GLSL registry is used by the pixel method), so a new BRDF needs nothing
+  here for the facet method.
+
 :func:`normalized_irradiance` picks the engine: convex meshes never render, and the
 shadowed engine skips the Sun pass when the object cannot shadow itself.
+:func:`fidelity_irradiance` chooses, per exposure, the cheapest facet resolution (or an
+interpolation between rendered exposures) whose error stays under a fraction of that
+exposure's photometric sigma, and reports what it decided and why.
 """
 from __future__ import annotations
 
@@ -44,19 +66,41 @@ from lcsim_core.errors import InputError, LcsimError
 from lcsim_core.shape import Assembly, Shape
 
 __all__ = ["LightCurveResult", "normalized_irradiance", "convex_irradiance", "ShadowRenderer",
+           "fidelity_irradiance", "exact_facet_sum", "FIDELITY_RESOLUTIONS", "DEFAULT_METHOD",
            "reference_irradiance", "evaluate_glsl_brdf", "gl_unavailable_reason", "GLUnavailableError",
            "DEFAULT_RESOLUTION", "DEFAULT_SAMPLES", "expected_error"]
 
 _SHADER_DIR = Path(__file__).resolve().parent / "shaders"
 MAX_PARTS = 8
 MAX_MATS = 32
-#: Tile resolution and MSAA samples the shadowed engine uses unless told: the cheapest
-#: setting that keeps the mean error below 0.5% on concave models and 0.2% on convex ones
-#: (tests/bench/bench_render.py), well under the few-percent photometric noise of a
-#: real light curve (SNR 20-100).
+#: Tile resolution the shadowed engine uses unless told (and MSAA samples of its pixel
+#: method). What it achieves is measured, per shape, in tests/bench/bench_render.py
+#: (RESULTS.md); :func:`fidelity_irradiance` picks the resolution per exposure instead.
 DEFAULT_RESOLUTION = 128
 DEFAULT_SAMPLES = 4
+#: Shadowed-engine method unless told. "pixel" stays the default: on the box-wing (thin
+#: Sun-tracking panels, the night's model) the facet method at 128 px errs about 3x more
+#: (mean 1.1 % against 0.37 %, tests/bench/bench_render.py) although it runs faster and on
+#: most of the concave test set it is several times more accurate; "facet" is the method
+#: with a per-step error estimate, which :func:`fidelity_irradiance` needs.
+DEFAULT_METHOD = "pixel"
 _ATLAS_MAX = 4096     # atlas side, pixels (tiles per batch = (4096 / r)^2)
+_COUNT_BYTES = 1 << 26   # facet method: most bytes of (step, face) counts per batch
+#: facet method error model (fraction of a face's a_i G_ij): per penumbra fragment and per
+#: sqrt(pixels) of a partly hidden face, relative to its fragment count (calibrated in
+#: tests/bench/bench_render.py on development shapes, checked on held-out ones)
+ERR_PENUMBRA = 0.25
+ERR_EDGE = 1.0
+#: ... and of a face with no fragment, judged by its centroid sample: decided, undecided
+ERR_SUBPIXEL = 0.1
+ERR_UNDECIDED = 0.5
+#: facet method shadow test: lookup offset along the normal (Sun-view texels, times 1 - N.L),
+#: slope bias of the back-face test and of the front-face test (texels per unit tan(incidence));
+#: swept on the concave set and the box-wing against the ray cast, and for acne on the gem
+FACET_NORMAL_OFFSET = 1.0
+FACET_NORMAL_OFFSET_OPEN = 1.0
+FACET_BIAS_SLOPE = 0.1
+FACET_BIAS_FRONT = 1.5
 
 
 class GLUnavailableError(LcsimError):
@@ -69,7 +113,9 @@ class LightCurveResult:
 
     ``Ihat`` (n,) m²; ``engine`` "convex" or "shadowed"; ``resolution`` tile side in
     pixels (None for convex); ``expected_rel_error`` the expected relative error of
-    the total Î against an exact computation (0 for convex on a convex mesh);
+    the total Î against an exact computation (0 for convex on a convex mesh; facet
+    method: the largest per-step estimate over max(Î, 0.1 median Î), the bench's
+    metric; pixel method: the bench-fitted :func:`expected_error`);
     ``shadow_pass`` whether the Sun depth pass ran; ``timings`` seconds per stage.
     """
 
@@ -79,6 +125,13 @@ class LightCurveResult:
     expected_rel_error: float
     shadow_pass: bool = False
     timings: dict = field(default_factory=dict)
+    #: (n,) error estimate per step, m² (facet method: from the partly covered faces; 0 for
+    #: the convex engine on a convex mesh; None where there is none, e.g. the pixel method)
+    error_estimate: np.ndarray | None = None
+    #: "facet" or "pixel" for the shadowed engine, None for convex
+    method: str | None = None
+    #: what :func:`fidelity_irradiance` decided per step and why (None for a plain call)
+    decisions: dict | None = None
 
 
 # --------------------------------------------------------------------------- inputs
@@ -235,7 +288,10 @@ def _context():
     if ctx is None:
         try:
             import moderngl
-            ctx = moderngl.create_standalone_context(backend="egl", require=330)
+            try:      # 4.3 for the facet method's storage buffers; llvmpipe gives 4.5
+                ctx = moderngl.create_standalone_context(backend="egl", require=430)
+            except Exception:
+                ctx = moderngl.create_standalone_context(backend="egl", require=330)
         except Exception as exc_egl:  # no EGL library or no device
             raise GLUnavailableError(f"no OpenGL 3.3 context through EGL: {exc_egl}") from exc_egl
         _LOCAL.context = ctx
@@ -263,8 +319,8 @@ def gl_unavailable_reason() -> str | None:
     return None
 
 
-def _source(*names: str, defines: dict | None = None) -> str:
-    head = "#version 330\n" + "".join(f"#define {k} {v}\n" for k, v in (defines or {}).items())
+def _source(*names: str, defines: dict | None = None, version: int = 330) -> str:
+    head = f"#version {version}\n" + "".join(f"#define {k} {v}\n" for k, v in (defines or {}).items())
     return head + "\n".join((_SHADER_DIR / n).read_text() for n in names)
 
 
@@ -369,6 +425,19 @@ def _programs(ctx):
                                                      defines=_DEFINES)),
         "eval": ctx.program(vertex_shader=_source("eval_brdf.vert", defines=_DEFINES),
                             fragment_shader=_source("brdf.glsl", "eval_brdf.frag", defines=_DEFINES)),
+        **(_facet_programs(ctx) if ctx.version_code >= 430 else {}),
+    }
+
+
+def _facet_programs(ctx):
+    src = {"defines": _DEFINES, "version": 430}
+    return {
+        "ids": ctx.program(vertex_shader=_source("common.glsl", "shade.vert", **src),
+                           fragment_shader=_source("ids.frag", **src)),
+        "count": ctx.program(vertex_shader=_source("common.glsl", "shade.vert", **src),
+                             fragment_shader=_source("common.glsl", "count.frag", **src)),
+        "cen": ctx.program(vertex_shader=_source("common.glsl", "cen.vert", **src),
+                           fragment_shader=_source("common.glsl", "cen.frag", **src)),
     }
 
 
@@ -410,11 +479,12 @@ class ShadowRenderer:
 
     def __init__(self, obj, resolution: int = DEFAULT_RESOLUTION, shadows: bool | None = None,
                  bias_const: float = 1e-5, bias_slope: float | None = None, reduce: str = "mipmap",
-                 samples: int = DEFAULT_SAMPLES):
-        r = int(resolution)
-        if r < 16 or r > _ATLAS_MAX or r & (r - 1):
-            raise InputError(f"resolution {resolution} must be a power of two in [16, {_ATLAS_MAX}]",
-                             field="resolution")
+                 samples: int = DEFAULT_SAMPLES, method: str | None = None, normal_offset: float | None = None,
+                 bias_front: float | None = None):
+        r = _check_resolution(resolution)
+        method = DEFAULT_METHOD if method is None else method
+        if method not in ("facet", "pixel"):
+            raise InputError(f"method {method!r}; expected 'facet' or 'pixel'", field="method")
         self.obj = obj
         self.resolution = r
         self.shape = obj.merged if isinstance(obj, Assembly) else obj
@@ -424,12 +494,20 @@ class ShadowRenderer:
         if n_parts > MAX_PARTS:
             raise InputError(f"{n_parts} parts; the shadowed engine takes at most {MAX_PARTS}",
                              field="parts")
-        self.can_self_shadow = not obj.is_convex
-        self.shadows = self.can_self_shadow if shadows is None else bool(shadows)
+        if shadows is None:         # the convexity test runs only when asked to decide
+            shadows = not obj.is_convex
+        self.shadows = bool(shadows)
         self.two_sided = not self.shape.is_closed
         self.radius = 1.001 * (obj.bounding_radius if isinstance(obj, Assembly) else self.shape.bounding_radius)
         if bias_slope is None:
-            bias_slope = 1.5 if self.two_sided else 0.25
+            bias_slope = (1.5 if self.two_sided else 0.25) if method == "pixel" else FACET_BIAS_SLOPE
+        #: facet method, closed meshes: the lookup starts normal_offset texels off the face and
+        #: must pass the front-face map with a slope-scaled bias of bias_front texels per unit
+        #: tan(incidence) and the back-face map with bias_const (two_sided: one map, no front test)
+        if normal_offset is None:
+            normal_offset = FACET_NORMAL_OFFSET_OPEN if self.two_sided else FACET_NORMAL_OFFSET
+        self.normal_offset = float(normal_offset)
+        self.bias_front = float(FACET_BIAS_FRONT if bias_front is None else bias_front)
         self.bias_const, self.bias_slope = float(bias_const), float(bias_slope)
         self.ctx = _context()
         #: most time steps in one batch (the rotation texture's height limit)
@@ -437,14 +515,17 @@ class ShadowRenderer:
         if reduce not in ("mipmap", "readback"):
             raise InputError(f"reduce {reduce!r}; expected 'mipmap' or 'readback'", field="reduce")
         self.reduce = reduce
-        self.samples = int(samples)
-        if self.samples not in (0, 2, 4, 8) or self.samples > self.ctx.max_samples:
-            raise InputError(f"samples {samples}: expected 0 or a power of two up to "
-                             f"{self.ctx.max_samples}", field="samples")
+        self.samples = _check_samples(samples, self.ctx.max_samples)
         self.progs = _programs(self.ctx)
+        if method == "facet" and "count" not in self.progs:
+            raise GLUnavailableError("the facet method needs OpenGL 4.3 (storage buffers); this context "
+                                     f"is {self.ctx.version_code}: use method='pixel'")
+        self.method = method
         self._build_buffers(obj)
         self._atlas: dict = {}
         self.timings = {"upload": 0.0, "sun_pass": 0.0, "shade_pass": 0.0, "reduce": 0.0, "python": 0.0}
+        #: (n,) error estimate of the last render(), m² (facet method; see :meth:`render`)
+        self.last_error = None
 
     # -- set-up
     def _build_buffers(self, obj) -> None:
@@ -467,8 +548,9 @@ class ShadowRenderer:
         rows = -(-m // cols)
         fd = np.zeros((rows * cols, 2, 4), dtype="f4")
         fd[:m, 0, :3] = s.normals
-        fd[:m, 0, 3] = s.material_index
+        fd[:m, 0, 3] = s.material_index + 64 * face_part       # material + 64 part (MAX_MATS <= 64)
         fd[:m, 1, :3] = default_tangents(s.normals)
+        fd[:m, 1, 3] = s.supports                               # plane offset n . x, reference pose
         self.face_tex = ctx.texture((2 * cols, rows), 4, fd.reshape(rows, 2 * cols, 4).tobytes(), dtype="f4")
         self.face_tex.filter = (moderngl.NEAREST, moderngl.NEAREST)
         self.face_cols = cols
@@ -481,8 +563,45 @@ class ShadowRenderer:
             (self.vbo, "3f 1f", "in_pos", "in_part"),
             (self.inst, "3f 3f 3f 36x/i", "in_se1", "in_se2", "in_sun")],
             index_buffer=self.ibo, index_element_size=4)
+        if self.method == "facet":
+            self._build_facet_buffers(face_part)
         self._pivot_uniform = [tuple(p) for p in self.pivots] + [(0.0, 0.0, 0.0)] * (MAX_PARTS - self.n_parts)
         self._mgl = moderngl
+
+    def _build_facet_buffers(self, face_part) -> None:
+        """Face-ID pass (observer view, depth program fed the observer basis), counting pass
+        and centroid points of the faces small enough to fall between pixel centres."""
+        ctx, s = self.ctx, self.shape
+        m = s.n_faces
+        self.vao_ids = ctx.vertex_array(self.progs["ids"], [
+            (self.vbo, "3f 1f", "in_pos", "in_part"),
+            (self.inst, "24x 3f 3f 3f 3f/i", "in_sun", "in_oe1", "in_oe2", "in_obs")],   # Sun image axes unused
+            index_buffer=self.ibo, index_element_size=4)
+        self.vao_count = ctx.vertex_array(self.progs["count"], [
+            (self.vbo, "3f 1f", "in_pos", "in_part"),
+            (self.inst, "3f 3f 3f 3f 3f 3f/i", "in_se1", "in_se2", "in_sun", "in_oe1", "in_oe2", "in_obs")],
+            index_buffer=self.ibo, index_element_size=4)
+        # any face can cover no pixel centre (small, or nearly edge-on to the observer): every
+        # face gets a centroid sample, used only when the counting pass gave it no fragment
+        self.small = np.arange(m)
+        self.vao_cen = None
+        if len(self.small):
+            tri = s.vertices[s.faces[self.small]]
+            cen = tri.mean(axis=1)
+            # inradius 2A / perimeter: a face whose projected inradius (>= inradius x N.O)
+            # exceeds 0.75 px surely covers a pixel centre, and its sample is skipped (cen.vert)
+            per = sum(np.linalg.norm(tri[:, a] - tri[:, b], axis=1) for a, b in ((0, 1), (1, 2), (2, 0)))
+            r_in = 2.0 * s.areas[self.small] / per
+            data = np.hstack([cen, face_part[self.small, None], self.small[:, None], r_in[:, None]]).astype("f4")
+            self.cen_vbo = ctx.buffer(data.tobytes())
+            self.vao_cen = ctx.vertex_array(self.progs["cen"], [
+                (self.cen_vbo, "3f 1f 1f 1f", "in_cen", "in_part", "in_face", "in_rin"),
+                (self.inst, "3f 3f 3f 3f 3f 3f/i", "in_se1", "in_se2", "in_sun", "in_oe1", "in_oe2", "in_obs")])
+        # counts per (step, face): 16 + 4 bytes; a batch holds at most _COUNT_BYTES of them
+        self.facet_steps = max(1, min(self.max_steps, _COUNT_BYTES // (20 * m)))
+        self.cnt_buf = ctx.buffer(reserve=16 * m * min(self.facet_steps, 64))
+        self.cen_buf = ctx.buffer(reserve=4 * max(1, len(self.small)) * min(self.facet_steps, 64))
+        self._face_part = np.asarray(face_part)
 
     def _bind_object(self) -> None:
         """Set this object's uniforms (materials, pivots, half-width) on the shared programs.
@@ -491,12 +610,43 @@ class ShadowRenderer:
         before each batch: another renderer made or used in between has overwritten them.
         """
         _set_materials(self.progs["shade"], self.shape.materials)
-        for prog in (self.progs["depth"], self.progs["shade"]):
+        for prog in self._geometry_programs():
             prog["pivots"].value = self._pivot_uniform
             prog["radius"].value = self.radius
 
+    def _geometry_programs(self):
+        names = ("depth", "shade") if self.method == "pixel" else ("depth", "ids", "count", "cen")
+        return [self.progs[n] for n in names]
+
     def _atlas_for(self, tiles_x: int, tiles_y: int):
         key = (tiles_x, tiles_y)
+        if key not in self._atlas and self.method == "facet":
+            ctx, r = self.ctx, self.resolution
+            size = (tiles_x * r, tiles_y * r)
+            shadow = ctx.depth_texture(size)
+            shadow.compare_func = "<="
+            shadow.filter = (self._mgl.LINEAR, self._mgl.LINEAR)
+            shadow.repeat_x = shadow.repeat_y = False
+            fbo_sun = ctx.framebuffer(depth_attachment=shadow)
+            ids = ctx.texture(size, 1, dtype="i4")
+            ids.filter = (self._mgl.NEAREST, self._mgl.NEAREST)
+            obs_depth = ctx.depth_texture(size)
+            obs_depth.compare_func = ""
+            obs_depth.filter = (self._mgl.NEAREST, self._mgl.NEAREST)
+            fbo_ids = ctx.framebuffer(color_attachments=[ids], depth_attachment=obs_depth)
+            dummy = ctx.renderbuffer(size, 1, dtype="f1")
+            fbo_count = ctx.framebuffer(color_attachments=[dummy], depth_attachment=obs_depth)
+            fbo_count.color_mask = (False, False, False, False)
+            fbo_count.depth_mask = False
+            fbo_cen = ctx.framebuffer(color_attachments=[dummy])
+            fbo_cen.color_mask = (False, False, False, False)
+            back = ctx.depth_texture(size)
+            back.compare_func = "<="
+            back.filter = (self._mgl.LINEAR, self._mgl.LINEAR)
+            back.repeat_x = back.repeat_y = False
+            fbo_back = ctx.framebuffer(depth_attachment=back)
+            self._atlas[key] = (None, None, shadow, fbo_sun, None,
+                                (ids, obs_depth, fbo_ids, dummy, fbo_count, fbo_cen, fbo_back, back))
         if key not in self._atlas:
             ctx, r = self.ctx, self.resolution
             size = (tiles_x * r, tiles_y * r)
@@ -516,12 +666,18 @@ class ShadowRenderer:
             shadow.filter = (self._mgl.LINEAR, self._mgl.LINEAR)
             shadow.repeat_x = shadow.repeat_y = False
             fbo_sun = ctx.framebuffer(depth_attachment=shadow)
-            self._atlas[key] = (color, depth_rb, shadow, fbo_sun, ms)
+            self._atlas[key] = (color, depth_rb, shadow, fbo_sun, ms, None)
         return self._atlas[key]
 
     # -- main entry
     def render(self, sun_body, obs_body, part_rotations=None) -> np.ndarray:
-        """Î (n,) m² for body-frame unit vectors (n,3); part rotations (P,n,3,3) or from the object."""
+        """Î (n,) m² for body-frame unit vectors (n,3); part rotations (P,n,3,3) or from the object.
+
+        Facet method: Î_j = Σ_i a_i G_ij f_ij with the exact float64 G (BRDF and both
+        cosines) and f_ij the visible-and-lit fraction of face i from the GPU counts; it is
+        formed as the exact unshadowed sum minus the deficit of the faces with f < 1, so a
+        fully lit and visible face adds exactly its facet-sum term. :attr:`last_error`
+        then holds the per-step error estimate (m²) from the partially covered faces."""
         t0 = time.perf_counter()
         L = _dirs(sun_body, "sun_body")
         O = _dirs(obs_body, "obs_body")
@@ -542,18 +698,165 @@ class ShadowRenderer:
         # the texture would silently fail to exist, leaving the parts at garbage poses)
         per_batch = min(per_side * per_side, self.max_steps)
         out = np.empty(n)
+        if self.method == "facet":
+            per_batch = min(per_batch, self.facet_steps)
+            err = np.empty(n)
+            t1 = time.perf_counter()
+            exact = self._exact_sum(L, O, rot)
+            self.timings["python"] += time.perf_counter() - t1
         self.timings["python"] += time.perf_counter() - t0
         for s in range(0, n, per_batch):
             e = min(n, s + per_batch)
-            out[s:e] = self._batch(L[s:e], O[s:e], rot[:, s:e], per_side)
+            res = self._batch(L[s:e], O[s:e], rot[:, s:e], per_side)
+            if self.method == "facet":
+                out[s:e], err[s:e] = exact[s:e] - res[0], res[1]
+            else:
+                out[s:e] = res
+        if self.method == "facet":
+            self.last_error = err
         return out
+
+    # -- facet method
+    def _exact_sum(self, L, O, rot) -> np.ndarray:
+        return exact_facet_sum(self.obj, L, O, rot)
+
+    def _pair_g(self, j, i, L, O, rot) -> np.ndarray:
+        """a_i G_ij (float64) for pairs (step j, face i), same conventions as :meth:`_exact_sum`."""
+        s = self.shape
+        Lj, Oj = L[j], O[j]
+        if rot.shape[0] > 1 or not np.allclose(rot[0], np.eye(3), rtol=0.0, atol=0.0):
+            R = rot[self._face_part[i], j]                       # (p,3,3)
+            Lj = np.einsum("pji,pj->pi", R, Lj)
+            Oj = np.einsum("pji,pj->pi", R, Oj)
+        N = s.normals[i]
+        no = np.einsum("pi,pi->p", N, Oj)
+        if self.two_sided:
+            N = N * np.where(no < 0.0, -1.0, 1.0)[:, None]
+            no = np.abs(no)
+        nl = np.einsum("pi,pi->p", N, Lj)
+        lo = np.einsum("pi,pi->p", Lj, Oj)
+        out = np.zeros(len(i))
+        mi = s.material_index[i]
+        for k in np.unique(mi):
+            sel = np.flatnonzero(mi == k)
+            out[sel] = _brdf_g_pairs(s.materials[k].brdf, N[sel], Lj[sel], Oj[sel], nl[sel].copy(),
+                                     no[sel].copy(), lo[sel].copy())
+        return out * s.areas[i]
+
+    def _facet_passes(self, L, O, rot, k, shadow, facet):
+        """Face-ID, counting and centroid passes for one batch; (deficit (k,), error (k,)) m²."""
+        ctx, mgl, m = self.ctx, self._mgl, self.shape.n_faces
+        ids, obs_depth, fbo_ids, _, fbo_count, fbo_cen, _, back = facet
+        back.use(location=5)
+        t2 = time.perf_counter()
+        nbytes = 16 * k * m
+        if self.cnt_buf.size < nbytes:
+            self.cnt_buf.orphan(nbytes)
+        self.cnt_buf.clear(size=nbytes)
+        self.cnt_buf.bind_to_storage_buffer(0)
+        shadow.use(location=0)
+        self.face_tex.use(location=2)
+        for name in ("ids", "count", "cen"):
+            prog = self.progs[name]
+            for u, v in (("shadow_map", 0), ("face_data", 2), ("id_map", 3), ("obs_depth", 4), ("shadow_back", 5),
+                         ("closed", int(not self.two_sided)), ("bias_front", self.bias_front),
+                         ("face_cols", self.face_cols), ("n_faces", m), ("n_small", len(self.small)),
+                         ("use_shadow", int(self.shadows)), ("two_sided", int(self.two_sided)),
+                         ("bias_const", self.bias_const), ("bias_slope", self.bias_slope),
+                         ("normal_offset", self.normal_offset), ("texel_m", 2.0 * self.radius / self.resolution)):
+                if u in prog:
+                    prog[u].value = v
+        fbo_ids.use()
+        fbo_ids.clear(0.0, 0.0, 0.0, 0.0, depth=1.0)
+        ctx.enable(mgl.DEPTH_TEST)
+        ctx.depth_func = "<"
+        if self.two_sided:
+            ctx.disable(mgl.CULL_FACE)
+        else:
+            ctx.enable(mgl.CULL_FACE)
+            ctx.front_face = "ccw"
+            ctx.cull_face = "back"
+        self.vao_ids.render(mgl.TRIANGLES, instances=k)
+        ctx.memory_barrier()
+        fbo_count.use()
+        ctx.depth_func = "<="
+        ids.use(location=3)
+        self.vao_count.render(mgl.TRIANGLES, instances=k)
+        ctx.depth_func = "<"
+        fbo_cen.use()
+        ctx.disable(mgl.DEPTH_TEST)
+        obs_depth.use(location=4)
+        ms = len(self.small)
+        if self.vao_cen is not None:
+            cbytes = 4 * k * ms
+            if self.cen_buf.size < cbytes:
+                self.cen_buf.orphan(cbytes)
+            self.cen_buf.clear(size=cbytes)
+            self.cen_buf.bind_to_storage_buffer(1)
+            ctx.enable(mgl.PROGRAM_POINT_SIZE)
+            self.vao_cen.render(mgl.POINTS, instances=k)
+        ctx.memory_barrier()
+        ctx.finish()
+        t3 = time.perf_counter()
+        cnt = np.frombuffer(self.cnt_buf.read(size=nbytes), dtype=np.uint32).reshape(k, m, 4)
+        cen = None
+        if self.vao_cen is not None:
+            cen = np.frombuffer(self.cen_buf.read(size=4 * k * ms), dtype=np.uint32).reshape(k, ms)
+        t4 = time.perf_counter()
+        _park(ctx)
+        deficit, err = self._facet_reduce(cnt, cen, L, O, rot)
+        t5 = time.perf_counter()
+        self.timings["shade_pass"] += t3 - t2
+        self.timings["reduce"] += t4 - t3
+        self.timings["python"] += t5 - t4
+        return deficit, err
+
+    def _facet_reduce(self, cnt, cen, L, O, rot):
+        """Deficit Σ a_i G_ij (1 - f_ij) over the faces not fully visible and lit, and the error estimate.
+
+        f_ij = lit sum / (255 fragments) for a face with fragments; a face without any
+        (under a pixel in projection) takes its centroid sample when it has one, else
+        counts as fully visible and lit. Error per face (fraction of a_i G_ij):
+        ``ERR_PENUMBRA`` per fragment inside the shadow filter's penumbra plus
+        ``ERR_EDGE`` sqrt(min(hidden, seen)) for faces partly hidden from the observer
+        (pixel sampling of the hiding edge), relative to the fragment count; a centroid
+        sample counts with ``ERR_SUBPIXEL`` of its a_i G_ij, or ``ERR_UNDECIDED`` when the
+        sample was undecided (shadow filter between 0 and 1, or its two observer tests
+        disagreeing, cen.frag). The constants were fitted on five of the ten shapes of
+        tests/render_cases.py (coverage >= 95 % there) and checked on the other five
+        (bench_render.py). The per-step estimate is
+        the sum over faces (errors are not assumed to cancel)."""
+        k, m = cnt.shape[:2]
+        frag, lit = cnt[..., 0], cnt[..., 1]
+        flat = np.flatnonzero(lit != 255 * frag)               # faces with some fragment not lit+seen
+        j, i = np.divmod(flat, m)
+        c = cnt.reshape(-1, 4)[flat].astype(np.float64)
+        f = c[:, 1] / (255.0 * c[:, 0])
+        hidden = c[:, 0] - c[:, 2]
+        e = (ERR_PENUMBRA * c[:, 3] + ERR_EDGE * np.sqrt(np.minimum(hidden, c[:, 2]))) / c[:, 0]
+        e = np.minimum(e, 1.0)
+        if cen is not None:
+            val = np.where(frag == 0, cen, 0)           # small = every face, in face order
+            drawn = np.flatnonzero(val > 0)
+            if len(drawn):
+                jc, sc = np.divmod(drawn, len(self.small))
+                v = val.ravel()[drawn]
+                j, i = np.r_[j, jc], np.r_[i, self.small[sc]]
+                f = np.r_[f, np.where((v == 2) | (v == 4), 1.0, 0.0)]
+                e = np.r_[e, np.where(v >= 3, ERR_UNDECIDED, ERR_SUBPIXEL)]
+        if len(j) == 0:
+            return np.zeros(k), np.zeros(k)
+        ag = self._pair_g(j, i, L, O, rot)
+        deficit = np.bincount(j, weights=ag * (1.0 - f), minlength=k)
+        err = np.bincount(j, weights=ag * e, minlength=k)
+        return deficit, err
 
     def _batch(self, L, O, rot, per_side) -> np.ndarray:
         t0 = time.perf_counter()
         ctx, r, k = self.ctx, self.resolution, len(L)
         tx = min(per_side, 1 << max(0, int(np.ceil(np.log2(k)))))       # power-of-two tile grid
         ty = 1 << max(0, int(np.ceil(np.log2(-(-k // tx)))))
-        color, depth_rb, shadow, fbo_sun, ms = self._atlas_for(tx, ty)
+        color, depth_rb, shadow, fbo_sun, ms, facet = self._atlas_for(tx, ty)
         inst = np.hstack(_camera_basis(L) + _camera_basis(O)).astype("f4")
         if self.inst.size < inst.nbytes:
             self.inst.orphan(inst.nbytes)
@@ -567,7 +870,7 @@ class ShadowRenderer:
         rot_tex.use(location=1)
         first_rotated = 0 if not np.allclose(rot[0], np.eye(3), rtol=0.0, atol=1e-15) else 1
         self._bind_object()
-        for prog in (self.progs["depth"], self.progs["shade"]):
+        for prog in self._geometry_programs():
             prog["part_rot"].value = 1
             prog["tiles"].value = (tx, ty)
             prog["first_rotated"].value = first_rotated
@@ -584,10 +887,24 @@ class ShadowRenderer:
             else:
                 ctx.enable(mgl.CULL_FACE)
                 ctx.front_face = "ccw"
-                ctx.cull_face = "front"            # back faces only: no acne on lit faces
+                # pixel method: back faces only (no acne on lit faces); facet method: front
+                # faces (the surface nearest the Sun) here, back faces in a second map
+                ctx.cull_face = "front" if self.method == "pixel" else "back"
             self.vao_depth.render(mgl.TRIANGLES, instances=k)
+            if self.method == "facet" and not self.two_sided:
+                fbo_back = facet[6]
+                fbo_back.use()
+                fbo_back.clear(depth=1.0)
+                ctx.cull_face = "front"
+                self.vao_depth.render(mgl.TRIANGLES, instances=k)
             ctx.finish()
         t2 = time.perf_counter()
+        self.timings["sun_pass"] += t2 - t1
+        if self.method == "facet":
+            try:
+                return self._facet_passes(L, O, rot, k, shadow, facet)
+            finally:
+                rot_tex.release()
         fbo_shade = ctx.framebuffer(color_attachments=[color], depth_attachment=depth_rb)
         target = fbo_shade if ms is None else ms
         target.use()
@@ -626,7 +943,6 @@ class ShadowRenderer:
         fbo_shade.release()
         rot_tex.release()
         pix_area = (2.0 * self.radius / r) ** 2
-        self.timings["sun_pass"] += t2 - t1
         self.timings["shade_pass"] += t3 - t2
         self.timings["reduce"] += t4 - t3
         return pix_area * sums
@@ -634,16 +950,87 @@ class ShadowRenderer:
     def release(self) -> None:
         """Free the GPU objects."""
         _park(self.ctx)
-        for color, depth_rb, shadow, fbo_sun, ms in self._atlas.values():
-            for o in (fbo_sun, depth_rb, color, shadow):
-                o.release()
+        for color, depth_rb, shadow, fbo_sun, ms, facet in self._atlas.values():
+            for o in (fbo_sun, depth_rb, color, shadow) + (() if facet is None else facet):
+                if o is not None:
+                    o.release()
             if ms is not None:
                 for att in (*ms.color_attachments, ms.depth_attachment):
                     att.release()
                 ms.release()
         self._atlas.clear()
-        for o in (self.vao_shade, self.vao_depth, self.vbo, self.ibo, self.inst, self.face_tex):
+        extra = ()
+        if self.method == "facet":
+            extra = (self.vao_ids, self.vao_count, self.cnt_buf, self.cen_buf)
+            if self.vao_cen is not None:
+                extra += (self.vao_cen, self.cen_vbo)
+        for o in (self.vao_shade, self.vao_depth, self.vbo, self.ibo, self.inst, self.face_tex) + extra:
             o.release()
+
+
+def exact_facet_sum(obj, L, O, rot) -> np.ndarray:
+    """Σ_i a_i G_ij over every face, float64: the facet sum without shadows, with each
+    face's part posed (L, O turned into the part frame by ``rot`` (P,n,3,3)) and, for open
+    surfaces, both sides (only the side facing the observer has G > 0). The facet method's
+    starting point: Î = this minus the deficit of the faces not fully visible and lit."""
+    s = obj.merged if isinstance(obj, Assembly) else obj
+    face_part = obj.face_part if isinstance(obj, Assembly) else np.zeros(s.n_faces, dtype=np.int64)
+    mats = s.face_materials()
+    N, a = s.normals, s.areas
+    two_sided = not s.is_closed
+    if two_sided:
+        N, a, mats = np.vstack([N, -N]), np.r_[a, a], mats + mats
+        face_part = np.r_[face_part, face_part]
+    out = np.zeros(len(L))
+    for p in range(rot.shape[0]):
+        ix = np.flatnonzero(face_part == p)
+        if rot.shape[0] == 1 and np.allclose(rot[0], np.eye(3), rtol=0.0, atol=0.0):
+            Lp, Op = L, O
+        else:
+            Lp = np.einsum("nji,nj->ni", rot[p], L)
+            Op = np.einsum("nji,nj->ni", rot[p], O)
+        out += reflected_sum(N[ix], Lp, Op, [mats[i] for i in ix], a[ix])
+    return out
+
+
+def _brdf_g_pairs(brdf, N, L, O, nl, no, lo) -> np.ndarray:
+    """G = fr (N.L)+ (N.O)+ for (p,) pairs of (N, L, O) rows, float64: the element-wise form
+    of :meth:`lcsim_core.brdf.BRDF.g` (the same ``_g`` kernels and grazing cut, one
+    value per pair instead of a times x faces matrix)."""
+    from lcsim_core.brdf import GRAZING_COS
+    np.copyto(nl, 0.0, where=(nl > 0.0) & (nl < GRAZING_COS))
+    np.copyto(no, 0.0, where=(no > 0.0) & (no < GRAZING_COS))
+    ctx = None
+    if not brdf.isotropic:
+        U = default_tangents(N)
+        V = np.cross(N, U)
+        ctx = tuple(np.einsum("pi,pi->p", a, b) for a, b in ((L, U), (O, U), (L, V), (O, V)))
+    return brdf._g(nl, no, lo, ctx)
+
+
+def _check_resolution(resolution) -> int:
+    """A power-of-two tile side in [16, 4096] given as an integer (128.7 or 'abc' are errors)."""
+    if isinstance(resolution, (bool, np.bool_)) or not isinstance(resolution, (int, np.integer, float,
+                                                                                 np.floating)):
+        raise InputError(f"resolution {resolution!r} must be an integer power of two in [16, {_ATLAS_MAX}]",
+                         field="resolution")
+    if not np.isfinite(resolution) or float(resolution) != int(resolution):
+        raise InputError(f"resolution {resolution!r} must be an integer power of two in [16, {_ATLAS_MAX}]",
+                         field="resolution")
+    r = int(resolution)
+    if r < 16 or r > _ATLAS_MAX or r & (r - 1):
+        raise InputError(f"resolution {resolution} must be a power of two in [16, {_ATLAS_MAX}]",
+                         field="resolution")
+    return r
+
+
+def _check_samples(samples, max_samples: int = 8) -> int:
+    """MSAA samples of the pixel method: 0, 2, 4 or 8 (up to what the GL offers)."""
+    ok = isinstance(samples, (int, np.integer)) and not isinstance(samples, (bool, np.bool_))
+    if not ok or int(samples) not in (0, 2, 4, 8) or int(samples) > max_samples:
+        raise InputError(f"samples {samples!r}: expected 0 or a power of two up to {max_samples}",
+                         field="samples")
+    return int(samples)
 
 
 def _camera_basis(D: np.ndarray) -> list:
@@ -659,47 +1046,216 @@ def _camera_basis(D: np.ndarray) -> list:
 
 def normalized_irradiance(shape, sun_body, obs_body, engine: str = "auto", resolution: int | None = None,
                           part_rotations=None, shadows: bool | None = None,
-                          samples: int | None = None) -> LightCurveResult:
+                          samples: int | None = None, method: str | None = None) -> LightCurveResult:
     """Normalized irradiance Î (m²) per time step: the one entry point.
 
     ``engine``: "auto" (convex facet sum for a convex object, else shadowed),
     "convex" (facet sum, ignoring shadows even for a concave object: an
-    approximation; reported with expected_rel_error NaN) or "shadowed".
-    ``resolution``: tile side for the shadowed engine (default
-    :data:`DEFAULT_RESOLUTION`), ``samples`` its MSAA samples (0 or 4; default
-    :data:`DEFAULT_SAMPLES`). ``part_rotations`` (P,n,3,3) overrides the
+    approximation; reported with expected_rel_error NaN unless the object's convexity
+    is already known) or "shadowed". Only "auto" runs the convexity test (once per
+    Shape, :attr:`lcsim_core.shape.Shape.is_convex`).
+    ``method`` (shadowed engine, default :data:`DEFAULT_METHOD`): "facet" (exact float64
+    facet terms times per-face visible-and-lit fractions, with a per-step error estimate;
+    needs GL 4.3) or "pixel" (the shading pass summed over pixels, with MSAA).
+    ``resolution``: tile side, an integer power of two in [16, 4096] (default
+    :data:`DEFAULT_RESOLUTION`); ``samples``: MSAA samples of the pixel method (0, 2, 4, 8;
+    default :data:`DEFAULT_SAMPLES`). ``part_rotations`` (P,n,3,3) overrides the
     rotations an :class:`Assembly` computes from its parts' motion. ``shadows``
     (shadowed engine): None = only if the object can shadow itself.
     """
     if engine not in ("auto", "convex", "shadowed"):
         raise InputError(f"engine {engine!r}; expected 'auto', 'convex' or 'shadowed'", field="engine")
-    convex = shape.is_convex
-    if engine == "convex" or (engine == "auto" and convex):
+    if method not in (None, "facet", "pixel"):
+        raise InputError(f"method {method!r}; expected 'facet' or 'pixel'", field="method")
+    res = DEFAULT_RESOLUTION if resolution is None else _check_resolution(resolution)
+    if samples is not None:
+        _check_samples(samples)
+    if engine == "convex" or (engine == "auto" and shape.is_convex):
         t0 = time.perf_counter()
         ihat = convex_irradiance(shape, sun_body, obs_body, part_rotations)
-        return LightCurveResult(ihat, "convex", None, 0.0 if convex else float("nan"),
-                                timings={"total": time.perf_counter() - t0})
-    res = DEFAULT_RESOLUTION if resolution is None else int(resolution)
+        known = _known_convexity(shape)
+        return LightCurveResult(ihat, "convex", None, 0.0 if known else float("nan"),
+                                timings={"total": time.perf_counter() - t0},
+                                error_estimate=np.zeros(len(ihat)) if known else None)
+    if method is None:
+        method = DEFAULT_METHOD if samples is None and _context().version_code >= 430 else "pixel"
+    if method == "facet" and samples is not None:
+        raise InputError("samples (MSAA) apply to method='pixel' only; the facet method takes none",
+                         field="samples")
     smp = DEFAULT_SAMPLES if samples is None else int(samples)
-    renderer = _renderer(shape, res, shadows, smp)
+    renderer = _renderer(shape, res, shadows, smp, method)
     t0 = time.perf_counter()
     before = dict(renderer.timings)
     ihat = renderer.render(sun_body, obs_body, part_rotations)
     timings = {k: renderer.timings[k] - before[k] for k in before}
     timings["total"] = time.perf_counter() - t0
-    return LightCurveResult(ihat, "shadowed", res, expected_error(res, smp), renderer.shadows, timings)
+    if method == "facet":
+        err = renderer.last_error
+        exp = float(np.max(err / np.maximum(ihat, 0.1 * np.median(ihat) + 1e-300))) if len(ihat) else 0.0
+    else:
+        err, exp = None, expected_error(res, smp)
+    return LightCurveResult(ihat, "shadowed", res, exp, renderer.shadows, timings, err, method)
 
 
-def _renderer(shape, resolution: int, shadows, samples: int) -> ShadowRenderer:
-    """A cached renderer per (object, resolution, shadows, samples) in this thread; the key holds the
-    object's id and the entry the object itself, so an id reused after the object died never hits."""
+def _known_convexity(obj) -> bool:
+    """True when the object is known to be convex without running the test now."""
+    if isinstance(obj, Shape):
+        return bool(obj.__dict__.get("is_convex", False))
+    if isinstance(obj, Assembly):
+        return obj.n_parts == 1 and _known_convexity(obj.parts[0].shape) and obj.is_convex
+    return False
+
+
+def _renderer(shape, resolution: int, shadows, samples: int, method: str | None = None) -> ShadowRenderer:
+    """A cached renderer per (object, resolution, shadows, samples, method) in this thread; the key holds
+    the object's id and the entry the object itself, so an id reused after the object died never hits."""
     cache = getattr(_LOCAL, "renderers", None)
     if cache is None:
         cache = _LOCAL.renderers = {}
-    key = (id(shape), resolution, shadows, samples)
+    key = (id(shape), resolution, shadows, samples, method)
     hit = cache.get(key)
     if hit is None or hit.obj is not shape:
         if len(cache) >= 8:
             cache.pop(next(iter(cache))).release()
-        hit = cache[key] = ShadowRenderer(shape, resolution, shadows, samples=samples)
+        hit = cache[key] = ShadowRenderer(shape, resolution, shadows, samples=samples, method=method)
     return hit
+
+
+# --------------------------------------------------------------------------- fidelity from the noise
+
+#: resolutions :func:`fidelity_irradiance` tries, cheapest first
+FIDELITY_RESOLUTIONS = (64, 128, 256, 512)
+
+
+def _angle_deg(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    return np.degrees(np.arccos(np.clip(np.einsum("ij,ij->i", a, b), -1.0, 1.0)))
+
+
+def fidelity_irradiance(shape, sun_body, obs_body, sigma, fraction: float = 0.1, part_rotations=None,
+                        resolutions=FIDELITY_RESOLUTIONS, max_span_deg: float = 3.0,
+                        interpolate: bool = True) -> LightCurveResult:
+    """Î (m²) per exposure at the cheapest engine setting whose error stays below
+    ``fraction`` of that exposure's photometric σ (``sigma`` (n,), in the same m² units
+    as Î: σ_Î = Î σ_flux / flux).
+
+    Decisions, per exposure (reported in ``result.decisions``):
+
+    1. Convex object: the exact facet sum, nothing rendered (error 0).
+    2. Otherwise the exact unshadowed facet sum C_j is formed for every exposure (float64,
+       cheap) and only the shadow deficit D_j = C_j - Î_j needs the GPU. Exposures are
+       cut into runs where the Sun and observer directions (body frame) move less than
+       ``max_span_deg`` from the run's first exposure; the ends of each run are rendered
+       and the run is bisected: its middle exposure is rendered and compared with the
+       deficit interpolated linearly (in exposure index) from the ends; when the
+       difference is under half the budget of every exposure in the run, the others are
+       interpolated (``skipped``), else both halves are bisected in turn. ``interpolate=False`` renders every
+       exposure.
+    3. Every rendered exposure starts at the cheapest of ``resolutions``; one whose
+       facet-method error estimate exceeds half its budget (the estimate bounds ~90 % of
+       cases on the held-out shapes, not all) is rendered again at the next, up to the
+       last (then flagged ``over_budget``).
+
+    ``decisions``: ``rendered`` (n,) bool, ``resolution`` (n,) int (0 = interpolated or
+    not rendered), ``budget`` (n,) m², ``estimate`` (n,) m² (per exposure: the engine's
+    estimate for a rendered one, the bisection check plus its ends' interpolated estimates
+    for an interpolated one), ``over_budget`` (n,) bool, ``reason`` one line, ``renders``
+    (steps rendered, per resolution) and ``skipped`` (exposures interpolated).
+    The skips are tested against the full path (every exposure at the top resolution)
+    in tests/test_render_fidelity.py.
+    """
+    t0 = time.perf_counter()
+    L = _dirs(sun_body, "sun_body")
+    O = _dirs(obs_body, "obs_body")
+    n = len(L)
+    sig = np.broadcast_to(np.asarray(sigma, dtype=np.float64), (n,)).copy()
+    if not np.all(np.isfinite(sig)) or np.any(sig <= 0.0):
+        raise InputError("sigma must be finite and positive for every exposure", field="sigma")
+    if not (0.0 < float(fraction) < 1.0):
+        raise InputError(f"fraction {fraction} must lie in (0, 1)", field="fraction")
+    res_list = [_check_resolution(r) for r in resolutions]
+    if not res_list:
+        raise InputError("resolutions is empty", field="resolutions")
+    budget = float(fraction) * sig
+    decisions = {"rendered": np.zeros(n, dtype=bool), "resolution": np.zeros(n, dtype=np.int64),
+                 "budget": budget, "estimate": np.zeros(n), "over_budget": np.zeros(n, dtype=bool),
+                 "renders": {r: 0 for r in res_list}, "skipped": 0}
+    if shape.is_convex:
+        ihat = convex_irradiance(shape, L, O, part_rotations)
+        decisions["reason"] = "convex object: exact facet sum, nothing rendered"
+        return LightCurveResult(ihat, "convex", None, 0.0, timings={"total": time.perf_counter() - t0},
+                                error_estimate=np.zeros(n), decisions=decisions)
+    if isinstance(shape, Assembly):
+        rot = shape.rotations(L) if part_rotations is None else np.asarray(part_rotations, dtype=np.float64)
+    else:
+        rot = np.broadcast_to(np.eye(3), (1, n, 3, 3))
+    exact = exact_facet_sum(shape, L, O, rot)
+    deficit = np.full(n, np.nan)
+    est = np.zeros(n)
+
+    def render_steps(ix):
+        """Render steps ix, each at the cheapest resolution meeting its budget."""
+        todo = np.asarray(ix, dtype=np.int64)
+        for k, r in enumerate(res_list):
+            if len(todo) == 0:
+                break
+            one = normalized_irradiance(shape, L[todo], O[todo], engine="shadowed", resolution=r,
+                                        part_rotations=rot[:, todo] if isinstance(shape, Assembly) else None,
+                                        method="facet")
+            got, err = one.Ihat, one.error_estimate
+            deficit[todo] = exact[todo] - got
+            est[todo] = err
+            decisions["resolution"][todo] = r
+            decisions["renders"][r] += len(todo)
+            ok = err <= 0.5 * budget[todo]     # half the budget: the estimate bounds ~90 % of cases
+            if k == len(res_list) - 1:
+                decisions["over_budget"][todo[~ok]] = True
+            todo = todo[~ok]
+        decisions["rendered"][np.asarray(ix, dtype=np.int64)] = True
+
+    if not interpolate or n <= 2:
+        render_steps(np.arange(n))
+    else:
+        # runs: a new run starts where L or O has moved max_span_deg from the run's start
+        starts = [0]
+        for j in range(1, n):
+            s0 = starts[-1]
+            if _angle_deg(L[s0:s0 + 1], L[j:j + 1])[0] > max_span_deg or \
+                    _angle_deg(O[s0:s0 + 1], O[j:j + 1])[0] > max_span_deg:
+                starts.append(j)
+        ends = np.unique(np.r_[starts, np.array(starts[1:]) - 1, n - 1])
+        render_steps(ends)
+        segs = [(int(a), int(b)) for a, b in zip(ends[:-1], ends[1:]) if b - a > 1]
+        while segs:
+            mids = np.array([(a + b) // 2 for a, b in segs])
+            render_steps(mids)
+            nxt = []
+            for (a, b), m in zip(segs, mids):
+                w = (m - a) / (b - a)
+                pred = (1 - w) * deficit[a] + w * deficit[b]
+                resid = abs(pred - deficit[m])          # the interpolation's error at m
+                if resid <= 0.5 * budget[a:b + 1].min():
+                    inner = np.setdiff1d(np.arange(a + 1, b), [m])
+                    ww = (inner - a) / (b - a)
+                    # interpolate each half from its own ends (m is rendered)
+                    for lo, hi in ((a, m), (m, b)):
+                        sel = inner[(inner > lo) & (inner < hi)]
+                        if len(sel):
+                            wv = (sel - lo) / (hi - lo)
+                            deficit[sel] = (1 - wv) * deficit[lo] + wv * deficit[hi]
+                            est[sel] = resid + (1 - wv) * est[lo] + wv * est[hi]
+                    decisions["skipped"] += len(inner)
+                    del ww
+                else:
+                    nxt += [(a, int(m)), (int(m), b)]
+            segs = [(a, b) for a, b in nxt if b - a > 1]
+    ihat = exact - deficit
+    decisions["estimate"] = est
+    n_r = int(decisions["rendered"].sum())
+    decisions["reason"] = (f"{n_r} of {n} exposures rendered ({', '.join(f'{v} at {r}px' for r, v in decisions['renders'].items() if v)}), "
+                           f"{decisions['skipped']} interpolated where the bisection check stayed under half the "
+                           f"budget ({fraction:.0%} of sigma); {int(decisions['over_budget'].sum())} over budget at "
+                           f"{res_list[-1]}px")
+    floor = 0.1 * np.median(ihat) + 1e-300
+    exp = float(np.max(est / np.maximum(ihat, floor))) if n else 0.0
+    return LightCurveResult(ihat, "shadowed", int(decisions["resolution"].max()), exp, True,
+                            {"total": time.perf_counter() - t0}, est, "facet", decisions)
