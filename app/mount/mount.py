@@ -438,27 +438,28 @@ class Mount:
         """Escalate until the look-ahead from ``p`` is safe: offsets off, drive off, resting pointing."""
         self._cmd("stop", self.proto.stop)
         done = []
+
+        def safe_now(motion: str) -> bool:
+            """True (and the state set) when the pointing, moving as ``motion``, is clear for the look-ahead."""
+            try:
+                self.safety.check_target(p.ra, p.dec, p.t_unix, warn=False)
+                self._check_swept(p.ra, p.dec, p.t_unix, motion, span_s=lookahead_s)
+            except SafetyError:
+                return False
+            self._set_state(self._rest_state())
+            return True
+
         if self._rates != (0.0, 0.0):
             self._zero_rates()
             done.append("rate offsets zeroed")
-            try:
-                self.safety.check_target(p.ra, p.dec, p.t_unix, warn=False)
-                self._check_swept(p.ra, p.dec, p.t_unix, "tracking", span_s=lookahead_s)
-                self._set_state(self._rest_state())
+            if safe_now("tracking"):
                 return "; ".join(done)
-            except SafetyError:
-                pass
         if self._tracking != "off" and self.caps.tracking_off:
             self._cmd("tracking off", self.proto.tracking, False)
             self._tracking = "off"
             done.append("drive turned off")
-            try:
-                self.safety.check_target(p.ra, p.dec, p.t_unix, warn=False)
-                self._check_swept(p.ra, p.dec, p.t_unix, "resting", span_s=lookahead_s)
-                self._set_state(self._rest_state())
+            if safe_now("resting"):
                 return "; ".join(done)
-            except SafetyError:
-                pass
         done.append(self.secure("the look-ahead crosses a rule"))
         return "; ".join(done)
 

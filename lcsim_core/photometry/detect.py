@@ -75,6 +75,22 @@ def _ksize(sigma: float) -> int:
     return int(2 * np.ceil(3 * sigma) + 1)
 
 
+def _stamps(img: np.ndarray, x: np.ndarray, y: np.ndarray, off: np.ndarray):
+    """Square stamps of ``img`` around the pixels nearest (x, y): (stamps (n, k, k) with pixels outside the
+    frame or non-finite set to 0, dx (n, k) and dy (n, k) the pixel-centre offsets from (x, y))."""
+    ny, nx = img.shape
+    cx = np.clip(np.rint(x).astype(np.int64), 0, nx - 1)
+    cy = np.clip(np.rint(y).astype(np.int64), 0, ny - 1)
+    rows = cy[:, None, None] + off[None, :, None]
+    cols = cx[:, None, None] + off[None, None, :]
+    inside = (rows >= 0) & (rows < ny) & (cols >= 0) & (cols < nx)
+    st = img[np.clip(rows, 0, ny - 1), np.clip(cols, 0, nx - 1)]
+    st = np.where(inside & np.isfinite(st), st, 0.0)
+    dx = (cx[:, None] + off[None, :]) - x[:, None]
+    dy = (cy[:, None] + off[None, :]) - y[:, None]
+    return st, dx, dy
+
+
 def windowed_centroid(img: np.ndarray, x: np.ndarray, y: np.ndarray, sigma_w: float, iters: int = 10,
                       tol: float = 1e-4):
     """Iterated Gaussian-windowed centroids of sources in a background-subtracted image.
@@ -83,21 +99,12 @@ def windowed_centroid(img: np.ndarray, x: np.ndarray, y: np.ndarray, sigma_w: fl
     """
     half = int(np.ceil(4 * sigma_w)) + 1
     size = 2 * half + 1
-    ny, nx = img.shape
     x = np.asarray(x, float).copy()
     y = np.asarray(y, float).copy()
     off = np.arange(size) - half
     m2 = np.full(x.shape, np.nan)
     for _ in range(iters):
-        cx = np.clip(np.rint(x).astype(np.int64), 0, nx - 1)
-        cy = np.clip(np.rint(y).astype(np.int64), 0, ny - 1)
-        rows = cy[:, None, None] + off[None, :, None]
-        cols = cx[:, None, None] + off[None, None, :]
-        inside = (rows >= 0) & (rows < ny) & (cols >= 0) & (cols < nx)
-        st = img[np.clip(rows, 0, ny - 1), np.clip(cols, 0, nx - 1)]
-        st = np.where(inside & np.isfinite(st), st, 0.0)
-        dx = (cx[:, None] + off[None, :]) - x[:, None]            # (n, size)
-        dy = (cy[:, None] + off[None, :]) - y[:, None]
+        st, dx, dy = _stamps(img, x, y, off)
         wy = np.exp(-0.5 * dy * dy / sigma_w ** 2)
         wx = np.exp(-0.5 * dx * dx / sigma_w ** 2)
         w = wy[:, :, None] * wx[:, None, :] * st
@@ -184,19 +191,10 @@ def _windowed_varsigma(img, x, y, sigma_w, iters, tol):
     """Windowed centroid with one window sigma per source (same stamp size for the group)."""
     half = int(np.ceil(4 * np.max(sigma_w))) + 1
     size = 2 * half + 1
-    ny, nx = img.shape
     off = np.arange(size) - half
     s2 = (sigma_w ** 2)[:, None]
     for _ in range(iters):
-        cx = np.clip(np.rint(x).astype(np.int64), 0, nx - 1)
-        cy = np.clip(np.rint(y).astype(np.int64), 0, ny - 1)
-        rows = cy[:, None, None] + off[None, :, None]
-        cols = cx[:, None, None] + off[None, None, :]
-        inside = (rows >= 0) & (rows < ny) & (cols >= 0) & (cols < nx)
-        st = img[np.clip(rows, 0, ny - 1), np.clip(cols, 0, nx - 1)]
-        st = np.where(inside & np.isfinite(st), st, 0.0)
-        dx = (cx[:, None] + off[None, :]) - x[:, None]
-        dy = (cy[:, None] + off[None, :]) - y[:, None]
+        st, dx, dy = _stamps(img, x, y, off)
         r2 = dy[:, :, None] ** 2 + dx[:, None, :] ** 2
         w = np.exp(-0.5 * r2 / s2[:, :, None]) * (r2 <= (4 * sigma_w[:, None, None]) ** 2) * st
         sw = w.sum(axis=(1, 2))
