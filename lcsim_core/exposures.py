@@ -37,16 +37,21 @@ from .station import Telescope
 __all__ = ["simulate_exposures", "write_frames"]
 
 
-#: Fidelity from the noise (lcsim_core.render.fidelity_irradiance): a concave model's Î is rendered
-#: only as finely, and as often, as keeps its error under this fraction of each exposure's photometric
-#: sigma; 0 renders every exposure at the engine's default instead.
-FIDELITY_FRACTION = 0.1
+#: Fidelity from the noise (lcsim_core.render.fidelity_irradiance), opt-in (``simulate_night(fidelity=)``,
+#: ``lcsim night --fidelity``): a concave model's Î is rendered only as finely, and as often, as keeps its
+#: error under this fraction of each exposure's photometric sigma. Off (0) by default: on the default
+#: night it is closer to a full-fidelity render than the default engine (median 0.19 sigma vs 0.58 sigma)
+#: but its many small render calls made the night 1.26x SLOWER in wall time on this 2-core llvmpipe
+#: machine (tests/bench/RESULTS.md), so the default renders every exposure at the engine's default.
+FIDELITY_FRACTION = 0.0
+#: the budget ``--fidelity`` uses when given without a value
+FIDELITY_DEFAULT_ON = 0.1
 #: tile resolutions the night may use, cheapest first (an exposure whose budget 256 px cannot meet is
 #: rendered there and flagged over budget in the decisions)
 FIDELITY_RESOLUTIONS = (64, 128, 256)
 
 
-def _fidelity_render(model, sun_b, obs_b, geom, ix, station, t_mid, telescope):
+def _fidelity_render(model, sun_b, obs_b, geom, ix, station, t_mid, telescope, fraction):
     """Î by :func:`lcsim_core.render.fidelity_irradiance` with each exposure's sigma in Î units: from
     the formula SNR (:func:`lcsim_core.observe.expected_snr`, no random draws) of the sky background
     along the line of sight and the brightness, first of the unshadowed facet sum (an upper bound of
@@ -64,11 +69,11 @@ def _fidelity_render(model, sun_b, obs_b, geom, ix, station, t_mid, telescope):
         return np.where(np.isfinite(sig), np.maximum(sig, floor), floor)
 
     upper = render.convex_irradiance(model, sun_b, obs_b)
-    lc = render.fidelity_irradiance(model, sun_b, obs_b, sigma_of(upper), fraction=FIDELITY_FRACTION,
+    lc = render.fidelity_irradiance(model, sun_b, obs_b, sigma_of(upper), fraction=fraction,
                                     resolutions=FIDELITY_RESOLUTIONS)
     sig = sigma_of(lc.Ihat)
-    if np.any((lc.decisions["estimate"] > FIDELITY_FRACTION * sig) & ~lc.decisions["over_budget"]):
-        lc = render.fidelity_irradiance(model, sun_b, obs_b, sig, fraction=FIDELITY_FRACTION,
+    if np.any((lc.decisions["estimate"] > fraction * sig) & ~lc.decisions["over_budget"]):
+        lc = render.fidelity_irradiance(model, sun_b, obs_b, sig, fraction=fraction,
                                         resolutions=FIDELITY_RESOLUTIONS)
     return lc
 
@@ -83,7 +88,7 @@ def _background(station, t_mid, geom, telescope):
 
 
 def simulate_exposures(obj: orbit.CatalogObject, scene: Scene, t_mid: Time, station, telescope: Telescope,
-                       rng: np.random.Generator, *, t_ref: Time
+                       rng: np.random.Generator, *, t_ref: Time, fidelity: float | None = None
                        ) -> tuple[Table, render.LightCurveResult | None, SceneGeometry]:
     """The light curve of one object at mid-exposure times ``t_mid`` (module docstring); ``t_ref`` is the
     attitude epoch. Returns (table in the light-curve schema's columns, the engine's result or None when
@@ -104,8 +109,9 @@ def simulate_exposures(obj: orbit.CatalogObject, scene: Scene, t_mid: Time, stat
     if ix.size:
         sun_b, obs_b = geom.sun_body[ix], geom.obs_body[ix]
         try:
-            if FIDELITY_FRACTION and not scene.model.is_convex:
-                lc = _fidelity_render(scene.model, sun_b, obs_b, geom, ix, station, t_mid, telescope)
+            frac = FIDELITY_FRACTION if fidelity is None else float(fidelity)
+            if frac and not scene.model.is_convex:
+                lc = _fidelity_render(scene.model, sun_b, obs_b, geom, ix, station, t_mid, telescope, frac)
                 notes["engine_decisions"] = lc.decisions["reason"]
             else:
                 lc = render.normalized_irradiance(scene.model, sun_b, obs_b, engine="auto")

@@ -260,7 +260,8 @@ def _whole_second(t: Time) -> Time:
 def simulate_night(plan_or_catalog, station, *, catalog=None, targets=None, start=None, stop=None, model=None,
                    brdf=None, attitude=None, frames: int | bool = False, rng: np.random.Generator,
                    seed: int | None = None, progress: ProgressFn | None = None, cancel: CancelSpec = None,
-                   out_dir=None, max_objects: int | None = None, max_exposures: int | None = None) -> NightResult:
+                   out_dir=None, max_objects: int | None = None, max_exposures: int | None = None,
+                   fidelity: float | None = None) -> NightResult:
     """Simulate the light curves of a night (see the module docstring).
 
     ``plan_or_catalog``: a :class:`~lcsim_core.plan.NightPlan` (then ``catalog``, the Catalog / TLE list /
@@ -274,7 +275,10 @@ def simulate_night(plan_or_catalog, station, *, catalog=None, targets=None, star
     ``progress``/``cancel``: the long-work protocol (:mod:`lcsim_core.progress`). ``out_dir``: where the
     files go (None: nothing is written). ``max_objects``: simulate at most this many objects;
     ``max_exposures``: at most this many exposures per window (its first ones); both caps are reported
-    in ``notes``. An interruption raises :class:`~lcsim_core.progress.Interrupted` (module docstring).
+    in ``notes``. ``fidelity``: render concave models only as finely and as often as keeps the error
+    under this fraction of each exposure's sigma (:func:`lcsim_core.render.fidelity_irradiance`; e.g. 0.1);
+    None or 0 (the default, :data:`lcsim_core.exposures.FIDELITY_FRACTION`) renders every exposure at the
+    engine's default. An interruption raises :class:`~lcsim_core.progress.Interrupted` (module docstring).
     """
     if not isinstance(rng, np.random.Generator):
         raise InputError("rng must be a numpy.random.Generator", field="rng")
@@ -284,6 +288,8 @@ def simulate_night(plan_or_catalog, station, *, catalog=None, targets=None, star
     for v, name in ((max_objects, "max_objects"), (max_exposures, "max_exposures")):
         if v is not None and int(v) < 1:
             raise InputError(f"{name} must be >= 1", field=name)
+    if fidelity is not None and not (np.isfinite(fidelity) and 0 <= fidelity <= 10):
+        raise InputError(f"fidelity must be a fraction of sigma in [0, 10], got {fidelity!r}", field="fidelity")
     task = Task(progress, cancel)
     telescope = station.telescope
     dt = telescope.integration_time_s
@@ -321,7 +327,7 @@ def simulate_night(plan_or_catalog, station, *, catalog=None, targets=None, star
                 task.step("simulate", 0, total, label, str(obj.name), info)
                 for c0 in range(0, total, CHUNK):
                     tab, lc, geom = simulate_exposures(obj, scene, t_mid[c0:c0 + CHUNK], station, telescope, rng,
-                                                       t_ref=t_ref)
+                                                       t_ref=t_ref, fidelity=fidelity)
                     tab.add_column(np.full(len(tab), win), name="window", index=1)
                     parts.append(tab)
                     pointing.append((geom.az_rad, geom.el_rad))

@@ -121,6 +121,10 @@ def register(subparsers) -> None:
     s.add_argument("--max-exposures", type=int, default=DEFAULT_MAX_EXPOSURES, metavar="N",
                    help=f"at most N exposures per window, 0 = all (default: {DEFAULT_MAX_EXPOSURES}, "
                         "15 h of POGS's 10 s exposures)")
+    s.add_argument("--fidelity", type=float, nargs="?", const=0.1, default=None, metavar="F",
+                   help="render concave models only as finely and as often as keeps their error under F x each "
+                        "exposure's sigma (bare --fidelity: 0.1). Off by default: more accurate than the default "
+                        "engine, but slower on a software renderer")
     p.set_defaults(func=run)
 
 
@@ -271,6 +275,9 @@ def _check_numbers(args) -> None:
             raise InputError(f"{name} must be >= 0, got {value}", field=name)
     if args.seed is not None and args.seed < 0:
         raise InputError(f"--seed must be a non-negative integer, got {args.seed}", field="--seed")
+    fid = getattr(args, "fidelity", None)
+    if fid is not None and not (math.isfinite(fid) and 0 <= fid <= 10):
+        raise InputError(f"--fidelity must be a fraction of sigma in [0, 10], got {fid}", field="--fidelity")
     if not (math.isfinite(args.snr_albedo_area) and args.snr_albedo_area > 0):
         raise InputError(f"--snr-albedo-area must be a finite number > 0 (m^2), got {args.snr_albedo_area}",
                          field="--snr-albedo-area")
@@ -484,7 +491,8 @@ def _simulate(args, plan, catalog, station, marker) -> int:
                                           brdf=args.brdf, attitude=args.attitude, frames=args.frames,
                                           rng=np.random.default_rng(seed), seed=seed, progress=bar, out_dir=out,
                                           max_objects=args.max_objects or None,
-                                          max_exposures=args.max_exposures or None)
+                                          max_exposures=args.max_exposures or None,
+                                          fidelity=getattr(args, "fidelity", None))
     except Interrupted as exc:
         if exc.cause == "error":        # an error mid-run: the finished objects are kept; report the error
             print(exc.result.summary(), file=sys.stderr)
