@@ -1,13 +1,18 @@
-"""Inversion and albedo views. The albedo view runs lcsim_core.albedo (2FM, DM, solar panel) on a light
-curve in a worker and can hand its albedo-area to the planning SNR proxy of that target; a view whose
-core module is absent says plainly that it is not available yet."""
+"""Inversion and albedo views. The inversion view runs lcsim_core.inversion (the ``lcsim invert`` chain:
+load_light_curves -> invert) in a worker and shows the recovered mesh (drawn by lcsim_core.meshview
+through the project's moderngl offscreen context, rotatable with the mouse), the EGI, the fit residual,
+the observability report, the time per stage and IoU/Hausdorff against a truth. The albedo view runs
+lcsim_core.albedo (2FM, DM, solar panel) on a light curve in a worker and can hand its albedo-area to the
+planning SNR proxy of that target; a view whose core module is absent says plainly that it is not
+available yet."""
 from __future__ import annotations
 
 import numpy as np
 import pyqtgraph as pg
 from PySide6.QtCore import Qt
-from PySide6.QtWidgets import (QComboBox, QFileDialog, QHBoxLayout, QLabel, QLineEdit, QPushButton, QVBoxLayout,
-                               QWidget)
+from PySide6.QtGui import QImage, QPixmap
+from PySide6.QtWidgets import (QComboBox, QFileDialog, QGridLayout, QHBoxLayout, QLabel, QLineEdit, QPushButton,
+                               QSpinBox, QSplitter, QVBoxLayout, QWidget)
 
 from .session import module_available
 
@@ -40,7 +45,304 @@ def run_albedo(path, method, station, task):
                 satnum=lc.meta.get("satnum") if hasattr(lc, "meta") else None)
 
 
-class AnalysisView(QWidget):
+# ------------------------------------------------------------------------------------------ inversion
+THESIS_BRDF_TEXT = "phong:C_d=0.5,C_s=0.5,n=10"
+
+
+def run_inversion(path, brdf_text, attitude, truth, settings, task):
+    """Worker: the same chain as ``lcsim invert`` (load_light_curves -> load_truth -> invert), plus the
+    re-simulated model light curve of the recovered mesh for the residual plot."""
+    from lcsim_core.inversion import metrics
+    from lcsim_core.inversion.pipeline import _brdf, invert, load_light_curves, load_truth
+    task.report("reading", 0, 4, "reading the light curve")
+    data = load_light_curves(str(path), attitude=attitude or None)
+    brdf = _brdf(brdf_text or None)
+    truth_mesh = load_truth(truth) if truth else None
+    task.check()
+    result = invert(data, brdf, truth=truth_mesh, progress=task, cancel=task.cancel_event, **settings)
+    model = None
+    if result.mesh is not None:
+        model = metrics.simulate(result.mesh, data.sun_body, data.obs_body, brdf)
+    return dict(result=result, ihat=np.asarray(data.ihat), model=model, path=str(path))
+
+
+class MeshImage(QLabel):
+    """The recovered mesh as a picture from lcsim_core.meshview (drawn on the UI thread: the mesh is small,
+    a frame takes milliseconds, and the GL context is this thread's own); a mouse drag turns it."""
+
+    def __init__(self):
+        super().__init__()
+        self.setObjectName("inversion_mesh")
+        self.setMinimumSize(260, 260)
+        self.setAlignment(Qt.AlignCenter)
+        self.setText("no mesh yet")
+        self.mesh = None
+        self.image = None                 # the last RGB array shown
+        from lcsim_core.meshview import rotation_from_drag
+        self._drag_rot = rotation_from_drag
+        self.rotation = rotation_from_drag(35.0, 50.0)   # a three-quarter view to start with
+        self._last = None
+
+    def set_mesh(self, mesh):
+        self.mesh = mesh
+        self.redraw()
+
+    def redraw(self):
+        if self.mesh is None:
+            self.image = None
+            self.setPixmap(QPixmap())
+            self.setText("no mesh yet")
+            return
+        from lcsim_core.errors import LcsimError
+        from lcsim_core.meshview import render_mesh
+        w, h = max(self.width(), 260), max(self.height(), 260)
+        try:
+            img = render_mesh(self.mesh.vertices, self.mesh.faces, self.rotation, (w, h))
+        except LcsimError as exc:             # GLUnavailableError: say so in the view
+            self.image = None
+            self.setText(f"cannot draw the mesh: {exc}")
+            return
+        self.image = img
+        qimg = QImage(img.data, w, h, 3 * w, QImage.Format_RGB888).copy()
+        self.setPixmap(QPixmap.fromImage(qimg))
+
+    def drag(self, dx: float, dy: float):
+        self.rotation = self._drag_rot(dx, dy, self.rotation)
+        self.redraw()
+
+    def mousePressEvent(self, ev):
+        self._last = ev.position()
+
+    def mouseMoveEvent(self, ev):
+        if self._last is None:
+            return
+        p = ev.position()
+        d = p - self._last
+        self._last = p
+        self.drag(d.x(), d.y())
+
+    def mouseReleaseEvent(self, ev):
+        self._last = None
+
+    def resizeEvent(self, ev):
+        super().resizeEvent(ev)
+        if self.mesh is not None and self.image is not None and self.image.shape[:2] != (self.height(),
+                                                                                          self.width()):
+            self.redraw()
+
+
+def _inversion_rows(r) -> list[tuple[str, str]]:
+    """(label, value) rows of the report shown in the view, formatted from the InversionResult."""
+    o = r.observability
+    rows = [("status", "complete" if r.complete else "INCOMPLETE"),
+            ("observations", f"{r.n_obs}" + (f" ({', '.join(f'{k} {v}' for k, v in r.dropped.items())} dropped)"
+                                             if r.dropped else "")),
+            ("fit residual (RMS / mean Î)", f"{r.fit_residual_rms:.4%}"),
+            ("re-simulated residual (RMS / mean Î)", f"{r.residual_rms:.4%}"),
+            ("faces initial / merged", f"{len(r.egi_initial.nonzero())} / {len(r.egi_merged)}"),
+            ("rank(GᵀG) of candidates", f"{o.get('rank_GtG')} of {o.get('n_normals')}"),
+            ("cond(GᵀG)", f"{o.get('cond_GtG', float('nan')):.3g}"),
+            ("never lit and seen together", f"{o.get('n_never_lit_and_seen')} "
+                                            f"({o.get('fraction_never_lit_and_seen', 0):.1%})"),
+            ("merged EGI rank / cond", f"{o.get('merged_rank')} of {o.get('merged_faces')}, "
+                                       f"cond {o.get('merged_cond', float('nan')):.3g}"),
+            ("closure", str(o.get("closure")))]
+    if r.supports is not None:
+        rows.append(("supports", f"{r.supports.iterations} iterations, "
+                                 f"{'converged' if r.supports.converged else 'NOT converged'}"))
+    if r.mesh is not None:
+        rows.append(("mesh", f"{len(r.mesh.vertices)} vertices, {len(r.mesh.faces)} faces, "
+                             f"volume {r.mesh.volume:.4g} m³, area {r.mesh.area:.4g} m²"))
+    if r.iou is not None:
+        rows.append(("IoU vs truth", f"{r.iou:.4f}"))
+        rows.append(("Hausdorff vs truth (of diameter)", f"{r.hausdorff:.4f}"))
+    for k, v in r.timings.items():
+        rows.append((f"time: {k}", f"{v:.3f} s"))
+    if r.flags:
+        rows.append(("flags", ", ".join(r.flags)))
+    return rows
+
+class _InversionMixin:
+    """The inversion view's widgets and slots (AnalysisView with kind "inversion")."""
+
+    def _build_inversion(self, lay):
+        from PySide6.QtWidgets import QTableWidget, QTableWidgetItem  # noqa: F401
+        self.path = QLineEdit()
+        self.path.setObjectName("inversion_path")
+        self.path.setPlaceholderText("light-curve file (lcsim schema; default: the Simulate tab's last light curve)")
+        self.pick = QPushButton("Light curve…")
+        self.brdf = QLineEdit(THESIS_BRDF_TEXT)
+        self.brdf.setToolTip("assumed uniform BRDF, NAME:K=V,... (default: the thesis Phong, C_d 0.5, C_s 0.5, n 10)")
+        self.attitude = QLineEdit()
+        self.attitude.setPlaceholderText("attitude (only for curves without body vectors): tumble:WX,WY,WZ:J1,J2,J3")
+        self.truth = QLineEdit()
+        self.truth.setPlaceholderText("truth (optional): bundled model name or .obj")
+        self.truth_pick = QPushButton("Truth…")
+        self.candidates = QSpinBox()
+        self.candidates.setRange(10, 20000)
+        self.candidates.setValue(2000)
+        self.candidates.setPrefix("candidates ")
+        self.run_btn = QPushButton("Invert")
+        self.run_btn.setObjectName("inversion_run")
+        self.run_btn.setShortcut("Ctrl+I")
+        self.save_btn = QPushButton("Save mesh…")
+        self.save_btn.setEnabled(False)
+        grid = QGridLayout()
+        grid.addWidget(self.path, 0, 0, 1, 3)
+        grid.addWidget(self.pick, 0, 3)
+        grid.addWidget(QLabel("BRDF"), 1, 0)
+        grid.addWidget(self.brdf, 1, 1)
+        grid.addWidget(self.attitude, 1, 2)
+        grid.addWidget(self.candidates, 1, 3)
+        grid.addWidget(self.truth, 2, 0, 1, 2)
+        grid.addWidget(self.truth_pick, 2, 2)
+        row = QHBoxLayout()
+        row.addWidget(self.run_btn)
+        row.addWidget(self.save_btn)
+        grid.addLayout(row, 2, 3)
+        self.message.setText("Shape inversion (lcsim_core.inversion, thesis 2.7.1): EGI by NNLS, cone resampling, "
+                             "merging, closure and Little's support problem. The light curve needs body-frame Sun "
+                             "and observer vectors, or GCRS vectors with a quaternion column or an attitude.")
+        self.mesh_view = MeshImage()
+        self.egi_plot = pg.PlotWidget()
+        self.egi_plot.setTitle("EGI (merged): area per normal, equal-area map")
+        self.egi_plot.setLabel("bottom", "longitude (deg)")
+        self.egi_plot.setLabel("left", "sin(latitude)")
+        self.egi_plot.setXRange(-180, 180)
+        self.egi_plot.setYRange(-1, 1)
+        self.res_plot = pg.PlotWidget()
+        self.res_plot.setTitle("light curve: data (points) and the recovered mesh (line)")
+        self.res_plot.setLabel("bottom", "observation")
+        self.res_plot.setLabel("left", "Î (m²)")
+        self.res_plot.addLegend()
+        self.report_table = QTableWidget(0, 2)
+        self.report_table.setObjectName("inversion_report")
+        self.report_table.setHorizontalHeaderLabels(["quantity", "value"])
+        self.report_table.horizontalHeader().setStretchLastSection(True)
+        self.report_table.verticalHeader().hide()
+        self.report_table.setEditTriggers(QTableWidget.NoEditTriggers)
+        top = QSplitter(Qt.Horizontal)
+        top.addWidget(self.mesh_view)
+        top.addWidget(self.egi_plot)
+        top.addWidget(self.report_table)
+        top.setSizes([380, 380, 420])
+        body = QSplitter(Qt.Vertical)
+        body.addWidget(top)
+        body.addWidget(self.res_plot)
+        body.setSizes([520, 260])
+        lay.addLayout(grid)
+        lay.addWidget(self.message)
+        lay.addWidget(body, 1)
+        self.job = None
+        self.pick.clicked.connect(self._pick)
+        self.truth_pick.clicked.connect(self._pick_truth)
+        self.run_btn.clicked.connect(lambda: self.start())
+        self.save_btn.clicked.connect(lambda: self.save_mesh())
+
+
+    def _pick_truth(self):
+        p, _ = QFileDialog.getOpenFileName(self, "Truth mesh", "", "OBJ (*.obj);;All files (*)")
+        if p:
+            self.truth.setText(p)
+
+
+    def start_inversion(self, path=None, brdf=None, attitude=None, truth=None, **settings):
+        """Run the inversion in a worker. ``settings``: InversionConfig fields (tests pass small candidate
+        counts); the candidates box gives n_candidates unless a setting overrides it."""
+        path = path or self.path.text().strip() or self._default_path()
+        if not path:
+            self.message.setText("Choose a light-curve file (or simulate one on the Simulate tab).")
+            self.win.errors.report("inversion: choose a light-curve file (or simulate one on the Simulate tab)")
+            return None
+        self.path.setText(str(path))
+        for box, v in ((self.brdf, brdf), (self.attitude, attitude), (self.truth, truth)):
+            if v is not None:
+                box.setText(str(v))
+        settings.setdefault("n_candidates", int(self.candidates.value()))
+        args = (str(path), self.brdf.text().strip(), self.attitude.text().strip(), self.truth.text().strip(),
+                dict(settings))
+        self._inv_error = None
+
+        def work(task):
+            try:
+                return run_inversion(*args, task)
+            except Exception as exc:  # noqa: BLE001 - shown in the view (and the window's message bar)
+                from .errors import describe
+                self._inv_error = describe(exc)
+                raise
+
+        self.run_btn.setEnabled(False)
+        self.message.setText(f"inverting {path} …")
+        self.job = self.win.run_job(work, "inversion", on_done=self._inv_done, on_end=self._inv_end,
+                                    on_cancel=lambda _p: self.message.setText("inversion cancelled: nothing kept"))
+        return self.job
+
+
+    def _inv_end(self):
+        self.run_btn.setEnabled(True)
+        self.job = None
+        if self._inv_error:
+            self.message.setText(f"<b>inversion failed:</b> {self._inv_error}")
+
+
+    def _inv_done(self, out):
+        from PySide6.QtWidgets import QTableWidgetItem
+        r = out["result"]
+        self.result = r
+        rows = _inversion_rows(r)
+        self.report_table.setRowCount(len(rows))
+        for i, (k, v) in enumerate(rows):
+            self.report_table.setItem(i, 0, QTableWidgetItem(k))
+            self.report_table.setItem(i, 1, QTableWidgetItem(v))
+        self.report_table.resizeColumnToContents(0)
+        head = f"inversion of {out['path']}: fit residual {r.fit_residual_rms:.4%}, re-simulated {r.residual_rms:.4%}"
+        if r.iou is not None:
+            head += f"; IoU {r.iou:.4f}, Hausdorff {r.hausdorff:.4f} of the diameter"
+        if r.low_observability:
+            head += "<br><b>low observability:</b> " + ", ".join(f for f in r.flags if f.startswith("low_obs"))
+        self.message.setText(head)
+        # EGI: the merged faces on an equal-area (lon, sin lat) map, marker size ~ sqrt(area)
+        e = r.egi_merged
+        pl = self.egi_plot.getPlotItem()
+        pl.clear()
+        if len(e):
+            n, a = e.normals, e.areas
+            keep = a > 0
+            lon = np.degrees(np.arctan2(n[keep, 1], n[keep, 0]))
+            sl = np.clip(n[keep, 2], -1, 1)
+            size = 6 + 30 * np.sqrt(a[keep] / max(a[keep].max(), 1e-300))
+            pl.addItem(pg.ScatterPlotItem(lon, sl, size=size, brush=pg.mkBrush(230, 180, 90, 170), pen=pg.mkPen("w")))
+        pl = self.res_plot.getPlotItem()
+        pl.clear()
+        x = np.arange(len(out["ihat"]))
+        pl.plot(x, out["ihat"], pen=None, symbol="o", symbolSize=3, name="data Î")
+        if out["model"] is not None:
+            pl.plot(x, out["model"], pen=pg.mkPen((230, 180, 90), width=2), name="recovered mesh")
+        self.mesh_view.set_mesh(r.mesh)
+        self.save_btn.setEnabled(r.mesh is not None)
+
+
+    def save_mesh(self, path=None):
+        """Write the recovered mesh through the core's writer (atomic; format from the extension)."""
+        r = self.result
+        if r is None or r.mesh is None:
+            self.win.errors.report("inversion: no mesh to save yet")
+            return None
+        if path is None:
+            path, _ = QFileDialog.getSaveFileName(self, "Save mesh", "shape.obj", "OBJ (*.obj);;STL (*.stl);;PLY (*.ply)")
+            if not path:
+                return None
+        from lcsim_core.inversion.pipeline import write_mesh
+        try:
+            write_mesh(r.mesh, path)
+        except Exception as exc:  # noqa: BLE001 - a visible message, never a crash
+            self.win.errors.report(exc)
+            return None
+        self.win.log(f"wrote {path}")
+        return path
+
+
+class AnalysisView(_InversionMixin, QWidget):
     def __init__(self, window, kind: str):
         super().__init__()
         self.win, self.kind = window, kind
@@ -58,9 +360,8 @@ class AnalysisView(QWidget):
                                  "run it on a light curve in a worker once it lands.</p>")
             lay.addWidget(self.message, 1)
             return
-        if kind != "albedo":
-            self.message.setText(f"{module} is installed; this build of the desk app does not wire {what} yet.")
-            lay.addWidget(self.message, 1)
+        if kind == "inversion":
+            self._build_inversion(lay)
             return
         self.path = QLineEdit()
         self.path.setPlaceholderText("light-curve file (lcsim schema; default: the Simulate tab's last light curve)")
@@ -99,7 +400,9 @@ class AnalysisView(QWidget):
             return res.objects[0].paths.get("lightcurve")
         return None
 
-    def start(self, path=None, method=None):
+    def start(self, path=None, method=None, **kw):
+        if self.kind == "inversion":
+            return self.start_inversion(path, **kw)
         path = path or self.path.text().strip() or self._default_path()
         if not path:
             self.win.errors.report("albedo: choose a light-curve file (or simulate one on the Simulate tab)")
