@@ -103,20 +103,20 @@ def test_uncaught_exception_goes_to_the_window(qtbot, tmp_path):
     assert "boom in a slot" in win.messages.toPlainText()
 
 
-def test_inversion_and_albedo_views_say_not_available(qtbot, tmp_path):
+def test_analysis_views_say_not_available_or_report_bad_input(qtbot, tmp_path):
     from app.qt.session import module_available
     win = make_window(qtbot, tmp_path)
     for view, mod in ((win.inversion_view, "lcsim_core.inversion"), (win.albedo_view, "lcsim_core.albedo")):
         if module_available(mod):
             assert view.available
-            if mod == "lcsim_core.albedo":                     # wired: a bad light curve is a visible message
-                bad = tmp_path / "bad.ecsv"
-                bad.write_text("not a light curve\n")
-                n = len(win.errors.messages)
-                view.start(path=str(bad))
-                wait_jobs(qtbot, win, 30)
-                qtbot.waitUntil(lambda: len(win.errors.messages) > n, timeout=3000)
-                assert "bad.ecsv" in win.errors.messages[-1] or "light" in win.errors.messages[-1].lower()
+            # wired: a bad light curve is a visible message
+            bad = tmp_path / "bad.ecsv"
+            bad.write_text("not a light curve\n")
+            n = len(win.errors.messages)
+            view.start(path=str(bad))
+            wait_jobs(qtbot, win, 30)
+            qtbot.waitUntil(lambda: len(win.errors.messages) > n, timeout=3000)
+            assert "bad.ecsv" in win.errors.messages[-1] or "light" in win.errors.messages[-1].lower()
         else:
             assert "Not available yet" in view.message.text() and mod in view.message.text()
 
