@@ -3,7 +3,10 @@ server (Xvfb). Run by ``make screenshots`` (scripts/screenshots.sh starts Xvfb).
 
 A fixed, reproducible session: POGS, the bundled catalogue, the night of 2024-06-17 (the TLEs'
 epoch), one simulated window with a frame, photometry of that frame, the mount panel driving the
-bundled simulator.
+bundled simulator. The inversion view inverts a synthetic light curve of the bundled "gem" (a torque-free
+tumble under the thesis Phong, made here with lcsim_core) and scores it against that truth.
+
+``--only NAME`` (e.g. ``--only 06_inversion``) saves just those views, skipping the work the others need.
 """
 from __future__ import annotations
 
@@ -18,14 +21,63 @@ sys.path.insert(0, str(ROOT))
 OUT = ROOT / "docs" / "screenshots"
 
 
+def gem_lightcurve(path, n: int = 720, step_s: float = 15.0):
+    """A tumbling gem (thesis Table 2.6 ω₀ and J) under a fixed Sun and a slowly moving observer, Î by the
+    convex facet sum with the thesis Phong, written in the lcsim light-curve schema."""
+    import astropy.units as u
+    import numpy as np
+    from astropy.table import Table
+    from astropy.time import Time
+
+    from lcsim_core.attitude import quat_rotate, torque_free
+    from lcsim_core.brdf import reflectance_matrix
+    from lcsim_core.inversion.pipeline import THESIS_BRDF
+    from lcsim_core.lightcurve import write_lightcurve
+    from lcsim_core.models import load_model
+    from lcsim_core.units import irradiance_from_normalized
+    t = np.arange(n) * step_s
+    q, _ = torque_free([0, 0, 0, 1], [0.04082483, 0.08164966, 0.04082483], np.diag([1.0, 2.0, 3.0]), t)
+    sun = np.broadcast_to([1.0, 0.0, 0.0], (n, 3)).copy()
+    ang = 0.4 + 0.6 * t / t[-1]
+    obs = np.column_stack([np.cos(ang), np.sin(ang), 0.2 * np.ones(n)])
+    obs /= np.linalg.norm(obs, axis=1)[:, None]
+    L, O = quat_rotate(q, sun), quat_rotate(q, obs)
+    s = load_model("gem")
+    ihat = reflectance_matrix(s.normals, L, O, THESIS_BRDF()) @ s.areas
+    r = np.full(n, 3.8e7)
+    tab = Table()
+    tab["time"] = Time("2024-06-17T10:00:00", scale="utc") + t * u.s
+    tab["irradiance"] = irradiance_from_normalized(ihat, r)
+    tab["range"] = r
+    tab["f_sun"] = np.ones(n)
+    tab["flags"] = np.zeros(n, dtype=np.int32)
+    tab["sun_body"], tab["obs_body"] = L, O
+    write_lightcurve(tab, path)
+    return path
+
+
+def inversion_shot(win, pump, shot, tmp):
+    iv = win.inversion_view
+    win.tabs.setCurrentWidget(iv)
+    if getattr(iv, "start_inversion", None) is not None:
+        iv.start(path=str(gem_lightcurve(tmp / "gem_tumble.ecsv")), truth="gem")
+        pump(lambda: iv.job is None, 300)
+        if iv.result is not None:
+            iv.mesh_view.drag(25.0, -10.0)
+    shot("06_inversion", iv)
+
+
 def main() -> int:
+    only = set()
+    if "--only" in sys.argv:
+        only = set(sys.argv[sys.argv.index("--only") + 1].split(","))
     if not os.environ.get("DISPLAY") and os.environ.get("QT_QPA_PLATFORM", "") != "offscreen":
         print("screenshots: no X display (run through scripts/screenshots.sh, which starts Xvfb)", file=sys.stderr)
         return 2
     from PySide6.QtCore import QSettings
     from PySide6.QtWidgets import QApplication
 
-    app = QApplication(sys.argv)
+    app = QApplication(sys.argv[:1])
     from app.qt.window import MainWindow
     from lcsim_core.paths import TLE_DIR
     tmp = Path(tempfile.mkdtemp(prefix="lcsim-shots-"))
@@ -50,6 +102,8 @@ def main() -> int:
             time.sleep(0.01)
 
     def shot(name, widget=None):
+        if only and name not in only:
+            return
         OUT.mkdir(parents=True, exist_ok=True)
         if widget is not None:
             win.tabs.setCurrentWidget(widget)
@@ -58,6 +112,11 @@ def main() -> int:
         win.grab().save(str(path))
         print("wrote", path.relative_to(ROOT))
 
+    if only and only <= {"06_inversion"}:
+        inversion_shot(win, pump, shot, tmp)
+        print("errors shown in the window:", win.errors.messages)
+        win.close()
+        return 0
     sv = win.station_view
     shot("01_station_targets", sv)
     win.night_view.start_plan()
@@ -95,7 +154,7 @@ def main() -> int:
             x, y, r = pv.views[0]["aperture"]
             pv.frame_view.plot.setRange(xRange=(x - 40, x + 40), yRange=(y - 40, y + 40), padding=0)
     shot("05_photometry", pv)
-    shot("06_inversion", win.inversion_view)
+    inversion_shot(win, pump, shot, tmp)
     shot("07_albedo", win.albedo_view)
     mv = win.mount_view
     sched = win.schedule_view.schedule
