@@ -11,7 +11,7 @@ import numpy as np
 import pyqtgraph as pg
 from PySide6.QtCore import Qt
 from PySide6.QtGui import QImage, QPixmap
-from PySide6.QtWidgets import (QComboBox, QFileDialog, QGridLayout, QHBoxLayout, QLabel, QLineEdit, QPushButton,
+from PySide6.QtWidgets import (QCheckBox, QComboBox, QFileDialog, QGridLayout, QHBoxLayout, QLabel, QLineEdit, QPushButton,
                                QSpinBox, QSplitter, QVBoxLayout, QWidget)
 
 from .session import module_available
@@ -53,10 +53,11 @@ def run_inversion(path, brdf_text, attitude, truth, settings, task):
     """Worker: the same chain as ``lcsim invert`` (load_light_curves -> load_truth -> invert), plus the
     re-simulated model light curve of the recovered mesh for the residual plot."""
     from lcsim_core.inversion import metrics
-    from lcsim_core.inversion.pipeline import _brdf, invert, load_light_curves, load_truth
+    from lcsim_core.inversion.pipeline import THESIS_BRDF, invert, load_light_curves, load_truth
+    from lcsim_core.scene import parse_brdf
     task.report("reading", 0, 4, "reading the light curve")
     data = load_light_curves(str(path), attitude=attitude or None)
-    brdf = _brdf(brdf_text or None)
+    brdf = parse_brdf(brdf_text).brdf if brdf_text else THESIS_BRDF()
     truth_mesh = load_truth(truth) if truth else None
     task.check()
     result = invert(data, brdf, truth=truth_mesh, progress=task, cancel=task.cancel_event, **settings)
@@ -182,6 +183,8 @@ class _InversionMixin:
         self.candidates.setRange(10, 20000)
         self.candidates.setValue(2000)
         self.candidates.setPrefix("candidates ")
+        self.concavity = QCheckBox("concavity search (2.7.2)")
+        self.concavity.setToolTip("search for a concavity along the closure error of the open EGI (slower)")
         self.run_btn = QPushButton("Invert")
         self.run_btn.setObjectName("inversion_run")
         self.run_btn.setShortcut("Ctrl+I")
@@ -194,9 +197,11 @@ class _InversionMixin:
         grid.addWidget(self.brdf, 1, 1)
         grid.addWidget(self.attitude, 1, 2)
         grid.addWidget(self.candidates, 1, 3)
-        grid.addWidget(self.truth, 2, 0, 1, 2)
+        grid.addWidget(QLabel("truth"), 2, 0)
+        grid.addWidget(self.truth, 2, 1)
         grid.addWidget(self.truth_pick, 2, 2)
         row = QHBoxLayout()
+        row.addWidget(self.concavity)
         row.addWidget(self.run_btn)
         row.addWidget(self.save_btn)
         grid.addLayout(row, 2, 3)
@@ -259,6 +264,7 @@ class _InversionMixin:
             if v is not None:
                 box.setText(str(v))
         settings.setdefault("n_candidates", int(self.candidates.value()))
+        settings.setdefault("concavity", self.concavity.isChecked())
         args = (str(path), self.brdf.text().strip(), self.attitude.text().strip(), self.truth.text().strip(),
                 dict(settings))
         self._inv_error = None
