@@ -104,6 +104,15 @@ def test_inversion_view_matches_the_library(qtbot, tmp_path):
     import trimesh
     out = view.save_mesh(str(tmp_path / "shape.obj"))
     assert out and np.isclose(trimesh.load_mesh(out).volume, lib.mesh.volume, rtol=1e-6)
+    # the inputs persist (QSettings): a new window shows the same truth and BRDF
+    from PySide6.QtCore import QSettings
+
+    from app.qt.window import MainWindow
+    win.settings.sync()
+    w2 = MainWindow(settings=QSettings(str(tmp_path / "settings.ini"), QSettings.IniFormat))
+    qtbot.addWidget(w2)
+    assert w2.inversion_view.truth.text() == "cube"
+    assert w2.inversion_view.brdf.text() == "phong:C_d=0.5,C_s=0.5,n=10"
 
 
 def test_low_observability_and_cancel_are_shown(qtbot, tmp_path):

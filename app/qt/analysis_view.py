@@ -239,6 +239,15 @@ class _InversionMixin:
         lay.addWidget(self.message)
         lay.addWidget(body, 1)
         self.job = None
+        st = self.win.settings
+        for key, box in (("brdf", self.brdf), ("attitude", self.attitude), ("truth", self.truth)):
+            v = st.value(f"inversion/{key}")
+            if v is not None:
+                box.setText(str(v))
+        try:
+            self.candidates.setValue(int(st.value("inversion/candidates", 2000)))
+        except (TypeError, ValueError):
+            pass
         self.pick.clicked.connect(self._pick)
         self.truth_pick.clicked.connect(self._pick_truth)
         self.run_btn.clicked.connect(lambda: self.start())
@@ -263,6 +272,10 @@ class _InversionMixin:
         for box, v in ((self.brdf, brdf), (self.attitude, attitude), (self.truth, truth)):
             if v is not None:
                 box.setText(str(v))
+        st = self.win.settings
+        for key, box in (("brdf", self.brdf), ("attitude", self.attitude), ("truth", self.truth)):
+            st.setValue(f"inversion/{key}", box.text().strip())
+        st.setValue("inversion/candidates", int(self.candidates.value()))
         settings.setdefault("n_candidates", int(self.candidates.value()))
         settings.setdefault("concavity", self.concavity.isChecked())
         args = (str(path), self.brdf.text().strip(), self.attitude.text().strip(), self.truth.text().strip(),
