@@ -131,6 +131,17 @@ def test_low_observability_and_cancel_are_shown(qtbot, tmp_path):
     qtbot.waitUntil(lambda: len(win.errors.messages) > n, timeout=3000)
     assert "no signal" in win.errors.messages[-1] and "no signal" in view.message.text()
     assert view.result is None and view.run_btn.isEnabled()
+    # a bad BRDF and an unknown truth model: each a visible message naming it
+    for kw, word in ((dict(brdf="nosuch:x=1"), "nosuch"),
+                     (dict(brdf="lambertian:C_d=0.5", truth="nosuchmodel"), "nosuchmodel")):
+        n = len(win.errors.messages)
+        view.start(path=str(lc), **kw, **SETTINGS)
+        wait_jobs(qtbot, win, 30)
+        qtbot.waitUntil(lambda: len(win.errors.messages) > n, timeout=3000)
+        assert word in win.errors.messages[-1] and word in view.message.text()
+        assert view.result is None and view.run_btn.isEnabled()
+    view.truth.setText("")
+    view.brdf.setText("phong:C_d=0.5,C_s=0.5,n=10")
     # cancel: the worker stops at its next progress report, nothing is shown as a result
     job = view.start(path=str(lc), n_candidates=4000)
     job.cancel()

@@ -11,8 +11,8 @@ import numpy as np
 import pyqtgraph as pg
 from PySide6.QtCore import Qt
 from PySide6.QtGui import QImage, QPixmap
-from PySide6.QtWidgets import (QCheckBox, QComboBox, QFileDialog, QGridLayout, QHBoxLayout, QLabel, QLineEdit, QPushButton,
-                               QSpinBox, QSplitter, QVBoxLayout, QWidget)
+from PySide6.QtWidgets import (QCheckBox, QComboBox, QFileDialog, QGridLayout, QHBoxLayout, QLabel, QLineEdit,
+                               QPushButton, QSpinBox, QSplitter, QVBoxLayout, QWidget)
 
 from .session import module_available
 
@@ -348,7 +348,8 @@ class _InversionMixin:
             self.win.errors.report("inversion: no mesh to save yet")
             return None
         if path is None:
-            path, _ = QFileDialog.getSaveFileName(self, "Save mesh", "shape.obj", "OBJ (*.obj);;STL (*.stl);;PLY (*.ply)")
+            path, _ = QFileDialog.getSaveFileName(self, "Save mesh", "shape.obj",
+                                                  "OBJ (*.obj);;STL (*.stl);;PLY (*.ply)")
             if not path:
                 return None
         from lcsim_core.inversion.pipeline import write_mesh
