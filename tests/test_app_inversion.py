@@ -115,7 +115,7 @@ def test_inversion_view_matches_the_library(qtbot, tmp_path):
     assert w2.inversion_view.brdf.text() == "phong:C_d=0.5,C_s=0.5,n=10"
 
 
-def test_low_observability_and_cancel_are_shown(qtbot, tmp_path):
+def test_errors_cancel_and_default_path(qtbot, tmp_path):
     from astropy.table import Table
 
     from lcsim_core.lightcurve import read_lightcurve, write_lightcurve
@@ -148,3 +148,11 @@ def test_low_observability_and_cancel_are_shown(qtbot, tmp_path):
     wait_jobs(qtbot, win, 30)
     qtbot.waitUntil(lambda: "cancelled" in view.message.text(), timeout=3000)
     assert view.result is None and view.run_btn.isEnabled()
+    # no path given: the Simulate tab's last light curve is the default (as the albedo view does)
+    from types import SimpleNamespace
+    view.path.setText("")
+    win.simulate_view.result = SimpleNamespace(objects=[SimpleNamespace(paths={"lightcurve": str(lc)})])
+    view.start(**SETTINGS)
+    wait_jobs(qtbot, win, 60)
+    qtbot.waitUntil(lambda: view.result is not None, timeout=3000)
+    assert view.path.text() == str(lc) and view.result.n_obs == 200
