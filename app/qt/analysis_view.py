@@ -49,22 +49,15 @@ def run_albedo(path, method, station, task):
 THESIS_BRDF_TEXT = "phong:C_d=0.5,C_s=0.5,n=10"
 
 
-def run_inversion(path, brdf_text, attitude, truth, settings, task):
-    """Worker: the same chain as ``lcsim invert`` (load_light_curves -> load_truth -> invert), plus the
-    re-simulated model light curve of the recovered mesh for the residual plot."""
-    from lcsim_core.inversion import metrics
-    from lcsim_core.inversion.pipeline import THESIS_BRDF, invert, load_light_curves, load_truth
-    from lcsim_core.scene import parse_brdf
-    task.report("reading", 0, 4, "reading the light curve")
-    data = load_light_curves(str(path), attitude=attitude or None)
-    brdf = parse_brdf(brdf_text).brdf if brdf_text else THESIS_BRDF()
-    truth_mesh = load_truth(truth) if truth else None
-    task.check()
-    result = invert(data, brdf, truth=truth_mesh, progress=task, cancel=task.cancel_event, **settings)
-    model = None
-    if result.mesh is not None:
-        model = metrics.simulate(result.mesh, data.sun_body, data.obs_body, brdf)
-    return dict(result=result, ihat=np.asarray(data.ihat), model=model, path=str(path))
+def run_inversion(path, brdf_text, attitude, truth, settings, task, in_process=True):
+    """Pool-thread side: app.qt.invwork.invert_for_view in the worker process (the inversion's long C calls
+    hold the interpreter lock: a thread worker stalls the window for seconds), or in this thread."""
+    args = (str(path), brdf_text, attitude, truth, dict(settings))
+    if in_process:
+        from .procworker import worker
+        return worker().call("app.qt.invwork.invert_for_view", args, task)
+    from .invwork import invert_for_view
+    return invert_for_view(*args, progress=task, cancel=task.cancel_event)
 
 
 class MeshImage(QLabel):
@@ -239,6 +232,7 @@ class _InversionMixin:
         lay.addWidget(self.message)
         lay.addWidget(body, 1)
         self.job = None
+        self.in_process = True          # the worker process (app.qt.procworker); False: a pool thread
         st = self.win.settings
         for key, box in (("brdf", self.brdf), ("attitude", self.attitude), ("truth", self.truth)):
             v = st.value(f"inversion/{key}")
@@ -284,7 +278,7 @@ class _InversionMixin:
 
         def work(task):
             try:
-                return run_inversion(*args, task)
+                return run_inversion(*args, task, in_process=self.in_process)
             except Exception as exc:  # noqa: BLE001 - shown in the view (and the window's message bar)
                 from .errors import describe
                 self._inv_error = describe(exc)
