@@ -130,6 +130,7 @@ def test_errors_cancel_and_default_path(qtbot, tmp_path):
     wait_jobs(qtbot, win, 30)
     qtbot.waitUntil(lambda: len(win.errors.messages) > n, timeout=3000)
     assert "no signal" in win.errors.messages[-1] and "no signal" in view.message.text()
+    assert win.errors.messages[-1].startswith("LowObservabilityError: ")
     assert view.result is None and view.run_btn.isEnabled()
     # a bad BRDF and an unknown truth model: each a visible message naming it
     for kw, word in ((dict(brdf="nosuch:x=1"), "nosuch"),

@@ -277,10 +277,15 @@ class _InversionMixin:
         self._inv_error = None
 
         def work(task):
+            from .errors import describe
+            from .procworker import RemoteError
             try:
                 return run_inversion(*args, task, in_process=self.in_process)
+            except RemoteError as exc:   # from the worker process: its message, without the wrapper's name
+                from lcsim_core.errors import LcsimError
+                self._inv_error = str(exc)
+                raise LcsimError(str(exc)) from exc
             except Exception as exc:  # noqa: BLE001 - shown in the view (and the window's message bar)
-                from .errors import describe
                 self._inv_error = describe(exc)
                 raise
 
