@@ -51,7 +51,10 @@ class MainWindow(QMainWindow):
             self.tabs.addTab(v, name)
         self.setCentralWidget(self.tabs)
         # the schedule (a worker) starts once the drawn night view had its first paint
-        self.night_view.planned.connect(lambda r: QTimer.singleShot(300, lambda: self.schedule_view.set_plan(r)))
+        # (the schedule view is the timer's context: a window closed within the 300 ms cancels it, so the
+        # callback never reaches a deleted view)
+        self.night_view.planned.connect(
+            lambda r: QTimer.singleShot(300, self.schedule_view, lambda: self.schedule_view.set_plan(r)))
         self.night_view.planned.connect(self.simulate_view.set_plan)
         self.station_view.station_changed.connect(self.mount_view.set_station)
 
