@@ -20,4 +20,4 @@ if ! kill -0 $XPID 2>/dev/null; then
     echo "screenshots: Xvfb did not start on $DISPLAY_NUM (another server there? set SCREENSHOT_DISPLAY)" >&2
     exit 2
 fi
-DISPLAY="$DISPLAY_NUM" QT_QPA_PLATFORM=xcb "$PY" scripts/screenshots.py
+DISPLAY="$DISPLAY_NUM" QT_QPA_PLATFORM=xcb "$PY" scripts/screenshots.py "$@"
