@@ -280,11 +280,16 @@ def test_convexity_against_the_hull_on_large_meshes():
     are not, while a 1e-4 push leaves it convex (the vertex stays above its ring's plane), and
     a box triangulated into many coplanar faces is convex. (Before: V x m products; 300 s and
     9.8 GB at 2e5 faces.)"""
-    import time
-    t0 = time.perf_counter()
-    sphere = Shape(trimesh.creation.icosphere(6))
+    import tracemalloc
+    mesh = trimesh.creation.icosphere(6)
+    tracemalloc.start()
+    sphere = Shape(mesh)
     assert sphere.n_faces == 81920 and sphere.is_convex
-    assert time.perf_counter() - t0 < 20.0                      # generous: a shared 2-core machine
+    peak = tracemalloc.get_traced_memory()[1]
+    tracemalloc.stop()
+    # the work is O(m log m), not V x m: the quadratic test needed ~40k x 82k products (GBs) here; a
+    # memory bound instead of a time bound (timings belong in tests/bench)
+    assert peak < 400e6, f"{peak / 1e6:.0f} MB"
     assert not Shape(trimesh.creation.torus(1.0, 0.3)).is_convex
     m = trimesh.creation.icosphere(3)
     for push, convex in ((1e-2, False), (1e-4, True)):
