@@ -137,3 +137,31 @@ def test_settings_persist(qtbot, tmp_path):
     assert w2.station_view.night_date() == NIGHT
     assert w2.night_view.step.value() == 120 and w2.tabs.currentIndex() == 2
     assert "celestrak-weather" in w2.station_view.source_box.currentData()
+
+
+def test_garbage_is_collected_on_the_ui_thread_while_a_window_lives(qtbot, tmp_path):
+    """While a window is open automatic collection is off (a Qt object in a cycle collected by a worker
+    thread deadlocked a test in CI) and a UI-thread timer collects instead; closing the last window
+    restores it, so the rest of a process (the other tests) runs with the collector on."""
+    import gc
+
+    from app.qt import gcguard
+    from test_app_support import make_window
+
+    assert gc.isenabled()
+    win = make_window(qtbot, tmp_path)
+    assert gcguard.active() and not gc.isenabled()
+
+    class Cycle:
+        pass
+    a = Cycle()
+    a.me = a
+    import weakref
+    ref = weakref.ref(a)
+    del a
+    for _ in range(gc.get_threshold()[0] + 10):      # past the gen-0 threshold: the timer will collect
+        Cycle()
+        [[]]
+    qtbot.waitUntil(lambda: ref() is None, timeout=5000)
+    win.close()
+    assert not gcguard.active() and gc.isenabled()

@@ -18,6 +18,9 @@ TABS = ["Station && targets", "Night", "Schedule", "Simulate", "Photometry", "In
 class MainWindow(QMainWindow):
     def __init__(self, settings: QSettings | None = None, errors: ErrorSink | None = None):
         super().__init__()
+        from . import gcguard
+        gcguard.acquire()                    # garbage collection on this (the UI) thread only: see gcguard
+        self._gc_held = True
         self.setWindowTitle("lcsim planner")
         self.settings = settings or QSettings("lcsim", "planner")
         self.errors = errors or ErrorSink(self)
@@ -220,5 +223,9 @@ class MainWindow(QMainWindow):
         self.cancel_jobs()
         self.mount_view.shutdown()
         self.pool.waitForDone(5000)
+        if self._gc_held:                    # the workers are done: automatic collection may come back
+            from . import gcguard
+            self._gc_held = False
+            gcguard.release()
         # the simulation process (app.qt.procworker) stays for the process's life: app.py stops it at quit
         super().closeEvent(ev)
