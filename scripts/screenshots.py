@@ -24,35 +24,9 @@ OUT = ROOT / "docs" / "screenshots"
 def gem_lightcurve(path, n: int = 720, step_s: float = 15.0):
     """A tumbling gem (thesis Table 2.6 ω₀ and J) under a fixed Sun and a slowly moving observer, Î by the
     convex facet sum with the thesis Phong, written in the lcsim light-curve schema."""
-    import astropy.units as u
-    import numpy as np
-    from astropy.table import Table
-    from astropy.time import Time
-
-    from lcsim_core.attitude import quat_rotate, torque_free
-    from lcsim_core.brdf import reflectance_matrix
-    from lcsim_core.inversion.pipeline import THESIS_BRDF
     from lcsim_core.lightcurve import write_lightcurve
-    from lcsim_core.models import load_model
-    from lcsim_core.units import irradiance_from_normalized
-    t = np.arange(n) * step_s
-    q, _ = torque_free([0, 0, 0, 1], [0.04082483, 0.08164966, 0.04082483], np.diag([1.0, 2.0, 3.0]), t)
-    sun = np.broadcast_to([1.0, 0.0, 0.0], (n, 3)).copy()
-    ang = 0.4 + 0.6 * t / t[-1]
-    obs = np.column_stack([np.cos(ang), np.sin(ang), 0.2 * np.ones(n)])
-    obs /= np.linalg.norm(obs, axis=1)[:, None]
-    L, O = quat_rotate(q, sun), quat_rotate(q, obs)
-    s = load_model("gem")
-    ihat = reflectance_matrix(s.normals, L, O, THESIS_BRDF()) @ s.areas
-    r = np.full(n, 3.8e7)
-    tab = Table()
-    tab["time"] = Time("2024-06-17T10:00:00", scale="utc") + t * u.s
-    tab["irradiance"] = irradiance_from_normalized(ihat, r)
-    tab["range"] = r
-    tab["f_sun"] = np.ones(n)
-    tab["flags"] = np.zeros(n, dtype=np.int32)
-    tab["sun_body"], tab["obs_body"] = L, O
-    write_lightcurve(tab, path)
+    from tests.inversion_helpers import tumble_table
+    write_lightcurve(tumble_table("gem", n, step_s, start="2024-06-17T10:00:00"), path)
     return path
 
 

@@ -12,36 +12,10 @@ SETTINGS = dict(n_candidates=500, resample_budget=600, observability_rank=False)
 
 
 def _cube_lightcurve(path, n=400, step=20.0):
-    """A tumbling 2 m cube (thesis Table 2.6 ω₀, J) under the thesis Phong, written in the lcsim schema."""
-    import astropy.units as u
-    from astropy.table import Table
-    from astropy.time import Time
-
-    from lcsim_core.attitude import quat_rotate, torque_free
-    from lcsim_core.brdf import reflectance_matrix
-    from lcsim_core.inversion.pipeline import THESIS_BRDF
+    """A tumbling 2 m cube (tests/inversion_helpers.tumble_table) written in the light-curve schema."""
     from lcsim_core.lightcurve import write_lightcurve
-    from lcsim_core.models import load_model
-    from lcsim_core.units import irradiance_from_normalized
-    from tests.inversion_helpers import J, W0
-    t = np.arange(n) * step
-    q, _ = torque_free([0, 0, 0, 1], W0, J, t)
-    sun = np.broadcast_to([1.0, 0.0, 0.0], (n, 3)).copy()
-    ang = 0.4 + 0.6 * t / t[-1]
-    obs = np.column_stack([np.cos(ang), np.sin(ang), 0.2 * np.ones(n)])
-    obs /= np.linalg.norm(obs, axis=1)[:, None]
-    L, O = quat_rotate(q, sun), quat_rotate(q, obs)
-    s = load_model("cube")
-    ihat = reflectance_matrix(s.normals, L, O, THESIS_BRDF()) @ s.areas
-    r = np.full(n, 3.8e7)
-    tab = Table()
-    tab["time"] = Time("2023-03-26T05:00:00", scale="utc") + t * u.s
-    tab["irradiance"] = irradiance_from_normalized(ihat, r)
-    tab["range"] = r
-    tab["f_sun"] = np.ones(n)
-    tab["flags"] = np.zeros(n, dtype=np.int32)
-    tab["sun_body"], tab["obs_body"] = L, O
-    write_lightcurve(tab, path)
+    from tests.inversion_helpers import tumble_table
+    write_lightcurve(tumble_table("cube", n, step), path)
     return path
 
 

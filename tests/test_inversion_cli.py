@@ -6,44 +6,17 @@ import json
 import numpy as np
 import pytest
 import trimesh
-from astropy.table import Table
-import astropy.units as u
-from astropy.time import Time
 
 from app.cli import main
-from lcsim_core.attitude import quat_rotate, torque_free
-from lcsim_core.brdf import reflectance_matrix
 from lcsim_core.errors import InputError
 from lcsim_core.inversion import invert_light_curves
-from lcsim_core.inversion.pipeline import THESIS_BRDF
-from lcsim_core.models import load_model
-from lcsim_core.units import irradiance_from_normalized
 
-from tests.inversion_helpers import J, W0
+from tests.inversion_helpers import W0, tumble_table
 
 
-def _table(n=500, step=20.0, body=True, nan_every=0):
-    t = np.arange(n) * step
-    q, _ = torque_free([0, 0, 0, 1], W0, J, t)
-    sun = np.broadcast_to([1.0, 0.0, 0.0], (n, 3)).copy()
-    ang = 0.4 + 0.6 * t / t[-1]
-    obs = np.column_stack([np.cos(ang), np.sin(ang), 0.2 * np.ones(n)])
-    obs /= np.linalg.norm(obs, axis=1)[:, None]
-    L, O = quat_rotate(q, sun), quat_rotate(q, obs)
-    s = load_model("cube")
-    ihat = reflectance_matrix(s.normals, L, O, THESIS_BRDF()) @ s.areas
-    r = np.full(n, 3.8e7)
-    tab = Table()
-    tab["time"] = Time("2023-03-26T05:00:00", scale="utc") + t * u.s
-    tab["irradiance"] = irradiance_from_normalized(ihat, r)
-    tab["range"] = r
-    tab["f_sun"] = np.ones(n)
-    tab["flags"] = np.zeros(n, dtype=np.int32)
+def _table(n=500, step=20.0, body=True):
+    tab = tumble_table("cube", n, step, body=body)
     tab["flags"][:5] = 8                         # not observable
-    if body:
-        tab["sun_body"], tab["obs_body"] = L, O
-    else:
-        tab["sun_gcrs"], tab["obs_gcrs"] = sun, obs
     return tab
 
 
