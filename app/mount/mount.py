@@ -772,14 +772,16 @@ class Mount:
             if self._state in (MountState.IDLE, MountState.TRACKING):
                 self._set_state(self._rest_state())
 
-    def _park_now(self) -> None:
+    def _park_now(self, wait: bool = True) -> None:
+        """Stop, zero the offsets and send park (the caller holds ``_op``); ``wait``: until it arrives."""
         self._cmd("stop", self.proto.stop)
         if self._rates != (0.0, 0.0):
             self._zero_rates()
         self._cmd("park", self.proto.park)
         self._target = None
         self._set_state(MountState.PARKING)
-        self.wait_for_slew()
+        if wait:
+            self.wait_for_slew()
 
     def park(self, *, wait: bool = True) -> Pointing | None:
         """``:hP#``: slew to the park position and stop. Exempt from the Sun-up rule (parking is the
@@ -856,12 +858,7 @@ class Mount:
                     if self._state == MountState.FAULT:
                         self.proto.stop()
                         continue
-                    self._cmd("stop", self.proto.stop)
-                    if self._rates != (0.0, 0.0):
-                        self._zero_rates()
-                    self._cmd("park", self.proto.park)
-                    self._target = None
-                    self._set_state(MountState.PARKING)
-                self.wait_for_slew()
+                    self._park_now(wait=False)
+                self.wait_for_slew()                 # outside the lock: a heartbeat may read meanwhile
             except MountError as e:
                 log.error("watchdog could not park the mount: %s", e)
