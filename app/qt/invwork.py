@@ -16,10 +16,6 @@ def invert_for_view(path, brdf_text, attitude, truth, settings, progress=None, c
     from lcsim_core.inversion.pipeline import THESIS_BRDF, invert, load_light_curves, load_truth
     from lcsim_core.progress import Cancelled, ProgressEvent
     from lcsim_core.scene import parse_brdf
-    try:
-        from lcsim_core.inversion._progress import Cancelled as _InvCancelled
-    except ImportError:  # pragma: no cover
-        _InvCancelled = Cancelled
     if progress is not None:
         progress(ProgressEvent("reading", 0, 4, "reading the light curve"))
     try:
@@ -27,7 +23,7 @@ def invert_for_view(path, brdf_text, attitude, truth, settings, progress=None, c
         brdf = parse_brdf(brdf_text).brdf if brdf_text else THESIS_BRDF()
         truth_mesh = load_truth(truth) if truth else None
         result = invert(data, brdf, truth=truth_mesh, progress=progress, cancel=cancel, **settings)
-    except (Cancelled, _InvCancelled):
+    except Cancelled:
         raise KeyboardInterrupt("cancelled by the user") from None
     model = None
     if result.mesh is not None:

@@ -23,7 +23,7 @@ from scipy.spatial import cKDTree
 
 from lcsim_core.errors import LcsimError
 from lcsim_core.inversion import metrics
-from lcsim_core.inversion._progress import Task
+from lcsim_core.progress import Task
 
 __all__ = ["closure_axis", "subdivide", "classify", "displace", "ConcavityResult", "add_concavity",
            "CHEAP_RENDER"]

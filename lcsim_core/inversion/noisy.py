@@ -27,7 +27,7 @@ from scipy.spatial import cKDTree
 
 from lcsim_core.brdf import reflectance_matrix
 from lcsim_core.inversion import metrics
-from lcsim_core.inversion._progress import Task
+from lcsim_core.progress import Task
 
 __all__ = ["face_uncertainty", "sphere_weights", "sdf_on_grid", "sdf_merge", "MultiNightResult",
            "invert_nights"]

@@ -18,7 +18,7 @@ import trimesh
 from lcsim_core.brdf import get_brdf
 from lcsim_core.errors import InputError, LcsimError
 from lcsim_core.inversion import metrics
-from lcsim_core.inversion._progress import Task
+from lcsim_core.progress import Task
 from lcsim_core.inversion.egi import EGI, design_matrix, fibonacci_sphere, fit_egi, observability
 from lcsim_core.inversion.input import InversionData
 from lcsim_core.inversion.reconstruct import ReconstructionError, SupportResult, reconstruct
