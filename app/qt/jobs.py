@@ -4,9 +4,8 @@ A :class:`Job` runs ``fn(task)`` on a :class:`~PySide6.QtCore.QThreadPool` threa
 ``task.report(stage, done, total, message)`` emits ``progress`` (queued to the UI thread),
 ``task.check()`` raises :class:`Cancelled` once ``cancel()`` was asked, and the result or the
 error comes back through ``finished`` / ``failed`` on the UI thread. The same ``task`` is the
-``progress=`` callback of ``lcsim_core.night.simulate_night`` (it receives ``night.Progress``)
-and of the shared progress protocol (``ProgressEvent(stage, done, total, message)``): cancel is
-obeyed at the next report by raising from the callback.
+``progress=`` callback of the core's long functions (``lcsim_core.progress.ProgressEvent``): cancel
+is obeyed at the next report by raising from the callback.
 """
 from __future__ import annotations
 
@@ -20,15 +19,13 @@ class Cancelled(KeyboardInterrupt):
     """The user cancelled the job (raised inside the worker at the next progress report).
 
     A KeyboardInterrupt on purpose: core functions that keep their finished work on Ctrl-C
-    (``night.simulate_night`` raises ``SimulationInterrupted`` with the finished objects, files
+    (``night.simulate_night`` raises ``progress.KeyboardInterrupted`` with the finished objects, files
     intact) then do exactly the same on a cancel from the window."""
 
 
-try:  # the shared protocol, once it is on main
-    from lcsim_core.progress import Cancelled as _CoreCancelled  # type: ignore
-    CANCELLED = (Cancelled, _CoreCancelled)
-except Exception:  # noqa: BLE001 - absent until the contracts issue lands
-    CANCELLED = (Cancelled,)
+from lcsim_core.progress import Cancelled as _CoreCancelled  # noqa: E402
+
+CANCELLED = (Cancelled, _CoreCancelled)
 
 
 class _Signals(QObject):
@@ -57,14 +54,8 @@ class Task:
         self.check()
 
     def __call__(self, ev) -> None:
-        """A progress callback for core functions: night.Progress or progress.ProgressEvent."""
-        if hasattr(ev, "stage"):
-            self.report(ev.stage, ev.done, ev.total, getattr(ev, "message", ""))
-        elif hasattr(ev, "window"):
-            self.report(f"window {ev.window + 1}/{ev.n_windows}: {ev.name}", ev.done, ev.total,
-                        f"{ev.name} ({ev.satnum})")
-        else:
-            self.report(str(ev))
+        """A progress callback for core functions (a :class:`lcsim_core.progress.ProgressEvent`)."""
+        self.report(ev.stage, ev.done, ev.total or 0, ev.message)
 
 
 class Job(QRunnable):
@@ -87,7 +78,7 @@ class Job(QRunnable):
             result = self.fn(self.task)
         except CANCELLED:
             self.signals.cancelled.emit(self.task.partial)
-        except KeyboardInterrupt as exc:  # night.SimulationInterrupted carries the finished part
+        except KeyboardInterrupt as exc:  # progress.KeyboardInterrupted carries the finished part
             self.signals.cancelled.emit(getattr(exc, "result", self.task.partial))
         except BaseException as exc:  # noqa: BLE001 - every error goes to the window
             if _is_interrupted(exc):                 # lcsim_core.progress.Interrupted: partial result kept

@@ -38,9 +38,7 @@ def _serve(requests, responses, cancel):
         cancel.clear()
 
         def progress(ev, job_id=job_id):
-            if hasattr(ev, "window"):                                  # night.Progress (before the protocol)
-                msg = (f"window {ev.window + 1}/{ev.n_windows}: {ev.name}", ev.done, ev.total, f"{ev.name} ({ev.satnum})")
-            elif hasattr(ev, "stage"):                                 # lcsim_core.progress.ProgressEvent
+            if hasattr(ev, "stage"):                                   # lcsim_core.progress.ProgressEvent
                 label = ev.message if (ev.stage == "simulate" and ev.message) else ev.stage
                 msg = (label, ev.done, ev.total or 0, getattr(ev, "item", "") or getattr(ev, "message", ""))
             else:
