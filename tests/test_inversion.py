@@ -284,7 +284,7 @@ def test_report_progress_and_cancel():
     assert "IoU" not in r.summary()
     stop = threading.Event()
     stop.set()
-    from lcsim_core.inversion._progress import Cancelled
+    from lcsim_core.progress import Cancelled
     with pytest.raises(Cancelled):
         invert(data, brdf, cancel=stop, n_candidates=400)
 
