@@ -8,12 +8,24 @@
   point on the unit sphere (scipy cKDTree; the printed w_q = min distance is the distance, not
   the weight). Reference points: the directions of the face centroids from the shape's
   centroid, weight w_j = 1 − u_j, floored at ``w_min`` > 0 (2.132 needs w > 0 everywhere).
-- SDF merge (Alg. 3 generalised, 2.132): SDF_interp = Σ_i w_i(x) SDF_i(x) / Σ_i w_i(x) (the
-  weights normalised to sum to 1 at each point, as Alg. 3 requires), zero level set by
-  marching cubes (scikit-image). Each SDF is sampled on a regular grid: for a convex
-  candidate max_i(n_i·x − h_i) (exact inside, the nearest face plane's distance outside);
-  otherwise the Euclidean distance transform (scipy.ndimage) of the solid voxelised by
-  trimesh's containment test, good to about half a voxel.
+- SDF merge (Alg. 3 generalised, 2.132): at each grid point a weighted location statistic of
+  the candidates' SDF values with the weights w_i(x) normalised to sum to 1 there (Alg. 3
+  requires Σ w = 1), zero level set by marching cubes (scikit-image). ``statistic="mean"`` is
+  Alg. 3 as printed, Σ_i w_i(x) SDF_i(x) / Σ_i w_i(x). The default is the weighted
+  interquartile ("midmean") L-estimator: the candidates are sorted by SDF value at each point
+  and only the weight inside the middle half (cumulative weight 0.25-0.75) is averaged;
+  ``"median"`` keeps only the weighted median. Why not the plain mean: with noisy nights a few
+  candidates go wrong where the data hardly constrain them (the cylinder's unlit +z cap comes
+  out as a 3-5 % roof on 4 of 16 nights, tests/bench section G), and the face weights of
+  2.133-2.139 cannot flag that across nights: their min-max scaling is per shape, so every
+  night gives its least-seen face u_quant = 1 and a face that reflects nothing has no "false
+  counts" (u_qual = 0): the cap gets w = 0.5 on every night. The mean then carries the roofs
+  into the merge (16-night merge below the median night); the midmean drops them point by
+  point and still averages the rest. Each SDF is sampled on a regular grid: for a convex
+  candidate max_i(n_i·x − h_i) (exact inside, the nearest face plane's distance outside; its
+  zero set is the polytope exactly, so marching cubes on 64³ reproduces a night's IoU to
+  about 1e-4); otherwise the Euclidean distance transform (scipy.ndimage) of the solid
+  voxelised by trimesh's containment test, good to about half a voxel.
 """
 from __future__ import annotations
 
@@ -26,11 +38,12 @@ from scipy import ndimage
 from scipy.spatial import cKDTree
 
 from lcsim_core.brdf import reflectance_matrix
+from lcsim_core.errors import InputError
 from lcsim_core.inversion import metrics
 from lcsim_core.progress import Task
 
-__all__ = ["face_uncertainty", "sphere_weights", "sdf_on_grid", "sdf_merge", "MultiNightResult",
-           "invert_nights"]
+__all__ = ["face_uncertainty", "sphere_weights", "sdf_on_grid", "sdf_merge", "weighted_trimmed_mean",
+           "merge_grid", "MultiNightResult", "invert_nights"]
 
 
 def _minmax(x, atol: float = 0.0):
@@ -97,13 +110,49 @@ def sdf_on_grid(mesh: trimesh.Trimesh, axes) -> np.ndarray:
     return np.where(inside, -(d_in - 0.5 * sp[0]), d_out - 0.5 * sp[0])
 
 
-def sdf_merge(meshes, weight_fns=None, resolution: int = 64, margin: float = 0.1) -> trimesh.Trimesh:
-    """Weighted SDF average of ``meshes`` (each centred on its centroid first) and its zero surface.
+def _trim_fraction(statistic) -> float:
+    if statistic == "mean":
+        return 0.0
+    if statistic == "midmean":
+        return 0.25
+    if statistic == "median":
+        return 0.5
+    try:
+        t = float(statistic)
+    except (TypeError, ValueError):
+        t = -1.0
+    if not 0.0 <= t <= 0.5:
+        raise InputError(f"merge statistic {statistic!r}; expected 'midmean', 'mean', 'median' or a trim "
+                         "fraction in [0, 0.5]", field="statistic")
+    return t
 
-    ``weight_fns``: per mesh a function of the grid points (k, 3) -> (k,) weights > 0 (None: equal).
-    """
-    from skimage.measure import marching_cubes
 
+def weighted_trimmed_mean(values, weights, trim: float) -> np.ndarray:
+    """Row-wise weighted trimmed mean of ``values`` (p, n) with ``weights`` (p, n) > 0.
+
+    Each row's values are sorted and each value owns the interval of cumulative (normalised)
+    weight it spans; only the part of that interval inside [trim, 1 − trim] counts. ``trim``
+    0: the weighted mean; 0.25: the weighted interquartile mean; 0.5: the weighted median
+    (the value whose interval holds 0.5, the lower one on a tie)."""
+    v = np.asarray(values, dtype=np.float64)
+    w = np.asarray(weights, dtype=np.float64)
+    if trim <= 0.0:
+        return (w * v).sum(axis=1) / w.sum(axis=1)
+    order = np.argsort(v, axis=1)
+    vs = np.take_along_axis(v, order, axis=1)
+    ws = np.take_along_axis(w, order, axis=1)
+    ws = ws / ws.sum(axis=1, keepdims=True)
+    hi = np.cumsum(ws, axis=1)
+    lo = hi - ws
+    if trim >= 0.5:
+        i = np.argmax(hi >= 0.5 - 1e-12, axis=1)
+        return vs[np.arange(len(vs)), i]
+    part = np.clip(np.minimum(hi, 1.0 - trim) - np.maximum(lo, trim), 0.0, None)
+    return (part * vs).sum(axis=1) / part.sum(axis=1)
+
+
+def merge_grid(meshes, resolution: int = 64, margin: float = 0.1):
+    """The common grid of :func:`sdf_merge`: (meshes centred on their centroids, axes, lower corner, step)."""
     ms = [m.copy() for m in meshes]
     for m in ms:
         m.apply_translation(-m.center_mass)
@@ -113,17 +162,34 @@ def sdf_merge(meshes, weight_fns=None, resolution: int = 64, margin: float = 0.1
     lo, hi = lo - pad, hi + pad
     step = float((hi - lo).max()) / (resolution - 1)
     axes = [np.arange(lo[k], hi[k] + step, step) for k in range(3)]
+    return ms, axes, lo, step
+
+
+def sdf_merge(meshes, weight_fns=None, resolution: int = 64, margin: float = 0.1,
+              statistic="midmean") -> trimesh.Trimesh:
+    """Weighted SDF merge of ``meshes`` (each centred on its centroid first) and its zero surface.
+
+    ``weight_fns``: per mesh a function of the grid points (k, 3) -> (k,) weights > 0 (None: equal).
+    ``statistic``: "midmean" (default: weighted interquartile mean), "mean" (Alg. 3 / 2.132 as
+    printed), "median", or a trim fraction in [0, 0.5] (see :func:`weighted_trimmed_mean`).
+    """
+    from skimage.measure import marching_cubes
+
+    trim = _trim_fraction(statistic)
+    if not len(meshes):
+        raise InputError("no shapes to merge", field="meshes")
+    ms, axes, lo, step = merge_grid(meshes, resolution, margin)
     shape = tuple(len(a) for a in axes)
     X = np.stack(np.meshgrid(*axes, indexing="ij"), -1).reshape(-1, 3)
-    num = np.zeros(len(X))
-    den = np.zeros(len(X))
+    S = np.empty((len(X), len(ms)))
+    W = np.empty((len(X), len(ms)))
     for i, m in enumerate(ms):
-        w = np.ones(len(X)) if weight_fns is None or weight_fns[i] is None else np.asarray(weight_fns[i](X))
-        if np.any(w <= 0):
+        w = np.ones(len(X)) if weight_fns is None or weight_fns[i] is None else np.asarray(weight_fns[i](X), float)
+        if not np.all(w > 0):              # also catches NaN
             raise ValueError("SDF weights must be > 0 everywhere (2.132)")
-        num += w * sdf_on_grid(m, axes).reshape(-1)
-        den += w
-    sdf = (num / den).reshape(shape)
+        W[:, i] = w
+        S[:, i] = sdf_on_grid(m, axes).reshape(-1)
+    sdf = weighted_trimmed_mean(S, W, trim).reshape(shape)
     if not (sdf.min() < 0 < sdf.max()):
         raise ValueError("the merged SDF has no zero level inside the grid")
     # EDT distances are multiples of half voxels: grid values exactly at 0 make marching cubes
@@ -139,16 +205,29 @@ def sdf_merge(meshes, weight_fns=None, resolution: int = 64, margin: float = 0.1
 @dataclass
 class MultiNightResult:
     merged: trimesh.Trimesh
-    nights: list                       # InversionResult per night
+    nights: list                       # InversionResult per night that gave a shape
     uncertainties: list                # dict per night
     merged_iou: float | None = None
     merged_hausdorff: float | None = None
     night_iou: list = field(default_factory=list)
     timings: dict = field(default_factory=dict)
+    statistic: str = "midmean"
+    skipped: dict = field(default_factory=dict)   # night index -> why it gave no shape
+    night_index: list = field(default_factory=list)   # input index of each entry of ``nights``
+
+    @property
+    def flags(self) -> list:
+        f = []
+        if self.skipped:
+            f.append(f"nights_without_shape:{len(self.skipped)}")
+        if any(n.low_observability for n in self.nights):
+            f.append("low_observability:some_nights")
+        return f
 
     def report(self) -> dict:
-        r = {"nights": len(self.nights), "timings_s": dict(self.timings),
-             "night_residual_rms_rel": [n.residual_rms for n in self.nights]}
+        r = {"nights": len(self.nights), "statistic": self.statistic, "timings_s": dict(self.timings),
+             "night_residual_rms_rel": [n.residual_rms for n in self.nights],
+             "skipped": {str(k): v for k, v in self.skipped.items()}, "flags": self.flags}
         if self.merged_iou is not None:
             r.update({"merged_iou": self.merged_iou, "merged_hausdorff_rel": self.merged_hausdorff,
                       "night_iou": list(self.night_iou), "median_night_iou": float(np.median(self.night_iou))})
@@ -156,20 +235,27 @@ class MultiNightResult:
 
 
 def invert_nights(datasets, brdf=None, *, truth=None, resolution: int = 64, w_min: float = 1e-3,
-                  progress=None, cancel=None, **settings) -> MultiNightResult:
+                  statistic="midmean", progress=None, cancel=None, **settings) -> MultiNightResult:
     """2.7.3.4: a shape per night (convex; concave with ``concavity=True``), per-face uncertainty,
-    spherical weights, SDF-weighted merge. ``datasets``: InversionData per night."""
+    spherical weights, SDF-weighted merge (``statistic``: see :func:`sdf_merge`).
+    ``datasets``: InversionData per night. A night that gives no shape (no signal, rank-deficient)
+    is skipped and listed in ``skipped``; none at all raises :class:`LowObservabilityError`."""
     from lcsim_core.inversion.pipeline import LowObservabilityError, _brdf, invert
 
+    _trim_fraction(statistic)
     brdf = _brdf(brdf)
     task = Task(progress, cancel)
     t0 = time.perf_counter()
-    nights, unc, fns = [], [], []
+    nights, unc, fns, skipped, index = [], [], [], {}, []
+    datasets = list(datasets)
+    if not datasets:
+        raise InputError("no nights given", field="datasets")
     for k, d in enumerate(datasets):
         task.step("nights", k, len(datasets), f"night {k + 1}")
         try:
             r = invert(d, brdf, truth=truth, **settings)
-        except LowObservabilityError:
+        except LowObservabilityError as exc:
+            skipped[k] = str(exc)
             continue
         u = face_uncertainty(r.mesh, d, brdf)
         c = r.mesh.center_mass
@@ -178,13 +264,16 @@ def invert_nights(datasets, brdf=None, *, truth=None, resolution: int = 64, w_mi
         fns.append(lambda X, dirs=dirs, w=w: sphere_weights(dirs, w, X))
         nights.append(r)
         unc.append(u)
+        index.append(k)
     if not nights:
-        raise LowObservabilityError("no night gave a shape")
+        raise LowObservabilityError("no night gave a shape: " + "; ".join(f"night {k + 1}: {v}"
+                                                                         for k, v in skipped.items()))
     t1 = time.perf_counter()
     task.step("merge", len(datasets), len(datasets) + 1, "SDF merge")
-    merged = sdf_merge([n.mesh for n in nights], fns, resolution=resolution)
+    merged = sdf_merge([n.mesh for n in nights], fns, resolution=resolution, statistic=statistic)
     timings = {"nights": t1 - t0, "sdf_merge": time.perf_counter() - t1}
-    res = MultiNightResult(merged, nights, unc, timings=timings)
+    res = MultiNightResult(merged, nights, unc, timings=timings, statistic=str(statistic), skipped=skipped,
+                           night_index=index)
     if truth is not None:
         res.merged_iou = metrics.iou(merged, truth)
         res.merged_hausdorff = metrics.hausdorff(merged, truth)
