@@ -79,3 +79,64 @@ def test_multi_night_merge_is_better_than_the_median_night(rng):
     assert res.merged.is_watertight
     assert res.merged_iou > np.median(res.night_iou), res.report()
     assert len(res.uncertainties) == len(res.nights) == 4
+
+
+def test_weighted_trimmed_mean_against_numpy_and_scipy(rng):
+    from scipy.stats import trim_mean
+
+    from lcsim_core.inversion.noisy import weighted_trimmed_mean
+    v = rng.normal(size=(50, 8))
+    ones = np.ones_like(v)
+    w = rng.uniform(0.1, 2.0, v.shape)
+    assert np.allclose(weighted_trimmed_mean(v, w, 0.0), np.average(v, axis=1, weights=w))
+    # equal weights, 8 values: trimming 1/4 of the weight drops 2 values at each end
+    assert np.allclose(weighted_trimmed_mean(v, ones, 0.25), trim_mean(v, 0.25, axis=1))
+    v7 = v[:, :7]
+    assert np.allclose(weighted_trimmed_mean(v7, np.ones_like(v7), 0.5), np.median(v7, axis=1))
+    # a value carrying more than half the weight is the weighted median
+    w2 = ones.copy()
+    w2[:, 3] = 10.0
+    assert np.allclose(weighted_trimmed_mean(v, w2, 0.5), v[:, 3])
+    # scaling all weights changes nothing
+    assert np.allclose(weighted_trimmed_mean(v, w, 0.25), weighted_trimmed_mean(v, 7.0 * w, 0.25))
+
+
+def test_midmean_merge_rejects_an_outlier_shape_that_the_mean_keeps():
+    cube = trimesh.creation.box(extents=(2, 2, 2))
+    tall = trimesh.creation.box(extents=(2, 2, 3.2))          # one wrong candidate of five
+    shapes = [cube, cube, cube, cube, tall]
+    mid = sdf_merge(shapes, resolution=40)
+    mean = sdf_merge(shapes, resolution=40, statistic="mean")
+    # the SDF mean moves the +-z faces by 1/5 of 0.6 m; the midmean keeps the cube's
+    assert abs(mean.bounds[1, 2] - (1.0 + 0.6 / 5)) < 0.03
+    assert abs(mid.bounds[1, 2] - 1.0) < 0.03
+    assert metrics.iou(mid, cube) > 0.97 > metrics.iou(mean, cube) + 0.03
+    # two shapes: the midmean is the mean (each holds half the weight)
+    two_mid = sdf_merge([cube, tall], resolution=40)
+    two_mean = sdf_merge([cube, tall], resolution=40, statistic="mean")
+    assert abs(two_mid.volume - two_mean.volume) < 1e-9 * two_mean.volume
+
+
+def test_multi_night_degenerate_nights_are_skipped_or_errors(rng):
+    import pytest
+
+    from lcsim_core.errors import InputError
+    from lcsim_core.inversion.pipeline import LowObservabilityError
+    truth = load_model("cube").mesh
+    brdf = THESIS_BRDF()
+    L, O = tumble_geometry(200, 36.0)
+    good = prepare(L, O, ihat=reflectance_matrix(truth.face_normals, L, O, brdf) @ truth.area_faces)
+    zeros = prepare(L, O, ihat=np.zeros(200))
+    kw = dict(resolution=32, n_candidates=300, resample_budget=300, observability_rank=False)
+    res = invert_nights([zeros, good, good], brdf, truth=truth, **kw)
+    assert list(res.skipped) == [0] and "no signal" in res.skipped[0]
+    assert res.night_index == [1, 2] and "nights_without_shape:1" in res.flags
+    assert res.merged_iou > 0.95
+    with pytest.raises(LowObservabilityError, match="no night gave a shape"):
+        invert_nights([zeros, zeros], brdf, **kw)
+    with pytest.raises(InputError):
+        invert_nights([], brdf, **kw)
+    with pytest.raises(InputError, match="merge statistic"):
+        invert_nights([good], brdf, statistic="mode", **kw)
+    with pytest.raises(ValueError, match="> 0"):
+        sdf_merge([truth, truth], [lambda X: np.full(len(X), np.nan), None], resolution=24)
