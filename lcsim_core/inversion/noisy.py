@@ -214,6 +214,7 @@ class MultiNightResult:
     statistic: str = "midmean"
     skipped: dict = field(default_factory=dict)   # night index -> why it gave no shape
     night_index: list = field(default_factory=list)   # input index of each entry of ``nights``
+    weight_fns: list = field(default_factory=list)    # the spherical weight function of each night
 
     @property
     def flags(self) -> list:
@@ -273,7 +274,7 @@ def invert_nights(datasets, brdf=None, *, truth=None, resolution: int = 64, w_mi
     merged = sdf_merge([n.mesh for n in nights], fns, resolution=resolution, statistic=statistic)
     timings = {"nights": t1 - t0, "sdf_merge": time.perf_counter() - t1}
     res = MultiNightResult(merged, nights, unc, timings=timings, statistic=str(statistic), skipped=skipped,
-                           night_index=index)
+                           night_index=index, weight_fns=fns)
     if truth is not None:
         res.merged_iou = metrics.iou(merged, truth)
         res.merged_hausdorff = metrics.hausdorff(merged, truth)

@@ -64,10 +64,41 @@ def say(s=""):
     LINES.append(s)
 
 
+SPLICE: dict = {}
+
+
+def _blocks(text):
+    """{letter: text} of the '## X.' sections of a results file (up to the next heading or wall-time line)."""
+    out, key, buf = {}, None, []
+    for line in text.splitlines():
+        if line.startswith("## ") or line.startswith("### ") or line.startswith("Benchmark wall time"):
+            if key:
+                out[key] = "\n".join(buf).rstrip("\n") + "\n"
+            key = line[3] if line.startswith("## ") and len(line) > 4 and line[4] == "." else None
+            buf = [line]
+        elif key:
+            buf.append(line)
+    if key:
+        out[key] = "\n".join(buf).rstrip("\n") + "\n"
+    return out
+
+
 def flush_md():
+    """Write results/inversion.md; with ``--only`` a subset, splice the sections run into the file."""
     from lcsim_core.io import atomic_path
-    with atomic_path(OUT / "inversion.md") as tmp:
-        tmp.write_text("\n".join(LINES) + "\n")
+    path = OUT / ("inversion_quick.md" if SPLICE.get("quick") else "inversion.md")
+    text = "\n".join(LINES) + "\n"
+    if SPLICE.get("on") and path.is_file():
+        old = path.read_text()
+        new = _blocks(text)
+        for key, block in _blocks(old).items():
+            if key in new:
+                head, _, body = new[key].partition("\n")
+                old = old.replace(block, head + "\n" + SPLICE["note"] + "\n" + body)
+                new.pop(key)
+        text = old + "".join("\n" + b for b in new.values())
+    with atomic_path(path) as tmp:
+        tmp.write_text(text)
 
 
 def table(header, rows):
@@ -227,7 +258,7 @@ def section_d(geo, quick):
         ax[k].set_title(name)
         ax[k].legend(fontsize=8)
     fig.tight_layout()
-    save_figure(fig, OUT / "inversion_iou_vs_time.png", dpi=110)
+    save_figure(fig, OUT / f"inversion_iou_vs_time{'_quick' if quick else ''}.png", dpi=110)
     table(["shape", "merge", "candidates", "IoU", "residual", "faces", "s"], rows)
     say("Figure: results/inversion_iou_vs_time.png")
     say()
@@ -293,74 +324,166 @@ def section_e(geo, quick):
     say()
 
 
+def _crossing(x, y, level):
+    """The first x (log-interpolated) where y, rising with x, reaches ``level``; None if never."""
+    x, y = np.asarray(x, float), np.asarray(y, float)
+    for i in range(1, len(x)):
+        if y[i - 1] < level <= y[i]:
+            f = (level - y[i - 1]) / (y[i] - y[i - 1])
+            return float(np.exp(np.log(x[i - 1]) + f * (np.log(x[i]) - np.log(x[i - 1]))))
+    return None
+
+
 def section_f(geo, quick):
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     from lcsim_core.io import save_figure
-    say("## F. Fig 2.48: noise boundary (cube widths 0.02-0.06 m, the project's CCD noise, POGS)")
-    widths = [0.02, 0.03, 0.035, 0.04, 0.05, 0.06] if not quick else [0.03, 0.05]
-    kw = dict(n_candidates=600, resample_budget=600, observability_rank=False)
+    say("## F. Fig 2.48: noise boundary (cube widths 0.02-0.06 m and beyond, the project's CCD noise, POGS)")
+    thesis_widths = [0.02, 0.03, 0.035, 0.04, 0.045, 0.05, 0.06]
+    extra = [0.08, 0.10, 0.14, 0.20]        # where the median IoU reaches the convex targets
+    widths = thesis_widths + extra if not quick else [0.03, 0.05]
+    # thesis settings: 2,000 candidates, cones pi/20 x 100 (the default 2,000 resample cap), the
+    # thesis's theta_merge pi/8 ('auto' picks the least residual under noise, i.e. the smallest
+    # angle and the most faces: same IoU within about 0.01 in a 2-inversion check, twice the time)
+    n_cand = 2000 if not quick else 500
+    kw = dict(n_candidates=n_cand, resample_budget=n_cand, merge_angle_rad=np.pi / 8, observability_rank=False)
     n_inv = 10 if not quick else 2
     cube = load_model("cube").with_materials([THESIS])      # 2 m: scale = width / 2
-    rows, pts = [], []
+    n = len(geo["t"])
+    umbra = int((geo["f_sun"] <= 0).sum())
+    pen = int(((geo["f_sun"] > 0) & (geo["f_sun"] < 1)).sum())
+    valid = int((geo["observable"] & (geo["f_sun"] > 0)).sum())
+    say(f"Of the {n} samples (10 s from {geo['t'][0].isot[:16]} UTC), {umbra} are in the Earth's umbra "
+        f"(f_Sun = 0, from {geo['t'][np.argmax(geo['f_sun'] <= 0)].isot[11:16]} UTC) and {pen} in its penumbra: "
+        f"{umbra + pen} touched by the shadow (the issue's 'about 90 unlit'). The umbra samples are not "
+        f"observable and are dropped; the penumbra ones are kept with Î divided by f_Sun (2.109 with 2.102). "
+        f"{valid} samples are lit and observable; the others are dropped as well, and so is every point "
+        f"measured under SNR {geo['station'].constraints.snr_limit:g} (thesis 2.102). Settings: {n_cand} Fibonacci "
+        f"candidates, cones pi/20 x 100 (resampled candidates capped at {n_cand}), theta_merge pi/8 (thesis), "
+        f"closure 'auto'; {n_inv} noise draws per width (seeds 1000-{1000 + n_inv - 1}).")
+    say()
+    rows, pts, med = [], [], []
+    t_inv = []
     for w in widths:
-        ious, snrs, fails = [], [], 0
+        ious, snrs, kept, low, fails = [], [], [], [], 0
         for k in range(n_inv):
             rng = np.random.default_rng(1000 + k)
             d, snr = noisy(geo, cube, rng, scale=w / 2.0)
             snrs.append(snr)
+            kept.append(len(d))
+            low.append(d.dropped.get("below_snr_limit", 0))
+            t0 = time.perf_counter()
             try:
                 r = invert(d, THESIS_BRDF(), truth=cube.mesh, **kw)
                 ious.append(r.iou)
-                pts.append((snr, r.iou))
+                pts.append((w, snr, r.iou))
             except LowObservabilityError:
                 fails += 1
-        rows.append([w, f"{np.mean(snrs):.2f}", len(d), f"{np.median(ious) if ious else float('nan'):.3f}",
-                     f"{np.min(ious) if ious else float('nan'):.3f}", fails])
-    table(["width m", "mean SNR", "points kept (last run)", "median IoU", "min IoU", "no shape"], rows)
-    fig, ax = plt.subplots(figsize=(6, 4))
+            t_inv.append(time.perf_counter() - t0)
+        q = np.percentile(ious, [25, 50, 75]) if ious else [np.nan] * 3
+        med.append((w, float(np.mean(snrs)), float(q[1])))
+        rows.append([w, f"{np.mean(snrs):.2f}", f"{np.mean(kept):.0f}", f"{np.mean(low):.0f}", f"{q[1]:.3f}",
+                     f"{q[0]:.3f}-{q[2]:.3f}", f"{np.min(ious) if ious else np.nan:.3f}",
+                     f"{np.max(ious) if ious else np.nan:.3f}", fails])
+    table(["width m", "mean SNR", "points kept (mean)", "under SNR limit (mean)", "median IoU", "IQR",
+           "min IoU", "max IoU", "no shape"], rows)
+    m = np.array(med)
+    say(f"{len(t_inv)} inversions, {np.sum(t_inv):.0f} s ({np.median(t_inv):.1f} s median each).")
+    cross = {lev: _crossing(m[:, 1], m[:, 2], lev) for lev in (0.8, 0.9, 0.93)}
+    say("Median IoU against mean SNR (log-interpolated between widths): " + "; ".join(
+        f"reaches {lev} at SNR {'%.1f' % c if c else 'not in range'}" for lev, c in cross.items()) + ".")
+    say()
+    fig, ax = plt.subplots(figsize=(7, 4.5))
     if pts:
         p = np.array(pts)
-        ax.semilogx(p[:, 0], p[:, 1], "o", ms=4)
+        sc = ax.scatter(p[:, 1], p[:, 2], c=p[:, 0] * 100, s=14, cmap="viridis", alpha=0.8, label="one inversion")
+        fig.colorbar(sc, ax=ax, label="cube width cm")
+        ax.plot(m[:, 1], m[:, 2], "k-", lw=1.2, label="median per width")
+        for w, x, y in med:
+            ax.annotate(f"{w * 100:g} cm", (x, y), textcoords="offset points", xytext=(3, -10), fontsize=7)
+        ax.axhline(0.93, color="r", ls="--", lw=0.8, label="IoU 0.93 (convex target)")
+        if cross[0.93]:
+            ax.axvline(cross[0.93], color="r", ls=":", lw=0.8)
+    ax.set_xscale("log")
     ax.set_xlabel("mean SNR of the measured points")
-    ax.set_ylabel("IoU")
-    ax.set_title("cube inversions with CCD noise (Table 2.6 geometry)")
+    ax.set_ylabel("IoU (equal volume, centred)")
+    ax.set_title("cube inversions with CCD noise (Table 2.6 geometry, 10 per width)")
+    ax.legend(fontsize=7, loc="lower right")
     fig.tight_layout()
-    save_figure(fig, OUT / "inversion_noise_boundary.png", dpi=110)
-    say("Figure: results/inversion_noise_boundary.png. Points under SNR 3 and unobservable points are dropped "
-        "(thesis 2.102); 600 candidates, resample budget 600 (reduced to fit the run).")
+    save_figure(fig, OUT / f"inversion_noise_boundary{'_quick' if quick else ''}.png", dpi=110)
+    say("Figure: results/inversion_noise_boundary.png (IoU of every inversion against its mean SNR, colour = width).")
     say()
+
+
+def _nights(name, n_nights, start, seed0, scale=0.5):
+    """Noisy nights of a bundled model (scaled), 3 h a night at 10 s from ``start``, one tumble clock."""
+    shape = load_model(name).with_materials([THESIS])
+    truth = shape.mesh.copy()
+    truth.apply_scale(scale)
+    clock0 = Time(start, scale="utc")
+    data, snrs = [], []
+    for k in range(n_nights):
+        geo = geometry(start=(clock0 + k * u.day).isot, n=1080, step=10.0, clock0=clock0)
+        d, snr = noisy(geo, shape, np.random.default_rng(seed0 + k), scale=scale)
+        data.append(d)
+        snrs.append(snr)
+    return truth, data, snrs
 
 
 def section_g(quick):
+    from lcsim_core.inversion.noisy import sdf_merge
     say("## G. Fig 2.53: 16 nights of a 1 m cylinder (noisy), SDF-weighted merge")
-    nights = 16 if not quick else 3
-    cyl = load_model("cylinder").with_materials([THESIS])   # radius 1, height 2: scaled 0.5 -> 1 m
-    scale = 0.5
-    truth = cyl.mesh.copy()
-    truth.apply_scale(scale)
-    data = []
-    snrs = []
-    t0 = time.perf_counter()
-    clock0 = Time("2023-01-01T05:00:00", scale="utc")
-    for k in range(nights):
-        start = (clock0 + k * u.day).isot
-        geo = geometry(start=start, n=1080, step=10.0, clock0=clock0)
-        d, snr = noisy(geo, cyl, np.random.default_rng(500 + k), scale=scale)
-        data.append(d)
-        snrs.append(snr)
-    t_sim = time.perf_counter() - t0
-    res = invert_nights(data, THESIS_BRDF(), truth=truth, resolution=64, n_candidates=1000, resample_budget=1000,
-                        observability_rank=False)
-    rep = res.report()
-    say(f"{nights} nights simulated in {t_sim:.1f} s (not counted); mean SNR per night "
-        f"{np.min(snrs):.1f}-{np.max(snrs):.1f}. Night IoUs: " + ", ".join(f"{x:.3f}" for x in rep["night_iou"]))
-    say(f"Median night IoU {rep['median_night_iou']:.4f}, merged IoU {rep['merged_iou']:.4f} (Hausdorff "
-        f"{rep['merged_hausdorff_rel']:.4f} of the diameter). Time: nights' inversions {rep['timings_s']['nights']:.1f} s "
-        f"+ SDF merge {rep['timings_s']['sdf_merge']:.1f} s = {rep['timings_s']['total']:.1f} s (target <= 60 s).")
+    say("Each night: 1,080 samples at 10 s (3 h) from 05:00 UTC, GOES 15 from POGS, one tumble clock from "
+        "2023-01-01 05:00 UTC, the project's CCD noise; unobservable and under-SNR-3 points dropped; convex "
+        "inversion with 1,000 candidates (resample cap 1,000), 'auto' merge angle and closure. Weights: per-face "
+        "uncertainty 2.133-2.139 with ERRATA 2.137, w = 1 - u (floor 1e-3), nearest reference face direction "
+        "(ERRATA 2.140, cKDTree). Merge on a 64^3 grid; statistic per grid point: 'midmean' (the default: weighted "
+        "interquartile mean), 'mean' (Alg. 3 / 2.132 as printed), 'median'. IoU: exact booleans against the "
+        "true mesh, equal volume, centred.")
     say()
+    kw = dict(n_candidates=1000, resample_budget=1000, observability_rank=False)
+    cases = [("cylinder", 16, "2023-01-01T05:00:00", 500, "the issue's case (the merge rule was chosen on it)"),
+             ("cylinder", 16, "2023-01-01T05:00:00", 2000, "other noise draws, held out"),
+             ("gem", 8, "2023-01-01T05:00:00", 700, "seen while choosing the rule"),
+             ("cube", 8, "2023-02-15T05:00:00", 900, "seen while choosing the rule"),
+             ("icosahedron", 8, "2023-03-01T05:00:00", 1100, "held out (first merged after the rule was fixed)")]
+    if quick:
+        cases = [("cylinder", 3, "2023-01-01T05:00:00", 500, "quick")]
+    rows = []
+    for name, n_nights, start, seed0, note in cases:
+        t0 = time.perf_counter()
+        truth, data, snrs = _nights(name, n_nights, start, seed0)
+        t_sim = time.perf_counter() - t0
+        res = invert_nights(data, THESIS_BRDF(), truth=truth, resolution=64, **kw)
+        rep = res.report()
+        meshes = [n.mesh for n in res.nights]
+        other = {}
+        for stat in ("mean", "median"):
+            other[stat] = metrics.iou(sdf_merge(meshes, res.weight_fns, resolution=64, statistic=stat), truth)
+        nights_iou = np.array(rep["night_iou"])
+        rows.append([f"{name} x{n_nights}, {start[:10]}, seeds {seed0}-", note, f"{np.min(snrs):.0f}-{np.max(snrs):.0f}",
+                     f"{nights_iou.min():.4f} / {np.median(nights_iou):.4f} / {nights_iou.max():.4f}",
+                     f"**{rep['merged_iou']:.4f}**", f"{other['mean']:.4f}", f"{other['median']:.4f}",
+                     f"{rep['merged_hausdorff_rel']:.4f}", f"{rep['timings_s']['nights']:.1f}",
+                     f"{rep['timings_s']['sdf_merge']:.1f}"])
+        if name == "cylinder" and seed0 == 500:
+            say(f"Issue case: {n_nights} nights simulated in {t_sim:.1f} s (not counted); mean SNR per night "
+                f"{np.min(snrs):.1f}-{np.max(snrs):.1f}; points kept per night "
+                + ", ".join(str(len(d)) for d in data) + ". Night IoUs: "
+                + ", ".join(f"{x:.3f}" for x in nights_iou))
+            # the grid's own loss: one night through the same 64^3 merge
+            one = metrics.iou(sdf_merge(meshes[:1], None, resolution=64), truth)
+            say(f"Grid check: night 1 alone through the 64^3 SDF and marching cubes: IoU {one:.5f} against its "
+                f"own {nights_iou[0]:.5f} (the grid costs {abs(nights_iou[0] - one):.1e}).")
+            say(f"Median night IoU {rep['median_night_iou']:.4f}, merged (midmean) IoU {rep['merged_iou']:.4f} "
+                f"(Hausdorff {rep['merged_hausdorff_rel']:.4f} of the diameter). Time: nights' inversions "
+                f"{rep['timings_s']['nights']:.1f} s + SDF merge {rep['timings_s']['sdf_merge']:.1f} s (target <= 60 s "
+                f"for the merge).")
+            say()
+    table(["case", "note", "mean SNR per night", "night IoU min / median / max", "merged midmean (default)",
+           "merged mean (Alg. 3)", "merged median", "Hausdorff (midmean)", "nights s", "merge s"], rows)
 
 
 def main(argv=None) -> int:
@@ -369,6 +492,12 @@ def main(argv=None) -> int:
     p.add_argument("--only", default="ABCDEFG")
     a = p.parse_args(argv)
     OUT.mkdir(parents=True, exist_ok=True)
+    SPLICE["quick"] = a.quick           # a quick run writes inversion_quick.md and *_quick.png
+    if set(a.only.upper()) != set("ABCDEFG") and not a.quick:
+        from datetime import datetime, timezone
+        SPLICE.update(on=True, note=f"(Re-run alone with --only {a.only} on "
+                      f"{datetime.now(timezone.utc):%Y-%m-%d %H:%M} UTC, {os.cpu_count()} CPUs, load average "
+                      f"{os.getloadavg()[0]:.1f} at the start; the other sections are from the full run.)")
     say("# Shape inversion benchmark (thesis 2.8-2.13)")
     say(f"Machine: {os.cpu_count()} CPUs, load average {os.getloadavg()[0]:.1f} at the start (shared; compare "
         f"within this run). {'QUICK run. ' if a.quick else ''}")
