@@ -132,6 +132,19 @@ def test_multi_night_degenerate_nights_are_skipped_or_errors(rng):
     assert list(res.skipped) == [0] and "no signal" in res.skipped[0]
     assert res.night_index == [1, 2] and "nights_without_shape:1" in res.flags
     assert res.merged_iou > 0.95
+    # one geometry repeated all night: a rank-1 night gives a shape flagged low-observability;
+    # the merge keeps it flagged and the midmean keeps the other nights' shape
+    Lr, Or = L.copy(), O.copy()
+    Lr[:], Or[:] = L[0], O[0]
+    same = prepare(Lr, Or, ihat=np.full(200, 1.0))
+    res = invert_nights([good, same, good], brdf, truth=truth, **kw)
+    assert res.nights[1].low_observability and "low_observability:some_nights" in res.flags
+    assert res.report()["merged_nights"] == [0, 2] and res.merged_iou > 0.95
+    # merged all the same when asked: the flagged night's per-night-scaled weights let it spoil the shape
+    res_all = invert_nights([good, same, good], brdf, truth=truth, exclude_low_observability=False, **kw)
+    assert res_all.report()["merged_nights"] == [0, 1, 2] and res_all.merged_iou < res.merged_iou
+    only = invert_nights([same], brdf, **kw)
+    assert "low_observability:all_nights" in only.flags
     with pytest.raises(LowObservabilityError, match="no night gave a shape"):
         invert_nights([zeros, zeros], brdf, **kw)
     with pytest.raises(InputError):
@@ -140,3 +153,16 @@ def test_multi_night_degenerate_nights_are_skipped_or_errors(rng):
         invert_nights([good], brdf, statistic="mode", **kw)
     with pytest.raises(ValueError, match="> 0"):
         sdf_merge([truth, truth], [lambda X: np.full(len(X), np.nan), None], resolution=24)
+
+
+def test_nan_geometry_rows_are_dropped_and_counted():
+    import pytest
+
+    from lcsim_core.errors import InputError
+    L, O = tumble_geometry(60, 36.0)
+    L[5] = np.nan
+    O[7, 1] = np.inf
+    d = prepare(L, O, ihat=np.ones(60))
+    assert d.dropped == {"nan_geometry": 2} and len(d) == 58
+    with pytest.raises(InputError, match="no usable points"):
+        prepare(np.full((4, 3), np.nan), O[:4], ihat=np.ones(4))

@@ -215,6 +215,7 @@ class MultiNightResult:
     skipped: dict = field(default_factory=dict)   # night index -> why it gave no shape
     night_index: list = field(default_factory=list)   # input index of each entry of ``nights``
     weight_fns: list = field(default_factory=list)    # the spherical weight function of each night
+    merged_nights: list = field(default_factory=list)  # positions in ``nights`` that entered the merge
 
     @property
     def flags(self) -> list:
@@ -223,12 +224,16 @@ class MultiNightResult:
             f.append(f"nights_without_shape:{len(self.skipped)}")
         if any(n.low_observability for n in self.nights):
             f.append("low_observability:some_nights")
+        if self.nights and all(n.low_observability for n in self.nights):
+            f.append("low_observability:all_nights")
         return f
 
     def report(self) -> dict:
         r = {"nights": len(self.nights), "statistic": self.statistic, "timings_s": dict(self.timings),
              "night_residual_rms_rel": [n.residual_rms for n in self.nights],
-             "skipped": {str(k): v for k, v in self.skipped.items()}, "flags": self.flags}
+             "skipped": {str(k): v for k, v in self.skipped.items()}, "flags": self.flags,
+             "merged_nights": [self.night_index[i] for i in self.merged_nights] if self.night_index
+             else list(self.merged_nights)}
         if self.merged_iou is not None:
             r.update({"merged_iou": self.merged_iou, "merged_hausdorff_rel": self.merged_hausdorff,
                       "night_iou": list(self.night_iou), "median_night_iou": float(np.median(self.night_iou))})
@@ -236,11 +241,18 @@ class MultiNightResult:
 
 
 def invert_nights(datasets, brdf=None, *, truth=None, resolution: int = 64, w_min: float = 1e-3,
-                  statistic="midmean", progress=None, cancel=None, **settings) -> MultiNightResult:
+                  statistic="midmean", exclude_low_observability: bool = True, progress=None, cancel=None,
+                  **settings) -> MultiNightResult:
     """2.7.3.4: a shape per night (convex; concave with ``concavity=True``), per-face uncertainty,
     spherical weights, SDF-weighted merge (``statistic``: see :func:`sdf_merge`).
     ``datasets``: InversionData per night. A night that gives no shape (no signal, rank-deficient)
-    is skipped and listed in ``skipped``; none at all raises :class:`LowObservabilityError`."""
+    is skipped and listed in ``skipped``; none at all raises :class:`LowObservabilityError`.
+    ``exclude_low_observability``: a night whose own observability report is flagged (rank of
+    GᵀG, unlit candidate normals, rank-deficient merged EGI: ``InversionResult.low_observability``)
+    is inverted and reported but left out of the merge, unless no night passes (then all are
+    merged and the result is flagged ``low_observability:all_nights``). The per-face weights
+    cannot do this: they are scaled per night (2.135, 2.138), so a badly observed night's best
+    faces weigh as much as a good night's."""
     from lcsim_core.inversion.pipeline import LowObservabilityError, _brdf, invert
 
     _trim_fraction(statistic)
@@ -271,10 +283,13 @@ def invert_nights(datasets, brdf=None, *, truth=None, resolution: int = 64, w_mi
                                                                          for k, v in skipped.items()))
     t1 = time.perf_counter()
     task.step("merge", len(datasets), len(datasets) + 1, "SDF merge")
-    merged = sdf_merge([n.mesh for n in nights], fns, resolution=resolution, statistic=statistic)
+    use = [i for i, n in enumerate(nights) if not (exclude_low_observability and n.low_observability)]
+    use = use or list(range(len(nights)))
+    merged = sdf_merge([nights[i].mesh for i in use], [fns[i] for i in use], resolution=resolution,
+                       statistic=statistic)
     timings = {"nights": t1 - t0, "sdf_merge": time.perf_counter() - t1}
     res = MultiNightResult(merged, nights, unc, timings=timings, statistic=str(statistic), skipped=skipped,
-                           night_index=index, weight_fns=fns)
+                           night_index=index, weight_fns=fns, merged_nights=use)
     if truth is not None:
         res.merged_iou = metrics.iou(merged, truth)
         res.merged_hausdorff = metrics.hausdorff(merged, truth)

@@ -390,6 +390,11 @@ def section_f(geo, quick):
     table(["width m", "mean SNR", "points kept (mean)", "under SNR limit (mean)", "median IoU", "IQR",
            "min IoU", "max IoU", "no shape"], rows)
     m = np.array(med)
+    if pts and not quick:
+        from astropy.table import Table
+
+        from lcsim_core.io import write_table
+        write_table(Table(np.array(pts), names=["width_m", "mean_snr", "iou"]), OUT / "inversion_noise_boundary.csv")
     say(f"{len(t_inv)} inversions, {np.sum(t_inv):.0f} s ({np.median(t_inv):.1f} s median each).")
     cross = {lev: _crossing(m[:, 1], m[:, 2], lev) for lev in (0.8, 0.9, 0.93)}
     say("Median IoU against mean SNR (log-interpolated between widths): " + "; ".join(
@@ -407,6 +412,10 @@ def section_f(geo, quick):
         if cross[0.93]:
             ax.axvline(cross[0.93], color="r", ls=":", lw=0.8)
     ax.set_xscale("log")
+    from matplotlib.ticker import NullFormatter, ScalarFormatter
+    ax.set_xticks([1, 2, 3, 4, 5, 7, 10, 15, 20, 30, 50])
+    ax.xaxis.set_major_formatter(ScalarFormatter())
+    ax.xaxis.set_minor_formatter(NullFormatter())
     ax.set_xlabel("mean SNR of the measured points")
     ax.set_ylabel("IoU (equal volume, centred)")
     ax.set_title("cube inversions with CCD noise (Table 2.6 geometry, 10 per width)")
@@ -440,7 +449,7 @@ def section_g(quick):
         "inversion with 1,000 candidates (resample cap 1,000), 'auto' merge angle and closure. Weights: per-face "
         "uncertainty 2.133-2.139 with ERRATA 2.137, w = 1 - u (floor 1e-3), nearest reference face direction "
         "(ERRATA 2.140, cKDTree). Merge on a 64^3 grid; statistic per grid point: 'midmean' (the default: weighted "
-        "interquartile mean), 'mean' (Alg. 3 / 2.132 as printed), 'median'. IoU: exact booleans against the "
+        "interquartile mean) or 'mean' (Alg. 3 / 2.132 as printed). IoU: exact booleans against the "
         "true mesh, equal volume, centred.")
     say()
     kw = dict(n_candidates=1000, resample_budget=1000, observability_rank=False)
@@ -459,13 +468,22 @@ def section_g(quick):
         res = invert_nights(data, THESIS_BRDF(), truth=truth, resolution=64, **kw)
         rep = res.report()
         meshes = [n.mesh for n in res.nights]
+        use = res.merged_nights
         other = {}
-        for stat in ("mean", "median"):
-            other[stat] = metrics.iou(sdf_merge(meshes, res.weight_fns, resolution=64, statistic=stat), truth)
+        for stat in ("midmean", "mean"):
+            for sub, idx in (("all", range(len(meshes))), ("unflagged", use)):
+                if stat == "midmean" and sub == "unflagged":
+                    continue                  # the default: rep["merged_iou"]
+                m = sdf_merge([meshes[i] for i in idx], [res.weight_fns[i] for i in idx], resolution=64,
+                              statistic=stat)
+                other[stat, sub] = metrics.iou(m, truth)
         nights_iou = np.array(rep["night_iou"])
         rows.append([f"{name} x{n_nights}, {start[:10]}, seeds {seed0}-", note, f"{np.min(snrs):.0f}-{np.max(snrs):.0f}",
                      f"{nights_iou.min():.4f} / {np.median(nights_iou):.4f} / {nights_iou.max():.4f}",
-                     f"**{rep['merged_iou']:.4f}**", f"{other['mean']:.4f}", f"{other['median']:.4f}",
+                     f"{sum(n.low_observability for n in res.nights)}"
+                     + (" (all: merged anyway)" if "low_observability:all_nights" in res.flags else ""),
+                     f"**{rep['merged_iou']:.4f}**", f"{other['midmean', 'all']:.4f}",
+                     f"{other['mean', 'unflagged']:.4f}", f"{other['mean', 'all']:.4f}",
                      f"{rep['merged_hausdorff_rel']:.4f}", f"{rep['timings_s']['nights']:.1f}",
                      f"{rep['timings_s']['sdf_merge']:.1f}"])
         if name == "cylinder" and seed0 == 500:
@@ -477,13 +495,18 @@ def section_g(quick):
             one = metrics.iou(sdf_merge(meshes[:1], None, resolution=64), truth)
             say(f"Grid check: night 1 alone through the 64^3 SDF and marching cubes: IoU {one:.5f} against its "
                 f"own {nights_iou[0]:.5f} (the grid costs {abs(nights_iou[0] - one):.1e}).")
-            say(f"Median night IoU {rep['median_night_iou']:.4f}, merged (midmean) IoU {rep['merged_iou']:.4f} "
+            say(f"Median night IoU {rep['median_night_iou']:.4f}, merged (default) IoU {rep['merged_iou']:.4f} "
                 f"(Hausdorff {rep['merged_hausdorff_rel']:.4f} of the diameter). Time: nights' inversions "
                 f"{rep['timings_s']['nights']:.1f} s + SDF merge {rep['timings_s']['sdf_merge']:.1f} s (target <= 60 s "
                 f"for the merge).")
             say()
-    table(["case", "note", "mean SNR per night", "night IoU min / median / max", "merged midmean (default)",
-           "merged mean (Alg. 3)", "merged median", "Hausdorff (midmean)", "nights s", "merge s"], rows)
+    table(["case", "note", "mean SNR per night", "night IoU min / median / max", "nights flagged (left out of the default)",
+           "merged: midmean, unflagged (default)", "midmean, all nights", "mean, unflagged",
+           "mean, all nights (Alg. 3 as printed)", "Hausdorff (default)", "nights s", "merge s (default)"], rows)
+    say("Flagged: the night's own observability report says low observability (InversionResult.low_observability: "
+        "rank of G^T G, unlit candidate normals, rank-deficient merged EGI); such nights are inverted and reported "
+        "but left out of the default merge. No truth is used to choose nights or weights.")
+    say()
 
 
 def main(argv=None) -> int:
