@@ -77,10 +77,19 @@ def sphere_weights(ref_dirs, ref_weights, query_dirs) -> np.ndarray:
     return np.asarray(ref_weights, dtype=np.float64)[idx]
 
 
+def _planes(mesh: trimesh.Trimesh):
+    """The distinct face planes n·x = h of a convex mesh (its triangles share planes: 2-4 per face)."""
+    n = mesh.face_normals
+    h = np.einsum("ij,ij->i", n, mesh.triangles_center)
+    scale = max(float(np.abs(mesh.vertices).max()), 1e-300)
+    key = np.round(np.column_stack([n, h / scale]) * 1e9).astype(np.int64)
+    _, first = np.unique(key, axis=0, return_index=True)
+    return n[first], h[first]
+
+
 def _inside(mesh: trimesh.Trimesh, X: np.ndarray) -> np.ndarray:
     if mesh.is_convex:
-        n = mesh.face_normals
-        h = np.einsum("ij,ij->i", n, mesh.triangles_center)
+        n, h = _planes(mesh)
         out = np.zeros(len(X), dtype=bool)
         for s in range(0, len(X), 65536):
             out[s:s + 65536] = np.all(X[s:s + 65536] @ n.T <= h[None, :], axis=1)
@@ -96,8 +105,7 @@ def sdf_on_grid(mesh: trimesh.Trimesh, axes) -> np.ndarray:
     distance transform of the voxelised solid (about half a voxel)."""
     X = np.stack(np.meshgrid(*axes, indexing="ij"), -1).reshape(-1, 3)
     if mesh.is_convex:
-        n = mesh.face_normals
-        h = np.einsum("ij,ij->i", n, mesh.triangles_center)
+        n, h = _planes(mesh)
         out = np.empty(len(X))
         for s in range(0, len(X), 32768):
             out[s:s + 32768] = (X[s:s + 32768] @ n.T - h[None, :]).max(axis=1)
