@@ -453,11 +453,11 @@ def section_g(quick):
         "true mesh, equal volume, centred.")
     say()
     kw = dict(n_candidates=1000, resample_budget=1000, observability_rank=False)
-    cases = [("cylinder", 16, "2023-01-01T05:00:00", 500, "the issue's case (the merge rule was chosen on it)"),
-             ("cylinder", 16, "2023-01-01T05:00:00", 2000, "other noise draws, held out"),
-             ("gem", 8, "2023-01-01T05:00:00", 700, "seen while choosing the rule"),
-             ("cube", 8, "2023-02-15T05:00:00", 900, "seen while choosing the rule"),
-             ("icosahedron", 8, "2023-03-01T05:00:00", 1100, "held out (first merged after the rule was fixed)")]
+    cases = [("cylinder", 16, "2023-01-01T05:00:00", 500, "the issue's case (both rules were chosen on it)"),
+             ("cylinder", 16, "2023-01-01T05:00:00", 2000, "other noise draws: held out from both choices"),
+             ("gem", 8, "2023-01-01T05:00:00", 700, "seen while choosing the midmean"),
+             ("cube", 8, "2023-02-15T05:00:00", 900, "seen while choosing the midmean"),
+             ("icosahedron", 8, "2023-03-01T05:00:00", 1100, "held out for the midmean; seen when choosing to leave flagged nights out")]
     if quick:
         cases = [("cylinder", 3, "2023-01-01T05:00:00", 500, "quick")]
     rows = []
