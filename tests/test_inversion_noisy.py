@@ -8,7 +8,7 @@ from lcsim_core.brdf import reflectance_matrix
 from lcsim_core.inversion import metrics
 from lcsim_core.inversion.input import prepare
 from lcsim_core.inversion.noisy import face_uncertainty, invert_nights, sdf_merge, sphere_weights
-from lcsim_core.inversion.pipeline import THESIS_BRDF
+from lcsim_core.inversion.pipeline import THESIS_BRDF, invert
 from lcsim_core.models import load_model
 
 from tests.inversion_helpers import tumble_geometry
@@ -166,3 +166,40 @@ def test_nan_geometry_rows_are_dropped_and_counted():
     assert d.dropped == {"nan_geometry": 2} and len(d) == 58
     with pytest.raises(InputError, match="no usable points"):
         prepare(np.full((4, 3), np.nan), O[:4], ihat=np.ones(4))
+
+
+def test_reduced_noise_boundary_with_the_ccd_model():
+    """Reduced Fig 2.48 (the full one: tests/bench section F): cubes at GEO range through the project's
+    CCD model; the big cube inverts well, the small one (mean SNR near the limit) loses most of its
+    points to the SNR cut and comes out far worse."""
+    from lcsim_core import units
+    from lcsim_core.ccd import Telescope
+    from lcsim_core.observe import simulate_light_curve
+    from station_config import load_station
+
+    st = load_station("POGS")
+    tel = Telescope.from_station(st)
+    L, O = tumble_geometry(400, 27.0)
+    brdf = THESIS_BRDF()
+    cube = load_model("cube").mesh                     # 2 m
+    base = reflectance_matrix(cube.face_normals, L, O, brdf) @ cube.area_faces
+    rng_m = np.full(400, 3.6e7)
+    out = {}
+    for width in (0.03, 0.2):
+        ihat = base * (width / 2.0) ** 2
+        irr = units.irradiance_from_normalized(ihat, rng_m)
+        ious, snrs = [], []
+        for seed in range(2):
+            meas = simulate_light_curve(irr, tel, np.random.default_rng(seed), background_e_per_pix_s=50.0,
+                                        airmass=1.2, snr_limit=st.constraints.snr_limit)
+            d = prepare(L, O, irradiance=meas.irradiance_W_m2, range_m=rng_m, snr=meas.snr,
+                        snr_limit=st.constraints.snr_limit)
+            snrs.append(np.mean(meas.snr))
+            r = invert(d, brdf, truth=cube, n_candidates=400, resample_budget=400, merge_angle_rad=np.pi / 8,
+                       observability_rank=False)
+            ious.append(r.iou)
+        out[width] = (np.mean(snrs), np.median(ious), d.dropped.get("below_snr_limit", 0))
+    (snr_s, iou_s, low_s), (snr_b, iou_b, low_b) = out[0.03], out[0.2]
+    assert snr_b > 10 * snr_s                         # SNR grows about as width^2 here
+    assert low_s > 100 and low_b == 0                 # the small cube's faint points are cut
+    assert iou_b > 0.9 and iou_b > iou_s + 0.15, out
