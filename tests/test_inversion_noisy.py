@@ -8,7 +8,7 @@ from lcsim_core.brdf import reflectance_matrix
 from lcsim_core.inversion import metrics
 from lcsim_core.inversion.input import prepare
 from lcsim_core.inversion.noisy import face_uncertainty, invert_nights, sdf_merge, sphere_weights
-from lcsim_core.inversion.pipeline import THESIS_BRDF
+from lcsim_core.inversion.pipeline import THESIS_BRDF, invert
 from lcsim_core.models import load_model
 
 from tests.inversion_helpers import tumble_geometry
@@ -79,3 +79,127 @@ def test_multi_night_merge_is_better_than_the_median_night(rng):
     assert res.merged.is_watertight
     assert res.merged_iou > np.median(res.night_iou), res.report()
     assert len(res.uncertainties) == len(res.nights) == 4
+
+
+def test_weighted_trimmed_mean_against_numpy_and_scipy(rng):
+    from scipy.stats import trim_mean
+
+    from lcsim_core.inversion.noisy import weighted_trimmed_mean
+    v = rng.normal(size=(50, 8))
+    ones = np.ones_like(v)
+    w = rng.uniform(0.1, 2.0, v.shape)
+    assert np.allclose(weighted_trimmed_mean(v, w, 0.0), np.average(v, axis=1, weights=w))
+    # equal weights, 8 values: trimming 1/4 of the weight drops 2 values at each end
+    assert np.allclose(weighted_trimmed_mean(v, ones, 0.25), trim_mean(v, 0.25, axis=1))
+    v7 = v[:, :7]
+    assert np.allclose(weighted_trimmed_mean(v7, np.ones_like(v7), 0.5), np.median(v7, axis=1))
+    # a value carrying more than half the weight is the weighted median
+    w2 = ones.copy()
+    w2[:, 3] = 10.0
+    assert np.allclose(weighted_trimmed_mean(v, w2, 0.5), v[:, 3])
+    # scaling all weights changes nothing
+    assert np.allclose(weighted_trimmed_mean(v, w, 0.25), weighted_trimmed_mean(v, 7.0 * w, 0.25))
+
+
+def test_midmean_merge_rejects_an_outlier_shape_that_the_mean_keeps():
+    cube = trimesh.creation.box(extents=(2, 2, 2))
+    tall = trimesh.creation.box(extents=(2, 2, 3.2))          # one wrong candidate of five
+    shapes = [cube, cube, cube, cube, tall]
+    mid = sdf_merge(shapes, resolution=40)
+    mean = sdf_merge(shapes, resolution=40, statistic="mean")
+    # the SDF mean moves the +-z faces by 1/5 of 0.6 m; the midmean keeps the cube's
+    assert abs(mean.bounds[1, 2] - (1.0 + 0.6 / 5)) < 0.03
+    assert abs(mid.bounds[1, 2] - 1.0) < 0.03
+    assert metrics.iou(mid, cube) > 0.97 > metrics.iou(mean, cube) + 0.03
+    # two shapes: the midmean is the mean (each holds half the weight)
+    two_mid = sdf_merge([cube, tall], resolution=40)
+    two_mean = sdf_merge([cube, tall], resolution=40, statistic="mean")
+    assert abs(two_mid.volume - two_mean.volume) < 1e-9 * two_mean.volume
+
+
+def test_multi_night_degenerate_nights_are_skipped_or_errors(rng):
+    import pytest
+
+    from lcsim_core.errors import InputError
+    from lcsim_core.inversion.pipeline import LowObservabilityError
+    truth = load_model("cube").mesh
+    brdf = THESIS_BRDF()
+    L, O = tumble_geometry(200, 36.0)
+    good = prepare(L, O, ihat=reflectance_matrix(truth.face_normals, L, O, brdf) @ truth.area_faces)
+    zeros = prepare(L, O, ihat=np.zeros(200))
+    kw = dict(resolution=32, n_candidates=300, resample_budget=300, observability_rank=False)
+    res = invert_nights([zeros, good, good], brdf, truth=truth, **kw)
+    assert list(res.skipped) == [0] and "no signal" in res.skipped[0]
+    assert res.night_index == [1, 2] and "nights_without_shape:1" in res.flags
+    assert res.merged_iou > 0.95
+    # one geometry repeated all night: a rank-1 night gives a shape flagged low-observability;
+    # the merge keeps it flagged and the midmean keeps the other nights' shape
+    Lr, Or = L.copy(), O.copy()
+    Lr[:], Or[:] = L[0], O[0]
+    same = prepare(Lr, Or, ihat=np.full(200, 1.0))
+    res = invert_nights([good, same, good], brdf, truth=truth, **kw)
+    assert res.nights[1].low_observability and "low_observability:some_nights" in res.flags
+    assert res.report()["merged_nights"] == [0, 2] and res.merged_iou > 0.95
+    # merged all the same when asked: the flagged night's per-night-scaled weights let it spoil the shape
+    res_all = invert_nights([good, same, good], brdf, truth=truth, exclude_low_observability=False, **kw)
+    assert res_all.report()["merged_nights"] == [0, 1, 2] and res_all.merged_iou < res.merged_iou
+    only = invert_nights([same], brdf, **kw)
+    assert "low_observability:all_nights" in only.flags
+    with pytest.raises(LowObservabilityError, match="no night gave a shape"):
+        invert_nights([zeros, zeros], brdf, **kw)
+    with pytest.raises(InputError):
+        invert_nights([], brdf, **kw)
+    with pytest.raises(InputError, match="merge statistic"):
+        invert_nights([good], brdf, statistic="mode", **kw)
+    with pytest.raises(ValueError, match="> 0"):
+        sdf_merge([truth, truth], [lambda X: np.full(len(X), np.nan), None], resolution=24)
+
+
+def test_nan_geometry_rows_are_dropped_and_counted():
+    import pytest
+
+    from lcsim_core.errors import InputError
+    L, O = tumble_geometry(60, 36.0)
+    L[5] = np.nan
+    O[7, 1] = np.inf
+    d = prepare(L, O, ihat=np.ones(60))
+    assert d.dropped == {"nan_geometry": 2} and len(d) == 58
+    with pytest.raises(InputError, match="no usable points"):
+        prepare(np.full((4, 3), np.nan), O[:4], ihat=np.ones(4))
+
+
+def test_reduced_noise_boundary_with_the_ccd_model():
+    """Reduced Fig 2.48 (the full one: tests/bench section F): cubes at GEO range through the project's
+    CCD model; the big cube inverts well, the small one (mean SNR near the limit) loses most of its
+    points to the SNR cut and comes out far worse."""
+    from lcsim_core import units
+    from lcsim_core.ccd import Telescope
+    from lcsim_core.observe import simulate_light_curve
+    from station_config import load_station
+
+    st = load_station("POGS")
+    tel = Telescope.from_station(st)
+    L, O = tumble_geometry(400, 27.0)
+    brdf = THESIS_BRDF()
+    cube = load_model("cube").mesh                     # 2 m
+    base = reflectance_matrix(cube.face_normals, L, O, brdf) @ cube.area_faces
+    rng_m = np.full(400, 3.6e7)
+    out = {}
+    for width in (0.03, 0.2):
+        ihat = base * (width / 2.0) ** 2
+        irr = units.irradiance_from_normalized(ihat, rng_m)
+        ious, snrs = [], []
+        for seed in range(2):
+            meas = simulate_light_curve(irr, tel, np.random.default_rng(seed), background_e_per_pix_s=50.0,
+                                        airmass=1.2, snr_limit=st.constraints.snr_limit)
+            d = prepare(L, O, irradiance=meas.irradiance_W_m2, range_m=rng_m, snr=meas.snr,
+                        snr_limit=st.constraints.snr_limit)
+            snrs.append(np.mean(meas.snr))
+            r = invert(d, brdf, truth=cube, n_candidates=400, resample_budget=400, merge_angle_rad=np.pi / 8,
+                       observability_rank=False)
+            ious.append(r.iou)
+        out[width] = (np.mean(snrs), np.median(ious), d.dropped.get("below_snr_limit", 0))
+    (snr_s, iou_s, low_s), (snr_b, iou_b, low_b) = out[0.03], out[0.2]
+    assert snr_b > 10 * snr_s                         # SNR grows about as width^2 here
+    assert low_s > 100 and low_b == 0                 # the small cube's faint points are cut
+    assert iou_b > 0.9 and iou_b > iou_s + 0.15, out
