@@ -132,6 +132,8 @@ class LightCurveResult:
     method: str | None = None
     #: what :func:`fidelity_irradiance` decided per step and why (None for a plain call)
     decisions: dict | None = None
+    #: why this engine was used (engine="auto" says what it chose and on what grounds)
+    reason: str | None = None
 
 
 # --------------------------------------------------------------------------- inputs
@@ -1049,10 +1051,13 @@ def normalized_irradiance(shape, sun_body, obs_body, engine: str = "auto", resol
                           samples: int | None = None, method: str | None = None) -> LightCurveResult:
     """Normalized irradiance Î (m²) per time step: the one entry point.
 
-    ``engine``: "auto" (convex facet sum for a convex object, else shadowed),
+    ``engine``: "auto" (convex facet sum for a convex object, the clip engine for an
+    assembly of convex parts, else shadowed; ``reason`` of the result says which and why),
     "convex" (facet sum, ignoring shadows even for a concave object: an
     approximation; reported with expected_rel_error NaN unless the object's convexity
-    is already known) or "shadowed". Only "auto" runs the convexity test (once per
+    is already known), "shadowed" (raster) or "clip" (exact polygon clipping of shadows and
+    occlusion, :mod:`lcsim_core.clip`; its error estimate is a round-off bound; it takes no
+    ``method`` or ``samples``, and ``resolution`` does not apply to it). Only "auto" runs the convexity test (once per
     Shape, :attr:`lcsim_core.shape.Shape.is_convex`).
     ``method`` (shadowed engine, default :data:`DEFAULT_METHOD`): "facet" (exact float64
     facet terms times per-face visible-and-lit fractions, with a per-step error estimate;
@@ -1063,20 +1068,38 @@ def normalized_irradiance(shape, sun_body, obs_body, engine: str = "auto", resol
     rotations an :class:`Assembly` computes from its parts' motion. ``shadows``
     (shadowed engine): None = only if the object can shadow itself.
     """
-    if engine not in ("auto", "convex", "shadowed"):
-        raise InputError(f"engine {engine!r}; expected 'auto', 'convex' or 'shadowed'", field="engine")
+    if engine not in ("auto", "convex", "shadowed", "clip"):
+        raise InputError(f"engine {engine!r}; expected 'auto', 'convex', 'shadowed' or 'clip'", field="engine")
     if method not in (None, "facet", "pixel"):
         raise InputError(f"method {method!r}; expected 'facet' or 'pixel'", field="method")
     res = DEFAULT_RESOLUTION if resolution is None else _check_resolution(resolution)
     if samples is not None:
         _check_samples(samples)
+    if engine == "clip" and (method is not None or samples is not None):
+        raise InputError("method and samples apply to the shadowed engine; the clip engine takes neither",
+                         field="method" if method is not None else "samples")
     if engine == "convex" or (engine == "auto" and shape.is_convex):
         t0 = time.perf_counter()
         ihat = convex_irradiance(shape, sun_body, obs_body, part_rotations)
         known = _known_convexity(shape)
         return LightCurveResult(ihat, "convex", None, 0.0 if known else float("nan"),
                                 timings={"total": time.perf_counter() - t0},
-                                error_estimate=np.zeros(len(ihat)) if known else None)
+                                error_estimate=np.zeros(len(ihat)) if known else None,
+                                reason="convex object: no face can shadow another" if engine == "auto"
+                                else "asked for")
+    auto_clip = engine == "auto" and method is None and samples is None and _auto_clip(shape)
+    if engine == "clip" or auto_clip:
+        from lcsim_core.clip import clip_render
+        t0 = time.perf_counter()
+        out = clip_render(shape, sun_body, obs_body, part_rotations, shadows=shadows is not False)
+        ihat, err = out.Ihat, out.error_estimate
+        exp = float(np.max(err / np.maximum(ihat, 0.1 * np.median(ihat) + 1e-300))) if len(ihat) else 0.0
+        timings = dict(out.timings)
+        timings["total"] = time.perf_counter() - t0
+        why = ("assembly of convex parts: exact polygon clipping of the shadows parts cast on each other "
+               "(faster and exact; tests/bench/bench_clip.py)") if auto_clip else "asked for"
+        return LightCurveResult(ihat, "clip", None, exp, shadows is not False, timings, err, "clip",
+                                reason=why)
     if method is None:
         method = DEFAULT_METHOD if samples is None and _context().version_code >= 430 else "pixel"
     if method == "facet" and samples is not None:
@@ -1094,7 +1117,18 @@ def normalized_irradiance(shape, sun_body, obs_body, engine: str = "auto", resol
         exp = float(np.max(err / np.maximum(ihat, 0.1 * np.median(ihat) + 1e-300))) if len(ihat) else 0.0
     else:
         err, exp = None, expected_error(res, smp)
-    return LightCurveResult(ihat, "shadowed", res, exp, renderer.shadows, timings, err, method)
+    return LightCurveResult(ihat, "shadowed", res, exp, renderer.shadows, timings, err, method,
+                            reason="asked for" if engine == "shadowed" else
+                            "concave object: raster shadows (the clip engine is slower on concave meshes; "
+                            "tests/bench/results/render_clip.md)")
+
+
+def _auto_clip(obj) -> bool:
+    """engine="auto" takes the clip engine for an assembly of several closed convex parts (the
+    night's box-wing): parts shadow only each other, few faces, exact and faster than rasterising."""
+    if not isinstance(obj, Assembly) or obj.n_parts < 2:
+        return False
+    return all(p.shape.is_closed and p.shape.is_convex for p in obj.parts)
 
 
 def _known_convexity(obj) -> bool:

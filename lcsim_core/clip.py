@@ -1,0 +1,589 @@
+"""The ``clip`` light curve engine: exact shadows and occlusion by polygon clipping.
+
+With a constant BRDF per face and a distant Sun and observer (orthographic views), the
+normalized irradiance is Î_j = Σ_i a_i G_ij f_ij, G_ij the exact float64 facet term of the
+convex engine (thesis 2.35) and f_ij the fraction of face i that is both lit (a ray from the
+point towards L escapes) and visible (a ray towards O escapes). Unlike the raster methods
+of :mod:`lcsim_core.render`, f_ij is computed exactly:
+
+- a point p of face f (plane n_f·x = d_f, facing L and O) is in shadow iff p + tL hits an
+  occluding triangle g for some t > 0. Clip g to the open half-space in front of f's plane
+  (n_f·x > d_f; a triangle clipped by a plane is a convex polygon of at most 4 vertices) and
+  project it along L onto the plane (x - ((n_f·x - d_f) / (n_f·L)) L): that is g's shadow on
+  f, a convex polygon in a 2-D basis of f's plane. The same along O gives what g hides.
+- the lit-and-visible part of f is f minus the union of all those polygons; its area is
+  found with shapely 2 (GEOS): vectorised polygon construction, intersection with the face,
+  union per face and area. Everything else (posing, broad phase, clipping, projection) is
+  vectorised numpy over (step, face, occluder) triples.
+- occluders: for a closed mesh a ray leaving a surface point that hits the mesh enters and
+  then leaves the solid, so only the faces turned towards L (N·L > 0, where the ray leaves)
+  need be tried for the Sun, and those turned towards O for the observer. An open surface
+  is two-sided (each face reflects from the side facing the observer, as in the shadowed
+  engine and :func:`lcsim_core.render.exact_facet_sum`) and every face occludes.
+- broad phase: a triple survives only if g has a vertex strictly in front of f's plane
+  and the orthographic projections of f and g perpendicular to the ray overlap with
+  positive area (a separating-axis test on the two projected triangles, exact up to a
+  1e-12 R tolerance: touching edges do not count). Candidate pairs come from a static
+  pair list for small meshes and from a KD-tree (scipy cKDTree) on the projected face
+  centres for large ones. A face with no candidate is fully lit and visible and costs
+  nothing beyond the exact facet sum.
+- assemblies whose parts are all convex (the night's box-wing): a part cannot shadow
+  itself, so only other parts' faces are tried, and a per-step part-level test (bounding
+  spheres: projected overlap along L or O, occluder not wholly behind) leaves the steps
+  where no part can reach another as the plain facet sum, without any clipping.
+
+Î is formed as the exact unshadowed sum (:func:`lcsim_core.render.convex_irradiance`, or
+:func:`lcsim_core.render.exact_facet_sum` for two-sided open surfaces) minus the deficit
+Σ a_i G_ij (1 - f_ij) of the faces with a candidate, so on a convex shape the result *is*
+the convex engine's.
+
+Error: round-off only. GEOS overlays are computed in float64 with robust predicates; the
+vertices it creates carry relative errors of a few 1e-16 of the polygon coordinates, and
+the projected coordinates grow as 1/(n_f·L) on grazing faces while G_ij shrinks as n_f·L,
+so the error of a_i G_ij f_ij stays at the 1e-13 level of a_i G_ij. The engine reports
+:data:`CLIP_ROUNDOFF` (1e-9, a wide margin) times the terms of the partly covered faces as
+its per-step error estimate. Checked against the Embree ray cast in tests/test_clip.py and
+tests/bench/bench_clip.py (there the differences fall with the reference's sample level,
+as they must if the engine is exact).
+
+Why hand-written: no library computes polygonal shadow and occlusion fractions for light
+curves (ray casters such as Embree sample them, which is what the reference does); the
+polygon algebra itself is left to shapely/GEOS and the neighbour search to scipy.
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from lcsim_core.errors import InputError
+from lcsim_core.shape import Assembly, Shape
+
+__all__ = ["clip_irradiance", "clip_render", "ClipOutput", "CLIP_ROUNDOFF"]
+
+#: relative round-off bound of the clip engine on a partly covered face's term a_i G_ij
+#: (float64 clipping and areas; the unions add their snapping bound, see :func:`clip_render`)
+CLIP_ROUNDOFF = 1e-12
+#: below this many faces the broad phase tries every static pair (vectorised over steps);
+#: above, a KD-tree of projected face centres per step
+_DENSE_MAX_PAIRS = 40_000
+#: about this many (step, pair) elements per vectorised block
+_BLOCK = 400_000
+_DEBUG = None   # a list: _block appends its locals (tests and debugging)
+#: grid of the snap-rounded unions, relative to the receiver face's size
+_GRID = 1e-12
+
+
+@dataclass
+class ClipOutput:
+    """What :func:`clip_render` returns: Î (n,) m², the per-step round-off bound (n,) m²,
+    and counts and timings of the work done."""
+
+    Ihat: np.ndarray
+    error_estimate: np.ndarray
+    stats: dict = field(default_factory=dict)
+    timings: dict = field(default_factory=dict)
+
+
+# --------------------------------------------------------------------------- static data
+
+
+class _Static:
+    """Per-object data reused across calls (faces, radii, parts, pair lists)."""
+
+    def __init__(self, obj):
+        if isinstance(obj, Assembly):
+            self.shape = obj.merged
+            self.face_part = obj.face_part
+            self.pivots = obj.pivots
+            self.n_parts = obj.n_parts
+            parts_convex = [p.shape.is_convex for p in obj.parts]
+        elif isinstance(obj, Shape):
+            self.shape = obj
+            self.face_part = np.zeros(obj.n_faces, dtype=np.int64)
+            self.pivots = np.zeros((1, 3))
+            self.n_parts = 1
+            # known convex: nothing can shadow anything (the test is not run here)
+            parts_convex = [bool(obj.__dict__.get("is_convex", False))]
+        else:
+            raise InputError(f"expected a Shape or Assembly, got {type(obj).__name__}", field="shape")
+        s = self.shape
+        self.obj = obj
+        self.m = s.n_faces
+        self.two_sided = not s.is_closed
+        #: convex parts cannot shadow themselves (closed meshes only: an open part is two-sided)
+        self.part_convex = np.array(parts_convex, dtype=bool) & (not self.two_sided)
+        self.tri = np.ascontiguousarray(s.vertices[s.faces], dtype=np.float64)      # (m,3,3)
+        self.normals = np.asarray(s.normals, dtype=np.float64)
+        self.areas = np.asarray(s.areas, dtype=np.float64)
+        cen = self.tri.mean(axis=1)
+        self.face_radius = np.linalg.norm(self.tri - cen[:, None, :], axis=2).max(axis=1)
+        self.radius = float(np.max(np.linalg.norm(self.tri.reshape(-1, 3), axis=1), initial=0.0)) + \
+            float(np.linalg.norm(self.pivots, axis=1).max())
+        self.radius = max(self.radius, 1e-300)
+        # part bounding spheres about the part's vertex bounding-box centre (reference pose)
+        self.part_centre = np.zeros((self.n_parts, 3))
+        self.part_radius = np.zeros(self.n_parts)
+        for p in range(self.n_parts):
+            v = self.tri[self.face_part == p].reshape(-1, 3)
+            if len(v):
+                c = 0.5 * (v.min(axis=0) + v.max(axis=0))
+                self.part_centre[p] = c
+                self.part_radius[p] = np.linalg.norm(v - c, axis=1).max()
+        # faces that may shadow others: a face f of a convex part is never shadowed by its own part
+        self.pairs = None
+        fp = self.face_part
+        if self.m * self.m <= 4 * _DENSE_MAX_PAIRS:
+            f, g = np.nonzero(np.ones((self.m, self.m), dtype=bool))
+            keep = f != g
+            same = fp[f] == fp[g]
+            keep &= ~(same & self.part_convex[fp[f]])
+            if keep.sum() <= _DENSE_MAX_PAIRS:
+                self.pairs = (f[keep].astype(np.int64), g[keep].astype(np.int64))
+        #: True when no face can be shadowed or hidden at all (known-convex single shape)
+        self.trivial = self.n_parts == 1 and bool(self.part_convex[0])
+
+
+_CACHE: dict = {}
+
+
+def _static(obj) -> _Static:
+    hit = _CACHE.get(id(obj))
+    if hit is None or hit.obj is not obj or hit.trivial != _Static_trivial(obj):
+        if len(_CACHE) >= 8:
+            _CACHE.pop(next(iter(_CACHE)))
+        hit = _CACHE[id(obj)] = _Static(obj)
+    return hit
+
+
+def _Static_trivial(obj) -> bool:
+    return isinstance(obj, Shape) and bool(obj.__dict__.get("is_convex", False)) and obj.is_closed
+
+
+# --------------------------------------------------------------------------- geometry helpers
+
+
+def _basis(D: np.ndarray):
+    """Orthonormal (e1, e2) perpendicular to the unit rows of D (k,3)."""
+    a = np.where((np.abs(D[:, 0]) < 0.9)[:, None], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0])
+    e1 = np.cross(a, D)
+    e1 /= np.linalg.norm(e1, axis=1)[:, None]
+    return e1, np.cross(D, e1)
+
+
+def _sat_overlap(A: np.ndarray, B: np.ndarray, tol: float) -> np.ndarray:
+    """(k,) True where the 2-D triangles A, B (k,3,2) overlap with positive area (separating
+    axis theorem: no edge normal of either triangle separates them by more than -tol)."""
+    ok = np.ones(len(A), dtype=bool)
+    for T in (A, B):
+        for e in range(3):
+            d = T[:, (e + 1) % 3] - T[:, e]
+            ax = np.stack([-d[:, 1], d[:, 0]], axis=1)
+            ax /= np.maximum(np.linalg.norm(ax, axis=1), 1e-300)[:, None]
+            pa = np.einsum("kvi,ki->kv", A, ax)
+            pb = np.einsum("kvi,ki->kv", B, ax)
+            ok &= (np.minimum(pa.max(axis=1), pb.max(axis=1)) - np.maximum(pa.min(axis=1), pb.min(axis=1))) > tol
+    return ok
+
+
+def _clip_project(V, s, D, nD, o, u, w):
+    """Clip triangles V (k,3,3) to s > 0 (s (k,3) signed distances from the receiver plane),
+    project along D (k,3) onto the plane (nD = n_f·D > 0) and express in the receiver's 2-D
+    basis (origin o, axes u, w). Returns (coords (k,6,2), valid (k,6)) in ring order."""
+    k = len(V)
+    pts = np.zeros((k, 6, 3))
+    sv = np.zeros((k, 6))
+    valid = np.zeros((k, 6), dtype=bool)
+    inside = s > 0.0
+    for e in range(3):
+        a, b = V[:, e], V[:, (e + 1) % 3]
+        sa, sb = s[:, e], s[:, (e + 1) % 3]
+        pts[:, 2 * e] = a
+        sv[:, 2 * e] = sa
+        valid[:, 2 * e] = inside[:, e]
+        cross = inside[:, e] != inside[:, (e + 1) % 3]
+        den = np.where(cross, sa - sb, 1.0)
+        lam = np.where(cross, sa / den, 0.0)
+        pts[:, 2 * e + 1] = a + lam[:, None] * (b - a)          # on the plane: s = 0 exactly
+        valid[:, 2 * e + 1] = cross
+    t = sv / nD[:, None]
+    proj = pts - t[..., None] * D[:, None, :] - o[:, None, :]
+    xy = np.stack([np.einsum("kvi,ki->kv", proj, u), np.einsum("kvi,ki->kv", proj, w)], axis=-1)
+    return xy, valid
+
+
+def _pair_g(st: _Static, j, i, L, O, rot) -> np.ndarray:
+    """a_i G_ij (float64) for pairs (step j, face i): the facet term of the convex engine
+    with the part posed and, for two-sided surfaces, the side facing the observer."""
+    from lcsim_core.render import _brdf_g_pairs
+    s = st.shape
+    Lj, Oj = L[j], O[j]
+    if rot is not None:
+        R = rot[st.face_part[i], j]
+        Lj = np.einsum("pji,pj->pi", R, Lj)
+        Oj = np.einsum("pji,pj->pi", R, Oj)
+    N = st.normals[i]
+    no = np.einsum("pi,pi->p", N, Oj)
+    if st.two_sided:
+        N = N * np.where(no < 0.0, -1.0, 1.0)[:, None]
+        no = np.abs(no)
+    nl = np.einsum("pi,pi->p", N, Lj)
+    lo = np.einsum("pi,pi->p", Lj, Oj)
+    out = np.zeros(len(i))
+    mi = s.material_index[i]
+    for k in np.unique(mi):
+        sel = np.flatnonzero(mi == k)
+        out[sel] = _brdf_g_pairs(s.materials[k].brdf, N[sel], Lj[sel], Oj[sel], nl[sel].copy(),
+                                 no[sel].copy(), lo[sel].copy())
+    return out * st.areas[i]
+
+
+# --------------------------------------------------------------------------- engine
+
+
+def _inputs(obj, sun_body, obs_body, part_rotations):
+    from lcsim_core.render import _dirs
+    L = _dirs(sun_body, "sun_body")
+    O = _dirs(obs_body, "obs_body")
+    if L.shape != O.shape:
+        raise InputError(f"sun_body {L.shape} and obs_body {O.shape} differ", field="obs_body")
+    if isinstance(obj, Shape):
+        if part_rotations is not None:
+            raise InputError("part_rotations given for a single Shape", field="part_rotations")
+        rot = None
+    elif isinstance(obj, Assembly):
+        rot = obj.rotations(L) if part_rotations is None else np.asarray(part_rotations, dtype=np.float64)
+        if rot.shape != (obj.n_parts, len(L), 3, 3):
+            raise InputError(f"part_rotations shape {rot.shape}, expected {(obj.n_parts, len(L), 3, 3)}",
+                             field="part_rotations")
+        if not np.all(np.isfinite(rot)):
+            raise InputError("part_rotations must be finite", field="part_rotations")
+    else:
+        raise InputError(f"expected a Shape or Assembly, got {type(obj).__name__}", field="shape")
+    return L, O, rot
+
+
+def clip_irradiance(obj, sun_body, obs_body, part_rotations=None) -> np.ndarray:
+    """Î (n,) m² with exact shadows and occlusion (see the module docstring).
+
+    ``obj`` a :class:`~lcsim_core.shape.Shape` or :class:`~lcsim_core.shape.Assembly`;
+    ``sun_body``, ``obs_body`` (n,3) body-frame unit vectors object->Sun and object->observer;
+    ``part_rotations`` (P,n,3,3) overrides the rotations an Assembly computes from its parts'
+    motion (as in :func:`lcsim_core.render.normalized_irradiance`).
+    """
+    return clip_render(obj, sun_body, obs_body, part_rotations).Ihat
+
+
+def clip_render(obj, sun_body, obs_body, part_rotations=None, shadows: bool = True) -> ClipOutput:
+    """:func:`clip_irradiance` with its round-off bound per step, counts and timings.
+
+    ``shadows=False`` leaves out the Sun's shadows (only what hides faces from the observer
+    is clipped), as the shadowed engine's ``shadows=False``.
+
+    Error bound per step (``error_estimate``, m²): Σ over the faces with a candidate
+    occluder of a_i G_ij (:data:`CLIP_ROUNDOFF` + s_ij), s_ij the bound of the
+    snap-rounded union (grid size times the perimeter of the face's pieces over its area).
+    """
+    from lcsim_core.render import convex_irradiance, exact_facet_sum
+    t0 = time.perf_counter()
+    L, O, rot = _inputs(obj, sun_body, obs_body, part_rotations)
+    st = _static(obj)
+    n = len(L)
+    rot_all = rot
+    if rot is not None and np.all(rot == np.eye(3)):
+        rot = None                       # every part at its reference pose: static geometry
+    timings = {"base": 0.0, "broad": 0.0, "clip": 0.0, "polygons": 0.0}
+    stats = {"steps": n, "steps_clipped": 0, "triples": 0, "faces_covered": 0}
+    if st.two_sided:
+        rr = np.broadcast_to(np.eye(3), (1, n, 3, 3)) if rot_all is None else rot_all
+        base = exact_facet_sum(obj, L, O, rr)
+    else:
+        base = convex_irradiance(obj, L, O, rot_all)
+    timings["base"] = time.perf_counter() - t0
+    err = np.zeros(n)
+    if st.trivial or n == 0 or st.m == 0:
+        timings["total"] = time.perf_counter() - t0
+        return ClipOutput(base, err, stats, timings)
+    deficit = np.zeros(n)
+    steps = np.arange(n)
+    if st.n_parts > 1 and st.part_convex.all():
+        t1 = time.perf_counter()
+        steps = np.flatnonzero(_part_phase(st, L, O, rot, shadows).any(axis=(1, 2)))
+        timings["broad"] += time.perf_counter() - t1
+    per = max(1, _BLOCK // max(1, len(st.pairs[0]) if st.pairs is not None else st.m * 8))
+    for s0 in range(0, len(steps), per):
+        jj = steps[s0:s0 + per]
+        d, e, cnt = _block(st, L, O, rot, jj, timings, bool(shadows))
+        deficit[jj] += d
+        err[jj] += e
+        stats["triples"] += cnt[0]
+        stats["faces_covered"] += cnt[1]
+        stats["steps_clipped"] += cnt[2]
+    out = base - deficit
+    # the deficit cannot exceed the sum; clamp round-off below zero
+    out = np.maximum(out, 0.0)
+    timings["total"] = time.perf_counter() - t0
+    return ClipOutput(out, err, stats, timings)
+
+
+def _part_phase(st: _Static, L, O, rot, shadows=True) -> np.ndarray:
+    """(n, P, P) bool: part b may shadow or hide part a at step j (bounding spheres)."""
+    n, P = len(L), st.n_parts
+    c = st.part_centre[None, :, :] - st.pivots[None, :, :]
+    if rot is None:
+        cen = np.broadcast_to(st.part_centre, (n, P, 3))
+    else:
+        cen = st.pivots[None] + np.einsum("pnab,npb->npa", rot, np.broadcast_to(c, (n, P, 3)))
+    rad = st.part_radius
+    out = np.zeros((n, P, P), dtype=bool)
+    for D in ((L, O) if shadows else (O,)):
+        d = cen[:, None, :, :] - cen[:, :, None, :]              # (n, a, b, 3): b - a
+        along = np.einsum("nabi,ni->nab", d, D)
+        perp = np.linalg.norm(d - along[..., None] * D[:, None, None, :], axis=-1)
+        rs = rad[:, None] + rad[None, :]
+        out |= (perp < rs) & (along > -rs)
+    out &= ~np.eye(P, dtype=bool)[None]
+    return out
+
+
+def _pose(st: _Static, rot, jj):
+    """Posed triangles (c,m,3,3) and normals (c,m,3) for steps jj (broadcast views when static)."""
+    c = len(jj)
+    if rot is None:
+        return np.broadcast_to(st.tri, (c,) + st.tri.shape), np.broadcast_to(st.normals, (c,) + st.normals.shape)
+    R = np.moveaxis(rot[:, jj], 0, 1)[:, st.face_part]           # (c,m,3,3)
+    piv = st.pivots[st.face_part]                                  # (m,3)
+    tri = piv[None, :, None, :] + np.einsum("cmab,mvb->cmva", R, st.tri - piv[:, None, :])
+    nrm = np.einsum("cmab,mb->cma", R, st.normals)
+    return tri, nrm
+
+
+def _candidates(st: _Static, jj, tri, nrm, D, recv, occ, part_ok):
+    """(step-in-block, f, g) candidate triples for ray direction D (n,3)."""
+    c, m = len(jj), st.m
+    if st.pairs is not None:
+        pf, pg = st.pairs
+        ok = recv[:, pf] & occ[:, pg]
+        if part_ok is not None:
+            ok &= part_ok[:, st.face_part[pf], st.face_part[pg]]
+        k, p = np.nonzero(ok)
+        return k, pf[p], pg[p]
+    from scipy.spatial import cKDTree
+    Dj = D[jj]
+    e1, e2 = _basis(Dj)
+    cen = tri.mean(axis=2)                                         # (c,m,3)
+    ks, fs, gs = [], [], []
+    rmax = float(st.face_radius.max())
+    for k in range(c):
+        fr = np.flatnonzero(recv[k])
+        go = np.flatnonzero(occ[k])
+        if len(fr) == 0 or len(go) == 0:
+            continue
+        xy = np.stack([cen[k] @ e1[k], cen[k] @ e2[k]], axis=1)
+        tr = cKDTree(xy[fr])
+        to = cKDTree(xy[go])
+        sd = tr.sparse_distance_matrix(to, 2.0 * rmax, output_type="ndarray")
+        if len(sd) == 0:
+            continue
+        f, g = fr[sd["i"]], go[sd["j"]]
+        keep = (f != g) & (sd["v"] < st.face_radius[f] + st.face_radius[g])
+        if part_ok is not None:
+            keep &= part_ok[k, st.face_part[f], st.face_part[g]]
+        else:
+            same = st.face_part[f] == st.face_part[g]
+            keep &= ~(same & st.part_convex[st.face_part[f]])
+        ks.append(np.full(keep.sum(), k))
+        fs.append(f[keep])
+        gs.append(g[keep])
+    if not ks:
+        z = np.zeros(0, dtype=np.int64)
+        return z, z, z
+    return np.concatenate(ks), np.concatenate(fs), np.concatenate(gs)
+
+
+def _block(st: _Static, L, O, rot, jj, timings, shadows=True):
+    """Deficit (c,), error bound (c,) and counts for the steps jj."""
+    import shapely
+    t1 = time.perf_counter()
+    c = len(jj)
+    tri, nrm = _pose(st, rot, jj)
+    Lj, Oj = L[jj], O[jj]
+    nl = np.einsum("cmi,ci->cm", nrm, Lj)
+    no = np.einsum("cmi,ci->cm", nrm, Oj)
+    flip = np.where(no < 0.0, -1.0, 1.0) if st.two_sided else None
+    if st.two_sided:
+        recv = (nl * flip > 0.0) & (no != 0.0)
+        occ_l = occ_o = np.ones_like(recv)
+    else:
+        recv = (nl > 0.0) & (no > 0.0)
+        occ_l, occ_o = nl > 0.0, no > 0.0
+    part_ok = None
+    if st.n_parts > 1 and st.part_convex.all():
+        part_ok = _part_phase(st, Lj, Oj, None if rot is None else rot[:, jj], shadows)
+    eps = 1e-12 * st.radius
+    K, F, Gf, DIR = [], [], [], []
+    for d_id, (D, occ) in enumerate(((L, occ_l), (O, occ_o))):
+        if d_id == 0 and not shadows:
+            continue
+        k, f, g = _candidates(st, jj, tri, nrm, D, recv, occ, part_ok)
+        if len(k) == 0:
+            continue
+        # depth: g must reach in front of f's plane
+        n_f = nrm[k, f] if flip is None else nrm[k, f] * flip[k, f][:, None]
+        v0 = tri[k, f, 0]
+        Vg = tri[k, g]
+        s = np.einsum("kvi,ki->kv", Vg - v0[:, None, :], n_f)
+        keep = s.max(axis=1) > eps
+        k, f, g, s, Vg = k[keep], f[keep], g[keep], s[keep], Vg[keep]
+        if len(k) == 0:
+            continue
+        # overlap of the projections perpendicular to the ray (separating axes)
+        e1, e2 = _basis(D[jj][k])
+        Vf = tri[k, f]
+        A = np.stack([np.einsum("kvi,ki->kv", Vf, e1), np.einsum("kvi,ki->kv", Vf, e2)], axis=-1)
+        B = np.stack([np.einsum("kvi,ki->kv", Vg, e1), np.einsum("kvi,ki->kv", Vg, e2)], axis=-1)
+        keep = _sat_overlap(A, B, eps)
+        K.append(k[keep])
+        F.append(f[keep])
+        Gf.append(g[keep])
+        DIR.append(np.full(keep.sum(), d_id))
+    timings["broad"] += time.perf_counter() - t1
+    deficit, err = np.zeros(c), np.zeros(c)
+    if not K or sum(len(x) for x in K) == 0:
+        return deficit, err, (0, 0, 0)
+    t2 = time.perf_counter()
+    k, f, g, dr = (np.concatenate(x) for x in (K, F, Gf, DIR))
+    n_f = nrm[k, f] if flip is None else nrm[k, f] * flip[k, f][:, None]
+    Vf = tri[k, f]
+    o = Vf[:, 0]
+    u = Vf[:, 1] - o
+    u /= np.linalg.norm(u, axis=1)[:, None]
+    w = np.cross(n_f, u)
+    Vg = tri[k, g]
+    s = np.einsum("kvi,ki->kv", Vg - o[:, None, :], n_f)
+    D = np.where((dr == 0)[:, None], Lj[k], Oj[k])
+    nD = np.einsum("ki,ki->k", n_f, D)
+    xy, valid = _clip_project(Vg, s, D, nD, o, u, w)
+    # compact the valid vertices to the front of each ring (their order is the ring's)
+    cnt = valid.sum(axis=1)
+    order = np.argsort(~valid, axis=1, kind="stable")
+    xs = np.take_along_axis(xy, order[..., None], axis=1)[:, :4]
+    # the receiver triangle in the same 2-D basis (counter-clockwise unless the normal was flipped)
+    rf = Vf - o[:, None, :]
+    rxy = np.stack([np.einsum("kvi,ki->kv", rf, u), np.einsum("kvi,ki->kv", rf, w)], axis=-1)
+    # clip each (convex) shadow polygon to the (convex) receiver triangle in numpy
+    pc, pn = _clip_convex(xs, cnt, rxy)
+    piece = np.abs(_shoelace(pc, pn))
+    tri_area = np.abs(_shoelace(rxy, np.full(len(rxy), 3)))
+    keep = (pn >= 3) & (piece > 1e-15 * tri_area)
+    d_tri = rxy
+    k, f, pc, pn, piece, tri_area, d_tri = (x[keep] for x in (k, f, pc, pn, piece, tri_area, d_tri))
+    timings["clip"] += time.perf_counter() - t2
+    if len(k) == 0:
+        return deficit, err, (0, 0, 0)
+    t3 = time.perf_counter()
+    # groups: one per (step, receiver face); sorted so each group is contiguous
+    key = k.astype(np.int64) * st.m + f
+    srt = np.argsort(key, kind="stable")
+    k, f, pc, pn, piece, tri_area, key, d_tri = (x[srt] for x in (k, f, pc, pn, piece, tri_area, key, d_tri))
+    gkey, first, grp, counts = np.unique(key, return_index=True, return_inverse=True, return_counts=True)
+    area = np.zeros(len(gkey))
+    snap_err = np.zeros(len(gkey))
+    np.maximum.at(area, grp, piece)
+    full = area >= (1.0 - 1e-12) * tri_area[first]                 # one piece covers the whole face
+    multi = np.flatnonzero((counts > 1) & ~full)
+    if len(multi):
+        msel = np.isin(grp, multi)
+        sel = np.arange(pc.shape[1])[None, :] < pn[msel][:, None]
+        ring = np.repeat(np.arange(msel.sum()), pn[msel])
+        polys = shapely.polygons(shapely.linearrings(pc[msel][sel], indices=ring))
+        bad = ~shapely.is_valid(polys)              # slivers with repeated or collinear vertices
+        if bad.any():
+            polys[bad] = shapely.make_valid(polys[bad])
+        remap = np.full(len(gkey), -1)
+        remap[multi] = np.arange(len(multi))
+        coll = shapely.geometrycollections(polys, indices=remap[grp[msel]])
+        # snap-rounded union (GEOS OverlayNG on a grid of 1e-12 of the face size): the plain
+        # float overlay can return a wrong union of near-degenerate slivers without an error
+        h = np.abs(d_tri[first[multi]]).max(axis=(1, 2))
+        grid = _GRID * h
+        area[multi] = shapely.area(_union_each(coll, grid))
+        # snapping moves every vertex by at most grid / sqrt(2): area change <= grid x perimeter
+        perim = np.zeros(len(gkey))
+        np.add.at(perim, grp[msel], _perimeter(pc[msel], pn[msel]))
+        snap_err[multi] = grid[:] * perim[multi] / np.maximum(tri_area[first[multi]], 1e-300)
+    frac_cov = np.clip(area / np.maximum(tri_area[first], 1e-300), 0.0, 1.0)
+    frac_cov[full] = 1.0
+    gk, gf = gkey // st.m, gkey % st.m
+    aG = _pair_g(st, jj[gk], gf, L, O, rot)
+    np.add.at(deficit, gk, aG * frac_cov)
+    np.add.at(err, gk, (CLIP_ROUNDOFF + snap_err) * aG)
+    timings["polygons"] += time.perf_counter() - t3
+    return deficit, err, (len(k), len(gkey), len(np.unique(gk)))
+
+
+def _shoelace(P, cnt):
+    """Signed area of the rings P (k,S,2) with cnt (k,) leading valid vertices."""
+    S = P.shape[1]
+    idx = np.arange(S)[None, :]
+    succ = np.where(idx >= cnt[:, None] - 1, 0, idx + 1)
+    succ = np.where(idx < cnt[:, None], succ, idx)                 # padding pairs with itself: 0
+    Q = np.take_along_axis(P, succ[..., None], axis=1)
+    return 0.5 * np.sum(P[..., 0] * Q[..., 1] - Q[..., 0] * P[..., 1], axis=1)
+
+
+def _clip_convex(P, cnt, T):
+    """Clip convex rings P (k,S,2) (cnt valid leading vertices) to the triangles T (k,3,2)
+    (Sutherland-Hodgman, vectorised): returns (rings (k,S',2), counts (k,))."""
+    orient = np.sign(_shoelace(T, np.full(len(T), 3)))
+    for e in range(3):
+        a, b = T[:, e], T[:, (e + 1) % 3]
+        d = b - a
+        nrm = orient[:, None] * np.stack([-d[:, 1], d[:, 0]], axis=1)   # inward normal
+        S = P.shape[1]
+        idx = np.arange(S)[None, :]
+        live = idx < cnt[:, None]
+        dist = np.einsum("ksi,ki->ks", P - a[:, None, :], nrm)
+        inside = (dist >= 0.0) & live
+        succ = np.where(idx >= cnt[:, None] - 1, 0, idx + 1)
+        succ = np.where(live, succ, idx)
+        Pn = np.take_along_axis(P, succ[..., None], axis=1)
+        dn = np.take_along_axis(dist, succ, axis=1)
+        inn = np.take_along_axis(inside, succ, axis=1)
+        cross = live & (inside != inn)
+        den = np.where(cross, dist - dn, 1.0)
+        lam = np.where(cross, dist / den, 0.0)
+        X = P + lam[..., None] * (Pn - P)
+        out = np.empty((len(P), 2 * S, 2))
+        out[:, 0::2] = P
+        out[:, 1::2] = X
+        ok = np.empty((len(P), 2 * S), dtype=bool)
+        ok[:, 0::2] = inside
+        ok[:, 1::2] = cross
+        cnt = ok.sum(axis=1)
+        order = np.argsort(~ok, axis=1, kind="stable")
+        width = max(int(cnt.max(initial=0)), 1)
+        P = np.take_along_axis(out, order[:, :width, None], axis=1)
+    return P, cnt
+
+
+def _union_each(collections, grid):
+    """Element-wise snap-rounded union of an array of geometry collections (GEOS unary union
+    with a grid size per element; shapely's ufunc behind :func:`shapely.union_all`)."""
+    import shapely
+    lib = getattr(shapely, "lib", None)
+    if lib is not None and hasattr(lib, "unary_union_prec"):
+        return lib.unary_union_prec(collections, grid)
+    return np.array([shapely.union_all(shapely.get_parts(c), grid_size=float(g))
+                     for c, g in zip(collections, grid)], dtype=object)
+
+
+def _perimeter(P, cnt):
+    """Perimeter of the rings P (k,S,2) with cnt (k,) leading valid vertices."""
+    S = P.shape[1]
+    idx = np.arange(S)[None, :]
+    succ = np.where(idx >= cnt[:, None] - 1, 0, idx + 1)
+    succ = np.where(idx < cnt[:, None], succ, idx)
+    Q = np.take_along_axis(P, succ[..., None], axis=1)
+    return np.linalg.norm(Q - P, axis=-1).sum(axis=1)
