@@ -176,13 +176,16 @@ def _sat_overlap(A: np.ndarray, B: np.ndarray, tol: float) -> np.ndarray:
     """(k,) True where the 2-D triangles A, B (k,3,2) overlap with positive area (separating
     axis theorem: no edge normal of either triangle separates them by more than -tol)."""
     ok = np.ones(len(A), dtype=bool)
-    for T in (A, B):
+    Ax, Ay, Bx, By = A[..., 0], A[..., 1], B[..., 0], B[..., 1]
+    for Tx, Ty in ((Ax, Ay), (Bx, By)):
         for e in range(3):
-            d = T[:, (e + 1) % 3] - T[:, e]
-            ax = np.stack([-d[:, 1], d[:, 0]], axis=1)
-            ax /= np.maximum(np.linalg.norm(ax, axis=1), 1e-300)[:, None]
-            pa = np.einsum("kvi,ki->kv", A, ax)
-            pb = np.einsum("kvi,ki->kv", B, ax)
+            dx = Tx[:, (e + 1) % 3] - Tx[:, e]
+            dy = Ty[:, (e + 1) % 3] - Ty[:, e]
+            nn = np.sqrt(dx * dx + dy * dy)
+            nn[nn == 0.0] = 1.0
+            ax, ay = (-dy / nn)[:, None], (dx / nn)[:, None]
+            pa = Ax * ax + Ay * ay
+            pb = Bx * ax + By * ay
             ok &= (np.minimum(pa.max(axis=1), pb.max(axis=1)) - np.maximum(pa.min(axis=1), pb.min(axis=1))) > tol
     return ok
 
@@ -294,7 +297,8 @@ def clip_render(obj, sun_body, obs_body, part_rotations=None, shadows: bool = Tr
     if rot is not None and np.all(rot == np.eye(3)):
         rot = None                       # every part at its reference pose: static geometry
     timings = {"base": 0.0, "broad": 0.0, "clip": 0.0, "polygons": 0.0}
-    stats = {"steps": n, "steps_clipped": 0, "triples": 0, "faces_covered": 0}
+    stats = {"steps": n, "steps_clipped": 0, "triples": 0, "faces_covered": 0, "unions_numpy": 0,
+             "unions_geos": 0}
     if st.two_sided:
         rr = np.broadcast_to(np.eye(3), (1, n, 3, 3)) if rot_all is None else rot_all
         base = exact_facet_sum(obj, L, O, rr)
@@ -320,6 +324,9 @@ def clip_render(obj, sun_body, obs_body, part_rotations=None, shadows: bool = Tr
         stats["triples"] += cnt[0]
         stats["faces_covered"] += cnt[1]
         stats["steps_clipped"] += cnt[2]
+        if len(cnt) > 3:
+            stats["unions_numpy"] += cnt[3]
+            stats["unions_geos"] += cnt[4]
     out = base - deficit
     # the deficit cannot exceed the sum; clamp round-off below zero
     out = np.maximum(out, 0.0)
@@ -359,9 +366,9 @@ def _pose(st: _Static, rot, jj):
     return tri, nrm
 
 
-def _candidates(st: _Static, jj, tri, nrm, D, recv, occ, part_ok):
-    """(step-in-block, f, g) candidate triples for ray direction D (n,3)."""
-    c, m = len(jj), st.m
+def _candidates(st: _Static, jj, C2, recv, occ, part_ok):
+    """(step-in-block, f, g) candidate triples from the projected face centres C2 (c,m,2)."""
+    c = len(jj)
     if st.pairs is not None:
         pf, pg = st.pairs
         ok = recv[:, pf] & occ[:, pg]
@@ -370,9 +377,6 @@ def _candidates(st: _Static, jj, tri, nrm, D, recv, occ, part_ok):
         k, p = np.nonzero(ok)
         return k, pf[p], pg[p]
     from scipy.spatial import cKDTree
-    Dj = D[jj]
-    e1, e2 = _basis(Dj)
-    cen = tri.mean(axis=2)                                         # (c,m,3)
     ks, fs, gs = [], [], []
     rmax = float(st.face_radius.max())
     for k in range(c):
@@ -380,7 +384,7 @@ def _candidates(st: _Static, jj, tri, nrm, D, recv, occ, part_ok):
         go = np.flatnonzero(occ[k])
         if len(fr) == 0 or len(go) == 0:
             continue
-        xy = np.stack([cen[k] @ e1[k], cen[k] @ e2[k]], axis=1)
+        xy = C2[k]
         tr = cKDTree(xy[fr])
         to = cKDTree(xy[go])
         sd = tr.sparse_distance_matrix(to, 2.0 * rmax, output_type="ndarray")
@@ -426,23 +430,29 @@ def _block(st: _Static, L, O, rot, jj, timings, shadows=True):
     for d_id, (D, occ) in enumerate(((L, occ_l), (O, occ_o))):
         if d_id == 0 and not shadows:
             continue
-        k, f, g = _candidates(st, jj, tri, nrm, D, recv, occ, part_ok)
+        # every face projected perpendicular to the ray, per step: (c,m,3,2), centres (c,m,2)
+        e1, e2 = _basis(D[jj])
+        P2 = np.stack([np.einsum("cmvi,ci->cmv", tri, e1), np.einsum("cmvi,ci->cmv", tri, e2)], axis=-1)
+        C2 = P2.mean(axis=2)
+        k, f, g = _candidates(st, jj, C2, recv, occ, part_ok)
         if len(k) == 0:
             continue
+        # bounding circles of the projections (radius about the centroid, unchanged by rotation)
+        dc = C2[k, f] - C2[k, g]
+        rs = st.face_radius[f] + st.face_radius[g]
+        keep = np.einsum("ki,ki->k", dc, dc) < rs * rs
+        k, f, g = k[keep], f[keep], g[keep]
         # depth: g must reach in front of f's plane
         n_f = nrm[k, f] if flip is None else nrm[k, f] * flip[k, f][:, None]
         v0 = tri[k, f, 0]
         Vg = tri[k, g]
         s = np.einsum("kvi,ki->kv", Vg - v0[:, None, :], n_f)
         keep = s.max(axis=1) > eps
-        k, f, g, s, Vg = k[keep], f[keep], g[keep], s[keep], Vg[keep]
+        k, f, g = k[keep], f[keep], g[keep]
         if len(k) == 0:
             continue
         # overlap of the projections perpendicular to the ray (separating axes)
-        e1, e2 = _basis(D[jj][k])
-        Vf = tri[k, f]
-        A = np.stack([np.einsum("kvi,ki->kv", Vf, e1), np.einsum("kvi,ki->kv", Vf, e2)], axis=-1)
-        B = np.stack([np.einsum("kvi,ki->kv", Vg, e1), np.einsum("kvi,ki->kv", Vg, e2)], axis=-1)
+        A, B = P2[k, f], P2[k, g]
         keep = _sat_overlap(A, B, eps)
         K.append(k[keep])
         F.append(f[keep])
@@ -478,7 +488,7 @@ def _block(st: _Static, L, O, rot, jj, timings, shadows=True):
     tri_area = np.abs(_shoelace(rxy, np.full(len(rxy), 3)))
     keep = (pn >= 3) & (piece > 1e-15 * tri_area)
     d_tri = rxy
-    k, f, pc, pn, piece, tri_area, d_tri = (x[keep] for x in (k, f, pc, pn, piece, tri_area, d_tri))
+    k, f, pc, pn, piece, tri_area, d_tri, dr = (x[keep] for x in (k, f, pc, pn, piece, tri_area, d_tri, dr))
     timings["clip"] += time.perf_counter() - t2
     if len(k) == 0:
         return deficit, err, (0, 0, 0)
@@ -486,14 +496,25 @@ def _block(st: _Static, L, O, rot, jj, timings, shadows=True):
     # groups: one per (step, receiver face); sorted so each group is contiguous
     key = k.astype(np.int64) * st.m + f
     srt = np.argsort(key, kind="stable")
-    k, f, pc, pn, piece, tri_area, key, d_tri = (x[srt] for x in (k, f, pc, pn, piece, tri_area, key, d_tri))
+    k, f, pc, pn, piece, tri_area, key, d_tri, dr = (x[srt] for x in (k, f, pc, pn, piece, tri_area, key, d_tri,
+                                                                     dr))
     gkey, first, grp, counts = np.unique(key, return_index=True, return_inverse=True, return_counts=True)
     area = np.zeros(len(gkey))
     snap_err = np.zeros(len(gkey))
+    stats_ie = [0, 0]
     np.maximum.at(area, grp, piece)
     full = area >= (1.0 - 1e-12) * tri_area[first]                 # one piece covers the whole face
     multi = np.flatnonzero((counts > 1) & ~full)
     if len(multi):
+        # inclusion-exclusion in numpy where it is exact: if the Sun pieces of a face are
+        # pairwise disjoint and so are its observer pieces, |union| = sum of the pieces minus
+        # the sum of the Sun-observer pairwise intersections (convex: clipped in numpy)
+        ok_g, area_g = _union_by_pairs(grp, multi, pc, pn, piece, dr, tri_area[first], len(gkey))
+        area[multi[ok_g]] = area_g[ok_g]
+        stats_ie[0] += int(ok_g.sum())
+        multi = multi[~ok_g]
+    if len(multi):
+        stats_ie[1] += len(multi)
         msel = np.isin(grp, multi)
         sel = np.arange(pc.shape[1])[None, :] < pn[msel][:, None]
         ring = np.repeat(np.arange(msel.sum()), pn[msel])
@@ -513,6 +534,8 @@ def _block(st: _Static, L, O, rot, jj, timings, shadows=True):
         perim = np.zeros(len(gkey))
         np.add.at(perim, grp[msel], _perimeter(pc[msel], pn[msel]))
         snap_err[multi] = grid[:] * perim[multi] / np.maximum(tri_area[first[multi]], 1e-300)
+    if _DEBUG is not None:
+        _DEBUG.append(dict(locals()))
     frac_cov = np.clip(area / np.maximum(tri_area[first], 1e-300), 0.0, 1.0)
     frac_cov[full] = 1.0
     gk, gf = gkey // st.m, gkey % st.m
@@ -520,7 +543,52 @@ def _block(st: _Static, L, O, rot, jj, timings, shadows=True):
     np.add.at(deficit, gk, aG * frac_cov)
     np.add.at(err, gk, (CLIP_ROUNDOFF + snap_err) * aG)
     timings["polygons"] += time.perf_counter() - t3
-    return deficit, err, (len(k), len(gkey), len(np.unique(gk)))
+    return deficit, err, (len(k), len(gkey), len(np.unique(gk)), stats_ie[0], stats_ie[1])
+
+
+def _pairs_within(grp, sel_groups, n_groups):
+    """(i, j) index pairs i < j of the pieces (sorted by group) in the same group, for the
+    groups ``sel_groups``."""
+    want = np.zeros(n_groups, dtype=bool)
+    want[sel_groups] = True
+    idx = np.flatnonzero(want[grp])
+    g = grp[idx]
+    start = np.searchsorted(g, g, side="left")
+    end = np.searchsorted(g, g, side="right")
+    del start
+    npart = end - (np.arange(len(idx)) + 1)                        # partners after i in its group
+    i = np.repeat(np.arange(len(idx)), npart)
+    off = np.arange(len(i)) - np.repeat(np.cumsum(npart) - npart, npart)
+    j = i + 1 + off
+    return idx[i], idx[j]
+
+
+def _union_by_pairs(grp, groups, pc, pn, piece, dr, face_area, n_groups):
+    """Union area of the pieces of each group in ``groups`` by inclusion-exclusion over pairs,
+    exact when the pieces of each family (Sun, observer) are pairwise disjoint.
+    Returns (ok (len(groups),) bool, area (len(groups),))."""
+    i, j = _pairs_within(grp, groups, n_groups)
+    ov = np.zeros(len(i))
+    # bounding boxes first: most pairs of a face's pieces do not even touch
+    live = np.arange(pc.shape[1])[None, :] < pn[:, None]
+    lo = np.where(live[..., None], pc, np.inf).min(axis=1)
+    hi = np.where(live[..., None], pc, -np.inf).max(axis=1)
+    tol_len = 1e-12 * np.sqrt(face_area[grp[i]])
+    near = np.all(np.minimum(hi[i], hi[j]) - np.maximum(lo[i], lo[j]) > tol_len[:, None], axis=1)
+    if near.any():
+        ii, jj = i[near], j[near]
+        w = int(max(pn[ii].max(), pn[jj].max()))
+        P, cnt = _clip_convex(pc[ii, :w], pn[ii], pc[jj, :w], pn[jj])
+        ov[near] = np.abs(_shoelace(P, cnt))
+    same = dr[i] == dr[j]
+    tol = 1e-12 * face_area[grp[i]]
+    bad = np.zeros(n_groups, dtype=bool)
+    bad[grp[i[same & (ov > tol)]]] = True
+    tot = np.zeros(n_groups)
+    np.add.at(tot, grp, piece)
+    cross = np.zeros(n_groups)
+    np.add.at(cross, grp[i[~same]], ov[~same])
+    return ~bad[groups], (tot - cross)[groups]
 
 
 def _shoelace(P, cnt):
@@ -533,14 +601,20 @@ def _shoelace(P, cnt):
     return 0.5 * np.sum(P[..., 0] * Q[..., 1] - Q[..., 0] * P[..., 1], axis=1)
 
 
-def _clip_convex(P, cnt, T):
-    """Clip convex rings P (k,S,2) (cnt valid leading vertices) to the triangles T (k,3,2)
-    (Sutherland-Hodgman, vectorised): returns (rings (k,S',2), counts (k,))."""
-    orient = np.sign(_shoelace(T, np.full(len(T), 3)))
-    for e in range(3):
-        a, b = T[:, e], T[:, (e + 1) % 3]
+def _clip_convex(P, cnt, T, tcnt=None):
+    """Clip convex rings P (k,S,2) (cnt valid leading vertices) to the convex rings T (k,S2,2)
+    (tcnt leading vertices; all 3 when omitted: triangles) (Sutherland-Hodgman, vectorised):
+    returns (rings (k,S',2), counts (k,))."""
+    if tcnt is None:
+        tcnt = np.full(len(T), T.shape[1])
+    orient = np.sign(_shoelace(T, tcnt))
+    for e in range(T.shape[1]):
+        act = e < tcnt
+        nxt = np.where(e + 1 >= tcnt, 0, e + 1)
+        a, b = T[:, e], T[np.arange(len(T)), nxt]
         d = b - a
         nrm = orient[:, None] * np.stack([-d[:, 1], d[:, 0]], axis=1)   # inward normal
+        nrm[~act] = 0.0                                                 # no edge: all inside
         S = P.shape[1]
         idx = np.arange(S)[None, :]
         live = idx < cnt[:, None]

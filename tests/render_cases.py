@@ -148,12 +148,16 @@ def _centroids(level):
     return np.column_stack([1.0 - uv.sum(axis=1), uv])
 
 
-def ray_reference(obj, L, O, part_rotations=None):
+def ray_reference(obj, L, O, part_rotations=None, levels=(2, 4, 5)):
     """(Î (n,), uncertainty (n,)) m² by adaptive Embree ray casting (see the module docstring).
 
     Open surfaces are two-sided (each face reflects from the side facing the observer),
-    as the shadowed engine treats them.
+    as the shadowed engine treats them. ``levels`` = (detect, coarse, fine): every lit and
+    facing face is sampled at 4**detect points; a face whose samples disagree is resampled at
+    4**coarse and 4**fine points, the fine fractions are used and |fine - coarse| is the
+    stated uncertainty (the default is the bench's (2, 4, 5); the clip engine's checks raise it).
     """
+    lv_detect, lv_coarse, lv_fine = levels
     from lcsim_core.render import _ray_intersector
     if isinstance(obj, Assembly):
         shape, fp, piv = obj.merged, obj.face_part, obj.pivots
@@ -166,7 +170,7 @@ def ray_reference(obj, L, O, part_rotations=None):
     tri0 = shape.vertices[shape.faces]
     radius = float(np.linalg.norm(tri0.reshape(-1, 3), axis=1).max()) + float(np.linalg.norm(piv, axis=1).max())
     eps = 1e-6 * radius
-    b_lo, b4, b5 = _centroids(2), _centroids(4), _centroids(5)
+    b_lo, b4, b5 = _centroids(lv_detect), _centroids(lv_coarse), _centroids(lv_fine)
     static = rot.shape[0] == 1 and np.allclose(rot[0], np.eye(3))
     inter = _ray_intersector(shape.mesh) if static else None
     out, unc = np.zeros(len(L)), np.zeros(len(L))
