@@ -118,6 +118,7 @@ class _Static:
         self.normals = np.asarray(s.normals, dtype=np.float64)
         self.areas = np.asarray(s.areas, dtype=np.float64)
         cen = self.tri.mean(axis=1)
+        self.plane_d = np.einsum("mi,mi->m", self.normals, self.tri[:, 0])
         self.face_radius = np.linalg.norm(self.tri - cen[:, None, :], axis=2).max(axis=1)
         self.radius = float(np.max(np.linalg.norm(self.tri.reshape(-1, 3), axis=1), initial=0.0)) + \
             float(np.linalg.norm(self.pivots, axis=1).max())
@@ -443,10 +444,15 @@ def _block(st: _Static, L, O, rot, jj, timings, shadows=True):
         keep = np.einsum("ki,ki->k", dc, dc) < rs * rs
         k, f, g = k[keep], f[keep], g[keep]
         # depth: g must reach in front of f's plane
-        n_f = nrm[k, f] if flip is None else nrm[k, f] * flip[k, f][:, None]
-        v0 = tri[k, f, 0]
-        Vg = tri[k, g]
-        s = np.einsum("kvi,ki->kv", Vg - v0[:, None, :], n_f)
+        if rot is None:              # static geometry: plane offsets once per face
+            n_f = st.normals[f] if flip is None else st.normals[f] * flip[k, f][:, None]
+            d_f = st.plane_d[f] if flip is None else st.plane_d[f] * flip[k, f]
+            Vg = st.tri[g]
+        else:
+            n_f = nrm[k, f] if flip is None else nrm[k, f] * flip[k, f][:, None]
+            d_f = np.einsum("ki,ki->k", tri[k, f, 0], n_f)
+            Vg = tri[k, g]
+        s = np.einsum("kvi,ki->kv", Vg, n_f) - d_f[:, None]
         keep = s.max(axis=1) > eps
         k, f, g = k[keep], f[keep], g[keep]
         if len(k) == 0:
