@@ -118,6 +118,7 @@ class _Static:
         self.normals = np.asarray(s.normals, dtype=np.float64)
         self.areas = np.asarray(s.areas, dtype=np.float64)
         cen = self.tri.mean(axis=1)
+        self.centroid = cen
         self.plane_d = np.einsum("mi,mi->m", self.normals, self.tri[:, 0])
         self.face_radius = np.linalg.norm(self.tri - cen[:, None, :], axis=2).max(axis=1)
         self.radius = float(np.max(np.linalg.norm(self.tri.reshape(-1, 3), axis=1), initial=0.0)) + \
@@ -427,14 +428,18 @@ def _block(st: _Static, L, O, rot, jj, timings, shadows=True):
     if st.n_parts > 1 and st.part_convex.all():
         part_ok = _part_phase(st, Lj, Oj, None if rot is None else rot[:, jj], shadows)
     eps = 1e-12 * st.radius
+    cen3 = None
     K, F, Gf, DIR = [], [], [], []
     for d_id, (D, occ) in enumerate(((L, occ_l), (O, occ_o))):
         if d_id == 0 and not shadows:
             continue
         # every face projected perpendicular to the ray, per step: (c,m,3,2), centres (c,m,2)
         e1, e2 = _basis(D[jj])
+        if rot is not None and cen3 is None:
+            cen3 = tri.mean(axis=2)
         P2 = np.stack([np.einsum("cmvi,ci->cmv", tri, e1), np.einsum("cmvi,ci->cmv", tri, e2)], axis=-1)
         C2 = P2.mean(axis=2)
+        lo2, hi2 = P2.min(axis=2), P2.max(axis=2)
         k, f, g = _candidates(st, jj, C2, recv, occ, part_ok)
         if len(k) == 0:
             continue
@@ -442,6 +447,17 @@ def _block(st: _Static, L, O, rot, jj, timings, shadows=True):
         dc = C2[k, f] - C2[k, g]
         rs = st.face_radius[f] + st.face_radius[g]
         keep = np.einsum("ki,ki->k", dc, dc) < rs * rs
+        k, f, g = k[keep], f[keep], g[keep]
+        # cheap depth tests on the bounding spheres first: g not wholly behind f along the
+        # ray, and g's sphere reaching in front of f's plane
+        cg = cen3[k, g] if rot is not None else st.centroid[g]
+        cf = cen3[k, f] if rot is not None else st.centroid[f]
+        rs = st.face_radius[f] + st.face_radius[g]
+        keep = np.einsum("ki,ki->k", cg - cf, D[jj][k]) > -rs
+        nf0 = (nrm[k, f] if rot is not None else st.normals[f])
+        if flip is not None:
+            nf0 = nf0 * flip[k, f][:, None]
+        keep &= np.einsum("ki,ki->k", cg - cf, nf0) > -st.face_radius[g]
         k, f, g = k[keep], f[keep], g[keep]
         # depth: g must reach in front of f's plane
         if rot is None:              # static geometry: plane offsets once per face
@@ -457,7 +473,9 @@ def _block(st: _Static, L, O, rot, jj, timings, shadows=True):
         k, f, g = k[keep], f[keep], g[keep]
         if len(k) == 0:
             continue
-        # overlap of the projections perpendicular to the ray (separating axes)
+        # overlap of the projections perpendicular to the ray: boxes, then separating axes
+        keep = np.all(np.minimum(hi2[k, f], hi2[k, g]) - np.maximum(lo2[k, f], lo2[k, g]) > eps, axis=1)
+        k, f, g = k[keep], f[keep], g[keep]
         A, B = P2[k, f], P2[k, g]
         keep = _sat_overlap(A, B, eps)
         K.append(k[keep])

@@ -1,0 +1,275 @@
+"""The clip engine (exact polygon shadows, lcsim_core.clip) against the raster methods and the ray cast.
+
+1. Accuracy and speed on the concave set of tests/render_cases.py (10 shapes) and the night's
+   box-wing (Sun-tracking wings), random geometries including grazing and high phase angles
+   (rc.random_geometries): the issue's metric |Î - Î_ref| / max(Î_ref, 0.1 median Î_ref)
+   (max and mean per shape and pooled) and the plain relative error |Î - Î_ref| / Î_ref
+   (over geometries with Î_ref > 1 % of the shape's median), for the clip engine, the raster
+   ``pixel`` method (128², 4x MSAA, today's shadowed default) and the ``facet`` method (128²),
+   against the adaptive Embree ray cast (levels raised above the older bench's: see
+   ``REF_LEVELS``) whose own uncertainty (|fine - coarse| of its partly covered faces) is
+   reported; steps per second of every method and of the ray cast in the same run; a plot of
+   run time per step against error.
+2. Steps/s of the clip engine against the raster methods on a ~1k-face (open_box) and a
+   ~15k-face (gear) concave model, and on the default night's geometries (``lcsim night
+   --date 2026-12-14 --seed 7``: captured from a run of the night planner, box-wing).
+
+Per-shape geometry counts are set by the clip engine's cost on that shape (``N_GEOM``;
+``--scale`` multiplies them). The 2 cores are shared: compare ratios within the run.
+Writes tests/bench/results/render_clip.md and render_clip.png.
+Run: ``python tests/bench/bench_clip.py [--scale 1.0]``.
+"""
+from __future__ import annotations
+
+import argparse
+import platform
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+HERE = Path(__file__).resolve().parent
+sys.path.insert(0, str(HERE.parent.parent))
+sys.path.insert(0, str(HERE.parent))
+
+from lcsim_core import clip, models, render  # noqa: E402
+from lcsim_core.io import atomic_path, save_figure  # noqa: E402
+from lcsim_core.shape import Assembly  # noqa: E402
+
+import render_cases as rc  # noqa: E402
+
+RESULTS = HERE / "results"
+#: geometries per shape (the clip engine runs 0.1-15 steps/s on the big concave meshes)
+N_GEOM = {"box_wing": 1000, "wall_on_plate": 100, "open_box": 100, "cup": 30, "hollow_sphere": 60,
+          "plate_stack": 80, "cross": 100, "open_sheet": 100, "sat_panels": 20, "gear": 8, "torus": 80}
+#: (detect, coarse, fine) sample levels of the reference: 4**level points per face
+REF_LEVELS = {"box_wing": (5, 6, 7)}
+REF_DEFAULT = (3, 5, 6)
+
+
+def _faces(obj):
+    return obj.merged.n_faces if isinstance(obj, Assembly) else obj.n_faces
+
+
+def _timed(fn, *a, **k):
+    t = time.perf_counter()
+    out = fn(*a, **k)
+    return out, time.perf_counter() - t
+
+
+def _methods(obj, L, O):
+    """{method: (Î, seconds)} for clip, pixel and facet on the same geometries."""
+    out = {}
+    clip.clip_render(obj, L[:1], O[:1])                              # warm caches
+    res, t = _timed(clip.clip_render, obj, L, O)
+    out["clip"] = (res.Ihat, t, res.error_estimate)
+    for method in ("pixel", "facet"):
+        render.normalized_irradiance(obj, L[:1], O[:1], engine="shadowed", method=method)
+        r, t = _timed(render.normalized_irradiance, obj, L, O, engine="shadowed", method=method)
+        out[method] = (r.Ihat, t, r.error_estimate)
+    return out
+
+
+def bench_accuracy(rng, scale, only=None):
+    cases = {"box_wing": models.box_wing(tracking="sun")}
+    cases.update(rc.build_cases())
+    if only:
+        cases = {k: v for k, v in cases.items() if k in only}
+    rows, pooled = [], {m: [] for m in ("clip", "pixel", "facet")}
+    pooled_plain = {m: [] for m in pooled}
+    pooled_unc, plot = [], {m: [] for m in pooled}
+    totals = {m: [0, 0.0] for m in list(pooled) + ["ray"]}
+    for name, obj in cases.items():
+        n = max(4, int(round(N_GEOM[name] * scale)))
+        L, O = rc.random_geometries(rng, n)
+        lv = REF_LEVELS.get(name, REF_DEFAULT)
+        (ref, unc), t_ref = _timed(rc.ray_reference, obj, L, O, levels=lv)
+        meth = _methods(obj, L, O)
+        scale_ref = np.maximum(ref, 0.1 * np.median(ref))
+        bright = ref > 0.01 * np.median(ref)
+        u = unc / scale_ref
+        pooled_unc.append(u)
+        totals["ray"][0] += n
+        totals["ray"][1] += t_ref
+        row = {"shape": name, "faces": _faces(obj), "n": n, "levels": lv, "unc_max": u.max(), "unc_mean": u.mean(),
+               "ray_sps": n / t_ref}
+        for m, (ihat, t, est) in meth.items():
+            e = np.abs(ihat - ref) / scale_ref
+            plain = np.abs(ihat - ref)[bright] / ref[bright]
+            pooled[m].append(e)
+            pooled_plain[m].append(plain)
+            totals[m][0] += n
+            totals[m][1] += t
+            row[m] = (e.max(), e.mean(), plain.max() if plain.size else np.nan,
+                      plain.mean() if plain.size else np.nan, n / t)
+            plot[m].append((t / n, e.mean(), name))
+            if m == "clip":
+                row["clip_within_unc"] = float(np.mean(np.abs(ihat - ref) <= unc + 1e-9 * scale_ref))
+                row["clip_est_max"] = float(np.max(est / scale_ref))
+        rows.append(row)
+        print(f"{name:14s} n={n:5d} faces={row['faces']:6d} ref unc max {u.max():.1e} | " +
+              " | ".join(f"{m} max {row[m][0]:.2e} mean {row[m][1]:.2e} {row[m][4]:.0f}/s" for m in pooled) +
+              f" | ray {row['ray_sps']:.1f}/s", flush=True)
+    pool = {m: np.concatenate(pooled[m]) for m in pooled}
+    pool_plain = {m: np.concatenate(pooled_plain[m]) for m in pooled}
+    pu = np.concatenate(pooled_unc)
+    return rows, pool, pool_plain, pu, totals, plot
+
+
+def _plot(plot, path):
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    fig, ax = plt.subplots(figsize=(7.5, 5))
+    for m, mk in (("clip", "o"), ("pixel", "s"), ("facet", "^")):
+        t = np.array([p[0] for p in plot[m]]) * 1e3
+        e = np.maximum(np.array([p[1] for p in plot[m]]), 1e-9)
+        ax.scatter(t, e, marker=mk, label=m)
+        for tt, ee, nm in zip(t, e, [p[2] for p in plot[m]]):
+            if m == "clip":
+                ax.annotate(nm, (tt, ee), fontsize=6, xytext=(3, 3), textcoords="offset points")
+    ax.set_xscale("log")
+    ax.set_yscale("log")
+    ax.set_xlabel("run time per step, ms (2 shared cores, llvmpipe for the raster methods)")
+    ax.set_ylabel("mean |Î - Î_ref| / max(Î_ref, 0.1 median)")
+    ax.set_title("clip (exact) vs raster methods, per shape; error floor = ray-cast reference")
+    ax.axhline(1.5e-3, color="grey", lw=0.7, ls="--")
+    ax.text(ax.get_xlim()[0] * 1.1, 1.6e-3, "mean target 0.15 %", fontsize=7, color="grey")
+    ax.legend()
+    save_figure(fig, path, dpi=110)
+    plt.close(fig)
+
+
+def _night_geometries():
+    """(L, O) of every engine call of the default night, captured from the night planner."""
+    import contextlib
+    import io
+    import tempfile
+    from app import cli
+    cap = []
+    orig = render.normalized_irradiance
+
+    def spy(shape, sun_body, obs_body, *a, **k):
+        cap.append((np.array(sun_body), np.array(obs_body)))
+        return orig(shape, sun_body, obs_body, *a, **k)
+
+    render.normalized_irradiance = spy
+    try:
+        with tempfile.TemporaryDirectory() as tmp, contextlib.redirect_stdout(io.StringIO()):
+            cli.main(["night", "--date", "2026-12-14", "--seed", "7", "--out", tmp])
+    finally:
+        render.normalized_irradiance = orig
+    return cap
+
+
+def bench_speed(rng):
+    lines = []
+    cases = rc.build_cases(include=["open_box", "gear"])
+    for name, n in (("open_box", 30), ("gear", 4)):
+        obj = cases[name]
+        L, O = rc.random_geometries(rng, n)
+        meth = _methods(obj, L, O)
+        lines.append((f"{name} ({_faces(obj)} faces, {n} random steps)",
+                      {m: n / v[1] for m, v in meth.items()}))
+    geoms = _night_geometries()
+    bw = models.box_wing(tracking="sun")
+    n = sum(len(g[0]) for g in geoms)
+    sps = {}
+    clip.clip_render(bw, geoms[0][0][:1], geoms[0][1][:1])
+    _, t = _timed(lambda: [clip.clip_render(bw, a, b) for a, b in geoms])
+    sps["clip"] = n / t
+    for method in ("pixel", "facet"):
+        _, t = _timed(lambda: [render.normalized_irradiance(bw, a, b, engine="shadowed", method=method)
+                               for a, b in geoms])
+        sps[method] = n / t
+    lines.append((f"default night (box-wing, {n} steps in {len(geoms)} calls)", sps))
+    # accuracy on a sample of the night's steps
+    Lall = np.vstack([g[0] for g in geoms])
+    Oall = np.vstack([g[1] for g in geoms])
+    sel = np.random.default_rng(1).choice(len(Lall), min(200, len(Lall)), replace=False)
+    ref, unc = rc.ray_reference(bw, Lall[sel], Oall[sel], levels=(6, 7, 8))
+    sc = np.maximum(ref, 0.1 * np.median(ref))
+    night_err = {}
+    for m, fn in (("clip", lambda: clip.clip_irradiance(bw, Lall[sel], Oall[sel])),
+                  ("pixel", lambda: render.normalized_irradiance(bw, Lall[sel], Oall[sel], engine="shadowed",
+                                                                 method="pixel").Ihat),
+                  ("facet", lambda: render.normalized_irradiance(bw, Lall[sel], Oall[sel], engine="shadowed",
+                                                                 method="facet").Ihat),
+                  ("convex (no shadows)", lambda: render.convex_irradiance(bw, Lall[sel], Oall[sel]))):
+        e = np.abs(fn() - ref) / sc
+        night_err[m] = (e.max(), e.mean())
+    return lines, night_err, ((unc / sc).max(), (unc / sc).mean())
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--scale", type=float, default=1.0, help="multiply the per-shape geometry counts")
+    ap.add_argument("--only", nargs="*", default=None, help="shapes to run (default: all; for trials)")
+    ap.add_argument("--no-speed", action="store_true", help="skip part 2 (for trials)")
+    args = ap.parse_args(argv)
+    rng = np.random.default_rng(2026)
+    t0 = time.perf_counter()
+    rows, pool, pool_plain, pu, totals, plot = bench_accuracy(rng, args.scale, args.only)
+    _plot(plot, RESULTS / "render_clip.png")
+    if args.no_speed:
+        speed, night_err, night_unc = [], {}, (np.nan, np.nan)
+    else:
+        speed, night_err, night_unc = bench_speed(rng)
+    wall = time.perf_counter() - t0
+    try:
+        import os
+        load = os.getloadavg()
+    except OSError:
+        load = (float("nan"),) * 3
+    out = ["# Clip engine (exact polygon shadows) vs raster methods vs ray cast", "",
+           f"`python tests/bench/bench_clip.py --scale {args.scale:g}`; {platform.node()}, "
+           f"{time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}, load average "
+           f"{load[0]:.1f}/{load[1]:.1f}/{load[2]:.1f} (2 shared cores; ratios within this run). "
+           f"Total {wall:.0f} s.", "",
+           "Reference: adaptive Embree ray cast (tests/render_cases.py `ray_reference`): every lit and facing "
+           "face sampled at 4^detect points, faces whose samples disagree at 4^coarse and 4^fine; its stated "
+           "uncertainty is |fine - coarse| summed over those faces (column `ref unc`). It can miss a shadow sliver "
+           "narrower than the detect grid (the raised detect level of the box-wing is why).", "",
+           "Errors: `max`/`mean` of |Î - Î_ref| / max(Î_ref, 0.1 median Î_ref); `plain` = |Î - Î_ref| / Î_ref "
+           "over geometries with Î_ref > 1 % of the median (max / mean). steps/s: each method on the same "
+           "geometries (raster methods: 128² tiles, pixel with 4x MSAA, on Mesa llvmpipe).", "",
+           "| shape | faces | n | ref levels | ref unc max / mean | clip max | clip mean | clip plain max / mean "
+           "| clip within ref unc | pixel max | pixel mean | facet max | facet mean | clip steps/s | pixel steps/s "
+           "| facet steps/s | ray steps/s |",
+           "| --- | ---: | ---: | --- | --- | ---: | ---: | --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: "
+           "| ---: | ---: |"]
+    for r in rows:
+        c, p, f = r["clip"], r["pixel"], r["facet"]
+        out.append(f"| {r['shape']} | {r['faces']} | {r['n']} | {r['levels']} | {r['unc_max']:.1e} / "
+                   f"{r['unc_mean']:.1e} | {c[0]:.2e} | {c[1]:.2e} | {c[2]:.1e} / {c[3]:.1e} | "
+                   f"{100 * r['clip_within_unc']:.0f} % | {p[0]:.2e} | {p[1]:.2e} | {f[0]:.2e} | {f[1]:.2e} | "
+                   f"{c[4]:.1f} | {p[4]:.0f} | {f[4]:.0f} | {r['ray_sps']:.1f} |")
+    npool = len(pool["clip"])
+    out += ["", f"Pooled over {npool} geometries ({len(rows)} shapes): reference uncertainty max {pu.max():.1e}, "
+            f"mean {pu.mean():.1e}.", "",
+            "| method | pooled max | pooled mean | plain max | plain mean | steps/s (all shapes, total time) |",
+            "| --- | ---: | ---: | ---: | ---: | ---: |"]
+    for m in ("clip", "pixel", "facet"):
+        out.append(f"| {m} | {pool[m].max():.2e} | {pool[m].mean():.2e} | {pool_plain[m].max():.2e} | "
+                   f"{pool_plain[m].mean():.2e} | {totals[m][0] / totals[m][1]:.1f} |")
+    out.append(f"| ray cast (reference) | - | - | - | - | {totals['ray'][0] / totals['ray'][1]:.1f} |")
+    out += ["", "![run time against error](render_clip.png)", "", "## Speed", "",
+            "| model | clip steps/s | pixel steps/s | facet steps/s | clip / pixel |",
+            "| --- | ---: | ---: | ---: | ---: |"]
+    for label, s in speed:
+        out.append(f"| {label} | {s['clip']:.1f} | {s['pixel']:.0f} | {s['facet']:.0f} | "
+                   f"{s['clip'] / s['pixel']:.2f}x |")
+    out += ["", f"Default night, 200 of its steps against the ray cast (levels (6, 7, 8), uncertainty max "
+            f"{night_unc[0]:.1e}, mean {night_unc[1]:.1e}):", "", "| method | max | mean |", "| --- | ---: | ---: |"]
+    for m, (mx, mn) in night_err.items():
+        out.append(f"| {m} | {mx:.2e} | {mn:.2e} |")
+    text = "\n".join(out) + "\n"
+    RESULTS.mkdir(exist_ok=True)
+    with atomic_path(RESULTS / "render_clip.md") as tmp:
+        tmp.write_text(text)
+    print(text)
+
+
+if __name__ == "__main__":
+    main()
