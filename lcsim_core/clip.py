@@ -73,6 +73,8 @@ _BLOCK = 400_000
 _DEBUG = None   # a list: _block appends its locals (tests and debugging)
 #: grid of the snap-rounded unions, relative to the receiver face's size
 _GRID = 1e-12
+#: faces with more pieces than this skip the numpy pairwise union (GEOS is O(n log n))
+_PAIRS_MAX_PIECES = 64
 
 
 @dataclass
@@ -145,6 +147,34 @@ class _Static:
                 self.pairs = (f[keep].astype(np.int64), g[keep].astype(np.int64))
         #: True when no face can be shadowed or hidden at all (known-convex single shape)
         self.trivial = self.n_parts == 1 and bool(self.part_convex[0])
+        #: faces lying in a plane of the convex hull: the whole (rigid, closed) object is behind them,
+        #: so nothing can shadow or hide them (single shapes only: other parts move)
+        self.hull_face = _hull_faces(self.shape) if (self.n_parts == 1 and not self.two_sided) else None
+
+
+def _hull_faces(shape) -> np.ndarray:
+    """(m,) bool: face lies in the plane of a convex-hull facet (its three vertices within 1e-9 of the
+    mesh size of one of the 8 hull planes whose normals are nearest its own), the per-face form of
+    :attr:`lcsim_core.shape.Shape.is_convex` (O(m log m))."""
+    from scipy.spatial import cKDTree
+    m = shape.n_faces
+    try:
+        eq = shape.hull.equations
+    except Exception:     # flat or degenerate point set
+        return np.zeros(m, dtype=bool)
+    scale = float(np.ptp(shape.vertices, axis=0).max())
+    tol = 1e-9 * max(scale, 1e-300)
+    tree = cKDTree(eq[:, :3])
+    k = min(8, len(eq))
+    tri = shape.vertices[shape.faces]
+    out = np.zeros(m, dtype=bool)
+    for s0 in range(0, m, 1 << 16):
+        e = min(m, s0 + (1 << 16))
+        _, cand = tree.query(shape.normals[s0:e], k=k)
+        cand = cand.reshape(e - s0, k)
+        d = np.einsum("ckx,cvx->ckv", eq[cand, :3], tri[s0:e]) + eq[cand, 3][..., None]
+        out[s0:e] = (np.abs(d).max(axis=2) <= tol).any(axis=1)
+    return out
 
 
 _CACHE: dict = {}
@@ -424,6 +454,8 @@ def _block(st: _Static, L, O, rot, jj, timings, shadows=True):
     else:
         recv = (nl > 0.0) & (no > 0.0)
         occ_l, occ_o = nl > 0.0, no > 0.0
+        if st.hull_face is not None:
+            recv &= ~st.hull_face[None, :]
     part_ok = None
     if st.n_parts > 1 and st.part_convex.all():
         part_ok = _part_phase(st, Lj, Oj, None if rot is None else rot[:, jj], shadows)
@@ -533,10 +565,12 @@ def _block(st: _Static, L, O, rot, jj, timings, shadows=True):
         # inclusion-exclusion in numpy where it is exact: if the Sun pieces of a face are
         # pairwise disjoint and so are its observer pieces, |union| = sum of the pieces minus
         # the sum of the Sun-observer pairwise intersections (convex: clipped in numpy)
-        ok_g, area_g = _union_by_pairs(grp, multi, pc, pn, piece, dr, tri_area[first], len(gkey))
-        area[multi[ok_g]] = area_g[ok_g]
+        # (pairs grow as the square of the pieces: large groups go to GEOS directly)
+        small = multi[counts[multi] <= _PAIRS_MAX_PIECES]
+        ok_g, area_g = _union_by_pairs(grp, small, pc, pn, piece, dr, tri_area[first], len(gkey))
+        area[small[ok_g]] = area_g[ok_g]
         stats_ie[0] += int(ok_g.sum())
-        multi = multi[~ok_g]
+        multi = np.setdiff1d(multi, small[ok_g])
     if len(multi):
         stats_ie[1] += len(multi)
         msel = np.isin(grp, multi)
