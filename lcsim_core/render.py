@@ -45,8 +45,15 @@ Two engines:
   numpy only (the GLSL registry is used by the pixel method), so a new BRDF needs nothing
   here for the facet method.
 
-:func:`normalized_irradiance` picks the engine: convex meshes never render, and the
-shadowed engine skips the Sun pass when the object cannot shadow itself.
+A third engine, ``clip`` (:mod:`lcsim_core.clip`), computes the visible-and-lit fractions
+exactly by clipping shadow and occlusion polygons (shapely/GEOS; no GL): exact to round-off on
+any mesh, several times faster than the raster methods on the night's box-wing (an assembly of
+convex parts), but 10-1000x slower than them on concave meshes of 10^3-10^4 faces
+(tests/bench/results/render_clip.md).
+
+:func:`normalized_irradiance` picks the engine: convex meshes never render, assemblies of
+convex parts take the clip engine, other concave objects the shadowed engine (which skips the
+Sun pass when the object cannot shadow itself); the result's ``reason`` says which and why.
 :func:`fidelity_irradiance` chooses, per exposure, the cheapest facet resolution (or an
 interpolation between rendered exposures) whose error stays under a fraction of that
 exposure's photometric sigma, and reports what it decided and why.

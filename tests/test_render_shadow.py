@@ -132,7 +132,8 @@ def test_shadowed_concave_against_ray_cast(obj, level, rng):
     o = obj()
     L, O = _high_phase(rng, 120)
     ref = render.reference_irradiance(o, L, O, level=level)
-    res = render.normalized_irradiance(o, L, O)
+    # the raster engine (engine="auto" takes the exact clip engine for the box-wing: tests/test_clip.py)
+    res = render.normalized_irradiance(o, L, O, engine="shadowed")
     assert res.engine == "shadowed" and res.shadow_pass
     # the shadows matter here: ignoring them is far off
     assert _mean_err(render.convex_irradiance(o, L, O), ref) > 0.03

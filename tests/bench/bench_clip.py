@@ -202,13 +202,46 @@ def bench_speed(rng):
     return lines, night_err, ((unc / sc).max(), (unc / sc).mean())
 
 
+def bench_convergence(rng, n=40):
+    """Clip engine against the ray cast at rising sample levels: if the engine is exact, the
+    difference falls with the reference's own uncertainty."""
+    cases = {"box_wing": models.box_wing(tracking="sun")}
+    cases.update(rc.build_cases(include=["wall_on_plate"]))
+    lines = ["# Clip engine: difference from the ray cast as the ray cast's sample level rises", "",
+             f"`python tests/bench/bench_clip.py --convergence` ({n} random geometries per shape, incl. grazing "
+             "and high phase; levels = (detect, coarse, fine), 4**level samples per face)", "",
+             "| shape | ref levels | ray s/step | max |clip - ref| | mean |clip - ref| | ref unc max | ref unc mean |",
+             "| --- | --- | ---: | ---: | ---: | ---: | ---: |"]
+    for name, obj in cases.items():
+        L, O = rc.random_geometries(rng, n)
+        got = clip.clip_irradiance(obj, L, O)
+        levels = [(2, 4, 5), (3, 5, 6), (4, 6, 7), (6, 7, 8)] if name == "box_wing" else \
+            [(2, 4, 5), (3, 5, 6), (4, 6, 7)]
+        for lv in levels:
+            (ref, unc), t = _timed(rc.ray_reference, obj, L, O, levels=lv)
+            sc = np.maximum(ref, 0.1 * np.median(ref))
+            d = np.abs(got - ref) / sc
+            lines.append(f"| {name} | {lv} | {t / n:.2f} | {d.max():.1e} | {d.mean():.1e} | {(unc / sc).max():.1e} | "
+                         f"{(unc / sc).mean():.1e} |")
+            print(lines[-1], flush=True)
+    text = "\n".join(lines) + "\n"
+    with atomic_path(RESULTS / "render_clip_convergence.md") as tmp:
+        tmp.write_text(text)
+    print(text)
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--scale", type=float, default=1.0, help="multiply the per-shape geometry counts")
     ap.add_argument("--only", nargs="*", default=None, help="shapes to run (default: all; for trials)")
     ap.add_argument("--no-speed", action="store_true", help="skip part 2 (for trials)")
+    ap.add_argument("--convergence", action="store_true",
+                    help="only the convergence check (writes render_clip_convergence.md)")
     args = ap.parse_args(argv)
     rng = np.random.default_rng(2026)
+    if args.convergence:
+        bench_convergence(rng)
+        return
     t0 = time.perf_counter()
     rows, pool, pool_plain, pu, totals, plot = bench_accuracy(rng, args.scale, args.only)
     _plot(plot, RESULTS / "render_clip.png")
