@@ -32,38 +32,48 @@ def _unit(v):
     return v / np.linalg.norm(v, axis=-1, keepdims=True)
 
 
-@pytest.mark.parametrize("theta_deg", [20.0, 35.0, 42.0])
+def _covered_length(t):
+    """Length (along x) of the floor strip that is shadowed or hidden (both 1 m wide in y): the
+    hidden square [-0.5, 0.5] and the shadow [-0.5 - 1.1 t, 0.5 - t], cut at the floor's edge -2."""
+    a0, a1 = max(-2.0, -0.5 - 1.1 * t), 0.5 - t
+    if a1 <= -2.0:
+        return 1.0
+    if a1 >= -0.5:                                    # the intervals overlap
+        return 0.5 - a0
+    return 1.0 + (a1 - a0)
+
+
+@pytest.mark.parametrize("theta_deg", [20.0, 35.0, 42.0, 60.0])
 def test_plate_over_plate_sun_shadow_by_hand(theta_deg):
     """Sun at theta from the zenith in the x-z plane, observer at the zenith. The observer does
     not see the floor under the small plate ([-0.5, 0.5]^2); the plate's shadow (the projection
-    of the whole 0.1 m thick box along L) is x in [-0.5 - 1.1 t, 0.5 - 1.0 t], t = tan(theta).
-    Their union is 1 + 1.1 t long, so the floor's lit-and-visible area is 16 - (1 + 1.1 t); the
+    of the whole 0.1 m thick box along L) is x in [-0.5 - 1.1 t, 0.5 - 1.0 t], t = tan(theta),
+    cut at the floor's edge (x = -2; at 60 deg the shadow falls partly off the floor and no longer
+    meets the hidden square). The floor's lit-and-visible area is 16 minus the union's length; the
     small plate's top (area 1) is fully lit and seen; no side face is seen (N.O = 0). Lambert:
-    Î = (C_d / pi) cos(theta) (16 - (1 + 1.1 t) + 1)."""
+    Î = (C_d / pi) cos(theta) (16 - covered + 1). The reported round-off bound covers the error."""
     th = np.radians(theta_deg)
     L = np.array([[np.sin(th), 0.0, np.cos(th)]])
     O = np.array([[0.0, 0.0, 1.0]])
-    t = np.tan(th)
-    want = 0.6 / np.pi * np.cos(th) * (16.0 - (1.0 + 1.1 * t) + 1.0)
+    want = 0.6 / np.pi * np.cos(th) * (16.0 - _covered_length(np.tan(th)) + 1.0)
     out = clip.clip_render(_plates(), L, O)
     np.testing.assert_allclose(out.Ihat, want, rtol=1e-12)
     assert out.stats["faces_covered"] >= 1
-    assert out.error_estimate[0] < 1e-9 * want
+    assert abs(out.Ihat[0] - want) <= out.error_estimate[0] < 1e-9 * want
     # without shadows only the hidden square is missing
     np.testing.assert_allclose(clip.clip_render(_plates(), L, O, shadows=False).Ihat,
                                0.6 / np.pi * np.cos(th) * 16.0, rtol=1e-12)
 
 
-@pytest.mark.parametrize("phi_deg", [15.0, 30.0])
+@pytest.mark.parametrize("phi_deg", [15.0, 30.0, 65.0])
 def test_plate_over_plate_observer_occlusion_by_hand(phi_deg):
     """Sun at the zenith (the shadow is the square under the plate), observer at phi in the
     y-z plane: the plate hides y in [-0.5 - 1.1 t, 0.5 - 1.0 t] of the floor; same union as
-    above, Î = (C_d / pi) cos(phi) (16 - (1 + 1.1 t) + 1)."""
+    above, Î = (C_d / pi) cos(phi) (16 - covered + 1)."""
     ph = np.radians(phi_deg)
     L = np.array([[0.0, 0.0, 1.0]])
     O = np.array([[0.0, np.sin(ph), np.cos(ph)]])
-    t = np.tan(ph)
-    want = 0.6 / np.pi * np.cos(ph) * (16.0 - (1.0 + 1.1 * t) + 1.0)
+    want = 0.6 / np.pi * np.cos(ph) * (16.0 - _covered_length(np.tan(ph)) + 1.0)
     np.testing.assert_allclose(clip.clip_irradiance(_plates(), L, O), want, rtol=1e-12)
     # the engine entry point gives the same, labelled
     res = render.normalized_irradiance(_plates(), L, O, engine="clip")

@@ -58,16 +58,21 @@ def _timed(fn, *a, **k):
     return out, time.perf_counter() - t
 
 
-def _methods(obj, L, O):
-    """{method: (Î, seconds)} for clip, pixel and facet on the same geometries."""
+def _methods(obj, L, O, n_raster_timing=1000, rng=None):
+    """{method: (Î, seconds per step, error estimate)} for clip, pixel and facet on the same
+    geometries. The raster methods are timed on ``n_raster_timing`` further random geometries in
+    one call (their per-call set-up would otherwise dominate small batches); the clip engine, whose
+    per-call cost is small, is timed on the geometries themselves."""
     out = {}
     clip.clip_render(obj, L[:1], O[:1])                              # warm caches
     res, t = _timed(clip.clip_render, obj, L, O)
-    out["clip"] = (res.Ihat, t, res.error_estimate)
+    out["clip"] = (res.Ihat, t / len(L), res.error_estimate)
+    Lt, Ot = rc.random_geometries(rng or np.random.default_rng(0), n_raster_timing)
     for method in ("pixel", "facet"):
         render.normalized_irradiance(obj, L[:1], O[:1], engine="shadowed", method=method)
-        r, t = _timed(render.normalized_irradiance, obj, L, O, engine="shadowed", method=method)
-        out[method] = (r.Ihat, t, r.error_estimate)
+        r = render.normalized_irradiance(obj, L, O, engine="shadowed", method=method)
+        _, t = _timed(render.normalized_irradiance, obj, Lt, Ot, engine="shadowed", method=method)
+        out[method] = (r.Ihat, t / n_raster_timing, r.error_estimate)
     return out
 
 
@@ -85,7 +90,7 @@ def bench_accuracy(rng, scale, only=None):
         L, O = rc.random_geometries(rng, n)
         lv = REF_LEVELS.get(name, REF_DEFAULT)
         (ref, unc), t_ref = _timed(rc.ray_reference, obj, L, O, levels=lv)
-        meth = _methods(obj, L, O)
+        meth = _methods(obj, L, O, rng=rng)
         scale_ref = np.maximum(ref, 0.1 * np.median(ref))
         bright = ref > 0.01 * np.median(ref)
         u = unc / scale_ref
@@ -100,10 +105,10 @@ def bench_accuracy(rng, scale, only=None):
             pooled[m].append(e)
             pooled_plain[m].append(plain)
             totals[m][0] += n
-            totals[m][1] += t
+            totals[m][1] += t * n
             row[m] = (e.max(), e.mean(), plain.max() if plain.size else np.nan,
-                      plain.mean() if plain.size else np.nan, n / t)
-            plot[m].append((t / n, e.mean(), name))
+                      plain.mean() if plain.size else np.nan, 1.0 / t)
+            plot[m].append((t, e.mean(), name))
             if m == "clip":
                 row["clip_within_unc"] = float(np.mean(np.abs(ihat - ref) <= unc + 1e-9 * scale_ref))
                 row["clip_est_max"] = float(np.max(est / scale_ref))
@@ -166,12 +171,12 @@ def _night_geometries():
 def bench_speed(rng):
     lines = []
     cases = rc.build_cases(include=["open_box", "gear"])
-    for name, n in (("open_box", 30), ("gear", 4)):
+    for name, n, nr in (("open_box", 30, 1000), ("gear", 3, 300)):
         obj = cases[name]
         L, O = rc.random_geometries(rng, n)
-        meth = _methods(obj, L, O)
-        lines.append((f"{name} ({_faces(obj)} faces, {n} random steps)",
-                      {m: n / v[1] for m, v in meth.items()}))
+        meth = _methods(obj, L, O, nr, rng)
+        lines.append((f"{name} ({_faces(obj)} faces; clip {n}, raster {nr} random steps)",
+                      {m: 1.0 / v[1] for m, v in meth.items()}))
     geoms = _night_geometries()
     bw = models.box_wing(tracking="sun")
     n = sum(len(g[0]) for g in geoms)
@@ -266,7 +271,8 @@ def main(argv=None):
            "narrower than the detect grid (the raised detect level of the box-wing is why).", "",
            "Errors: `max`/`mean` of |Î - Î_ref| / max(Î_ref, 0.1 median Î_ref); `plain` = |Î - Î_ref| / Î_ref "
            "over geometries with Î_ref > 1 % of the median (max / mean). steps/s: each method on the same "
-           "geometries (raster methods: 128² tiles, pixel with 4x MSAA, on Mesa llvmpipe).", "",
+           "geometries (raster methods: 128² tiles, pixel with 4x MSAA, on Mesa llvmpipe, timed on 1,000 further "
+           "random geometries in one call; clip timed on the shape's n geometries).", "",
            "| shape | faces | n | ref levels | ref unc max / mean | clip max | clip mean | clip plain max / mean "
            "| clip within ref unc | pixel max | pixel mean | facet max | facet mean | clip steps/s | pixel steps/s "
            "| facet steps/s | ray steps/s |",
