@@ -37,14 +37,24 @@ of :mod:`lcsim_core.render`, f_ij is computed exactly:
 Σ a_i G_ij (1 - f_ij) of the faces with a candidate, so on a convex shape the result *is*
 the convex engine's.
 
-Error: round-off only. GEOS overlays are computed in float64 with robust predicates; the
-vertices it creates carry relative errors of a few 1e-16 of the polygon coordinates, and
-the projected coordinates grow as 1/(n_f·L) on grazing faces while G_ij shrinks as n_f·L,
-so the error of a_i G_ij f_ij stays at the 1e-13 level of a_i G_ij. The engine reports
-:data:`CLIP_ROUNDOFF` (1e-9, a wide margin) times the terms of the partly covered faces as
-its per-step error estimate. Checked against the Embree ray cast in tests/test_clip.py and
-tests/bench/bench_clip.py (there the differences fall with the reference's sample level,
-as they must if the engine is exact).
+Error: round-off only. The clipping, projection and areas are float64 (relative errors of a
+few 1e-16 of the coordinates); the projected coordinates grow as 1/(n_f·L) on grazing faces
+while G_ij shrinks as n_f·L, so the error of a_i G_ij f_ij stays near 1e-15 of a_i G_ij.
+Unions are exact inclusion-exclusion in numpy when a face's Sun pieces are pairwise disjoint
+and so are its observer pieces (the common case); otherwise GEOS unites them with snap
+rounding on a grid of 1e-12 of the face size (its plain float overlay returned a wrong union
+of near-degenerate slivers without an error), and that grid times the pieces' perimeter over
+the face area is added to the bound. The engine reports, per step, Σ over the partly covered
+faces of a_i G_ij (:data:`CLIP_ROUNDOFF` = 1e-12 + that snapping bound). Checked against
+hand-computed plate shadows (3e-16, within the bound) and the Embree ray cast in
+tests/test_clip.py and tests/bench/bench_clip.py (there the differences fall as the
+reference's sample level rises, as they must if the engine is exact).
+
+Speed: the broad and narrow phases are vectorised over (step, face, occluder) triples, but the
+number of triples grows with the shadow boundaries: ~1,000-5,000 steps/s on the night's
+36-face box-wing, ~10 steps/s at 10^3 faces and ~0.1 at 1.5x10^4 on a concave mesh (2 shared
+cores; tests/bench/results/render_clip.md), so engine="auto" uses it only for assemblies of
+convex parts.
 
 Why hand-written: no library computes polygonal shadow and occlusion fractions for light
 curves (ray casters such as Embree sample them, which is what the reference does); the
