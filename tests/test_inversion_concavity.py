@@ -31,8 +31,8 @@ def test_displacement_makes_the_valley_angle():
     ff, fv, ra = C.classify(sub, axis, 0.5)
     assert np.all(np.isclose(sub.vertices[fv | ra][:, 2], 1.0))          # only the top face
     assert np.all(np.isclose(np.abs(sub.vertices[ra][:, :2]).max(axis=1), 1.0))   # the rim
-    for mode in ("thesis", "rim"):
-        m = C.displace(sub, axis, np.radians(90), fv, ra, mode=mode)
+    for mode, free_face in (("thesis", None), ("rim", None), ("thesis", ff), ("rim", ff)):
+        m = C.displace(sub, axis, np.radians(90), fv, ra, mode=mode, free_face=free_face)
         centre = np.argmin(np.linalg.norm(m.vertices[:, :2], axis=1) + 10 * (sub.vertices[:, 2] < 0.5))
         assert np.isclose(m.vertices[centre, 2], 0.0, atol=1e-9)          # p = 1, cot 45 = 1
         # the result is the collapsed cube of the models (a pyramid pit of internal angle 90)

@@ -67,11 +67,61 @@ def classify(mesh: trimesh.Trimesh, axis, eps_rad: float = 0.5):
     return free_face, free_vertex, root_adjacent
 
 
+def _boundary_distance(points, mesh, free_face, project_axis=None):
+    """Distance from ``points`` to the boundary of the free region: the edges shared by a free and a
+    root face (projected on the plane normal to ``project_axis`` when given)."""
+    adj, ae = mesh.face_adjacency, mesh.face_adjacency_edges
+    bnd = ae[free_face[adj[:, 0]] != free_face[adj[:, 1]]]
+    v = mesh.vertices
+    if project_axis is not None:
+        ax = np.asarray(project_axis, dtype=np.float64)
+        v = v - (v @ ax)[:, None] * ax[None, :]
+        points = points - (points @ ax)[:, None] * ax[None, :]
+    a, b = v[bnd[:, 0]], v[bnd[:, 1]]
+    ab = b - a
+    L2 = np.maximum(np.einsum("ij,ij->i", ab, ab), 1e-300)
+    out = np.empty(len(points))
+    for k in range(0, len(points), 2048):               # (chunk x edges) temporaries
+        p = points[k:k + 2048]
+        t = np.clip(((p[:, None, :] - a[None]) * ab[None]).sum(2) / L2[None], 0.0, 1.0)
+        q = a[None] + t[..., None] * ab[None]
+        out[k:k + 2048] = np.linalg.norm(p[:, None, :] - q, axis=2).min(axis=1)
+    return out
+
+
+def p_distance(mesh: trimesh.Trimesh, axis, free_vertex, root_adjacent, mode: str = "thesis",
+               free_face=None) -> np.ndarray:
+    """p_i of 2.128 for the free vertices: 3-D ("thesis") or across the axis ("rim") distance to the
+    nearest root-adjacent vertex, or with ``free_face`` to the free region's boundary edges."""
+    v = mesh.vertices
+    ax = np.asarray(axis, dtype=np.float64)
+    if mode == "rim":
+        pv = v - (v @ ax)[:, None] * ax[None, :]
+    elif mode == "thesis":
+        pv, ax = v, None
+    else:
+        raise ValueError(f"mode {mode!r}: expected 'thesis' or 'rim'")
+    if not np.any(free_vertex) or not np.any(root_adjacent):
+        return np.zeros(int(np.sum(free_vertex)))
+    if free_face is None:
+        return cKDTree(pv[root_adjacent]).query(pv[free_vertex])[0]
+    return _boundary_distance(v[free_vertex], mesh, np.asarray(free_face, bool), ax)
+
+
 def displace(mesh: trimesh.Trimesh, axis, psi_rad: float, free_vertex, root_adjacent,
-             mode: str = "thesis") -> trimesh.Trimesh:
+             mode: str = "thesis", free_face=None, p=None) -> trimesh.Trimesh:
     """Move free vertices by p_i |cot(ψ/2)| along −axis (2.128), at most to 90 % of the way to the
     object's far side along the axis (small ψ would otherwise push the valley out through the
-    object, which the thesis notes for ψ -> 0: the floor is flattened there instead)."""
+    object, which the thesis notes for ψ -> 0: the floor is flattened there instead).
+
+    p_i: the distance to the nearest root-adjacent VERTEX (2.128 as printed), or, with
+    ``free_face`` given, to the nearest point of the free region's boundary EDGES (the limit
+    of 2.128 as the subdivision is refined). On an irregular triangulation the vertex distance
+    ripples between rim vertices (pit faces of the collapsed cube's convex guess tilted
+    39-48 deg inter-quartile instead of 45), the edge distance does not. ``p``: the distances
+    from :func:`p_distance` (they do not depend on ψ: a line search computes them once)."""
+    if mode not in ("thesis", "rim"):
+        raise ValueError(f"mode {mode!r}: expected 'thesis' or 'rim'")
     out = mesh.copy()
     if not free_vertex.any() or not root_adjacent.any() or psi_rad >= np.pi:
         return out
@@ -79,16 +129,13 @@ def displace(mesh: trimesh.Trimesh, axis, psi_rad: float, free_vertex, root_adja
     ax = np.asarray(axis, dtype=np.float64)
     cot = np.sqrt(max(1.0 / np.sin(psi_rad / 2.0) ** 2 - 1.0, 0.0))
     z = v @ ax
+    if p is None:
+        p = p_distance(mesh, ax, free_vertex, root_adjacent, mode, free_face)
     if mode == "thesis":                      # 2.128: from the current surface, p the 3-D distance
-        p = cKDTree(v[root_adjacent]).query(v[free_vertex])[0]
         d = p * cot
-    elif mode == "rim":                       # the valley's walls meet at psi measured from the rim plane
-        perp = v - z[:, None] * ax[None, :]
-        p = cKDTree(perp[root_adjacent]).query(perp[free_vertex])[0]
+    else:                                     # "rim": the valley's walls meet at psi from the rim plane
         rim = float(np.median(z[root_adjacent]))
         d = (z[free_vertex] - rim) + p * cot
-    else:
-        raise ValueError(f"mode {mode!r}: expected 'thesis' or 'rim'")
     height = z[free_vertex] - z.min()
     d = np.clip(d, -np.inf, 0.9 * height)
     v[free_vertex] -= d[:, None] * np.asarray(axis)[None, :]
@@ -137,7 +184,8 @@ def _render(mesh, data, brdf, render_kw):
 
 def add_concavity(convex_mesh: trimesh.Trimesh, open_egi, data, brdf, *, psi_deg=None, eps_rad: float = 0.5,
                   linear: int = 3, loop: int = 0, render_kw: dict | None = None, task: Task | None = None,
-                  render=None, refine: int = 2, min_gain: float = 0.05, mode: str = "rim") -> ConcavityResult:
+                  render=None, refine: int = 2, min_gain: float = 0.05, mode: str = "rim",
+                  boundary: str = "edge") -> ConcavityResult:
     """Alg. 2: search ψ from 180° down for the concavity along the closure error of ``open_egi``.
 
     ``psi_deg``: the angles (default 180, 170, ..., 30: 16 values; 2.128 measures ψ from the
@@ -146,6 +194,8 @@ def add_concavity(convex_mesh: trimesh.Trimesh, open_egi, data, brdf, *, psi_deg
     ``refine``: that many bisection steps around the best angle; ``min_gain``: a concavity is
     kept only if it lowers the residual by this fraction of ψ = 180°'s (the cheap render's own
     error is a few per cent, so smaller gains are noise and the convex guess stays);
+    ``boundary``: p_i of 2.128 measured to the free region's boundary "edge"s (default) or to the
+    nearest root-adjacent "vertex" (as printed; see :func:`displace`);
     ``render(mesh) -> Î`` replaces the shadowed engine (tests)."""
     import time
 
@@ -160,6 +210,10 @@ def add_concavity(convex_mesh: trimesh.Trimesh, open_egi, data, brdf, *, psi_deg
     axis, rel = closure_axis(open_egi)
     sub = subdivide(convex_mesh, linear, loop)
     free_face, free_v, root_adj = classify(sub, axis, eps_rad)
+    if boundary not in ("edge", "vertex"):
+        raise ValueError(f"boundary {boundary!r}: expected 'edge' or 'vertex'")
+    ff = free_face if boundary == "edge" else None
+    p_free = p_distance(sub, axis, free_v, root_adj, mode, ff)
     timings = {"subdivide_classify": time.perf_counter() - t0}
     kw = dict(CHEAP_RENDER, **(render_kw or {}))
     rend = render or (lambda m: _render(m, data, brdf, kw))
@@ -169,7 +223,8 @@ def add_concavity(convex_mesh: trimesh.Trimesh, open_egi, data, brdf, *, psi_deg
 
     def score(ang):
         task.step("concavity", len(angles), total, f"psi {ang:.1f} deg")
-        m = sub if ang >= 180.0 and mode == "rim" else displace(sub, axis, np.radians(ang), free_v, root_adj, mode)
+        m = sub if ang >= 180.0 and mode == "rim" else displace(sub, axis, np.radians(ang), free_v, root_adj, mode, ff,
+                                                                        p=p_free)
         angles.append(float(ang))
         meshes.append(m)
         try:
@@ -179,7 +234,11 @@ def add_concavity(convex_mesh: trimesh.Trimesh, open_egi, data, brdf, *, psi_deg
 
     for ang in psi:
         score(ang)
-    step = float(np.min(np.abs(np.diff(psi)))) if len(psi) > 1 else 0.0
+    # the grid's step, not the 0.001 deg between 180 (convex guess) and 179.999 (flattened): with
+    # that gap the refinement bisected 0.0005 deg around the best angle, i.e. did nothing
+    gaps = np.abs(np.diff(psi))
+    gaps = gaps[gaps > 0.01]
+    step = float(gaps.min()) if len(gaps) else 0.0
     for _ in range(int(refine)):
         if step <= 0:
             break
