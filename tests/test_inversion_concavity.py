@@ -89,3 +89,34 @@ def test_closure_error_grows_as_the_valley_deepens_lambertian_random_geometry():
             assert axis @ [0, 0, 1.0] > np.cos(np.radians(15))      # 400 coarse candidates
     assert np.all(np.diff(out) > 0), out
     assert out[0] < 0.4 * out[-1]
+
+
+def test_boundary_edge_distance_keeps_the_pit_faces_flat_on_an_irregular_triangulation():
+    """A cube whose top is triangulated irregularly (extra hull points on it): p measured to the free
+    region's boundary edges gives the 90-degree square pit exactly (the models' collapsed cube); the
+    printed nearest-root-vertex distance ripples between rim vertices."""
+    from scipy.spatial import Delaunay
+    rng = np.random.default_rng(3)
+    box = trimesh.creation.box(extents=(2, 2, 2))
+    keep = box.faces[~np.all(np.isclose(box.vertices[box.faces][:, :, 2], 1.0), axis=1)]   # drop the top
+    corner = np.flatnonzero(np.isclose(box.vertices[:, 2], 1.0))
+    inner = rng.uniform(-0.9, 0.9, (7, 2))
+    xy = np.vstack([box.vertices[corner, :2], inner])
+    idx = np.concatenate([corner, len(box.vertices) + np.arange(len(inner))])
+    top = idx[Delaunay(xy).simplices]
+    v = np.vstack([box.vertices, np.column_stack([inner, np.ones(len(inner))])])
+    box = trimesh.Trimesh(v, np.vstack([keep, top]), process=True)
+    box.fix_normals()
+    sub = C.subdivide(box, 3)
+    axis = np.array([0, 0, 1.0])
+    ff, fv, ra = C.classify(sub, axis, 0.5)
+    truth = _collapsed_cube(90.0)
+    m_edge = C.displace(sub, axis, np.radians(90), fv, ra, mode="rim", free_face=ff)
+    m_vert = C.displace(sub, axis, np.radians(90), fv, ra, mode="rim")
+    tilt = np.degrees(np.arccos(np.clip(m_edge.face_normals[ff] @ axis, -1, 1)))
+    tv = np.degrees(np.arccos(np.clip(m_vert.face_normals[ff] @ axis, -1, 1)))
+    # edge distance: all but the faces straddling the pit's diagonal creases at 45 deg exactly
+    assert np.allclose(np.percentile(tilt, [25, 50, 75, 95]), 45.0, atol=0.1)
+    assert np.percentile(tv, 75) - np.percentile(tv, 25) > 2.0         # the vertex distance ripples
+    i_edge, i_vert = metrics.iou(m_edge, truth, align=False), metrics.iou(m_vert, truth, align=False)
+    assert i_edge > 0.995 and i_edge > i_vert, (i_edge, i_vert)
