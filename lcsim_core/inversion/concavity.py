@@ -25,7 +25,7 @@ from lcsim_core.errors import LcsimError
 from lcsim_core.inversion import metrics
 from lcsim_core.progress import Task
 
-__all__ = ["closure_axis", "subdivide", "classify", "displace", "ConcavityResult", "add_concavity",
+__all__ = ["closure_axis", "subdivide", "classify", "p_distance", "displace", "ConcavityResult", "add_concavity",
            "CHEAP_RENDER"]
 
 #: The shadowed engine's cheapest setting used for scoring (tile 32 px, no MSAA): about 5 %
@@ -155,12 +155,14 @@ class ConcavityResult:
     n_free_vertices: int
     n_faces: int
     timings: dict = field(default_factory=dict)
+    egi_axis: np.ndarray | None = None         # ê of 2.125 (closure error) before the axis refinement
 
     def report(self) -> dict:
         return {"axis": self.axis.tolist(), "closure_rel": self.closure_rel,
                 "psi_deg": self.psi_deg.tolist(), "residual_rms_rel": self.residual.tolist(),
                 "best_psi_deg": self.best_psi_deg, "best_residual_rms_rel": self.best_residual,
-                "free_vertices": self.n_free_vertices, "faces": self.n_faces, "timings_s": dict(self.timings)}
+                "free_vertices": self.n_free_vertices, "faces": self.n_faces, "timings_s": dict(self.timings),
+                "egi_axis": None if self.egi_axis is None else self.egi_axis.tolist()}
 
     def summary(self) -> str:
         return (f"axis {np.round(self.axis, 3).tolist()}, |e|/ΣA {self.closure_rel:.3f}, best ψ "
@@ -185,7 +187,7 @@ def _render(mesh, data, brdf, render_kw):
 def add_concavity(convex_mesh: trimesh.Trimesh, open_egi, data, brdf, *, psi_deg=None, eps_rad: float = 0.5,
                   linear: int = 3, loop: int = 0, render_kw: dict | None = None, task: Task | None = None,
                   render=None, refine: int = 2, min_gain: float = 0.05, mode: str = "rim",
-                  boundary: str = "edge") -> ConcavityResult:
+                  boundary: str = "edge", axis_refine: str = "free_mean") -> ConcavityResult:
     """Alg. 2: search ψ from 180° down for the concavity along the closure error of ``open_egi``.
 
     ``psi_deg``: the angles (default 180, 170, ..., 30: 16 values; 2.128 measures ψ from the
@@ -196,6 +198,11 @@ def add_concavity(convex_mesh: trimesh.Trimesh, open_egi, data, brdf, *, psi_deg
     error is a few per cent, so smaller gains are noise and the convex guess stays);
     ``boundary``: p_i of 2.128 measured to the free region's boundary "edge"s (default) or to the
     nearest root-adjacent "vertex" (as printed; see :func:`displace`);
+    ``axis_refine``: "free_mean" (default) replaces ê by the area-weighted mean normal of the free
+    faces ê selects (the valley is dug perpendicular to the region it replaces; on the Table 2.6
+    night ê is 3.8° off for the collapsed cube, the free faces' mean 0.07°, and the search with
+    ê's own tilt keeps ψ = 180 while the true axis finds ψ = 90: tests/bench section E), or
+    "closure" (ê as 2.125);
     ``render(mesh) -> Î`` replaces the shadowed engine (tests)."""
     import time
 
@@ -210,6 +217,14 @@ def add_concavity(convex_mesh: trimesh.Trimesh, open_egi, data, brdf, *, psi_deg
     axis, rel = closure_axis(open_egi)
     sub = subdivide(convex_mesh, linear, loop)
     free_face, free_v, root_adj = classify(sub, axis, eps_rad)
+    e_axis = axis
+    if axis_refine not in ("free_mean", "closure"):
+        raise ValueError(f"axis_refine {axis_refine!r}: expected 'free_mean' or 'closure'")
+    if axis_refine == "free_mean" and free_face.any():
+        mean_n = (sub.face_normals[free_face] * sub.area_faces[free_face, None]).sum(axis=0)
+        if np.linalg.norm(mean_n) > 0:
+            axis = mean_n / np.linalg.norm(mean_n)
+            free_face, free_v, root_adj = classify(sub, axis, eps_rad)
     if boundary not in ("edge", "vertex"):
         raise ValueError(f"boundary {boundary!r}: expected 'edge' or 'vertex'")
     ff = free_face if boundary == "edge" else None
@@ -255,4 +270,4 @@ def add_concavity(convex_mesh: trimesh.Trimesh, open_egi, data, brdf, *, psi_deg
     if res[best] > (1.0 - min_gain) * res[0]:
         best = 0                                    # not a significant gain: keep the convex guess
     return ConcavityResult(axis, rel, angles, res, float(angles[best]), float(res[best]), meshes[best],
-                           int(free_v.sum()), int(len(sub.faces)), timings)
+                           int(free_v.sum()), int(len(sub.faces)), timings, e_axis)

@@ -264,63 +264,172 @@ def section_d(geo, quick):
     say()
 
 
+CONCAVE_CASES = [  # (name, model or None for the box-wing, true concavity axis or None, section plane normal)
+    ("collapsed_cube", "collapsed_cube", (0, 0, 1.0), (0, 1.0, 0)),
+    ("collapsed_icosahedron", "collapsed_icosahedron", (0, 0.526, 0.851), (1.0, 0, 0)),
+    ("collapsed_house", "collapsed_house", (0, 0, 1.0), (1.0, 0, 0)),
+    ("box_wing (fixed wings)", None, None, (1.0, 0, 0)),
+]
+
+
+def _concave_data(geo_name, geo, name, model):
+    """(InversionData, truth mesh) of a concavity case on the Table 2.6 night or the tumble geometry."""
+    from tests.inversion_helpers import tumble_geometry
+    if geo_name == "Table 2.6":
+        L, O, keep = geo["L"], geo["O"], geo["f_sun"] > 0
+        f_sun = geo["f_sun"]
+    else:
+        L, O = tumble_geometry(1080, 10.0)
+        keep, f_sun = np.ones(len(L), bool), np.ones(len(L))
+    if model is None:
+        asm = box_wing(grid=1, tracking="fixed")
+        ihat = normalized_irradiance(asm, L, O).Ihat
+        return prepare(L, O, ihat=ihat * f_sun, f_sun=f_sun, observable=keep), asm.merged.mesh
+    s = load_model(model).with_materials([THESIS])
+    ihat = normalized_irradiance(s, L, O, engine="shadowed").Ihat
+    return prepare(L, O, ihat=ihat * f_sun, f_sun=f_sun, observable=keep), s.mesh
+
+
+def _iou(a, b):
+    try:
+        return f"{metrics.iou(a, b):.3f}"
+    except ValueError:
+        return "n/a"
+
+
+def _section_outline(ax, mesh, normal, origin, **kw):
+    sec = mesh.section(plane_origin=origin, plane_normal=normal)
+    if sec is None:
+        return
+    n = np.asarray(normal, float)
+    u = np.cross(n, [0, 0, 1.0]) if abs(n[2]) < 0.9 else np.cross(n, [1.0, 0, 0])
+    u /= np.linalg.norm(u)
+    w = np.cross(n, u)
+    first = True
+    for ent in sec.entities:
+        p = sec.vertices[ent.points] - origin
+        ax.plot(p @ u, p @ w, label=kw.pop("label", None) if first else None, **kw)
+        first = False
+
+
 def section_e(geo, quick):
-    say("## E. Fig 2.50: concavities (8 psi values: 180, 160, ..., 40; cheap render: 32 px tiles, no MSAA)")
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from scipy.stats import spearmanr
+
+    from lcsim_core.inversion.egi import EGI
+    from lcsim_core.io import save_figure
+    say("## E. Fig 2.50: concavities (Alg. 2 as corrected; default search: psi 180 (the convex guess), "
+        "179.999 (free region flattened), 170 ... 30 in 10 deg steps, 2 bisection refinements around the best; "
+        "p of 2.128 to the free region's boundary edges; 'rim' displacement; cheap render 32 px, no MSAA; "
+        "a psi < 180 is kept only if it lowers the residual by >= 5 %)")
+    say("Each row: the closure-error axis of the open resampled EGI against the known collapse direction; "
+        "|e|/sum a against the same quantity for the convex sibling (cube / icosahedron on the same geometry: the "
+        "EGI's own closure noise); the residual (RMS of I^ residual / mean I^, the inversion's points, same cheap "
+        "render) of the convex guess (psi 180), of the search's best, and of the TRUE mesh (the floor the engine "
+        "allows); IoU of the convex guess and of the result against the truth. 'oracle': the same search given "
+        "the TRUE axis (not a result; it separates the axis from the displacement).")
     brdf = THESIS_BRDF()
-    rows, rank_rows = [], []
-    cases = [("collapsed_cube", load_model("collapsed_cube"), np.array([0, 0, 1.0])),
-             ("collapsed_icosahedron", load_model("collapsed_icosahedron"),
-              np.array([0, 0.526, 0.851]) / np.linalg.norm([0, 0.526, 0.851])),
-             ("collapsed_house", load_model("collapsed_house"), np.array([0, 0, 1.0])),
-             ("box_wing (fixed wings)", None, None)]
-    if quick:
-        cases = cases[:1]
-    psi = list(np.arange(180.0, 39.0, -20.0))
-    for name, shape, axis in cases:
-        if shape is None:
-            asm = box_wing(grid=1, tracking="fixed")
-            truth_mesh = asm.merged.mesh
-            ihat = normalized_irradiance(asm, geo["L"], geo["O"]).Ihat
-            keep = geo["f_sun"] > 0
-            d = prepare(geo["L"], geo["O"], ihat=ihat, observable=keep)
-        else:
-            s = shape.with_materials([THESIS])
-            truth_mesh = s.mesh
-            d = noiseless(geo, s, engine="shadowed")
-        try:
-            r = invert(d, brdf, concavity=True, concavity_kw=dict(psi_deg=psi, refine=0), observability_rank=False)
-        except LowObservabilityError as exc:
-            rows.append([name, "-", "-", "-", "-", "-", str(exc)[:60], "-"])
-            continue
-        c = r.concavity
-        ax_err = f"{np.degrees(np.arccos(np.clip(c.axis @ axis, -1, 1))):.1f}" if axis is not None else "-"
-        try:
-            iou_cvx = metrics.iou(r.convex_mesh, truth_mesh)
-            iou_fin = metrics.iou(r.mesh, truth_mesh)
-            ious = f"{iou_cvx:.3f} -> {iou_fin:.3f}"
-        except ValueError:
-            ious = "(truth not a volume)"
-        rows.append([name, ax_err, f"{c.closure_rel:.3f}", f"{c.best_psi_deg:.0f}",
-                     f"{c.residual[0]:.2%} -> {c.best_residual:.2%}", ious, c.n_faces,
-                     f"{c.timings['search']:.1f}"])
-        if name == "collapsed_cube":
-            ref = []
-            sub = C.subdivide(r.convex_mesh, 3)
-            _, fv, ra = C.classify(sub, c.axis, 0.5)
-            for ang in c.psi_deg:
-                m = sub if ang >= 180 else C.displace(sub, c.axis, np.radians(ang), fv, ra, mode="rim")
-                ref.append(metrics.residual_rms(metrics.simulate(m, d.sun_body, d.obs_body, brdf, "shadowed",
-                                                                 resolution=128), d.ihat))
-            from scipy.stats import spearmanr
-            rank_rows.append([name, " ".join(f"{x:.3f}" for x in c.residual), " ".join(f"{x:.3f}" for x in ref),
-                              f"{spearmanr(c.residual, ref)[0]:.3f}",
-                              f"{c.psi_deg[int(np.argmin(c.residual))]:.0f} / {c.psi_deg[int(np.argmin(ref))]:.0f}"])
-    table(["truth", "axis error deg", "|e|/sum a", "best psi", "residual psi=180 -> best", "IoU convex -> final",
-           "faces searched", "search s"], rows)
+    cheap = C.CHEAP_RENDER
+    cases = CONCAVE_CASES[:1] if quick else CONCAVE_CASES
+    geos = ["Table 2.6"] if quick else ["Table 2.6", "tumble"]
+    rows, oracle_rows, rank_rows, curves, shapes = [], [], [], {}, {}
+    floor = {}
+    for gname in geos:
+        for sib in ("cube", "icosahedron"):
+            dd, _ = _concave_data(gname, geo, sib, sib)
+            rr = invert(dd, brdf, closure="mean", observability_rank=False)
+            floor[(gname, sib)] = C.closure_axis(rr.egi_resampled)[1]
+        for name, model, axis, sec_n in cases:
+            d, truth_mesh = _concave_data(gname, geo, name, model)
+            try:
+                r = invert(d, brdf, concavity=True, observability_rank=False)
+            except LowObservabilityError as exc:
+                rows.append([name, gname] + ["-"] * 8 + [str(exc)[:60]])
+                continue
+            c = r.concavity
+            ax_err = (f"{np.degrees(np.arccos(np.clip(c.axis @ (np.asarray(axis) / np.linalg.norm(axis)), -1, 1))):.1f}"
+                      if axis is not None else "-")
+            sib = "icosahedron" if "icosahedron" in name else "cube"
+            res_truth = metrics.residual_rms(C._render(truth_mesh, d, brdf, cheap), d.ihat) if model else float("nan")
+            rows.append([name, gname, ax_err, f"{c.closure_rel:.4f}", f"{floor[(gname, sib)]:.4f} ({sib})",
+                         f"{c.best_psi_deg:.1f}", f"{c.residual[0]:.2%} -> {c.best_residual:.2%}",
+                         f"{res_truth:.2%}" if model else "-",
+                         f"{_iou(r.convex_mesh, truth_mesh)} -> {_iou(r.mesh, truth_mesh)}", c.n_faces,
+                         f"{c.timings['search']:.0f}"])
+            curves[(name, gname)] = (c.psi_deg, c.residual)
+            shapes[(name, gname)] = (truth_mesh, r.convex_mesh, r.mesh, sec_n)
+            if axis is not None:
+                ta = np.asarray(axis, float) / np.linalg.norm(axis)
+                oc = C.add_concavity(r.convex_mesh, EGI([-ta], [1.0]), d, brdf)
+                oracle_rows.append([name, gname, f"{oc.best_psi_deg:.1f}",
+                                    f"{oc.residual[0]:.2%} -> {oc.best_residual:.2%}",
+                                    _iou(oc.best_mesh, truth_mesh)])
+            if name == "collapsed_cube" and gname == "Table 2.6":
+                sub = C.subdivide(r.convex_mesh, 3)
+                ff, fv, ra = C.classify(sub, c.axis, 0.5)
+                pf = C.p_distance(sub, c.axis, fv, ra, "rim", ff)
+                ref = []
+                for ang in c.psi_deg:
+                    m = sub if ang >= 180 else C.displace(sub, c.axis, np.radians(ang), fv, ra, "rim", ff, p=pf)
+                    ref.append(metrics.residual_rms(metrics.simulate(m, d.sun_body, d.obs_body, brdf, "shadowed",
+                                                                     resolution=128), d.ihat))
+                rank_rows.append([name, " ".join(f"{x:.3f}" for x in c.residual), " ".join(f"{x:.3f}" for x in ref),
+                                  f"{spearmanr(c.residual, ref)[0]:.3f}",
+                                  f"{c.psi_deg[int(np.argmin(c.residual))]:.0f} / {c.psi_deg[int(np.argmin(ref))]:.0f}"])
+                # the 8-psi speed target (a ~5k-face mesh: the collapsed cube's guess with 3 subdivisions is
+                # smaller, so the icosahedron's is timed below too)
+                t8 = C.add_concavity(r.convex_mesh, r.egi_resampled, d, brdf, psi_deg=list(np.arange(180.0, 39.0, -20.0)),
+                                     refine=0)
+                say(f"8-psi search (180, 160, ..., 40, no refinement), collapsed cube guess on Table 2.6: "
+                    f"{t8.n_faces} faces, {t8.timings['search']:.1f} s, best psi {t8.best_psi_deg:.0f}.")
+    table(["truth", "geometry", "axis error deg", "|e|/sum a", "noise floor |e|/sum a", "best psi",
+           "residual psi=180 -> best", "residual of the TRUE mesh", "IoU convex -> final", "faces searched",
+           "search s"], rows)
+    table(["truth (oracle: TRUE axis given)", "geometry", "best psi", "residual psi=180 -> best", "IoU final"],
+          oracle_rows)
     if rank_rows:
-        table(["truth", "cheap residuals (psi 180 = convex guess, 179.999 = flattened, 160..40)", "reference 128 px residuals", "Spearman", "best cheap / ref"],
-              rank_rows)
-    say("Target: 8 psi values on a ~5k-face subdivided mesh over 1,080 observations <= 20 s ('search s').")
+        table(["truth", "cheap residuals per psi (as searched)", "reference 128 px residuals", "Spearman",
+               "best cheap / ref"], rank_rows)
+    # figures: residual against psi; cross-sections truth / convex guess / result
+    fig, axs = plt.subplots(1, len(geos), figsize=(5.5 * len(geos), 4), squeeze=False)
+    for k, gname in enumerate(geos):
+        for (name, g), (ps, rs) in curves.items():
+            if g == gname:
+                o = np.argsort(ps)
+                axs[0, k].plot(np.asarray(ps)[o], np.asarray(rs)[o], "o-", ms=3, label=name)
+        axs[0, k].set_xlabel("psi deg (180 = convex guess)")
+        axs[0, k].set_ylabel("RMS residual / mean I^ (32 px)")
+        axs[0, k].set_yscale("log")
+        axs[0, k].set_title(gname)
+        axs[0, k].legend(fontsize=7)
+    fig.tight_layout()
+    save_figure(fig, OUT / "inversion_concavity_psi.png", dpi=110)
+    plt.close(fig)
+    fig, axs = plt.subplots(len(geos), len(cases), figsize=(3.6 * len(cases), 3.6 * len(geos)), squeeze=False)
+    for (name, gname), (tm, cm, fm, sec_n) in shapes.items():
+        a = axs[geos.index(gname), [c_[0] for c_ in cases].index(name)]
+        for mesh, sty, lab in ((tm, dict(color="k", lw=2), "truth"), (cm, dict(color="tab:blue", ls="--"), "convex guess"),
+                               (fm, dict(color="tab:red"), "result")):
+            if mesh is tm:
+                m = mesh.copy()
+                m.apply_translation(-m.center_mass if m.is_volume else -m.centroid)
+            else:
+                try:
+                    m = metrics.aligned(mesh, tm)[0]
+                except Exception:
+                    m = mesh
+            _section_outline(a, m, sec_n, np.zeros(3), label=lab, **sty)
+        a.set_aspect("equal")
+        a.set_title(f"{name}\n{gname}", fontsize=8)
+        a.legend(fontsize=6)
+    fig.tight_layout()
+    save_figure(fig, OUT / "inversion_concavity_sections.png", dpi=110)
+    plt.close(fig)
+    say("Figures: results/inversion_concavity_psi.png (residual against psi), results/inversion_concavity_sections.png "
+        "(cross-sections through the concavity axis: truth, convex guess, result; equal volume, centroids aligned).")
+    say("Target: 8 psi values on a ~5k-face subdivided mesh over 1,080 observations <= 20 s.")
     say()
 
 
