@@ -120,3 +120,25 @@ def test_boundary_edge_distance_keeps_the_pit_faces_flat_on_an_irregular_triangu
     assert np.percentile(tv, 75) - np.percentile(tv, 25) > 2.0         # the vertex distance ripples
     i_edge, i_vert = metrics.iou(m_edge, truth, align=False), metrics.iou(m_vert, truth, align=False)
     assert i_edge > 0.995 and i_edge > i_vert, (i_edge, i_vert)
+
+
+def test_axis_refinement_snaps_a_tilted_closure_axis_to_the_free_region():
+    """A convex guess like the collapsed cube's (a cube with a hipped roof) and a closure error tilted
+    4 deg off the true collapse axis z: the free faces' mean normal is z (the roof is symmetric), and
+    'closure' keeps the tilt. The renderer is a stub: only the axis is checked here."""
+    from types import SimpleNamespace
+
+    from lcsim_core.inversion.egi import EGI
+    pts = [[x, y, z] for x in (-1, 1) for y in (-1, 1) for z in (-1, 0.8)]
+    pts += [[x, y, 1.45] for x in (-0.3, 0.3) for y in (-0.3, 0.3)]
+    guess = trimesh.convex.convex_hull(np.array(pts, float))
+    tilt = np.radians(4.0)
+    e = np.array([np.sin(tilt), 0.0, np.cos(tilt)])
+    open_egi = EGI([-e], [1.0])                          # closure error = e
+    data = SimpleNamespace(ihat=np.ones(8))
+    kw = dict(psi_deg=[180, 90], refine=0, linear=1, render=lambda m: np.ones(8))
+    ref = C.add_concavity(guess, open_egi, data, None, **kw)
+    raw = C.add_concavity(guess, open_egi, data, None, axis_refine="closure", **kw)
+    assert np.degrees(np.arccos(ref.axis @ [0, 0, 1.0])) < 0.1
+    assert np.isclose(np.degrees(np.arccos(raw.axis @ [0, 0, 1.0])), 4.0)
+    assert np.allclose(ref.egi_axis, e)
