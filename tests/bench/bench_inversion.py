@@ -304,7 +304,7 @@ def _section_outline(ax, mesh, normal, origin, **kw):
     n = np.asarray(normal, float)
     u = np.cross(n, [0, 0, 1.0]) if abs(n[2]) < 0.9 else np.cross(n, [1.0, 0, 0])
     u /= np.linalg.norm(u)
-    w = np.cross(n, u)
+    w = np.cross(u, n)                     # (u, w, n) right-handed: w 'up' for a horizontal n
     first = True
     for ent in sec.entities:
         p = sec.vertices[ent.points] - origin
@@ -366,6 +366,18 @@ def section_e(geo, quick):
                 oracle_rows.append([name, gname, f"{oc.best_psi_deg:.1f}",
                                     f"{oc.residual[0]:.2%} -> {oc.best_residual:.2%}",
                                     _iou(oc.best_mesh, truth_mesh)])
+            if name == "collapsed_house":
+                # how the house comes out wrong: 2.128 digs the free region towards its whole boundary,
+                # so even on the true axis at the true angle it makes a hipped pit, not the V trough
+                ta = np.asarray(axis, float)
+                sub = C.subdivide(r.convex_mesh, 3)
+                ff, fv, ra = C.classify(sub, ta, 0.5)
+                m90 = C.displace(sub, ta, np.radians(90.0), fv, ra, "rim", ff)
+                r90 = metrics.residual_rms(C._render(m90, d, brdf, cheap), d.ihat)
+                say(f"collapsed house, {gname}: the convex guess displaced at the TRUE angle (psi 90) on the TRUE "
+                    f"axis: IoU {_iou(m90, truth_mesh)}, residual {r90:.2%} (convex guess {c.residual[0]:.2%}): a hipped "
+                    "pit (p measured to all four sides of the free region) instead of the V trough between the gable walls.")
+                shapes[("house: psi 90, true axis (section along the ridge)", gname)] = (truth_mesh, None, m90, (0, 1.0, 0))
             if name == "collapsed_cube" and gname == "Table 2.6":
                 sub = C.subdivide(r.convex_mesh, 3)
                 ff, fv, ra = C.classify(sub, c.axis, 0.5)
@@ -397,9 +409,11 @@ def section_e(geo, quick):
     for k, gname in enumerate(geos):
         for (name, g), (ps, rs) in curves.items():
             if g == gname:
-                o = np.argsort(ps)
-                axs[0, k].plot(np.asarray(ps)[o], np.asarray(rs)[o], "o-", ms=3, label=name)
-        axs[0, k].set_xlabel("psi deg (180 = convex guess)")
+                ps, rs = np.asarray(ps), np.asarray(rs)
+                o = np.argsort(ps)[:-1]                  # 180 (the convex guess) drawn apart
+                line, = axs[0, k].plot(ps[o], rs[o], "o-", ms=3, label=name)
+                axs[0, k].plot([181.5], [rs[np.argmax(ps)]], "*", ms=10, color=line.get_color())
+        axs[0, k].set_xlabel("psi deg (star: the convex guess, psi = 180; the curve's 180 end: free region flattened)")
         axs[0, k].set_ylabel("RMS residual / mean I^ (32 px)")
         axs[0, k].set_yscale("log")
         axs[0, k].set_title(gname)
@@ -407,11 +421,14 @@ def section_e(geo, quick):
     fig.tight_layout()
     save_figure(fig, OUT / "inversion_concavity_psi.png", dpi=110)
     plt.close(fig)
-    fig, axs = plt.subplots(len(geos), len(cases), figsize=(3.6 * len(cases), 3.6 * len(geos)), squeeze=False)
+    cols = list(dict.fromkeys(k_[0] for k_ in shapes))
+    fig, axs = plt.subplots(len(geos), len(cols), figsize=(3.6 * len(cols), 3.6 * len(geos)), squeeze=False)
     for (name, gname), (tm, cm, fm, sec_n) in shapes.items():
-        a = axs[geos.index(gname), [c_[0] for c_ in cases].index(name)]
+        a = axs[geos.index(gname), cols.index(name)]
         for mesh, sty, lab in ((tm, dict(color="k", lw=2), "truth"), (cm, dict(color="tab:blue", ls="--"), "convex guess"),
-                               (fm, dict(color="tab:red"), "result")):
+                               (fm, dict(color="tab:red"), "result" if cm is not None else "displaced")):
+            if mesh is None:
+                continue
             if mesh is tm:
                 m = mesh.copy()
                 m.apply_translation(-m.center_mass if m.is_volume else -m.centroid)
@@ -422,7 +439,7 @@ def section_e(geo, quick):
                     m = mesh
             _section_outline(a, m, sec_n, np.zeros(3), label=lab, **sty)
         a.set_aspect("equal")
-        a.set_title(f"{name}\n{gname}", fontsize=8)
+        a.set_title(f"{name}\n{gname}", fontsize=7)
         a.legend(fontsize=6)
     fig.tight_layout()
     save_figure(fig, OUT / "inversion_concavity_sections.png", dpi=110)
