@@ -4,14 +4,23 @@
    shadowed area the convex fit is missing points along it.
 2. Subdivide the convex guess (3 linear subdivisions, 2.9; Loop optional) with trimesh.
 3. Faces whose normal is within π/2 − ε of ê are free, the rest root (2.126); vertices of
-   free faces are free if all their faces are free, else root-adjacent (2.127).
+   free faces are free if all their faces are free, else root-adjacent (2.127). By default
+   the axis is then refined to the free faces' area-weighted mean normal and the faces
+   re-classified (ê is a few degrees off on a GEO night, and the residual is that sensitive).
 4. Each free vertex moves by d_i = p_i √(csc²(ψ/2) − 1) = p_i |cot(ψ/2)| along −ê (2.128),
-   p_i its distance to the nearest root-adjacent vertex: a valley whose walls meet at the
-   internal angle ψ (tan(ψ/2) = p/d).
+   p_i its distance to the nearest root-adjacent vertex (as printed) or, by default, to the
+   free region's boundary edges (no ripple between rim vertices): a valley whose walls meet
+   at the internal angle ψ (tan(ψ/2) = p/d).
 5. Line search (Alg. 2 corrected): ψ starts at 180° (no concavity) and DEcreases by Δψ; each
    candidate is re-rendered with the shadowed engine and scored by ||Î − Î(ψ)||; ψ_opt is
    the ANGLE of least error (the printed algorithm adds Δψ, does not pass ψ to the
-   displacement, and returns the least error instead of its angle).
+   displacement, and returns the least error instead of its angle); then bisection steps
+   of the grid's step around the best angle.
+
+What it cannot do (tests/bench section E): a concavity whose closure error is at the EGI's
+own closure noise (the collapsed icosahedron's 3° pit: |e|/Σa 2x the convex icosahedron's,
+axis 148° off) is not found; 2.128 digs towards the whole boundary of the free region, so a
+trough between walls (the collapsed house) becomes a hipped pit and is rejected.
 """
 from __future__ import annotations
 
