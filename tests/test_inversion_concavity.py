@@ -48,10 +48,12 @@ def test_collapsed_cube_is_recovered():
     r = invert(data, brdf, truth=truth.mesh, concavity=True, concavity_kw=QUICK,
                n_candidates=600, resample_budget=600, observability_rank=False)
     c = r.concavity
-    assert np.degrees(np.arccos(c.axis @ [0, 0, 1.0])) < 10.0
-    assert c.best_psi_deg < 180.0
+    # the known collapse direction and internal angle (90 deg) of the model
+    assert np.degrees(np.arccos(c.axis @ [0, 0, 1.0])) < 2.0          # refined axis (e itself: 2.4 deg)
+    assert np.degrees(np.arccos(c.egi_axis @ [0, 0, 1.0])) < 10.0
+    assert 75.0 <= c.best_psi_deg <= 105.0, c.summary()
     convex_iou = metrics.iou(r.convex_mesh, truth.mesh)
-    assert r.iou > convex_iou + 0.05, (r.iou, convex_iou, c.summary())
+    assert r.iou > convex_iou + 0.15, (r.iou, convex_iou, c.summary())      # 0.65 -> 0.86
     assert c.best_residual < c.residual[0]
 
 
