@@ -413,7 +413,7 @@ def section_e(geo, quick):
                 o = np.argsort(ps)[:-1]                  # 180 (the convex guess) drawn apart
                 line, = axs[0, k].plot(ps[o], rs[o], "o-", ms=3, label=name)
                 axs[0, k].plot([181.5], [rs[np.argmax(ps)]], "*", ms=10, color=line.get_color())
-        axs[0, k].set_xlabel("psi deg (star: the convex guess, psi = 180; the curve's 180 end: free region flattened)")
+        axs[0, k].set_xlabel("psi deg (star: convex guess; 180 on the curve: flattened)", fontsize=8)
         axs[0, k].set_ylabel("RMS residual / mean I^ (32 px)")
         axs[0, k].set_yscale("log")
         axs[0, k].set_title(gname)
