@@ -31,8 +31,8 @@ def test_displacement_makes_the_valley_angle():
     ff, fv, ra = C.classify(sub, axis, 0.5)
     assert np.all(np.isclose(sub.vertices[fv | ra][:, 2], 1.0))          # only the top face
     assert np.all(np.isclose(np.abs(sub.vertices[ra][:, :2]).max(axis=1), 1.0))   # the rim
-    for mode in ("thesis", "rim"):
-        m = C.displace(sub, axis, np.radians(90), fv, ra, mode=mode)
+    for mode, free_face in (("thesis", None), ("rim", None), ("thesis", ff), ("rim", ff)):
+        m = C.displace(sub, axis, np.radians(90), fv, ra, mode=mode, free_face=free_face)
         centre = np.argmin(np.linalg.norm(m.vertices[:, :2], axis=1) + 10 * (sub.vertices[:, 2] < 0.5))
         assert np.isclose(m.vertices[centre, 2], 0.0, atol=1e-9)          # p = 1, cot 45 = 1
         # the result is the collapsed cube of the models (a pyramid pit of internal angle 90)
@@ -48,10 +48,12 @@ def test_collapsed_cube_is_recovered():
     r = invert(data, brdf, truth=truth.mesh, concavity=True, concavity_kw=QUICK,
                n_candidates=600, resample_budget=600, observability_rank=False)
     c = r.concavity
-    assert np.degrees(np.arccos(c.axis @ [0, 0, 1.0])) < 10.0
-    assert c.best_psi_deg < 180.0
+    # the known collapse direction and internal angle (90 deg) of the model
+    assert np.degrees(np.arccos(c.axis @ [0, 0, 1.0])) < 2.0          # refined axis (e itself: 2.4 deg)
+    assert np.degrees(np.arccos(c.egi_axis @ [0, 0, 1.0])) < 10.0
+    assert 75.0 <= c.best_psi_deg <= 105.0, c.summary()
     convex_iou = metrics.iou(r.convex_mesh, truth.mesh)
-    assert r.iou > convex_iou + 0.05, (r.iou, convex_iou, c.summary())
+    assert r.iou > convex_iou + 0.15, (r.iou, convex_iou, c.summary())      # 0.65 -> 0.86
     assert c.best_residual < c.residual[0]
 
 
@@ -89,3 +91,56 @@ def test_closure_error_grows_as_the_valley_deepens_lambertian_random_geometry():
             assert axis @ [0, 0, 1.0] > np.cos(np.radians(15))      # 400 coarse candidates
     assert np.all(np.diff(out) > 0), out
     assert out[0] < 0.4 * out[-1]
+
+
+def test_boundary_edge_distance_keeps_the_pit_faces_flat_on_an_irregular_triangulation():
+    """A cube whose top is triangulated irregularly (extra hull points on it): p measured to the free
+    region's boundary edges gives the 90-degree square pit exactly (the models' collapsed cube); the
+    printed nearest-root-vertex distance ripples between rim vertices."""
+    from scipy.spatial import Delaunay
+    rng = np.random.default_rng(3)
+    box = trimesh.creation.box(extents=(2, 2, 2))
+    keep = box.faces[~np.all(np.isclose(box.vertices[box.faces][:, :, 2], 1.0), axis=1)]   # drop the top
+    corner = np.flatnonzero(np.isclose(box.vertices[:, 2], 1.0))
+    inner = rng.uniform(-0.9, 0.9, (7, 2))
+    xy = np.vstack([box.vertices[corner, :2], inner])
+    idx = np.concatenate([corner, len(box.vertices) + np.arange(len(inner))])
+    top = idx[Delaunay(xy).simplices]
+    v = np.vstack([box.vertices, np.column_stack([inner, np.ones(len(inner))])])
+    box = trimesh.Trimesh(v, np.vstack([keep, top]), process=True)
+    box.fix_normals()
+    sub = C.subdivide(box, 3)
+    axis = np.array([0, 0, 1.0])
+    ff, fv, ra = C.classify(sub, axis, 0.5)
+    truth = _collapsed_cube(90.0)
+    m_edge = C.displace(sub, axis, np.radians(90), fv, ra, mode="rim", free_face=ff)
+    m_vert = C.displace(sub, axis, np.radians(90), fv, ra, mode="rim")
+    tilt = np.degrees(np.arccos(np.clip(m_edge.face_normals[ff] @ axis, -1, 1)))
+    tv = np.degrees(np.arccos(np.clip(m_vert.face_normals[ff] @ axis, -1, 1)))
+    # edge distance: all but the faces straddling the pit's diagonal creases at 45 deg exactly
+    assert np.allclose(np.percentile(tilt, [25, 50, 75, 95]), 45.0, atol=0.1)
+    assert np.percentile(tv, 75) - np.percentile(tv, 25) > 2.0         # the vertex distance ripples
+    i_edge, i_vert = metrics.iou(m_edge, truth, align=False), metrics.iou(m_vert, truth, align=False)
+    assert i_edge > 0.995 and i_edge > i_vert, (i_edge, i_vert)
+
+
+def test_axis_refinement_snaps_a_tilted_closure_axis_to_the_free_region():
+    """A convex guess like the collapsed cube's (a cube with a hipped roof) and a closure error tilted
+    4 deg off the true collapse axis z: the free faces' mean normal is z (the roof is symmetric), and
+    'closure' keeps the tilt. The renderer is a stub: only the axis is checked here."""
+    from types import SimpleNamespace
+
+    from lcsim_core.inversion.egi import EGI
+    pts = [[x, y, z] for x in (-1, 1) for y in (-1, 1) for z in (-1, 0.8)]
+    pts += [[x, y, 1.45] for x in (-0.3, 0.3) for y in (-0.3, 0.3)]
+    guess = trimesh.convex.convex_hull(np.array(pts, float))
+    tilt = np.radians(4.0)
+    e = np.array([np.sin(tilt), 0.0, np.cos(tilt)])
+    open_egi = EGI([-e], [1.0])                          # closure error = e
+    data = SimpleNamespace(ihat=np.ones(8))
+    kw = dict(psi_deg=[180, 90], refine=0, linear=1, render=lambda m: np.ones(8))
+    ref = C.add_concavity(guess, open_egi, data, None, **kw)
+    raw = C.add_concavity(guess, open_egi, data, None, axis_refine="closure", **kw)
+    assert np.degrees(np.arccos(ref.axis @ [0, 0, 1.0])) < 0.1
+    assert np.isclose(np.degrees(np.arccos(raw.axis @ [0, 0, 1.0])), 4.0)
+    assert np.allclose(ref.egi_axis, e)
