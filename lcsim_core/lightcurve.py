@@ -403,6 +403,24 @@ def write_lightcurve(lc: LightCurve | Table, path: str | os.PathLike, **meta) ->
 
 
 # ------------------------------------------------------------------------------------------ plot
+def _bars(ax, x, y, err, color, label):
+    """Measured points with 1-sigma error bars, drawn as two artists (one line of NaT-separated vertical
+    segments, one marker line) instead of ``errorbar``'s collection of one path per point: the same
+    picture, but Agg draws it and the legend's "best" placement scores it in one vectorised pass
+    (``errorbar`` on a 4,000-point night cost ~0.9 s per plot). The legend entry is an empty
+    ``errorbar`` so it looks as before."""
+    n = len(x)
+    if n:
+        xs = np.empty(3 * n, dtype=x.dtype)
+        xs[0::3], xs[1::3], xs[2::3] = x, x, np.datetime64("NaT")
+        ys = np.empty(3 * n)
+        e = np.where(np.isfinite(err), err, 0.0)
+        ys[0::3], ys[1::3], ys[2::3] = y - e, y + e, np.nan
+        ax.plot(xs, ys, color=color, lw=0.5)
+        ax.plot(x, y, ".", ms=3, color=color)
+    ax.errorbar(x[:0], y[:0], yerr=err[:0], fmt=".", ms=3, lw=0.5, color=color, label=label)
+
+
 def plot_lightcurve(lc: LightCurve | Table, title: str = ""):
     """Figure: measured magnitude against time with 1-sigma error bars (flagged measurements in orange),
     the noiseless model magnitude as a line (one per window) when present, unobservable exposures as grey
@@ -415,8 +433,8 @@ def plot_lightcurve(lc: LightCurve | Table, title: str = ""):
     tab = lc.table if isinstance(lc, LightCurve) else lc
     fig = Figure(figsize=(10, 4.5))
     ax = fig.subplots()
-    x = tab["time"].utc.datetime
     n = len(tab)
+    x = tab["time"].utc.datetime64 if n else np.array([], dtype="datetime64[us]")
     mag = np.asarray(tab["magnitude"], float) if "magnitude" in tab.colnames else np.full(n, np.nan)
     err = np.asarray(tab["magnitude_err"], float) if "magnitude_err" in tab.colnames else np.full(n, np.nan)
     flags = np.asarray(tab["flags"], dtype=np.int64)
@@ -431,12 +449,11 @@ def plot_lightcurve(lc: LightCurve | Table, title: str = ""):
         for k, w in enumerate(np.unique(win)):              # one line per window: no line across the gaps
             sel = win == w
             ax.plot(x[sel], model[sel], color="0.2", lw=0.8, label="model (noiseless)" if k == 0 else None)
-    ax.errorbar(x[clean], mag[clean], yerr=err[clean], fmt=".", ms=3, lw=0.5, color="tab:blue",
-                label=f"measured ({int(clean.sum())})")
+    _bars(ax, x[clean], mag[clean], err[clean], "tab:blue", f"measured ({int(clean.sum())})")
     if flagged.any():
-        ax.errorbar(x[flagged], mag[flagged], yerr=err[flagged], fmt=".", ms=3, lw=0.5, color="tab:orange",
-                    label=f"measured, flagged low SNR/saturated ({int(flagged.sum())})"
-                    + (f"; {int(dark.sum())} more with counts <= 0" if dark.any() else ""))
+        _bars(ax, x[flagged], mag[flagged], err[flagged], "tab:orange",
+              f"measured, flagged low SNR/saturated ({int(flagged.sum())})"
+              + (f"; {int(dark.sum())} more with counts <= 0" if dark.any() else ""))
     if nob.any():
         trans = ax.get_xaxis_transform()
         ax.plot(x[nob], np.full(nob.sum(), 0.02), "|", color="0.5", ms=6, transform=trans,
