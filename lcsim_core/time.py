@@ -28,7 +28,7 @@ from .constants import ARCSEC_PER_RAD, OMEGA_EARTH, WGS84_A_M
 from .errors import InputError
 
 __all__ = ["as_time", "time_grid", "et", "jd_utc", "jd_tt", "gmst_rad", "check_eop", "quiet_eop",
-           "eop_table_range", "EOPWarning", "J2000_JD"]
+           "eop_table_range", "load_eop_table", "EOPWarning", "J2000_JD"]
 
 J2000_JD = 2451545.0
 """Julian date of the J2000.0 epoch (TDB/TT), days."""
@@ -148,11 +148,72 @@ def gmst_rad(t, model: str = "IAU2006") -> np.ndarray:
                      field="model")
 
 
+def _eop_cache_path():
+    """Where the parsed IERS table is kept between runs: ``$LCSIM_CACHE`` (or ``$XDG_CACHE_HOME/lcsim``,
+    ``~/.cache/lcsim``), one file per astropy / astropy-iers-data version and bundled file state; None
+    when no cache directory can be named (``LCSIM_CACHE`` set to an empty string switches it off)."""
+    import hashlib
+    import os
+    from pathlib import Path
+
+    import astropy
+
+    env = os.environ.get("LCSIM_CACHE")
+    if env is not None and not env.strip():
+        return None
+    base = Path(env) if env else Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "lcsim"
+    key = [astropy.__version__, str(iers.conf.auto_download), str(iers.conf.auto_max_age)]
+    for f in (iers.IERS_A_FILE, iers.IERS_B_FILE):
+        try:
+            st = os.stat(f)
+        except OSError:
+            return None
+        key += [str(f), str(st.st_size), str(st.st_mtime_ns)]
+    return base / f"iers_auto_{hashlib.sha256('|'.join(key).encode()).hexdigest()[:16]}.pickle"
+
+
+def load_eop_table():
+    """astropy's Earth-orientation table (``IERS_Auto``, the bundled IERS-A and -B files combined),
+    parsed once and kept in the user's cache (:func:`_eop_cache_path`): astropy parses the two text
+    files on every first use in a process (~0.9 s, a tenth of a default night's run time); the
+    cached copy loads in ~0.03 s. The cache is keyed on the astropy version, the IERS settings and
+    the bundled files' size and modification time, so an update of either re-parses; any problem
+    with it (unreadable, foreign content, read-only disk) falls back to astropy's own reading.
+    The table is installed where astropy looks for it (``IERS_Auto.iers_table``), so every later
+    UT1 / polar-motion look-up in the process uses the same values astropy would have read."""
+    import pickle
+
+    if iers.IERS_Auto.iers_table is not None:
+        return iers.earth_orientation_table.get()
+    path = _eop_cache_path()
+    if path is not None and path.is_file():
+        try:
+            with open(path, "rb") as fh:
+                table = pickle.load(fh)
+            if isinstance(table, iers.IERS_Auto) and len(table) > 0 and "UT1_UTC" in table.colnames:
+                iers.IERS_Auto.iers_table = table
+                return iers.earth_orientation_table.get()
+        except Exception:  # noqa: BLE001 - a bad cache file is re-made, never fatal
+            pass
+    table = iers.earth_orientation_table.get()
+    if path is not None and isinstance(table, iers.IERS_Auto):
+        try:
+            from .io import atomic_path
+
+            path.parent.mkdir(parents=True, exist_ok=True)
+            with atomic_path(path) as tmp:
+                with open(tmp, "wb") as fh:
+                    pickle.dump(table, fh, protocol=pickle.HIGHEST_PROTOCOL)
+        except Exception:  # noqa: BLE001 - no cache: the next run parses again
+            pass
+    return table
+
+
 @lru_cache(maxsize=1)
 def eop_table_range() -> tuple[float, float]:
     """(first, last) MJD (UTC) of the bundled IERS table that astropy uses for UT1-UTC and
     polar motion."""
-    table = iers.earth_orientation_table.get()
+    table = load_eop_table()
     mjd = np.asarray(table["MJD"].to_value(u.d) if hasattr(table["MJD"], "unit") and
                      table["MJD"].unit is not None else table["MJD"], dtype=float)
     return float(mjd[0]), float(mjd[-1])

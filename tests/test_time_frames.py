@@ -235,3 +235,33 @@ def test_bundled_tles_azel_match_skyfield_at_pogs():
     enu, _ = _skyfield_enu(EarthSatellite(leo.line1, leo.line2, leo.name, tsb), topos, tbf)
     no_pm = _angle_arcsec(enu, tp.los_enu[0]).max()
     assert 1.0 < no_pm < 10.0
+
+
+def test_eop_cache_gives_astropy_own_table(tmp_path, monkeypatch):
+    """The parsed-IERS cache (lcsim_core.time.load_eop_table) against astropy's own reading of the
+    bundled files: the cached table is written on first use and, loaded again, equals a fresh parse
+    column by column; a damaged cache file falls back to the parse."""
+    import subprocess
+    import sys
+
+    import numpy as np
+    from astropy.utils import iers
+
+    env = {**__import__("os").environ, "LCSIM_CACHE": str(tmp_path)}
+    code = ("from lcsim_core import time as T; from astropy.utils import iers; import numpy as np; "
+            "t = T.load_eop_table(); print(len(t), float(np.nansum(t['UT1_UTC'].value)))")
+    first = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True)
+    files = list(tmp_path.glob("iers_auto_*.pickle"))
+    assert len(files) == 1
+    second = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True)
+    assert first.stdout == second.stdout                        # from the cache the same values
+    import pickle
+    cached = pickle.loads(files[0].read_bytes())
+    fresh = iers.IERS_Auto.read()                               # astropy's parse, independent of the cache
+    assert cached.colnames == fresh.colnames and len(cached) == len(fresh)
+    for c in fresh.colnames:
+        a, b = np.asarray(getattr(fresh[c], "value", fresh[c])), np.asarray(getattr(cached[c], "value", cached[c]))
+        assert a.dtype == b.dtype and np.array_equal(a, b, equal_nan=a.dtype.kind == "f"), c
+    files[0].write_bytes(b"not a pickle")
+    third = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True)
+    assert third.stdout == first.stdout
