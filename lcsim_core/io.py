@@ -169,14 +169,99 @@ def _umask() -> int:
 
 
 def write_table(table, path: str | os.PathLike, **kwargs) -> Path:
-    """Write an astropy Table atomically; the format follows the extension (.ecsv, .csv, .fits)."""
+    """Write an astropy Table atomically; the format follows the extension (.ecsv, .csv, .fits).
+    ECSV goes through :func:`_write_ecsv` (astropy's own ECSV writer with a faster value formatter,
+    byte-identical output)."""
     target = Path(path)
     fmt = kwargs.pop("format", None)
     if fmt is None:
         fmt = table_format(target)
     with atomic_path(target) as tmp:
-        table.write(tmp, format=fmt, overwrite=True, **kwargs)
+        if fmt == "ascii.ecsv" and not kwargs:
+            _write_ecsv(table, tmp)
+        else:
+            table.write(tmp, format=fmt, overwrite=True, **kwargs)
     return target
+
+
+_ECSV_CLASS = None
+#: how json writes the floats that repr() spells differently (json.encoder's floatstr)
+_JSON_SPECIAL = {"nan": "NaN", "inf": "Infinity", "-inf": "-Infinity"}
+
+
+def _fast_ecsv_class():
+    """astropy's ECSV writer with :meth:`EcsvData.str_vals` formatting plain (unmasked) numeric and
+    boolean columns in one pass over ``ndarray.tolist()`` instead of one ``str(col[i])`` per value,
+    and 2-d float columns as ``[a,b,c]`` rows of those strings (``json.dumps`` with astropy's
+    separators writes exactly that, spelling NaN and infinities its own way) instead of a ``json.dumps`` (a new
+    encoder) per row; deeper float columns with one reused ``json.JSONEncoder``. The strings are the same ones astropy makes (Python's
+    shortest round-trip float repr is numpy's float64 ``str``; the JSON is the same encoder's
+    output with the same separators), checked byte for byte against astropy's writer in
+    tests/test_io.py; other columns (strings, masked, objects) are formatted by astropy itself.
+    On a 4,344-row light curve with six vector columns: 0.35 s -> ~0.1 s per file. Hand-written
+    because astropy offers no faster ECSV path (its C fast writer covers only plain CSV)."""
+    global _ECSV_CLASS
+    if _ECSV_CLASS is not None:
+        return _ECSV_CLASS
+    import json
+
+    import numpy as np
+    from astropy.io.ascii import ecsv
+
+    enc = json.JSONEncoder(separators=(",", ":"))
+
+    class _Data(ecsv.EcsvData):
+        def str_vals(self):
+            cols, rest = self.cols, []
+            for col in cols:
+                masked = hasattr(col, "mask") and np.any(getattr(col, "mask", False))
+                kind = col.info.dtype.kind
+                if masked or kind not in "fiub":
+                    rest.append(col)
+                    continue
+                data = np.asarray(col)
+                if data.ndim > 1:
+                    if kind == "f" and data.dtype.itemsize == 8 and data.ndim == 2:
+                        m = data.shape[1]
+                        v = [_JSON_SPECIAL.get(x, x) for x in map(repr, data.ravel().tolist())]
+                        col.str_vals = ["[" + ",".join(v[i:i + m]) + "]" for i in range(0, len(v), m)]
+                    elif kind == "f" and data.dtype.itemsize == 8:
+                        col.str_vals = [enc.encode(row) for row in data.tolist()]
+                    else:
+                        rest.append(col)
+                elif kind == "f" and data.dtype.itemsize == 8:
+                    col.str_vals = [repr(v) for v in data.tolist()]
+                elif kind in "iub":
+                    col.str_vals = [str(v) for v in data.tolist()]
+                else:                                   # float32 and others: numpy's own str
+                    rest.append(col)
+            if rest:
+                keep, self.cols = self.cols, rest
+                try:
+                    super().str_vals()
+                finally:
+                    self.cols = keep
+            return [col.str_vals for col in cols]
+
+    class _FastEcsv(ecsv.Ecsv):
+        data_class = _Data
+
+    _ECSV_CLASS = _FastEcsv
+    return _FastEcsv
+
+
+def _write_ecsv(table, path) -> None:
+    """As ``table.write(path, format="ascii.ecsv")`` (astropy.io.ascii.write's steps for a
+    non-C writer) with the formatter of :func:`_fast_ecsv_class`."""
+    from astropy.io import ascii as _ascii
+    from astropy.table import Table
+
+    table = table.__class__(table, copy=False) if isinstance(table, Table) else Table(table, copy=False)
+    writer = _ascii.get_writer(writer_cls=_fast_ecsv_class(), fast_writer=False)
+    lines = writer.write(table)
+    with open(path, "w", newline="") as fh:
+        fh.write(os.linesep.join(lines))
+        fh.write(os.linesep)
 
 
 def table_format(path: str | os.PathLike, field: str | None = None) -> str:
