@@ -480,13 +480,41 @@ def _binned(edges: np.ndarray | None, x: np.ndarray, how: str) -> np.ndarray:
     return np.column_stack([x[lo], x[hi - 1]]).ravel()
 
 
+def _runs(mask: np.ndarray) -> list[tuple[int, int]]:
+    """(first, last) index of each run of True in ``mask``."""
+    m = np.concatenate([[False], np.asarray(mask, bool), [False]])
+    d = np.flatnonzero(np.diff(m.astype(np.int8)))
+    return list(zip(d[0::2], d[1::2] - 1))
+
+
+def _spans(x: np.ndarray, mask: np.ndarray) -> list[tuple[float, float]]:
+    """The x intervals where ``mask`` holds, each sample covering the half steps to its neighbours
+    (what ``fill_between(..., step="mid")`` shades)."""
+    if len(x) == 0:
+        return []
+    mid = np.concatenate([[x[0]], 0.5 * (x[1:] + x[:-1]), [x[-1]]])
+    return [(mid[i], mid[j + 1]) for i, j in _runs(mask)]
+
+
+#: height of one object's row in the plan figure's data units: 90 deg of elevation and a gap
+PLOT_ROW = 110.0
+
+
 def plot_plan(plan: NightPlan, max_objects: int = 40):
-    """Figure: elevation against time per object (small multiples), observable windows shaded,
+    """Figure: elevation against time per object (one row per object), observable windows shaded,
     the elevation limit dashed, darkness outside the grey bands. At most ``max_objects`` rows
     (the objects with the most observable time first, then by peak elevation). Long grids are
-    drawn per time bin (:data:`PLOT_BINS`, min and max elevation of each), what the figure can show."""
+    drawn per time bin (:data:`PLOT_BINS`, min and max elevation of each), what the figure can show.
+
+    The rows are bands of one Axes (each 0-90 deg, :data:`PLOT_ROW` apart, the first object on top)
+    rather than one Axes per object: the same picture, but a 23-object night drew in ~0.5 s instead
+    of ~2 s (matplotlib's per-Axes cost: its creation, tick objects, date conversions). The shading
+    is one rectangle collection per kind, the frames and limit lines one line each."""
+    from matplotlib.collections import PolyCollection
     from matplotlib.figure import Figure
     import matplotlib.dates as mdates
+    from matplotlib.ticker import FixedLocator, FixedFormatter
+    from matplotlib.transforms import Bbox, TransformedBbox
 
     k = len(plan.names)
     total = plan.observable.sum(axis=1)
@@ -494,34 +522,61 @@ def plot_plan(plan: NightPlan, max_objects: int = 40):
     order = np.lexsort((-np.asarray(peak), -total))[:max_objects]
     rows = max(len(order), 1)
     fig = Figure(figsize=(11, 1.0 + 0.55 * rows))
-    axes = fig.subplots(rows, 1, sharex=True, squeeze=False)[:, 0]
+    ax = fig.subplots()
     edges = _decimate(len(plan.times))
     idx = _binned(edges, np.arange(len(plan.times)), "first")
     with quiet_eop():
-        x = plan.times[idx].utc.datetime
+        x = mdates.date2num(plan.times[idx].utc.datetime64)
     lim = plan.station.constraints.min_elevation_deg
     not_dark = _binned(edges, ~plan.dark, "any")
-    for ax, j in zip(axes, order):
-        ax.fill_between(x, 0, 90, where=not_dark, color="0.85", step="mid", linewidth=0)
-        ax.fill_between(x, 0, 90, where=_binned(edges, plan.observable[j], "any"), color="tab:green", alpha=0.35,
-                        step="mid", linewidth=0)
-        ax.plot(x, _binned(edges, plan.elevation_deg[j], "minmax"), color="tab:blue", linewidth=0.9)
-        ax.axhline(lim, color="tab:red", linestyle="--", linewidth=0.7)
-        for edge in (plan.dark_start, plan.dark_stop):
-            if edge is not None:
-                ax.axvline(edge.utc.datetime, color="0.3", linewidth=0.8)
-        ax.set_ylim(0, 90)
-        ax.set_xlim(x[0], x[-1])
-        ax.set_yticks([0, 45, 90])
-        ax.tick_params(labelsize=6)
-        ax.set_ylabel(str(plan.names[j])[:18], rotation=0, ha="right", va="center", fontsize=7)
-    axes[-1].xaxis.set_major_formatter(mdates.DateFormatter("%H:%M"))
-    axes[-1].set_xlabel("UTC on " + plan.start.utc.iso[:10] + "  (green: observable, grey: not dark, "
-                        f"vertical lines: darkness begins/ends, dashed: {lim:g} deg limit)", fontsize=8)
+    offs = [(rows - 1 - r) * PLOT_ROW for r in range(rows)]
+    x0, x1 = (x[0], x[-1]) if len(x) else (0.0, 1.0)
+    for r, j in enumerate(order):                    # first: the elevation lines (one per object), each
+        line, = ax.plot(x, _binned(edges, plan.elevation_deg[j], "minmax") + offs[r], color="tab:blue",
+                        linewidth=0.9)                # clipped to its row's 0-90 deg band
+        line.set_clip_box(TransformedBbox(Bbox([[x0, offs[r]], [x1, offs[r] + 90]]), ax.transData))
+    grey, green = [], []
+    for r in range(rows):
+        o = offs[r]
+        grey += [[(a, o), (b, o), (b, o + 90), (a, o + 90)] for a, b in _spans(x, not_dark)]
+    for r, j in enumerate(order):
+        o = offs[r]
+        green += [[(a, o), (b, o), (b, o + 90), (a, o + 90)]
+                  for a, b in _spans(x, _binned(edges, plan.observable[j], "any"))]
+    ax.add_collection(PolyCollection(grey, facecolors="0.85", edgecolors="none", linewidths=0, zorder=0.5))
+    ax.add_collection(PolyCollection(green, facecolors="tab:green", alpha=0.35, edgecolors="none", linewidths=0,
+                                     zorder=0.6))
+    nan = np.nan
+    frame_x = np.tile([x0, x1, x1, x0, x0, nan], rows)
+    frame_y = np.concatenate([[o, o, o + 90, o + 90, o, nan] for o in offs])
+    ax.plot(frame_x, frame_y, color="black", linewidth=0.8)
+    ax.plot(np.tile([x0, x1, nan], rows), np.concatenate([[o + lim, o + lim, nan] for o in offs]),
+            color="tab:red", linestyle="--", linewidth=0.7)
+    for edge in (plan.dark_start, plan.dark_stop):
+        if edge is not None:
+            xe = mdates.date2num(edge.utc.datetime64)
+            ax.plot(np.tile([xe, xe, nan], rows), np.concatenate([[o, o + 90, nan] for o in offs]),
+                    color="0.3", linewidth=0.8)
+    ax.set_ylim(-5, offs[0] + 95)
+    ax.set_xlim(x0, x1)
+    for side in ax.spines.values():
+        side.set_visible(False)
+    ticks = [o + e for o in offs for e in (0, 45, 90)]
+    ax.yaxis.set_major_locator(FixedLocator(ticks))
+    ax.yaxis.set_major_formatter(FixedFormatter(["0", "45", "90"] * rows))
+    ax.tick_params(axis="y", labelsize=6)
+    ax.tick_params(axis="x", labelsize=6)
+    trans = ax.get_yaxis_transform()
+    for r, j in enumerate(order):
+        ax.text(-0.032, offs[r] + 45, str(plan.names[j])[:18], transform=trans, ha="right", va="center", fontsize=7)
+    ax.xaxis_date()
+    ax.xaxis.set_major_locator(mdates.AutoDateLocator())
+    ax.xaxis.set_major_formatter(mdates.DateFormatter("%H:%M"))
+    ax.set_xlabel("UTC on " + plan.start.utc.iso[:10] + "  (green: observable, grey: not dark, "
+                  f"vertical lines: darkness begins/ends, dashed: {lim:g} deg limit)", fontsize=8)
     title = (f"{plan.station.name}: elevation (deg) of {len(order)} of {k} objects, "
              f"step {plan.step_s:g} s, Sun <= {plan.sun_alt_max_deg:g} deg"
              + ("" if plan.snr_evaluated else "; SNR not evaluated"))
     fig.suptitle(title, fontsize=9)
-    fig.subplots_adjust(left=0.16, right=0.98, top=1 - 0.5 / (1.0 + 0.55 * rows), bottom=0.6 / (1.0 + 0.55 * rows),
-                        hspace=0.15)
+    fig.subplots_adjust(left=0.16, right=0.98, top=1 - 0.5 / (1.0 + 0.55 * rows), bottom=0.6 / (1.0 + 0.55 * rows))
     return fig
