@@ -34,16 +34,18 @@ from .lightcurve import Flag
 from .scene import Scene, attitude_quaternions
 from .station import Telescope
 
-__all__ = ["simulate_exposures", "write_frames"]
+__all__ = ["simulate_exposures", "write_frames", "clip_engine", "describe_budget"]
 
 
-#: Fidelity from the noise (lcsim_core.render.fidelity_irradiance), opt-in (``simulate_night(fidelity=)``,
-#: ``lcsim night --fidelity``): a concave model's Î is rendered only as finely, and as often, as keeps its
-#: error under this fraction of each exposure's photometric sigma. Off (0) by default: on the default
-#: night it is closer to a full-fidelity render than the default engine (median 0.19 sigma vs 0.58 sigma)
-#: but its many small render calls made the night 1.26x SLOWER in wall time on this 2-core llvmpipe
-#: machine (tests/bench/RESULTS.md), so the default renders every exposure at the engine's default.
-FIDELITY_FRACTION = 0.0
+#: Fidelity from the noise, on by default (``simulate_night(fidelity=)``, ``lcsim night --fidelity F``):
+#: the error budget of Î as a fraction of each exposure's photometric sigma. For a model the exact
+#: polygon-clipping engine (:mod:`lcsim_core.clip`) covers (an assembly of convex parts: the night's
+#: box-wing), :func:`lcsim_core.budget.budget_irradiance` runs it only at nodes and where the
+#: interpolated shadow deficit would err by more than this (0: the exact engine at every exposure, the
+#: full path). For other concave models only an explicit ``fidelity`` switches to the raster
+#: :func:`lcsim_core.render.fidelity_irradiance` (slower than the default render on a software renderer,
+#: tests/bench/RESULTS.md); by default they are rendered at the engine's default.
+FIDELITY_FRACTION = 0.1
 #: the budget ``--fidelity`` uses when given without a value
 FIDELITY_DEFAULT_ON = 0.1
 #: tile resolutions the night may use, cheapest first (an exposure whose budget 256 px cannot meet is
@@ -51,11 +53,11 @@ FIDELITY_DEFAULT_ON = 0.1
 FIDELITY_RESOLUTIONS = (64, 128, 256)
 
 
-def _fidelity_render(model, sun_b, obs_b, geom, ix, station, t_mid, telescope, fraction):
-    """Î by :func:`lcsim_core.render.fidelity_irradiance` with each exposure's sigma in Î units: from
-    the formula SNR (:func:`lcsim_core.observe.expected_snr`, no random draws) of the sky background
-    along the line of sight and the brightness, first of the unshadowed facet sum (an upper bound of
-    Î), then, where the rendered Î asks for more, of the rendered Î."""
+def _sigma_fn(geom, ix, station, t_mid, telescope):
+    """``sigma_of(ihat) -> (len(ix),)``: each exposure's photometric sigma in Î units (m²) for a
+    brightness ``ihat``, from the formula SNR (:func:`lcsim_core.observe.expected_snr`, no random
+    draws) of that brightness against the sky background along the line of sight at the airmass.
+    Dark exposures get a tiny absolute floor (1e-9 of the brightest)."""
     x = geom.airmass
     bg = _background(station, t_mid, geom, telescope)[ix]
     scale = units.irradiance_from_normalized(geom.f_sun[ix], geom.obs_dist_m[ix], sun_distance_au=geom.sun_dist_m[ix] / AU_M)
@@ -68,6 +70,84 @@ def _fidelity_render(model, sun_b, obs_b, geom, ix, station, t_mid, telescope, f
         floor = 1e-9 * max(float(np.max(ihat)), 1e-30)     # dark steps: a tiny absolute budget
         return np.where(np.isfinite(sig), np.maximum(sig, floor), floor)
 
+    return sigma_of
+
+
+def clip_engine(model):
+    """The exact engine for ``model`` as ``fn(sun_b, obs_b) -> LightCurveResult``, or None when the
+    polygon-clipping engine does not cover it (only assemblies of convex parts: a convex part cannot
+    shadow itself, so the clipping is only between parts and stays cheap)."""
+    from .shape import Assembly
+
+    if not (isinstance(model, Assembly) and all(p.shape.is_convex for p in model.parts)):
+        return None
+    try:
+        from . import clip
+    except ImportError:            # pragma: no cover - the engine ships with the package
+        return None
+
+    def run(sun_b, obs_b):
+        out = clip.clip_render(model, sun_b, obs_b)
+        top = max(float(np.max(out.Ihat)) if len(out.Ihat) else 0.0, 1e-300)
+        rel = float(np.max(out.error_estimate)) / top if len(out.Ihat) else 0.0
+        return render.LightCurveResult(out.Ihat, "clip", None, rel, error_estimate=out.error_estimate,
+                                       method="polygon clipping")
+    return run
+
+
+def _budget_render(model, exact, sun_b, obs_b, geom, ix, station, t_mid, telescope, fraction):
+    """Î of a model the exact engine covers: every exposure exact (``fraction`` 0, the full path) or
+    :func:`lcsim_core.budget.budget_irradiance` with each exposure's sigma. Returns (result, Î error
+    estimate per exposure (m²), the decision line for the table's meta)."""
+    from . import budget
+
+    n = len(ix)
+    if not fraction:
+        lc = exact(sun_b, obs_b)
+        est = np.zeros(n) if lc.error_estimate is None else np.asarray(lc.error_estimate)
+        return lc, est, {"engine": lc.engine, "engine_error": float(lc.expected_rel_error), "fraction": 0.0,
+                         "n": n, "exact": n, "nodes": n, "refined": 0, "intervals": 0, "refined_intervals": 0,
+                         "stride": 1, "worst_sigma": 0.0}
+    res = budget.budget_irradiance(model, sun_b, obs_b, _sigma_fn(geom, ix, station, t_mid, telescope), exact,
+                                   fraction=fraction, runs=budget.consecutive_runs(ix))
+    lc = render.LightCurveResult(res.Ihat, res.engine, None, res.engine_error, error_estimate=res.estimate,
+                                 method="polygon clipping at nodes, shadow deficit interpolated",
+                                 decisions={"exact": res.exact, "estimate": res.estimate, "budget": res.budget,
+                                            "stats": res.stats})
+    with np.errstate(divide="ignore", invalid="ignore"):
+        worst = float(np.max(np.where(res.budget > 0, res.estimate / res.budget, 0.0))) * fraction if n else 0.0
+    return lc, res.estimate, {"engine": res.engine, "engine_error": res.engine_error, "fraction": float(fraction),
+                              "n": n, "exact": int(res.exact.sum()), "worst_sigma": worst, **{
+                                  k: res.stats[k] for k in ("nodes", "refined", "intervals", "refined_intervals",
+                                                            "stride")}}
+
+
+def describe_budget(parts: list[dict]) -> str:
+    """One line for a light curve's meta from the chunks' :func:`_budget_render` records: the engine,
+    where it ran, what was interpolated, the estimated error against the budget."""
+    tot = {k: sum(p[k] for p in parts) for k in ("n", "exact", "nodes", "refined", "intervals", "refined_intervals")}
+    p0 = parts[0]
+    err = max(p["engine_error"] for p in parts)
+    if not p0["fraction"]:
+        return (f"{p0['engine']} (exact polygon clipping) at every one of {tot['n']} exposures (fidelity 0: "
+                f"no skips); the engine's own relative error <= {err:.1e}")
+    worst = max(p["worst_sigma"] for p in parts)
+    interp = tot["n"] - tot["exact"]
+    return (f"{p0['engine']} (exact polygon clipping) at {tot['exact']} of {tot['n']} exposures: nodes every "
+            f"{p0['stride']} consecutive exposures and their midpoints ({tot['nodes']}), plus every exposure of "
+            f"the {tot['refined_intervals']} of {tot['intervals']} node intervals whose interpolation estimate "
+            f"exceeded the budget ({tot['refined']}); {interp} exposures ({interp / max(tot['n'], 1):.0%}) "
+            f"interpolated (the shadow deficit under the exact unshadowed facet sum, linear between exact "
+            f"exposures): estimated error at most {worst:.3f} sigma, budget {p0['fraction']:g} sigma "
+            f"(fidelity); column Ihat_error holds the estimate per exposure; the engine's own relative "
+            f"error <= {err:.1e}")
+
+
+def _fidelity_render(model, sun_b, obs_b, geom, ix, station, t_mid, telescope, fraction):
+    """Î by :func:`lcsim_core.render.fidelity_irradiance` with each exposure's sigma in Î units
+    (:func:`_sigma_fn`): first of the unshadowed facet sum (an upper bound of Î), then, where the
+    rendered Î asks for more, of the rendered Î."""
+    sigma_of = _sigma_fn(geom, ix, station, t_mid, telescope)
     upper = render.convex_irradiance(model, sun_b, obs_b)
     lc = render.fidelity_irradiance(model, sun_b, obs_b, sigma_of(upper), fraction=fraction,
                                     resolutions=FIDELITY_RESOLUTIONS)
@@ -100,6 +180,7 @@ def simulate_exposures(obj: orbit.CatalogObject, scene: Scene, t_mid: Time, stat
     need, ix = geom.need, geom.ix
     ihat = np.full(n, np.nan)
     irr_true = np.full(n, np.nan)
+    ihat_err = np.full(n, np.nan)              # the engine's estimated error of Î per exposure, where it has one
     lc = None
     notes = {}
     v = None if geom.v_obj_mps is None else geom.v_obj_mps[ix]
@@ -110,11 +191,17 @@ def simulate_exposures(obj: orbit.CatalogObject, scene: Scene, t_mid: Time, stat
         sun_b, obs_b = geom.sun_body[ix], geom.obs_body[ix]
         try:
             frac = FIDELITY_FRACTION if fidelity is None else float(fidelity)
-            if frac and not scene.model.is_convex:
+            exact = None if scene.model.is_convex else clip_engine(scene.model)
+            if exact is not None:
+                lc, ihat_err[ix], notes["_budget"] = _budget_render(
+                    scene.model, exact, sun_b, obs_b, geom, ix, station, t_mid, telescope, frac)
+            elif fidelity and not scene.model.is_convex:
                 lc = _fidelity_render(scene.model, sun_b, obs_b, geom, ix, station, t_mid, telescope, frac)
                 notes["engine_decisions"] = lc.decisions["reason"]
             else:
                 lc = render.normalized_irradiance(scene.model, sun_b, obs_b, engine="auto")
+                if lc.error_estimate is not None:
+                    ihat_err[ix] = lc.error_estimate
         except render.GLUnavailableError as exc:       # no GL: facet sum without shadows, said so
             lc = render.normalized_irradiance(scene.model, sun_b, obs_b, engine="convex")
             notes["engine_note"] = f"shadowed engine unavailable ({exc}); convex facet sum WITHOUT shadows"
@@ -148,7 +235,7 @@ def simulate_exposures(obj: orbit.CatalogObject, scene: Scene, t_mid: Time, stat
         "magnitude": meas.magnitude * u.mag, "magnitude_err": mag_err * u.mag,
         "magnitude_true": observe.magnitude_from_irradiance(irr_true) * u.mag,
         "snr": meas.snr, "flags": flags,
-        "Ihat": ihat * u.m ** 2, "f_sun": geom.f_sun,
+        "Ihat": ihat * u.m ** 2, "Ihat_error": ihat_err * u.m ** 2, "f_sun": geom.f_sun,
         "phase_angle": np.degrees(np.where(need, geom.phase_rad, np.nan)) * u.deg, "range": geom.range_m * u.m,
         "elevation": np.degrees(geom.el_rad) * u.deg, "azimuth": np.degrees(geom.az_rad) * u.deg,
         "moon_sep": np.degrees(geom.moon_sep_rad) * u.deg, "airmass": np.where(need, geom.airmass, np.nan),

@@ -78,7 +78,7 @@ from astropy.time import Time
 
 from . import orbit
 from .errors import InputError
-from .exposures import simulate_exposures, write_frames
+from .exposures import describe_budget, simulate_exposures, write_frames
 from .io import save_figure, write_table
 from .lightcurve import Flag, plot_lightcurve, write_lightcurve
 from .plan import STALE_WARN_DAYS
@@ -173,6 +173,12 @@ class NightResult:
             r = o.row()
             if o.resolution is not None:
                 eng = f"{o.engine} {o.resolution}px (~{o.expected_rel_error:.2%})"
+            elif o.engine == "clip":
+                dec = str(o.table.meta.get("engine_decisions", ""))
+                m = re.search(r"at (\d+) of (\d+) exposures", dec)
+                w = re.search(r"at most ([0-9.]+) sigma, budget ([0-9.]+) sigma", dec)
+                eng = "clip (exact)" + (f", {m.group(1)}/{m.group(2)} exposures exact" if m else "") + (
+                    f", the rest interpolated within {w.group(1)} sigma (budget {w.group(2)})" if w else "")
             else:
                 eng = o.engine + (" WITHOUT shadows (concave model)" if math.isnan(o.expected_rel_error) else "")
             lines.append(f"  {o.name[:24]:<25}{o.satnum:>6}  {o.kind:<18} {o.n_measured:>5}/{o.n_exposures:<5} "
@@ -364,6 +370,9 @@ def _finish_object(obj, scene, rows, parts, pointing, lc, station, telescope, rn
     from astropy.table import vstack
 
     notes = {}
+    budget_parts = [p.meta.pop("_budget") for p in parts if "_budget" in p.meta]
+    if budget_parts:                             # fidelity from the noise: one line for the whole light curve
+        notes["engine_decisions"] = [describe_budget(budget_parts)]
     for p in parts:                              # the chunks' notes, each value once, in order
         for k, v in p.meta.items():
             notes.setdefault(k, [])
