@@ -23,8 +23,8 @@ face. :func:`budget_irradiance` therefore
 
 So every exposure is either exact (the engine's own error) or interpolated with an estimated
 error under the budget. What it cannot see: a shadow that starts and ends entirely between two
-samples ``stride / 2`` exposures apart (on the night's GEO geometry 80 s; such an episode would
-need the panels to sweep a shadow across a face and back within 80 s). Checked against running
+samples ``stride / 2`` exposures apart (at POGS 160 s; such an episode would
+need the panels to sweep a shadow across a face and back within 160 s). Checked against running
 the exact engine at every exposure in tests/test_budget.py and, for the default night, in
 tests/bench/bench_night.py --fidelity (every light-curve point in units of its sigma).
 
@@ -39,8 +39,9 @@ import numpy as np
 
 __all__ = ["budget_irradiance", "BudgetResult", "DEFAULT_STRIDE", "consecutive_runs"]
 
-#: exposures between two nodes of the exact engine (the midpoint halves it): 16 x 10 s at POGS
-DEFAULT_STRIDE = 16
+#: exposures between two nodes of the exact engine (the midpoint halves it): 32 x 10 s at POGS. On the
+#: default night 16, 32 and 64 all kept every point within 0.05 sigma of the full path; 32: 6 % exact
+DEFAULT_STRIDE = 32
 
 
 @dataclass
