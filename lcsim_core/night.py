@@ -267,7 +267,7 @@ def simulate_night(plan_or_catalog, station, *, catalog=None, targets=None, star
                    brdf=None, attitude=None, frames: int | bool = False, rng: np.random.Generator,
                    seed: int | None = None, progress: ProgressFn | None = None, cancel: CancelSpec = None,
                    out_dir=None, max_objects: int | None = None, max_exposures: int | None = None,
-                   fidelity: float | None = None) -> NightResult:
+                   fidelity: float | None = None, plots=None) -> NightResult:
     """Simulate the light curves of a night (see the module docstring).
 
     ``plan_or_catalog``: a :class:`~lcsim_core.plan.NightPlan` (then ``catalog``, the Catalog / TLE list /
@@ -284,7 +284,10 @@ def simulate_night(plan_or_catalog, station, *, catalog=None, targets=None, star
     in ``notes``. ``fidelity``: render concave models only as finely and as often as keeps the error
     under this fraction of each exposure's sigma (:func:`lcsim_core.render.fidelity_irradiance`; e.g. 0.1);
     None or 0 (the default, :data:`lcsim_core.exposures.FIDELITY_FRACTION`) renders every exposure at the
-    engine's default. An interruption raises :class:`~lcsim_core.progress.Interrupted` (module docstring).
+    engine's default. ``plots``: a :class:`~lcsim_core.plotworker.PlotWorker` to draw the light-curve PNGs
+    in (default: one of this call; on two or more cores the figures are drawn in a second process
+    while the simulation goes on, and all of them are on disk before this returns or raises).
+    An interruption raises :class:`~lcsim_core.progress.Interrupted` (module docstring).
     """
     if not isinstance(rng, np.random.Generator):
         raise InputError("rng must be a numpy.random.Generator", field="rng")
@@ -318,6 +321,9 @@ def simulate_night(plan_or_catalog, station, *, catalog=None, targets=None, star
     n_windows = sum(len(rows) for _, rows, _ in scenes)
     capped = []
     wno = 0
+    if plots is None and out is not None:
+        from .plotworker import PlotWorker
+        plots = PlotWorker().start()
     try:
         for obj, rows, scene in scenes:
             parts, pointing, lc_last = [], [], None
@@ -341,13 +347,20 @@ def simulate_night(plan_or_catalog, station, *, catalog=None, targets=None, star
                     task.step("simulate", min(c0 + CHUNK, total), total, label, str(obj.name), info)
                 wno += 1
             result.objects.append(_finish_object(obj, scene, rows, parts, pointing, lc_last, station, telescope, rng,
-                                                 out, n_frames, t_ref, dt, seed, task))
+                                                 out, n_frames, t_ref, dt, seed, task, plots, result))
             if out is not None:
                 write_table(result.table(), out / "simulation.ecsv")
+        if plots is not None:
+            plots.wait()                           # every figure on disk before the set is called complete
         result.complete = True
         if out is not None:
             write_table(result.table(), out / "simulation.ecsv")
     except (Cancelled, KeyboardInterrupt, Exception) as exc:
+        if plots is not None:                      # the finished objects' figures: on disk, or (failed) the
+            try:                                   # object's files removed and the object dropped
+                plots.wait()
+            except BaseException as plot_exc:  # noqa: BLE001 - the interruption is what the caller must see
+                result.notes.append(f"a light-curve figure failed: {type(plot_exc).__name__}: {plot_exc}")
         stop_exc = interrupted(result, exc)
         result.interrupted, result.cause = True, stop_exc.cause
         if out is not None and result.objects is not None:
@@ -364,9 +377,11 @@ def simulate_night(plan_or_catalog, station, *, catalog=None, targets=None, star
 
 
 def _finish_object(obj, scene, rows, parts, pointing, lc, station, telescope, rng, out, n_frames, t_ref, dt, seed,
-                   task) -> ObjectResult:
+                   task, plots=None, result=None) -> ObjectResult:
     """Stack an object's windows, add the metadata, write its files (atomically, each complete); an
-    interruption while writing removes the object's files already written (no orphan frames)."""
+    interruption while writing removes the object's files already written (no orphan frames). The PNG
+    goes to ``plots`` (a PlotWorker; drawn here when None); should it fail, the object's files are
+    removed and the object taken out of ``result``."""
     from astropy.table import vstack
 
     notes = {}
@@ -420,7 +435,21 @@ def _finish_object(obj, scene, rows, parts, pointing, lc, station, telescope, rn
         res.paths["lightcurve"] = written[-1]
         title = (f"{obj.name} ({obj.satnum}) from {station.name}: {scene.model_label}, "
                  f"{scene.attitude.describe()}, {dt:g} s exposures")
-        written.append(save_figure(plot_lightcurve(tab, title), out / f"{stem}.png", dpi=110))
+        png = out / f"{stem}.png"
+        if plots is None:
+            written.append(save_figure(plot_lightcurve(tab, title), png, dpi=110))
+        else:
+            from .plotworker import lightcurve_png
+            files = list(written) + [png]
+
+            def failed(files=files, res=res):      # nothing of an object without its figure stays on disk
+                for p in files:
+                    Path(p).unlink(missing_ok=True)
+                if result is not None:
+                    result.objects[:] = [o for o in result.objects if o is not res]
+
+            plots.submit(lightcurve_png, tab.copy(), title, png, on_error=failed)
+            written.append(png)
         res.paths["plot"] = written[-1]
     except BaseException:
         for p in written:                            # nothing of an unfinished object stays on disk

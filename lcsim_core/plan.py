@@ -211,9 +211,10 @@ class NightPlan:
                          f"  {'' if row['reason'] == OBSERVABLE else row['reason']}")
         return "\n".join(lines)
 
-    def write(self, out_dir: str | os.PathLike, *, plot: bool = True) -> dict[str, Path]:
+    def write(self, out_dir: str | os.PathLike, *, plot: bool = True, plots=None) -> dict[str, Path]:
         """Write ``windows.ecsv``, ``objects.ecsv`` and (``plot``) ``elevation.png`` into ``out_dir``
-        atomically. Returns the paths by kind."""
+        atomically. Returns the paths by kind. ``plots``: a :class:`~lcsim_core.plotworker.PlotWorker`
+        that draws the figure (in a second process; on disk after its ``wait()``); None: drawn here."""
         out = Path(out_dir)
         meta = {"station": self.station.name, "start": self.start.utc.isot, "stop": self.stop.utc.isot,
                 "step_s": self.step_s, "sun_alt_max_deg": self.sun_alt_max_deg,
@@ -223,7 +224,11 @@ class NightPlan:
         self.objects.meta.update(meta)
         paths = {"windows": write_table(self.windows, out / "windows.ecsv"),
                  "objects": write_table(self.objects, out / "objects.ecsv")}
-        if plot:
+        if plot and plots is not None:
+            from .plotworker import plan_png
+            plots.submit(plan_png, self, out / "elevation.png")
+            paths["plot"] = out / "elevation.png"
+        elif plot:
             paths["plot"] = save_figure(plot_plan(self), out / "elevation.png", dpi=110)
         return paths
 

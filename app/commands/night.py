@@ -122,9 +122,11 @@ def register(subparsers) -> None:
                    help=f"at most N exposures per window, 0 = all (default: {DEFAULT_MAX_EXPOSURES}, "
                         "15 h of POGS's 10 s exposures)")
     s.add_argument("--fidelity", type=float, nargs="?", const=0.1, default=None, metavar="F",
-                   help="render concave models only as finely and as often as keeps their error under F x each "
-                        "exposure's sigma (bare --fidelity: 0.1). Off by default: more accurate than the default "
-                        "engine, but slower on a software renderer")
+                   help="error budget of the brightness model as F x each exposure's sigma. Models of convex "
+                        "parts (the default box-wing): the exact clipping engine runs only where the noise asks "
+                        "for it, the rest interpolated (default 0.1; 0: exact at every exposure). Other concave "
+                        "models: rendered only as finely and as often as F needs (off unless given; bare "
+                        "--fidelity: 0.1; slower on a software renderer)")
     p.set_defaults(func=run)
 
 
@@ -150,6 +152,8 @@ def run(args) -> int:
     out_dir = Path(args.out)
     _check_out_dir(out_dir, args.overwrite)           # before the work, so a refusal is quick
     station = load_station(args.station)
+    from lcsim_core.plotworker import PlotWorker
+    plots = PlotWorker().start()                    # the figures' process imports matplotlib meanwhile
     tle_path = Path(args.tle) if args.tle else TLE_DIR / DEFAULT_TLE
     with _tle_bar(tle_path, args.quiet) as tle_progress:
         catalog = Catalog.from_file(tle_path, progress=tle_progress)
@@ -185,13 +189,14 @@ def run(args) -> int:
         summary = None if args.quiet else plan.summary()
     with output_lock(out_dir, "--out directory"):
         _prepare_out_dir(out_dir, args.overwrite)
-        with _incomplete_marker(out_dir) as marker:
+        with _incomplete_marker(out_dir) as marker, plots:
             with quiet_eop():
-                paths = plan.write(out_dir, plot=not args.no_plot)
+                paths = plan.write(out_dir, plot=not args.no_plot, plots=plots)
             rc = _report_plan(args, plan, paths, summary, snr_fn, station)
             if args.plan_only:
+                plots.wait()
                 return rc
-            return _simulate(args, plan, catalog, station, marker)
+            return _simulate(args, plan, catalog, station, marker, plots)
 
 
 #: plan_night's argument names -> the options that set them
@@ -471,7 +476,7 @@ class _bar:
         self.close()
 
 
-def _simulate(args, plan, catalog, station, marker) -> int:
+def _simulate(args, plan, catalog, station, marker, plots=None) -> int:
     """Simulate the plan's windows (or --target); print what was written; 130 on Ctrl-C."""
     from pathlib import Path
 
@@ -492,7 +497,7 @@ def _simulate(args, plan, catalog, station, marker) -> int:
                                           rng=np.random.default_rng(seed), seed=seed, progress=bar, out_dir=out,
                                           max_objects=args.max_objects or None,
                                           max_exposures=args.max_exposures or None,
-                                          fidelity=getattr(args, "fidelity", None))
+                                          fidelity=getattr(args, "fidelity", None), plots=plots)
     except Interrupted as exc:
         if exc.cause == "error":        # an error mid-run: the finished objects are kept; report the error
             print(exc.result.summary(), file=sys.stderr)
