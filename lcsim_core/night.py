@@ -336,7 +336,8 @@ def simulate_night(plan_or_catalog, station, *, catalog=None, targets=None, star
                 total = len(t_mid)
                 info = {"window": wno, "n_windows": n_windows, "satnum": int(obj.satnum)}
                 label = f"window {wno + 1}/{n_windows} {obj.name}"
-                task.step("simulate", 0, total, label, str(obj.name), info)
+                task.check()                           # each window's start is always reported (not rate-
+                task.report("simulate", 0, total, label, str(obj.name), info, force=True)   # limited away)
                 for c0 in range(0, total, CHUNK):
                     tab, lc, geom = simulate_exposures(obj, scene, t_mid[c0:c0 + CHUNK], station, telescope, rng,
                                                        t_ref=t_ref, fidelity=fidelity)
