@@ -74,24 +74,15 @@ def _sigma_fn(geom, ix, station, t_mid, telescope):
 
 
 def clip_engine(model):
-    """The exact engine for ``model`` as ``fn(sun_b, obs_b) -> LightCurveResult``, or None when the
-    polygon-clipping engine does not cover it (only assemblies of convex parts: a convex part cannot
-    shadow itself, so the clipping is only between parts and stays cheap)."""
-    from .shape import Assembly
-
-    if not (isinstance(model, Assembly) and all(p.shape.is_convex for p in model.parts)):
-        return None
-    try:
-        from . import clip
-    except ImportError:            # pragma: no cover - the engine ships with the package
+    """The exact engine for ``model`` as ``fn(sun_b, obs_b) -> LightCurveResult``
+    (:func:`lcsim_core.render.normalized_irradiance` with ``engine="clip"``), or None where engine
+    "auto" would not take it (only assemblies of closed convex parts: a convex part cannot shadow
+    itself, so the clipping is only between parts and stays cheap)."""
+    if not render._auto_clip(model):        # the same rule as engine="auto"
         return None
 
     def run(sun_b, obs_b):
-        out = clip.clip_render(model, sun_b, obs_b)
-        top = max(float(np.max(out.Ihat)) if len(out.Ihat) else 0.0, 1e-300)
-        rel = float(np.max(out.error_estimate)) / top if len(out.Ihat) else 0.0
-        return render.LightCurveResult(out.Ihat, "clip", None, rel, error_estimate=out.error_estimate,
-                                       method="polygon clipping")
+        return render.normalized_irradiance(model, sun_b, obs_b, engine="clip")
     return run
 
 
