@@ -78,7 +78,7 @@ from astropy.time import Time
 
 from . import orbit
 from .errors import InputError
-from .exposures import describe_budget, simulate_exposures, write_frames
+from .exposures import clip_engine, describe_budget, simulate_exposures, write_frames
 from .io import save_figure, write_table
 from .lightcurve import Flag, plot_lightcurve, write_lightcurve
 from .plan import STALE_WARN_DAYS
@@ -86,12 +86,17 @@ from .progress import Cancelled, CancelSpec, ProgressFn, Task, interrupted
 from .scene import default_scene
 from .time import time_grid
 
-__all__ = ["simulate_night", "NightResult", "ObjectResult", "resolve_targets", "CHUNK"]
+__all__ = ["simulate_night", "NightResult", "ObjectResult", "resolve_targets", "CHUNK", "CHUNK_NO_GL"]
 
 #: Exposures per processing chunk: bounds memory (the shadowed engine sizes its GPU atlas to the batch:
 #: 256 tiles of 128^2 = a 2048^2 atlas; `make night` peaks at 0.56 GB RSS, 1.3 GB with 720, same run
 #: time); progress is reported and cancellation polled after each.
 CHUNK = 256
+#: Exposures per chunk for a model that needs no GL (convex facet sum, or the clip engine): no atlas to
+#: bound, and each chunk's fixed cost (station frame, ephemerides, time scales) is then most of the
+#: chunk's time, so 1,024 halves the simulation's CPU (GOES 16, 2,161 exposures: 0.48 -> 0.27 s); a
+#: chunk takes ~0.2 s, so cancellation stays prompt.
+CHUNK_NO_GL = 1024
 
 
 # --------------------------------------------------------------------------- results
@@ -327,6 +332,7 @@ def simulate_night(plan_or_catalog, station, *, catalog=None, targets=None, star
     try:
         for obj, rows, scene in scenes:
             parts, pointing, lc_last = [], [], None
+            chunk = CHUNK_NO_GL if scene.model.is_convex or clip_engine(scene.model) is not None else CHUNK
             for win, t0, t1 in rows:
                 t_start = time_grid(_whole_second(t0), t1, dt)
                 if max_exposures is not None and len(t_start) > max_exposures:
@@ -338,14 +344,14 @@ def simulate_night(plan_or_catalog, station, *, catalog=None, targets=None, star
                 label = f"window {wno + 1}/{n_windows} {obj.name}"
                 task.check()                           # each window's start is always reported (not rate-
                 task.report("simulate", 0, total, label, str(obj.name), info, force=True)   # limited away)
-                for c0 in range(0, total, CHUNK):
-                    tab, lc, geom = simulate_exposures(obj, scene, t_mid[c0:c0 + CHUNK], station, telescope, rng,
+                for c0 in range(0, total, chunk):
+                    tab, lc, geom = simulate_exposures(obj, scene, t_mid[c0:c0 + chunk], station, telescope, rng,
                                                        t_ref=t_ref, fidelity=fidelity)
                     tab.add_column(np.full(len(tab), win), name="window", index=1)
                     parts.append(tab)
                     pointing.append((geom.az_rad, geom.el_rad))
                     lc_last = lc or lc_last
-                    task.step("simulate", min(c0 + CHUNK, total), total, label, str(obj.name), info)
+                    task.step("simulate", min(c0 + chunk, total), total, label, str(obj.name), info)
                 wno += 1
             result.objects.append(_finish_object(obj, scene, rows, parts, pointing, lc_last, station, telescope, rng,
                                                  out, n_frames, t_ref, dt, seed, task, plots, result))
