@@ -139,6 +139,9 @@ CHAIN_STEPS = [
     ("+ faster ECSV value formatter", "^io.write_table: ECSV through astropy", []),
     ("+ plan chart as bands of one Axes", "^plot_plan: the object rows as bands", []),
     ("+ figures drawn in a second process", "^night: the PNG figures", []),
+    ("+ exact clip engine at every exposure (fidelity 0; chunks of 256)", "^exposures.clip_engine: the merged clip",
+     ["--fidelity", "0"]),
+    ("+ fidelity from the noise (default 0.1 sigma; chunks of 256)", "^exposures.clip_engine: the merged clip", []),
 ]
 
 
@@ -234,24 +237,32 @@ def speed_main(a) -> int:
             print(f"(skipped: no commit matching {pat!r} on HEAD)")
             continue
         runs.append((f"{label} ({c[:7]})", _export(c, work / f"src_{c[:7]}"), extra, None))
-    runs.append(("+ exact clip engine at every exposure (full fidelity, --fidelity 0)", ROOT, ["--fidelity", "0"], None))
-    runs.append(("+ fidelity from the noise: the NEW DEFAULT", ROOT, [], None))
+    runs.append(("+ chunks of 1,024 exposures without GL: the NEW DEFAULT (this checkout)", ROOT, [], None))
+    runs.append(("full fidelity: this checkout, clip engine at every exposure (--fidelity 0)", ROOT,
+                 ["--fidelity", "0"], None))
     cold = tempfile.mkdtemp(prefix="lcsim_cache_")
     runs.append(("new default, first run on a machine (empty IERS cache)", ROOT, [], {"LCSIM_CACHE": cold}))
+    runs.append(("new default, figures in the main process (LCSIM_PLOT_WORKER=0)", ROOT, [],
+                 {"LCSIM_PLOT_WORKER": "0"}))
     times = {k: [] for k in range(len(runs))}
     load0 = os.getloadavg()[0]
     for i in range(a.repeats):
         for k, (label, src, extra, env) in enumerate(runs):
-            if env is not None and i > 0:
+            if env is not None and "LCSIM_CACHE" in env and i > 0:
                 env = {"LCSIM_CACHE": tempfile.mkdtemp(prefix="lcsim_cache_")}
             out = work / f"out_{k}_{i}"
             times[k].append(_run_args(src, out, extra, env))
             print(f"{label} run {i}: wall {times[k][-1][0]:.1f} s, CPU {times[k][-1][1]:.1f} s", flush=True)
     load1 = os.getloadavg()[0]
-    k_full, k_new = len(runs) - 3, len(runs) - 2
+    key = {label.split(" (")[0].split(":")[0]: k for k, (label, *_r) in enumerate(runs)}
+    k_new = next(k for k, (label, *_r) in enumerate(runs) if "NEW DEFAULT" in label)
+    k_full = next(k for k, (label, *_r) in enumerate(runs) if label.startswith("full fidelity"))
+    k_plots = next((k for k, (label, *_r) in enumerate(runs) if "second process" in label), None)
     acc_new = sigma_compare(work / f"out_{k_full}_0", work / f"out_{k_new}_0")
     acc_today = sigma_compare(work / f"out_{k_full}_0", work / "out_0_0")
-    problems, added, n_values = compare_dirs(work / "out_1_0", work / f"out_{k_new - 2}_0") if len(runs) > 4 else ([], [], 0)
+    problems, added, n_values = (compare_dirs(work / "out_1_0", work / f"out_{k_plots}_0") if k_plots is not None
+                                 else ([], [], 0))
+    del key
     rc_rows = raycast_check(work / f"out_{k_full}_0")
     base_w = min(t[0] for t in times[0])
     lines = [
@@ -268,10 +279,14 @@ def speed_main(a) -> int:
     prev = None
     for k, (label, *_r) in enumerate(runs):
         w, c = min(t[0] for t in times[k]), min(t[1] for t in times[k])
-        step = "" if prev is None else f"{prev / w:.2f}x"
+        chain = k <= k_new
+        step = f"{prev / w:.2f}x" if (prev is not None and chain) else ""
         lines.append(f"| {label} | {w:.2f} | {c:.2f} | {base_w / w:.2f}x | {step} |")
-        if k < len(runs) - 1:
+        if chain:
             prev = w
+    w_new = min(t[0] for t in times[k_new])
+    lines += ["", "Rows after the new default are variants of this checkout (not steps of the chain): against the "
+              f"new default, full fidelity {min(t[0] for t in times[k_full]) / w_new:.2f}x its wall time."]
     lines += [
         "",
         "Accuracy: every light-curve point's noiseless `irradiance_true` against the full-fidelity run (the "
