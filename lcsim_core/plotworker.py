@@ -2,9 +2,11 @@
 
 A night's figures (the plan's elevation chart, one light curve per object) cost ~1.5-2 s of CPU
 in matplotlib, all of it independent of the simulation that follows. :class:`PlotWorker` draws
-them in one child process (``spawn``: a fresh interpreter, nothing inherited from a process that
-may hold GL contexts or threads), so on a machine with two or more cores they are off the
-critical path: the main process hands over the table (pickled) and goes on with the next object.
+them in one child process (a fresh ``python`` fed pickled jobs through a pipe: nothing inherited
+from a process that may hold GL contexts or threads, and, unlike multiprocessing's "spawn", the
+caller's ``__main__`` script is not imported again in the child), so on a machine with two or more
+cores they are off the critical path: the main process hands over the table (pickled) and goes on
+with the next object.
 
 Each figure is still written atomically (:func:`lcsim_core.io.save_figure`, in the child); the
 data files (ECSV) stay in the main process. :meth:`PlotWorker.wait` collects every figure
@@ -52,21 +54,145 @@ def _in_child() -> bool:
     return (os.cpu_count() or 1) >= 2
 
 
+# ------------------------------------------------------------------ the child: a plain subprocess
+# Not multiprocessing: its "spawn" start re-imports the parent's __main__ module in the child, which
+# re-runs any script that calls simulate_night at top level without an ``if __name__ == "__main__"``
+# guard. The child is ``python -c "...; _serve()"`` reading length-prefixed pickles on stdin.
+def _send(fh, obj) -> None:
+    import pickle
+    import struct
+
+    data = pickle.dumps(obj, protocol=pickle.HIGHEST_PROTOCOL)
+    fh.write(struct.pack("<Q", len(data)) + data)
+    fh.flush()
+
+
+def _recv(fh):
+    import pickle
+    import struct
+
+    head = fh.read(8)
+    if len(head) < 8:
+        return None
+    (n,) = struct.unpack("<Q", head)
+    data = fh.read(n)
+    if len(data) < n:
+        return None
+    return pickle.loads(data)
+
+
+def _serve() -> None:
+    """The child's loop: (job id, function, args) in, (job id, None or the exception) out; EOF ends it."""
+    import sys
+
+    inp, out = sys.stdin.buffer, sys.stdout.buffer
+    sys.stdout = sys.stderr                     # nothing else may write to the result pipe
+    try:
+        _warm()
+    except Exception:  # noqa: BLE001 - reported with the first job that needs it
+        pass
+    while True:
+        msg = _recv(inp)
+        if msg is None:
+            return
+        jid, fn, args = msg
+        try:
+            fn(*args)
+            err = None
+        except BaseException as exc:  # noqa: BLE001 - sent back to the parent
+            err = exc
+        try:
+            _send(out, (jid, err))
+        except Exception:  # noqa: BLE001 - an unpicklable error: its text
+            _send(out, (jid, RuntimeError(f"{type(err).__name__}: {err}")))
+
+
+class _Child:
+    """One drawing subprocess and the thread that reads its answers into Futures."""
+
+    def __init__(self):
+        import subprocess
+        import sys
+        import threading
+        from pathlib import Path
+
+        root = str(Path(__file__).resolve().parent.parent)
+        env = dict(os.environ, MPLBACKEND="Agg")
+        env["PYTHONPATH"] = root + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")
+        self.proc = subprocess.Popen([sys.executable, "-c", "from lcsim_core.plotworker import _serve; _serve()"],
+                                     stdin=subprocess.PIPE, stdout=subprocess.PIPE, env=env, cwd=root)
+        self.lock = threading.Lock()
+        self.futures = {}
+        self.next_id = 0
+        self.dead = False
+        self.reader = threading.Thread(target=self._read, name="lcsim-plotworker", daemon=True)
+        self.reader.start()
+
+    def _read(self) -> None:
+        try:
+            while True:
+                msg = _recv(self.proc.stdout)
+                if msg is None:
+                    break
+                jid, err = msg
+                with self.lock:
+                    fut = self.futures.pop(jid, None)
+                if fut is not None:
+                    fut.set_result(None) if err is None else fut.set_exception(err)
+        except Exception:  # noqa: BLE001 - a broken pipe: every waiting figure is redrawn by its owner
+            pass
+        with self.lock:
+            self.dead = True
+            left, self.futures = self.futures, {}
+        for fut in left.values():
+            fut.set_exception(_ChildDied("the figure process ended"))
+
+    def submit(self, fn, *args):
+        from concurrent.futures import Future
+
+        fut = Future()
+        with self.lock:
+            if self.dead:
+                raise _ChildDied("the figure process ended")
+            jid = self.next_id
+            self.next_id += 1
+            self.futures[jid] = fut
+            try:
+                _send(self.proc.stdin, (jid, fn, args))
+            except BaseException:
+                self.futures.pop(jid, None)
+                self.dead = True
+                raise _ChildDied("cannot reach the figure process") from None
+        return fut
+
+    def close(self) -> None:
+        try:
+            self.proc.stdin.close()
+        except Exception:  # noqa: BLE001
+            pass
+        try:
+            self.proc.wait(timeout=30)
+        except Exception:  # noqa: BLE001
+            self.proc.kill()
+
+
+class _ChildDied(RuntimeError):
+    """The drawing subprocess is gone (not the figure's fault): the figure is drawn in-process."""
+
+
 _POOL = None
 _POOL_LOCK = __import__("threading").Lock()
 
 
 def _shared_pool():
     """The process's one drawing child (started on first use, reused by every later night in the
-    process: tests and the desk app run many; shut down at exit); None when it cannot start."""
+    process: tests and the desk app run many; closed at exit)."""
     global _POOL
     with _POOL_LOCK:
-        if _POOL is None:
+        if _POOL is None or _POOL.dead:
             import atexit
-            import multiprocessing as mp
-            from concurrent.futures import ProcessPoolExecutor
 
-            _POOL = ProcessPoolExecutor(max_workers=1, mp_context=mp.get_context("spawn"), initializer=_warm)
+            _POOL = _Child()
             atexit.register(_shutdown)
         return _POOL
 
@@ -76,17 +202,17 @@ def _shutdown() -> None:
     with _POOL_LOCK:
         pool, _POOL = _POOL, None
     if pool is not None:
-        pool.shutdown(wait=True, cancel_futures=True)
+        pool.close()
 
 
 def _drop_pool(pool) -> None:
-    """Forget a broken pool (its child died), so the next session starts a fresh one."""
+    """Forget a broken child, so the next figure starts a fresh one."""
     global _POOL
     with _POOL_LOCK:
         if _POOL is pool:
             _POOL = None
     try:
-        pool.shutdown(wait=False, cancel_futures=True)
+        pool.close()
     except Exception:  # noqa: BLE001
         pass
 
@@ -107,19 +233,13 @@ class PlotWorker:
             return None
         try:
             return _shared_pool()
-        except Exception:  # noqa: BLE001 - no child (sandbox, no semaphores): draw here
+        except Exception:  # noqa: BLE001 - no child (cannot start a process): draw here
             self.background = False
             return None
 
     def start(self) -> "PlotWorker":
         """Start the child now (it imports matplotlib while the caller goes on)."""
-        pool = self._pool()
-        if pool is not None:
-            try:
-                pool.submit(_warm)
-            except Exception:  # noqa: BLE001
-                _drop_pool(pool)
-                self.background = False
+        self._pool()                            # the child warms itself up (imports) as it starts
         return self
 
     def submit(self, fn, *args, on_error=None) -> None:
@@ -141,16 +261,14 @@ class PlotWorker:
     def wait(self) -> None:
         """Wait for every submitted figure; each failed one's ``on_error`` runs, then the first failure
         is raised (after all have finished)."""
-        from concurrent.futures.process import BrokenProcessPool
-
         pending, self._pending = self._pending, []
         error = None
         for fut, fn, args, on_error in pending:
             try:
                 try:
                     fut.result()
-                except BrokenProcessPool:       # the child died (not the figure's fault): draw it here
-                    if _POOL is not None:
+                except _ChildDied:              # the child died (not the figure's fault): draw it here
+                    if _POOL is not None and _POOL.dead:
                         _drop_pool(_POOL)
                     self.background = False
                     fn(*args)
