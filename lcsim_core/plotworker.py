@@ -125,8 +125,34 @@ class _Child:
         self.futures = {}
         self.next_id = 0
         self.dead = False
-        self.reader = threading.Thread(target=self._read, name="lcsim-plotworker", daemon=True)
+        import queue
+        self.outbox = queue.Queue()             # pickled jobs; a thread writes them, so that the caller never
+        self.reader = threading.Thread(target=self._read, name="lcsim-plotworker", daemon=True)   # blocks on a
+        self.writer = threading.Thread(target=self._write, name="lcsim-plotworker-send", daemon=True)  # full pipe
         self.reader.start()
+        self.writer.start()
+
+    def _write(self) -> None:
+        import struct
+
+        while True:
+            item = self.outbox.get()
+            if item is None:
+                break
+            jid, data = item
+            try:
+                self.proc.stdin.write(struct.pack("<Q", len(data)) + data)
+                self.proc.stdin.flush()
+            except Exception:  # noqa: BLE001 - the child is gone
+                with self.lock:
+                    self.dead = True
+                    fut = self.futures.pop(jid, None)
+                if fut is not None:
+                    fut.set_exception(_ChildDied("cannot reach the figure process"))
+        try:
+            self.proc.stdin.close()
+        except Exception:  # noqa: BLE001
+            pass
 
     def _read(self) -> None:
         try:
@@ -148,6 +174,7 @@ class _Child:
             fut.set_exception(_ChildDied("the figure process ended"))
 
     def submit(self, fn, *args):
+        import pickle
         from concurrent.futures import Future
 
         fut = Future()
@@ -156,20 +183,14 @@ class _Child:
                 raise _ChildDied("the figure process ended")
             jid = self.next_id
             self.next_id += 1
-            self.futures[jid] = fut
-            try:
-                _send(self.proc.stdin, (jid, fn, args))
-            except BaseException:
-                self.futures.pop(jid, None)
-                self.dead = True
-                raise _ChildDied("cannot reach the figure process") from None
+            data = pickle.dumps((jid, fn, args), protocol=pickle.HIGHEST_PROTOCOL)   # now: the caller may change
+            self.futures[jid] = fut                                                  # its objects afterwards
+        self.outbox.put((jid, data))
         return fut
 
     def close(self) -> None:
-        try:
-            self.proc.stdin.close()
-        except Exception:  # noqa: BLE001
-            pass
+        self.outbox.put(None)
+        self.writer.join(timeout=30)
         try:
             self.proc.wait(timeout=30)
         except Exception:  # noqa: BLE001
