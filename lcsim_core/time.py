@@ -105,15 +105,36 @@ def time_grid(start, stop, step_s: float) -> Time:
         return t0.utc + np.arange(n) * step_s * u.s
 
 
+#: :func:`et` of more times than this evaluates TDB - TT (erfa's ~800-term series, ~20 us per time) only
+#: at every ``_ET_NODE_EVERY``-th time and interpolates it
+_ET_NODES_ABOVE = 256
+_ET_NODE_EVERY = 32
+
+
 def et(t) -> np.ndarray:
     """SPICE ephemeris time: TDB seconds past J2000 (float64), from astropy's TDB.
 
     Computed as ``((jd1 - 2451545) + jd2) * 86400`` so that the two-part Julian date keeps
-    microsecond precision.
+    microsecond precision. For many increasing times without a location (a night's exposures) TDB - TT
+    comes from astropy at every 32nd time and the last, interpolated linearly in between (cubic terms
+    of a 1.7 ms annual series over minutes: below 1e-9 s; tested against astropy at every time):
+    the series was a tenth of a night's simulation time.
     """
     with quiet_eop():
-        tdb = as_time(t).tdb
-    return ((tdb.jd1 - J2000_JD) + tdb.jd2) * 86400.0
+        t = as_time(t)
+        n = t.size
+        if n <= _ET_NODES_ABOVE or t.location is not None or t.ndim != 1:
+            tdb = t.tdb
+            return ((tdb.jd1 - J2000_JD) + tdb.jd2) * 86400.0
+        tt = t.tt
+        x = (tt.jd1 - J2000_JD) + tt.jd2
+        if not np.all(np.diff(x) > 0):
+            tdb = t.tdb
+            return ((tdb.jd1 - J2000_JD) + tdb.jd2) * 86400.0
+        idx = np.unique(np.r_[np.arange(0, n, _ET_NODE_EVERY), n - 1])
+        tdb_n = tt[idx].tdb
+        d_n = ((tdb_n.jd1 - tt.jd1[idx]) + (tdb_n.jd2 - tt.jd2[idx])) * 86400.0     # TDB - TT at the nodes, s
+        return x * 86400.0 + np.interp(x, x[idx], d_n)
 
 
 def jd_utc(t) -> np.ndarray:

@@ -265,3 +265,24 @@ def test_eop_cache_gives_astropy_own_table(tmp_path, monkeypatch):
     files[0].write_bytes(b"not a pickle")
     third = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True)
     assert third.stdout == first.stdout
+
+
+def test_et_of_many_times_matches_astropy_tdb_everywhere():
+    """lcsim_core.time.et interpolates TDB - TT between nodes for long increasing grids: against astropy's
+    TDB at every one of a night's 10 s exposures (and an irregular grid), within 1 us (float64 rounding
+    of ~9e8 s is 1e-7 s); short or unordered inputs take astropy's path unchanged."""
+    import numpy as np
+    from astropy import units as u
+    from astropy.time import Time
+
+    from lcsim_core import time as T
+
+    rng = np.random.default_rng(4)
+    for dt in (np.full(5000, 10.0), rng.uniform(1, 600, 3000)):
+        t = Time("2026-12-14T00:54:47", scale="utc") + np.cumsum(dt) * u.s
+        ref = Time(t.jd1, t.jd2, format="jd", scale="utc").tdb
+        want = ((ref.jd1 - T.J2000_JD) + ref.jd2) * 86400.0
+        assert np.max(np.abs(T.et(t) - want)) < 1e-6
+    short = Time("2026-12-14T00:00:00") + np.arange(10) * u.min
+    tdb = short.tdb
+    assert np.array_equal(T.et(short), ((tdb.jd1 - T.J2000_JD) + tdb.jd2) * 86400.0)
