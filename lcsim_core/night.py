@@ -386,9 +386,10 @@ def simulate_night(plan_or_catalog, station, *, catalog=None, targets=None, star
 def _finish_object(obj, scene, rows, parts, pointing, lc, station, telescope, rng, out, n_frames, t_ref, dt, seed,
                    task, plots=None, result=None) -> ObjectResult:
     """Stack an object's windows, add the metadata, write its files (atomically, each complete); an
-    interruption while writing removes the object's files already written (no orphan frames). The PNG
-    goes to ``plots`` (a PlotWorker; drawn here when None); should it fail, the object's files are
-    removed and the object taken out of ``result``."""
+    interruption while writing removes the object's files already written (no orphan frames). With a
+    ``plots`` worker in the background the light curve's ECSV and PNG are written by its second process
+    (the table validated here first); should that fail, the object's files are removed and the object
+    taken out of ``result``; without one both are written here."""
     from astropy.table import vstack
 
     notes = {}
@@ -438,25 +439,29 @@ def _finish_object(obj, scene, rows, parts, pointing, lc, station, telescope, rn
                     for k in pick:                   # one at a time: each is known (and removable) once written
                         written += write_frames(tab, [k], az, el, obj, station, telescope, rng, out, stem, task)
             res.paths["frames"] = list(written)
-        written.append(write_lightcurve(tab, out / f"{stem}.ecsv"))
-        res.paths["lightcurve"] = written[-1]
+        ecsv = out / f"{stem}.ecsv"
         title = (f"{obj.name} ({obj.satnum}) from {station.name}: {scene.model_label}, "
                  f"{scene.attitude.describe()}, {dt:g} s exposures")
         png = out / f"{stem}.png"
-        if plots is None:
+        if plots is None or not plots.background:
+            written.append(write_lightcurve(tab, ecsv))
+            res.paths["lightcurve"] = written[-1]
             written.append(save_figure(plot_lightcurve(tab, title), png, dpi=110))
-        else:
-            from .plotworker import lightcurve_png
-            files = list(written) + [png]
+        else:                                        # both files written by the second process, in order
+            from .lightcurve import validate
+            from .plotworker import lightcurve_files
+            validate(tab, source=str(ecsv))          # a bad table is refused here, as write_lightcurve would
+            files = list(written) + [ecsv, png]
 
-            def failed(files=files, res=res):      # nothing of an object without its figure stays on disk
+            def failed(files=files, res=res):      # nothing of an object without both files stays on disk
                 for p in files:
                     Path(p).unlink(missing_ok=True)
                 if result is not None:
                     result.objects[:] = [o for o in result.objects if o is not res]
 
-            plots.submit(lightcurve_png, tab.copy(), title, png, on_error=failed)
-            written.append(png)
+            plots.submit(lightcurve_files, tab, ecsv, title, png, on_error=failed)
+            written += [ecsv, png]
+            res.paths["lightcurve"] = ecsv
         res.paths["plot"] = written[-1]
     except BaseException:
         for p in written:                            # nothing of an unfinished object stays on disk

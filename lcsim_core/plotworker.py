@@ -1,4 +1,4 @@
-"""PNG figures drawn in a second process while the simulation goes on.
+"""PNG figures (and the light-curve files) written by a second process while the simulation goes on.
 
 A night's figures (the plan's elevation chart, one light curve per object) cost ~1.5-2 s of CPU
 in matplotlib, all of it independent of the simulation that follows. :class:`PlotWorker` draws
@@ -8,8 +8,10 @@ caller's ``__main__`` script is not imported again in the child), so on a machin
 cores they are off the critical path: the main process hands over the table (pickled) and goes on
 with the next object.
 
-Each figure is still written atomically (:func:`lcsim_core.io.save_figure`, in the child); the
-data files (ECSV) stay in the main process. :meth:`PlotWorker.wait` collects every figure
+Each file is still written atomically (:func:`lcsim_core.io.save_figure`, :func:`~lcsim_core.io.write_table`,
+in the child); the night also hands it each light curve's ECSV (:func:`lightcurve_files`: ~0.2 s of
+astropy formatting per 4,000-row file), after validating the table itself. Jobs already in the pipe are
+finished by the child even if the caller is killed (it reads to the end of its input). :meth:`PlotWorker.wait` collects every figure
 submitted (the caller does so before it reports a set complete, and also when it is interrupted,
 so every finished object keeps its figure); a figure that failed raises there. Without a second
 core (``os.cpu_count() < 2``), with ``LCSIM_PLOT_WORKER=0``, or when the child cannot start, the
@@ -20,7 +22,7 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
-__all__ = ["PlotWorker", "lightcurve_png", "plan_png"]
+__all__ = ["PlotWorker", "lightcurve_png", "lightcurve_files", "plan_png"]
 
 
 def lightcurve_png(table, title: str, path) -> Path:
@@ -29,6 +31,19 @@ def lightcurve_png(table, title: str, path) -> Path:
     from .lightcurve import plot_lightcurve
 
     return save_figure(plot_lightcurve(table, title), path, dpi=110)
+
+
+def lightcurve_files(table, ecsv, title: str, png) -> Path:
+    """Write a night's light curve: ``ecsv`` (:func:`lcsim_core.lightcurve.write_lightcurve`, atomic), then
+    its figure ``png`` (:func:`lightcurve_png`); on a failure of the figure the ECSV is removed again."""
+    from .lightcurve import write_lightcurve
+
+    write_lightcurve(table, ecsv)
+    try:
+        return lightcurve_png(table, title, png)
+    except BaseException:
+        Path(ecsv).unlink(missing_ok=True)
+        raise
 
 
 def plan_png(plan, path) -> Path:
