@@ -142,6 +142,9 @@ CHAIN_STEPS = [
     ("+ exact clip engine at every exposure (fidelity 0; chunks of 256)", "^exposures.clip_engine: the merged clip",
      ["--fidelity", "0"]),
     ("+ fidelity from the noise (default 0.1 sigma; chunks of 256)", "^exposures.clip_engine: the merged clip", []),
+    ("+ chunks of 1,024 exposures without GL", "^night: chunks of 1,024 exposures", []),
+    ("+ figure process without multiprocessing, pipe written by a thread; TDB-TT interpolated",
+     "^time.et: TDB - TT from astropy", []),
 ]
 
 
@@ -237,7 +240,8 @@ def speed_main(a) -> int:
             print(f"(skipped: no commit matching {pat!r} on HEAD)")
             continue
         runs.append((f"{label} ({c[:7]})", _export(c, work / f"src_{c[:7]}"), extra, None))
-    runs.append(("+ chunks of 1,024 exposures without GL: the NEW DEFAULT (this checkout)", ROOT, [], None))
+    runs.append(("+ light-curve ECSV written by the second process too: the NEW DEFAULT (this checkout)", ROOT, [],
+                 None))
     runs.append(("full fidelity: this checkout, clip engine at every exposure (--fidelity 0)", ROOT,
                  ["--fidelity", "0"], None))
     cold = tempfile.mkdtemp(prefix="lcsim_cache_")
