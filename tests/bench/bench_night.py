@@ -234,7 +234,7 @@ def speed_main(a) -> int:
     work = Path(tempfile.mkdtemp(prefix="bench_night_speed_")) if a.keep is None else a.keep
     work.mkdir(parents=True, exist_ok=True)
     runs = [("today (" + a.base_commit + ")", _export(a.base_commit, work / "src_base"), [], None)]
-    for label, pat, extra in CHAIN_STEPS:
+    for label, pat, extra in ([] if a.no_chain else CHAIN_STEPS):
         c = _find_commit(pat)
         if c is None:
             print(f"(skipped: no commit matching {pat!r} on HEAD)")
@@ -319,7 +319,7 @@ def speed_main(a) -> int:
     text = "\n".join(lines)
     print(text)
     (HERE / "results").mkdir(exist_ok=True)
-    (HERE / "results" / "night_speed.md").write_text(text)
+    (HERE / "results" / a.out_name).write_text(text)
     return 0
 
 
@@ -330,6 +330,9 @@ def main(argv=None) -> int:
     ap.add_argument("--keep", type=Path, default=None, help="keep both outputs under this directory")
     ap.add_argument("--cancel-only", action="store_true", help="only measure the cancellation delay")
     ap.add_argument("--chain-only", action="store_true", help="only the CPU of the chain without GL")
+    ap.add_argument("--no-chain", action="store_true",
+                    help="with --speed: only today, the new default and its variants (no per-change rows)")
+    ap.add_argument("--out-name", default="night_speed.md", help="with --speed: the results file name")
     ap.add_argument("--speed", action="store_true",
                     help="issue 11: today / each change / full fidelity / new default, and the accuracy in sigma")
     a = ap.parse_args(argv)
