@@ -311,9 +311,10 @@ def speed_main(a) -> int:
         "| --- | ---: | ---: | ---: | ---: |",
         *rc_rows,
         "",
-        "Output of the non-engine steps (main before issue 11 against the last non-engine step, "
-        f"1e-12): {n_values} values, " + ("all equal." if not problems else f"{len(problems)} DIFFERENCES: "
-                                         + "; ".join(problems[:5])),
+        ("Output of the non-engine steps (main before issue 11 against the last non-engine step, "
+         f"1e-12): {n_values} values, " + ("all equal." if not problems else f"{len(problems)} DIFFERENCES: "
+                                          + "; ".join(problems[:5]))) if k_plots is not None else
+        "(--no-chain: the non-engine steps' output comparison not run)",
         "",
     ]
     text = "\n".join(lines)
