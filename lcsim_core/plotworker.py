@@ -55,11 +55,25 @@ def plan_png(plan, path) -> Path:
 
 
 def _warm() -> None:
-    """Import matplotlib and the plotting modules in the child while the parent works."""
+    """Import matplotlib and the plotting modules in the child, and draw one tiny figure with text and a
+    date axis (font cache, Agg, PNG writer: ~0.4 s the first figure of a process pays), while the
+    parent imports and plans."""
+    import io
+
     import matplotlib
     matplotlib.use("Agg")
-    from matplotlib.figure import Figure  # noqa: F401
+    import matplotlib.dates as mdates
+    import numpy as np
+    from matplotlib.figure import Figure
     from . import lightcurve, plan  # noqa: F401
+
+    fig = Figure(figsize=(1, 1))
+    ax = fig.subplots()
+    ax.plot(np.array(["2026-01-01T00:00", "2026-01-01T01:00"], dtype="datetime64[s]"), [0, 1], ".-")
+    ax.xaxis.set_major_formatter(mdates.DateFormatter("%H:%M"))
+    ax.set_title("warm", fontsize=9)
+    ax.legend(["x"], fontsize=7)
+    fig.savefig(io.BytesIO(), format="png", dpi=20)
 
 
 def _in_child() -> bool:

@@ -261,7 +261,7 @@ def speed_main(a) -> int:
     key = {label.split(" (")[0].split(":")[0]: k for k, (label, *_r) in enumerate(runs)}
     k_new = next(k for k, (label, *_r) in enumerate(runs) if "NEW DEFAULT" in label)
     k_full = next(k for k, (label, *_r) in enumerate(runs) if label.startswith("full fidelity"))
-    k_plots = next((k for k, (label, *_r) in enumerate(runs) if "second process" in label), None)
+    k_plots = next((k for k, (label, *_r) in enumerate(runs) if label.startswith("+ figures drawn in a second")), None)
     acc_new = sigma_compare(work / f"out_{k_full}_0", work / f"out_{k_new}_0")
     acc_today = sigma_compare(work / f"out_{k_full}_0", work / "out_0_0")
     problems, added, n_values = (compare_dirs(work / "out_1_0", work / f"out_{k_plots}_0") if k_plots is not None
