@@ -14,8 +14,9 @@ astropy formatting per 4,000-row file), after validating the table itself. Jobs 
 finished by the child even if the caller is killed (it reads to the end of its input). :meth:`PlotWorker.wait` collects every figure
 submitted (the caller does so before it reports a set complete, and also when it is interrupted,
 so every finished object keeps its figure); a figure that failed raises there. Without a second
-core (``os.cpu_count() < 2``), with ``LCSIM_PLOT_WORKER=0``, or when the child cannot start, the
-figures are drawn in the calling process at submission, as before.
+core idle (fewer than 2 cores, or a load average at or above ``cores - 0.5``), with
+``LCSIM_PLOT_WORKER=0``, or when the child cannot start, the figures are drawn in the calling process at
+submission, as before (``LCSIM_PLOT_WORKER=1``: the child whatever the load).
 """
 from __future__ import annotations
 
@@ -77,10 +78,21 @@ def _warm() -> None:
 
 
 def _in_child() -> bool:
-    env = os.environ.get("LCSIM_PLOT_WORKER", "").strip()
+    """Draw in the child only where a core is idle for it: two or more cores and a 1-minute load average
+    under ``cores - 0.5`` (the child costs ~2.5 s of CPU of its own: its imports, the pickling; on a busy
+    machine that is a loss: the default night at load 5-6 on 2 cores took 15.3 s with the child, 11.7 s
+    without). ``LCSIM_PLOT_WORKER=1`` forces it, ``=0`` switches it off."""
+    env = os.environ.get("LCSIM_PLOT_WORKER", "").strip().lower()
     if env in ("0", "no", "off", "false"):
         return False
-    return (os.cpu_count() or 1) >= 2
+    cores = os.cpu_count() or 1
+    if env in ("1", "yes", "on", "true"):
+        return cores >= 2
+    try:
+        load = os.getloadavg()[0]
+    except (OSError, AttributeError):      # no load average (Windows): trust the core count
+        load = 0.0
+    return cores >= 2 and load < cores - 0.5
 
 
 # ------------------------------------------------------------------ the child: a plain subprocess

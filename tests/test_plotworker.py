@@ -57,3 +57,23 @@ def test_dead_child_figures_still_land_on_disk(tmp_path):
     with PlotWorker(background=True) as pw2:                 # a later batch gets a fresh child
         pw2.submit(lightcurve_png, _table(), "t", tmp_path / "b.png")
     assert (tmp_path / "b.png").exists() and plotworker._shared_pool().proc.poll() is None
+
+
+def test_night_files_written_by_the_child_equal_the_in_process_ones(tmp_path, monkeypatch):
+    """simulate_night with the worker forced on (LCSIM_PLOT_WORKER=1: the light curve's ECSV and PNG
+    written by the child) against the worker off: the same files, byte for byte."""
+    from lcsim_core import night
+    from lcsim_core.orbit import Catalog
+    from lcsim_core.paths import TLE_DIR
+    from station_config import load_station
+
+    cat = Catalog.from_file(TLE_DIR / "celestrak-weather-2024-06-17.tle")
+    st = load_station("pogs")
+    for mode in ("1", "0"):
+        monkeypatch.setenv("LCSIM_PLOT_WORKER", mode)
+        night.simulate_night(cat, st, targets=["goes 16"], start="2024-06-17T05:00:00", stop="2024-06-17T05:10:00",
+                             model="cube", rng=np.random.default_rng(5), seed=5, out_dir=tmp_path / mode)
+    names = sorted(p.name for p in (tmp_path / "1").iterdir())
+    assert names == ["41866_goes_16.ecsv", "41866_goes_16.png", "simulation.ecsv"]
+    for n in ("41866_goes_16.ecsv", "41866_goes_16.png"):
+        assert (tmp_path / "1" / n).read_bytes() == (tmp_path / "0" / n).read_bytes()
