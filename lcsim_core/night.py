@@ -182,8 +182,11 @@ class NightResult:
                 dec = str(o.table.meta.get("engine_decisions", ""))
                 m = re.search(r"at (\d+) of (\d+) exposures", dec)
                 w = re.search(r"at most ([0-9.]+) sigma, budget ([0-9.]+) sigma", dec)
-                eng = "clip (exact)" + (f", {m.group(1)}/{m.group(2)} exposures exact" if m else "") + (
-                    f", the rest interpolated within {w.group(1)} sigma (budget {w.group(2)})" if w else "")
+                if m and m.group(1) == m.group(2):
+                    eng = "clip (exact) at every exposure"
+                else:
+                    eng = "clip (exact)" + (f", {m.group(1)}/{m.group(2)} exposures exact" if m else "") + (
+                        f", the rest interpolated within {w.group(1)} sigma (budget {w.group(2)})" if w else "")
             else:
                 eng = o.engine + (" WITHOUT shadows (concave model)" if math.isnan(o.expected_rel_error) else "")
             lines.append(f"  {o.name[:24]:<25}{o.satnum:>6}  {o.kind:<18} {o.n_measured:>5}/{o.n_exposures:<5} "
