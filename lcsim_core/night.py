@@ -78,7 +78,7 @@ from astropy.time import Time
 
 from . import orbit
 from .errors import InputError
-from .exposures import simulate_exposures, write_frames
+from .exposures import clip_engine, describe_budget, simulate_exposures, write_frames
 from .io import save_figure, write_table
 from .lightcurve import Flag, plot_lightcurve, write_lightcurve
 from .plan import STALE_WARN_DAYS
@@ -86,12 +86,17 @@ from .progress import Cancelled, CancelSpec, ProgressFn, Task, interrupted
 from .scene import default_scene
 from .time import time_grid
 
-__all__ = ["simulate_night", "NightResult", "ObjectResult", "resolve_targets", "CHUNK"]
+__all__ = ["simulate_night", "NightResult", "ObjectResult", "resolve_targets", "CHUNK", "CHUNK_NO_GL"]
 
 #: Exposures per processing chunk: bounds memory (the shadowed engine sizes its GPU atlas to the batch:
 #: 256 tiles of 128^2 = a 2048^2 atlas; `make night` peaks at 0.56 GB RSS, 1.3 GB with 720, same run
 #: time); progress is reported and cancellation polled after each.
 CHUNK = 256
+#: Exposures per chunk for a model that needs no GL (convex facet sum, or the clip engine): no atlas to
+#: bound, and each chunk's fixed cost (station frame, ephemerides, time scales) is then most of the
+#: chunk's time, so 1,024 halves the simulation's CPU (GOES 16, 2,161 exposures: 0.48 -> 0.27 s); a
+#: chunk takes ~0.2 s, so cancellation stays prompt.
+CHUNK_NO_GL = 1024
 
 
 # --------------------------------------------------------------------------- results
@@ -173,6 +178,15 @@ class NightResult:
             r = o.row()
             if o.resolution is not None:
                 eng = f"{o.engine} {o.resolution}px (~{o.expected_rel_error:.2%})"
+            elif o.engine == "clip":
+                dec = str(o.table.meta.get("engine_decisions", ""))
+                m = re.search(r"at (\d+) of (\d+) exposures", dec)
+                w = re.search(r"at most ([0-9.]+) sigma, budget ([0-9.]+) sigma", dec)
+                if m and m.group(1) == m.group(2):
+                    eng = "clip (exact) at every exposure"
+                else:
+                    eng = "clip (exact)" + (f", {m.group(1)}/{m.group(2)} exposures exact" if m else "") + (
+                        f", the rest interpolated within {w.group(1)} sigma (budget {w.group(2)})" if w else "")
             else:
                 eng = o.engine + (" WITHOUT shadows (concave model)" if math.isnan(o.expected_rel_error) else "")
             lines.append(f"  {o.name[:24]:<25}{o.satnum:>6}  {o.kind:<18} {o.n_measured:>5}/{o.n_exposures:<5} "
@@ -261,7 +275,7 @@ def simulate_night(plan_or_catalog, station, *, catalog=None, targets=None, star
                    brdf=None, attitude=None, frames: int | bool = False, rng: np.random.Generator,
                    seed: int | None = None, progress: ProgressFn | None = None, cancel: CancelSpec = None,
                    out_dir=None, max_objects: int | None = None, max_exposures: int | None = None,
-                   fidelity: float | None = None) -> NightResult:
+                   fidelity: float | None = None, plots=None) -> NightResult:
     """Simulate the light curves of a night (see the module docstring).
 
     ``plan_or_catalog``: a :class:`~lcsim_core.plan.NightPlan` (then ``catalog``, the Catalog / TLE list /
@@ -278,7 +292,10 @@ def simulate_night(plan_or_catalog, station, *, catalog=None, targets=None, star
     in ``notes``. ``fidelity``: render concave models only as finely and as often as keeps the error
     under this fraction of each exposure's sigma (:func:`lcsim_core.render.fidelity_irradiance`; e.g. 0.1);
     None or 0 (the default, :data:`lcsim_core.exposures.FIDELITY_FRACTION`) renders every exposure at the
-    engine's default. An interruption raises :class:`~lcsim_core.progress.Interrupted` (module docstring).
+    engine's default. ``plots``: a :class:`~lcsim_core.plotworker.PlotWorker` to draw the light-curve PNGs
+    in (default: one of this call; on two or more cores the figures are drawn in a second process
+    while the simulation goes on, and all of them are on disk before this returns or raises).
+    An interruption raises :class:`~lcsim_core.progress.Interrupted` (module docstring).
     """
     if not isinstance(rng, np.random.Generator):
         raise InputError("rng must be a numpy.random.Generator", field="rng")
@@ -312,9 +329,13 @@ def simulate_night(plan_or_catalog, station, *, catalog=None, targets=None, star
     n_windows = sum(len(rows) for _, rows, _ in scenes)
     capped = []
     wno = 0
+    if plots is None and out is not None:
+        from .plotworker import PlotWorker
+        plots = PlotWorker().start()
     try:
         for obj, rows, scene in scenes:
             parts, pointing, lc_last = [], [], None
+            chunk = CHUNK_NO_GL if scene.model.is_convex or clip_engine(scene.model) is not None else CHUNK
             for win, t0, t1 in rows:
                 t_start = time_grid(_whole_second(t0), t1, dt)
                 if max_exposures is not None and len(t_start) > max_exposures:
@@ -324,24 +345,32 @@ def simulate_night(plan_or_catalog, station, *, catalog=None, targets=None, star
                 total = len(t_mid)
                 info = {"window": wno, "n_windows": n_windows, "satnum": int(obj.satnum)}
                 label = f"window {wno + 1}/{n_windows} {obj.name}"
-                task.step("simulate", 0, total, label, str(obj.name), info)
-                for c0 in range(0, total, CHUNK):
-                    tab, lc, geom = simulate_exposures(obj, scene, t_mid[c0:c0 + CHUNK], station, telescope, rng,
+                task.check()                           # each window's start is always reported (not rate-
+                task.report("simulate", 0, total, label, str(obj.name), info, force=True)   # limited away)
+                for c0 in range(0, total, chunk):
+                    tab, lc, geom = simulate_exposures(obj, scene, t_mid[c0:c0 + chunk], station, telescope, rng,
                                                        t_ref=t_ref, fidelity=fidelity)
                     tab.add_column(np.full(len(tab), win), name="window", index=1)
                     parts.append(tab)
                     pointing.append((geom.az_rad, geom.el_rad))
                     lc_last = lc or lc_last
-                    task.step("simulate", min(c0 + CHUNK, total), total, label, str(obj.name), info)
+                    task.step("simulate", min(c0 + chunk, total), total, label, str(obj.name), info)
                 wno += 1
             result.objects.append(_finish_object(obj, scene, rows, parts, pointing, lc_last, station, telescope, rng,
-                                                 out, n_frames, t_ref, dt, seed, task))
+                                                 out, n_frames, t_ref, dt, seed, task, plots, result))
             if out is not None:
                 write_table(result.table(), out / "simulation.ecsv")
+        if plots is not None:
+            plots.wait()                           # every figure on disk before the set is called complete
         result.complete = True
         if out is not None:
             write_table(result.table(), out / "simulation.ecsv")
     except (Cancelled, KeyboardInterrupt, Exception) as exc:
+        if plots is not None:                      # the finished objects' figures: on disk, or (failed) the
+            try:                                   # object's files removed and the object dropped
+                plots.wait()
+            except BaseException as plot_exc:  # noqa: BLE001 - the interruption is what the caller must see
+                result.notes.append(f"a light-curve figure failed: {type(plot_exc).__name__}: {plot_exc}")
         stop_exc = interrupted(result, exc)
         result.interrupted, result.cause = True, stop_exc.cause
         if out is not None and result.objects is not None:
@@ -358,12 +387,18 @@ def simulate_night(plan_or_catalog, station, *, catalog=None, targets=None, star
 
 
 def _finish_object(obj, scene, rows, parts, pointing, lc, station, telescope, rng, out, n_frames, t_ref, dt, seed,
-                   task) -> ObjectResult:
+                   task, plots=None, result=None) -> ObjectResult:
     """Stack an object's windows, add the metadata, write its files (atomically, each complete); an
-    interruption while writing removes the object's files already written (no orphan frames)."""
+    interruption while writing removes the object's files already written (no orphan frames). With a
+    ``plots`` worker in the background the light curve's ECSV and PNG are written by its second process
+    (the table validated here first); should that fail, the object's files are removed and the object
+    taken out of ``result``; without one both are written here."""
     from astropy.table import vstack
 
     notes = {}
+    budget_parts = [p.meta.pop("_budget") for p in parts if "_budget" in p.meta]
+    if budget_parts:                             # fidelity from the noise: one line for the whole light curve
+        notes["engine_decisions"] = [describe_budget(budget_parts)]
     for p in parts:                              # the chunks' notes, each value once, in order
         for k, v in p.meta.items():
             notes.setdefault(k, [])
@@ -407,11 +442,29 @@ def _finish_object(obj, scene, rows, parts, pointing, lc, station, telescope, rn
                     for k in pick:                   # one at a time: each is known (and removable) once written
                         written += write_frames(tab, [k], az, el, obj, station, telescope, rng, out, stem, task)
             res.paths["frames"] = list(written)
-        written.append(write_lightcurve(tab, out / f"{stem}.ecsv"))
-        res.paths["lightcurve"] = written[-1]
+        ecsv = out / f"{stem}.ecsv"
         title = (f"{obj.name} ({obj.satnum}) from {station.name}: {scene.model_label}, "
                  f"{scene.attitude.describe()}, {dt:g} s exposures")
-        written.append(save_figure(plot_lightcurve(tab, title), out / f"{stem}.png", dpi=110))
+        png = out / f"{stem}.png"
+        if plots is None or not plots.background:
+            written.append(write_lightcurve(tab, ecsv))
+            res.paths["lightcurve"] = written[-1]
+            written.append(save_figure(plot_lightcurve(tab, title), png, dpi=110))
+        else:                                        # both files written by the second process, in order
+            from .lightcurve import validate
+            from .plotworker import lightcurve_files
+            validate(tab, source=str(ecsv))          # a bad table is refused here, as write_lightcurve would
+            files = list(written) + [ecsv, png]
+
+            def failed(files=files, res=res):      # nothing of an object without both files stays on disk
+                for p in files:
+                    Path(p).unlink(missing_ok=True)
+                if result is not None:
+                    result.objects[:] = [o for o in result.objects if o is not res]
+
+            plots.submit(lightcurve_files, tab, ecsv, title, png, on_error=failed)
+            written += [ecsv, png]
+            res.paths["lightcurve"] = ecsv
         res.paths["plot"] = written[-1]
     except BaseException:
         for p in written:                            # nothing of an unfinished object stays on disk
