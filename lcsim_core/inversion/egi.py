@@ -16,11 +16,13 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
+from scipy.linalg import lapack
 from scipy.optimize import nnls
 
 from lcsim_core.brdf import reflectance_matrix
 
-__all__ = ["EGI", "fibonacci_sphere", "design_matrix", "fit_egi", "Observability", "observability"]
+__all__ = ["EGI", "fibonacci_sphere", "design_matrix", "fit_egi", "nnls_gram", "Observability", "observability",
+           "one_blas_thread"]
 
 GOLDEN_ANGLE = np.pi * (3.0 - np.sqrt(5.0))
 
@@ -71,12 +73,17 @@ class EGI:
     def __len__(self) -> int:
         return len(self.areas)
 
-    def nonzero(self, rel_tol: float = 1e-9) -> "EGI":
-        """The entries with area above ``rel_tol`` × the largest area."""
+    def nonzero_index(self, rel_tol: float = 1e-9) -> np.ndarray:
+        """Indices of the entries with area above ``rel_tol`` × the largest area (and > 0)."""
         if len(self.areas) == 0:
-            return EGI(np.zeros((0, 3)), np.zeros(0), dict(self.meta))
+            return np.zeros(0, dtype=np.intp)
         keep = self.areas > rel_tol * max(self.areas.max(), 0.0)
         keep &= self.areas > 0
+        return np.flatnonzero(keep)
+
+    def nonzero(self, rel_tol: float = 1e-9) -> "EGI":
+        """The entries with area above ``rel_tol`` × the largest area."""
+        keep = self.nonzero_index(rel_tol)
         return EGI(self.normals[keep], self.areas[keep], dict(self.meta))
 
     @classmethod
@@ -101,24 +108,176 @@ def design_matrix(normals, data, brdf) -> np.ndarray:
     return G
 
 
-def fit_egi(G, ihat, normals, *, closure_weight: float | None = None, weights=None) -> EGI:
+#: the normal-equations solver holds an m × m Gram matrix: above this many candidates scipy's NNLS
+#: (which works on G itself) is used instead (5,000 candidates: 200 MB)
+GRAM_MAX_CANDIDATES = 6000
+
+_potrf, _potrs = lapack.dpotrf, lapack.dpotrs
+
+
+def one_blas_thread():
+    """A context with one BLAS/LAPACK thread (threadpoolctl), for loops of small LAPACK calls: a
+    threaded OpenBLAS Cholesky of a 130 × 130 block took 8.6 ms on the shared 2-core machine against
+    0.14 ms on one thread (its threads spin-wait for a busy core). Large products stay threaded."""
+    try:
+        from threadpoolctl import threadpool_limits
+    except ImportError:                      # optional at run time: only slower without it
+        import contextlib
+        return contextlib.nullcontext()
+    return threadpool_limits(1, user_api="blas")
+
+
+def _passive_solve(M, rhs):
+    """M⁻¹ rhs for the symmetric positive (semi)definite passive block M: Cholesky (LAPACK, no
+    wrapper overhead: this runs once per active-set step), least squares if it is singular."""
+    c, info = _potrf(M, lower=False, clean=False, overwrite_a=False)
+    if info == 0:
+        x, info = _potrs(c, rhs, lower=False)
+        if info == 0:
+            return x
+    return np.linalg.lstsq(M, rhs, rcond=None)[0]
+
+
+def nnls_gram(AtA, Atb, *, x0=None, maxiter: int | None = None, tol: float | None = None):
+    """min ||A x − b|| subject to x >= 0 from the normal equations AᵀA and Aᵀb: (x, iterations).
+
+    Lawson & Hanson's active-set algorithm in Bro & de Jong's form (J. Chemometrics 11, 393,
+    1997): the index of the largest gradient w = Aᵀb − AᵀA x enters the passive set P, x_P
+    solves the normal equations on P (Cholesky of the p × p block), and an interpolation step
+    drops any index that would turn negative. ``x0``: warm start (its positive entries are the
+    first passive set; infeasible ones are dropped until the passive solution is positive).
+    ``tol``: stop when no gradient outside P exceeds it (default 10 ε m max|Aᵀb|, scale free).
+    The passive solution squares cond(A_P); callers refine the final P by least squares on A
+    (:func:`fit_egi` does). Every index that has entered P keeps its row of AᵀA in a contiguous
+    slot (an index that leaves keeps its slot with x = 0), so the gradient is one p × m
+    matrix-vector product and nothing is copied when P shrinks.
+    """
+    AtA = np.ascontiguousarray(AtA, dtype=np.float64)
+    Atb = np.asarray(Atb, dtype=np.float64).reshape(-1)
+    m = len(Atb)
+    if tol is None:
+        tol = 10.0 * np.finfo(float).eps * m * max(float(np.abs(Atb).max()) if m else 0.0, 1e-300)
+    maxiter = int(maxiter) if maxiter else 3 * m
+    cap = min(m, 128)
+    rows = np.empty((cap, m))                 # rows[k] = AtA[col[k]]
+    col = np.empty(cap, dtype=np.intp)        # the index held by slot k
+    on = np.zeros(cap, dtype=bool)            # slot k in P
+    xs = np.zeros(cap)                        # x of slot k (0 off P)
+    slot = np.full(m, -1, dtype=np.intp)
+    n = 0                                     # slots used
+
+    def enter(j):
+        nonlocal rows, col, on, xs, cap, n
+        if slot[j] < 0:
+            if n == cap:
+                cap = min(m, 2 * cap)
+                rows = np.concatenate([rows, np.empty((cap - len(rows), m))])
+                col, on, xs = (np.concatenate([a, np.zeros(cap - len(a), dtype=a.dtype)]) for a in (col, on, xs))
+            rows[n] = AtA[j]
+            col[n] = j
+            slot[j] = n
+            n += 1
+        on[slot[j]] = True
+
+    def solve(sl):
+        return _passive_solve(rows[np.ix_(sl, col[sl])], Atb[col[sl]]) if len(sl) else np.zeros(0)
+
+    if x0 is not None:
+        for j in np.flatnonzero(np.asarray(x0, dtype=np.float64).reshape(-1) > 0):
+            enter(j)
+        while True:                            # a feasible start: drop indices until x_P > 0
+            sl = np.flatnonzero(on[:n])
+            s = solve(sl)
+            if np.all(s > 0):
+                xs[sl] = s
+                break
+            on[sl[s <= 0]] = False
+    it = 0
+    while it < maxiter:
+        w = Atb - xs[:n] @ rows[:n] if n else Atb.copy()
+        w[col[:n][on[:n]]] = -np.inf
+        j = int(np.argmax(w))
+        if not w[j] > tol:
+            break
+        it += 1
+        enter(j)
+        while True:                            # inner loop: keep the passive solution feasible
+            sl = np.flatnonzero(on[:n])
+            s = solve(sl)
+            bad = s <= 0
+            if not bad.any():
+                xs[sl] = s
+                break
+            x = xs[sl]
+            alpha = float(np.min(x[bad] / (x[bad] - s[bad])))
+            x = x + alpha * (s - x)
+            # the index (or indices) that reached zero leave P (rounding: relative to the largest)
+            drop = x <= 1e-14 * max(float(np.abs(x).max()), 1e-300)
+            x[drop] = 0.0
+            xs[sl] = x
+            on[sl[drop]] = False
+    x = np.zeros(m)
+    x[col[:n]] = np.where(on[:n], xs[:n], 0.0)
+    return x, it
+
+
+def normal_equations(G, normals=None, closure_weight=None, gram=None):
+    """(AᵀA, max|G|) for A = G, or G with the closure rows ``w Nᵀ`` appended (a rank-3 update of
+    GᵀG, so one Gram serves both closure forms); ``gram``: GᵀG if already formed."""
+    GtG = G.T @ G if gram is None else gram
+    gmax = float(np.abs(G).max()) if G.size else 0.0
+    if not closure_weight:
+        return GtG, gmax
+    w = float(closure_weight) * max(gmax, 1e-300)
+    N = np.asarray(normals, dtype=np.float64)
+    return GtG + (w * w) * (N @ N.T), gmax
+
+
+def fit_egi(G, ihat, normals, *, closure_weight: float | None = None, weights=None, solver: str = "auto",
+            gram=None, x0=None) -> EGI:
     """Areas by NNLS (2.115): min ||Î - G a|| subject to a >= 0.
 
     ``closure_weight``: append three rows ``w N^T a = 0`` (a closure constraint inside
     the NNLS, heavily weighted for w >> ||G||), the alternative to ERRATA 2.120's
     correction after the fit. ``weights`` (n,): row weights already applied to G;
-    applied here to Î.
+    applied here to Î. ``solver``: "scipy" (Lawson-Hanson on A), "gram" (:func:`nnls_gram`
+    on the normal equations, then x_P refitted by least squares on A for accuracy) or
+    "auto" (gram up to :data:`GRAM_MAX_CANDIDATES`); ``gram``: GᵀG already formed (shared by
+    callers that fit the same G twice); ``x0``: a warm start for the gram solver.
     """
     y = np.asarray(ihat, dtype=np.float64)
     if weights is not None:
         y = y * weights
+    G = np.asarray(G, dtype=np.float64)
+    normals = np.asarray(normals, dtype=np.float64)
+    m = G.shape[1]
+    if solver == "auto":
+        solver = "gram" if m <= GRAM_MAX_CANDIDATES else "scipy"
+    if solver not in ("gram", "scipy"):
+        raise ValueError(f"solver {solver!r}: expected 'auto', 'gram' or 'scipy'")
     A = G
     if closure_weight:
         w = float(closure_weight) * max(np.abs(G).max(), 1e-300)
-        A = np.vstack([G, w * np.asarray(normals).T])
-        y = np.concatenate([y, np.zeros(3)])
-    a, rnorm = nnls(A, y, maxiter=max(50 * A.shape[1], 1000))
-    return EGI(normals, a, {"rnorm": float(rnorm), "closure_weight": closure_weight})
+        A = np.vstack([G, w * normals.T])
+        yA = np.concatenate([y, np.zeros(3)])
+    else:
+        yA = y
+    if solver == "scipy":
+        a, rnorm = nnls(A, yA, maxiter=max(50 * A.shape[1], 1000))
+        return EGI(normals, a, {"rnorm": float(rnorm), "closure_weight": closure_weight, "solver": "scipy"})
+    AtA, _ = normal_equations(G, normals, closure_weight, gram)
+    Atb = G.T @ y                       # the closure rows' right-hand side is 0
+    with one_blas_thread():
+        a, it = nnls_gram(AtA, Atb, x0=x0)
+        idx = np.flatnonzero(a > 0)
+        if len(idx):
+            # refine x_P by least squares on A itself (the normal equations square its condition)
+            xp = np.linalg.lstsq(A[:, idx], yA, rcond=None)[0]
+            if np.all(xp > 0) and (np.linalg.norm(A[:, idx] @ xp - yA) <= np.linalg.norm(A[:, idx] @ a[idx] - yA)):
+                a[idx] = xp
+    rnorm = float(np.linalg.norm(A @ a - yA))
+    return EGI(normals, a, {"rnorm": rnorm, "closure_weight": closure_weight, "solver": "gram",
+                            "nnls_iterations": int(it)})
 
 
 @dataclass
@@ -153,8 +312,10 @@ class Observability:
                 "fraction_never_lit_and_seen": self.unobservable_fraction}
 
 
-def observability(G, normals, *, col_tol: float = 1e-12, compute_rank: bool = True) -> Observability:
-    """Rank and condition of GᵀG and the never lit-and-seen candidates (all-zero columns)."""
+def observability(G, normals, *, col_tol: float = 1e-12, compute_rank: bool = True, gram=None) -> Observability:
+    """Rank and condition of GᵀG and the never lit-and-seen candidates (all-zero columns).
+
+    ``gram``: GᵀG (tall G) or GGᵀ (wide G), the smaller Gram matrix, if already formed."""
     G = np.asarray(G, dtype=np.float64)
     n, m = G.shape
     colmax = np.abs(G).max(axis=0) if n else np.zeros(m)
@@ -164,8 +325,10 @@ def observability(G, normals, *, col_tol: float = 1e-12, compute_rank: bool = Tr
         # eigenvalues of the smaller Gram matrix (GGᵀ or GᵀG) = squared singular values of G:
         # a BLAS product and a symmetric eigensolve, several times cheaper than an SVD of G
         from scipy.linalg import eigvalsh
-        gram = G @ G.T if m > n else G.T @ G
-        lam = np.clip(eigvalsh(gram), 0.0, None)
+        if gram is None or np.shape(gram) != ((n, n) if m > n else (m, m)):
+            gram = G @ G.T if m > n else G.T @ G
+        with one_blas_thread():         # a threaded eigh is up to 30x slower on a busy machine
+            lam = np.clip(eigvalsh(gram), 0.0, None)
         tol = lam.max() * max(n, m) * np.finfo(float).eps * 10 if lam.size else 0.0
         rank = int((lam > tol).sum())
         cond = float(lam.max() / lam.min()) if m <= n and rank == m and lam.min() > 0 else float("inf")

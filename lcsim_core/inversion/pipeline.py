@@ -19,13 +19,14 @@ from lcsim_core.brdf import get_brdf
 from lcsim_core.errors import InputError, LcsimError
 from lcsim_core.inversion import metrics
 from lcsim_core.progress import Task
-from lcsim_core.inversion.egi import EGI, design_matrix, fibonacci_sphere, fit_egi, observability
+from lcsim_core.inversion.egi import (EGI, design_matrix, fibonacci_sphere, fit_egi, observability,
+                                      one_blas_thread)
 from lcsim_core.inversion.input import InversionData
 from lcsim_core.inversion.reconstruct import ReconstructionError, SupportResult, reconstruct
 from lcsim_core.inversion.resample import close_mean, merge, resample_candidates
 
 __all__ = ["THESIS_BRDF", "InversionConfig", "InversionResult", "LowObservabilityError", "invert",
-           "fit_stages"]
+           "fit_stages", "DesignCache"]
 
 
 def THESIS_BRDF():
@@ -59,7 +60,11 @@ class InversionConfig:
     support_maxiter: int = 100
     support_method: str = "trust-exact"
     h0: float = 1.0
-    observability_rank: bool = True     # SVD of the candidate G (the costliest report item)
+    observability_rank: bool = True     # rank/cond of GᵀG (eigenvalues of the smaller Gram matrix)
+    nnls_solver: str = "auto"           # "auto" (normal equations, egi.nnls_gram), "gram" or "scipy"
+    reuse: bool = True                  # share G, GᵀG and the observability between the closure
+                                        # variants, reuse G's columns and warm-start the NNLS on the
+                                        # resampled candidates (False: every fit from scratch)
     unobservable_fraction_limit: float = 0.05
     concavity: bool = False
     concavity_kw: dict = field(default_factory=dict)
@@ -151,36 +156,98 @@ def _brdf(brdf):
     return getattr(brdf, "brdf", brdf)
 
 
-def fit_stages(data: InversionData, brdf, cfg: InversionConfig, task: Task, timings: dict):
-    """Initial NNLS and resampling + re-fit. Returns (initial, resampled or None, observability dict)."""
+class DesignCache:
+    """What the closure variants of one inversion share: the initial candidates N0, their reflection
+    matrix G0 and Gram matrix G0ᵀG0, the observability report, and the first variant's initial areas
+    (the second variant's NNLS starts from them). Everything is computed on first use."""
+
+    def __init__(self, data: InversionData, brdf, n_candidates: int):
+        self.data, self.brdf, self.n = data, brdf, int(n_candidates)
+        self._N0 = self._G0 = self._gram0 = self._obs = None
+        self.warm0 = None
+
+    @property
+    def N0(self):
+        if self._N0 is None:
+            self._N0 = fibonacci_sphere(self.n)
+        return self._N0
+
+    @property
+    def G0(self):
+        if self._G0 is None:
+            self._G0 = design_matrix(self.N0, self.data, self.brdf)
+        return self._G0
+
+    @property
+    def gram0(self):
+        if self._gram0 is None:
+            self._gram0 = self.G0.T @ self.G0
+        return self._gram0
+
+    def observability(self, compute_rank: bool) -> dict:
+        if self._obs is None or (compute_rank and self._obs.get("rank_GtG", -1) < 0 and len(self.data)):
+            G = self.G0
+            # GᵀG's eigenvalues when G is tall: the NNLS's Gram matrix, already formed
+            gram = self.gram0 if (compute_rank and G.shape[1] <= G.shape[0]) else None
+            self._obs = observability(G, self.N0, compute_rank=compute_rank, gram=gram).as_dict()
+        return dict(self._obs)
+
+
+def fit_stages(data: InversionData, brdf, cfg: InversionConfig, task: Task, timings: dict,
+               cache: DesignCache | None = None):
+    """Initial NNLS and resampling + re-fit. Returns (initial, resampled or None, observability dict).
+
+    ``cache``: a :class:`DesignCache` shared with other closure variants (``cfg.reuse``)."""
+    reuse = cfg.reuse
+    if cache is None or not reuse:
+        cache = DesignCache(data, brdf, cfg.n_candidates)
+    solver = cfg.nnls_solver
     t = time.perf_counter()
     task.step("egi", 0, 4, "initial NNLS")
-    N0 = fibonacci_sphere(cfg.n_candidates)
-    G0 = design_matrix(N0, data, brdf)
+    N0, G0 = cache.N0, cache.G0
+    gram = cache.gram0 if solver != "scipy" and fit_uses_gram(solver, G0) else None
+    timings["design_matrix"] = time.perf_counter() - t
+    t = time.perf_counter()
     cw = cfg.closure_weight if cfg.closure == "nnls" else None
-    e0 = fit_egi(G0, data.ihat, N0, closure_weight=cw, weights=data.weights)
+    e0 = fit_egi(G0, data.ihat, N0, closure_weight=cw, weights=data.weights, solver=solver, gram=gram,
+                 x0=cache.warm0 if reuse else None)
+    if reuse and cache.warm0 is None:
+        cache.warm0 = e0.areas
     timings["egi_nnls"] = time.perf_counter() - t
     t = time.perf_counter()
-    obs = observability(G0, N0, compute_rank=cfg.observability_rank).as_dict()
+    obs = cache.observability(cfg.observability_rank)
     timings["observability"] = time.perf_counter() - t
     task.check()
     e1 = None
-    egi = e0
-    if cfg.resample and len(e0.nonzero()):
+    nz = e0.nonzero_index()
+    if cfg.resample and len(nz):
         t = time.perf_counter()
         task.step("resample", 1, 4, "resampling in cones")
         k = cfg.per_cone
-        nnz = len(e0.nonzero())
+        nnz = len(nz)
         if cfg.resample_budget:
             k = max(4, min(k, int(cfg.resample_budget) // max(nnz, 1)))
         N1 = resample_candidates(e0, cfg.cone_half_angle_rad, k)
         obs["resample_candidates"] = int(len(N1))
         obs["resample_per_cone"] = int(k)
-        G1 = design_matrix(N1, data, brdf)
-        e1 = fit_egi(G1, data.ihat, N1, closure_weight=cw, weights=data.weights)
-        egi = e1
+        if reuse:
+            # the first nnz candidates are e0's non-zero normals: their columns are G0's
+            G1 = np.empty((G0.shape[0], len(N1)))
+            G1[:, :nnz] = G0[:, nz]
+            G1[:, nnz:] = design_matrix(N1[nnz:], data, brdf)
+            x0 = np.zeros(len(N1))
+            x0[:nnz] = e0.areas[nz]
+        else:
+            G1, x0 = design_matrix(N1, data, brdf), None
+        e1 = fit_egi(G1, data.ihat, N1, closure_weight=cw, weights=data.weights, solver=solver, x0=x0)
         timings["resample_nnls"] = time.perf_counter() - t
     return e0, e1, obs
+
+
+def fit_uses_gram(solver: str, G) -> bool:
+    """Whether :func:`fit_egi` with ``solver`` works on the normal equations for this G."""
+    from lcsim_core.inversion.egi import GRAM_MAX_CANDIDATES
+    return solver == "gram" or (solver == "auto" and G.shape[1] <= GRAM_MAX_CANDIDATES)
 
 
 def _merge_close(egi: EGI, theta: float, closure: str):
@@ -190,13 +257,15 @@ def _merge_close(egi: EGI, theta: float, closure: str):
 
 
 def invert(data: InversionData, brdf=None, *, truth: trimesh.Trimesh | None = None, progress=None, cancel=None,
-           config: InversionConfig | None = None, **overrides) -> InversionResult:
+           config: InversionConfig | None = None, _cache: DesignCache | None = None,
+           **overrides) -> InversionResult:
     """Invert one light curve (or several concatenated) for a convex (optionally concave) shape.
 
     ``brdf``: a BRDF / Material / "NAME:K=V" string (default: the thesis Phong). ``truth``:
     a mesh to score against (IoU, Hausdorff). Settings: :class:`InversionConfig` fields as
     keywords. Raises :class:`LowObservabilityError` when the data cannot define a shape, and
     ``Cancelled`` when ``cancel`` is set (nothing is left half-done: no file is written here).
+    ``_cache``: internal, the :class:`DesignCache` the closure variants share.
     """
     cfg = config or InversionConfig()
     for k, v in overrides.items():
@@ -205,6 +274,8 @@ def invert(data: InversionData, brdf=None, *, truth: trimesh.Trimesh | None = No
         setattr(cfg, k, v)
     if cfg.closure not in ("mean", "nnls", "none", "auto"):
         raise InputError(f"closure {cfg.closure!r}; expected 'auto', 'mean', 'nnls' or 'none'", field="closure")
+    if cfg.nnls_solver not in ("auto", "gram", "scipy"):
+        raise InputError(f"NNLS solver {cfg.nnls_solver!r}; expected 'auto', 'gram' or 'scipy'", field="nnls_solver")
     if cfg.closure == "auto" and cfg.concavity:
         # 2.7.2.1: concavities are found from the open EGI with the closure correction after the
         # fit; closure rows would close the convex guess over the concavity (a flat lid that fits
@@ -218,10 +289,13 @@ def invert(data: InversionData, brdf=None, *, truth: trimesh.Trimesh | None = No
         import dataclasses
         t_all = time.perf_counter()
         out = {}
+        # both variants fit the same candidates to the same data: G0, G0ᵀG0 and the observability
+        # are formed once, and the second variant's NNLS starts from the first's solution
+        cache = DesignCache(data, _brdf(brdf), cfg.n_candidates) if cfg.reuse else None
         for mode in ("mean", "nnls"):
             sub = dataclasses.replace(cfg, closure=mode, concavity=False)
             try:
-                out[mode] = invert(data, brdf, progress=progress, cancel=cancel, config=sub)
+                out[mode] = invert(data, brdf, progress=progress, cancel=cancel, config=sub, _cache=cache)
             except LowObservabilityError as exc:
                 out[mode] = exc
         ok = {k: v for k, v in out.items() if isinstance(v, InversionResult)}
@@ -243,7 +317,7 @@ def invert(data: InversionData, brdf=None, *, truth: trimesh.Trimesh | None = No
     if not np.any(data.ihat > 0):
         raise LowObservabilityError("the light curve has no signal (every normalized irradiance is <= 0): "
                                     "no shape can be fitted")
-    e0, e1, obs = fit_stages(data, brdf, cfg, task, timings)
+    e0, e1, obs = fit_stages(data, brdf, cfg, task, timings, cache=_cache)
     fitted = e1 if e1 is not None else e0
     angles = (list(cfg.merge_angles_auto) if isinstance(cfg.merge_angle_rad, str) else [cfg.merge_angle_rad])
     if isinstance(cfg.merge_angle_rad, str) and cfg.merge_angle_rad != "auto":
@@ -259,7 +333,8 @@ def invert(data: InversionData, brdf=None, *, truth: trimesh.Trimesh | None = No
         t_merge += time.perf_counter() - t
         t = time.perf_counter()
         try:
-            mesh, sup = reconstruct(ec, h0=cfg.h0, maxiter=cfg.support_maxiter, method=cfg.support_method)
+            with one_blas_thread():      # the trust region's small Hessian solves
+                mesh, sup = reconstruct(ec, h0=cfg.h0, maxiter=cfg.support_maxiter, method=cfg.support_method)
         except ReconstructionError as exc:
             last_exc = exc
             t_sup += time.perf_counter() - t
