@@ -118,15 +118,26 @@ class Polytope:
         return trimesh.Trimesh(self.vertices, self.faces, process=False)
 
 
-def polytope(normals, h) -> Polytope:
-    """The polytope {n_i·x <= h_i}: vertices (dual transform), triangulated hull, areas per plane, volume."""
+def polytope(normals, h, centre_hint=None) -> Polytope:
+    """The polytope {n_i·x <= h_i}: vertices (dual transform), triangulated hull, areas per plane, volume.
+
+    ``centre_hint``: a point to dualise about when the origin is not inside (e.g. the centre of a
+    nearby polytope, as in an optimiser's consecutive steps); used only if it is well inside
+    (every slack h_i − n_i·c at least 1 % of the largest), else the Chebyshev centre (a linear
+    programme) is computed."""
     n = np.asarray(normals, dtype=np.float64)
     h = np.asarray(h, dtype=np.float64)
     c = np.zeros(3)
     if np.any(h <= 1e-9 * np.abs(h).max()):
-        # the origin is not inside: dualise about the Chebyshev centre instead (the polytope, its
+        # the origin is not inside: dualise about an interior point instead (the polytope, its
         # areas and volume do not depend on where the origin is)
-        c = chebyshev_centre(n, h)
+        c = None
+        if centre_hint is not None:
+            slack = h - n @ np.asarray(centre_hint, dtype=np.float64)
+            if slack.min() > 1e-2 * slack.max() > 0:
+                c = np.asarray(centre_hint, dtype=np.float64)
+        if c is None:
+            c = chebyshev_centre(n, h)
     v, _ = dual_vertices(n, h - n @ c)
     v = v + c
     scale = np.abs(v).max()
@@ -195,13 +206,18 @@ def optimize_supports(egi: EGI, *, h0: float = 1.0, maxiter: int = 100, gtol: fl
     m = len(a)
     cache: dict = {}
 
+    last_centre = [None]
+
     def poly(h):
         k = h.tobytes()
         if k not in cache:
             if len(cache) > 8:
                 cache.clear()
             try:
-                cache[k] = polytope(n, h)
+                # consecutive trial points are close: the last polytope's vertex mean is usually
+                # inside the next one, which spares the Chebyshev-centre linear programme
+                cache[k] = polytope(n, h, centre_hint=last_centre[0])
+                last_centre[0] = cache[k].vertices.mean(axis=0)
             except ReconstructionError:
                 cache[k] = None
         return cache[k]
