@@ -180,17 +180,9 @@ class ConcavityResult:
 
 
 def _render(mesh, data, brdf, render_kw):
-    from lcsim_core.brdf import Material
-    from lcsim_core.render import ShadowRenderer
-    from lcsim_core.shape import Shape
-    mat = brdf if isinstance(brdf, Material) else Material("inversion", brdf)
-    shape = Shape(mesh, [mat], name="concavity_candidate", repair=False)
-    r = ShadowRenderer(shape, resolution=render_kw.get("resolution", 32), shadows=True,
-                       samples=render_kw.get("samples", 0))
-    try:
-        return r.render(data.sun_body, data.obs_body)
-    finally:
-        r.release()
+    # the plumbing (coplanar faces merged before rendering) lives in render_score
+    from lcsim_core.inversion.render_score import render_candidate
+    return render_candidate(mesh, data, brdf, render_kw)
 
 
 def add_concavity(convex_mesh: trimesh.Trimesh, open_egi, data, brdf, *, psi_deg=None, eps_rad: float = 0.5,
