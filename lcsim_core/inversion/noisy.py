@@ -103,13 +103,16 @@ def sdf_on_grid(mesh: trimesh.Trimesh, axes) -> np.ndarray:
     Convex mesh: max_i (n_i·x − h_i), exact inside and on the surface, the distance to the
     nearest face plane outside (a lower bound near edges and corners). Otherwise the Euclidean
     distance transform of the voxelised solid (about half a voxel)."""
-    X = np.stack(np.meshgrid(*axes, indexing="ij"), -1).reshape(-1, 3)
     if mesh.is_convex:
+        # one term per distinct face plane, and n·x on the grid separable: n_x x_i + n_y y_j + n_z z_k,
+        # no (points × planes) product
         n, h = _planes(mesh)
-        out = np.empty(len(X))
-        for s in range(0, len(X), 32768):
-            out[s:s + 32768] = (X[s:s + 32768] @ n.T - h[None, :]).max(axis=1)
-        return out.reshape(len(axes[0]), len(axes[1]), len(axes[2]))
+        ax, ay, az = (np.asarray(a, dtype=np.float64) for a in axes)
+        out = np.full((len(ax), len(ay), len(az)), -np.inf)
+        for (nx, ny, nz), hh in zip(n, h):
+            np.maximum(out, (ax[:, None, None] * nx + ay[None, :, None] * ny) + (az[None, None, :] * nz - hh), out=out)
+        return out
+    X = np.stack(np.meshgrid(*axes, indexing="ij"), -1).reshape(-1, 3)
     inside = _inside(mesh, X).reshape(len(axes[0]), len(axes[1]), len(axes[2]))
     sp = [float(a[1] - a[0]) for a in axes]
     d_out = ndimage.distance_transform_edt(~inside, sampling=sp)
