@@ -36,7 +36,7 @@ from scipy.spatial import ConvexHull, QhullError
 from lcsim_core.errors import LcsimError
 from lcsim_core.inversion.egi import EGI
 
-__all__ = ["ReconstructionError", "Polytope", "dual_vertices", "polytope", "SupportResult",
+__all__ = ["ReconstructionError", "Polytope", "dual_vertices", "polytope", "polytope_measures", "SupportResult",
            "optimize_supports", "reconstruct"]
 
 
@@ -177,6 +177,70 @@ def polytope(normals, h, centre_hint=None) -> Polytope:
     return Polytope(v[used], remap[tri], plane, areas, float(hull.volume), edges, length)
 
 
+def polytope_measures(normals, h, centre_hint=None) -> Polytope:
+    """Face areas, volume and edges of {n_i·x <= h_i} from the dual hull alone (no primal hull):
+    what the support optimiser needs at every step, about 4x cheaper than :func:`polytope`.
+
+    Every dual facet s is a primal vertex v_s on its three planes; two dual facets that share a
+    dual edge (i, j) give the primal edge v_s v_t on planes i and j. Face i's polygon is convex,
+    so its area is Σ ½ |(v_s − c_i) × (v_t − c_i)| over its edges with c_i the mean of its vertices
+    (inside it), and V = Σ A_i (h_i − n_i·c) / 3 about any interior point c. Where four or more
+    planes meet, Qhull's triangulated dual facets give coincident primal vertices and zero-length
+    edges, which add nothing. ``vertices`` holds one point per dual facet (duplicates kept) and
+    ``faces``/``face_plane`` are None: use :func:`polytope` for a mesh."""
+    n = np.asarray(normals, dtype=np.float64)
+    h = np.asarray(h, dtype=np.float64)
+    c = np.zeros(3)
+    if np.any(h <= 1e-9 * np.abs(h).max()):
+        c = None
+        if centre_hint is not None:
+            slack = h - n @ np.asarray(centre_hint, dtype=np.float64)
+            if slack.min() > 1e-2 * slack.max() > 0:
+                c = np.asarray(centre_hint, dtype=np.float64)
+        if c is None:
+            c = chebyshev_centre(n, h)
+    hc = h - n @ c
+    if len(n) < 4:
+        raise ReconstructionError(f"{len(n)} face normals cannot bound a polytope (need >= 4)")
+    if np.any(~np.isfinite(hc)) or np.any(hc <= 0):
+        raise ReconstructionError("supports must be finite and > 0 (origin inside the polytope)")
+    d = n / hc[:, None]
+    try:
+        hull = ConvexHull(d)
+    except QhullError as exc:
+        raise ReconstructionError(f"the face normals are (nearly) coplanar: {str(exc).splitlines()[0]}") from None
+    a, b = hull.equations[:, :3], hull.equations[:, 3]
+    if np.any(b >= -1e-12 * np.abs(d).max()):
+        raise ReconstructionError("the EGI normals lie in a closed hemisphere: the polytope is unbounded "
+                                  "(EGI not closed?)")
+    v = -a / b[:, None]                          # about c
+    S, nb = hull.simplices, hull.neighbors
+    k = len(S)
+    m = len(n)
+    # edges: for dual facet s and its q-th vertex, the neighbour t opposite it shares the other two
+    s_idx = np.repeat(np.arange(k), 3)
+    t_idx = nb.reshape(-1)
+    q = np.tile(np.arange(3), k)
+    once = s_idx < t_idx
+    s_idx, t_idx, q = s_idx[once], t_idx[once], q[once]
+    pi = S[s_idx, (q + 1) % 3]
+    pj = S[s_idx, (q + 2) % 3]
+    # face centres: the mean of the vertices on each plane (every dual facet is on three planes)
+    cnt = np.bincount(S.ravel(), minlength=m).astype(np.float64)
+    cen = np.zeros((m, 3))
+    for col in range(3):
+        np.add.at(cen, S[:, col], v)
+    cen /= np.maximum(cnt, 1.0)[:, None]
+    vs, vt = v[s_idx], v[t_idx]
+    tri_i = 0.5 * np.linalg.norm(np.cross(vs - cen[pi], vt - cen[pi]), axis=1)
+    tri_j = 0.5 * np.linalg.norm(np.cross(vs - cen[pj], vt - cen[pj]), axis=1)
+    areas = np.bincount(pi, weights=tri_i, minlength=m) + np.bincount(pj, weights=tri_j, minlength=m)
+    volume = float(areas @ hc) / 3.0
+    length = np.linalg.norm(vt - vs, axis=1)
+    real = length > 0
+    return Polytope(v + c, None, None, areas, volume, np.column_stack([pi[real], pj[real]]), length[real])
+
+
 @dataclass
 class SupportResult:
     h: np.ndarray
@@ -216,7 +280,7 @@ def optimize_supports(egi: EGI, *, h0: float = 1.0, maxiter: int = 100, gtol: fl
             try:
                 # consecutive trial points are close: the last polytope's vertex mean is usually
                 # inside the next one, which spares the Chebyshev-centre linear programme
-                cache[k] = polytope(n, h, centre_hint=last_centre[0])
+                cache[k] = polytope_measures(n, h, centre_hint=last_centre[0])
                 last_centre[0] = cache[k].vertices.mean(axis=0)
             except ReconstructionError:
                 cache[k] = None
