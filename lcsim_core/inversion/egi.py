@@ -139,6 +139,13 @@ def _passive_solve(M, rhs):
 
 
 def nnls_gram(AtA, Atb, *, x0=None, maxiter: int | None = None, tol: float | None = None):
+    """min ||A x − b|| subject to x >= 0 from the normal equations AᵀA and Aᵀb: (x, iterations);
+    see :func:`_nnls_gram` (run with one BLAS thread: hundreds of small Cholesky solves)."""
+    with one_blas_thread():
+        return _nnls_gram(AtA, Atb, x0=x0, maxiter=maxiter, tol=tol)
+
+
+def _nnls_gram(AtA, Atb, *, x0=None, maxiter: int | None = None, tol: float | None = None):
     """min ||A x − b|| subject to x >= 0 from the normal equations AᵀA and Aᵀb: (x, iterations).
 
     Lawson & Hanson's active-set algorithm in Bro & de Jong's form (J. Chemometrics 11, 393,

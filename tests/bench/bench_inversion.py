@@ -20,8 +20,12 @@ Sections (each prints a table; all go to tests/bench/results/inversion.md, figur
   G  Fig 2.53: 16 nights of a 1 m cylinder from 2023-01-01 05:00 UTC, 3 h a night at 10 s,
      with noise: SDF-weighted merge against the nights; the <= 60 s merge target
 
-Usage: ``python tests/bench/bench_inversion.py [--quick] [--only BCD]``. The machine is
-shared: compare times within one run.
+  S  speed against a baseline commit (``--baseline PATH``: a git worktree of the old code): the
+     default convex pipeline (4 shapes), the concavity search (8 psi, ~5k faces) and the 16-night
+     merge, old and new alternately in subprocesses of this run, wall and CPU time and ratios
+
+Usage: ``python tests/bench/bench_inversion.py [--quick] [--only BCD | --sections BCD] [--baseline PATH]
+[--threads N]``. The machine is shared: compare times within one run.
 """
 from __future__ import annotations
 
@@ -34,7 +38,17 @@ from pathlib import Path
 import numpy as np
 
 HERE = Path(__file__).resolve().parent
-sys.path.insert(0, str(HERE.parent.parent))
+
+
+def _root_from_argv() -> str:
+    """The lcsim tree to import: ``--root PATH`` (section S's baseline workers), else this checkout."""
+    for i, a in enumerate(sys.argv[:-1]):
+        if a == "--root":
+            return sys.argv[i + 1]
+    return str(HERE.parent.parent)
+
+
+sys.path.insert(0, _root_from_argv())
 
 import astropy.units as u  # noqa: E402
 from astropy.time import Time  # noqa: E402
@@ -184,19 +198,26 @@ def section_b(geo, quick):
                           ("auto merge, mean closure (ERRATA 2.120)", {"closure": "mean"}),
                           ("auto merge, closure rows in NNLS", {"closure": "nnls"}),
                           ("pi/8 merge (thesis), mean closure", {"merge_angle_rad": np.pi / 8, "closure": "mean"})]:
-            r = invert(d, THESIS_BRDF(), truth=s.mesh, **kw)
+            c0 = time.process_time()
+            r = invert(d, THESIS_BRDF(), **kw)
+            cpu = time.process_time() - c0
             tm = r.timings
-            core = tm["total"] - tm.get("truth_metrics", 0) - tm["observability"]
-            rows.append([name, label, f"{r.iou:.4f}", f"{r.hausdorff:.4f}", f"{r.residual_rms:.3%}",
+            iou, hd = metrics.iou(r.mesh, s.mesh), metrics.hausdorff(r.mesh, s.mesh)
+
+            def stage(key):                   # both closure variants' share of a stage
+                return sum(v for k, v in tm.items() if k == key or k.startswith(key + "["))
+            rows.append([name, label, f"{iou:.4f}", f"{hd:.4f}", f"{r.residual_rms:.3%}",
                          f"{r.observability['merge_angle_rad']:.3f}", r.report()["faces"]["merged"],
-                         r.supports.iterations, f"{core:.2f}", f"{tm['observability']:.2f}",
-                         f"{tm['egi_nnls']:.2f}", f"{tm.get('resample_nnls', 0):.2f}", f"{tm['supports']:.2f}"])
+                         r.supports.iterations, f"{tm['total']:.2f}", f"{cpu:.2f}",
+                         f"{stage('design_matrix'):.2f}", f"{stage('observability'):.2f}",
+                         f"{stage('egi_nnls'):.2f}", f"{stage('resample_nnls'):.2f}", f"{stage('supports'):.2f}"])
             if quick:
                 break
     table(["shape", "setting", "IoU", "Hausdorff", "residual", "merge angle", "faces", "support it.",
-           "pipeline s (no rank)", "rank/cond s", "NNLS s", "resample NNLS s", "supports s"], rows)
-    say("Target: <= 3 s for 1,080 observations and 2,000 candidates ('pipeline s' excludes the optional "
-        "rank/condition of the 1,080 x 2,000 Gram matrix and the truth scoring; both are listed).")
+           "pipeline s", "CPU s", "G, GᵀG s", "rank/cond s", "NNLS s", "resample + NNLS s", "supports s"], rows)
+    say("Target: <= 3 s for 1,080 observations and 2,000 candidates ('pipeline s': the whole inversion with "
+        "the observability report (rank/cond of the Gram matrix), without the truth scoring; 'CPU s': the "
+        "process's CPU time, all threads; the stage columns add both closure variants of 'auto').")
     say()
 
 
@@ -335,6 +356,7 @@ def section_e(geo, quick):
     cases = CONCAVE_CASES[:1] if quick else CONCAVE_CASES
     geos = ["Table 2.6"] if quick else ["Table 2.6", "tumble"]
     rows, oracle_rows, rank_rows, curves, shapes = [], [], [], {}, {}
+    variant_rows = []
     floor = {}
     for gname in geos:
         for sib in ("cube", "icosahedron"):
@@ -390,6 +412,23 @@ def section_e(geo, quick):
                 rank_rows.append([name, " ".join(f"{x:.3f}" for x in c.residual), " ".join(f"{x:.3f}" for x in ref),
                                   f"{spearmanr(c.residual, ref)[0]:.3f}",
                                   f"{c.psi_deg[int(np.argmin(c.residual))]:.0f} / {c.psi_deg[int(np.argmin(ref))]:.0f}"])
+                # the render plumbing (render_score): the same candidates with all faces, and at 16 px
+                from lcsim_core.inversion.render_score import merge_coplanar
+                cands = [sub if ang >= 180 else C.displace(sub, c.axis, np.radians(ang), fv, ra, "rim", ff, p=pf)
+                         for ang in c.psi_deg]
+                for label, kw in [("32 px, no MSAA, coplanar faces merged (the search's own)", dict(cheap)),
+                                  ("32 px, no MSAA, all faces", dict(cheap, merge=False)),
+                                  ("16 px, no MSAA, coplanar faces merged", dict(cheap, resolution=16))]:
+                    t0 = time.perf_counter()
+                    res = [metrics.residual_rms(C._render(m, d, brdf, kw), d.ihat) for m in cands]
+                    variant_rows.append([label, f"{spearmanr(res, ref)[0]:.3f}",
+                                         f"{c.psi_deg[int(np.argmin(res))]:.0f} / {c.psi_deg[int(np.argmin(ref))]:.0f}",
+                                         f"{max(abs(a - b) for a, b in zip(res, c.residual)):.4f}",
+                                         f"{time.perf_counter() - t0:.1f}"])
+                tri = [len(m.faces) for m in cands]
+                tri_m = [len(merge_coplanar(m).faces) for m in cands]
+                say(f"Triangles rendered per candidate (collapsed cube, {len(cands)} psi): {min(tri)}-{max(tri)} faces, "
+                    f"after merging coplanar faces {min(tri_m)}-{max(tri_m)} (psi 180: {tri[0]} -> {tri_m[0]}).")
                 # the 8-psi speed target (a ~5k-face mesh: the collapsed cube's guess with 3 subdivisions is
                 # smaller, so the icosahedron's is timed below too)
                 t8 = C.add_concavity(r.convex_mesh, r.egi_resampled, d, brdf, psi_deg=list(np.arange(180.0, 39.0, -20.0)),
@@ -404,6 +443,9 @@ def section_e(geo, quick):
     if rank_rows:
         table(["truth", "cheap residuals per psi (as searched)", "reference 128 px residuals", "Spearman",
                "best cheap / ref"], rank_rows)
+    if variant_rows:
+        table(["collapsed cube, render of the psi candidates", "Spearman vs 128 px", "best / ref",
+               "max |residual - search's|", "s (all psi)"], variant_rows)
     # figures: residual against psi; cross-sections truth / convex guess / result
     fig, axs = plt.subplots(1, len(geos), figsize=(5.5 * len(geos), 4), squeeze=False)
     for k, gname in enumerate(geos):
@@ -635,11 +677,117 @@ def section_g(quick):
     say()
 
 
+def _clock():
+    return time.perf_counter(), time.process_time()
+
+
+def _since(t):
+    return time.perf_counter() - t[0], time.process_time() - t[1]
+
+
+def worker(kind: str, arg: str) -> dict:
+    """One timed job of section S with whatever lcsim tree ``--root`` put first on the path."""
+    import lcsim_core
+    out = {"root": str(Path(lcsim_core.__file__).resolve().parent.parent)}
+    if kind == "convex":
+        geo = geometry()
+        s = load_model(arg).with_materials([THESIS])
+        d = noiseless(geo, s)
+        t = _clock()
+        r = invert(d, THESIS_BRDF())
+        out["wall"], out["cpu"] = _since(t)
+        out.update(iou=metrics.iou(r.mesh, s.mesh), residual=r.residual_rms, faces=len(r.egi_merged),
+                   closure=r.observability.get("closure"))
+    elif kind == "concavity":
+        geo = geometry()
+        s = load_model(arg).with_materials([THESIS])
+        d = noiseless(geo, s, engine="shadowed")
+        r = invert(d, THESIS_BRDF(), closure="mean", observability_rank=False)     # the convex guess (untimed)
+        psi = list(np.arange(180.0, 39.0, -20.0))
+        t = _clock()
+        c = C.add_concavity(r.convex_mesh, r.egi_resampled, d, THESIS_BRDF(), psi_deg=psi, refine=0)
+        out["wall"], out["cpu"] = _since(t)
+        out.update(faces=c.n_faces, n_psi=len(c.psi_deg), steps=len(c.psi_deg) * len(d),
+                   residual=[float(x) for x in c.residual], best_psi=c.best_psi_deg)
+    elif kind == "nights":
+        nights = int(arg)
+        cyl = load_model("cylinder").with_materials([THESIS])
+        truth = cyl.mesh.copy()
+        truth.apply_scale(0.5)
+        clock0 = Time("2023-01-01T05:00:00", scale="utc")
+        data = []
+        for k in range(nights):                     # the nights' simulation: not timed
+            geo = geometry(start=(clock0 + k * u.day).isot, n=1080, step=10.0, clock0=clock0)
+            data.append(noisy(geo, cyl, np.random.default_rng(500 + k), scale=0.5)[0])
+        t = _clock()
+        res = invert_nights(data, THESIS_BRDF(), resolution=64, n_candidates=1000, resample_budget=1000,
+                            observability_rank=False)
+        out["wall"], out["cpu"] = _since(t)
+        out.update(nights_s=res.timings["nights"], sdf_merge_s=res.timings["sdf_merge"],
+                   merged_iou=metrics.iou(res.merged, truth),
+                   median_night_iou=float(np.median([metrics.iou(n.mesh, truth) for n in res.nights])))
+    else:
+        raise SystemExit(f"unknown worker {kind!r}")
+    return out
+
+
+def section_s(baseline: str, quick: bool, threads: int | None):
+    import json
+    import subprocess
+    say("## S. Speed against the baseline commit (same run, alternating subprocesses)")
+    own = str(HERE.parent.parent)
+    env = dict(os.environ)
+    if threads:
+        env["OPENBLAS_NUM_THREADS"] = env["OMP_NUM_THREADS"] = str(threads)
+    jobs = [("convex", x) for x in (["cube", "gem"] if quick else ["cube", "icosahedron", "cylinder", "gem"])]
+    jobs += [("concavity", "collapsed_icosahedron"), ("nights", "3" if quick else "16")]
+    rows = []
+    for kind, arg in jobs:
+        got = {}
+        for label, root in (("old", baseline), ("new", own)):
+            p = subprocess.run([sys.executable, str(Path(__file__).resolve()), "--worker", kind, arg, "--root", root],
+                               capture_output=True, text=True, env=env)
+            line = [x for x in p.stdout.splitlines() if x.startswith("RESULT ")]
+            if p.returncode or not line:
+                say(f"{kind} {arg} ({label}) failed: {p.stderr[-500:]}")
+                break
+            got[label] = json.loads(line[-1][7:])
+        if len(got) < 2:
+            continue
+        o, n = got["old"], got["new"]
+        if kind == "convex":
+            acc = (f"IoU {o['iou']:.4f} / {n['iou']:.4f}, residual {o['residual']:.3%} / {n['residual']:.3%}, "
+                   f"faces {o['faces']} / {n['faces']}")
+        elif kind == "concavity":
+            acc = (f"{n['faces']} faces x {n['n_psi']} psi x 1,080 = {n['steps']} steps; best psi {o['best_psi']:.0f} / "
+                   f"{n['best_psi']:.0f}; residuals old " + " ".join(f"{x:.3f}" for x in o["residual"])
+                   + "; new " + " ".join(f"{x:.3f}" for x in n["residual"]))
+        else:
+            acc = (f"nights' inversions {o['nights_s']:.1f} / {n['nights_s']:.1f} s, SDF merge {o['sdf_merge_s']:.1f} / "
+                   f"{n['sdf_merge_s']:.1f} s; merged IoU {o['merged_iou']:.4f} / {n['merged_iou']:.4f}, median night "
+                   f"{o['median_night_iou']:.4f} / {n['median_night_iou']:.4f}")
+        rows.append([f"{kind} {arg}", f"{o['wall']:.2f}", f"{n['wall']:.2f}", f"{o['wall'] / n['wall']:.1f}x",
+                     f"{o['cpu']:.2f}", f"{n['cpu']:.2f}", f"{o['cpu'] / n['cpu']:.1f}x", acc])
+    table(["job", "old wall s", "new wall s", "wall ratio", "old CPU s", "new CPU s", "CPU ratio",
+           "accuracy old / new"], rows)
+    say(f"Baseline: {baseline}; BLAS threads: {threads or 'default'}; load average {os.getloadavg()[0]:.1f} at the "
+        f"end. CPU s: the process's CPU time (all threads), the better estimate on a shared machine.")
+    say()
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser()
     p.add_argument("--quick", action="store_true")
-    p.add_argument("--only", default="ABCDEFG")
+    p.add_argument("--only", "--sections", dest="only", default="ABCDEFG")
+    p.add_argument("--baseline", default=None, help="a worktree of the old code, for section S")
+    p.add_argument("--threads", type=int, default=None, help="BLAS threads of section S's workers")
+    p.add_argument("--worker", nargs=2, default=None, help=argparse.SUPPRESS)
+    p.add_argument("--root", default=None, help=argparse.SUPPRESS)
     a = p.parse_args(argv)
+    if a.worker:
+        import json
+        print("RESULT " + json.dumps(worker(*a.worker)), flush=True)
+        return 0
     OUT.mkdir(parents=True, exist_ok=True)
     SPLICE["quick"] = a.quick           # a quick run writes inversion_quick.md and *_quick.png
     if set(a.only.upper()) != set("ABCDEFG") and not a.quick:
@@ -666,6 +814,13 @@ def main(argv=None) -> int:
         ts = time.perf_counter()
         section_g(a.quick)
         say(f"(section G: {time.perf_counter() - ts:.0f} s)")
+        flush_md()
+    if "S" in a.only:
+        if not a.baseline:
+            raise SystemExit("section S needs --baseline PATH (e.g. git worktree add --detach /tmp/base f1ae4d0)")
+        ts = time.perf_counter()
+        section_s(a.baseline, a.quick, a.threads)
+        say(f"(section S: {time.perf_counter() - ts:.0f} s)")
         flush_md()
     say(f"Benchmark wall time {time.perf_counter() - t0:.0f} s; load average {os.getloadavg()[0]:.1f} at the end.")
     flush_md()
