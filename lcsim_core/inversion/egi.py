@@ -138,14 +138,14 @@ def _passive_solve(M, rhs):
     return np.linalg.lstsq(M, rhs, rcond=None)[0]
 
 
-def nnls_gram(AtA, Atb, *, x0=None, maxiter: int | None = None, tol: float | None = None):
+def nnls_gram(AtA, Atb, *, x0=None, maxiter: int | None = None, tol: float | None = None, U=None):
     """min ||A x − b|| subject to x >= 0 from the normal equations AᵀA and Aᵀb: (x, iterations);
     see :func:`_nnls_gram` (run with one BLAS thread: hundreds of small Cholesky solves)."""
     with one_blas_thread():
-        return _nnls_gram(AtA, Atb, x0=x0, maxiter=maxiter, tol=tol)
+        return _nnls_gram(AtA, Atb, x0=x0, maxiter=maxiter, tol=tol, U=U)
 
 
-def _nnls_gram(AtA, Atb, *, x0=None, maxiter: int | None = None, tol: float | None = None):
+def _nnls_gram(AtA, Atb, *, x0=None, maxiter: int | None = None, tol: float | None = None, U=None):
     """min ||A x − b|| subject to x >= 0 from the normal equations AᵀA and Aᵀb: (x, iterations).
 
     Lawson & Hanson's active-set algorithm in Bro & de Jong's form (J. Chemometrics 11, 393,
@@ -156,8 +156,10 @@ def _nnls_gram(AtA, Atb, *, x0=None, maxiter: int | None = None, tol: float | No
     ``tol``: stop when no gradient outside P exceeds it (default 10 ε m max|Aᵀb|, scale free).
     The passive solution squares cond(A_P); callers refine the final P by least squares on A
     (:func:`fit_egi` does). Every index that has entered P keeps its row of AᵀA in a contiguous
-    slot (an index that leaves keeps its slot with x = 0), so the gradient is one p × m
-    matrix-vector product and nothing is copied when P shrinks.
+    slot (an index that leaves keeps its slot with x = 0, and the slots are compacted when the
+    dead ones outnumber the live ones), so the gradient is one matrix-vector product over about
+    p rows of m. ``U`` (m, k): the normal matrix is AtA + U Uᵀ (closure rows appended to A: a
+    rank-3 term applied to the rows as they are copied, never forming a second m × m matrix).
     """
     AtA = np.ascontiguousarray(AtA, dtype=np.float64)
     Atb = np.asarray(Atb, dtype=np.float64).reshape(-1)
@@ -180,7 +182,7 @@ def _nnls_gram(AtA, Atb, *, x0=None, maxiter: int | None = None, tol: float | No
                 cap = min(m, 2 * cap)
                 rows = np.concatenate([rows, np.empty((cap - len(rows), m))])
                 col, on, xs = (np.concatenate([a, np.zeros(cap - len(a), dtype=a.dtype)]) for a in (col, on, xs))
-            rows[n] = AtA[j]
+            rows[n] = AtA[j] if U is None else AtA[j] + U @ U[j]
             col[n] = j
             slot[j] = n
             n += 1
@@ -223,6 +225,16 @@ def _nnls_gram(AtA, Atb, *, x0=None, maxiter: int | None = None, tol: float | No
             x[drop] = 0.0
             xs[sl] = x
             on[sl[drop]] = False
+        p = int(on[:n].sum())
+        if n - p > max(32, p):                 # compact: the dead slots cost gradient work
+            live = np.flatnonzero(on[:n])
+            slot[col[:n]] = -1
+            rows[:p], col[:p], xs[:p] = rows[live], col[live], xs[live]
+            on[:n] = False
+            on[:p] = True
+            xs[p:n] = 0.0
+            slot[col[:p]] = np.arange(p)
+            n = p
     x = np.zeros(m)
     x[col[:n]] = np.where(on[:n], xs[:n], 0.0)
     return x, it
@@ -272,10 +284,12 @@ def fit_egi(G, ihat, normals, *, closure_weight: float | None = None, weights=No
     if solver == "scipy":
         a, rnorm = nnls(A, yA, maxiter=max(50 * A.shape[1], 1000))
         return EGI(normals, a, {"rnorm": float(rnorm), "closure_weight": closure_weight, "solver": "scipy"})
-    AtA, _ = normal_equations(G, normals, closure_weight, gram)
-    Atb = G.T @ y                       # the closure rows' right-hand side is 0
+    GtG = G.T @ G if gram is None else gram
+    # closure rows w Nᵀ: AᵀA = GᵀG + (wN)(wN)ᵀ, passed as the low-rank term; their right-hand side is 0
+    U = None if not closure_weight else float(closure_weight) * max(float(np.abs(G).max()), 1e-300) * normals
+    Atb = G.T @ y
     with one_blas_thread():
-        a, it = nnls_gram(AtA, Atb, x0=x0)
+        a, it = nnls_gram(GtG, Atb, x0=x0, U=U)
         idx = np.flatnonzero(a > 0)
         if len(idx):
             # refine x_P by least squares on A itself (the normal equations square its condition)
