@@ -731,7 +731,7 @@ def worker(kind: str, arg: str) -> dict:
     return out
 
 
-def section_s(baseline: str, quick: bool, threads: int | None):
+def section_s(baseline: str, quick: bool, threads: int | None, kinds=("convex", "concavity", "nights")):
     import json
     import subprocess
     say("## S. Speed against the baseline commit (same run, alternating subprocesses)")
@@ -741,6 +741,7 @@ def section_s(baseline: str, quick: bool, threads: int | None):
         env["OPENBLAS_NUM_THREADS"] = env["OMP_NUM_THREADS"] = str(threads)
     jobs = [("convex", x) for x in (["cube", "gem"] if quick else ["cube", "icosahedron", "cylinder", "gem"])]
     jobs += [("concavity", "collapsed_icosahedron"), ("nights", "3" if quick else "16")]
+    jobs = [j for j in jobs if j[0] in kinds]
     rows = []
     for kind, arg in jobs:
         got = {}
@@ -781,6 +782,7 @@ def main(argv=None) -> int:
     p.add_argument("--only", "--sections", dest="only", default="ABCDEFG")
     p.add_argument("--baseline", default=None, help="a worktree of the old code, for section S")
     p.add_argument("--threads", type=int, default=None, help="BLAS threads of section S's workers")
+    p.add_argument("--s-jobs", default="convex,concavity,nights", help="section S's jobs (comma list)")
     p.add_argument("--worker", nargs=2, default=None, help=argparse.SUPPRESS)
     p.add_argument("--root", default=None, help=argparse.SUPPRESS)
     a = p.parse_args(argv)
@@ -819,7 +821,7 @@ def main(argv=None) -> int:
         if not a.baseline:
             raise SystemExit("section S needs --baseline PATH (e.g. git worktree add --detach /tmp/base f1ae4d0)")
         ts = time.perf_counter()
-        section_s(a.baseline, a.quick, a.threads)
+        section_s(a.baseline, a.quick, a.threads, tuple(a.s_jobs.split(",")))
         say(f"(section S: {time.perf_counter() - ts:.0f} s)")
         flush_md()
     say(f"Benchmark wall time {time.perf_counter() - t0:.0f} s; load average {os.getloadavg()[0]:.1f} at the end.")
