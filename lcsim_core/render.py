@@ -454,15 +454,20 @@ def _facet_programs(ctx):
 
 
 def expected_error(resolution: int, samples: int = DEFAULT_SAMPLES) -> float:
-    """Expected error of the shadowed engine: mean |Î - Î_ref| / mean Î_ref over random geometries.
+    """Expected error of the raster (pixel) method: mean error over random geometries.
 
-    Fitted to the bench (tests/bench/bench_render.py, box-wing and collapsed house
-    against the ray-cast reference): it falls about as r^-1.2 (silhouette and shadow
-    edges are sampled at pixel or MSAA-sample centres); 0.35% at r = 128 with 4x
-    MSAA, 0.9% without. Single steps can be off by several times this.
+    The figure is the pooled mean of |Î - Î_ref| / max(Î_ref, 0.1 median Î_ref) of the
+    pixel method at r = 128 with 4x MSAA over the 11 shapes of tests/render_cases.py and
+    the box-wing, against the Embree ray cast (tests/bench/bench_clip.py,
+    results/render_clip.md: 0.72 %). An earlier fit on the project's own two models (box-wing
+    and collapsed house) gave 0.35 % and did not hold on shapes it was not fitted on, so the
+    held-out figure is reported. Without MSAA the error is about 2.6x larger (the earlier
+    fit's ratio), and it falls about as 1/r with the tile size. It is a mean: single steps
+    on concave shapes err up to tens of percent (pooled max 43 %, a shadow edge across a
+    large face). For an error bound use ``engine="clip"`` (exact, round-off only).
     """
-    e128 = 0.0035 if samples >= 4 else 0.009
-    return e128 * (128.0 / float(resolution)) ** 1.2
+    e128 = 0.0072 if samples >= 4 else 0.0185
+    return e128 * (128.0 / float(resolution))
 
 
 class ShadowRenderer:
