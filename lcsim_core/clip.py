@@ -259,29 +259,9 @@ def _clip_project(V, s, D, nD, o, u, w):
 
 
 def _pair_g(st: _Static, j, i, L, O, rot) -> np.ndarray:
-    """a_i G_ij (float64) for pairs (step j, face i): the facet term of the convex engine
-    with the part posed and, for two-sided surfaces, the side facing the observer."""
-    from lcsim_core.render import _brdf_g_pairs
-    s = st.shape
-    Lj, Oj = L[j], O[j]
-    if rot is not None:
-        R = rot[st.face_part[i], j]
-        Lj = np.einsum("pji,pj->pi", R, Lj)
-        Oj = np.einsum("pji,pj->pi", R, Oj)
-    N = st.normals[i]
-    no = np.einsum("pi,pi->p", N, Oj)
-    if st.two_sided:
-        N = N * np.where(no < 0.0, -1.0, 1.0)[:, None]
-        no = np.abs(no)
-    nl = np.einsum("pi,pi->p", N, Lj)
-    lo = np.einsum("pi,pi->p", Lj, Oj)
-    out = np.zeros(len(i))
-    mi = s.material_index[i]
-    for k in np.unique(mi):
-        sel = np.flatnonzero(mi == k)
-        out[sel] = _brdf_g_pairs(s.materials[k].brdf, N[sel], Lj[sel], Oj[sel], nl[sel].copy(),
-                                 no[sel].copy(), lo[sel].copy())
-    return out * st.areas[i]
+    """a_i G_ij (float64) for pairs (step j, face i): :func:`lcsim_core.render.pair_facet_terms`."""
+    from lcsim_core.render import pair_facet_terms
+    return pair_facet_terms(st.shape, st.face_part, st.two_sided, j, i, L, O, rot)
 
 
 # --------------------------------------------------------------------------- engine

@@ -736,26 +736,8 @@ class ShadowRenderer:
 
     def _pair_g(self, j, i, L, O, rot) -> np.ndarray:
         """a_i G_ij (float64) for pairs (step j, face i), same conventions as :meth:`_exact_sum`."""
-        s = self.shape
-        Lj, Oj = L[j], O[j]
-        if rot.shape[0] > 1 or not np.allclose(rot[0], np.eye(3), rtol=0.0, atol=0.0):
-            R = rot[self._face_part[i], j]                       # (p,3,3)
-            Lj = np.einsum("pji,pj->pi", R, Lj)
-            Oj = np.einsum("pji,pj->pi", R, Oj)
-        N = s.normals[i]
-        no = np.einsum("pi,pi->p", N, Oj)
-        if self.two_sided:
-            N = N * np.where(no < 0.0, -1.0, 1.0)[:, None]
-            no = np.abs(no)
-        nl = np.einsum("pi,pi->p", N, Lj)
-        lo = np.einsum("pi,pi->p", Lj, Oj)
-        out = np.zeros(len(i))
-        mi = s.material_index[i]
-        for k in np.unique(mi):
-            sel = np.flatnonzero(mi == k)
-            out[sel] = _brdf_g_pairs(s.materials[k].brdf, N[sel], Lj[sel], Oj[sel], nl[sel].copy(),
-                                     no[sel].copy(), lo[sel].copy())
-        return out * s.areas[i]
+        posed = rot.shape[0] > 1 or not np.allclose(rot[0], np.eye(3), rtol=0.0, atol=0.0)
+        return pair_facet_terms(self.shape, self._face_part, self.two_sided, j, i, L, O, rot if posed else None)
 
     def _facet_passes(self, L, O, rot, k, shadow, facet):
         """Face-ID, counting and centroid passes for one batch; (deficit (k,), error (k,)) m²."""
@@ -1005,6 +987,32 @@ def exact_facet_sum(obj, L, O, rot) -> np.ndarray:
             Op = np.einsum("nji,nj->ni", rot[p], O)
         out += reflected_sum(N[ix], Lp, Op, [mats[i] for i in ix], a[ix])
     return out
+
+
+def pair_facet_terms(shape, face_part, two_sided: bool, j, i, L, O, rot=None) -> np.ndarray:
+    """a_i G_ij (float64) for pairs (step j, face i) of ``shape`` (a Shape, or an Assembly's merged
+    Shape with ``face_part``): the convex engine's facet term with the face's part posed by
+    ``rot`` (P,n,3,3; None: no part turns) and, for two-sided surfaces, the side facing the
+    observer. Shared by the facet method and the clip engine (:mod:`lcsim_core.clip`)."""
+    Lj, Oj = L[j], O[j]
+    if rot is not None:
+        R = rot[face_part[i], j]                       # (p,3,3)
+        Lj = np.einsum("pji,pj->pi", R, Lj)
+        Oj = np.einsum("pji,pj->pi", R, Oj)
+    N = np.asarray(shape.normals, dtype=np.float64)[i]
+    no = np.einsum("pi,pi->p", N, Oj)
+    if two_sided:
+        N = N * np.where(no < 0.0, -1.0, 1.0)[:, None]
+        no = np.abs(no)
+    nl = np.einsum("pi,pi->p", N, Lj)
+    lo = np.einsum("pi,pi->p", Lj, Oj)
+    out = np.zeros(len(i))
+    mi = shape.material_index[i]
+    for k in np.unique(mi):
+        sel = np.flatnonzero(mi == k)
+        out[sel] = _brdf_g_pairs(shape.materials[k].brdf, N[sel], Lj[sel], Oj[sel], nl[sel].copy(),
+                                 no[sel].copy(), lo[sel].copy())
+    return out * np.asarray(shape.areas, dtype=np.float64)[i]
 
 
 def _brdf_g_pairs(brdf, N, L, O, nl, no, lo) -> np.ndarray:

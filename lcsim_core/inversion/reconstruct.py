@@ -44,14 +44,9 @@ class ReconstructionError(LcsimError):
     """The EGI does not define a bounded convex polytope (too few or coplanar normals, not closed)."""
 
 
-def dual_vertices(normals, h) -> tuple[np.ndarray, np.ndarray]:
-    """Vertices of {x : n_i·x <= h_i} by the dual transform; also the dual facets (k, 3) they came from.
-
-    Raises :class:`ReconstructionError` if the origin is not strictly inside (h <= 0)
-    or the normals do not bound a polytope (dual hull does not contain the origin).
-    """
-    n = np.asarray(normals, dtype=np.float64)
-    h = np.asarray(h, dtype=np.float64)
+def _dual_hull(n: np.ndarray, h: np.ndarray):
+    """Dual hull of {x : n_i·x <= h_i} (dual points n_i / h_i) and its primal vertices (one per dual
+    facet); the checks of :func:`dual_vertices`."""
     if len(n) < 4:
         raise ReconstructionError(f"{len(n)} face normals cannot bound a polytope (need >= 4)")
     if np.any(~np.isfinite(h)) or np.any(h <= 0):
@@ -66,7 +61,16 @@ def dual_vertices(normals, h) -> tuple[np.ndarray, np.ndarray]:
     if np.any(b >= -1e-12 * np.abs(d).max()):
         raise ReconstructionError("the EGI normals lie in a closed hemisphere: the polytope is unbounded "
                                   "(EGI not closed?)")
-    v = -a / b[:, None]
+    return hull, -a / b[:, None]
+
+
+def dual_vertices(normals, h) -> tuple[np.ndarray, np.ndarray]:
+    """Vertices of {x : n_i·x <= h_i} by the dual transform; also the dual facets (k, 3) they came from.
+
+    Raises :class:`ReconstructionError` if the origin is not strictly inside (h <= 0)
+    or the normals do not bound a polytope (dual hull does not contain the origin).
+    """
+    hull, v = _dual_hull(np.asarray(normals, dtype=np.float64), np.asarray(h, dtype=np.float64))
     return v, hull.simplices
 
 
@@ -200,20 +204,7 @@ def polytope_measures(normals, h, centre_hint=None) -> Polytope:
         if c is None:
             c = chebyshev_centre(n, h)
     hc = h - n @ c
-    if len(n) < 4:
-        raise ReconstructionError(f"{len(n)} face normals cannot bound a polytope (need >= 4)")
-    if np.any(~np.isfinite(hc)) or np.any(hc <= 0):
-        raise ReconstructionError("supports must be finite and > 0 (origin inside the polytope)")
-    d = n / hc[:, None]
-    try:
-        hull = ConvexHull(d)
-    except QhullError as exc:
-        raise ReconstructionError(f"the face normals are (nearly) coplanar: {str(exc).splitlines()[0]}") from None
-    a, b = hull.equations[:, :3], hull.equations[:, 3]
-    if np.any(b >= -1e-12 * np.abs(d).max()):
-        raise ReconstructionError("the EGI normals lie in a closed hemisphere: the polytope is unbounded "
-                                  "(EGI not closed?)")
-    v = -a / b[:, None]                          # about c
+    hull, v = _dual_hull(n, hc)                  # v about c
     S, nb = hull.simplices, hull.neighbors
     k = len(S)
     m = len(n)
