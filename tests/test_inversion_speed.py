@@ -144,3 +144,24 @@ def test_merged_render_matches_the_full_mesh():
     full = C._render(mesh, data, THESIS_BRDF(), dict(resolution=64, samples=0, merge=False))
     merged = C._render(mesh, data, THESIS_BRDF(), dict(resolution=64, samples=0))
     assert np.abs(merged - full).max() <= 0.01 * full.max()
+
+
+def test_nnls_gram_factor_updates_on_correlated_columns(rng):
+    """The updated Cholesky factor (columns added, several deleted at once, singular blocks) ends
+    at scipy's optimum on the hard case of the resampling: clusters of nearly parallel columns
+    (the cones), exact duplicates, and a warm start with a wrong support."""
+    n, k, per = 240, 12, 15
+    base = np.abs(rng.normal(size=(n, k)))
+    A = np.repeat(base, per, axis=1) * (1 + 0.02 * rng.normal(size=(n, k * per)))
+    A[:, 1] = A[:, 0]                                     # an exact duplicate: a singular block
+    A[:, 7] = A[:, 0] + 1e-13 * rng.random(n)             # a numerically singular one
+    x_true = np.zeros(k * per)
+    x_true[rng.choice(k * per, 20, replace=False)] = rng.random(20)
+    b = A @ x_true + 0.001 * rng.normal(size=n)
+    ref, rnorm = nnls(A, b, maxiter=50 * A.shape[1])
+    for x0 in (None, np.where(rng.random(k * per) < 0.5, 1.0, 0.0)):
+        x, it = nnls_gram(A.T @ A, A.T @ b, x0=x0)
+        assert np.all(x >= 0)
+        assert np.linalg.norm(A @ x - b) <= rnorm * (1 + 1e-7)
+        w = A.T @ (b - A @ x)                             # KKT: no direction of descent left
+        assert w.max() <= 1e-8 * np.abs(A.T @ b).max()

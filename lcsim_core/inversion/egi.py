@@ -112,7 +112,7 @@ def design_matrix(normals, data, brdf) -> np.ndarray:
 #: (which works on G itself) is used instead (5,000 candidates: 200 MB)
 GRAM_MAX_CANDIDATES = 6000
 
-_potrf, _potrs = lapack.dpotrf, lapack.dpotrs
+_potrf, _potrs, _trtrs, _geqrf = lapack.dpotrf, lapack.dpotrs, lapack.dtrtrs, lapack.dgeqrf
 
 
 def one_blas_thread():
@@ -150,16 +150,22 @@ def _nnls_gram(AtA, Atb, *, x0=None, maxiter: int | None = None, tol: float | No
 
     Lawson & Hanson's active-set algorithm in Bro & de Jong's form (J. Chemometrics 11, 393,
     1997): the index of the largest gradient w = Aᵀb − AᵀA x enters the passive set P, x_P
-    solves the normal equations on P (Cholesky of the p × p block), and an interpolation step
-    drops any index that would turn negative. ``x0``: warm start (its positive entries are the
-    first passive set; infeasible ones are dropped until the passive solution is positive).
-    ``tol``: stop when no gradient outside P exceeds it (default 10 ε m max|Aᵀb|, scale free).
-    The passive solution squares cond(A_P); callers refine the final P by least squares on A
-    (:func:`fit_egi` does). Every index that has entered P keeps its row of AᵀA in a contiguous
-    slot (an index that leaves keeps its slot with x = 0, and the slots are compacted when the
-    dead ones outnumber the live ones), so the gradient is one matrix-vector product over about
-    p rows of m. ``U`` (m, k): the normal matrix is AtA + U Uᵀ (closure rows appended to A: a
-    rank-3 term applied to the rows as they are copied, never forming a second m × m matrix).
+    solves the normal equations on P, and an interpolation step drops any index that would turn
+    negative. ``x0``: warm start (its positive entries are the first passive set; infeasible
+    ones are dropped until the passive solution is positive). ``tol``: stop when no gradient
+    outside P exceeds it (default 10 ε m max|Aᵀb|, scale free).
+
+    The passive block's Cholesky factor R (RᵀR = AᵀA on P) is updated, not recomputed, at every
+    step (the updating of Lawson & Hanson's ch. 24 and Björck's Numerical Methods for Least
+    Squares Problems, 5.2): an index that enters adds a column (one triangular solve, O(p²));
+    indices that leave are deleted by re-triangularising the kept columns behind the first of
+    them (a QR of that trailing block); where the block turns numerically singular the solve
+    falls back to least squares and the factor is rebuilt from scratch afterwards. The passive
+    solution squares cond(A_P); callers refine the final P by least squares on A
+    (:func:`fit_egi` does). The rows of AᵀA on P are kept in a contiguous block (a leaving
+    index's row is overwritten by the last one), so the gradient is one p × m matrix-vector
+    product. ``U`` (m, k): the normal matrix is AtA + U Uᵀ (closure rows appended to A: a
+    rank-k term applied to the rows as they are copied, never forming a second m × m matrix).
     """
     AtA = np.ascontiguousarray(AtA, dtype=np.float64)
     Atb = np.asarray(Atb, dtype=np.float64).reshape(-1)
@@ -167,52 +173,132 @@ def _nnls_gram(AtA, Atb, *, x0=None, maxiter: int | None = None, tol: float | No
     if tol is None:
         tol = 10.0 * np.finfo(float).eps * m * max(float(np.abs(Atb).max()) if m else 0.0, 1e-300)
     maxiter = int(maxiter) if maxiter else 3 * m
-    cap = min(m, 128)
-    rows = np.empty((cap, m))                 # rows[k] = AtA[col[k]]
-    col = np.empty(cap, dtype=np.intp)        # the index held by slot k
-    on = np.zeros(cap, dtype=bool)            # slot k in P
-    xs = np.zeros(cap)                        # x of slot k (0 off P)
-    slot = np.full(m, -1, dtype=np.intp)
-    n = 0                                     # slots used
+    cap = max(1, min(m, 128))
+    # slot k < p holds one index of P: its row of the normal matrix, the index, its x;
+    # ps[i] is the slot at position i of the factor order, and R[:p, :p] the upper factor
+    # (zero below the diagonal: the deletion's QR reads whole columns)
+    rows = np.empty((cap, m))
+    col = np.empty(cap, dtype=np.intp)
+    xs = np.zeros(cap)
+    ps = np.empty(cap, dtype=np.intp)
+    R = np.zeros((cap, cap))
+    upper = np.triu(np.ones((cap, cap)))
+    st = {"p": 0, "valid": True}              # valid: R factors the passive block
 
-    def enter(j):
-        nonlocal rows, col, on, xs, cap, n
-        if slot[j] < 0:
-            if n == cap:
-                cap = min(m, 2 * cap)
-                rows = np.concatenate([rows, np.empty((cap - len(rows), m))])
-                col, on, xs = (np.concatenate([a, np.zeros(cap - len(a), dtype=a.dtype)]) for a in (col, on, xs))
-            rows[n] = AtA[j] if U is None else AtA[j] + U @ U[j]
-            col[n] = j
-            slot[j] = n
-            n += 1
-        on[slot[j]] = True
+    def gather():
+        sl = ps[:st["p"]]
+        return rows[np.ix_(sl, col[sl])]
 
-    def solve(sl):
-        return _passive_solve(rows[np.ix_(sl, col[sl])], Atb[col[sl]]) if len(sl) else np.zeros(0)
+    def rebuild():
+        p = st["p"]
+        c, info = _potrf(gather(), lower=False, clean=True, overwrite_a=True) if p else (None, 0)
+        st["valid"] = info == 0
+        if p and info == 0:
+            R[:p, :p] = c
+
+    def add(j, factor=True):
+        """j joins P, last in the factor order."""
+        nonlocal rows, col, xs, ps, R, cap, upper
+        p = st["p"]
+        if p == cap:
+            cap = min(m, 2 * cap)
+            rows = np.concatenate([rows, np.empty((cap - p, m))])
+            col, xs, ps = (np.concatenate([a, np.zeros(cap - p, dtype=a.dtype)]) for a in (col, xs, ps))
+            R2 = np.zeros((cap, cap))
+            R2[:p, :p] = R
+            R = R2
+            upper = np.triu(np.ones((cap, cap)))
+        rows[p] = AtA[j] if U is None else AtA[j] + U @ U[j]
+        col[p] = j
+        xs[p] = 0.0
+        ps[p] = p
+        st["p"] = p + 1
+        if not (factor and st["valid"]):
+            return
+        d = rows[p, j]
+        if p:
+            r, info = _trtrs(R[:p, :p], rows[p, col[ps[:p]]], lower=0, trans=1)
+            dd = d - float(r @ r)
+        else:
+            info, dd = 0, d
+        if info == 0 and dd > 0.0:
+            if p:
+                R[:p, p] = r
+            R[p, :p] = 0.0
+            R[p, p] = np.sqrt(dd)
+        else:
+            st["valid"] = False               # singular: least squares now, a fresh factor later
+
+    def remove(pos):
+        """Drop the factor-order positions where ``pos`` (bool, p) is set."""
+        p = st["p"]
+        keep = ~pos
+        q = int(keep.sum())
+        if st["valid"]:
+            k0 = int(np.argmax(pos))
+            after = np.flatnonzero(keep[k0:]) + k0   # kept positions behind the first dropped one
+            t = len(after)
+            if t:
+                qr, _, _, info = _geqrf(R[k0:p, after])
+                R[:k0, k0:k0 + t] = R[:k0, after]
+                T = qr[:t]
+                T *= upper[:t, :t]             # geqrf leaves its reflectors below the diagonal
+                R[k0:k0 + t, k0:k0 + t] = T
+                if info != 0 or not np.all(np.diagonal(T) != 0.0):
+                    st["valid"] = False
+        kept = ps[:p][keep]
+        dead = ps[:p][pos]
+        # refill the slots below q left by the dropped indices with the kept slots above q
+        holes = np.sort(dead[dead < q])
+        movers = np.sort(kept[kept >= q])
+        if len(holes):
+            rows[holes] = rows[movers]
+            col[holes] = col[movers]
+            xs[holes] = xs[movers]
+            where = np.arange(p)
+            where[movers] = holes
+            kept = where[kept]
+        ps[:q] = kept
+        xs[q:p] = 0.0
+        st["p"] = q
+
+    def solve():
+        """x on P (factor order)."""
+        p = st["p"]
+        if p == 0:
+            return np.zeros(0)
+        rhs = Atb[col[ps[:p]]]
+        if not st["valid"]:
+            rebuild()
+        if st["valid"]:
+            x, info = _potrs(R[:p, :p], rhs, lower=False)
+            if info == 0:
+                return x
+        return np.linalg.lstsq(gather(), rhs, rcond=None)[0]
 
     if x0 is not None:
         for j in np.flatnonzero(np.asarray(x0, dtype=np.float64).reshape(-1) > 0):
-            enter(j)
+            add(j, factor=False)
+        rebuild()
         while True:                            # a feasible start: drop indices until x_P > 0
-            sl = np.flatnonzero(on[:n])
-            s = solve(sl)
+            s = solve()
             if np.all(s > 0):
-                xs[sl] = s
+                xs[ps[:st["p"]]] = s
                 break
-            on[sl[s <= 0]] = False
+            remove(s <= 0)
     it = 0
     while it < maxiter:
-        w = Atb - xs[:n] @ rows[:n] if n else Atb.copy()
-        w[col[:n][on[:n]]] = -np.inf
+        p = st["p"]
+        w = Atb - xs[:p] @ rows[:p] if p else Atb.copy()
+        w[col[:p]] = -np.inf
         j = int(np.argmax(w))
         if not w[j] > tol:
             break
         it += 1
-        enter(j)
+        add(j)
         while True:                            # inner loop: keep the passive solution feasible
-            sl = np.flatnonzero(on[:n])
-            s = solve(sl)
+            s = solve()
+            sl = ps[:st["p"]]
             bad = s <= 0
             if not bad.any():
                 xs[sl] = s
@@ -224,19 +310,10 @@ def _nnls_gram(AtA, Atb, *, x0=None, maxiter: int | None = None, tol: float | No
             drop = x <= 1e-14 * max(float(np.abs(x).max()), 1e-300)
             x[drop] = 0.0
             xs[sl] = x
-            on[sl[drop]] = False
-        p = int(on[:n].sum())
-        if n - p > max(32, p):                 # compact: the dead slots cost gradient work
-            live = np.flatnonzero(on[:n])
-            slot[col[:n]] = -1
-            rows[:p], col[:p], xs[:p] = rows[live], col[live], xs[live]
-            on[:n] = False
-            on[:p] = True
-            xs[p:n] = 0.0
-            slot[col[:p]] = np.arange(p)
-            n = p
+            remove(drop)
     x = np.zeros(m)
-    x[col[:n]] = np.where(on[:n], xs[:n], 0.0)
+    p = st["p"]
+    x[col[:p]] = xs[:p]
     return x, it
 
 
