@@ -165,3 +165,31 @@ def test_nnls_gram_factor_updates_on_correlated_columns(rng):
         assert np.linalg.norm(A @ x - b) <= rnorm * (1 + 1e-7)
         w = A.T @ (b - A @ x)                             # KKT: no direction of descent left
         assert w.max() <= 1e-8 * np.abs(A.T @ b).max()
+
+
+def test_fast_condition_estimate_is_scipys_bit_for_bit(rng):
+    """The trust-exact subproblem's smallest-singular-value estimate (reconstruct's copy) gives
+    scipy's own values exactly, on well and badly conditioned Cholesky factors."""
+    from scipy.optimize import _trustregion_exact as tre
+
+    from lcsim_core.inversion.reconstruct import _estimate_smallest_singular_value, _fast_trust_exact
+    original = tre.estimate_smallest_singular_value
+    for n in (1, 2, 7, 40, 90):
+        for k in range(6):
+            B = rng.normal(size=(n, n))
+            M = B @ B.T + 10.0 ** -(2 * k) * np.eye(n)
+            if k % 2 and n > 1:
+                M[:, 0] *= 1e-5
+                M[0, :] *= 1e-5
+            U = np.linalg.cholesky(M + 1e-14 * np.eye(n)).T
+            s_ref, z_ref = original(U)
+            s, z = _estimate_smallest_singular_value(U)
+            assert s == s_ref and np.array_equal(z, z_ref)
+    with _fast_trust_exact():
+        assert tre.estimate_smallest_singular_value is _estimate_smallest_singular_value
+        with _fast_trust_exact():
+            pass
+        assert tre.estimate_smallest_singular_value is _estimate_smallest_singular_value
+    assert tre.estimate_smallest_singular_value is original            # restored
+    with pytest.raises(ValueError):
+        _estimate_smallest_singular_value(np.array([[1.0, np.nan], [0.0, 1.0]]))

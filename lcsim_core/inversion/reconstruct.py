@@ -26,6 +26,8 @@ its centroid (the translation is not observable).
 """
 from __future__ import annotations
 
+import contextlib
+import threading
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -243,6 +245,73 @@ class SupportResult:
     history: list = field(default_factory=list)
 
 
+def _estimate_smallest_singular_value(U):
+    """scipy's ``optimize._trustregion_exact.estimate_smallest_singular_value`` (Cline, Moler,
+    Stewart & Wilkinson 1979; Golub & Van Loan 3.5.1) with the same arithmetic in the same order,
+    so the same bits, at about half the cost: rows of U instead of strided columns of Uᵀ and
+    ``np.add.reduce(abs(x))`` (what the 1-norm of ``scipy.linalg.norm`` computes) without its
+    per-call checks; one finiteness check up front. The trust-exact subproblem calls it at nearly
+    every step and its per-column Python loop was half of the support optimisation's time."""
+    from scipy.linalg import norm, solve_triangular
+    U = np.atleast_2d(U)
+    m, n = U.shape
+    if m != n:
+        raise ValueError("A square triangular matrix should be provided.")
+    if not np.isfinite(U).all():
+        raise ValueError("array must not contain infs or NaNs")
+    rows = np.array(U, dtype=np.float64, order="C")        # row k of U = column k of Uᵀ
+    p = np.zeros(n)
+    w = np.empty(n)
+    red, absolute = np.add.reduce, np.abs
+    for k in range(n):
+        d, pk = rows[k, k], p[k]
+        wp = (1 - pk) / d
+        wm = (-1 - pk) / d
+        tail, row = p[k + 1:], rows[k, k + 1:]
+        pp = tail + row * wp
+        pm = tail + row * wm
+        if abs(wp) + red(absolute(pp)) >= abs(wm) + red(absolute(pm)):
+            w[k] = wp
+            p[k + 1:] = pp
+        else:
+            w[k] = wm
+            p[k + 1:] = pm
+    v = solve_triangular(U, w)
+    v_norm = norm(v)
+    return norm(w) / v_norm, v / v_norm
+
+
+_PATCH_LOCK = threading.Lock()
+_PATCH_USERS = [0, None]
+
+
+@contextlib.contextmanager
+def _fast_trust_exact():
+    """Within: scipy's trust-exact uses :func:`_estimate_smallest_singular_value` (identical
+    results; nothing changes where scipy no longer has that module function). Nested and
+    threaded uses share one installation, restored when the last one leaves."""
+    try:
+        from scipy.optimize import _trustregion_exact as tre
+    except ImportError:                        # pragma: no cover - a scipy without the module
+        yield
+        return
+    if not callable(getattr(tre, "estimate_smallest_singular_value", None)):
+        yield                                  # pragma: no cover
+        return
+    with _PATCH_LOCK:
+        if _PATCH_USERS[0] == 0:
+            _PATCH_USERS[1] = tre.estimate_smallest_singular_value
+            tre.estimate_smallest_singular_value = _estimate_smallest_singular_value
+        _PATCH_USERS[0] += 1
+    try:
+        yield
+    finally:
+        with _PATCH_LOCK:
+            _PATCH_USERS[0] -= 1
+            if _PATCH_USERS[0] == 0:
+                tre.estimate_smallest_singular_value = _PATCH_USERS[1]
+
+
 def optimize_supports(egi: EGI, *, h0: float = 1.0, maxiter: int = 100, gtol: float = 1e-10,
                       method: str = "trust-exact") -> SupportResult:
     """Little's problem (2.124): min a·h s.t. V(h) = 1, by a trust-region method.
@@ -312,7 +381,7 @@ def optimize_supports(egi: EGI, *, h0: float = 1.0, maxiter: int = 100, gtol: fl
             return -p.volume_hessian(n) / p.volume + np.outer(A, A) / p.volume ** 2 + rho * P
 
         import warnings
-        with warnings.catch_warnings():
+        with warnings.catch_warnings(), _fast_trust_exact():
             warnings.simplefilter("ignore")
             res = minimize(f, h_start, jac=g, hess=H, method="trust-exact",
                            options={"maxiter": int(maxiter), "gtol": gtol}, callback=cb)
