@@ -856,8 +856,12 @@ def get_material(name: str) -> Material:
 # --------------------------------------------------------------------------- engines' helpers
 
 def _groups(brdf_per_face, m: int):
-    if isinstance(brdf_per_face, (BRDF, Material)):
-        brdf_per_face = [brdf_per_face] * m
+    if isinstance(brdf_per_face, (BRDF, Material)):       # one model for all: no per-face hashing
+        b = brdf_per_face.brdf if isinstance(brdf_per_face, Material) else brdf_per_face
+        if not isinstance(b, BRDF):
+            raise InputError(f"face 0: expected a BRDF or Material, got {type(b).__name__}",
+                             field="brdf_per_face")
+        return [(b, np.arange(m))] if m else []
     if len(brdf_per_face) != m:
         raise InputError(f"{len(brdf_per_face)} BRDFs for {m} faces", field="brdf_per_face")
     groups: dict[BRDF, list[int]] = {}
@@ -880,8 +884,11 @@ def reflectance_matrix(N, L, O, brdf_per_face, U=None) -> np.ndarray:
     """
     N = _as_dirs(N, "N")
     L = _as_dirs(L, "L")
+    groups = _groups(brdf_per_face, N.shape[0])
+    if len(groups) == 1:                  # one BRDF for every face: no gather, no n x m copy
+        return groups[0][0].g(N, L, O, U)
     G = np.empty((L.shape[0], N.shape[0]))
-    for b, ix in _groups(brdf_per_face, N.shape[0]):
+    for b, ix in groups:
         G[:, ix] = b.g(N[ix], L, O, None if U is None else np.asarray(U)[ix])
     return G
 

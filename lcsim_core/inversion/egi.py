@@ -115,27 +115,23 @@ GRAM_MAX_CANDIDATES = 6000
 _potrf, _potrs, _trtrs, _geqrf = lapack.dpotrf, lapack.dpotrs, lapack.dtrtrs, lapack.dgeqrf
 
 
+_BLAS_CONTROLLER: list = []
+
+
 def one_blas_thread():
     """A context with one BLAS/LAPACK thread (threadpoolctl), for loops of small LAPACK calls: a
     threaded OpenBLAS Cholesky of a 130 × 130 block took 8.6 ms on the shared 2-core machine against
-    0.14 ms on one thread (its threads spin-wait for a busy core). Large products stay threaded."""
+    0.14 ms on one thread (its threads spin-wait for a busy core). Large products stay threaded.
+    One ThreadpoolController is kept: ``threadpool_limits()`` alone scans the loaded libraries
+    on every call (5 ms each, 19 calls per inversion)."""
     try:
-        from threadpoolctl import threadpool_limits
+        from threadpoolctl import ThreadpoolController
     except ImportError:                      # optional at run time: only slower without it
         import contextlib
         return contextlib.nullcontext()
-    return threadpool_limits(1, user_api="blas")
-
-
-def _passive_solve(M, rhs):
-    """M⁻¹ rhs for the symmetric positive (semi)definite passive block M: Cholesky (LAPACK, no
-    wrapper overhead: this runs once per active-set step), least squares if it is singular."""
-    c, info = _potrf(M, lower=False, clean=False, overwrite_a=False)
-    if info == 0:
-        x, info = _potrs(c, rhs, lower=False)
-        if info == 0:
-            return x
-    return np.linalg.lstsq(M, rhs, rcond=None)[0]
+    if not _BLAS_CONTROLLER:
+        _BLAS_CONTROLLER.append(ThreadpoolController())
+    return _BLAS_CONTROLLER[0].limit(limits=1, user_api="blas")
 
 
 def nnls_gram(AtA, Atb, *, x0=None, maxiter: int | None = None, tol: float | None = None, U=None):
@@ -351,29 +347,33 @@ def fit_egi(G, ihat, normals, *, closure_weight: float | None = None, weights=No
         solver = "gram" if m <= GRAM_MAX_CANDIDATES else "scipy"
     if solver not in ("gram", "scipy"):
         raise ValueError(f"solver {solver!r}: expected 'auto', 'gram' or 'scipy'")
-    A = G
-    if closure_weight:
-        w = float(closure_weight) * max(np.abs(G).max(), 1e-300)
-        A = np.vstack([G, w * normals.T])
-        yA = np.concatenate([y, np.zeros(3)])
-    else:
-        yA = y
+    # max|G| without an n x m temporary (the same number as np.abs(G).max())
+    gmax = max(float(G.max()), -float(G.min())) if G.size else 0.0
+    w = float(closure_weight) * max(gmax, 1e-300) if closure_weight else None
+    yA = y if w is None else np.concatenate([y, np.zeros(3)])
+
+    def columns(ix):
+        """A's columns ix: G's, with the closure rows w Nᵀ below when they are used."""
+        return G[:, ix] if w is None else np.vstack([G[:, ix], w * normals[ix].T])
+
     if solver == "scipy":
+        A = G if w is None else np.vstack([G, w * normals.T])
         a, rnorm = nnls(A, yA, maxiter=max(50 * A.shape[1], 1000))
         return EGI(normals, a, {"rnorm": float(rnorm), "closure_weight": closure_weight, "solver": "scipy"})
     GtG = G.T @ G if gram is None else gram
     # closure rows w Nᵀ: AᵀA = GᵀG + (wN)(wN)ᵀ, passed as the low-rank term; their right-hand side is 0
-    U = None if not closure_weight else float(closure_weight) * max(float(np.abs(G).max()), 1e-300) * normals
+    U = None if w is None else w * normals
     Atb = G.T @ y
     with one_blas_thread():
         a, it = nnls_gram(GtG, Atb, x0=x0, U=U)
         idx = np.flatnonzero(a > 0)
+        Ap = columns(idx)
         if len(idx):
             # refine x_P by least squares on A itself (the normal equations square its condition)
-            xp = np.linalg.lstsq(A[:, idx], yA, rcond=None)[0]
-            if np.all(xp > 0) and (np.linalg.norm(A[:, idx] @ xp - yA) <= np.linalg.norm(A[:, idx] @ a[idx] - yA)):
+            xp = np.linalg.lstsq(Ap, yA, rcond=None)[0]
+            if np.all(xp > 0) and (np.linalg.norm(Ap @ xp - yA) <= np.linalg.norm(Ap @ a[idx] - yA)):
                 a[idx] = xp
-    rnorm = float(np.linalg.norm(A @ a - yA))
+    rnorm = float(np.linalg.norm(Ap @ a[idx] - yA))         # a is 0 off idx
     return EGI(normals, a, {"rnorm": rnorm, "closure_weight": closure_weight, "solver": "gram",
                             "nnls_iterations": int(it)})
 
