@@ -298,30 +298,40 @@ def _closure_threads(cfg: InversionConfig, data: InversionData) -> bool:
 def _run_closure_variants_threaded(run, cache: DesignCache, cfg: InversionConfig, progress, cancel):
     """The two closure variants of "auto" at once: "mean" here (it reports progress), "nnls" on a
     worker thread (no progress reports from it: callers may not expect events from another thread;
-    it polls the same ``cancel``). The shared part runs first, here: G0, G0ᵀG0 and the mean
-    variant's initial NNLS, whose areas start the other's, exactly as in the sequential order,
+    it polls the same ``cancel``). G0 and G0ᵀG0 come first (threaded BLAS); then the worker forms
+    the observability report while this thread fits the mean variant's initial NNLS, whose areas
+    start the other variant's NNLS exactly as in the sequential order (the worker waits for it),
     so both orders give the same fits. Both variants run with one BLAS thread: the two threads are
     the parallelism (the hot loops, NNLS steps and trust-region solves, are small LAPACK calls and
     Python; the large products and eigensolves release the GIL). An exception in the worker
     (Cancelled, a bug) is raised here after both have stopped."""
     errors: list = []
+    solver = cfg.nnls_solver
+    Task(None, cancel).check()
+    if solver != "scipy" and fit_uses_gram(solver, cache.G0):
+        cache.gram0
+    first_fit_done, abort = threading.Event(), threading.Event()
 
     def worker():
         try:
-            cache.observability(cfg.observability_rank)   # first: the other thread needs it last
-            run("nnls", None)
+            cache.observability(cfg.observability_rank)
+            first_fit_done.wait()
+            if not abort.is_set():
+                run("nnls", None)
         except BaseException as exc:          # re-raised in the caller's thread below
             errors.append(exc)
 
     with one_blas_thread():
-        solver = cfg.nnls_solver
-        Task(None, cancel).check()
-        if solver != "scipy" and fit_uses_gram(solver, cache.G0):
-            cache.gram0
-        cache.initial_fit(None, solver, True)            # the mean variant's, as if it ran first
         thread = threading.Thread(target=worker, name="lcsim-inversion-closure-nnls", daemon=True)
         thread.start()
         try:
+            try:
+                cache.initial_fit(None, solver, True)   # the mean variant's, as if it ran first
+            except BaseException:
+                abort.set()
+                raise
+            finally:
+                first_fit_done.set()
             run("mean", progress)
         finally:
             thread.join()
