@@ -298,8 +298,8 @@ def _closure_threads(cfg: InversionConfig, data: InversionData) -> bool:
 def _run_closure_variants_threaded(run, cache: DesignCache, cfg: InversionConfig, progress, cancel):
     """The two closure variants of "auto" at once: "mean" here (it reports progress), "nnls" on a
     worker thread (no progress reports from it: callers may not expect events from another thread;
-    it polls the same ``cancel``). G0 and G0ᵀG0 come first (threaded BLAS); then the worker forms
-    the observability report while this thread fits the mean variant's initial NNLS, whose areas
+    it polls the same ``cancel``). G0 comes first; then the worker forms the observability report
+    while this thread forms G0ᵀG0 and fits the mean variant's initial NNLS, whose areas
     start the other variant's NNLS exactly as in the sequential order (the worker waits for it),
     so both orders give the same fits. Both variants run with one BLAS thread: the two threads are
     the parallelism (the hot loops, NNLS steps and trust-region solves, are small LAPACK calls and
@@ -308,8 +308,7 @@ def _run_closure_variants_threaded(run, cache: DesignCache, cfg: InversionConfig
     errors: list = []
     solver = cfg.nnls_solver
     Task(None, cancel).check()
-    if solver != "scipy" and fit_uses_gram(solver, cache.G0):
-        cache.gram0
+    cache.G0
     first_fit_done, abort = threading.Event(), threading.Event()
 
     def worker():
@@ -326,6 +325,8 @@ def _run_closure_variants_threaded(run, cache: DesignCache, cfg: InversionConfig
         thread.start()
         try:
             try:
+                if solver != "scipy" and fit_uses_gram(solver, cache.G0):
+                    cache.gram0
                 cache.initial_fit(None, solver, True)   # the mean variant's, as if it ran first
             except BaseException:
                 abort.set()
