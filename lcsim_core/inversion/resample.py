@@ -34,33 +34,40 @@ def rotation_z_to(n) -> np.ndarray:
     s = np.linalg.norm(axis, axis=1)            # sin θ
     c = n[:, 2]                                  # cos θ
     R = np.empty((len(n), 3, 3))
-    for k in range(len(n)):
-        if s[k] < 1e-12:
-            R[k] = np.eye(3) if c[k] > 0 else np.diag([1.0, -1.0, -1.0])   # θ = 0 or π (about x)
-            continue
-        u = axis[k] / s[k]
-        K = np.array([[0, -u[2], u[1]], [u[2], 0, -u[0]], [-u[1], u[0], 0]])
-        R[k] = np.eye(3) + s[k] * K + (1.0 - c[k]) * (K @ K)
+    flat = s < 1e-12                             # θ = 0 or π (about x)
+    R[flat] = np.where((c[flat] > 0)[:, None, None], np.eye(3), np.diag([1.0, -1.0, -1.0]))
+    ok = ~flat
+    u = axis[ok] / s[ok][:, None]
+    K = np.zeros((len(u), 3, 3))                 # the cross-product matrices [u]x, all at once
+    K[:, 0, 1], K[:, 0, 2] = -u[:, 2], u[:, 1]
+    K[:, 1, 0], K[:, 1, 2] = u[:, 2], -u[:, 0]
+    K[:, 2, 0], K[:, 2, 1] = -u[:, 1], u[:, 0]
+    R[ok] = np.eye(3) + s[ok][:, None, None] * K + (1.0 - c[ok])[:, None, None] * (K @ K)
     return R
 
 
-def cone_samples(axis, half_angle_rad: float, k: int) -> np.ndarray:
-    """k unit vectors spread uniformly over the cap of half-angle φ about ``axis`` (2.116-2.117), (k, 3)."""
+def _cap_points(half_angle_rad: float, k: int) -> np.ndarray:
+    """k points spread uniformly over the cap of half-angle φ about +z, (k, 3)."""
     k = int(k)
     i = np.arange(k, dtype=np.float64)
     z = 1.0 - (1.0 - np.cos(half_angle_rad)) * (i + 0.5) / k
     r = np.sqrt(np.clip(1.0 - z * z, 0.0, None))
     phi = GOLDEN_ANGLE * i
-    local = np.column_stack([r * np.cos(phi), r * np.sin(phi), z])
-    return local @ rotation_z_to(axis)[0].T
+    return np.column_stack([r * np.cos(phi), r * np.sin(phi), z])
+
+
+def cone_samples(axis, half_angle_rad: float, k: int) -> np.ndarray:
+    """k unit vectors spread uniformly over the cap of half-angle φ about ``axis`` (2.116-2.117), (k, 3)."""
+    return _cap_points(half_angle_rad, k) @ rotation_z_to(axis)[0].T
 
 
 def resample_candidates(egi: EGI, half_angle_rad: float = np.pi / 20, per_cone: int = 100) -> np.ndarray:
     """New candidate normals: each non-zero normal plus ``per_cone`` samples in its cone, (k, 3)."""
     nz = egi.nonzero()
+    local = _cap_points(half_angle_rad, per_cone)     # the same cap for every cone, turned onto each axis
     out = [nz.normals]
-    for n in nz.normals:
-        out.append(cone_samples(n, half_angle_rad, per_cone))
+    for R in rotation_z_to(nz.normals) if len(nz) else ():
+        out.append(local @ R.T)
     return np.vstack(out)
 
 
