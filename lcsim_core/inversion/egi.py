@@ -177,7 +177,7 @@ def _nnls_gram(AtA, Atb, *, x0=None, maxiter: int | None = None, tol: float | No
     col = np.empty(cap, dtype=np.intp)
     xs = np.zeros(cap)
     ps = np.empty(cap, dtype=np.intp)
-    R = np.zeros((cap, cap))
+    R = np.zeros((cap, cap), order="F")        # Fortran order: R[:, :p] goes to LAPACK uncopied
     upper = np.triu(np.ones((cap, cap)))
     st = {"p": 0, "valid": True}              # valid: R factors the passive block
 
@@ -200,7 +200,7 @@ def _nnls_gram(AtA, Atb, *, x0=None, maxiter: int | None = None, tol: float | No
             cap = min(m, 2 * cap)
             rows = np.concatenate([rows, np.empty((cap - p, m))])
             col, xs, ps = (np.concatenate([a, np.zeros(cap - p, dtype=a.dtype)]) for a in (col, xs, ps))
-            R2 = np.zeros((cap, cap))
+            R2 = np.zeros((cap, cap), order="F")
             R2[:p, :p] = R
             R = R2
             upper = np.triu(np.ones((cap, cap)))
@@ -213,7 +213,7 @@ def _nnls_gram(AtA, Atb, *, x0=None, maxiter: int | None = None, tol: float | No
             return
         d = rows[p, j]
         if p:
-            r, info = _trtrs(R[:p, :p], rows[p, col[ps[:p]]], lower=0, trans=1)
+            r, info = _trtrs(R[:, :p], rows[p, col[ps[:p]]], lower=0, trans=1)   # Rᵀ r = AᵀA[P, j]
             dd = d - float(r @ r)
         else:
             info, dd = 0, d
@@ -267,9 +267,12 @@ def _nnls_gram(AtA, Atb, *, x0=None, maxiter: int | None = None, tol: float | No
         if not st["valid"]:
             rebuild()
         if st["valid"]:
-            x, info = _potrs(R[:p, :p], rhs, lower=False)
+            # RᵀR x = rhs by two triangular solves on R's leading p columns (leading dimension cap)
+            y, info = _trtrs(R[:, :p], rhs, lower=0, trans=1)
             if info == 0:
-                return x
+                x, info = _trtrs(R[:, :p], y, lower=0, trans=0, overwrite_b=1)
+                if info == 0:
+                    return x
         return np.linalg.lstsq(gather(), rhs, rcond=None)[0]
 
     if x0 is not None:
