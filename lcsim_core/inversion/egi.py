@@ -112,7 +112,7 @@ def design_matrix(normals, data, brdf) -> np.ndarray:
 #: (which works on G itself) is used instead (5,000 candidates: 200 MB)
 GRAM_MAX_CANDIDATES = 6000
 
-_potrf, _potrs, _trtrs, _geqrf = lapack.dpotrf, lapack.dpotrs, lapack.dtrtrs, lapack.dgeqrf
+_potrf, _trtrs, _geqrf = lapack.dpotrf, lapack.dtrtrs, lapack.dgeqrf
 
 
 _BLAS_CONTROLLER: list = []
