@@ -230,6 +230,21 @@ def test_closure_variants_on_two_threads_match_the_sequential_run(shape, winner,
     assert any(k.endswith("[mean]") or k.endswith("[nnls]") for k in par.timings)    # the loser's stages
 
 
+def test_closure_threads_leave_the_warning_filters_as_they_were(monkeypatch):
+    """Both threads silence the optimiser's warnings at once: the process's warning filters are the
+    same afterwards (two interleaved catch_warnings left an 'ignore' filter behind)."""
+    import warnings
+
+    from lcsim_core.inversion import pipeline
+    monkeypatch.setattr(pipeline, "_usable_cpus", lambda: 2)
+    brdf = THESIS_BRDF()
+    data = light_curve(load_model("gem").with_materials([_thesis()]), brdf, n=400)
+    before = list(warnings.filters)
+    for _ in range(3):
+        invert(data, brdf, closure_threads=True, **FAST)
+        assert warnings.filters == before
+
+
 def test_closure_threads_cancel_and_worker_errors(monkeypatch):
     """A cancel seen by either thread stops both (Cancelled, no worker left running); an error in
     the worker thread reaches the caller."""

@@ -283,6 +283,33 @@ def _estimate_smallest_singular_value(U):
 
 _PATCH_LOCK = threading.Lock()
 _PATCH_USERS = [0, None]
+_QUIET_LOCK = threading.Lock()
+_QUIET_USERS = [0, None]
+
+
+@contextlib.contextmanager
+def _ignore_warnings():
+    """``warnings.catch_warnings()`` + ``simplefilter("ignore")`` for callers on several threads at
+    once (the closure variants of 'auto'): one catch_warnings for all, entered by the first and left
+    by the last, so the filters are restored exactly (two interleaved catch_warnings leave an
+    'ignore' filter behind for the whole process). While one is inside, warnings are ignored in
+    every thread, as with catch_warnings itself."""
+    import warnings
+    with _QUIET_LOCK:
+        if _QUIET_USERS[0] == 0:
+            cw = warnings.catch_warnings()
+            cw.__enter__()
+            warnings.simplefilter("ignore")
+            _QUIET_USERS[1] = cw
+        _QUIET_USERS[0] += 1
+    try:
+        yield
+    finally:
+        with _QUIET_LOCK:
+            _QUIET_USERS[0] -= 1
+            if _QUIET_USERS[0] == 0:
+                cw, _QUIET_USERS[1] = _QUIET_USERS[1], None
+                cw.__exit__(None, None, None)
 
 
 @contextlib.contextmanager
@@ -380,9 +407,7 @@ def optimize_supports(egi: EGI, *, h0: float = 1.0, maxiter: int = 100, gtol: fl
             A = p.plane_areas
             return -p.volume_hessian(n) / p.volume + np.outer(A, A) / p.volume ** 2 + rho * P
 
-        import warnings
-        with warnings.catch_warnings(), _fast_trust_exact():
-            warnings.simplefilter("ignore")
+        with _ignore_warnings(), _fast_trust_exact():
             res = minimize(f, h_start, jac=g, hess=H, method="trust-exact",
                            options={"maxiter": int(maxiter), "gtol": gtol}, callback=cb)
         h = np.asarray(res.x, dtype=np.float64)
@@ -406,10 +431,8 @@ def optimize_supports(egi: EGI, *, h0: float = 1.0, maxiter: int = 100, gtol: fl
             p = poly(h)
             return (lam[0] * p.volume_hessian(n)) if p is not None else np.zeros((m, m))
 
-        import warnings
         con = NonlinearConstraint(vol, 1.0, 1.0, jac=vol_jac, hess=vol_hess)
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore")
+        with _ignore_warnings():
             res = minimize(lambda h: float(a @ h), h_start, jac=lambda h: a, hess=lambda h: np.zeros((m, m)),
                            method="trust-constr", constraints=[con],
                            bounds=Bounds(np.full(m, 1e-6), np.full(m, np.inf)),
