@@ -197,79 +197,29 @@ def test_fast_condition_estimate_is_scipys_bit_for_bit(rng):
         _estimate_smallest_singular_value(np.array([[1.0, np.nan], [0.0, 1.0]]))
 
 
-def _hull_shape(seed, stretch=(1.0, 1.0, 1.0)):
-    from lcsim_core.shape import Shape
-    m = trimesh.convex.convex_hull(np.random.default_rng(seed).normal(size=(30, 3)) * np.asarray(stretch))
-    m.apply_scale(1.0 / np.cbrt(m.volume))
-    return Shape(m, materials=[_thesis()])
-
-
-@pytest.mark.parametrize("shape,winner", [("cube", "nnls"), ("hull", "mean")])
-def test_closure_variants_on_two_threads_match_the_sequential_run(shape, winner, monkeypatch):
-    """closure 'auto' on two threads: the same variant wins with the same residuals, merge angle,
-    faces and observability as one after the other; progress comes only from the caller's thread.
-    (A random hull where the mean correction wins, the cube where the closure rows do.)"""
-    from lcsim_core.inversion import pipeline
-    monkeypatch.setattr(pipeline, "_usable_cpus", lambda: 2)
-    s = load_model("cube").with_materials([_thesis()]) if shape == "cube" else _hull_shape(8)
-    brdf = THESIS_BRDF()
-    data = light_curve(s, brdf, n=500)
-    seq = invert(data, brdf, closure_threads=False, **FAST)
-    threads_seen = set()
-    par = invert(data, brdf, closure_threads=True, progress=lambda e: threads_seen.add(threading.get_ident()),
-                 **FAST)
-    assert threads_seen == {threading.get_ident()}
-    assert seq.observability["closure"] == winner
-    for k in ("closure", "merge_angle_rad", "rank_GtG", "n_never_lit_and_seen", "merged_faces", "resample_candidates"):
-        assert par.observability[k] == seq.observability[k], k
-    tried_s, tried_p = seq.observability["closure_tried"], par.observability["closure_tried"]
-    assert list(tried_p) == list(tried_s) == ["mean", "nnls"]
-    assert np.allclose([tried_p[k] for k in tried_s], [tried_s[k] for k in tried_s], rtol=1e-9, atol=0)
-    assert len(par.egi_merged) == len(seq.egi_merged)
-    assert np.isclose(par.mesh.volume, seq.mesh.volume, rtol=1e-9)
-    assert any(k.endswith("[mean]") or k.endswith("[nnls]") for k in par.timings)    # the loser's stages
-
-
-def test_closure_threads_leave_the_warning_filters_as_they_were(monkeypatch):
-    """Both threads silence the optimiser's warnings at once: the process's warning filters are the
-    same afterwards (two interleaved catch_warnings left an 'ignore' filter behind)."""
+def test_support_optimisations_on_two_threads_leave_the_warning_filters_as_they_were():
+    """Two support optimisations at once (e.g. inversions on worker threads) silence the optimiser's
+    warnings through one shared catch_warnings: the process's filters are the same afterwards (two
+    interleaved catch_warnings leave an 'ignore' filter behind) and the supports are the ones of a
+    lone run."""
     import warnings
 
-    from lcsim_core.inversion import pipeline
-    monkeypatch.setattr(pipeline, "_usable_cpus", lambda: 2)
-    brdf = THESIS_BRDF()
-    data = light_curve(load_model("gem").with_materials([_thesis()]), brdf, n=400)
+    from lcsim_core.inversion.egi import EGI
+    from lcsim_core.inversion.reconstruct import optimize_supports
+    box = trimesh.creation.box([1.0, 2.0, 3.0])
+    egis = [EGI.from_mesh(m) for m in (box, load_model("gem").mesh, load_model("icosahedron").mesh)]
+    alone = [optimize_supports(e).h for e in egis]
     before = list(warnings.filters)
-    for _ in range(3):
-        invert(data, brdf, closure_threads=True, **FAST)
+    for _ in range(5):
+        out = [None] * len(egis)
+
+        def run(k):
+            out[k] = optimize_supports(egis[k]).h
+
+        threads = [threading.Thread(target=run, args=(k,)) for k in range(len(egis))]
+        for t in threads:
+            t.start()
+        for t in threads:
+            t.join()
         assert warnings.filters == before
-
-
-def test_closure_threads_cancel_and_worker_errors(monkeypatch):
-    """A cancel seen by either thread stops both (Cancelled, no worker left running); an error in
-    the worker thread reaches the caller."""
-    from lcsim_core.inversion import pipeline
-    from lcsim_core.progress import Cancelled
-    monkeypatch.setattr(pipeline, "_usable_cpus", lambda: 2)
-    brdf = THESIS_BRDF()
-    data = light_curve(load_model("cube").with_materials([_thesis()]), brdf, n=400)
-    calls = []
-
-    def cancel():                            # polled by both threads; true after a few polls
-        calls.append(1)
-        return len(calls) > 3
-
-    with pytest.raises(Cancelled):
-        invert(data, brdf, cancel=cancel, closure_threads=True, **FAST)
-    assert not any(t.name == "lcsim-inversion-closure-nnls" for t in threading.enumerate())
-    real = pipeline.reconstruct
-
-    def broken(*a, **k):
-        if threading.current_thread().name == "lcsim-inversion-closure-nnls":
-            raise RuntimeError("worker bug")
-        return real(*a, **k)
-
-    monkeypatch.setattr(pipeline, "reconstruct", broken)
-    with pytest.raises(RuntimeError, match="worker bug"):
-        invert(data, brdf, closure_threads=True, **FAST)
-    assert not any(t.name == "lcsim-inversion-closure-nnls" for t in threading.enumerate())
+        assert all(np.array_equal(a, b) for a, b in zip(out, alone))

@@ -9,8 +9,6 @@ project protocol (``progress=`` callable of ProgressEvent, ``cancel=`` Event/cal
 """
 from __future__ import annotations
 
-import os
-import threading
 import time
 from dataclasses import dataclass, field
 
@@ -67,8 +65,6 @@ class InversionConfig:
     reuse: bool = True                  # share G, GᵀG and the observability between the closure
                                         # variants, reuse G's columns and warm-start the NNLS on the
                                         # resampled candidates (False: every fit from scratch)
-    closure_threads: bool = True        # closure "auto": the two variants on two threads (one BLAS
-                                        # thread each) when more than one CPU is usable; same results
     unobservable_fraction_limit: float = 0.05
     concavity: bool = False
     concavity_kw: dict = field(default_factory=dict)
@@ -162,73 +158,46 @@ def _brdf(brdf):
 
 class DesignCache:
     """What the closure variants of one inversion share: the initial candidates N0, their reflection
-    matrix G0 and Gram matrix G0ᵀG0, the observability report, and the initial fits (the first
-    variant's areas are the second variant's NNLS start). Everything is computed on first use,
-    once, also when the variants run on two threads (a lock per item)."""
+    matrix G0 and Gram matrix G0ᵀG0, the observability report, and the first variant's initial areas
+    (the second variant's NNLS starts from them). Everything is computed on first use."""
 
     def __init__(self, data: InversionData, brdf, n_candidates: int):
         self.data, self.brdf, self.n = data, brdf, int(n_candidates)
         self._N0 = self._G0 = self._gram0 = self._obs = None
         self.warm0 = None
-        self._fits: dict = {}
-        self._locks = {k: threading.Lock() for k in ("N0", "G0", "gram0", "obs", "fit")}
 
     @property
     def N0(self):
-        with self._locks["N0"]:
-            if self._N0 is None:
-                self._N0 = fibonacci_sphere(self.n)
-            return self._N0
+        if self._N0 is None:
+            self._N0 = fibonacci_sphere(self.n)
+        return self._N0
 
     @property
     def G0(self):
-        N0 = self.N0
-        with self._locks["G0"]:
-            if self._G0 is None:
-                self._G0 = design_matrix(N0, self.data, self.brdf)
-            return self._G0
+        if self._G0 is None:
+            self._G0 = design_matrix(self.N0, self.data, self.brdf)
+        return self._G0
 
     @property
     def gram0(self):
-        G0 = self.G0
-        with self._locks["gram0"]:
-            if self._gram0 is None:
-                self._gram0 = G0.T @ G0
-            return self._gram0
+        if self._gram0 is None:
+            self._gram0 = self.G0.T @ self.G0
+        return self._gram0
 
     def observability(self, compute_rank: bool) -> dict:
-        with self._locks["obs"]:
-            if self._obs is None or (compute_rank and self._obs.get("rank_GtG", -1) < 0 and len(self.data)):
-                G = self.G0
-                # GᵀG's eigenvalues when G is tall: the NNLS's Gram matrix, already formed
-                gram = self.gram0 if (compute_rank and G.shape[1] <= G.shape[0]) else None
-                self._obs = observability(G, self.N0, compute_rank=compute_rank, gram=gram).as_dict()
-            return dict(self._obs)
-
-    def initial_fit(self, closure_weight, solver: str, reuse: bool = True):
-        """The initial NNLS on N0 for one closure form, once: (EGI, seconds it took). With ``reuse``
-        the first fit's areas are the warm start of the later ones."""
-        key = (closure_weight, solver)
-        with self._locks["fit"]:
-            if key not in self._fits:
-                t = time.perf_counter()
-                G0 = self.G0
-                gram = self.gram0 if solver != "scipy" and fit_uses_gram(solver, G0) else None
-                e0 = fit_egi(G0, self.data.ihat, self.N0, closure_weight=closure_weight, weights=self.data.weights,
-                             solver=solver, gram=gram, x0=self.warm0 if reuse else None)
-                if reuse and self.warm0 is None:
-                    self.warm0 = e0.areas
-                self._fits[key] = (e0, time.perf_counter() - t)
-            return self._fits[key]
+        if self._obs is None or (compute_rank and self._obs.get("rank_GtG", -1) < 0 and len(self.data)):
+            G = self.G0
+            # GᵀG's eigenvalues when G is tall: the NNLS's Gram matrix, already formed
+            gram = self.gram0 if (compute_rank and G.shape[1] <= G.shape[0]) else None
+            self._obs = observability(G, self.N0, compute_rank=compute_rank, gram=gram).as_dict()
+        return dict(self._obs)
 
 
 def fit_stages(data: InversionData, brdf, cfg: InversionConfig, task: Task, timings: dict,
-               cache: DesignCache | None = None, defer_observability: bool = False):
+               cache: DesignCache | None = None):
     """Initial NNLS and resampling + re-fit. Returns (initial, resampled or None, observability dict).
 
-    ``cache``: a :class:`DesignCache` shared with other closure variants (``cfg.reuse``).
-    ``defer_observability``: the dict holds only the resampling counts; the caller adds
-    ``cache.observability()`` when it needs it (another thread may be computing it meanwhile)."""
+    ``cache``: a :class:`DesignCache` shared with other closure variants (``cfg.reuse``)."""
     reuse = cfg.reuse
     if cache is None or not reuse:
         cache = DesignCache(data, brdf, cfg.n_candidates)
@@ -236,19 +205,18 @@ def fit_stages(data: InversionData, brdf, cfg: InversionConfig, task: Task, timi
     t = time.perf_counter()
     task.step("egi", 0, 4, "initial NNLS")
     N0, G0 = cache.N0, cache.G0
-    if solver != "scipy" and fit_uses_gram(solver, G0):
-        cache.gram0
+    gram = cache.gram0 if solver != "scipy" and fit_uses_gram(solver, G0) else None
     timings["design_matrix"] = time.perf_counter() - t
     t = time.perf_counter()
     cw = cfg.closure_weight if cfg.closure == "nnls" else None
-    e0, dt = cache.initial_fit(cw, solver, reuse)
-    timings["egi_nnls"] = max(time.perf_counter() - t, dt)   # its own time if an earlier call did it
-    obs = {}
-    timings["observability"] = 0.0
-    if not defer_observability:
-        t = time.perf_counter()
-        obs = cache.observability(cfg.observability_rank)
-        timings["observability"] = time.perf_counter() - t
+    e0 = fit_egi(G0, data.ihat, N0, closure_weight=cw, weights=data.weights, solver=solver, gram=gram,
+                 x0=cache.warm0 if reuse else None)
+    if reuse and cache.warm0 is None:
+        cache.warm0 = e0.areas
+    timings["egi_nnls"] = time.perf_counter() - t
+    t = time.perf_counter()
+    obs = cache.observability(cfg.observability_rank)
+    timings["observability"] = time.perf_counter() - t
     task.check()
     e1 = None
     nz = e0.nonzero_index()
@@ -280,64 +248,6 @@ def fit_uses_gram(solver: str, G) -> bool:
     """Whether :func:`fit_egi` with ``solver`` works on the normal equations for this G."""
     from lcsim_core.inversion.egi import GRAM_MAX_CANDIDATES
     return solver == "gram" or (solver == "auto" and G.shape[1] <= GRAM_MAX_CANDIDATES)
-
-
-def _usable_cpus() -> int:
-    try:
-        return len(os.sched_getaffinity(0))
-    except (AttributeError, OSError):        # not on Linux
-        return os.cpu_count() or 1
-
-
-def _closure_threads(cfg: InversionConfig, data: InversionData) -> bool:
-    """Whether closure "auto" runs its two variants on two threads: asked for, the design shared,
-    more than one CPU usable, some signal (else the first variant fails at once anyway)."""
-    return bool(cfg.closure_threads and cfg.reuse and _usable_cpus() > 1 and np.any(data.ihat > 0))
-
-
-def _run_closure_variants_threaded(run, cache: DesignCache, cfg: InversionConfig, progress, cancel):
-    """The two closure variants of "auto" at once: "mean" here (it reports progress), "nnls" on a
-    worker thread (no progress reports from it: callers may not expect events from another thread;
-    it polls the same ``cancel``). G0 comes first; then the worker forms the observability report
-    while this thread forms G0ᵀG0 and fits the mean variant's initial NNLS, whose areas
-    start the other variant's NNLS exactly as in the sequential order (the worker waits for it),
-    so both orders give the same fits. Both variants run with one BLAS thread: the two threads are
-    the parallelism (the hot loops, NNLS steps and trust-region solves, are small LAPACK calls and
-    Python; the large products and eigensolves release the GIL). An exception in the worker
-    (Cancelled, a bug) is raised here after both have stopped."""
-    errors: list = []
-    solver = cfg.nnls_solver
-    Task(None, cancel).check()
-    cache.G0
-    first_fit_done, abort = threading.Event(), threading.Event()
-
-    def worker():
-        try:
-            cache.observability(cfg.observability_rank)
-            first_fit_done.wait()
-            if not abort.is_set():
-                run("nnls", None)
-        except BaseException as exc:          # re-raised in the caller's thread below
-            errors.append(exc)
-
-    with one_blas_thread():
-        thread = threading.Thread(target=worker, name="lcsim-inversion-closure-nnls", daemon=True)
-        thread.start()
-        try:
-            try:
-                if solver != "scipy" and fit_uses_gram(solver, cache.G0):
-                    cache.gram0
-                cache.initial_fit(None, solver, True)   # the mean variant's, as if it ran first
-            except BaseException:
-                abort.set()
-                raise
-            finally:
-                first_fit_done.set()
-            run("mean", progress)
-        finally:
-            thread.join()
-    if errors:
-        raise errors[0]
 
 
 def _merge_close(egi: EGI, theta: float, closure: str):
@@ -382,21 +292,13 @@ def invert(data: InversionData, brdf=None, *, truth: trimesh.Trimesh | None = No
         # both variants fit the same candidates to the same data: G0, G0ᵀG0 and the observability
         # are formed once, and the second variant's NNLS starts from the first's solution
         cache = DesignCache(data, _brdf(brdf), cfg.n_candidates) if cfg.reuse else None
-
-        def run(mode, prog):
+        for mode in ("mean", "nnls"):
             sub = dataclasses.replace(cfg, closure=mode, concavity=False)
             try:
-                out[mode] = invert(data, brdf, progress=prog, cancel=cancel, config=sub, _cache=cache)
+                out[mode] = invert(data, brdf, progress=progress, cancel=cancel, config=sub, _cache=cache)
             except LowObservabilityError as exc:
                 out[mode] = exc
-
-        if _closure_threads(cfg, data):
-            _run_closure_variants_threaded(run, cache, cfg, progress, cancel)
-        else:
-            for mode in ("mean", "nnls"):
-                run(mode, progress)
-        # in this order whichever thread finished first: a tie goes to "mean", as in the sequential run
-        ok = {k: out[k] for k in ("mean", "nnls") if isinstance(out.get(k), InversionResult)}
+        ok = {k: v for k, v in out.items() if isinstance(v, InversionResult)}
         if not ok:
             raise out["mean"]
         best_mode = min(ok, key=lambda k: ok[k].residual_rms)
@@ -415,10 +317,7 @@ def invert(data: InversionData, brdf=None, *, truth: trimesh.Trimesh | None = No
     if not np.any(data.ihat > 0):
         raise LowObservabilityError("the light curve has no signal (every normalized irradiance is <= 0): "
                                     "no shape can be fitted")
-    # the observability report is needed only at the end (with closure "auto" on two threads the
-    # other thread computes it meanwhile); without reuse every fit starts from scratch
-    cache = (_cache if _cache is not None else DesignCache(data, brdf, cfg.n_candidates)) if cfg.reuse else None
-    e0, e1, obs = fit_stages(data, brdf, cfg, task, timings, cache=cache, defer_observability=cfg.reuse)
+    e0, e1, obs = fit_stages(data, brdf, cfg, task, timings, cache=_cache)
     fitted = e1 if e1 is not None else e0
     angles = (list(cfg.merge_angles_auto) if isinstance(cfg.merge_angle_rad, str) else [cfg.merge_angle_rad])
     if isinstance(cfg.merge_angle_rad, str) and cfg.merge_angle_rad != "auto":
@@ -449,10 +348,6 @@ def invert(data: InversionData, brdf=None, *, truth: trimesh.Trimesh | None = No
         if res_rms <= cfg.residual_target:
             break                      # the largest angle (fewest faces) that meets the target
     timings["merge_close"], timings["supports"], timings["resimulate"] = t_merge, t_sup, t_sim
-    if cache is not None:
-        t = time.perf_counter()
-        obs = {**cache.observability(cfg.observability_rank), **obs}
-        timings["observability"] += time.perf_counter() - t
     if not tried:
         raise LowObservabilityError(
             f"no convex shape: {last_exc} (rank(GᵀG) {obs.get('rank_GtG')} of {obs['n_normals']} candidates, "
