@@ -3,6 +3,8 @@ NNLS, the primal-hull polytope, a brute-force SDF, the uncached pipeline). Timin
 tests/bench/bench_inversion.py, never here."""
 from __future__ import annotations
 
+import threading
+
 import numpy as np
 import pytest
 import trimesh
@@ -144,3 +146,80 @@ def test_merged_render_matches_the_full_mesh():
     full = C._render(mesh, data, THESIS_BRDF(), dict(resolution=64, samples=0, merge=False))
     merged = C._render(mesh, data, THESIS_BRDF(), dict(resolution=64, samples=0))
     assert np.abs(merged - full).max() <= 0.01 * full.max()
+
+
+def test_nnls_gram_factor_updates_on_correlated_columns(rng):
+    """The updated Cholesky factor (columns added, several deleted at once, singular blocks) ends
+    at scipy's optimum on the hard case of the resampling: clusters of nearly parallel columns
+    (the cones), exact duplicates, and a warm start with a wrong support."""
+    n, k, per = 240, 12, 15
+    base = np.abs(rng.normal(size=(n, k)))
+    A = np.repeat(base, per, axis=1) * (1 + 0.02 * rng.normal(size=(n, k * per)))
+    A[:, 1] = A[:, 0]                                     # an exact duplicate: a singular block
+    A[:, 7] = A[:, 0] + 1e-13 * rng.random(n)             # a numerically singular one
+    x_true = np.zeros(k * per)
+    x_true[rng.choice(k * per, 20, replace=False)] = rng.random(20)
+    b = A @ x_true + 0.001 * rng.normal(size=n)
+    ref, rnorm = nnls(A, b, maxiter=50 * A.shape[1])
+    for x0 in (None, np.where(rng.random(k * per) < 0.5, 1.0, 0.0)):
+        x, it = nnls_gram(A.T @ A, A.T @ b, x0=x0)
+        assert np.all(x >= 0)
+        assert np.linalg.norm(A @ x - b) <= rnorm * (1 + 1e-7)
+        w = A.T @ (b - A @ x)                             # KKT: no direction of descent left
+        assert w.max() <= 1e-8 * np.abs(A.T @ b).max()
+
+
+def test_fast_condition_estimate_is_scipys_bit_for_bit(rng):
+    """The trust-exact subproblem's smallest-singular-value estimate (reconstruct's copy) gives
+    scipy's own values exactly, on well and badly conditioned Cholesky factors."""
+    from scipy.optimize import _trustregion_exact as tre
+
+    from lcsim_core.inversion.reconstruct import _estimate_smallest_singular_value, _fast_trust_exact
+    original = tre.estimate_smallest_singular_value
+    for n in (1, 2, 7, 40, 90):
+        for k in range(6):
+            B = rng.normal(size=(n, n))
+            M = B @ B.T + 10.0 ** -(2 * k) * np.eye(n)
+            if k % 2 and n > 1:
+                M[:, 0] *= 1e-5
+                M[0, :] *= 1e-5
+            U = np.linalg.cholesky(M + 1e-14 * np.eye(n)).T
+            s_ref, z_ref = original(U)
+            s, z = _estimate_smallest_singular_value(U)
+            assert s == s_ref and np.array_equal(z, z_ref)
+    with _fast_trust_exact():
+        assert tre.estimate_smallest_singular_value is _estimate_smallest_singular_value
+        with _fast_trust_exact():
+            pass
+        assert tre.estimate_smallest_singular_value is _estimate_smallest_singular_value
+    assert tre.estimate_smallest_singular_value is original            # restored
+    with pytest.raises(ValueError):
+        _estimate_smallest_singular_value(np.array([[1.0, np.nan], [0.0, 1.0]]))
+
+
+def test_support_optimisations_on_two_threads_leave_the_warning_filters_as_they_were():
+    """Two support optimisations at once (e.g. inversions on worker threads) silence the optimiser's
+    warnings through one shared catch_warnings: the process's filters are the same afterwards (two
+    interleaved catch_warnings leave an 'ignore' filter behind) and the supports are the ones of a
+    lone run."""
+    import warnings
+
+    from lcsim_core.inversion.egi import EGI
+    from lcsim_core.inversion.reconstruct import optimize_supports
+    box = trimesh.creation.box([1.0, 2.0, 3.0])
+    egis = [EGI.from_mesh(m) for m in (box, load_model("gem").mesh, load_model("icosahedron").mesh)]
+    alone = [optimize_supports(e).h for e in egis]
+    before = list(warnings.filters)
+    for _ in range(5):
+        out = [None] * len(egis)
+
+        def run(k):
+            out[k] = optimize_supports(egis[k]).h
+
+        threads = [threading.Thread(target=run, args=(k,)) for k in range(len(egis))]
+        for t in threads:
+            t.start()
+        for t in threads:
+            t.join()
+        assert warnings.filters == before
+        assert all(np.array_equal(a, b) for a, b in zip(out, alone))
