@@ -17,10 +17,23 @@
    displacement, and returns the least error instead of its angle); then bisection steps
    of the grid's step around the best angle.
 
-What it cannot do (tests/bench section E): a concavity whose closure error is at the EGI's
-own closure noise (the collapsed icosahedron's 3° pit: |e|/Σa 2x the convex icosahedron's,
-axis 148° off) is not found; 2.128 digs towards the whole boundary of the free region, so a
-trough between walls (the collapsed house) becomes a hipped pit and is rejected.
+Axis stage (when the closure error does not determine the axis). The closure error of the open
+EGI is trusted only when it stands out of its own noise: two fits of the same data on different
+candidate sets (the initial 2,000 Fibonacci normals and the cones around their non-zero entries)
+give two closure errors, and |e_initial − e_open| is an estimate of the part of e that the candidate
+set, not the data, decides (conservative: the coarser initial fit dominates it). When |e| is below
+``axis_noise_factor`` (3) times that, a small set of candidate axes is scored by the re-render
+residual: the default axis (ê's free-face refinement, or ê), and the outward normals of the convex guess's
+largest flat faces (a pit under a big face of the object shows in the hull as a big flat face:
+the collapsed icosahedron's pentagon). Each candidate gets a coarse depth search (pit depth / p of
+2.128 = 1/32 ... 1, i.e. ψ 176.4 ... 90) on a once-subdivided guess, every third observation and
+the cheap render; the lowest residual wins if it beats the convex guess by ``min_gain``, and the
+full line search then runs on that axis. :class:`ConcavityResult` lists every candidate, its
+residuals and why the chosen one won.
+
+What it cannot do (tests/bench section E): 2.128 digs towards the whole boundary of the free
+region, so a trough between walls (the collapsed house) becomes a hipped pit and is rejected; a
+box-wing's thin wings cannot be dug out of the rounded convex guess.
 """
 from __future__ import annotations
 
@@ -34,12 +47,17 @@ from lcsim_core.errors import LcsimError
 from lcsim_core.inversion import metrics
 from lcsim_core.progress import Task
 
-__all__ = ["closure_axis", "subdivide", "classify", "p_distance", "displace", "ConcavityResult", "add_concavity",
-           "CHEAP_RENDER"]
+__all__ = ["closure_axis", "closure_noise", "axis_candidates", "AxisCandidate", "subdivide", "classify", "p_distance",
+           "displace", "ConcavityResult", "add_concavity", "CHEAP_RENDER", "AXIS_DEPTHS"]
 
 #: The shadowed engine's cheapest setting used for scoring (tile 32 px, no MSAA): about 5 %
 #: per-point error, but the same bias for every ψ, so the ranking of ψ holds (benchmark).
 CHEAP_RENDER = {"resolution": 32, "samples": 0}
+
+#: The axis stage's coarse search: pit depth over p (the distance to the free region's rim, 2.128):
+#: d/p = cot(ψ/2), so ψ = 2 atan(p/d): 176.4, 172.9, 165.8, 151.9, 126.9, 90.0 deg. Geometric in
+#: depth because the residual's minimum is as sharp for a 3 deg pit (ψ ~ 172) as for a 90 deg one.
+AXIS_DEPTHS = (1 / 32, 1 / 16, 1 / 8, 1 / 4, 1 / 2, 1.0)
 
 
 def closure_axis(egi) -> tuple[np.ndarray, float]:
@@ -49,6 +67,87 @@ def closure_axis(egi) -> tuple[np.ndarray, float]:
     if norm == 0:
         return np.array([0.0, 0.0, 1.0]), 0.0
     return e / norm, norm / max(egi.total_area, 1e-300)
+
+
+def closure_noise(open_egi, initial_egi) -> float | None:
+    """|e_initial − e_open| / Σa_open: how much the closure error moves between two fits of the same data
+    on different candidate sets (None without the initial fit). The closure error's direction is
+    a measurement only where |e| stands well above this."""
+    if initial_egi is None:
+        return None
+    d = np.asarray(initial_egi.closure_error) - np.asarray(open_egi.closure_error)
+    return float(np.linalg.norm(d)) / max(open_egi.total_area, 1e-300)
+
+
+def _free_mean(mesh, axis, eps_rad):
+    """The area-weighted mean normal of the faces ``axis`` classifies as free (2.126), or None."""
+    n = mesh.face_normals
+    free = np.arccos(np.clip(n @ axis, -1.0, 1.0)) < np.pi / 2 - eps_rad
+    if not free.any():
+        return None
+    m = (n[free] * mesh.area_faces[free, None]).sum(axis=0)
+    nm = np.linalg.norm(m)
+    return m / nm if nm > 0 else None
+
+
+def _flat_faces(mesh):
+    """(normals (k, 3), areas (k,)) of the mesh's flat faces: coplanar groups (trimesh facets) and the
+    single triangles outside them, largest first."""
+    areas = mesh.area_faces
+    used = np.zeros(len(mesh.faces), bool)
+    nrm, ar = [], []
+    for fi, n in zip(mesh.facets, mesh.facets_normal):
+        nrm.append(n)
+        ar.append(areas[fi].sum())
+        used[fi] = True
+    for i in np.flatnonzero(~used):
+        nrm.append(mesh.face_normals[i])
+        ar.append(areas[i])
+    nrm, ar = np.asarray(nrm, float).reshape(-1, 3), np.asarray(ar, float)
+    o = np.argsort(-ar, kind="stable")
+    return nrm[o], ar[o]
+
+
+def axis_candidates(convex_mesh: trimesh.Trimesh, default_axis, eps_rad: float = 0.5, n_faces: int = 4,
+                    min_sep_deg: float = 3.0, default_source: str = "closure e, free-face mean"
+                    ) -> list[tuple[str, np.ndarray]]:
+    """(source, unit axis) candidates for the concavity axis: the default axis (the closure error ê of
+    2.125 or its free-face refinement) and the outward normals of the ``n_faces`` largest flat faces
+    of the convex guess; a candidate within ``min_sep_deg`` of an earlier one is dropped."""
+    out = [(default_source, np.asarray(default_axis, float))]
+    nrm, ar = _flat_faces(convex_mesh)
+    total = float(ar.sum()) or 1.0
+    for k in range(min(int(n_faces), len(ar))):
+        out.append((f"face {k + 1} ({ar[k] / total:.1%} of the area)", nrm[k] / np.linalg.norm(nrm[k])))
+    keep: list[tuple[str, np.ndarray]] = []
+    cos_sep = np.cos(np.radians(min_sep_deg))
+    for src, a in out:
+        if all(a @ b < cos_sep for _, b in keep):
+            keep.append((src, np.asarray(a, float)))
+    return keep
+
+
+@dataclass
+class AxisCandidate:
+    """One candidate of the axis stage: its coarse depth search (ψ, residual on the stage's data)."""
+    source: str
+    axis: np.ndarray
+    psi_deg: np.ndarray
+    residual: np.ndarray
+    n_free_vertices: int
+
+    @property
+    def best(self) -> tuple[float, float]:
+        if len(self.residual) == 0:
+            return 180.0, float("inf")
+        i = int(np.argmin(self.residual))
+        return float(self.psi_deg[i]), float(self.residual[i])
+
+    def report(self) -> dict:
+        psi, res = self.best
+        return {"source": self.source, "axis": np.asarray(self.axis).tolist(), "psi_deg": self.psi_deg.tolist(),
+                "residual_rms_rel": self.residual.tolist(), "best_psi_deg": psi, "best_residual_rms_rel": res,
+                "free_vertices": self.n_free_vertices}
 
 
 def subdivide(mesh: trimesh.Trimesh, linear: int = 3, loop: int = 0) -> trimesh.Trimesh:
@@ -165,18 +264,30 @@ class ConcavityResult:
     n_faces: int
     timings: dict = field(default_factory=dict)
     egi_axis: np.ndarray | None = None         # ê of 2.125 (closure error) before the axis refinement
+    axis_source: str = "closure e, free-face mean"
+    closure_noise: float | None = None          # |e_initial − e_open| / Σa (None: not known)
+    axis_candidates: list = field(default_factory=list)   # AxisCandidate per axis the stage scored
+    axis_residual_180: float | None = None     # the convex guess on the axis stage's data
+    axis_reason: str = ""
 
     def report(self) -> dict:
         return {"axis": self.axis.tolist(), "closure_rel": self.closure_rel,
                 "psi_deg": self.psi_deg.tolist(), "residual_rms_rel": self.residual.tolist(),
                 "best_psi_deg": self.best_psi_deg, "best_residual_rms_rel": self.best_residual,
                 "free_vertices": self.n_free_vertices, "faces": self.n_faces, "timings_s": dict(self.timings),
-                "egi_axis": None if self.egi_axis is None else self.egi_axis.tolist()}
+                "egi_axis": None if self.egi_axis is None else self.egi_axis.tolist(),
+                "axis_source": self.axis_source, "closure_noise_rel": self.closure_noise,
+                "axis_candidates": [c.report() for c in self.axis_candidates],
+                "axis_residual_180": self.axis_residual_180, "axis_reason": self.axis_reason}
 
     def summary(self) -> str:
-        return (f"axis {np.round(self.axis, 3).tolist()}, |e|/ΣA {self.closure_rel:.3f}, best ψ "
-                f"{self.best_psi_deg:.0f}° (residual {self.best_residual:.3%}; ψ=180°: {self.residual[0]:.3%}), "
-                f"{self.n_free_vertices} free vertices of {self.n_faces} faces")
+        noise = "unknown" if self.closure_noise is None else f"{self.closure_noise:.4f}"
+        out = (f"axis {np.round(self.axis, 3).tolist()} ({self.axis_source}), |e|/ΣA {self.closure_rel:.4f} "
+               f"(closure noise {noise}), best ψ {self.best_psi_deg:.1f}° (residual {self.best_residual:.3%}; "
+               f"ψ=180°: {self.residual[0]:.3%}), {self.n_free_vertices} free vertices of {self.n_faces} faces")
+        if self.axis_reason:
+            out += f"; axis: {self.axis_reason}"
+        return out
 
 
 def _render(mesh, data, brdf, render_kw):
@@ -185,10 +296,47 @@ def _render(mesh, data, brdf, render_kw):
     return render_candidate(mesh, data, brdf, render_kw)
 
 
+def _score_axes(convex_mesh, cands, data, brdf, render, *, eps_rad, linear, stride, render_kw, depths, task):
+    """The axis stage: each candidate's coarse depth search. Returns (AxisCandidate list, residual of the
+    convex guess on the same data)."""
+    sub = subdivide(convex_mesh, linear)
+    if render is None:
+        dc = data.subset(np.arange(0, len(data), max(int(stride), 1))) if stride > 1 else data
+        kw = dict(CHEAP_RENDER, **(render_kw or {}))
+        rend = lambda m: _render(m, dc, brdf, kw)                          # noqa: E731
+    else:
+        dc, rend = data, render
+
+    def res_of(m):
+        try:
+            return metrics.residual_rms(rend(m), dc.ihat)
+        except LcsimError:
+            return np.inf
+
+    psi = np.degrees(2.0 * np.arctan(1.0 / np.asarray(depths, float)))
+    total = 1 + len(cands) * len(psi)
+    task.step("concavity axis", 0, total, "convex guess")
+    r180 = res_of(convex_mesh)
+    out = []
+    for k, (src, ax) in enumerate(cands):
+        ff, fv, ra = classify(sub, ax, eps_rad)
+        res = []
+        if fv.any() and ra.any():
+            p = p_distance(sub, ax, fv, ra, "rim", ff)
+            for j, ang in enumerate(psi):
+                task.step("concavity axis", 1 + k * len(psi) + j, total, f"{src}: psi {ang:.1f} deg")
+                res.append(res_of(displace(sub, ax, np.radians(ang), fv, ra, "rim", ff, p=p)))
+        out.append(AxisCandidate(src, ax, psi[:len(res)], np.asarray(res, float), int(fv.sum())))
+    return out, r180
+
+
 def add_concavity(convex_mesh: trimesh.Trimesh, open_egi, data, brdf, *, psi_deg=None, eps_rad: float = 0.5,
                   linear: int = 3, loop: int = 0, render_kw: dict | None = None, task: Task | None = None,
                   render=None, refine: int = 2, min_gain: float = 0.05, mode: str = "rim",
-                  boundary: str = "edge", axis_refine: str = "free_mean") -> ConcavityResult:
+                  boundary: str = "edge", axis_refine: str = "free_mean", initial_egi=None,
+                  axis_select: str = "auto", axis_noise_factor: float = 3.0, axis_faces: int = 4,
+                  axis_linear: int = 1, axis_stride: int = 3, axis_render_kw: dict | None = None,
+                  axis_depths=AXIS_DEPTHS) -> ConcavityResult:
     """Alg. 2: search ψ from 180° down for the concavity along the closure error of ``open_egi``.
 
     ``psi_deg``: the angles (default 180, 170, ..., 30: 16 values; 2.128 measures ψ from the
@@ -204,6 +352,12 @@ def add_concavity(convex_mesh: trimesh.Trimesh, open_egi, data, brdf, *, psi_deg
     night ê is 3.8° off for the collapsed cube, the free faces' mean 0.07°, and the search with
     ê's own tilt keeps ψ = 180 while the true axis finds ψ = 90: tests/bench section E), or
     "closure" (ê as 2.125);
+    ``axis_select``: "auto" (default) runs the axis stage (module docstring) when |e| <
+    ``axis_noise_factor`` × :func:`closure_noise` of ``open_egi`` and ``initial_egi`` (the
+    fit on the initial candidates; without it the noise is unknown and the stage runs),
+    "candidates" always, "closure" never; ``axis_faces``: how many of the guess's largest flat
+    faces are candidates; ``axis_linear``, ``axis_stride``, ``axis_render_kw``, ``axis_depths``:
+    the stage's subdivisions, observation stride, render setting and depths (d/p);
     ``render(mesh) -> Î`` replaces the shadowed engine (tests)."""
     import time
 
@@ -215,22 +369,53 @@ def add_concavity(convex_mesh: trimesh.Trimesh, open_egi, data, brdf, *, psi_deg
     if mode == "rim":          # 180 = the convex guess itself; 179.999 = the free region flattened
         psi = np.concatenate([[180.0, 179.999], psi[psi < 179.999]])
     psi = np.sort(psi)[::-1]
-    axis, rel = closure_axis(open_egi)
-    sub = subdivide(convex_mesh, linear, loop)
-    free_face, free_v, root_adj = classify(sub, axis, eps_rad)
-    e_axis = axis
     if axis_refine not in ("free_mean", "closure"):
         raise ValueError(f"axis_refine {axis_refine!r}: expected 'free_mean' or 'closure'")
-    if axis_refine == "free_mean" and free_face.any():
-        mean_n = (sub.face_normals[free_face] * sub.area_faces[free_face, None]).sum(axis=0)
-        if np.linalg.norm(mean_n) > 0:
-            axis = mean_n / np.linalg.norm(mean_n)
-            free_face, free_v, root_adj = classify(sub, axis, eps_rad)
+    if axis_select not in ("auto", "candidates", "closure"):
+        raise ValueError(f"axis_select {axis_select!r}: expected 'auto', 'candidates' or 'closure'")
     if boundary not in ("edge", "vertex"):
         raise ValueError(f"boundary {boundary!r}: expected 'edge' or 'vertex'")
+    axis, rel = closure_axis(open_egi)
+    e_axis = axis
+    noise = closure_noise(open_egi, initial_egi)
+    source = "closure e"
+    sub = subdivide(convex_mesh, linear, loop)
+    if axis_refine == "free_mean":
+        fm = _free_mean(sub, axis, eps_rad)
+        if fm is not None:
+            axis, source = fm, "closure e, free-face mean"
+    cands, r180_axis, reason = [], None, ""
+    if axis_select == "candidates" or (axis_select == "auto" and (noise is None or rel < axis_noise_factor * noise)):
+        why = ("the closure noise is unknown" if noise is None and axis_select == "auto" else
+               "asked" if axis_select == "candidates" else
+               f"|e|/Σa {rel:.4f} < {axis_noise_factor:g} × closure noise {noise:.4f}")
+        ta = time.perf_counter()
+        cands, r180_axis = _score_axes(convex_mesh, axis_candidates(convex_mesh, axis, eps_rad, axis_faces,
+                                                                     default_source=source),
+                                       data, brdf, render, eps_rad=eps_rad, linear=axis_linear, stride=axis_stride,
+                                       render_kw=axis_render_kw, depths=axis_depths, task=task)
+        t0 += time.perf_counter() - ta                   # the stage's time apart from subdivide_classify
+        axis_time = time.perf_counter() - ta
+        ranked = sorted(cands, key=lambda c: c.best[1])
+        if ranked and ranked[0].best[1] <= (1.0 - min_gain) * r180_axis:
+            win = ranked[0]
+            axis, source = win.axis, win.source
+            nxt = (f"; next {ranked[1].source} {ranked[1].best[1]:.3%} at ψ {ranked[1].best[0]:.1f}"
+                   if len(ranked) > 1 else "")
+            reason = (f"axis stage ({why}): {win.source} scored {win.best[1]:.3%} at ψ {win.best[0]:.1f} against "
+                      f"{r180_axis:.3%} for the convex guess, the lowest of {len(cands)} candidates{nxt}")
+        else:
+            best_txt = (f"best {ranked[0].source} {ranked[0].best[1]:.3%}" if ranked else "no candidate")
+            reason = (f"axis stage ({why}): no candidate beat the convex guess ({r180_axis:.3%}) by "
+                      f"{min_gain:.0%} ({best_txt}): the default axis ({source}) is kept")
+    else:
+        axis_time = 0.0
+        if axis_select == "auto":
+            reason = f"|e|/Σa {rel:.4f} >= {axis_noise_factor:g} × closure noise {noise:.4f}: the closure axis"
+    free_face, free_v, root_adj = classify(sub, axis, eps_rad)
     ff = free_face if boundary == "edge" else None
     p_free = p_distance(sub, axis, free_v, root_adj, mode, ff)
-    timings = {"subdivide_classify": time.perf_counter() - t0}
+    timings = {"subdivide_classify": time.perf_counter() - t0, "axis_stage": axis_time}
     kw = dict(CHEAP_RENDER, **(render_kw or {}))
     rend = render or (lambda m: _render(m, data, brdf, kw))
     angles, res, meshes = [], [], []
@@ -271,4 +456,5 @@ def add_concavity(convex_mesh: trimesh.Trimesh, open_egi, data, brdf, *, psi_deg
     if res[best] > (1.0 - min_gain) * res[0]:
         best = 0                                    # not a significant gain: keep the convex guess
     return ConcavityResult(axis, rel, angles, res, float(angles[best]), float(res[best]), meshes[best],
-                           int(free_v.sum()), int(len(sub.faces)), timings, e_axis)
+                           int(free_v.sum()), int(len(sub.faces)), timings, e_axis, source, noise, cands,
+                           r180_axis, reason)

@@ -388,11 +388,15 @@ def _finish(result: InversionResult, data, brdf, cfg: InversionConfig, task: Tas
         from lcsim_core.inversion.concavity import add_concavity
         t = time.perf_counter()
         open_egi = e1 if e1 is not None else e0
+        # the initial fit's closure error against the open one's: the closure noise (concavity.closure_noise)
+        initial_egi = e0 if e1 is not None else None
         if result.observability.get("closure") == "nnls":
             # closure rows closed the fit: the closure-error vector needs the OPEN fit (2.7.2.1)
             open_egi = fit_egi(design_matrix(open_egi.normals, data, brdf), data.ihat, open_egi.normals,
                                weights=data.weights)
-        conc = add_concavity(mesh, open_egi, data, brdf, task=task, **cfg.concavity_kw)
+            initial_egi = None
+        kw = dict({"initial_egi": initial_egi}, **cfg.concavity_kw)
+        conc = add_concavity(mesh, open_egi, data, brdf, task=task, **kw)
         timings["concavity"] = time.perf_counter() - t
         result.concavity = conc
         # both sides of the comparison come from the same (cheap) shadowed render: psi = 180 is the
