@@ -23,13 +23,15 @@ candidate sets (the initial 2,000 Fibonacci normals and the cones around their n
 give two closure errors, and |e_initial − e_open| is an estimate of the part of e that the candidate
 set, not the data, decides (conservative: the coarser initial fit dominates it). When |e| is below
 ``axis_noise_factor`` (3) times that, a small set of candidate axes is scored by the re-render
-residual: the default axis (ê's free-face refinement, or ê), and the outward normals of the convex guess's
-largest flat faces (a pit under a big face of the object shows in the hull as a big flat face:
-the collapsed icosahedron's pentagon). Each candidate gets a coarse depth search (pit depth / p of
-2.128 = 1/32 ... 1, i.e. ψ 176.4 ... 90) on a once-subdivided guess, every third observation and
-the cheap render; the lowest residual wins if it beats the convex guess by ``min_gain``, and the
-full line search then runs on that axis. :class:`ConcavityResult` lists every candidate, its
-residuals and why the chosen one won.
+residual: the default axis (ê's free-face refinement, or ê), and the outward normals of the convex
+guess's largest flat faces (a pit under a big face of the object shows in the hull as a big flat
+face: the collapsed icosahedron's pentagon), each refined like the default to the mean normal of
+the free faces it selects (the EGI splits a cap into several flat faces; 2° of tilt spoil a 3°
+pit). Each candidate gets a coarse depth search (pit depth / p of 2.128 = 1/32 ... 1, i.e.
+ψ 176.4 ... 90) on a once-subdivided guess, every second observation (every third loses the few
+points that carry the pit's residual) and the cheap render; the lowest residual wins if it beats
+the convex guess by ``min_gain``, and the full line search then runs on that axis (no further
+refinement). :class:`ConcavityResult` lists every candidate, its residuals and why one won.
 
 What it cannot do (tests/bench section E): 2.128 digs towards the whole boundary of the free
 region, so a trough between walls (the collapsed house) becomes a hipped pit and is rejected; a
@@ -109,16 +111,25 @@ def _flat_faces(mesh):
 
 
 def axis_candidates(convex_mesh: trimesh.Trimesh, default_axis, eps_rad: float = 0.5, n_faces: int = 4,
-                    min_sep_deg: float = 3.0, default_source: str = "closure e, free-face mean"
-                    ) -> list[tuple[str, np.ndarray]]:
+                    min_sep_deg: float = 3.0, default_source: str = "closure e, free-face mean",
+                    refine: bool = True) -> list[tuple[str, np.ndarray]]:
     """(source, unit axis) candidates for the concavity axis: the default axis (the closure error ê of
     2.125 or its free-face refinement) and the outward normals of the ``n_faces`` largest flat faces
-    of the convex guess; a candidate within ``min_sep_deg`` of an earlier one is dropped."""
+    of the convex guess, each (``refine``) replaced by the mean normal of the free faces it selects
+    (2.126); a candidate within ``min_sep_deg`` of an earlier one is dropped."""
     out = [(default_source, np.asarray(default_axis, float))]
     nrm, ar = _flat_faces(convex_mesh)
     total = float(ar.sum()) or 1.0
     for k in range(min(int(n_faces), len(ar))):
-        out.append((f"face {k + 1} ({ar[k] / total:.1%} of the area)", nrm[k] / np.linalg.norm(nrm[k])))
+        n = nrm[k] / np.linalg.norm(nrm[k])
+        src = f"face {k + 1} ({ar[k] / total:.1%} of the area)"
+        if refine:
+            # as the default axis: the free region's mean normal (a pit's cap split into several flat
+            # faces by the EGI tilts each face's own normal; 2 deg of tilt spoil a 3 deg pit)
+            fm = _free_mean(convex_mesh, n, eps_rad)
+            if fm is not None:
+                n, src = fm, src + ", free-face mean"
+        out.append((src, n))
     keep: list[tuple[str, np.ndarray]] = []
     cos_sep = np.cos(np.radians(min_sep_deg))
     for src, a in out:
@@ -335,7 +346,7 @@ def add_concavity(convex_mesh: trimesh.Trimesh, open_egi, data, brdf, *, psi_deg
                   render=None, refine: int = 2, min_gain: float = 0.05, mode: str = "rim",
                   boundary: str = "edge", axis_refine: str = "free_mean", initial_egi=None,
                   axis_select: str = "auto", axis_noise_factor: float = 3.0, axis_faces: int = 4,
-                  axis_linear: int = 1, axis_stride: int = 3, axis_render_kw: dict | None = None,
+                  axis_linear: int = 1, axis_stride: int = 2, axis_render_kw: dict | None = None,
                   axis_depths=AXIS_DEPTHS) -> ConcavityResult:
     """Alg. 2: search ψ from 180° down for the concavity along the closure error of ``open_egi``.
 
