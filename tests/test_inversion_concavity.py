@@ -144,3 +144,49 @@ def test_axis_refinement_snaps_a_tilted_closure_axis_to_the_free_region():
     assert np.degrees(np.arccos(ref.axis @ [0, 0, 1.0])) < 0.1
     assert np.isclose(np.degrees(np.arccos(raw.axis @ [0, 0, 1.0])), 4.0)
     assert np.allclose(ref.egi_axis, e)
+
+
+def _centroid_render(mesh):
+    """A stub 'light curve' that sees where the volume is: centroid (offset to stay positive) and volume."""
+    return np.concatenate([mesh.center_mass + 10.0, [mesh.volume]])
+
+
+def test_axis_stage_picks_the_face_over_the_pit_when_the_closure_error_is_noise():
+    """A flat box guess (largest faces +-z) whose truth has a pit under +z, with a closure error pointing
+    along +x: when |e| is within the closure noise (initial vs open EGI) the stage scores the default
+    axis and the largest faces by the (stub) residual and the +z face wins at the truth's depth; when
+    |e| stands out of the noise the closure axis is used untried. The stub 'render' (centroid, volume)
+    tells a pit under +z from one under -z or +x, so only the selection logic is tested here."""
+    from types import SimpleNamespace
+
+    from lcsim_core.inversion.egi import EGI
+    guess = trimesh.creation.box(extents=(2.0, 2.0, 1.0))
+    sub = C.subdivide(guess, 1)
+    z = np.array([0.0, 0.0, 1.0])
+    ff, fv, ra = C.classify(sub, z, 0.5)
+    truth = C.displace(sub, z, 2 * np.arctan(2.0), fv, ra, "rim", ff)        # depth / p = 1/2: psi 126.87
+    data = SimpleNamespace(ihat=_centroid_render(truth))
+    e = np.array([1.0, 0.0, 0.0])
+    open_egi = EGI([-e], [0.01])                                           # |e| / sum a = 1
+    noisy_initial = EGI([e], [0.01])                                        # |e_initial - e_open| = 2 |e|
+    kw = dict(psi_deg=[180, 150, np.degrees(2 * np.arctan(2.0)), 90], refine=0, linear=1,
+              render=_centroid_render, axis_linear=1)
+    r = C.add_concavity(guess, open_egi, data, None, initial_egi=noisy_initial, **kw)
+    assert np.isclose(r.closure_noise, 2.0) and np.isclose(r.closure_rel, 1.0)
+    srcs = [c.source for c in r.axis_candidates]
+    assert len(srcs) == 5 and srcs[0].startswith("closure e")               # default + 4 area clusters
+    assert np.degrees(np.arccos(r.axis @ z)) < 1e-6, r.summary()
+    assert r.axis_source.startswith("area cluster") and r.axis_source in r.axis_reason
+    win = [c for c in r.axis_candidates if c.source == r.axis_source][0]
+    assert np.isclose(win.best[0], np.degrees(2 * np.arctan(2.0))) and win.best[1] < 1e-9
+    others = [c.best[1] for c in r.axis_candidates if c is not win]
+    assert min(others) > 1e-4                                               # -z and +x pits are told apart
+    assert np.isclose(r.best_psi_deg, np.degrees(2 * np.arctan(2.0))) and r.best_residual < 1e-9
+    rep = r.report()
+    assert len(rep["axis_candidates"]) == 5 and all(len(c["residual_rms_rel"]) == 6 for c in rep["axis_candidates"])
+    assert rep["axis_source"] == r.axis_source and "lowest of 5 candidates" in rep["axis_reason"]
+    # the closure error well above its noise: no stage, the closure axis as before
+    quiet = C.add_concavity(guess, open_egi, data, None, initial_egi=open_egi, **kw)
+    assert quiet.axis_candidates == [] and np.allclose(quiet.axis, e) and "closure axis" in quiet.axis_reason
+    never = C.add_concavity(guess, open_egi, data, None, initial_egi=noisy_initial, axis_select="closure", **kw)
+    assert never.axis_candidates == [] and np.allclose(never.axis, e)

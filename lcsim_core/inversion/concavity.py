@@ -23,11 +23,12 @@ candidate sets (the initial 2,000 Fibonacci normals and the cones around their n
 give two closure errors, and |e_initial − e_open| is an estimate of the part of e that the candidate
 set, not the data, decides (conservative: the coarser initial fit dominates it). When |e| is below
 ``axis_noise_factor`` (3) times that, a small set of candidate axes is scored by the re-render
-residual: the default axis (ê's free-face refinement, or ê), and the outward normals of the convex
-guess's largest flat faces (a pit under a big face of the object shows in the hull as a big flat
-face: the collapsed icosahedron's pentagon), each refined like the default to the mean normal of
-the free faces it selects (the EGI splits a cap into several flat faces; 2° of tilt spoil a 3°
-pit). Each candidate gets a coarse depth search (pit depth / p of 2.128 = 1/32 ... 1, i.e.
+residual: the default axis (ê's free-face refinement, or ê), and the directions where the convex
+guess concentrates most area (each flat face ranked by the area within 30° of its normal): a pit
+is replaced in the hull by a big flat face (the collapsed icosahedron's pentagon) or by a low cap
+of a few faces (steeper walls), each refined like the default to the mean normal of the free
+faces it selects (the EGI splits a cap into several flat faces; 2° of tilt spoil a 3° pit).
+Each candidate gets a coarse depth search (pit depth / p of 2.128 = 1/32 ... 1, i.e.
 ψ 176.4 ... 90) on a once-subdivided guess, every second observation (every third loses the few
 points that carry the pit's residual) and the cheap render; the lowest residual wins if it beats
 the convex guess by ``min_gain``, and the full line search then runs on that axis (no further
@@ -112,29 +113,30 @@ def _flat_faces(mesh):
 
 def axis_candidates(convex_mesh: trimesh.Trimesh, default_axis, eps_rad: float = 0.5, n_faces: int = 4,
                     min_sep_deg: float = 3.0, default_source: str = "closure e, free-face mean",
-                    refine: bool = True) -> list[tuple[str, np.ndarray]]:
+                    cluster_deg: float = 30.0) -> list[tuple[str, np.ndarray]]:
     """(source, unit axis) candidates for the concavity axis: the default axis (the closure error ê of
-    2.125 or its free-face refinement) and the outward normals of the ``n_faces`` largest flat faces
-    of the convex guess, each (``refine``) replaced by the mean normal of the free faces it selects
-    (2.126); a candidate within ``min_sep_deg`` of an earlier one is dropped."""
-    out = [(default_source, np.asarray(default_axis, float))]
+    2.125 or its free-face refinement), then the ``n_faces`` directions where the convex guess
+    concentrates most area: each flat face ranked by the area of the flat faces within
+    ``cluster_deg`` of its normal (a pit is replaced in the hull by one big flat face, or by a low
+    cap of a few faces when its walls are steeper: the collapsed icosahedron at 40 % / 30 %), its
+    axis the mean normal of the free faces it selects (2.126; the EGI splits a cap into several
+    faces, and 2° of tilt spoil a 3° pit). A candidate within ``min_sep_deg`` of an earlier one
+    is dropped."""
+    keep: list[tuple[str, np.ndarray]] = [(default_source, np.asarray(default_axis, float))]
     nrm, ar = _flat_faces(convex_mesh)
     total = float(ar.sum()) or 1.0
-    for k in range(min(int(n_faces), len(ar))):
-        n = nrm[k] / np.linalg.norm(nrm[k])
-        src = f"face {k + 1} ({ar[k] / total:.1%} of the area)"
-        if refine:
-            # as the default axis: the free region's mean normal (a pit's cap split into several flat
-            # faces by the EGI tilts each face's own normal; 2 deg of tilt spoil a 3 deg pit)
-            fm = _free_mean(convex_mesh, n, eps_rad)
-            if fm is not None:
-                n, src = fm, src + ", free-face mean"
-        out.append((src, n))
-    keep: list[tuple[str, np.ndarray]] = []
+    near = (nrm @ nrm.T) > np.cos(np.radians(cluster_deg))
+    cl = near.astype(float) @ ar
     cos_sep = np.cos(np.radians(min_sep_deg))
-    for src, a in out:
-        if all(a @ b < cos_sep for _, b in keep):
-            keep.append((src, np.asarray(a, float)))
+    for k in np.argsort(-cl, kind="stable"):
+        if len(keep) > int(n_faces):
+            break
+        n = nrm[k] / np.linalg.norm(nrm[k])
+        fm = _free_mean(convex_mesh, n, eps_rad)
+        n = n if fm is None else fm
+        if all(n @ b < cos_sep for _, b in keep):
+            keep.append((f"area cluster {len(keep)} ({cl[k] / total:.1%} of the area within {cluster_deg:g} deg, "
+                         f"{int(near[k].sum())} faces)", n))
     return keep
 
 
