@@ -190,3 +190,23 @@ def test_axis_stage_picks_the_face_over_the_pit_when_the_closure_error_is_noise(
     assert quiet.axis_candidates == [] and np.allclose(quiet.axis, e) and "closure axis" in quiet.axis_reason
     never = C.add_concavity(guess, open_egi, data, None, initial_egi=noisy_initial, axis_select="closure", **kw)
     assert never.axis_candidates == [] and np.allclose(never.axis, e)
+
+
+@needs_gl
+def test_collapsed_icosahedron_axis_comes_from_the_axis_stage():
+    """The collapsed icosahedron (a 3 deg pit): its closure error is at the EGI's own closure noise and
+    points far from the collapse direction; the axis stage finds the pentagon the hull puts over the
+    pit, and the shallow valley beats the convex guess (IoU up)."""
+    truth = load_model("collapsed_icosahedron").with_materials([THESIS])
+    true_axis = np.array([0.0, 0.526, 0.851]) / np.linalg.norm([0.0, 0.526, 0.851])
+    brdf = THESIS_BRDF()
+    data = light_curve(truth, brdf, n=540, step_s=20.0, engine="shadowed")
+    r = invert(data, brdf, truth=truth.mesh, concavity=True, observability_rank=False, n_candidates=1000,
+               resample_budget=1000, concavity_kw=dict(psi_deg=[180, 176, 172, 168], refine=0, linear=2))
+    c = r.concavity
+    assert c.closure_rel < 3 * c.closure_noise                          # the stage ran, and why
+    assert np.degrees(np.arccos(c.egi_axis @ true_axis)) > 30.0         # the closure axis alone is wrong
+    assert np.degrees(np.arccos(c.axis @ true_axis)) < 10.0, c.summary()
+    assert c.axis_source.startswith("area cluster") and len(c.axis_candidates) >= 3
+    assert 168.0 <= c.best_psi_deg < 180.0, c.summary()
+    assert r.iou > metrics.iou(r.convex_mesh, truth.mesh) + 0.005, c.summary()

@@ -306,6 +306,11 @@ def _concave_data(geo_name, geo, name, model):
         asm = box_wing(grid=1, tracking="fixed")
         ihat = normalized_irradiance(asm, L, O).Ihat
         return prepare(L, O, ihat=ihat * f_sun, f_sun=f_sun, observable=keep), asm.merged.mesh
+    if not isinstance(model, str):                      # a mesh (the held-out collapsed icosahedra)
+        from lcsim_core.shape import Shape
+        s = Shape(model, [THESIS], name=name)
+        ihat = normalized_irradiance(s, L, O, engine="shadowed").Ihat
+        return prepare(L, O, ihat=ihat * f_sun, f_sun=f_sun, observable=keep), s.mesh
     s = load_model(model).with_materials([THESIS])
     ihat = normalized_irradiance(s, L, O, engine="shadowed").Ihat
     return prepare(L, O, ihat=ihat * f_sun, f_sun=f_sun, observable=keep), s.mesh
@@ -333,6 +338,57 @@ def _section_outline(ax, mesh, normal, origin, **kw):
         first = False
 
 
+def _candidate_rows(name, gname, c, true_axis):
+    rows = []
+    ta = None if true_axis is None else np.asarray(true_axis, float) / np.linalg.norm(true_axis)
+    for a in c.axis_candidates:
+        psi, res = a.best
+        err = "-" if ta is None else f"{np.degrees(np.arccos(np.clip(a.axis @ ta, -1, 1))):.1f}"
+        gain = 1.0 - res / c.axis_residual_180 if np.isfinite(res) else float("nan")
+        rows.append([name, gname, a.source, err, a.n_free_vertices, f"{psi:.1f}",
+                     f"{c.axis_residual_180:.2%} -> {res:.2%}", f"{gain:+.1%}", "yes" if a.source == c.axis_source else ""])
+    return rows
+
+
+HELD_OUT_Q0 = (0.2, -0.4, 0.1, 0.9)
+
+
+def _held_out_icosahedra(brdf):
+    """The pipeline's concavity search on collapsed icosahedra that the axis stage was not tuned on."""
+    import trimesh
+
+    from lcsim_core.models import _collapsed_icosahedron
+    q = np.asarray(HELD_OUT_Q0, float)
+    geos = {"Table 2.6": geometry(), "q0 b": geometry(q0=tuple(q / np.linalg.norm(q)))}
+    ico = trimesh.creation.icosahedron().vertices
+    rows = []
+    for vert, frac, gname in ((2, 0.4, "Table 2.6"), (7, 0.4, "q0 b"), (5, 0.4, "q0 b"), (5, 0.3, "Table 2.6")):
+        g = geos[gname]
+        mesh = _collapsed_icosahedron(vertex=vert, fraction=frac)
+        d, tm = _concave_data("Table 2.6", g, f"ico_v{vert}", mesh)
+        ta = ico[vert] / np.linalg.norm(ico[vert])
+        r = invert(d, brdf, concavity=True, observability_rank=False)
+        c = r.concavity
+        err = np.degrees(np.arccos(np.clip(c.axis @ ta, -1, 1)))
+        res_truth = metrics.residual_rms(C._render(tm, d, brdf, C.CHEAP_RENDER), d.ihat)
+        if c.axis_candidates:
+            b = min(c.axis_candidates, key=lambda a: a.best[1])
+            bt = (f"{b.source.split(' (')[0]}, {np.degrees(np.arccos(np.clip(b.axis @ ta, -1, 1))):.1f} deg off, "
+                  f"gain {1 - b.best[1] / c.axis_residual_180:+.1%}")
+            tc = [a for a in c.axis_candidates if np.degrees(np.arccos(np.clip(a.axis @ ta, -1, 1))) < 10]
+            if tc and tc[0] is not b:
+                bt += (f"; true-axis candidate {tc[0].source.split(' (')[0]} gain "
+                       f"{1 - tc[0].best[1] / c.axis_residual_180:+.1%}")
+        else:
+            bt = "stage not run"
+        noise = "-" if c.closure_noise is None else f"{c.closure_noise:.4f}"
+        rows.append([f"vertex {vert} to {frac:.0%}, {gname}", f"{err:.1f}", c.axis_source, f"{c.closure_rel:.4f}", noise,
+                     f"{c.best_psi_deg:.1f}", f"{c.residual[0]:.2%} -> {c.best_residual:.2%}", f"{res_truth:.2%}",
+                     f"{_iou(r.convex_mesh, tm)} -> {_iou(r.mesh, tm)}", f"{c.timings['axis_stage']:.1f}",
+                     f"{c.timings['search']:.0f}", bt])
+    return rows
+
+
 def section_e(geo, quick):
     import matplotlib
     matplotlib.use("Agg")
@@ -345,9 +401,10 @@ def section_e(geo, quick):
         "179.999 (free region flattened), 170 ... 30 in 10 deg steps, 2 bisection refinements around the best; "
         "p of 2.128 to the free region's boundary edges; 'rim' displacement; cheap render 32 px, no MSAA; "
         "a psi < 180 is kept only if it lowers the residual by >= 5 %)")
-    say("Each row: the closure-error axis of the open resampled EGI against the known collapse direction; "
-        "|e|/sum a against the same quantity for the convex sibling (cube / icosahedron on the same geometry: the "
-        "EGI's own closure noise); the residual (RMS of I^ residual / mean I^, the inversion's points, same cheap "
+    say("Each row: the concavity axis used (the closure-error axis of the open resampled EGI refined to its free "
+        "faces, or the axis stage's winner) against the known collapse direction; |e|/sum a against the closure noise "
+        "|e_initial - e_open|/sum a the search uses (the axis stage runs when |e| < 3 x noise) and against |e|/sum a "
+        "of the convex sibling (cube / icosahedron on the same geometry); the residual (RMS of I^ residual / mean I^, the inversion's points, same cheap "
         "render) of the convex guess (psi 180), of the search's best, and of the TRUE mesh (the floor the engine "
         "allows); IoU of the convex guess and of the result against the truth. 'oracle': the same search given "
         "the TRUE axis (not a result; it separates the axis from the displacement).")
@@ -355,8 +412,8 @@ def section_e(geo, quick):
     cheap = C.CHEAP_RENDER
     cases = CONCAVE_CASES[:1] if quick else CONCAVE_CASES
     geos = ["Table 2.6"] if quick else ["Table 2.6", "tumble"]
-    rows, oracle_rows, rank_rows, curves, shapes = [], [], [], {}, {}
-    variant_rows = []
+    rows, oracle_rows, rank_rows, curves, shapes, cand_rows = [], [], [], {}, {}, []
+    variant_rows, speed_rows = [], []
     floor = {}
     for gname in geos:
         for sib in ("cube", "icosahedron"):
@@ -375,16 +432,19 @@ def section_e(geo, quick):
                       if axis is not None else "-")
             sib = "icosahedron" if "icosahedron" in name else "cube"
             res_truth = metrics.residual_rms(C._render(truth_mesh, d, brdf, cheap), d.ihat) if model else float("nan")
-            rows.append([name, gname, ax_err, f"{c.closure_rel:.4f}", f"{floor[(gname, sib)]:.4f} ({sib})",
+            noise = "-" if c.closure_noise is None else f"{c.closure_noise:.4f}"
+            rows.append([name, gname, ax_err, c.axis_source, f"{c.closure_rel:.4f}", noise,
+                         f"{floor[(gname, sib)]:.4f} ({sib})",
                          f"{c.best_psi_deg:.1f}", f"{c.residual[0]:.2%} -> {c.best_residual:.2%}",
                          f"{res_truth:.2%}" if model else "-",
                          f"{_iou(r.convex_mesh, truth_mesh)} -> {_iou(r.mesh, truth_mesh)}", c.n_faces,
-                         f"{c.timings['search']:.0f}"])
+                         f"{c.timings['axis_stage']:.1f}", f"{c.timings['search']:.0f}"])
+            cand_rows.extend(_candidate_rows(name, gname, c, axis))
             curves[(name, gname)] = (c.psi_deg, c.residual)
             shapes[(name, gname)] = (truth_mesh, r.convex_mesh, r.mesh, sec_n)
             if axis is not None:
                 ta = np.asarray(axis, float) / np.linalg.norm(axis)
-                oc = C.add_concavity(r.convex_mesh, EGI([-ta], [1.0]), d, brdf)
+                oc = C.add_concavity(r.convex_mesh, EGI([-ta], [1.0]), d, brdf, axis_select="closure")
                 oracle_rows.append([name, gname, f"{oc.best_psi_deg:.1f}",
                                     f"{oc.residual[0]:.2%} -> {oc.best_residual:.2%}",
                                     _iou(oc.best_mesh, truth_mesh)])
@@ -432,12 +492,43 @@ def section_e(geo, quick):
                 # the 8-psi speed target (a ~5k-face mesh: the collapsed cube's guess with 3 subdivisions is
                 # smaller, so the icosahedron's is timed below too)
                 t8 = C.add_concavity(r.convex_mesh, r.egi_resampled, d, brdf, psi_deg=list(np.arange(180.0, 39.0, -20.0)),
-                                     refine=0)
+                                     refine=0, initial_egi=r.egi_initial)
                 say(f"8-psi search (180, 160, ..., 40, no refinement), collapsed cube guess on Table 2.6: "
-                    f"{t8.n_faces} faces, {t8.timings['search']:.1f} s, best psi {t8.best_psi_deg:.0f}.")
-    table(["truth", "geometry", "axis error deg", "|e|/sum a", "noise floor |e|/sum a", "best psi",
-           "residual psi=180 -> best", "residual of the TRUE mesh", "IoU convex -> final", "faces searched",
-           "search s"], rows)
+                    f"{t8.n_faces} faces, {t8.timings['search']:.1f} s, best psi {t8.best_psi_deg:.0f}; axis stage "
+                    f"{t8.timings['axis_stage']:.1f} s ({t8.axis_reason}).")
+            if name == "collapsed_icosahedron" and gname == "Table 2.6":
+                # the 8-psi target on the ~5k-face guess, with the axis stage as the pipeline runs it, and on
+                # the closure axis alone (the old path: more free vertices, so more triangles per render)
+                for label, kw in (("axis stage (pipeline default)", {}), ("closure axis only", {"axis_select": "closure"})):
+                    t0 = time.perf_counter()
+                    t8 = C.add_concavity(r.convex_mesh, r.egi_resampled, d, brdf,
+                                         psi_deg=list(np.arange(180.0, 39.0, -20.0)), refine=0,
+                                         initial_egi=r.egi_initial, **kw)
+                    speed_rows.append([label, t8.n_faces, t8.n_free_vertices, len(t8.psi_deg),
+                                       f"{t8.timings['axis_stage']:.1f}", f"{t8.timings['search']:.1f}",
+                                       f"{time.perf_counter() - t0:.1f}", f"{t8.best_psi_deg:.1f}", t8.axis_source])
+    table(["truth", "geometry", "axis error deg", "axis from", "|e|/sum a", "closure noise", "convex sibling |e|/sum a",
+           "best psi", "residual psi=180 -> best", "residual of the TRUE mesh", "IoU convex -> final", "faces searched",
+           "axis stage s", "search s"], rows)
+    if cand_rows:
+        say("Axis stage candidates (where it ran): coarse depth search d/p = 1/32 ... 1 (psi 176.4 ... 90) on the guess "
+            "subdivided once, every 2nd observation, 32 px no MSAA; gain = 1 - best / convex guess on the same data "
+            "(>= 5 % to win).")
+        table(["truth", "geometry", "candidate", "axis error deg", "free vertices", "best coarse psi",
+               "coarse residual (guess -> best)", "gain", "chosen"], cand_rows)
+    if not quick:
+        held = _held_out_icosahedra(brdf)
+        say("Held-out collapsed icosahedra (not tuned on: other vertices, another rotation state q0 = "
+            "[0.2, -0.4, 0.1, 0.9]/|.| with the Table 2.6 omega0 and night, a deeper 30 % collapse); the pipeline "
+            "default (invert(..., concavity=True)):")
+        table(["case", "axis error deg", "axis from", "|e|/sum a", "closure noise", "best psi",
+               "residual psi=180 -> best", "residual of the TRUE mesh", "IoU convex -> final", "axis stage s",
+               "search s", "axis stage's best candidate"], held)
+    if speed_rows:
+        say("8-psi search (180, 160, ..., 40, no refinement) on the collapsed icosahedron's guess, Table 2.6 "
+            f"(load average {os.getloadavg()[0]:.1f}):")
+        table(["axis", "faces", "free vertices", "psi", "axis stage s", "search s", "wall s", "best psi", "axis from"],
+              speed_rows)
     table(["truth (oracle: TRUE axis given)", "geometry", "best psi", "residual psi=180 -> best", "IoU final"],
           oracle_rows)
     if rank_rows:
@@ -704,11 +795,16 @@ def worker(kind: str, arg: str) -> dict:
         d = noiseless(geo, s, engine="shadowed")
         r = invert(d, THESIS_BRDF(), closure="mean", observability_rank=False)     # the convex guess (untimed)
         psi = list(np.arange(180.0, 39.0, -20.0))
+        import inspect
+        # as the pipeline calls it (the initial EGI gives the closure noise); a baseline without the axis
+        # stage does not take it
+        kw = {"initial_egi": r.egi_initial} if "initial_egi" in inspect.signature(C.add_concavity).parameters else {}
         t = _clock()
-        c = C.add_concavity(r.convex_mesh, r.egi_resampled, d, THESIS_BRDF(), psi_deg=psi, refine=0)
+        c = C.add_concavity(r.convex_mesh, r.egi_resampled, d, THESIS_BRDF(), psi_deg=psi, refine=0, **kw)
         out["wall"], out["cpu"] = _since(t)
         out.update(faces=c.n_faces, n_psi=len(c.psi_deg), steps=len(c.psi_deg) * len(d),
-                   residual=[float(x) for x in c.residual], best_psi=c.best_psi_deg)
+                   residual=[float(x) for x in c.residual], best_psi=c.best_psi_deg,
+                   axis_stage_s=float(c.timings.get("axis_stage", 0.0)), search_s=float(c.timings["search"]))
     elif kind == "nights":
         nights = int(arg)
         cyl = load_model("cylinder").with_materials([THESIS])
