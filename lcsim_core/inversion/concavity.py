@@ -300,6 +300,14 @@ class ConcavityResult:
                f"ψ=180°: {self.residual[0]:.3%}), {self.n_free_vertices} free vertices of {self.n_faces} faces")
         if self.axis_reason:
             out += f"; axis: {self.axis_reason}"
+        if self.axis_candidates:
+            tried = []
+            for c in self.axis_candidates:
+                psi, res = c.best
+                mark = " chosen" if c.source == self.axis_source else ""
+                tried.append(f"{c.source.split(' (')[0]} [{', '.join(f'{x:.3f}' for x in c.axis)}] {res:.2%} "
+                             f"at ψ {psi:.1f}{mark}")
+            out += f"; tried (coarse residual, convex guess {self.axis_residual_180:.2%}): " + "; ".join(tried)
         return out
 
 
@@ -368,8 +376,8 @@ def add_concavity(convex_mesh: trimesh.Trimesh, open_egi, data, brdf, *, psi_deg
     ``axis_select``: "auto" (default) runs the axis stage (module docstring) when |e| <
     ``axis_noise_factor`` × :func:`closure_noise` of ``open_egi`` and ``initial_egi`` (the
     fit on the initial candidates; without it the noise is unknown and the stage runs),
-    "candidates" always, "closure" never; ``axis_faces``: how many of the guess's largest flat
-    faces are candidates; ``axis_linear``, ``axis_stride``, ``axis_render_kw``, ``axis_depths``:
+    "candidates" always, "closure" never; ``axis_faces``: how many area clusters of the guess
+    (:func:`axis_candidates`) are candidates besides the default axis; ``axis_linear``, ``axis_stride``, ``axis_render_kw``, ``axis_depths``:
     the stage's subdivisions, observation stride, render setting and depths (d/p);
     ``render(mesh) -> Î`` replaces the shadowed engine (tests)."""
     import time
@@ -423,8 +431,8 @@ def add_concavity(convex_mesh: trimesh.Trimesh, open_egi, data, brdf, *, psi_deg
                       f"{min_gain:.0%} ({best_txt}): the default axis ({source}) is kept")
     else:
         axis_time = 0.0
-        if axis_select == "auto":
-            reason = f"|e|/Σa {rel:.4f} >= {axis_noise_factor:g} × closure noise {noise:.4f}: the closure axis"
+        reason = (f"|e|/Σa {rel:.4f} >= {axis_noise_factor:g} × closure noise {noise:.4f}: the closure axis"
+                  if axis_select == "auto" else "axis_select='closure': the closure axis")
     free_face, free_v, root_adj = classify(sub, axis, eps_rad)
     ff = free_face if boundary == "edge" else None
     p_free = p_distance(sub, axis, free_v, root_adj, mode, ff)
