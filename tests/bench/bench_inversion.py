@@ -352,6 +352,39 @@ def _candidate_rows(name, gname, c, true_axis):
 
 HELD_OUT_Q0 = (0.2, -0.4, 0.1, 0.9)
 
+AXIS_STAGE_VARIANTS = [  # (label, subdivisions, observation stride, render kw)
+    ("reference: 3 subdivisions (as the search), every point, 32 px", 3, 1, {}),
+    ("2 subdivisions, every point, 32 px", 2, 1, {}),
+    ("1 subdivision, every point, 32 px", 1, 1, {}),
+    ("1 subdivision, every 2nd point, 32 px (the stage's default)", 1, 2, {}),
+    ("1 subdivision, every 3rd point, 32 px", 1, 3, {}),
+    ("1 subdivision, every 2nd point, 16 px", 1, 2, {"resolution": 16}),
+]
+
+
+def axis_stage_settings(convex_mesh, c, d, brdf):
+    """The axis stage's candidates (from ConcavityResult ``c``) re-scored at cheaper settings against the
+    reference (the search's own subdivision, every point): time, Spearman over all (candidate, depth)
+    residuals and the guess's, the winner and its gain. Rows for a table."""
+    from scipy.stats import spearmanr
+
+    from lcsim_core.progress import Task
+    cands = [(a.source, a.axis) for a in c.axis_candidates]
+    rows, ref, ref_win = [], None, None
+    for label, lin, stride, kw in AXIS_STAGE_VARIANTS:
+        t0 = time.perf_counter()
+        out, r180 = C._score_axes(convex_mesh, cands, d, brdf, None, eps_rad=0.5, linear=lin, stride=stride,
+                                  render_kw=kw, depths=C.AXIS_DEPTHS, task=Task())
+        dt = time.perf_counter() - t0
+        flat = np.concatenate([[r180]] + [a.residual for a in out])
+        win = min(out, key=lambda a: a.best[1])
+        if ref is None:
+            ref, ref_win = flat, win.source
+        rows.append([label, f"{dt:.1f}", f"{spearmanr(flat, ref)[0]:.3f}", win.source.split(" (")[0],
+                     "same" if win.source == ref_win else "DIFFERENT", f"{1 - win.best[1] / r180:+.1%}",
+                     f"{win.best[0]:.1f}"])
+    return rows
+
 
 def _held_out_icosahedra(brdf):
     """The pipeline's concavity search on collapsed icosahedra that the axis stage was not tuned on."""
@@ -413,7 +446,7 @@ def section_e(geo, quick):
     cases = CONCAVE_CASES[:1] if quick else CONCAVE_CASES
     geos = ["Table 2.6"] if quick else ["Table 2.6", "tumble"]
     rows, oracle_rows, rank_rows, curves, shapes, cand_rows = [], [], [], {}, {}, []
-    variant_rows, speed_rows = [], []
+    variant_rows, speed_rows, axis_rows = [], [], []
     floor = {}
     for gname in geos:
         for sib in ("cube", "icosahedron"):
@@ -496,6 +529,8 @@ def section_e(geo, quick):
                 say(f"8-psi search (180, 160, ..., 40, no refinement), collapsed cube guess on Table 2.6: "
                     f"{t8.n_faces} faces, {t8.timings['search']:.1f} s, best psi {t8.best_psi_deg:.0f}; axis stage "
                     f"{t8.timings['axis_stage']:.1f} s ({t8.axis_reason}).")
+            if name == "collapsed_icosahedron" and gname == "Table 2.6" and c.axis_candidates:
+                axis_rows.extend(axis_stage_settings(r.convex_mesh, c, d, brdf))
             if name == "collapsed_icosahedron" and gname == "Table 2.6":
                 # the 8-psi target on the ~5k-face guess, with the axis stage as the pipeline runs it, and on
                 # the closure axis alone (the old path: more free vertices, so more triangles per render)
@@ -516,6 +551,11 @@ def section_e(geo, quick):
             "(>= 5 % to win).")
         table(["truth", "geometry", "candidate", "axis error deg", "free vertices", "best coarse psi",
                "coarse residual (guess -> best)", "gain", "chosen"], cand_rows)
+    if axis_rows:
+        say("The axis stage's setting (collapsed icosahedron, Table 2.6): its candidates re-scored at each setting; "
+            "Spearman over all (candidate, depth) coarse residuals and the guess's against the reference:")
+        table(["setting", "s", "Spearman vs reference", "winner", "winner vs reference", "winner's gain",
+               "winner's psi"], axis_rows)
     if not quick:
         held = _held_out_icosahedra(brdf)
         say("Held-out collapsed icosahedra (not tuned on: other vertices, another rotation state q0 = "
