@@ -36,7 +36,11 @@ refinement). :class:`ConcavityResult` lists every candidate, its residuals and w
 
 What it cannot do (tests/bench section E): 2.128 digs towards the whole boundary of the free
 region, so a trough between walls (the collapsed house) becomes a hipped pit and is rejected; a
-box-wing's thin wings cannot be dug out of the rounded convex guess.
+box-wing's thin wings cannot be dug out of the rounded convex guess. The axis stage finds the
+right axis candidate for every collapsed icosahedron tried, but the search cannot use it where no
+dug guess fits better: a rotation state that hardly shows the pit (no depth gains 1 %), or a
+deeper 30 % collapse whose guess is a low pyramid cap that fits the light curve better than the
+truth itself (1.33 % against 1.47 %).
 """
 from __future__ import annotations
 
