@@ -80,6 +80,8 @@ CLIP_ROUNDOFF = 1e-12
 _DENSE_MAX_PAIRS = 40_000
 #: about this many (step, pair) elements per vectorised block
 _BLOCK = 400_000
+#: about this many (step, face) covered fractions per call of the compiled kernel
+_KERNEL_BLOCK = 2_000_000
 _DEBUG = None   # a list: _block appends its locals (tests and debugging)
 #: grid of the snap-rounded unions, relative to the receiver face's size
 _GRID = 1e-12
@@ -160,6 +162,7 @@ class _Static:
         #: faces lying in a plane of the convex hull: the whole (rigid, closed) object is behind them,
         #: so nothing can shadow or hide them (single shapes only: other parts move)
         self.hull_face = _hull_faces(self.shape) if (self.n_parts == 1 and not self.two_sided) else None
+        self.recv_ok = None     # the compiled kernel's contiguous copies (made on first use)
 
 
 def _hull_faces(shape) -> np.ndarray:
@@ -337,6 +340,21 @@ def clip_render(obj, sun_body, obs_body, part_rotations=None, shadows: bool = Tr
         t1 = time.perf_counter()
         steps = np.flatnonzero(_part_phase(st, L, O, rot, shadows).any(axis=(1, 2)))
         timings["broad"] += time.perf_counter() - t1
+    if _use_kernel():
+        t1 = time.perf_counter()
+        per = max(1, _KERNEL_BLOCK // max(1, st.m))
+        for s0 in range(0, len(steps), per):
+            jj = steps[s0:s0 + per]
+            d, e, cnt = _kernel_block(st, L, O, rot, jj, bool(shadows))
+            deficit[jj] += d
+            err[jj] += e
+            stats["triples"] += cnt[0]
+            stats["faces_covered"] += cnt[1]
+            stats["steps_clipped"] += cnt[2]
+            stats["unions_slab"] = stats.get("unions_slab", 0) + cnt[3]
+            stats["slab_pieces"] = stats.get("slab_pieces", 0) + cnt[4]
+        timings["kernel"] = time.perf_counter() - t1
+        steps = steps[:0]
     per = max(1, _BLOCK // max(1, len(st.pairs[0]) if st.pairs is not None else st.m * 8))
     for s0 in range(0, len(steps), per):
         jj = steps[s0:s0 + per]
@@ -354,6 +372,39 @@ def clip_render(obj, sun_body, obs_body, part_rotations=None, shadows: bool = Tr
     out = np.maximum(out, 0.0)
     timings["total"] = time.perf_counter() - t0
     return ClipOutput(out, err, stats, timings)
+
+
+def _use_kernel() -> bool:
+    """The compiled narrow phase (:mod:`lcsim_core.clipkernel`) unless ``LCSIM_CLIP_KERNEL=0``
+    (the numpy/GEOS path below, kept as its independent cross-check)."""
+    import os
+    return os.environ.get("LCSIM_CLIP_KERNEL", "1") != "0"
+
+
+def _kernel_block(st: _Static, L, O, rot, jj, shadows=True):
+    """Deficit (c,), round-off bound (c,) and counts for the steps jj, by the compiled kernel."""
+    from lcsim_core import clipkernel
+    c = len(jj)
+    out = np.empty((c, st.m))
+    counters = np.zeros((c, 6), dtype=np.int64)
+    if st.recv_ok is None:
+        st.recv_ok = np.ones(st.m, dtype=bool) if st.hull_face is None else ~st.hull_face
+        st.tri_c = np.array(st.tri, dtype=np.float64, order="C")          # writable copies: numba types
+        st.normals_c = np.array(st.normals, dtype=np.float64, order="C")
+        st.face_part_c = np.ascontiguousarray(st.face_part, dtype=np.int64)
+        st.pivots_c = np.ascontiguousarray(st.pivots, dtype=np.float64)
+    rr = np.zeros((0, c, 3, 3)) if rot is None else np.ascontiguousarray(rot[:, jj], dtype=np.float64)
+    clipkernel.covered_fractions(st.tri_c, st.normals_c, np.ascontiguousarray(L[jj]), np.ascontiguousarray(O[jj]),
+                                 st.recv_ok, st.face_part_c, st.part_convex, st.two_sided, bool(shadows),
+                                 1e-12 * st.radius, rr, st.pivots_c, out, counters)
+    k, f = np.nonzero(out)
+    if len(k) == 0:
+        return np.zeros(c), np.zeros(c), (0, 0, 0, 0)
+    aG = _pair_g(st, jj[k], f, L, O, rot)
+    deficit = np.bincount(k, aG * out[k, f], minlength=c)
+    err = np.bincount(k, CLIP_ROUNDOFF * aG, minlength=c)
+    return deficit, err, (int(counters[:, 0].sum()), len(k), len(np.unique(k)), int(counters[:, 2].sum()),
+                          int(counters[:, 3].sum()))
 
 
 def _part_phase(st: _Static, L, O, rot, shadows=True) -> np.ndarray:

@@ -1,0 +1,621 @@
+"""Compiled narrow phase of the clip engine (:mod:`lcsim_core.clip`): exact lit-and-visible
+fractions of every face, per step, with numba.
+
+The geometry is that of :mod:`lcsim_core.clip` (see its docstring): for a receiver face f
+turned towards the Sun L and the observer O, every occluding triangle g is clipped to the
+open half-space in front of f's plane and projected along L (its shadow) or O (what it
+hides) onto f's plane; the part of f that is lit and visible is f minus the union of those
+convex polygons. This module computes that union's area exactly (up to round-off) for every
+(step, face) in compiled loops, where the numpy/GEOS path spends its time in array
+bookkeeping and GEOS calls:
+
+- broad phase, per step and direction D: every face that can occlude along D (closed mesh:
+  those with N·D > 0, where a ray leaves the solid; open surfaces: all) is projected on the
+  plane perpendicular to D and binned by its bounding box in a uniform grid (counting sort);
+  each receiver visits only the occluders in the cells its own projected box covers.
+- narrow phase: the occluder is clipped to s = n_f·(x - o_f) > 0, projected along D onto f's
+  plane (orthonormal 2-D basis of the plane) and clipped to f's triangle (Sutherland-Hodgman).
+  A piece covering the whole triangle ends the face's work.
+- union of a face's pieces: when the Sun pieces are pairwise disjoint and so are the
+  observer pieces (a ray leaving a closed mesh crosses one layer), |union| = Σ Sun pieces +
+  Σ observer pieces - Σ |Sun ∩ observer| pairwise (each a convex clip), exact; otherwise the
+  vertical-slab method: the x of every vertex and of every crossing of two pieces' edges cut
+  the plane into slabs inside which each piece is a trapezoid and the union's vertical length
+  is linear in x, so its value at the slab's middle times the width is the slab's area,
+  exact, and a continuous function of the input (shared and collinear edges, which the
+  pieces of a mesh have everywhere, need no special case).
+
+Why hand-written and compiled: no library computes polygonal shadow fractions for light
+curves; GEOS (shapely) unites polygons exactly but costs ~10 µs a call from Python, and the
+union per face here is a few hundred flops. numba (a well-kept compiler for numeric Python)
+keeps the code in Python and the speed of C; compiled functions are cached on disk
+(``cache=True``: the first call on a machine compiles for ~10-20 s).
+"""
+from __future__ import annotations
+
+import numpy as np
+from numba import njit, prange
+
+_J = dict(cache=True, nogil=True, fastmath=False, error_model="numpy")
+
+#: a piece smaller than this share of the receiver's area is dropped (it is round-off)
+PIECE_MIN = 1e-15
+#: a piece covering this share of the receiver covers all of it
+PIECE_FULL = 1.0 - 1e-12
+#: two pieces of one family overlapping by more than this share are not disjoint
+OVERLAP_TOL = 1e-12
+#: vertices per clipped piece (4-gon clipped by 3 edges: 7)
+NV = 8
+
+
+@njit(**_J)
+def _area(x, y, n):
+    s = 0.0
+    for i in range(n):
+        j = i + 1 if i + 1 < n else 0
+        s += x[i] * y[j] - x[j] * y[i]
+    return 0.5 * s
+
+
+@njit(**_J)
+def _clip_edge(xi, yi, n, ax, ay, bx, by, xo, yo):
+    """Keep the part of the polygon (xi, yi)[:n] left of (or on) the directed line a->b."""
+    if n == 0:
+        return 0
+    dx = bx - ax
+    dy = by - ay
+    m = 0
+    px = xi[n - 1]
+    py = yi[n - 1]
+    dp = dx * (py - ay) - dy * (px - ax)
+    for i in range(n):
+        cx = xi[i]
+        cy = yi[i]
+        dc = dx * (cy - ay) - dy * (cx - ax)
+        if dc >= 0.0:
+            if dp < 0.0:
+                t = dp / (dp - dc)
+                xo[m] = px + t * (cx - px)
+                yo[m] = py + t * (cy - py)
+                m += 1
+            xo[m] = cx
+            yo[m] = cy
+            m += 1
+        elif dp >= 0.0:
+            if dp > 0.0:
+                t = dp / (dp - dc)
+                xo[m] = px + t * (cx - px)
+                yo[m] = py + t * (cy - py)
+                m += 1
+        px = cx
+        py = cy
+        dp = dc
+    return m
+
+
+@njit(**_J)
+def _clip_convex(xa, ya, na, xb, yb, nb, w1x, w1y, w2x, w2y):
+    """Polygon a clipped to the counter-clockwise convex polygon b; result in (w1x, w1y)."""
+    for i in range(na):
+        w1x[i] = xa[i]
+        w1y[i] = ya[i]
+    n = na
+    for e in range(nb):
+        f = e + 1 if e + 1 < nb else 0
+        n = _clip_edge(w1x, w1y, n, xb[e], yb[e], xb[f], yb[f], w2x, w2y)
+        for i in range(n):
+            w1x[i] = w2x[i]
+            w1y[i] = w2y[i]
+        if n == 0:
+            break
+    return n
+
+
+@njit(**_J)
+def _y_range(x, y, n, xm):
+    """Vertical extent (lo, hi) of the convex polygon at abscissa xm (lo > hi: none)."""
+    lo = np.inf
+    hi = -np.inf
+    for i in range(n):
+        j = i + 1 if i + 1 < n else 0
+        x0 = x[i]
+        x1 = x[j]
+        if (x0 <= xm <= x1) or (x1 <= xm <= x0):
+            if x1 != x0:
+                yy = y[i] + (xm - x0) * (y[j] - y[i]) / (x1 - x0)
+                if yy < lo:
+                    lo = yy
+                if yy > hi:
+                    hi = yy
+    return lo, hi
+
+
+@njit(**_J)
+def _union_slabs(px, py, pn, k):
+    """Exact area of the union of k convex polygons (vertical slabs, see the module docstring)."""
+    nxs = 0
+    for a in range(k):
+        nxs += pn[a]
+    cap = nxs + 64
+    xs = np.empty(cap)
+    c = 0
+    for a in range(k):
+        for i in range(pn[a]):
+            xs[c] = px[a, i]
+            c += 1
+    # crossings of edges of different pieces
+    for a in range(k):
+        na = pn[a]
+        for b in range(a + 1, k):
+            nb = pn[b]
+            for i in range(na):
+                i2 = i + 1 if i + 1 < na else 0
+                p1x = px[a, i]
+                p1y = py[a, i]
+                rx = px[a, i2] - p1x
+                ry = py[a, i2] - p1y
+                for j in range(nb):
+                    j2 = j + 1 if j + 1 < nb else 0
+                    q1x = px[b, j]
+                    q1y = py[b, j]
+                    sx = px[b, j2] - q1x
+                    sy = py[b, j2] - q1y
+                    den = rx * sy - ry * sx
+                    if den == 0.0:
+                        continue
+                    qpx = q1x - p1x
+                    qpy = q1y - p1y
+                    t = (qpx * sy - qpy * sx) / den
+                    u = (qpx * ry - qpy * rx) / den
+                    if 0.0 < t < 1.0 and 0.0 < u < 1.0:
+                        if c >= cap:
+                            cap2 = 2 * cap
+                            xs2 = np.empty(cap2)
+                            xs2[:c] = xs[:c]
+                            xs = xs2
+                            cap = cap2
+                        xs[c] = p1x + t * rx
+                        c += 1
+    xs = np.sort(xs[:c])
+    lo = np.empty(k)
+    hi = np.empty(k)
+    area = 0.0
+    for s in range(c - 1):
+        w = xs[s + 1] - xs[s]
+        if w <= 0.0:
+            continue
+        xm = 0.5 * (xs[s] + xs[s + 1])
+        m = 0
+        for a in range(k):
+            l, h = _y_range(px[a], py[a], pn[a], xm)
+            if h > l:
+                # insertion by lower end
+                q = m
+                while q > 0 and lo[q - 1] > l:
+                    lo[q] = lo[q - 1]
+                    hi[q] = hi[q - 1]
+                    q -= 1
+                lo[q] = l
+                hi[q] = h
+                m += 1
+        if m == 0:
+            continue
+        length = 0.0
+        cl = lo[0]
+        ch = hi[0]
+        for q in range(1, m):
+            if lo[q] > ch:
+                length += ch - cl
+                cl = lo[q]
+                ch = hi[q]
+            elif hi[q] > ch:
+                ch = hi[q]
+        length += ch - cl
+        area += w * length
+    return area
+
+
+@njit(**_J)
+def _bbox_overlap(bx, a, b):
+    return (min(bx[a, 1], bx[b, 1]) > max(bx[a, 0], bx[b, 0])) and \
+        (min(bx[a, 3], bx[b, 3]) > max(bx[a, 2], bx[b, 2]))
+
+
+@njit(**_J)
+def _union_area(px, py, pn, pfam, parea, k, tri_area, w1x, w1y, w2x, w2y):
+    """Area of the union of the k pieces (all inside the receiver triangle); returns (area, used_slabs)."""
+    if k == 1:
+        return parea[0], False
+    bx = np.empty((k, 4))
+    for a in range(k):
+        x0 = np.inf
+        x1 = -np.inf
+        y0 = np.inf
+        y1 = -np.inf
+        for i in range(pn[a]):
+            x0 = min(x0, px[a, i])
+            x1 = max(x1, px[a, i])
+            y0 = min(y0, py[a, i])
+            y1 = max(y1, py[a, i])
+        bx[a, 0] = x0
+        bx[a, 1] = x1
+        bx[a, 2] = y0
+        bx[a, 3] = y1
+    tol = OVERLAP_TOL * tri_area
+    tot = 0.0
+    cross = 0.0
+    for a in range(k):
+        tot += parea[a]
+    for a in range(k):
+        for b in range(a + 1, k):
+            if not _bbox_overlap(bx, a, b):
+                continue
+            n = _clip_convex(px[a], py[a], pn[a], px[b], py[b], pn[b], w1x, w1y, w2x, w2y)
+            if n < 3:
+                continue
+            ov = abs(_area(w1x, w1y, n))
+            if pfam[a] == pfam[b]:
+                if ov > tol:
+                    return _union_slabs(px, py, pn, k), True
+            else:
+                cross += ov
+    return tot - cross, False
+
+
+@njit(**_J)
+def _basis(D):
+    if abs(D[0]) < 0.9:
+        ax, ay, az = 1.0, 0.0, 0.0
+    else:
+        ax, ay, az = 0.0, 1.0, 0.0
+    e1x = ay * D[2] - az * D[1]
+    e1y = az * D[0] - ax * D[2]
+    e1z = ax * D[1] - ay * D[0]
+    nn = np.sqrt(e1x * e1x + e1y * e1y + e1z * e1z)
+    e1x /= nn
+    e1y /= nn
+    e1z /= nn
+    e2x = D[1] * e1z - D[2] * e1y
+    e2y = D[2] * e1x - D[0] * e1z
+    e2z = D[0] * e1y - D[1] * e1x
+    return e1x, e1y, e1z, e2x, e2y, e2z
+
+
+@njit(**_J)
+def _grid(T, occ, D, box):
+    """Project the faces on the plane perpendicular to D: boxes box (m,4) of every face, and a
+    uniform grid of the occluders' boxes. Returns (x0, y0, h, nx, ny, start, items)."""
+    m = T.shape[0]
+    e1x, e1y, e1z, e2x, e2y, e2z = _basis(D)
+    X0 = np.inf
+    X1 = -np.inf
+    Y0 = np.inf
+    Y1 = -np.inf
+    ext = 0.0
+    n_occ = 0
+    for f in range(m):
+        x0 = np.inf
+        x1 = -np.inf
+        y0 = np.inf
+        y1 = -np.inf
+        for v in range(3):
+            xx = T[f, v, 0] * e1x + T[f, v, 1] * e1y + T[f, v, 2] * e1z
+            yy = T[f, v, 0] * e2x + T[f, v, 1] * e2y + T[f, v, 2] * e2z
+            x0 = min(x0, xx)
+            x1 = max(x1, xx)
+            y0 = min(y0, yy)
+            y1 = max(y1, yy)
+        box[f, 0] = x0
+        box[f, 1] = x1
+        box[f, 2] = y0
+        box[f, 3] = y1
+        if occ[f]:
+            X0 = min(X0, x0)
+            X1 = max(X1, x1)
+            Y0 = min(Y0, y0)
+            Y1 = max(Y1, y1)
+            ext += max(x1 - x0, y1 - y0)
+            n_occ += 1
+    if n_occ == 0:
+        return 0.0, 0.0, 1.0, 0, 0, np.zeros(1, np.int64), np.zeros(0, np.int64)
+    h = max(ext / n_occ, 1e-300)
+    span = max(X1 - X0, Y1 - Y0, 1e-300)
+    h = max(h, span / 1024.0)
+    nx = int((X1 - X0) / h) + 1
+    ny = int((Y1 - Y0) / h) + 1
+    while nx * ny > 4 * n_occ + 16:
+        h *= 1.5
+        nx = int((X1 - X0) / h) + 1
+        ny = int((Y1 - Y0) / h) + 1
+    count = np.zeros(nx * ny + 1, np.int64)
+    for f in range(m):
+        if not occ[f]:
+            continue
+        ix0 = min(nx - 1, int((box[f, 0] - X0) / h))
+        ix1 = min(nx - 1, int((box[f, 1] - X0) / h))
+        iy0 = min(ny - 1, int((box[f, 2] - Y0) / h))
+        iy1 = min(ny - 1, int((box[f, 3] - Y0) / h))
+        for ix in range(ix0, ix1 + 1):
+            for iy in range(iy0, iy1 + 1):
+                count[ix * ny + iy + 1] += 1
+    for c in range(nx * ny):
+        count[c + 1] += count[c]
+    items = np.empty(count[nx * ny], np.int64)
+    fill = count[:-1].copy()
+    for f in range(m):
+        if not occ[f]:
+            continue
+        ix0 = min(nx - 1, int((box[f, 0] - X0) / h))
+        ix1 = min(nx - 1, int((box[f, 1] - X0) / h))
+        iy0 = min(ny - 1, int((box[f, 2] - Y0) / h))
+        iy1 = min(ny - 1, int((box[f, 3] - Y0) / h))
+        for ix in range(ix0, ix1 + 1):
+            for iy in range(iy0, iy1 + 1):
+                c = ix * ny + iy
+                items[fill[c]] = f
+                fill[c] += 1
+    return X0, Y0, h, nx, ny, count, items
+
+
+@njit(**_J)
+def _step(T, N, L, O, recv_ok, face_part, part_convex, two_sided, shadows, eps, out, stamp, counters):
+    """Covered fraction out[f] (0 = fully lit and visible) of every face at one step.
+    counters: [pieces, faces covered, slab unions]."""
+    m = T.shape[0]
+    nl = np.empty(m)
+    no = np.empty(m)
+    for f in range(m):
+        nl[f] = N[f, 0] * L[0] + N[f, 1] * L[1] + N[f, 2] * L[2]
+        no[f] = N[f, 0] * O[0] + N[f, 1] * O[1] + N[f, 2] * O[2]
+        out[f] = 0.0
+    ndir = 2
+    boxes = np.empty((ndir, m, 4))
+    occ = np.empty((ndir, m), np.bool_)
+    gx0 = np.zeros(ndir)
+    gy0 = np.zeros(ndir)
+    gh = np.ones(ndir)
+    gnx = np.zeros(ndir, np.int64)
+    gny = np.zeros(ndir, np.int64)
+    starts = []
+    itemss = []
+    for d in range(ndir):
+        D = L if d == 0 else O
+        for f in range(m):
+            if two_sided:
+                occ[d, f] = True
+            else:
+                occ[d, f] = (nl[f] if d == 0 else no[f]) > 0.0
+            if d == 0 and not shadows:
+                occ[d, f] = False
+        x0, y0, h, nx, ny, start, items = _grid(T, occ[d], D, boxes[d])
+        gx0[d] = x0
+        gy0[d] = y0
+        gh[d] = h
+        gnx[d] = nx
+        gny[d] = ny
+        starts.append(start)
+        itemss.append(items)
+    cap = 64
+    px = np.empty((cap, NV))
+    py = np.empty((cap, NV))
+    pn = np.empty(cap, np.int64)
+    pfam = np.empty(cap, np.int64)
+    parea = np.empty(cap)
+    cx = np.empty(8)
+    cy = np.empty(8)
+    w1x = np.empty(32)
+    w1y = np.empty(32)
+    w2x = np.empty(32)
+    w2y = np.empty(32)
+    tx = np.empty(3)
+    ty = np.empty(3)
+    sv = np.empty(3)
+    mark = 0
+    for f in range(m):
+        if not recv_ok[f]:
+            continue
+        if two_sided:
+            if no[f] == 0.0 or nl[f] * no[f] <= 0.0:
+                continue
+            flip = 1.0 if no[f] > 0.0 else -1.0
+        else:
+            if nl[f] <= 0.0 or no[f] <= 0.0:
+                continue
+            flip = 1.0
+        nfx = flip * N[f, 0]
+        nfy = flip * N[f, 1]
+        nfz = flip * N[f, 2]
+        ox = T[f, 0, 0]
+        oy = T[f, 0, 1]
+        oz = T[f, 0, 2]
+        ux = T[f, 1, 0] - ox
+        uy = T[f, 1, 1] - oy
+        uz = T[f, 1, 2] - oz
+        nu = np.sqrt(ux * ux + uy * uy + uz * uz)
+        if nu == 0.0:
+            continue
+        ux /= nu
+        uy /= nu
+        uz /= nu
+        wx = nfy * uz - nfz * uy
+        wy = nfz * ux - nfx * uz
+        wz = nfx * uy - nfy * ux
+        for v in range(3):
+            qx = T[f, v, 0] - ox
+            qy = T[f, v, 1] - oy
+            qz = T[f, v, 2] - oz
+            tx[v] = qx * ux + qy * uy + qz * uz
+            ty[v] = qx * wx + qy * wy + qz * wz
+        ta = _area(tx, ty, 3)
+        if ta < 0.0:                       # make the receiver counter-clockwise
+            tx[1], tx[2] = tx[2], tx[1]
+            ty[1], ty[2] = ty[2], ty[1]
+            ta = -ta
+        if ta <= 0.0:
+            continue
+        k = 0
+        full = False
+        for d in range(ndir):
+            if d == 0 and not shadows:
+                continue
+            D = L if d == 0 else O
+            nD = nfx * D[0] + nfy * D[1] + nfz * D[2]
+            if nD <= 0.0:
+                continue
+            nx = gnx[d]
+            ny = gny[d]
+            if nx == 0:
+                continue
+            h = gh[d]
+            X0 = gx0[d]
+            Y0 = gy0[d]
+            bf = boxes[d, f]
+            ix0 = max(0, int((bf[0] - X0) / h))
+            ix1 = min(nx - 1, int((bf[1] - X0) / h))
+            iy0 = max(0, int((bf[2] - Y0) / h))
+            iy1 = min(ny - 1, int((bf[3] - Y0) / h))
+            if bf[1] < X0 or bf[3] < Y0:
+                continue
+            mark += 1
+            start = starts[d]
+            items = itemss[d]
+            for ix in range(ix0, ix1 + 1):
+                for iy in range(iy0, iy1 + 1):
+                    c = ix * ny + iy
+                    for it in range(start[c], start[c + 1]):
+                        g = items[it]
+                        if stamp[g] == mark:
+                            continue
+                        stamp[g] = mark
+                        counters[4] += 1
+                        if g == f:
+                            continue
+                        if face_part[g] == face_part[f] and part_convex[face_part[f]]:
+                            continue
+                        bg = boxes[d, g]
+                        if min(bf[1], bg[1]) - max(bf[0], bg[0]) <= eps:
+                            continue
+                        if min(bf[3], bg[3]) - max(bf[2], bg[2]) <= eps:
+                            continue
+                        smax = -np.inf
+                        for v in range(3):
+                            sv[v] = nfx * (T[g, v, 0] - ox) + nfy * (T[g, v, 1] - oy) + nfz * (T[g, v, 2] - oz)
+                            smax = max(smax, sv[v])
+                        if smax <= eps:
+                            continue
+                        # clip g to s > 0, project along D onto f's plane, 2-D coordinates
+                        counters[5] += 1
+                        nv = 0
+                        for v in range(3):
+                            v2 = v + 1 if v < 2 else 0
+                            if sv[v] > 0.0:
+                                t = sv[v] / nD
+                                qx = T[g, v, 0] - t * D[0] - ox
+                                qy = T[g, v, 1] - t * D[1] - oy
+                                qz = T[g, v, 2] - t * D[2] - oz
+                                cx[nv] = qx * ux + qy * uy + qz * uz
+                                cy[nv] = qx * wx + qy * wy + qz * wz
+                                nv += 1
+                            if (sv[v] > 0.0) != (sv[v2] > 0.0):
+                                lam = sv[v] / (sv[v] - sv[v2])
+                                qx = T[g, v, 0] + lam * (T[g, v2, 0] - T[g, v, 0]) - ox
+                                qy = T[g, v, 1] + lam * (T[g, v2, 1] - T[g, v, 1]) - oy
+                                qz = T[g, v, 2] + lam * (T[g, v2, 2] - T[g, v, 2]) - oz
+                                cx[nv] = qx * ux + qy * uy + qz * uz
+                                cy[nv] = qx * wx + qy * wy + qz * wz
+                                nv += 1
+                        if nv < 3:
+                            continue
+                        sa = _area(cx, cy, nv)
+                        if sa == 0.0:
+                            continue
+                        if sa < 0.0:
+                            for i in range(nv // 2):
+                                cx[i], cx[nv - 1 - i] = cx[nv - 1 - i], cx[i]
+                                cy[i], cy[nv - 1 - i] = cy[nv - 1 - i], cy[i]
+                        n = _clip_convex(cx, cy, nv, tx, ty, 3, w1x, w1y, w2x, w2y)
+                        if n < 3:
+                            continue
+                        a = abs(_area(w1x, w1y, n))
+                        if a <= PIECE_MIN * ta:
+                            continue
+                        if a >= PIECE_FULL * ta:
+                            full = True
+                            break
+                        if k >= cap:
+                            cap2 = 2 * cap
+                            px2 = np.empty((cap2, NV))
+                            py2 = np.empty((cap2, NV))
+                            pn2 = np.empty(cap2, np.int64)
+                            pf2 = np.empty(cap2, np.int64)
+                            pa2 = np.empty(cap2)
+                            px2[:k] = px[:k]
+                            py2[:k] = py[:k]
+                            pn2[:k] = pn[:k]
+                            pf2[:k] = pfam[:k]
+                            pa2[:k] = parea[:k]
+                            px, py, pn, pfam, parea, cap = px2, py2, pn2, pf2, pa2, cap2
+                        for i in range(n):
+                            px[k, i] = w1x[i]
+                            py[k, i] = w1y[i]
+                        pn[k] = n
+                        pfam[k] = d
+                        parea[k] = a
+                        k += 1
+                    if full:
+                        break
+                if full:
+                    break
+            if full:
+                break
+        counters[0] += k
+        if full:
+            out[f] = 1.0
+            counters[1] += 1
+            continue
+        if k == 0:
+            continue
+        counters[1] += 1
+        ua, slab = _union_area(px, py, pn, pfam, parea, k, ta, w1x, w1y, w2x, w2y)
+        if slab:
+            counters[2] += 1
+            counters[3] += k
+        out[f] = min(max(ua / ta, 0.0), 1.0)
+
+
+@njit(parallel=True, **_J)
+def covered_fractions(tri, normals, L, O, recv_ok, face_part, part_convex, two_sided, shadows, eps,
+                      rot, pivots, out, counters):
+    """Covered fraction out[j, f] of face f at step j (L, O (n,3) unit rows). ``rot`` (P,n,3,3)
+    poses part p of an assembly about ``pivots[p]`` at step j (empty first axis: rigid shape);
+    faces of a part with ``part_convex[p]`` never shadow each other; ``recv_ok`` (m,) False for
+    faces nothing can cover (convex-hull faces of a rigid closed shape).
+    counters (n,6): pieces, faces covered, slab unions, pieces in slab unions, candidates visited,
+    candidates clipped, per step."""
+    n = L.shape[0]
+    m = tri.shape[0]
+    posed = rot.shape[0] > 0
+    nchunk = min(n, 64)
+    for c in prange(nchunk):
+        stamp = np.zeros(m, np.int64)
+        T = np.empty((m, 3, 3)) if posed else tri
+        N = np.empty((m, 3)) if posed else normals
+        for j in range(c, n, nchunk):
+            if posed:
+                for f in range(m):
+                    p = face_part[f]
+                    R = rot[p, j]
+                    for v in range(3):
+                        for a in range(3):
+                            s = pivots[p, a]
+                            for b in range(3):
+                                s += R[a, b] * (tri[f, v, b] - pivots[p, b])
+                            T[f, v, a] = s
+                    for a in range(3):
+                        s = 0.0
+                        for b in range(3):
+                            s += R[a, b] * normals[f, b]
+                        N[f, a] = s
+            stamp[:] = 0
+            _step(T, N, L[j], O[j], recv_ok, face_part, part_convex, two_sided, shadows, eps, out[j], stamp,
+                  counters[j])
