@@ -399,7 +399,7 @@ def _kernel_block(st: _Static, L, O, rot, jj, shadows=True):
                                  1e-12 * st.radius, rr, st.pivots_c, out, counters)
     k, f = np.nonzero(out)
     if len(k) == 0:
-        return np.zeros(c), np.zeros(c), (0, 0, 0, 0)
+        return np.zeros(c), np.zeros(c), (int(counters[:, 0].sum()), 0, 0, 0, 0)
     aG = _pair_g(st, jj[k], f, L, O, rot)
     deficit = np.bincount(k, aG * out[k, f], minlength=c)
     err = np.bincount(k, CLIP_ROUNDOFF * aG, minlength=c)

@@ -44,6 +44,8 @@ PIECE_MIN = 1e-15
 PIECE_FULL = 1.0 - 1e-12
 #: two pieces of one family overlapping by more than this share are not disjoint
 OVERLAP_TOL = 1e-12
+#: grid cell of the broad phase, in mean projected occluder extents
+GRID_CELL = 0.5
 #: vertices per clipped piece (4-gon clipped by 3 edges: 7)
 NV = 8
 
@@ -132,10 +134,29 @@ def _y_range(x, y, n, xm):
 
 @njit(**_J)
 def _union_slabs(px, py, pn, k):
-    """Exact area of the union of k convex polygons (vertical slabs, see the module docstring)."""
+    """Exact area of the union of k convex polygons (vertical slabs, see the module docstring).
+    Crossings are sought only between pieces whose boxes overlap; each slab evaluates only the
+    pieces whose x-range spans it (swept in order of their left ends)."""
+    bx0 = np.empty(k)
+    bx1 = np.empty(k)
+    by0 = np.empty(k)
+    by1 = np.empty(k)
     nxs = 0
     for a in range(k):
         nxs += pn[a]
+        x0 = np.inf
+        x1 = -np.inf
+        y0 = np.inf
+        y1 = -np.inf
+        for i in range(pn[a]):
+            x0 = min(x0, px[a, i])
+            x1 = max(x1, px[a, i])
+            y0 = min(y0, py[a, i])
+            y1 = max(y1, py[a, i])
+        bx0[a] = x0
+        bx1[a] = x1
+        by0[a] = y0
+        by1[a] = y1
     cap = nxs + 64
     xs = np.empty(cap)
     c = 0
@@ -143,10 +164,12 @@ def _union_slabs(px, py, pn, k):
         for i in range(pn[a]):
             xs[c] = px[a, i]
             c += 1
-    # crossings of edges of different pieces
+    # crossings of edges of different pieces whose boxes overlap
     for a in range(k):
         na = pn[a]
         for b in range(a + 1, k):
+            if min(bx1[a], bx1[b]) <= max(bx0[a], bx0[b]) or min(by1[a], by1[b]) <= max(by0[a], by0[b]):
+                continue
             nb = pn[b]
             for i in range(na):
                 i2 = i + 1 if i + 1 < na else 0
@@ -166,8 +189,10 @@ def _union_slabs(px, py, pn, k):
                     qpx = q1x - p1x
                     qpy = q1y - p1y
                     t = (qpx * sy - qpy * sx) / den
+                    if not (0.0 < t < 1.0):
+                        continue
                     u = (qpx * ry - qpy * rx) / den
-                    if 0.0 < t < 1.0 and 0.0 < u < 1.0:
+                    if 0.0 < u < 1.0:
                         if c >= cap:
                             cap2 = 2 * cap
                             xs2 = np.empty(cap2)
@@ -177,6 +202,10 @@ def _union_slabs(px, py, pn, k):
                         xs[c] = p1x + t * rx
                         c += 1
     xs = np.sort(xs[:c])
+    order = np.argsort(bx0)
+    active = np.empty(k, np.int64)
+    n_act = 0
+    nxt = 0
     lo = np.empty(k)
     hi = np.empty(k)
     area = 0.0
@@ -185,19 +214,29 @@ def _union_slabs(px, py, pn, k):
         if w <= 0.0:
             continue
         xm = 0.5 * (xs[s] + xs[s + 1])
+        while nxt < k and bx0[order[nxt]] < xm:
+            active[n_act] = order[nxt]
+            n_act += 1
+            nxt += 1
         m = 0
-        for a in range(k):
+        q2 = 0
+        for q in range(n_act):
+            a = active[q]
+            if bx1[a] <= xm:
+                continue                   # left behind for good
+            active[q2] = a
+            q2 += 1
             l, h = _y_range(px[a], py[a], pn[a], xm)
             if h > l:
-                # insertion by lower end
-                q = m
-                while q > 0 and lo[q - 1] > l:
-                    lo[q] = lo[q - 1]
-                    hi[q] = hi[q - 1]
-                    q -= 1
-                lo[q] = l
-                hi[q] = h
+                r = m
+                while r > 0 and lo[r - 1] > l:
+                    lo[r] = lo[r - 1]
+                    hi[r] = hi[r - 1]
+                    r -= 1
+                lo[r] = l
+                hi[r] = h
                 m += 1
+        n_act = q2
         if m == 0:
             continue
         length = 0.0
@@ -213,6 +252,35 @@ def _union_slabs(px, py, pn, k):
         length += ch - cl
         area += w * length
     return area
+
+
+@njit(**_J)
+def _separated(xa, ya, na, xb, yb, nb, tol, emin):
+    """True if an edge line of one counter-clockwise convex polygon has the other wholly on its
+    outer side, within tol (a length): their interiors overlap by at most a strip of width tol.
+    Edges shorter than emin are not tried (clipping leaves repeated vertices, and the line of a
+    near-zero edge is not a supporting line): the test can only say False more often."""
+    for side in range(2):
+        if side == 0:
+            xp, yp, n, xq, yq, m = xa, ya, na, xb, yb, nb
+        else:
+            xp, yp, n, xq, yq, m = xb, yb, nb, xa, ya, na
+        for e in range(n):
+            f = e + 1 if e + 1 < n else 0
+            dx = xp[f] - xp[e]
+            dy = yp[f] - yp[e]
+            ll = np.sqrt(dx * dx + dy * dy)
+            if ll <= emin:
+                continue
+            lim = tol * ll
+            sep = True
+            for i in range(m):
+                if dx * (yq[i] - yp[e]) - dy * (xq[i] - xp[e]) > lim:
+                    sep = False
+                    break
+            if sep:
+                return True
+    return False
 
 
 @njit(**_J)
@@ -246,9 +314,13 @@ def _union_area(px, py, pn, pfam, parea, k, tri_area, w1x, w1y, w2x, w2y):
     cross = 0.0
     for a in range(k):
         tot += parea[a]
+    tol_len = OVERLAP_TOL * np.sqrt(tri_area)
+    emin = 1e-9 * np.sqrt(tri_area)
     for a in range(k):
         for b in range(a + 1, k):
             if not _bbox_overlap(bx, a, b):
+                continue
+            if _separated(px[a], py[a], pn[a], px[b], py[b], pn[b], tol_len, emin):
                 continue
             n = _clip_convex(px[a], py[a], pn[a], px[b], py[b], pn[b], w1x, w1y, w2x, w2y)
             if n < 3:
@@ -282,9 +354,10 @@ def _basis(D):
 
 
 @njit(**_J)
-def _grid(T, occ, D, box):
-    """Project the faces on the plane perpendicular to D: boxes box (m,4) of every face, and a
-    uniform grid of the occluders' boxes. Returns (x0, y0, h, nx, ny, start, items)."""
+def _grid(T, occ, D, box, cell):
+    """Project the faces on the plane perpendicular to D: boxes box (m,6) of every face (x, y
+    ranges in the plane, depth range along D), and a uniform grid of the occluders' boxes, each
+    cell's occluders in order of decreasing far depth. Returns (x0, y0, h, nx, ny, start, items)."""
     m = T.shape[0]
     e1x, e1y, e1z, e2x, e2y, e2z = _basis(D)
     X0 = np.inf
@@ -298,17 +371,24 @@ def _grid(T, occ, D, box):
         x1 = -np.inf
         y0 = np.inf
         y1 = -np.inf
+        z0 = np.inf
+        z1 = -np.inf
         for v in range(3):
             xx = T[f, v, 0] * e1x + T[f, v, 1] * e1y + T[f, v, 2] * e1z
             yy = T[f, v, 0] * e2x + T[f, v, 1] * e2y + T[f, v, 2] * e2z
+            zz = T[f, v, 0] * D[0] + T[f, v, 1] * D[1] + T[f, v, 2] * D[2]
             x0 = min(x0, xx)
             x1 = max(x1, xx)
             y0 = min(y0, yy)
             y1 = max(y1, yy)
+            z0 = min(z0, zz)
+            z1 = max(z1, zz)
         box[f, 0] = x0
         box[f, 1] = x1
         box[f, 2] = y0
         box[f, 3] = y1
+        box[f, 4] = z0
+        box[f, 5] = z1
         if occ[f]:
             X0 = min(X0, x0)
             X1 = max(X1, x1)
@@ -318,12 +398,12 @@ def _grid(T, occ, D, box):
             n_occ += 1
     if n_occ == 0:
         return 0.0, 0.0, 1.0, 0, 0, np.zeros(1, np.int64), np.zeros(0, np.int64)
-    h = max(ext / n_occ, 1e-300)
+    h = max(cell * ext / n_occ, 1e-300)
     span = max(X1 - X0, Y1 - Y0, 1e-300)
     h = max(h, span / 1024.0)
     nx = int((X1 - X0) / h) + 1
     ny = int((Y1 - Y0) / h) + 1
-    while nx * ny > 4 * n_occ + 16:
+    while nx * ny > 16 * n_occ + 16:
         h *= 1.5
         nx = int((X1 - X0) / h) + 1
         ny = int((Y1 - Y0) / h) + 1
@@ -342,7 +422,10 @@ def _grid(T, occ, D, box):
         count[c + 1] += count[c]
     items = np.empty(count[nx * ny], np.int64)
     fill = count[:-1].copy()
-    for f in range(m):
+    # filled in order of decreasing far end along D: a receiver stops at the first occluder
+    # wholly behind its own near end (a ray from the receiver only goes further along D)
+    by_depth = np.argsort(-box[:, 5])
+    for f in by_depth:
         if not occ[f]:
             continue
         ix0 = min(nx - 1, int((box[f, 0] - X0) / h))
@@ -358,7 +441,8 @@ def _grid(T, occ, D, box):
 
 
 @njit(**_J)
-def _step(T, N, L, O, recv_ok, face_part, part_convex, two_sided, shadows, eps, out, stamp, counters):
+def _step(T, N, L, O, recv_ok, face_part, part_convex, two_sided, shadows, eps, out, stamp, counters,
+          cell=GRID_CELL):
     """Covered fraction out[f] (0 = fully lit and visible) of every face at one step.
     counters: [pieces, faces covered, slab unions]."""
     m = T.shape[0]
@@ -369,7 +453,7 @@ def _step(T, N, L, O, recv_ok, face_part, part_convex, two_sided, shadows, eps, 
         no[f] = N[f, 0] * O[0] + N[f, 1] * O[1] + N[f, 2] * O[2]
         out[f] = 0.0
     ndir = 2
-    boxes = np.empty((ndir, m, 4))
+    boxes = np.empty((ndir, m, 6))
     occ = np.empty((ndir, m), np.bool_)
     gx0 = np.zeros(ndir)
     gy0 = np.zeros(ndir)
@@ -387,7 +471,7 @@ def _step(T, N, L, O, recv_ok, face_part, part_convex, two_sided, shadows, eps, 
                 occ[d, f] = (nl[f] if d == 0 else no[f]) > 0.0
             if d == 0 and not shadows:
                 occ[d, f] = False
-        x0, y0, h, nx, ny, start, items = _grid(T, occ[d], D, boxes[d])
+        x0, y0, h, nx, ny, start, items = _grid(T, occ[d], D, boxes[d], cell)
         gx0[d] = x0
         gy0[d] = y0
         gh[d] = h
@@ -469,12 +553,16 @@ def _step(T, N, L, O, recv_ok, face_part, part_convex, two_sided, shadows, eps, 
             h = gh[d]
             X0 = gx0[d]
             Y0 = gy0[d]
-            bf = boxes[d, f]
-            ix0 = max(0, int((bf[0] - X0) / h))
-            ix1 = min(nx - 1, int((bf[1] - X0) / h))
-            iy0 = max(0, int((bf[2] - Y0) / h))
-            iy1 = min(ny - 1, int((bf[3] - Y0) / h))
-            if bf[1] < X0 or bf[3] < Y0:
+            fx0 = boxes[d, f, 0]
+            fx1 = boxes[d, f, 1]
+            fy0 = boxes[d, f, 2]
+            fy1 = boxes[d, f, 3]
+            fz0 = boxes[d, f, 4] + eps
+            ix0 = max(0, int((fx0 - X0) / h))
+            ix1 = min(nx - 1, int((fx1 - X0) / h))
+            iy0 = max(0, int((fy0 - Y0) / h))
+            iy1 = min(ny - 1, int((fy1 - Y0) / h))
+            if fx1 < X0 or fy1 < Y0:
                 continue
             mark += 1
             start = starts[d]
@@ -484,6 +572,8 @@ def _step(T, N, L, O, recv_ok, face_part, part_convex, two_sided, shadows, eps, 
                     c = ix * ny + iy
                     for it in range(start[c], start[c + 1]):
                         g = items[it]
+                        if boxes[d, g, 5] <= fz0:
+                            break                  # this one and the rest are behind f
                         if stamp[g] == mark:
                             continue
                         stamp[g] = mark
@@ -492,10 +582,9 @@ def _step(T, N, L, O, recv_ok, face_part, part_convex, two_sided, shadows, eps, 
                             continue
                         if face_part[g] == face_part[f] and part_convex[face_part[f]]:
                             continue
-                        bg = boxes[d, g]
-                        if min(bf[1], bg[1]) - max(bf[0], bg[0]) <= eps:
+                        if min(fx1, boxes[d, g, 1]) - max(fx0, boxes[d, g, 0]) <= eps:
                             continue
-                        if min(bf[3], bg[3]) - max(bf[2], bg[2]) <= eps:
+                        if min(fy1, boxes[d, g, 3]) - max(fy0, boxes[d, g, 2]) <= eps:
                             continue
                         smax = -np.inf
                         for v in range(3):
