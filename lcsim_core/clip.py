@@ -340,7 +340,7 @@ def clip_render(obj, sun_body, obs_body, part_rotations=None, shadows: bool = Tr
         t1 = time.perf_counter()
         steps = np.flatnonzero(_part_phase(st, L, O, rot, shadows).any(axis=(1, 2)))
         timings["broad"] += time.perf_counter() - t1
-    if _use_kernel():
+    if _use_kernel(st):
         t1 = time.perf_counter()
         per = max(1, _KERNEL_BLOCK // max(1, st.m))
         for s0 in range(0, len(steps), per):
@@ -374,11 +374,31 @@ def clip_render(obj, sun_body, obs_body, part_rotations=None, shadows: bool = Tr
     return ClipOutput(out, err, stats, timings)
 
 
-def _use_kernel() -> bool:
-    """The compiled narrow phase (:mod:`lcsim_core.clipkernel`) unless ``LCSIM_CLIP_KERNEL=0``
-    (the numpy/GEOS path below, kept as its independent cross-check)."""
+def _use_kernel(st: _Static) -> bool:
+    """The compiled narrow phase (:mod:`lcsim_core.clipkernel`) for everything but assemblies of
+    convex parts, whose few part-to-part pairs the numpy/GEOS path below handles fast enough
+    without paying numba's one-off compilation (~20-45 s on the first call on a machine: the
+    default night stays free of it). ``LCSIM_CLIP_KERNEL``: "1" always, "0" never (the numpy/GEOS
+    path, kept as the kernel's independent cross-check in tests/test_clip.py)."""
     import os
-    return os.environ.get("LCSIM_CLIP_KERNEL", "1") != "0"
+    env = os.environ.get("LCSIM_CLIP_KERNEL", "auto")
+    if env in ("0", "1"):
+        return env == "1"
+    if st.n_parts > 1 and st.part_convex.all():
+        return False
+    try:
+        import numba  # noqa: F401
+    except ImportError:
+        return False
+    return True
+
+
+def _kernel_threads(steps: int, faces: int) -> int:
+    """Threads for a kernel call: one per core (``LCSIM_CLIP_THREADS`` overrides), one for small jobs."""
+    import os
+    env = os.environ.get("LCSIM_CLIP_THREADS")
+    n = int(env) if env else (len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count())
+    return max(1, min(n, steps)) if steps * faces >= 20_000 else 1
 
 
 def _kernel_block(st: _Static, L, O, rot, jj, shadows=True):
@@ -394,9 +414,18 @@ def _kernel_block(st: _Static, L, O, rot, jj, shadows=True):
         st.face_part_c = np.ascontiguousarray(st.face_part, dtype=np.int64)
         st.pivots_c = np.ascontiguousarray(st.pivots, dtype=np.float64)
     rr = np.zeros((0, c, 3, 3)) if rot is None else np.ascontiguousarray(rot[:, jj], dtype=np.float64)
-    clipkernel.covered_fractions(st.tri_c, st.normals_c, np.ascontiguousarray(L[jj]), np.ascontiguousarray(O[jj]),
-                                 st.recv_ok, st.face_part_c, st.part_convex, st.two_sided, bool(shadows),
-                                 1e-12 * st.radius, rr, st.pivots_c, out, counters)
+    Lc, Oc = np.ascontiguousarray(L[jj]), np.ascontiguousarray(O[jj])
+    args = (st.tri_c, st.normals_c, Lc, Oc, st.recv_ok, st.face_part_c, st.part_convex, st.two_sided, bool(shadows),
+            1e-12 * st.radius, rr, st.pivots_c, out, counters)
+    workers = _kernel_threads(c, st.m)
+    if workers <= 1:
+        clipkernel.covered_fractions(*args, 0, c)
+    else:                       # the kernel releases the GIL: disjoint step ranges in threads
+        from concurrent.futures import ThreadPoolExecutor
+        edges = np.linspace(0, c, workers + 1).astype(int)
+        with ThreadPoolExecutor(workers) as ex:
+            list(ex.map(lambda w: clipkernel.covered_fractions(*args, int(edges[w]), int(edges[w + 1])),
+                        range(workers)))
     k, f = np.nonzero(out)
     if len(k) == 0:
         return np.zeros(c), np.zeros(c), (int(counters[:, 0].sum()), 0, 0, 0, 0)

@@ -34,7 +34,7 @@ keeps the code in Python and the speed of C; compiled functions are cached on di
 from __future__ import annotations
 
 import numpy as np
-from numba import njit, prange
+from numba import njit
 
 _J = dict(cache=True, nogil=True, fastmath=False, error_model="numpy")
 
@@ -672,39 +672,36 @@ def _step(T, N, L, O, recv_ok, face_part, part_convex, two_sided, shadows, eps, 
         out[f] = min(max(ua / ta, 0.0), 1.0)
 
 
-@njit(parallel=True, **_J)
+@njit(**_J)
 def covered_fractions(tri, normals, L, O, recv_ok, face_part, part_convex, two_sided, shadows, eps,
-                      rot, pivots, out, counters):
-    """Covered fraction out[j, f] of face f at step j (L, O (n,3) unit rows). ``rot`` (P,n,3,3)
-    poses part p of an assembly about ``pivots[p]`` at step j (empty first axis: rigid shape);
-    faces of a part with ``part_convex[p]`` never shadow each other; ``recv_ok`` (m,) False for
-    faces nothing can cover (convex-hull faces of a rigid closed shape).
+                      rot, pivots, out, counters, j0, j1):
+    """Covered fraction out[j, f] of face f at steps j0 <= j < j1 (L, O (n,3) unit rows).
+    ``rot`` (P,n,3,3) poses part p of an assembly about ``pivots[p]`` at step j (empty first
+    axis: rigid shape); faces of a part with ``part_convex[p]`` never shadow each other;
+    ``recv_ok`` (m,) False for faces nothing can cover (convex-hull faces of a rigid closed shape).
     counters (n,6): pieces, faces covered, slab unions, pieces in slab unions, candidates visited,
-    candidates clipped, per step."""
-    n = L.shape[0]
+    candidates clipped, per step. Releases the GIL: callers run disjoint step ranges in threads."""
     m = tri.shape[0]
     posed = rot.shape[0] > 0
-    nchunk = min(n, 64)
-    for c in prange(nchunk):
-        stamp = np.zeros(m, np.int64)
-        T = np.empty((m, 3, 3)) if posed else tri
-        N = np.empty((m, 3)) if posed else normals
-        for j in range(c, n, nchunk):
-            if posed:
-                for f in range(m):
-                    p = face_part[f]
-                    R = rot[p, j]
-                    for v in range(3):
-                        for a in range(3):
-                            s = pivots[p, a]
-                            for b in range(3):
-                                s += R[a, b] * (tri[f, v, b] - pivots[p, b])
-                            T[f, v, a] = s
+    stamp = np.zeros(m, np.int64)
+    T = np.empty((m, 3, 3)) if posed else tri
+    N = np.empty((m, 3)) if posed else normals
+    for j in range(j0, j1):
+        if posed:
+            for f in range(m):
+                p = face_part[f]
+                R = rot[p, j]
+                for v in range(3):
                     for a in range(3):
-                        s = 0.0
+                        s = pivots[p, a]
                         for b in range(3):
-                            s += R[a, b] * normals[f, b]
-                        N[f, a] = s
-            stamp[:] = 0
-            _step(T, N, L[j], O[j], recv_ok, face_part, part_convex, two_sided, shadows, eps, out[j], stamp,
-                  counters[j])
+                            s += R[a, b] * (tri[f, v, b] - pivots[p, b])
+                        T[f, v, a] = s
+                for a in range(3):
+                    s = 0.0
+                    for b in range(3):
+                        s += R[a, b] * normals[f, b]
+                    N[f, a] = s
+        stamp[:] = 0
+        _step(T, N, L[j], O[j], recv_ok, face_part, part_convex, two_sided, shadows, eps, out[j], stamp,
+              counters[j])

@@ -1107,7 +1107,8 @@ def normalized_irradiance(shape, sun_body, obs_body, engine: str = "auto", resol
                                 error_estimate=np.zeros(len(ihat)) if known else None,
                                 reason="convex object: no face can shadow another" if engine == "auto"
                                 else "asked for")
-    auto_clip = engine == "auto" and method is None and samples is None and _auto_clip(shape)
+    auto_clip = (engine == "auto" and method is None and samples is None and resolution is None
+                 and _auto_clip(shape))
     if engine == "clip" or auto_clip:
         from lcsim_core.clip import clip_render
         t0 = time.perf_counter()
@@ -1116,8 +1117,14 @@ def normalized_irradiance(shape, sun_body, obs_body, engine: str = "auto", resol
         exp = float(np.max(err / np.maximum(ihat, 0.1 * np.median(ihat) + 1e-300))) if len(ihat) else 0.0
         timings = dict(out.timings)
         timings["total"] = time.perf_counter() - t0
-        why = ("assembly of convex parts: exact polygon clipping of the shadows parts cast on each other "
-               "(faster and exact; tests/bench/bench_clip.py)") if auto_clip else "asked for"
+        if not auto_clip:
+            why = "asked for"
+        elif _convex_parts_assembly(shape):
+            why = ("assembly of convex parts: exact polygon clipping of the shadows parts cast on each other "
+                   "(faster and exact; tests/bench/bench_clip.py)")
+        else:
+            why = ("concave object: exact polygon clipping of shadows and occlusion (compiled kernel; the raster "
+                   "engine errs by ~0.7 % on average on held-out concave shapes, tests/bench/results/render_clip.md)")
         return LightCurveResult(ihat, "clip", None, exp, shadows is not False, timings, err, "clip",
                                 reason=why)
     if method is None:
@@ -1139,16 +1146,36 @@ def normalized_irradiance(shape, sun_body, obs_body, engine: str = "auto", resol
         err, exp = None, expected_error(res, smp)
     return LightCurveResult(ihat, "shadowed", res, exp, renderer.shadows, timings, err, method,
                             reason="asked for" if engine == "shadowed" else
-                            "concave object: raster shadows (the clip engine is slower on concave meshes; "
-                            "tests/bench/results/render_clip.md)")
+                            "concave object: raster shadows (a resolution, method or samples was given, or the "
+                            "clip engine's compiled kernel is unavailable)")
 
 
 def _auto_clip(obj) -> bool:
-    """engine="auto" takes the clip engine for an assembly of several closed convex parts (the
-    night's box-wing): parts shadow only each other, few faces, exact and faster than rasterising."""
+    """engine="auto" takes the exact clip engine for every object that is not convex: an assembly
+    of several closed convex parts (the night's box-wing: parts shadow only each other) and,
+    with the compiled narrow phase (:mod:`lcsim_core.clipkernel`, numba), any concave mesh or
+    assembly (tests/bench/results/render_clip.md: exact, and at ~10^3 faces several times
+    faster than the raster engine on llvmpipe)."""
+    if _convex_parts_assembly(obj):
+        return True
+    return _clip_kernel_available()
+
+
+def _convex_parts_assembly(obj) -> bool:
     if not isinstance(obj, Assembly) or obj.n_parts < 2:
         return False
     return all(p.shape.is_closed and p.shape.is_convex for p in obj.parts)
+
+
+def _clip_kernel_available() -> bool:
+    import os
+    if os.environ.get("LCSIM_CLIP_KERNEL", "auto") == "0":
+        return False
+    try:
+        import numba  # noqa: F401
+    except ImportError:          # a runtime dependency; without it concave meshes stay on the raster engine
+        return False
+    return True
 
 
 def _known_convexity(obj) -> bool:

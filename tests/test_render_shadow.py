@@ -198,12 +198,16 @@ def test_open_plate_is_two_sided(rng):
         up = Shape(plate, [mat])
         down = Shape(trimesh.Trimesh(plate.vertices, plate.faces[:, ::-1], process=False), [mat])
     L, O = _dirs(rng, 200), _dirs(rng, 200)
-    res = render.normalized_irradiance(up, L, O)
-    assert res.engine == "shadowed" and res.shadow_pass     # open: not convex, shadows on
     # exact: whichever side faces both the Sun and the observer reflects; facet sums per side
     exact = render.convex_irradiance(up, L, O) + render.convex_irradiance(down, L, O)
+    res = render.normalized_irradiance(up, L, O, engine="shadowed")
+    assert res.engine == "shadowed" and res.shadow_pass     # open: not convex, shadows on
     assert _mean_err(res.Ihat, exact) < 5e-3
     np.testing.assert_allclose(res.Ihat[exact == 0], 0.0, atol=1e-6)
+    # engine="auto" takes the exact clip engine for an open (non-convex) surface
+    auto = render.normalized_irradiance(up, L, O)
+    assert auto.engine == "clip" and "concave" in auto.reason
+    np.testing.assert_allclose(auto.Ihat, exact, rtol=1e-12, atol=1e-15)
 
 
 def test_renderers_of_different_objects_do_not_share_state(rng):
