@@ -1,0 +1,197 @@
+"""The clip engine's compiled narrow phase (lcsim_core.clipkernel, numba) against independent
+computations: shapely/GEOS unions of random convex polygons (with the shared, repeated and nested
+pieces a mesh produces), and the engine's own numpy/GEOS narrow phase (LCSIM_CLIP_KERNEL=0, a
+separate implementation of the same exact geometry) on held-out concave shapes, two-sided open
+surfaces and assemblies with moving parts. The analytic plate cases of tests/test_clip.py run
+through the kernel too (it is the default for single concave shapes)."""
+import numpy as np
+import pytest
+import shapely
+import trimesh
+
+from lcsim_core import brdf, clip, clipkernel, models, render
+from lcsim_core.shape import Assembly, Part, Shape
+
+import render_cases as rc
+
+
+def _run(obj, L, O, monkeypatch, kernel, rot=None):
+    monkeypatch.setenv("LCSIM_CLIP_KERNEL", "1" if kernel else "0")
+    return clip.clip_render(obj, L, O, rot)
+
+
+def _scaled_diff(a, b):
+    return np.abs(a - b) / np.maximum(b, 0.1 * np.median(b))
+
+
+# ------------------------------------------------------------------ unions of convex polygons
+
+
+def _ccw(P):
+    P = np.asarray(P, dtype=float)
+    a = 0.5 * np.sum(P[:, 0] * np.roll(P[:, 1], -1) - np.roll(P[:, 0], -1) * P[:, 1])
+    return P if a > 0 else P[::-1]
+
+
+def _random_pieces(rng, k):
+    """k convex polygons in the unit square: random triangles and quads, plus the cases a mesh
+    makes: a polygon repeated exactly, one split in two along a shared edge, one nested inside
+    another, collinear edges, a vertex repeated (clipping leaves those)."""
+    out = []
+    while len(out) < k:
+        kind = rng.integers(6)
+        c = rng.uniform(0.1, 0.9, 2)
+        r = rng.uniform(0.02, 0.4)
+        if kind <= 1:
+            ang = np.sort(rng.uniform(0, 2 * np.pi, 3 + kind))
+            out.append(_ccw(c + r * np.c_[np.cos(ang), np.sin(ang)]))
+        elif kind == 2 and out:
+            out.append(out[rng.integers(len(out))].copy())                    # repeated exactly
+        elif kind == 3:                                                      # a square split in two
+            sq = c + r * np.array([[-1, -1], [1, -1], [1, 1], [-1, 1]]) / 2
+            out.append(_ccw(sq[[0, 1, 2]]))
+            out.append(_ccw(sq[[0, 2, 3]]))
+        elif kind == 4 and out:                                              # nested: shrunk copy
+            P = out[rng.integers(len(out))]
+            m = P.mean(axis=0)
+            out.append(m + 0.5 * (P - m))
+        else:                                                                # a vertex repeated
+            ang = np.sort(rng.uniform(0, 2 * np.pi, 4))
+            P = _ccw(c + r * np.c_[np.cos(ang), np.sin(ang)])
+            out.append(np.insert(P, 1, P[1], axis=0))
+    return out[:k]
+
+
+def _pack(pieces):
+    k = len(pieces)
+    px = np.zeros((k, clipkernel.NV))
+    py = np.zeros((k, clipkernel.NV))
+    pn = np.array([len(p) for p in pieces], dtype=np.int64)
+    for i, p in enumerate(pieces):
+        px[i, :len(p)] = p[:, 0]
+        py[i, :len(p)] = p[:, 1]
+    parea = np.array([abs(shapely.Polygon(p).area) for p in pieces])
+    return px, py, pn, parea
+
+
+@pytest.mark.parametrize("seed", range(12))
+def test_slab_union_equals_geos(seed):
+    """The vertical-slab union area of 2-30 convex polygons equals GEOS's union area to 1e-12."""
+    rng = np.random.default_rng(seed)
+    for _ in range(20):
+        pieces = _random_pieces(rng, int(rng.integers(2, 31)))
+        px, py, pn, _ = _pack(pieces)
+        want = shapely.union_all([shapely.Polygon(p) for p in pieces]).area
+        got = clipkernel._union_slabs(px, py, pn, len(pieces))
+        assert got == pytest.approx(want, rel=1e-12, abs=1e-14)
+
+
+@pytest.mark.parametrize("seed", range(8))
+def test_family_union_equals_geos(seed):
+    """The union of two families (Sun pieces, observer pieces): inclusion-exclusion over
+    Sun-observer pairs when each family is disjoint (the tiling a mesh's faces project to),
+    otherwise the slabs; both equal GEOS."""
+    rng = np.random.default_rng(100 + seed)
+    used_pairs = used_slabs = 0
+    for trial in range(30):
+        fams = []
+        pieces = []
+        for fam in (0, 1):
+            if trial % 2 == 0:      # a disjoint family: a random triangulated grid patch
+                n = int(rng.integers(1, 4))
+                x0, y0 = rng.uniform(0, 0.5, 2)
+                h = rng.uniform(0.05, 0.2)
+                for i in range(n):
+                    for j in range(n):
+                        sq = np.array([[x0 + i * h, y0 + j * h], [x0 + (i + 1) * h, y0 + j * h],
+                                       [x0 + (i + 1) * h, y0 + (j + 1) * h], [x0 + i * h, y0 + (j + 1) * h]])
+                        pieces += [_ccw(sq[[0, 1, 2]]), _ccw(sq[[0, 2, 3]])]
+                        fams += [fam, fam]
+            else:
+                new = _random_pieces(rng, int(rng.integers(1, 8)))
+                pieces += new
+                fams += [fam] * len(new)
+        px, py, pn, parea = _pack(pieces)
+        w = [np.empty(32) for _ in range(4)]
+        got, slab = clipkernel._union_area(px, py, pn, np.array(fams, dtype=np.int64), parea, len(pieces), 1.0, *w)
+        want = shapely.union_all([shapely.Polygon(p) for p in pieces]).area
+        assert got == pytest.approx(want, rel=1e-12, abs=1e-14)
+        used_slabs += bool(slab)
+        used_pairs += not slab
+    assert used_pairs > 5 and used_slabs > 5          # both paths were tried
+
+
+# ------------------------------------------------------------------ the engine: kernel vs numpy/GEOS
+
+
+@pytest.mark.parametrize("name,n", [("cross", 60), ("wall_on_plate", 40), ("open_sheet", 30), ("plate_stack", 30)])
+def test_kernel_equals_numpy_geos_path(name, n, monkeypatch):
+    """Held-out concave shapes (corners everywhere; a wall over a large face; a two-sided open
+    sheet; stacked plates whose shadow layers overlap, so the slab union runs), random geometries
+    with grazing and high phase: the two implementations agree to round-off."""
+    obj = rc.build_cases(include=[name])[name]
+    L, O = rc.random_geometries(np.random.default_rng(7), n)
+    k = _run(obj, L, O, monkeypatch, True)
+    g = _run(obj, L, O, monkeypatch, False)
+    assert np.max(_scaled_diff(k.Ihat, g.Ihat)) < 1e-10
+    # the shadows matter: the shadowless sum is far off on some geometries
+    base = render.exact_facet_sum(obj, L, O, np.broadcast_to(np.eye(3), (1, n, 3, 3)))
+    assert np.max(_scaled_diff(base, g.Ihat)) > 0.01
+    if name == "plate_stack":
+        assert k.stats["unions_slab"] > 0
+
+
+def test_kernel_moving_parts_equal_numpy_geos_path(monkeypatch, rng):
+    """Assemblies posed per step: the Sun-tracking box-wing (convex parts) and a concave bus (an
+    open box) with a panel swinging over its opening (parts that shadow themselves and each
+    other): kernel equals the numpy/GEOS path."""
+    L, O = rc.random_geometries(rng, 60)
+    bw = models.box_wing(tracking="sun")
+    L2 = L.copy()
+    L2[:20] = L2[:20] * [1.0, 4.0, 1.0]
+    L2 /= np.linalg.norm(L2, axis=1, keepdims=True)
+    k = _run(bw, L2, O, monkeypatch, True)
+    g = _run(bw, L2, O, monkeypatch, False)
+    assert np.max(_scaled_diff(k.Ihat, g.Ihat)) < 1e-10
+    assert np.max(_scaled_diff(render.convex_irradiance(bw, L2, O), g.Ihat)) > 0.01
+    mat = brdf.Material("p", "phong_modified", {"C_d": 0.5, "C_s": 0.3, "n": 8.0})
+    outer = trimesh.creation.box((1.0, 1.0, 1.0))
+    inner = trimesh.creation.box((0.8, 0.8, 1.0), trimesh.transformations.translation_matrix((0, 0, 0.2)))
+    cup = Shape(trimesh.boolean.difference([outer, inner], engine="manifold"), [mat], name="cup")
+    lid = Shape(trimesh.creation.box((0.9, 0.9, 0.02), trimesh.transformations.translation_matrix((0.45, 0, 0.7))),
+                [mat], name="lid")
+    asm = Assembly([Part("cup", cup), Part("lid", lid, axis=(0, 1, 0), pivot=(0.0, 0.0, 0.7))])
+    ang = np.linspace(0.0, 2.5, len(L))
+    c, s = np.cos(ang), np.sin(ang)
+    R = np.zeros((len(L), 3, 3))
+    R[:, 0, 0], R[:, 0, 2], R[:, 1, 1], R[:, 2, 0], R[:, 2, 2] = c, s, 1.0, -s, c
+    rot = np.stack([np.broadcast_to(np.eye(3), R.shape), R])
+    k = _run(asm, L, O, monkeypatch, True, rot)
+    g = _run(asm, L, O, monkeypatch, False, rot)
+    assert np.max(_scaled_diff(k.Ihat, g.Ihat)) < 1e-10
+    assert k.stats["faces_covered"] > 0
+
+
+def test_threads_do_not_change_the_result(monkeypatch):
+    obj = rc.build_cases(include=["open_box"])["open_box"]
+    L, O = rc.random_geometries(np.random.default_rng(3), 80)
+    monkeypatch.setenv("LCSIM_CLIP_THREADS", "1")
+    a = _run(obj, L, O, monkeypatch, True).Ihat
+    monkeypatch.setenv("LCSIM_CLIP_THREADS", "2")
+    b = _run(obj, L, O, monkeypatch, True).Ihat
+    np.testing.assert_array_equal(a, b)
+
+
+def test_auto_takes_the_kernel_for_concave_shapes(monkeypatch):
+    """engine="auto": a concave shape takes the exact clip engine and says why; with the kernel
+    switched off it falls back to the raster engine; a resolution asks for the raster engine."""
+    s = models.load_model("collapsed_cube")
+    L, O = rc.random_geometries(np.random.default_rng(5), 8)
+    res = render.normalized_irradiance(s, L, O)
+    assert res.engine == "clip" and "concave" in res.reason
+    assert 0.0 <= res.expected_rel_error < 1e-9
+    monkeypatch.setenv("LCSIM_CLIP_KERNEL", "0")
+    assert not render._auto_clip(s)
+    monkeypatch.delenv("LCSIM_CLIP_KERNEL")
+    if render.gl_unavailable_reason() is None:
+        assert render.normalized_irradiance(s, L, O, resolution=64).engine == "shadowed"
