@@ -40,9 +40,10 @@ from lcsim_core.shape import Assembly  # noqa: E402
 import render_cases as rc  # noqa: E402
 
 RESULTS = HERE / "results"
-#: geometries per shape (the clip engine runs 0.1-15 steps/s on the big concave meshes)
-N_GEOM = {"box_wing": 1000, "wall_on_plate": 100, "open_box": 100, "cup": 30, "hollow_sphere": 60,
-          "plate_stack": 80, "cross": 100, "open_sheet": 100, "sat_panels": 20, "gear": 8, "torus": 80}
+#: geometries per shape (set by the ray cast's cost: 0.3-25 steps/s; the clip engine's compiled
+#: kernel runs 5-1,500 steps/s on these shapes)
+N_GEOM = {"box_wing": 1000, "wall_on_plate": 350, "open_box": 400, "cup": 100, "hollow_sphere": 200,
+          "plate_stack": 250, "cross": 350, "open_sheet": 350, "sat_panels": 60, "gear": 30, "torus": 150}
 #: (detect, coarse, fine) sample levels of the reference: 4**level points per face
 REF_LEVELS = {"box_wing": (5, 6, 7)}
 REF_DEFAULT = (3, 5, 6)
@@ -169,14 +170,26 @@ def _night_geometries():
 
 
 def bench_speed(rng):
+    import os
     lines = []
-    cases = rc.build_cases(include=["open_box", "gear"])
-    for name, n, nr in (("open_box", 30, 1000), ("gear", 3, 300)):
+    names = (("cross", 2000, 1000), ("open_box", 2000, 1000), ("wall_on_plate", 2000, 1000), ("cup", 300, 300),
+             ("torus", 500, 300), ("gear", 60, 300))
+    cases = rc.build_cases(include=[n for n, _, _ in names])
+    for name, n, nr in names:
         obj = cases[name]
         L, O = rc.random_geometries(rng, n)
         meth = _methods(obj, L, O, nr, rng)
-        lines.append((f"{name} ({_faces(obj)} faces; clip {n}, raster {nr} random steps)",
-                      {m: 1.0 / v[1] for m, v in meth.items()}))
+        sps = {m: 1.0 / v[1] for m, v in meth.items()}
+        # the numpy/GEOS narrow phase (the kernel's cross-check) on a few of the same steps
+        k = max(2, n // 100)
+        os.environ["LCSIM_CLIP_KERNEL"] = "0"
+        try:
+            _, t = _timed(clip.clip_render, obj, L[:k], O[:k])
+        finally:
+            del os.environ["LCSIM_CLIP_KERNEL"]
+        sps["clip_geos"] = k / t
+        lines.append((f"{name} ({_faces(obj)} faces; clip {n}, raster {nr} random steps)", sps))
+        print(lines[-1], flush=True)
     geoms = _night_geometries()
     bw = models.box_wing(tracking="sun")
     n = sum(len(g[0]) for g in geoms)
@@ -184,6 +197,7 @@ def bench_speed(rng):
     clip.clip_render(bw, geoms[0][0][:1], geoms[0][1][:1])
     _, t = _timed(lambda: [clip.clip_render(bw, a, b) for a, b in geoms])
     sps["clip"] = n / t
+    sps["clip_geos"] = sps["clip"]            # assemblies of convex parts: the numpy/GEOS path is the default
     for method in ("pixel", "facet"):
         _, t = _timed(lambda: [render.normalized_irradiance(bw, a, b, engine="shadowed", method=method)
                                for a, b in geoms])
@@ -239,7 +253,9 @@ def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--scale", type=float, default=1.0, help="multiply the per-shape geometry counts")
     ap.add_argument("--only", nargs="*", default=None, help="shapes to run (default: all; for trials)")
-    ap.add_argument("--no-speed", action="store_true", help="skip part 2 (for trials)")
+    ap.add_argument("--no-speed", action="store_true", help="skip part 2 (run it alone with --speed-only)")
+    ap.add_argument("--speed-only", action="store_true",
+                    help="only part 2, written to results/render_clip_speed.md (run it on a quiet machine)")
     ap.add_argument("--convergence", action="store_true",
                     help="only the convergence check (writes render_clip_convergence.md)")
     args = ap.parse_args(argv)
@@ -248,6 +264,16 @@ def main(argv=None):
         bench_convergence(rng)
         return
     t0 = time.perf_counter()
+    if args.speed_only:
+        speed, night_err, night_unc = bench_speed(rng)
+        text = "\n".join(["# Clip engine speed (part 2 of bench_clip.py)", "",
+                          f"`python tests/bench/bench_clip.py --speed-only`; {_stamp(time.perf_counter() - t0)}", ""]
+                         + _speed_lines(speed, night_err, night_unc)) + "\n"
+        RESULTS.mkdir(exist_ok=True)
+        with atomic_path(RESULTS / "render_clip_speed.md") as tmp:
+            tmp.write_text(text)
+        print(text)
+        return
     rows, pool, pool_plain, pu, totals, plot = bench_accuracy(rng, args.scale, args.only)
     _plot(plot, RESULTS / "render_clip.png")
     if args.no_speed:
@@ -293,21 +319,40 @@ def main(argv=None):
         out.append(f"| {m} | {pool[m].max():.2e} | {pool[m].mean():.2e} | {pool_plain[m].max():.2e} | "
                    f"{pool_plain[m].mean():.2e} | {totals[m][0] / totals[m][1]:.1f} |")
     out.append(f"| ray cast (reference) | - | - | - | - | {totals['ray'][0] / totals['ray'][1]:.1f} |")
-    out += ["", "![run time against error](render_clip.png)", "", "## Speed", "",
-            "| model | clip steps/s | pixel steps/s | facet steps/s | clip / pixel |",
-            "| --- | ---: | ---: | ---: | ---: |"]
-    for label, s in speed:
-        out.append(f"| {label} | {s['clip']:.1f} | {s['pixel']:.0f} | {s['facet']:.0f} | "
-                   f"{s['clip'] / s['pixel']:.2f}x |")
-    out += ["", f"Default night, 200 of its steps against the ray cast (levels (6, 7, 8), uncertainty max "
-            f"{night_unc[0]:.1e}, mean {night_unc[1]:.1e}):", "", "| method | max | mean |", "| --- | ---: | ---: |"]
-    for m, (mx, mn) in night_err.items():
-        out.append(f"| {m} | {mx:.2e} | {mn:.2e} |")
+    out += ["", "![run time against error](render_clip.png)", ""]
+    out += _speed_lines(speed, night_err, night_unc) if speed else \
+        ["Speed: `--speed-only`, results/render_clip_speed.md."]
     text = "\n".join(out) + "\n"
     RESULTS.mkdir(exist_ok=True)
     with atomic_path(RESULTS / "render_clip.md") as tmp:
         tmp.write_text(text)
     print(text)
+
+
+def _stamp(wall):
+    import os
+    try:
+        load = os.getloadavg()
+    except OSError:
+        load = (float("nan"),) * 3
+    return (f"{platform.node()}, {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}, load average "
+            f"{load[0]:.1f}/{load[1]:.1f}/{load[2]:.1f} (2 shared cores; ratios within this run). Total {wall:.0f} s.")
+
+
+def _speed_lines(speed, night_err, night_unc):
+    out = ["## Speed", "",
+            "clip: the default (compiled kernel for single concave shapes; the numpy/GEOS narrow phase for the "
+            "night's assembly of convex parts); clip numpy/GEOS: the same engine with LCSIM_CLIP_KERNEL=0.", "",
+            "| model | clip steps/s | clip numpy/GEOS steps/s | pixel steps/s | facet steps/s | clip / pixel |",
+            "| --- | ---: | ---: | ---: | ---: | ---: |"]
+    for label, s in speed:
+        out.append(f"| {label} | {s['clip']:.1f} | {s['clip_geos']:.1f} | {s['pixel']:.0f} | {s['facet']:.0f} | "
+                   f"{s['clip'] / s['pixel']:.2f}x |")
+    out += ["", f"Default night, 200 of its steps against the ray cast (levels (6, 7, 8), uncertainty max "
+            f"{night_unc[0]:.1e}, mean {night_unc[1]:.1e}):", "", "| method | max | mean |", "| --- | ---: | ---: |"]
+    for m, (mx, mn) in night_err.items():
+        out.append(f"| {m} | {mx:.2e} | {mn:.2e} |")
+    return out
 
 
 if __name__ == "__main__":
