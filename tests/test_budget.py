@@ -129,3 +129,25 @@ def test_night_default_against_fidelity_zero(tmp_path):
     assert "clip" in dec and "interpolated" in dec and "budget 0.1 sigma" in dec
     assert "every one of" in full.meta["engine_decisions"]
     assert np.nanmax(np.asarray(fast["Ihat_error"])) > 0 and np.nanmax(np.asarray(full["Ihat_error"])) < 1e-9
+
+
+def test_concave_shape_with_the_clip_engine_against_every_exposure():
+    """A single concave mesh (the collapsed cube: a pit that shadows itself) now takes the exact
+    clip engine (compiled kernel), so fidelity from the noise covers it too: the skip path against
+    the engine at every exposure, sigma 0.4 % of Î."""
+    from lcsim_core.exposures import clip_engine
+
+    obj = models.load_model("collapsed_cube")
+    exact = clip_engine(obj)
+    assert exact is not None and render._auto_clip(obj)
+    a = np.radians(-130.0 + 0.05 * np.arange(400))           # the Sun sweeps 20 deg past the pit's side
+    L = np.column_stack([np.cos(a), np.sin(a), 0.05 + 0.0 * a])
+    L /= np.linalg.norm(L, axis=1, keepdims=True)
+    O = np.tile(np.array([-0.68, -0.44, 0.59]) / np.linalg.norm([-0.68, -0.44, 0.59]), (len(a), 1))
+    full = exact(L, O).Ihat
+    conv = render.convex_irradiance(obj, L, O)
+    assert np.max(np.abs(conv - full) / full) > 0.01                 # the pit's shadow matters on this track
+    res = budget.budget_irradiance(obj, L, O, lambda ih: 0.004 * np.maximum(ih, 1e-30), exact, fraction=0.1)
+    dev = np.abs(res.Ihat - full) / (0.004 * full)
+    assert dev.max() <= 0.1
+    assert res.exact.sum() <= 0.3 * len(L)
