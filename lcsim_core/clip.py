@@ -50,11 +50,13 @@ hand-computed plate shadows (3e-16, within the bound) and the Embree ray cast in
 tests/test_clip.py and tests/bench/bench_clip.py (there the differences fall as the
 reference's sample level rises, as they must if the engine is exact).
 
-Speed: the broad and narrow phases are vectorised over (step, face, occluder) triples, but the
-number of triples grows with the shadow boundaries: ~1,000-5,000 steps/s on the night's
-36-face box-wing, ~10 steps/s at 10^3 faces and ~0.1 at 1.5x10^4 on a concave mesh (2 shared
-cores; tests/bench/results/render_clip.md), so engine="auto" uses it only for assemblies of
-convex parts.
+Speed: the narrow phase runs compiled (:mod:`lcsim_core.clipkernel`, numba; per-step grid
+broad phase, exact unions without GEOS) for single shapes and assemblies with concave parts,
+~20-40x faster than the numpy/GEOS path kept below (``LCSIM_CLIP_KERNEL=0``; it is the
+kernel's independent cross-check in tests/test_clip_kernel.py, and the default for assemblies
+of convex parts, where the part-level test leaves few pairs and numba's one-off compilation
+would cost the night more than it saves). Figures: tests/bench/results/render_clip.md and
+render_clip_speed.md.
 
 Why hand-written: no library computes polygonal shadow and occlusion fractions for light
 curves (ray casters such as Embree sample them, which is what the reference does); the

@@ -39,12 +39,11 @@ __all__ = ["simulate_exposures", "write_frames", "clip_engine", "describe_budget
 
 #: Fidelity from the noise, on by default (``simulate_night(fidelity=)``, ``lcsim night --fidelity F``):
 #: the error budget of Î as a fraction of each exposure's photometric sigma. For a model the exact
-#: polygon-clipping engine (:mod:`lcsim_core.clip`) covers (an assembly of convex parts: the night's
-#: box-wing), :func:`lcsim_core.budget.budget_irradiance` runs it only at nodes and where the
-#: interpolated shadow deficit would err by more than this (0: the exact engine at every exposure, the
-#: full path). For other concave models only an explicit ``fidelity`` switches to the raster
-#: :func:`lcsim_core.render.fidelity_irradiance` (slower than the default render on a software renderer,
-#: tests/bench/RESULTS.md); by default they are rendered at the engine's default.
+#: polygon-clipping engine (:mod:`lcsim_core.clip`) covers (every non-convex model: the night's
+#: box-wing, concave meshes with the compiled kernel), :func:`lcsim_core.budget.budget_irradiance`
+#: runs it only at nodes and where the interpolated shadow deficit would err by more than this (0: the
+#: exact engine at every exposure, the full path). Without numba, concave models fall back to the raster
+#: engine, and only an explicit ``fidelity`` switches them to :func:`lcsim_core.render.fidelity_irradiance`.
 FIDELITY_FRACTION = 0.1
 #: the budget ``--fidelity`` uses when given without a value
 FIDELITY_DEFAULT_ON = 0.1
@@ -76,8 +75,8 @@ def _sigma_fn(geom, ix, station, t_mid, telescope):
 def clip_engine(model):
     """The exact engine for ``model`` as ``fn(sun_b, obs_b) -> LightCurveResult``
     (:func:`lcsim_core.render.normalized_irradiance` with ``engine="clip"``), or None where engine
-    "auto" would not take it (only assemblies of closed convex parts: a convex part cannot shadow
-    itself, so the clipping is only between parts and stays cheap)."""
+    "auto" would not take it (assemblies of closed convex parts always; other concave models when
+    the compiled kernel is available)."""
     if not render._auto_clip(model):        # the same rule as engine="auto"
         return None
 

@@ -46,14 +46,16 @@ Two engines:
   here for the facet method.
 
 A third engine, ``clip`` (:mod:`lcsim_core.clip`), computes the visible-and-lit fractions
-exactly by clipping shadow and occlusion polygons (shapely/GEOS; no GL): exact to round-off on
-any mesh, several times faster than the raster methods on the night's box-wing (an assembly of
-convex parts), but 10-1000x slower than them on concave meshes of 10^3-10^4 faces
-(tests/bench/results/render_clip.md).
+exactly by clipping shadow and occlusion polygons (no GL): exact to round-off on any mesh. Its
+narrow phase is compiled (:mod:`lcsim_core.clipkernel`, numba) for single concave meshes and
+assemblies with concave parts, and numpy/GEOS for assemblies of convex parts (the night's
+box-wing, where few part pairs meet); at ~10^3 faces it runs several times faster than the
+raster methods on llvmpipe, at ~10^4 faces with deep self-occlusion slower
+(tests/bench/results/render_clip.md, render_clip_speed.md).
 
-:func:`normalized_irradiance` picks the engine: convex meshes never render, assemblies of
-convex parts take the clip engine, other concave objects the shadowed engine (which skips the
-Sun pass when the object cannot shadow itself); the result's ``reason`` says which and why.
+:func:`normalized_irradiance` picks the engine: convex meshes never render, every other object
+takes the exact clip engine (the shadowed engine when a resolution, method or samples is asked
+for, or without numba); the result's ``reason`` says which and why.
 :func:`fidelity_irradiance` chooses, per exposure, the cheapest facet resolution (or an
 interpolation between rendered exposures) whose error stays under a fraction of that
 exposure's photometric sigma, and reports what it decided and why.
