@@ -111,8 +111,29 @@ def bench_accuracy(rng, scale, only=None):
                       plain.mean() if plain.size else np.nan, 1.0 / t)
             plot[m].append((t, e.mean(), name))
             if m == "clip":
-                row["clip_within_unc"] = float(np.mean(np.abs(ihat - ref) <= unc + 1e-9 * scale_ref))
+                inside = np.abs(ihat - ref) <= unc + 1e-9 * scale_ref
+                row["clip_within_unc"] = float(np.mean(inside))
                 row["clip_est_max"] = float(np.max(est / scale_ref))
+                # the geometries outside the reference's stated uncertainty: the clip engine's other
+                # narrow phase (numpy/GEOS) on them, and the ray cast again with 16x the detect samples
+                out_ix = np.flatnonzero(~inside)[:40]
+                row["n_outside"] = int((~inside).sum())
+                if len(out_ix):
+                    import os
+                    os.environ["LCSIM_CLIP_KERNEL"] = "0"
+                    try:
+                        alt = clip.clip_irradiance(obj, L[out_ix], O[out_ix])
+                    finally:
+                        del os.environ["LCSIM_CLIP_KERNEL"]
+                    row["kernel_vs_geos"] = float(np.max(np.abs(ihat[out_ix] - alt) / scale_ref[out_ix]))
+                    lv2 = (lv[0] + 2, lv[1] + 1, lv[2] + 1)
+                    ref2, _ = rc.ray_reference(obj, L[out_ix], O[out_ix], levels=lv2)
+                    row["outside_err"] = float(np.max(np.abs(ihat[out_ix] - ref[out_ix]) / scale_ref[out_ix]))
+                    row["outside_err_fine"] = float(np.max(np.abs(ihat[out_ix] - ref2) / scale_ref[out_ix]))
+                    row["fine_levels"] = lv2
+                else:
+                    row["kernel_vs_geos"] = row["outside_err"] = row["outside_err_fine"] = 0.0
+                    row["fine_levels"] = None
         rows.append(row)
         print(f"{name:14s} n={n:5d} faces={row['faces']:6d} ref unc max {u.max():.1e} | " +
               " | ".join(f"{m} max {row[m][0]:.2e} mean {row[m][1]:.2e} {row[m][4]:.0f}/s" for m in pooled) +
@@ -310,6 +331,15 @@ def main(argv=None):
                    f"{r['unc_mean']:.1e} | {c[0]:.2e} | {c[1]:.2e} | {c[2]:.1e} / {c[3]:.1e} | "
                    f"{100 * r['clip_within_unc']:.0f} % | {p[0]:.2e} | {p[1]:.2e} | {f[0]:.2e} | {f[1]:.2e} | "
                    f"{c[4]:.1f} | {p[4]:.0f} | {f[4]:.0f} | {r['ray_sps']:.1f} |")
+    out += ["", "Geometries where the clip engine differs from the ray cast by more than the ray cast's stated "
+            "uncertainty (up to 40 per shape re-checked): the clip engine's other narrow phase (numpy/GEOS, "
+            "LCSIM_CLIP_KERNEL=0) on them, and the ray cast again with 16x the detect samples (a shadow sliver "
+            "narrower than the detect grid is what the reference misses).", "",
+            "| shape | outside unc | max |kernel - numpy/GEOS| | max err vs ref | max err vs finer ref (levels) |",
+            "| --- | ---: | ---: | ---: | --- |"]
+    for r in rows:
+        out.append(f"| {r['shape']} | {r['n_outside']} of {r['n']} | {r['kernel_vs_geos']:.1e} | "
+                   f"{r['outside_err']:.1e} | {r['outside_err_fine']:.1e} {r['fine_levels'] or ''} |")
     npool = len(pool["clip"])
     out += ["", f"Pooled over {npool} geometries ({len(rows)} shapes): reference uncertainty max {pu.max():.1e}, "
             f"mean {pu.mean():.1e}.", "",
