@@ -316,21 +316,30 @@ def _union_area(px, py, pn, pfam, parea, k, tri_area, w1x, w1y, w2x, w2y):
         tot += parea[a]
     tol_len = OVERLAP_TOL * np.sqrt(tri_area)
     emin = 1e-9 * np.sqrt(tri_area)
+    # each family (Sun pieces, observer pieces) pairwise disjoint? (else: slabs)
+    fam_sum = np.zeros(2)
     for a in range(k):
+        fam_sum[pfam[a]] += parea[a]
         for b in range(a + 1, k):
-            if not _bbox_overlap(bx, a, b):
+            if pfam[a] != pfam[b] or not _bbox_overlap(bx, a, b):
                 continue
             if _separated(px[a], py[a], pn[a], px[b], py[b], pn[b], tol_len, emin):
                 continue
             n = _clip_convex(px[a], py[a], pn[a], px[b], py[b], pn[b], w1x, w1y, w2x, w2y)
-            if n < 3:
+            if n >= 3 and abs(_area(w1x, w1y, n)) > tol:
+                return _union_slabs(px, py, pn, k), True
+    # a disjoint family inside the face that adds up to the face covers it
+    if fam_sum[0] >= PIECE_FULL * tri_area or fam_sum[1] >= PIECE_FULL * tri_area:
+        return tri_area, False
+    for a in range(k):
+        for b in range(a + 1, k):
+            if pfam[a] == pfam[b] or not _bbox_overlap(bx, a, b):
                 continue
-            ov = abs(_area(w1x, w1y, n))
-            if pfam[a] == pfam[b]:
-                if ov > tol:
-                    return _union_slabs(px, py, pn, k), True
-            else:
-                cross += ov
+            if _separated(px[a], py[a], pn[a], px[b], py[b], pn[b], tol_len, emin):
+                continue
+            n = _clip_convex(px[a], py[a], pn[a], px[b], py[b], pn[b], w1x, w1y, w2x, w2y)
+            if n >= 3:
+                cross += abs(_area(w1x, w1y, n))
     return tot - cross, False
 
 
