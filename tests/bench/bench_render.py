@@ -377,6 +377,11 @@ O = rng.normal(size=(16, 3)); O /= np.linalg.norm(O, axis=1)[:, None]
 t0 = time.perf_counter()
 render.convex_irradiance(s, L, O)
 out["convex_steps_s"] = 16 / (time.perf_counter() - t0)
+from lcsim_core import clip
+clip.clip_render(s, L[:1], O[:1])
+t0 = time.perf_counter()
+clip.clip_render(s, L[:4], O[:4])
+out["clip_steps_s"] = 4 / (time.perf_counter() - t0)
 for method in ("pixel", "facet"):
     rend = render.ShadowRenderer(s, 128, shadows=True, method=method)
     rend.render(L[:2], O[:2])
@@ -405,7 +410,7 @@ def bench_large():
             d = json.loads(proc.stdout.strip().splitlines()[-1])
             rows.append(f"| {kind} | {d['faces']:,} | {d['convex']} | {d['load_check_s']:.1f} s | "
                         f"{d['peak_rss_gb']:.2f} GB | {d['convex_steps_s']:,.1f} | {d['pixel_steps_s']:,.1f} | "
-                        f"{d['facet_steps_s']:,.1f} |")
+                        f"{d['facet_steps_s']:,.1f} | {d['clip_steps_s']:,.2f} |")
         print(rows[-1], flush=True)
     return rows
 
@@ -465,8 +470,8 @@ def main_concave() -> None:
         "## Large meshes (fresh process each; Sun pass forced for the shadowed rows)",
         "",
         "| mesh | faces | convex | load + checks | peak RSS | convex sum steps/s | pixel 128 steps/s | "
-        "facet 128 steps/s |",
-        "| --- | --- | --- | --- | --- | --- | --- | --- |",
+        "facet 128 steps/s | clip (exact) steps/s |",
+        "| --- | --- | --- | --- | --- | --- | --- | --- | --- |",
         *large,
         "",
         f"## Concave set against the ray cast ({N_CONCAVE} geometries per shape)",
