@@ -364,7 +364,7 @@ def _basis(D):
 
 @njit(**_J)
 def _grid(T, occ, D, box, cell):
-    """Project the faces on the plane perpendicular to D: boxes box (m,6) of every face (x, y
+    """Project the occluders on the plane perpendicular to D: boxes box (m,6) of each (x, y
     ranges in the plane, depth range along D), and a uniform grid of the occluders' boxes, each
     cell's occluders in order of decreasing far depth. Returns (x0, y0, h, nx, ny, start, items)."""
     m = T.shape[0]
@@ -376,6 +376,8 @@ def _grid(T, occ, D, box, cell):
     ext = 0.0
     n_occ = 0
     for f in range(m):
+        if not occ[f]:
+            continue            # boxes of occluders only (a closed mesh's receivers are occluders both ways)
         x0 = np.inf
         x1 = -np.inf
         y0 = np.inf
@@ -398,13 +400,12 @@ def _grid(T, occ, D, box, cell):
         box[f, 3] = y1
         box[f, 4] = z0
         box[f, 5] = z1
-        if occ[f]:
-            X0 = min(X0, x0)
-            X1 = max(X1, x1)
-            Y0 = min(Y0, y0)
-            Y1 = max(Y1, y1)
-            ext += max(x1 - x0, y1 - y0)
-            n_occ += 1
+        X0 = min(X0, x0)
+        X1 = max(X1, x1)
+        Y0 = min(Y0, y0)
+        Y1 = max(Y1, y1)
+        ext += max(x1 - x0, y1 - y0)
+        n_occ += 1
     if n_occ == 0:
         return 0.0, 0.0, 1.0, 0, 0, np.zeros(1, np.int64), np.zeros(0, np.int64)
     h = max(cell * ext / n_occ, 1e-300)
@@ -433,10 +434,15 @@ def _grid(T, occ, D, box, cell):
     fill = count[:-1].copy()
     # filled in order of decreasing far end along D: a receiver stops at the first occluder
     # wholly behind its own near end (a ray from the receiver only goes further along D)
-    by_depth = np.argsort(-box[:, 5])
-    for f in by_depth:
-        if not occ[f]:
-            continue
+    idx = np.empty(n_occ, np.int64)
+    far = np.empty(n_occ)
+    q = 0
+    for f in range(m):
+        if occ[f]:
+            idx[q] = f
+            far[q] = -box[f, 5]
+            q += 1
+    for f in idx[np.argsort(far)]:
         ix0 = min(nx - 1, int((box[f, 0] - X0) / h))
         ix1 = min(nx - 1, int((box[f, 1] - X0) / h))
         iy0 = min(ny - 1, int((box[f, 2] - Y0) / h))
