@@ -269,13 +269,14 @@ def _separated(xa, ya, na, xb, yb, nb, tol, emin):
             f = e + 1 if e + 1 < n else 0
             dx = xp[f] - xp[e]
             dy = yp[f] - yp[e]
-            ll = np.sqrt(dx * dx + dy * dy)
-            if ll <= emin:
+            ll2 = dx * dx + dy * dy
+            if ll2 <= emin * emin:
                 continue
-            lim = tol * ll
+            lim2 = tol * tol * ll2            # cross > tol |edge|, squared (no square root)
             sep = True
             for i in range(m):
-                if dx * (yq[i] - yp[e]) - dy * (xq[i] - xp[e]) > lim:
+                c = dx * (yq[i] - yp[e]) - dy * (xq[i] - xp[e])
+                if c > 0.0 and c * c > lim2:
                     sep = False
                     break
             if sep:
