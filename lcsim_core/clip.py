@@ -50,11 +50,13 @@ hand-computed plate shadows (3e-16, within the bound) and the Embree ray cast in
 tests/test_clip.py and tests/bench/bench_clip.py (there the differences fall as the
 reference's sample level rises, as they must if the engine is exact).
 
-Speed: the broad and narrow phases are vectorised over (step, face, occluder) triples, but the
-number of triples grows with the shadow boundaries: ~1,000-5,000 steps/s on the night's
-36-face box-wing, ~10 steps/s at 10^3 faces and ~0.1 at 1.5x10^4 on a concave mesh (2 shared
-cores; tests/bench/results/render_clip.md), so engine="auto" uses it only for assemblies of
-convex parts.
+Speed: the narrow phase runs compiled (:mod:`lcsim_core.clipkernel`, numba; per-step grid
+broad phase, exact unions without GEOS) for single shapes and assemblies with concave parts,
+~20-40x faster than the numpy/GEOS path kept below (``LCSIM_CLIP_KERNEL=0``; it is the
+kernel's independent cross-check in tests/test_clip_kernel.py, and the default for assemblies
+of convex parts, where the part-level test leaves few pairs and numba's one-off compilation
+would cost the night more than it saves). Figures: tests/bench/results/render_clip.md and
+render_clip_speed.md.
 
 Why hand-written: no library computes polygonal shadow and occlusion fractions for light
 curves (ray casters such as Embree sample them, which is what the reference does); the
@@ -80,6 +82,8 @@ CLIP_ROUNDOFF = 1e-12
 _DENSE_MAX_PAIRS = 40_000
 #: about this many (step, pair) elements per vectorised block
 _BLOCK = 400_000
+#: about this many (step, face) covered fractions per call of the compiled kernel
+_KERNEL_BLOCK = 2_000_000
 _DEBUG = None   # a list: _block appends its locals (tests and debugging)
 #: grid of the snap-rounded unions, relative to the receiver face's size
 _GRID = 1e-12
@@ -160,6 +164,7 @@ class _Static:
         #: faces lying in a plane of the convex hull: the whole (rigid, closed) object is behind them,
         #: so nothing can shadow or hide them (single shapes only: other parts move)
         self.hull_face = _hull_faces(self.shape) if (self.n_parts == 1 and not self.two_sided) else None
+        self.recv_ok = None     # the compiled kernel's contiguous copies (made on first use)
 
 
 def _hull_faces(shape) -> np.ndarray:
@@ -337,6 +342,21 @@ def clip_render(obj, sun_body, obs_body, part_rotations=None, shadows: bool = Tr
         t1 = time.perf_counter()
         steps = np.flatnonzero(_part_phase(st, L, O, rot, shadows).any(axis=(1, 2)))
         timings["broad"] += time.perf_counter() - t1
+    if _use_kernel(st):
+        t1 = time.perf_counter()
+        per = max(1, _KERNEL_BLOCK // max(1, st.m))
+        for s0 in range(0, len(steps), per):
+            jj = steps[s0:s0 + per]
+            d, e, cnt = _kernel_block(st, L, O, rot, jj, bool(shadows))
+            deficit[jj] += d
+            err[jj] += e
+            stats["triples"] += cnt[0]
+            stats["faces_covered"] += cnt[1]
+            stats["steps_clipped"] += cnt[2]
+            stats["unions_slab"] = stats.get("unions_slab", 0) + cnt[3]
+            stats["slab_pieces"] = stats.get("slab_pieces", 0) + cnt[4]
+        timings["kernel"] = time.perf_counter() - t1
+        steps = steps[:0]
     per = max(1, _BLOCK // max(1, len(st.pairs[0]) if st.pairs is not None else st.m * 8))
     for s0 in range(0, len(steps), per):
         jj = steps[s0:s0 + per]
@@ -354,6 +374,68 @@ def clip_render(obj, sun_body, obs_body, part_rotations=None, shadows: bool = Tr
     out = np.maximum(out, 0.0)
     timings["total"] = time.perf_counter() - t0
     return ClipOutput(out, err, stats, timings)
+
+
+def _use_kernel(st: _Static) -> bool:
+    """The compiled narrow phase (:mod:`lcsim_core.clipkernel`) for everything but assemblies of
+    convex parts, whose few part-to-part pairs the numpy/GEOS path below handles fast enough
+    without paying numba's one-off compilation (~20-45 s on the first call on a machine: the
+    default night stays free of it). ``LCSIM_CLIP_KERNEL``: "1" always, "0" never (the numpy/GEOS
+    path, kept as the kernel's independent cross-check in tests/test_clip.py)."""
+    import os
+    env = os.environ.get("LCSIM_CLIP_KERNEL", "auto")
+    if env in ("0", "1"):
+        return env == "1"
+    if st.n_parts > 1 and st.part_convex.all():
+        return False
+    try:
+        import numba  # noqa: F401
+    except ImportError:
+        return False
+    return True
+
+
+def _kernel_threads(steps: int, faces: int) -> int:
+    """Threads for a kernel call: one per core (``LCSIM_CLIP_THREADS`` overrides), one for small jobs."""
+    import os
+    env = os.environ.get("LCSIM_CLIP_THREADS")
+    n = int(env) if env else (len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count())
+    return max(1, min(n, steps)) if steps * faces >= 20_000 else 1
+
+
+def _kernel_block(st: _Static, L, O, rot, jj, shadows=True):
+    """Deficit (c,), round-off bound (c,) and counts for the steps jj, by the compiled kernel."""
+    from lcsim_core import clipkernel
+    c = len(jj)
+    out = np.empty((c, st.m))
+    counters = np.zeros((c, 6), dtype=np.int64)
+    if st.recv_ok is None:
+        st.recv_ok = np.ones(st.m, dtype=bool) if st.hull_face is None else ~st.hull_face
+        st.tri_c = np.array(st.tri, dtype=np.float64, order="C")          # writable copies: numba types
+        st.normals_c = np.array(st.normals, dtype=np.float64, order="C")
+        st.face_part_c = np.ascontiguousarray(st.face_part, dtype=np.int64)
+        st.pivots_c = np.ascontiguousarray(st.pivots, dtype=np.float64)
+    rr = np.zeros((0, c, 3, 3)) if rot is None else np.ascontiguousarray(rot[:, jj], dtype=np.float64)
+    Lc, Oc = np.ascontiguousarray(L[jj]), np.ascontiguousarray(O[jj])
+    args = (st.tri_c, st.normals_c, Lc, Oc, st.recv_ok, st.face_part_c, st.part_convex, st.two_sided, bool(shadows),
+            1e-12 * st.radius, rr, st.pivots_c, out, counters)
+    workers = _kernel_threads(c, st.m)
+    if workers <= 1:
+        clipkernel.covered_fractions(*args, 0, c)
+    else:                       # the kernel releases the GIL: disjoint step ranges in threads
+        from concurrent.futures import ThreadPoolExecutor
+        edges = np.linspace(0, c, workers + 1).astype(int)
+        with ThreadPoolExecutor(workers) as ex:
+            list(ex.map(lambda w: clipkernel.covered_fractions(*args, int(edges[w]), int(edges[w + 1])),
+                        range(workers)))
+    k, f = np.nonzero(out)
+    if len(k) == 0:
+        return np.zeros(c), np.zeros(c), (int(counters[:, 0].sum()), 0, 0, 0, 0)
+    aG = _pair_g(st, jj[k], f, L, O, rot)
+    deficit = np.bincount(k, aG * out[k, f], minlength=c)
+    err = np.bincount(k, CLIP_ROUNDOFF * aG, minlength=c)
+    return deficit, err, (int(counters[:, 0].sum()), len(k), len(np.unique(k)), int(counters[:, 2].sum()),
+                          int(counters[:, 3].sum()))
 
 
 def _part_phase(st: _Static, L, O, rot, shadows=True) -> np.ndarray:
