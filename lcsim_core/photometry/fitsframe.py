@@ -310,7 +310,7 @@ def _from_header(data, h: fits.Header, src: str, station, allow: bool) -> Frame:
     trk = _first(h, "TRACKING", "TRACKMOD", src=src)
     tracking = _tracking(trk, src) if trk is not None else None
 
-    if sat is None and "BZERO" in h and int(h.get("BITPIX", 0)) == 16:
+    if sat is None and "BZERO" in h and _bitpix(h, src) == 16:
         sat = 65535.0
     lat, lon = _first(h, "SITELAT", "LAT-OBS", src=src), _first(h, "SITELONG", "LONG-OBS", src=src)
     location = None
@@ -335,3 +335,12 @@ def _from_header(data, h: fits.Header, src: str, station, allow: bool) -> Frame:
                  read_noise_e=read_noise, saturation_adu=sat, bias_adu=float(bias or 0.0), pointing_deg=pointing,
                  location=location, object_id=None if obj is None else str(obj).strip(), source=src,
                  filled=filled, header=h)
+
+
+def _bitpix(h, src) -> int:
+    """The header's BITPIX as an int (0 when absent); a value that is not an integer is bad input."""
+    v = h.get("BITPIX", 0)
+    try:
+        return int(v)
+    except (TypeError, ValueError) as exc:
+        raise InputError(f"BITPIX {v!r} is not an integer", source=src, field="BITPIX") from exc
