@@ -134,7 +134,7 @@ _values = st.one_of(
 
 @settings(max_examples=500, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(changes=st.dictionaries(st.sampled_from(_KEYS), st.one_of(_values, st.none()), max_size=8))
-@example(changes={"TIME-OBS": 4.1e16, "BITPIX": ""})      # found by the fuzzer: int('') in the BZERO check
+@example(changes={"SATURATE": None, "BITPIX": "", "BZERO": 32768})   # found by the fuzzer: int("")
 def test_fuzzed_headers_raise_only_input_error(changes):
     """Valid headers with up to 8 keywords replaced by random values or removed: a Frame or an InputError."""
     h = _header(SITELAT=32.9, SITELONG=-105.5, SITEELEV=2200.0, TRACKING="SIDEREAL")
