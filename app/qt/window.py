@@ -148,7 +148,11 @@ class MainWindow(QMainWindow):
             add(f"Ctrl+{i + 1}", lambda i=i: self.tabs.setCurrentIndex(i), TABS[i].replace("&&", "&"))
 
     # ---------------------------------------------------------------- messages
+    _closed = False
+
     def log(self, text: str):
+        if self._closed:
+            return
         self.messages.appendPlainText(time.strftime("%H:%M:%S ") + text)
 
     def show_error(self, text: str, details: str = ""):
@@ -204,10 +208,17 @@ class MainWindow(QMainWindow):
             finally:
                 end()
 
-        job.signals.progress.connect(progress)
-        job.signals.finished.connect(done)
-        job.signals.failed.connect(failed)
-        job.signals.cancelled.connect(cancelled)
+        def unless_closed(fn):
+            # a job that ends after the window closed (its widgets may be deleted) reports to no one
+            def call(*a):
+                if not self._closed:
+                    fn(*a)
+            return call
+
+        job.signals.progress.connect(unless_closed(progress))
+        job.signals.finished.connect(unless_closed(done))
+        job.signals.failed.connect(unless_closed(failed))
+        job.signals.cancelled.connect(unless_closed(cancelled))
         job.start(pool or self.pool)
         return job
 
@@ -218,6 +229,7 @@ class MainWindow(QMainWindow):
             self.log("cancel requested")
 
     def closeEvent(self, ev):
+        self._closed = True
         self.settings.setValue("geometry", self.saveGeometry())
         self.settings.sync()
         self.cancel_jobs()
