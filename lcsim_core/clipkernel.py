@@ -133,17 +133,10 @@ def _y_range(x, y, n, xm):
 
 
 @njit(**_J)
-def _union_slabs(px, py, pn, k):
-    """Exact area of the union of k convex polygons (vertical slabs, see the module docstring).
-    Crossings are sought only between pieces whose boxes overlap; each slab evaluates only the
-    pieces whose x-range spans it (swept in order of their left ends)."""
-    bx0 = np.empty(k)
-    bx1 = np.empty(k)
-    by0 = np.empty(k)
-    by1 = np.empty(k)
-    nxs = 0
+def _piece_boxes(px, py, pn, k):
+    """(k,4) boxes (x0, x1, y0, y1) of the k pieces."""
+    bx = np.empty((k, 4))
     for a in range(k):
-        nxs += pn[a]
         x0 = np.inf
         x1 = -np.inf
         y0 = np.inf
@@ -153,10 +146,26 @@ def _union_slabs(px, py, pn, k):
             x1 = max(x1, px[a, i])
             y0 = min(y0, py[a, i])
             y1 = max(y1, py[a, i])
-        bx0[a] = x0
-        bx1[a] = x1
-        by0[a] = y0
-        by1[a] = y1
+        bx[a, 0] = x0
+        bx[a, 1] = x1
+        bx[a, 2] = y0
+        bx[a, 3] = y1
+    return bx
+
+
+@njit(**_J)
+def _union_slabs(px, py, pn, k):
+    """Exact area of the union of k convex polygons (vertical slabs, see the module docstring).
+    Crossings are sought only between pieces whose boxes overlap; each slab evaluates only the
+    pieces whose x-range spans it (swept in order of their left ends)."""
+    bx = _piece_boxes(px, py, pn, k)
+    bx0 = bx[:, 0]
+    bx1 = bx[:, 1]
+    by0 = bx[:, 2]
+    by1 = bx[:, 3]
+    nxs = 0
+    for a in range(k):
+        nxs += pn[a]
     cap = nxs + 64
     xs = np.empty(cap)
     c = 0
@@ -295,21 +304,7 @@ def _union_area(px, py, pn, pfam, parea, k, tri_area, w1x, w1y, w2x, w2y):
     """Area of the union of the k pieces (all inside the receiver triangle); returns (area, used_slabs)."""
     if k == 1:
         return parea[0], False
-    bx = np.empty((k, 4))
-    for a in range(k):
-        x0 = np.inf
-        x1 = -np.inf
-        y0 = np.inf
-        y1 = -np.inf
-        for i in range(pn[a]):
-            x0 = min(x0, px[a, i])
-            x1 = max(x1, px[a, i])
-            y0 = min(y0, py[a, i])
-            y1 = max(y1, py[a, i])
-        bx[a, 0] = x0
-        bx[a, 1] = x1
-        bx[a, 2] = y0
-        bx[a, 3] = y1
+    bx = _piece_boxes(px, py, pn, k)
     tol = OVERLAP_TOL * tri_area
     tot = 0.0
     cross = 0.0
