@@ -195,3 +195,24 @@ def test_auto_takes_the_kernel_for_concave_shapes(monkeypatch):
     monkeypatch.delenv("LCSIM_CLIP_KERNEL")
     if render.gl_unavailable_reason() is None:
         assert render.normalized_irradiance(s, L, O, resolution=64).engine == "shadowed"
+
+
+@pytest.mark.parametrize("seed", [1, 2, 3])
+def test_kernel_on_random_box_unions(seed, monkeypatch):
+    """Shapes nobody designed on: unions of 4-6 random overlapping boxes (manifold3d booleans,
+    concave corners, walls and overhangs), random geometries with grazing and high phase: the
+    kernel equals the numpy/GEOS path, and the shadows matter on some geometries."""
+    rng = np.random.default_rng(seed)
+    boxes = []
+    for _ in range(int(rng.integers(4, 7))):
+        ext = rng.uniform(0.2, 1.2, 3)
+        at = rng.uniform(-0.5, 0.5, 3)
+        boxes.append(trimesh.creation.box(ext, trimesh.transformations.translation_matrix(at)))
+    mesh = trimesh.boolean.union(boxes, engine="manifold")
+    mat = brdf.Material("p", "phong_modified", {"C_d": 0.5, "C_s": 0.3, "n": 8.0})
+    obj = Shape(mesh, [mat], name=f"boxes{seed}")
+    L, O = rc.random_geometries(rng, 30)
+    k = _run(obj, L, O, monkeypatch, True)
+    g = _run(obj, L, O, monkeypatch, False)
+    assert np.max(_scaled_diff(k.Ihat, g.Ihat)) < 1e-10
+    assert k.stats["faces_covered"] > 0
