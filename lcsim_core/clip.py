@@ -737,12 +737,16 @@ def _clip_convex(P, cnt, T, tcnt=None):
     returns (rings (k,S',2), counts (k,))."""
     if tcnt is None:
         tcnt = np.full(len(T), T.shape[1])
-    orient = np.sign(_shoelace(T, tcnt))
+    tarea = _shoelace(T, tcnt)
+    orient = np.sign(tarea)
     for e in range(T.shape[1]):
         act = e < tcnt
         nxt = np.where(e + 1 >= tcnt, 0, e + 1)
         a, b = T[:, e], T[np.arange(len(T)), nxt]
         d = b - a
+        # an edge shorter than 1e-9 of the clipper's size (a repeated vertex) has a round-off direction:
+        # not a clip line (as in lcsim_core.clipkernel._clip_convex)
+        act = act & (np.einsum("ki,ki->k", d, d) > 1e-18 * np.abs(tarea))
         nrm = orient[:, None] * np.stack([-d[:, 1], d[:, 0]], axis=1)   # inward normal
         nrm[~act] = 0.0                                                 # no edge: all inside
         S = P.shape[1]

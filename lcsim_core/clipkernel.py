@@ -44,6 +44,10 @@ PIECE_MIN = 1e-15
 PIECE_FULL = 1.0 - 1e-12
 #: two pieces of one family overlapping by more than this share are not disjoint
 OVERLAP_TOL = 1e-12
+#: vertices of a piece closer than this (times the receiver's size) are merged
+VERTEX_TOL = 1e-12
+#: clip edges shorter than this (times the receiver's size) are not used as clip lines
+EDGE_MIN = 1e-9
 #: grid cell of the broad phase, in mean projected occluder extents
 GRID_CELL = 0.5
 #: vertices per clipped piece (4-gon clipped by 3 edges: 7)
@@ -96,14 +100,46 @@ def _clip_edge(xi, yi, n, ax, ay, bx, by, xo, yo):
 
 
 @njit(**_J)
-def _clip_convex(xa, ya, na, xb, yb, nb, w1x, w1y, w2x, w2y):
-    """Polygon a clipped to the counter-clockwise convex polygon b; result in (w1x, w1y)."""
+def _dedupe(x, y, n, tol):
+    """Drop the vertices within tol of the previous one kept (cyclically): clipping leaves
+    repeated and near-repeated vertices (a clip line through a vertex), whose edges have no
+    meaningful direction. Returns the new count."""
+    if n == 0:
+        return 0
+    t2 = tol * tol
+    m = 1
+    for i in range(1, n):
+        dx = x[i] - x[m - 1]
+        dy = y[i] - y[m - 1]
+        if dx * dx + dy * dy > t2:
+            x[m] = x[i]
+            y[m] = y[i]
+            m += 1
+    while m > 1:
+        dx = x[m - 1] - x[0]
+        dy = y[m - 1] - y[0]
+        if dx * dx + dy * dy > t2:
+            break
+        m -= 1
+    return m
+
+
+@njit(**_J)
+def _clip_convex(xa, ya, na, xb, yb, nb, w1x, w1y, w2x, w2y, emin):
+    """Polygon a clipped to the counter-clockwise convex polygon b; result in (w1x, w1y).
+    Edges of b shorter than emin are not used as clip lines (their direction is round-off:
+    one of 2e-18 cut away half a face in a random box union before this rule)."""
     for i in range(na):
         w1x[i] = xa[i]
         w1y[i] = ya[i]
     n = na
+    e2 = emin * emin
     for e in range(nb):
         f = e + 1 if e + 1 < nb else 0
+        dx = xb[f] - xb[e]
+        dy = yb[f] - yb[e]
+        if dx * dx + dy * dy <= e2:
+            continue
         n = _clip_edge(w1x, w1y, n, xb[e], yb[e], xb[f], yb[f], w2x, w2y)
         for i in range(n):
             w1x[i] = w2x[i]
@@ -311,7 +347,7 @@ def _union_area(px, py, pn, pfam, parea, k, tri_area, w1x, w1y, w2x, w2y):
     for a in range(k):
         tot += parea[a]
     tol_len = OVERLAP_TOL * np.sqrt(tri_area)
-    emin = 1e-9 * np.sqrt(tri_area)
+    emin = EDGE_MIN * np.sqrt(tri_area)
     # each family (Sun pieces, observer pieces) pairwise disjoint? (else: slabs)
     fam_sum = np.zeros(2)
     for a in range(k):
@@ -321,7 +357,7 @@ def _union_area(px, py, pn, pfam, parea, k, tri_area, w1x, w1y, w2x, w2y):
                 continue
             if _separated(px[a], py[a], pn[a], px[b], py[b], pn[b], tol_len, emin):
                 continue
-            n = _clip_convex(px[a], py[a], pn[a], px[b], py[b], pn[b], w1x, w1y, w2x, w2y)
+            n = _clip_convex(px[a], py[a], pn[a], px[b], py[b], pn[b], w1x, w1y, w2x, w2y, emin)
             if n >= 3 and abs(_area(w1x, w1y, n)) > tol:
                 return _union_slabs(px, py, pn, k), True
     # a disjoint family inside the face that adds up to the face covers it
@@ -333,7 +369,7 @@ def _union_area(px, py, pn, pfam, parea, k, tri_area, w1x, w1y, w2x, w2y):
                 continue
             if _separated(px[a], py[a], pn[a], px[b], py[b], pn[b], tol_len, emin):
                 continue
-            n = _clip_convex(px[a], py[a], pn[a], px[b], py[b], pn[b], w1x, w1y, w2x, w2y)
+            n = _clip_convex(px[a], py[a], pn[a], px[b], py[b], pn[b], w1x, w1y, w2x, w2y, emin)
             if n >= 3:
                 cross += abs(_area(w1x, w1y, n))
     return tot - cross, False
@@ -548,6 +584,8 @@ def _step(T, N, L, O, recv_ok, face_part, part_convex, two_sided, shadows, eps, 
             ta = -ta
         if ta <= 0.0:
             continue
+        vtol = VERTEX_TOL * np.sqrt(ta)
+        emin = EDGE_MIN * np.sqrt(ta)
         k = 0
         full = False
         for d in range(ndir):
@@ -624,6 +662,7 @@ def _step(T, N, L, O, recv_ok, face_part, part_convex, two_sided, shadows, eps, 
                                 cx[nv] = qx * ux + qy * uy + qz * uz
                                 cy[nv] = qx * wx + qy * wy + qz * wz
                                 nv += 1
+                        nv = _dedupe(cx, cy, nv, vtol)
                         if nv < 3:
                             continue
                         sa = _area(cx, cy, nv)
@@ -633,7 +672,8 @@ def _step(T, N, L, O, recv_ok, face_part, part_convex, two_sided, shadows, eps, 
                             for i in range(nv // 2):
                                 cx[i], cx[nv - 1 - i] = cx[nv - 1 - i], cx[i]
                                 cy[i], cy[nv - 1 - i] = cy[nv - 1 - i], cy[i]
-                        n = _clip_convex(cx, cy, nv, tx, ty, 3, w1x, w1y, w2x, w2y)
+                        n = _clip_convex(cx, cy, nv, tx, ty, 3, w1x, w1y, w2x, w2y, emin)
+                        n = _dedupe(w1x, w1y, n, vtol)
                         if n < 3:
                             continue
                         a = abs(_area(w1x, w1y, n))

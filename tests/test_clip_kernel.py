@@ -197,21 +197,31 @@ def test_auto_takes_the_kernel_for_concave_shapes(monkeypatch):
         assert render.normalized_irradiance(s, L, O, resolution=64).engine == "shadowed"
 
 
-@pytest.mark.parametrize("seed", [1, 2, 3])
-def test_kernel_on_random_box_unions(seed, monkeypatch):
-    """Shapes nobody designed on: unions of 4-6 random overlapping boxes (manifold3d booleans,
-    concave corners, walls and overhangs), random geometries with grazing and high phase: the
-    kernel equals the numpy/GEOS path, and the shadows matter on some geometries."""
+def _random_solid(seed):
+    """3-7 random boxes (rotated on odd seeds) united, minus a sphere on every third seed."""
     rng = np.random.default_rng(seed)
-    boxes = []
-    for _ in range(int(rng.integers(4, 7))):
-        ext = rng.uniform(0.2, 1.2, 3)
-        at = rng.uniform(-0.5, 0.5, 3)
-        boxes.append(trimesh.creation.box(ext, trimesh.transformations.translation_matrix(at)))
+    boxes = [trimesh.creation.box(rng.uniform(0.1, 1.5, 3), trimesh.transformations.compose_matrix(
+        angles=rng.uniform(0, np.pi, 3) * (seed % 2), translate=rng.uniform(-0.6, 0.6, 3)))
+        for _ in range(int(rng.integers(3, 8)))]
     mesh = trimesh.boolean.union(boxes, engine="manifold")
+    if seed % 3 == 0:
+        mesh = trimesh.boolean.difference([mesh, trimesh.creation.icosphere(2, rng.uniform(0.3, 0.7))],
+                                          engine="manifold")
+    return rng, mesh
+
+
+# 103, 109, 149: a clip line through a repeated vertex (an edge of 2e-18 with a round-off direction)
+# cut away part of a face, in the kernel (109: -0.48 %) and in the numpy path (103, 149: up to 0.55 %),
+# each against the Embree ray cast; both now skip such edges and the kernel merges such vertices
+@pytest.mark.parametrize("seed", [1, 2, 3, 103, 109, 149])
+def test_kernel_on_random_box_unions(seed, monkeypatch):
+    """Shapes nobody designed on: unions of random overlapping (rotated) boxes, some with a
+    spherical cavity (manifold3d booleans: concave corners, walls, overhangs, slivers), random
+    geometries with grazing and high phase: the kernel equals the numpy/GEOS path."""
+    rng, mesh = _random_solid(seed)
     mat = brdf.Material("p", "phong_modified", {"C_d": 0.5, "C_s": 0.3, "n": 8.0})
-    obj = Shape(mesh, [mat], name=f"boxes{seed}")
-    L, O = rc.random_geometries(rng, 30)
+    obj = Shape(mesh, [mat], name=f"solid{seed}")
+    L, O = rc.random_geometries(rng, 40)
     k = _run(obj, L, O, monkeypatch, True)
     g = _run(obj, L, O, monkeypatch, False)
     assert np.max(_scaled_diff(k.Ihat, g.Ihat)) < 1e-10
