@@ -24,12 +24,17 @@ bookkeeping and GEOS calls:
   is linear in x, so its value at the slab's middle times the width is the slab's area,
   exact, and a continuous function of the input (shared and collinear edges, which the
   pieces of a mesh have everywhere, need no special case).
+- degenerate input to the clipping: vertices of a piece within 1e-12 of the face's size are
+  merged and edges under 1e-9 of it are no clip lines (the direction of such an edge is
+  round-off: one of 2e-18 cut away part of a face before this rule), so every tolerance
+  moves a face's covered fraction by ~1e-12 at most, the size of the reported bound.
 
 Why hand-written and compiled: no library computes polygonal shadow fractions for light
 curves; GEOS (shapely) unites polygons exactly but costs ~10 µs a call from Python, and the
 union per face here is a few hundred flops. numba (a well-kept compiler for numeric Python)
 keeps the code in Python and the speed of C; compiled functions are cached on disk
-(``cache=True``: the first call on a machine compiles for ~10-20 s).
+(``cache=True``: the first call on a machine compiles for ~20-50 s on 2 cores; later
+processes load it in well under a second).
 """
 from __future__ import annotations
 
