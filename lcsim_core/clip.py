@@ -164,7 +164,18 @@ class _Static:
         #: faces lying in a plane of the convex hull: the whole (rigid, closed) object is behind them,
         #: so nothing can shadow or hide them (single shapes only: other parts move)
         self.hull_face = _hull_faces(self.shape) if (self.n_parts == 1 and not self.two_sided) else None
-        self.recv_ok = None     # the compiled kernel's contiguous copies (made on first use)
+        self._kernel = None     # the compiled kernel's arrays (made on first use)
+
+    def kernel_arrays(self):
+        """(triangles, normals, receiver mask, face parts, pivots) as the compiled kernel types them:
+        writable C-contiguous float64/int64 copies, made once."""
+        if self._kernel is None:
+            recv_ok = np.ones(self.m, dtype=bool) if self.hull_face is None else ~self.hull_face
+            self._kernel = (np.array(self.tri, dtype=np.float64, order="C"),
+                            np.array(self.normals, dtype=np.float64, order="C"), recv_ok,
+                            np.ascontiguousarray(self.face_part, dtype=np.int64),
+                            np.ascontiguousarray(self.pivots, dtype=np.float64))
+        return self._kernel
 
 
 def _hull_faces(shape) -> np.ndarray:
@@ -342,33 +353,27 @@ def clip_render(obj, sun_body, obs_body, part_rotations=None, shadows: bool = Tr
         t1 = time.perf_counter()
         steps = np.flatnonzero(_part_phase(st, L, O, rot, shadows).any(axis=(1, 2)))
         timings["broad"] += time.perf_counter() - t1
-    if _use_kernel(st):
-        t1 = time.perf_counter()
+    kernel = _use_kernel(st)
+    if kernel:
         per = max(1, _KERNEL_BLOCK // max(1, st.m))
-        for s0 in range(0, len(steps), per):
-            jj = steps[s0:s0 + per]
-            d, e, cnt = _kernel_block(st, L, O, rot, jj, bool(shadows))
-            deficit[jj] += d
-            err[jj] += e
-            stats["triples"] += cnt[0]
-            stats["faces_covered"] += cnt[1]
-            stats["steps_clipped"] += cnt[2]
-            stats["unions_slab"] = stats.get("unions_slab", 0) + cnt[3]
-            stats["slab_pieces"] = stats.get("slab_pieces", 0) + cnt[4]
-        timings["kernel"] = time.perf_counter() - t1
-        steps = steps[:0]
-    per = max(1, _BLOCK // max(1, len(st.pairs[0]) if st.pairs is not None else st.m * 8))
+
+        def run(jj):
+            return _kernel_block(st, L, O, rot, jj, bool(shadows))
+    else:
+        per = max(1, _BLOCK // max(1, len(st.pairs[0]) if st.pairs is not None else st.m * 8))
+
+        def run(jj):
+            return _block(st, L, O, rot, jj, timings, bool(shadows))
+    t1 = time.perf_counter()
     for s0 in range(0, len(steps), per):
         jj = steps[s0:s0 + per]
-        d, e, cnt = _block(st, L, O, rot, jj, timings, bool(shadows))
+        d, e, cnt = run(jj)
         deficit[jj] += d
         err[jj] += e
-        stats["triples"] += cnt[0]
-        stats["faces_covered"] += cnt[1]
-        stats["steps_clipped"] += cnt[2]
-        if len(cnt) > 3:
-            stats["unions_numpy"] += cnt[3]
-            stats["unions_geos"] += cnt[4]
+        for key, v in cnt.items():
+            stats[key] = stats.get(key, 0) + v
+    if kernel:
+        timings["kernel"] = time.perf_counter() - t1
     out = base - deficit
     # the deficit cannot exceed the sum; clamp round-off below zero
     out = np.maximum(out, 0.0)
@@ -376,23 +381,28 @@ def clip_render(obj, sun_body, obs_body, part_rotations=None, shadows: bool = Tr
     return ClipOutput(out, err, stats, timings)
 
 
-def _use_kernel(st: _Static) -> bool:
-    """The compiled narrow phase (:mod:`lcsim_core.clipkernel`) for everything but assemblies of
-    convex parts, whose few part-to-part pairs the numpy/GEOS path below handles fast enough
-    without paying numba's one-off compilation (~20-45 s on the first call on a machine: the
-    default night stays free of it). ``LCSIM_CLIP_KERNEL``: "1" always, "0" never (the numpy/GEOS
-    path, kept as the kernel's independent cross-check in tests/test_clip.py)."""
+def kernel_available() -> bool:
+    """Whether the compiled narrow phase can run: numba importable and ``LCSIM_CLIP_KERNEL`` not "0"."""
     import os
-    env = os.environ.get("LCSIM_CLIP_KERNEL", "auto")
-    if env in ("0", "1"):
-        return env == "1"
-    if st.n_parts > 1 and st.part_convex.all():
+    if os.environ.get("LCSIM_CLIP_KERNEL", "auto") == "0":
         return False
     try:
         import numba  # noqa: F401
-    except ImportError:
+    except ImportError:          # a runtime dependency; without it the numpy/GEOS path runs
         return False
     return True
+
+
+def _use_kernel(st: _Static) -> bool:
+    """The compiled narrow phase (:mod:`lcsim_core.clipkernel`) for everything but assemblies of
+    convex parts, whose few part-to-part pairs the numpy/GEOS path below handles fast enough
+    without paying numba's one-off compilation (~20-50 s on the first call on a machine: the
+    default night stays free of it). ``LCSIM_CLIP_KERNEL``: "1" always, "0" never (the numpy/GEOS
+    path, kept as the kernel's independent cross-check in tests/test_clip_kernel.py)."""
+    import os
+    if os.environ.get("LCSIM_CLIP_KERNEL", "auto") == "1":
+        return True
+    return kernel_available() and not (st.n_parts > 1 and st.part_convex.all())
 
 
 def _kernel_threads(steps: int, faces: int) -> int:
@@ -409,16 +419,11 @@ def _kernel_block(st: _Static, L, O, rot, jj, shadows=True):
     c = len(jj)
     out = np.empty((c, st.m))
     counters = np.zeros((c, 6), dtype=np.int64)
-    if st.recv_ok is None:
-        st.recv_ok = np.ones(st.m, dtype=bool) if st.hull_face is None else ~st.hull_face
-        st.tri_c = np.array(st.tri, dtype=np.float64, order="C")          # writable copies: numba types
-        st.normals_c = np.array(st.normals, dtype=np.float64, order="C")
-        st.face_part_c = np.ascontiguousarray(st.face_part, dtype=np.int64)
-        st.pivots_c = np.ascontiguousarray(st.pivots, dtype=np.float64)
+    tri, normals, recv_ok, face_part, pivots = st.kernel_arrays()
     rr = np.zeros((0, c, 3, 3)) if rot is None else np.ascontiguousarray(rot[:, jj], dtype=np.float64)
     Lc, Oc = np.ascontiguousarray(L[jj]), np.ascontiguousarray(O[jj])
-    args = (st.tri_c, st.normals_c, Lc, Oc, st.recv_ok, st.face_part_c, st.part_convex, st.two_sided, bool(shadows),
-            1e-12 * st.radius, rr, st.pivots_c, out, counters)
+    args = (tri, normals, Lc, Oc, recv_ok, face_part, st.part_convex, st.two_sided, bool(shadows),
+            1e-12 * st.radius, rr, pivots, out, counters)
     workers = _kernel_threads(c, st.m)
     if workers <= 1:
         clipkernel.covered_fractions(*args, 0, c)
@@ -429,13 +434,16 @@ def _kernel_block(st: _Static, L, O, rot, jj, shadows=True):
             list(ex.map(lambda w: clipkernel.covered_fractions(*args, int(edges[w]), int(edges[w + 1])),
                         range(workers)))
     k, f = np.nonzero(out)
+    tot = counters.sum(axis=0)
+    cnt = {"triples": int(tot[0]), "faces_covered": len(k), "steps_clipped": len(np.unique(k)),
+           "unions_slab": int(tot[2]), "slab_pieces": int(tot[3]), "candidates_visited": int(tot[4]),
+           "candidates_clipped": int(tot[5])}
     if len(k) == 0:
-        return np.zeros(c), np.zeros(c), (int(counters[:, 0].sum()), 0, 0, 0, 0)
+        return np.zeros(c), np.zeros(c), cnt
     aG = _pair_g(st, jj[k], f, L, O, rot)
     deficit = np.bincount(k, aG * out[k, f], minlength=c)
     err = np.bincount(k, CLIP_ROUNDOFF * aG, minlength=c)
-    return deficit, err, (int(counters[:, 0].sum()), len(k), len(np.unique(k)), int(counters[:, 2].sum()),
-                          int(counters[:, 3].sum()))
+    return deficit, err, cnt
 
 
 def _part_phase(st: _Static, L, O, rot, shadows=True) -> np.ndarray:
@@ -589,7 +597,7 @@ def _block(st: _Static, L, O, rot, jj, timings, shadows=True):
     timings["broad"] += time.perf_counter() - t1
     deficit, err = np.zeros(c), np.zeros(c)
     if not K or sum(len(x) for x in K) == 0:
-        return deficit, err, (0, 0, 0)
+        return deficit, err, {}
     t2 = time.perf_counter()
     k, f, g, dr = (np.concatenate(x) for x in (K, F, Gf, DIR))
     n_f = nrm[k, f] if flip is None else nrm[k, f] * flip[k, f][:, None]
@@ -619,7 +627,7 @@ def _block(st: _Static, L, O, rot, jj, timings, shadows=True):
     k, f, pc, pn, piece, tri_area, d_tri, dr = (x[keep] for x in (k, f, pc, pn, piece, tri_area, d_tri, dr))
     timings["clip"] += time.perf_counter() - t2
     if len(k) == 0:
-        return deficit, err, (0, 0, 0)
+        return deficit, err, {}
     t3 = time.perf_counter()
     # groups: one per (step, receiver face); sorted so each group is contiguous
     key = k.astype(np.int64) * st.m + f
@@ -673,7 +681,8 @@ def _block(st: _Static, L, O, rot, jj, timings, shadows=True):
     np.add.at(deficit, gk, aG * frac_cov)
     np.add.at(err, gk, (CLIP_ROUNDOFF + snap_err) * aG)
     timings["polygons"] += time.perf_counter() - t3
-    return deficit, err, (len(k), len(gkey), len(np.unique(gk)), stats_ie[0], stats_ie[1])
+    return deficit, err, {"triples": len(k), "faces_covered": len(gkey), "steps_clipped": len(np.unique(gk)),
+                          "unions_numpy": stats_ie[0], "unions_geos": stats_ie[1]}
 
 
 def _pairs_within(grp, sel_groups, n_groups):

@@ -1160,24 +1160,14 @@ def _auto_clip(obj) -> bool:
     faster than the raster engine on llvmpipe)."""
     if _convex_parts_assembly(obj):
         return True
-    return _clip_kernel_available()
+    from lcsim_core.clip import kernel_available
+    return kernel_available()
 
 
 def _convex_parts_assembly(obj) -> bool:
     if not isinstance(obj, Assembly) or obj.n_parts < 2:
         return False
     return all(p.shape.is_closed and p.shape.is_convex for p in obj.parts)
-
-
-def _clip_kernel_available() -> bool:
-    import os
-    if os.environ.get("LCSIM_CLIP_KERNEL", "auto") == "0":
-        return False
-    try:
-        import numba  # noqa: F401
-    except ImportError:          # a runtime dependency; without it concave meshes stay on the raster engine
-        return False
-    return True
 
 
 def _known_convexity(obj) -> bool:

@@ -124,6 +124,20 @@ class Polytope:
         return trimesh.Trimesh(self.vertices, self.faces, process=False)
 
 
+def _dual_centre(n, h, centre_hint=None) -> np.ndarray:
+    """The point to dualise {n_i·x <= h_i} about: the origin when it is inside; else ``centre_hint``
+    when it is well inside (every slack h_i - n_i·c at least 1 % of the largest); else the Chebyshev
+    centre (a linear programme). The polytope, its areas and volume do not depend on the choice."""
+    if not np.any(h <= 1e-9 * np.abs(h).max()):
+        return np.zeros(3)
+    if centre_hint is not None:
+        hint = np.asarray(centre_hint, dtype=np.float64)
+        slack = h - n @ hint
+        if slack.min() > 1e-2 * slack.max() > 0:
+            return hint
+    return chebyshev_centre(n, h)
+
+
 def polytope(normals, h, centre_hint=None) -> Polytope:
     """The polytope {n_i·x <= h_i}: vertices (dual transform), triangulated hull, areas per plane, volume.
 
@@ -133,17 +147,7 @@ def polytope(normals, h, centre_hint=None) -> Polytope:
     programme) is computed."""
     n = np.asarray(normals, dtype=np.float64)
     h = np.asarray(h, dtype=np.float64)
-    c = np.zeros(3)
-    if np.any(h <= 1e-9 * np.abs(h).max()):
-        # the origin is not inside: dualise about an interior point instead (the polytope, its
-        # areas and volume do not depend on where the origin is)
-        c = None
-        if centre_hint is not None:
-            slack = h - n @ np.asarray(centre_hint, dtype=np.float64)
-            if slack.min() > 1e-2 * slack.max() > 0:
-                c = np.asarray(centre_hint, dtype=np.float64)
-        if c is None:
-            c = chebyshev_centre(n, h)
+    c = _dual_centre(n, h, centre_hint)
     v, _ = dual_vertices(n, h - n @ c)
     v = v + c
     scale = np.abs(v).max()
@@ -196,15 +200,7 @@ def polytope_measures(normals, h, centre_hint=None) -> Polytope:
     ``faces``/``face_plane`` are None: use :func:`polytope` for a mesh."""
     n = np.asarray(normals, dtype=np.float64)
     h = np.asarray(h, dtype=np.float64)
-    c = np.zeros(3)
-    if np.any(h <= 1e-9 * np.abs(h).max()):
-        c = None
-        if centre_hint is not None:
-            slack = h - n @ np.asarray(centre_hint, dtype=np.float64)
-            if slack.min() > 1e-2 * slack.max() > 0:
-                c = np.asarray(centre_hint, dtype=np.float64)
-        if c is None:
-            c = chebyshev_centre(n, h)
+    c = _dual_centre(n, h, centre_hint)
     hc = h - n @ c
     hull, v = _dual_hull(n, hc)                  # v about c
     S, nb = hull.simplices, hull.neighbors

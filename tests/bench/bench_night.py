@@ -47,17 +47,7 @@ def _export(commit: str, dest: Path) -> Path:
 
 
 def _run(src: Path, out: Path) -> tuple[float, float]:
-    env = dict(os.environ, PYTHONPATH=str(src), MPLBACKEND="Agg")
-    env.pop("LCSIM_DATA", None)
-    before = resource.getrusage(resource.RUSAGE_CHILDREN)
-    t0 = time.perf_counter()
-    r = subprocess.run([sys.executable, "-m", "app", *ARGS, "--out", str(out)], cwd=src, env=env,
-                       capture_output=True, text=True)
-    wall = time.perf_counter() - t0
-    after = resource.getrusage(resource.RUSAGE_CHILDREN)
-    if r.returncode != 0:
-        raise SystemExit(f"{src}: exit {r.returncode}\n{r.stderr[-3000:]}")
-    return wall, (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
+    return _run_args(src, out, [])
 
 
 CHAIN = r"""
