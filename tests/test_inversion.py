@@ -341,3 +341,27 @@ def test_nan_points_are_dropped_and_counted():
     r = invert(prepare(L, O, ihat=ihat), brdf, truth=s.mesh, n_candidates=500, resample_budget=500)
     assert r.dropped == {"nan_value": len(ihat[::7])}
     assert r.iou > 0.97
+
+
+@pytest.mark.parametrize("name", ["cube", "gem"])
+def test_merged_egi_gives_the_most_accurate_shape(name):
+    """Fig 2.47 on the thesis's Table 2.6 geometry: of the initial, resampled and merged EGIs, the merged
+    one's shape is the most accurate. Merging puts a cluster's summed area at its mean normal, which no
+    longer fits the light curve; the NNLS re-fit at the merged normals (``refit``) restores the fit.
+    Without it the gem's merged shape is worse than the resampled one at the bench's 2,000 candidates
+    (0.9903 against 0.9912). It is not a law: tests/bench/RESULTS.md lists held-out shapes and
+    geometries where the resampled shape wins."""
+    from tests.inversion_helpers import table26_data
+    s = load_model(name)
+    brdf = THESIS_BRDF()
+    data = table26_data(s, brdf)
+    r = invert(data, brdf, truth=s.mesh, closure="mean", **FAST)
+    assert r.observability["refit_kept"] and r.egi_merged.meta.get("refit")
+    iou = {k: metrics.iou(reconstruct(close_mean(e.nonzero()))[0], s.mesh)
+           for k, e in (("initial", r.egi_initial), ("resampled", r.egi_resampled))}
+    assert r.iou > max(iou.values()), (r.iou, iou)
+    plain = invert(data, brdf, truth=s.mesh, closure="mean", refit=False, **FAST)
+    assert r.residual_rms < plain.residual_rms and r.iou > plain.iou
+    assert plain.observability["merge_angle_rad"] == r.observability["merge_angle_rad"]   # angle chosen first
+    with pytest.raises(InputError, match="refit"):
+        invert(data, brdf, refit="yes", **FAST)

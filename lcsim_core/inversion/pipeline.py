@@ -65,6 +65,10 @@ class InversionConfig:
     reuse: bool = True                  # share G, GᵀG and the observability between the closure
                                         # variants, reuse G's columns and warm-start the NNLS on the
                                         # resampled candidates (False: every fit from scratch)
+    refit: bool | str = "auto"          # NNLS re-fit of the areas at the merged normals (after the merge
+                                        # angle is chosen on the un-refitted merge), kept only if its
+                                        # re-simulated residual is lower; "auto": on, except on the
+                                        # concavity path (the re-fit shrinks the lid over a pit: see invert)
     unobservable_fraction_limit: float = 0.05
     concavity: bool = False
     concavity_kw: dict = field(default_factory=dict)
@@ -256,6 +260,28 @@ def _merge_close(egi: EGI, theta: float, closure: str):
     return em, (close_mean(em) if closure == "mean" else em)
 
 
+def _refit_merged(em: EGI, ec: EGI, data: InversionData, brdf, cfg: InversionConfig):
+    """The areas re-fitted by NNLS at the merged normals (merging sums the areas of a cluster at its
+    area-weighted mean normal, which no longer fits the light curve exactly: Fig 2.47), closed as the
+    pipeline closes, and reconstructed. Returns (residual, merged, closed, mesh, supports), or None
+    when the re-fit leaves fewer than 4 faces or no convex shape."""
+    cw = cfg.closure_weight if cfg.closure == "nnls" else None
+    G = design_matrix(em.normals, data, brdf)
+    er = fit_egi(G, data.ihat, em.normals, closure_weight=cw, weights=data.weights).nonzero()
+    if len(er.areas) < 4:
+        return None
+    er.meta.update(em.meta)
+    er.meta["refit"] = True
+    erc = close_mean(er) if cfg.closure == "mean" else er
+    try:
+        with one_blas_thread():
+            mesh, sup = reconstruct(erc, h0=cfg.h0, maxiter=cfg.support_maxiter, method=cfg.support_method)
+    except ReconstructionError:
+        return None
+    res = metrics.residual_rms(metrics.simulate(mesh, data.sun_body, data.obs_body, brdf, "convex"), data.ihat)
+    return res, er, erc, mesh, sup
+
+
 def invert(data: InversionData, brdf=None, *, truth: trimesh.Trimesh | None = None, progress=None, cancel=None,
            config: InversionConfig | None = None, _cache: DesignCache | None = None,
            **overrides) -> InversionResult:
@@ -274,12 +300,18 @@ def invert(data: InversionData, brdf=None, *, truth: trimesh.Trimesh | None = No
         setattr(cfg, k, v)
     if cfg.closure not in ("mean", "nnls", "none", "auto"):
         raise InputError(f"closure {cfg.closure!r}; expected 'auto', 'mean', 'nnls' or 'none'", field="closure")
+    if cfg.refit not in (True, False, "auto"):
+        raise InputError(f"refit {cfg.refit!r}; expected True, False or 'auto'", field="refit")
     if cfg.nnls_solver not in ("auto", "gram", "scipy"):
         raise InputError(f"NNLS solver {cfg.nnls_solver!r}; expected 'auto', 'gram' or 'scipy'", field="nnls_solver")
     if cfg.closure == "auto" and cfg.concavity:
         # 2.7.2.1: concavities are found from the open EGI with the closure correction after the
         # fit; closure rows would close the convex guess over the concavity (a flat lid that fits
-        # the light curve better but is a worse shape: tests/bench), so the concavity path uses "mean"
+        # the light curve better but is a worse shape: tests/bench), so the concavity path uses "mean".
+        # For the same reason refit="auto" is off there: the NNLS re-fit of the merged areas spreads
+        # the pit's missing light over the faces around the lid, so the displaced lid finds no valley
+        # (collapsed icosahedron, tests/test_inversion_concavity.py: the pit's area cluster 2.21 %
+        # against the re-fitted convex guess's 2.09 %; without the re-fit the pit wins)
         import dataclasses
         cfg = dataclasses.replace(cfg, closure="mean")
     if cfg.closure == "auto":
@@ -354,6 +386,15 @@ def invert(data: InversionData, brdf=None, *, truth: trimesh.Trimesh | None = No
             f"{obs['n_never_lit_and_seen']} never lit and seen together)", obs)
     ok = [x for x in tried if x[1] <= cfg.residual_target]
     theta, res_rms, em, ec, mesh, sup = ok[0] if ok else min(tried, key=lambda x: x[1])
+    if cfg.refit is True or (cfg.refit == "auto" and not cfg.concavity):
+        task.check()
+        t = time.perf_counter()
+        refit = _refit_merged(em, ec, data, brdf, cfg)
+        timings["refit"] = time.perf_counter() - t
+        obs["refit_residual"] = None if refit is None else refit[0]
+        obs["refit_kept"] = refit is not None and refit[0] < res_rms
+        if obs["refit_kept"]:
+            res_rms, em, ec, mesh, sup = refit
     obs["merge_angle_rad"] = float(theta)
     obs["merge_angles_tried"] = {round(float(x[0]), 6): x[1] for x in tried}
     # observability of the merged faces

@@ -229,8 +229,9 @@ def section_c(geo, quick):
         s = load_model(name).with_materials([THESIS])
         d = noiseless(geo, s)
         r = invert(d, brdf, truth=s.mesh, observability_rank=False, closure="mean")
+        plain = invert(d, brdf, observability_rank=False, closure="mean", refit=False)
         for label, e in [("initial (2,000)", r.egi_initial), ("resampled", r.egi_resampled),
-                         ("merged", r.egi_merged)]:
+                         ("merged, no re-fit", plain.egi_merged), ("merged + NNLS re-fit (pipeline)", r.egi_merged)]:
             t0 = time.perf_counter()
             mesh, sup = reconstruct(close_mean(e.nonzero()))
             dt = time.perf_counter() - t0
@@ -245,6 +246,62 @@ def section_c(geo, quick):
                      f"{one.residual_rms:.3%}", one.supports.iterations, "yes" if one.supports.converged else "no",
                      f"{time.perf_counter() - t0:.2f}"])
     table(["shape", "EGI", "faces", "IoU", "residual", "support it.", "converged", "s"], rows)
+    say("The pipeline merges at the angle its 'auto' rule picks on the un-refitted merge, then re-fits the "
+        "areas at the merged normals by NNLS (kept only when the re-simulated residual falls).")
+    say()
+    if not quick:
+        section_c_held_out(geo, brdf)
+
+
+def _held_out_convex():
+    """Convex shapes the pipeline was not developed on (unit volume after centring)."""
+    import trimesh
+    rng = np.random.default_rng(5)
+    yield "box 1x2x3", trimesh.creation.box([1.0, 2.0, 3.0])
+    yield "octahedron (1, 1.3, 0.8)", trimesh.convex.convex_hull(np.vstack([np.eye(3), -np.eye(3)]) * [1, 1.3, 0.8])
+    yield "hull of 20 random points", trimesh.convex.convex_hull(rng.normal(size=(20, 3)) * [1, 0.7, 0.5])
+    yield "capsule hull", trimesh.convex.convex_hull(trimesh.creation.capsule(height=1.0, radius=0.5,
+                                                                              count=[8, 8]).vertices)
+
+
+def section_c_held_out(geo, brdf):
+    """Fig 2.47's claim on held-out shapes and on a second geometry (the unit tests' tumble)."""
+    from lcsim_core.brdf import reflectance_matrix
+    from lcsim_core.inversion.input import prepare
+    sys.path.insert(0, str(HERE.parent))
+    from inversion_helpers import tumble_geometry
+    Lt, Ot = tumble_geometry()
+    rows, wins = [], {"plain": 0, "refit": 0, "n": 0}
+    shapes = [(n, load_model(n).mesh) for n in ("cube", "icosahedron", "cylinder", "gem")] + list(_held_out_convex())
+    for name, mesh in shapes:
+        mesh = mesh.copy()
+        mesh.apply_translation(-mesh.center_mass)
+        mesh.apply_scale((1.0 / mesh.volume) ** (1 / 3))
+        for gname in ("Table 2.6", "tumble"):
+            if gname == "Table 2.6":
+                ihat = reflectance_matrix(mesh.face_normals, geo["L"], geo["O"], brdf) @ mesh.area_faces
+                d = prepare(geo["L"], geo["O"], ihat=ihat * geo["f_sun"], f_sun=geo["f_sun"],
+                            observable=geo["f_sun"] > 0)
+            else:
+                d = prepare(Lt, Ot, ihat=reflectance_matrix(mesh.face_normals, Lt, Ot, brdf) @ mesh.area_faces)
+            r = invert(d, brdf, truth=mesh, observability_rank=False, closure="mean")
+            p = invert(d, brdf, truth=mesh, observability_rank=False, closure="mean", refit=False)
+            i0 = metrics.iou(reconstruct(close_mean(r.egi_initial.nonzero()))[0], mesh)
+            i1 = metrics.iou(reconstruct(close_mean(r.egi_resampled.nonzero()))[0], mesh)
+            wins["n"] += 1
+            wins["plain"] += p.iou > max(i0, i1)
+            wins["refit"] += r.iou > max(i0, i1)
+            rows.append([name, gname, f"{i0:.4f}", f"{i1:.4f}", f"{p.iou:.4f}", f"{r.iou:.4f}",
+                         "yes" if r.observability.get("refit_kept") else "no"])
+    say("### C2. The same comparison on four held-out convex shapes and a second geometry")
+    say("Noiseless facet-sum light curves of each shape (unit volume), 2,000 candidates, mean closure; 'tumble': the "
+        "unit tests' torque-free tumble under a fixed Sun (tests/inversion_helpers.tumble_geometry).")
+    say()
+    table(["shape", "geometry", "initial IoU", "resampled IoU", "merged (no re-fit) IoU", "merged + re-fit IoU",
+           "re-fit kept"], rows)
+    say(f"The merged shape is the most accurate of the three in {wins['refit']} of {wins['n']} cases with the "
+        f"re-fit ({wins['plain']} of {wins['n']} without it).")
+    say()
 
 
 def section_d(geo, quick):

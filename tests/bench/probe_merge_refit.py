@@ -1,7 +1,7 @@
 """Probe (not part of `make bench`): Fig 2.47's 'the merged EGI gives the most accurate shape' on the
 Table 2.6 geometry, noiseless, thesis Phong, closure by the mean correction: the pipeline's merged EGI,
 the resampled (unmerged) one, and the merged normals with their areas re-fitted by NNLS (a re-optimisation
-after merging that the pipeline does not do yet). Prints IoU and re-simulated residual per shape.
+after merging, now the pipeline default: refit="auto"). Prints IoU and re-simulated residual per shape.
 Run: ``python tests/bench/probe_merge_refit.py``."""
 import sys
 from pathlib import Path
