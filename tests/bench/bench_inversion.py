@@ -890,7 +890,10 @@ def worker(kind: str, arg: str) -> dict:
         geo = geometry()
         s = load_model(arg).with_materials([THESIS])
         d = noiseless(geo, s, engine="shadowed")
-        r = invert(d, THESIS_BRDF(), closure="mean", observability_rank=False)     # the convex guess (untimed)
+        from lcsim_core.inversion.pipeline import InversionConfig
+        # the convex guess (untimed), as the pipeline's concavity path makes it (no merge re-fit there)
+        off = {"refit": False} if "refit" in InversionConfig.__dataclass_fields__ else {}
+        r = invert(d, THESIS_BRDF(), closure="mean", observability_rank=False, **off)
         psi = list(np.arange(180.0, 39.0, -20.0))
         import inspect
         # as the pipeline calls it (the initial EGI gives the closure noise); a baseline without the axis
