@@ -260,7 +260,7 @@ def _merge_close(egi: EGI, theta: float, closure: str):
     return em, (close_mean(em) if closure == "mean" else em)
 
 
-def _refit_merged(em: EGI, ec: EGI, data: InversionData, brdf, cfg: InversionConfig):
+def _refit_merged(em: EGI, data: InversionData, brdf, cfg: InversionConfig):
     """The areas re-fitted by NNLS at the merged normals (merging sums the areas of a cluster at its
     area-weighted mean normal, which no longer fits the light curve exactly: Fig 2.47), closed as the
     pipeline closes, and reconstructed. Returns (residual, merged, closed, mesh, supports), or None
@@ -389,7 +389,7 @@ def invert(data: InversionData, brdf=None, *, truth: trimesh.Trimesh | None = No
     if cfg.refit is True or (cfg.refit == "auto" and not cfg.concavity):
         task.check()
         t = time.perf_counter()
-        refit = _refit_merged(em, ec, data, brdf, cfg)
+        refit = _refit_merged(em, data, brdf, cfg)
         timings["refit"] = time.perf_counter() - t
         obs["refit_residual"] = None if refit is None else refit[0]
         obs["refit_kept"] = refit is not None and refit[0] < res_rms
