@@ -77,7 +77,8 @@ from lcsim_core.shape import Assembly, Shape
 __all__ = ["LightCurveResult", "normalized_irradiance", "convex_irradiance", "ShadowRenderer",
            "fidelity_irradiance", "exact_facet_sum", "FIDELITY_RESOLUTIONS", "DEFAULT_METHOD",
            "reference_irradiance", "evaluate_glsl_brdf", "gl_unavailable_reason", "GLUnavailableError",
-           "DEFAULT_RESOLUTION", "DEFAULT_SAMPLES", "expected_error"]
+           "DEFAULT_RESOLUTION", "DEFAULT_SAMPLES", "expected_error", "two_resolution_estimate",
+           "two_resolution_terms"]
 
 _SHADER_DIR = Path(__file__).resolve().parent / "shaders"
 MAX_PARTS = 8
@@ -110,6 +111,12 @@ FACET_NORMAL_OFFSET = 1.0
 FACET_NORMAL_OFFSET_OPEN = 1.0
 FACET_BIAS_SLOPE = 0.1
 FACET_BIAS_FRONT = 1.5
+#: two-resolution error estimate: blocks per tile side over which the pixel method's two
+#: images are compared
+EST_BLOCKS = 16
+#: (A, B, C) of :func:`two_resolution_estimate` per method (fitted in tests/bench/bench_estimate.py
+#: on the development shapes only)
+EST_CONSTANTS = {"pixel": {128: (1.0, 1.0, 0.0)}, "facet": {128: (1.0, 1.0, 1.0)}}
 
 
 class GLUnavailableError(LcsimError):
@@ -542,6 +549,13 @@ class ShadowRenderer:
         self.timings = {"upload": 0.0, "sun_pass": 0.0, "shade_pass": 0.0, "reduce": 0.0, "python": 0.0}
         #: (n,) error estimate of the last render(), m² (facet method; see :meth:`render`)
         self.last_error = None
+        #: when True, :meth:`render` keeps per-step detail in :attr:`last_detail` for the
+        #: two-resolution error estimate (:func:`two_resolution_estimate`): the pixel method
+        #: the sums over EST_BLOCKS x EST_BLOCKS blocks of each tile, (n, b, b) m²; the facet
+        #: method the (step, face, deficit a_i G_ij (1 - f_ij)) triples of the faces not fully
+        #: visible and lit
+        self.capture = False
+        self.last_detail = None
 
     # -- set-up
     def _build_buffers(self, obj) -> None:
@@ -721,6 +735,7 @@ class ShadowRenderer:
             exact = self._exact_sum(L, O, rot)
             self.timings["python"] += time.perf_counter() - t1
         self.timings["python"] += time.perf_counter() - t0
+        detail = []
         for s in range(0, n, per_batch):
             e = min(n, s + per_batch)
             res = self._batch(L[s:e], O[s:e], rot[:, s:e], per_side)
@@ -728,8 +743,17 @@ class ShadowRenderer:
                 out[s:e], err[s:e] = exact[s:e] - res[0], res[1]
             else:
                 out[s:e] = res
+            if self.capture:
+                d = self._detail
+                detail.append(d if self.method == "pixel" else (d[0] + s,) + tuple(d[1:]))
         if self.method == "facet":
             self.last_error = err
+        if self.capture:
+            if self.method == "pixel":
+                self.last_detail = np.concatenate(detail) if detail else np.zeros((0, EST_BLOCKS, EST_BLOCKS))
+            else:
+                self.last_detail = tuple(np.concatenate([d[q] for d in detail]) if detail else np.zeros(0)
+                                         for q in range(4))
         return out
 
     # -- facet method
@@ -843,10 +867,13 @@ class ShadowRenderer:
                 f = np.r_[f, np.where((v == 2) | (v == 4), 1.0, 0.0)]
                 e = np.r_[e, np.where(v >= 3, ERR_UNDECIDED, ERR_SUBPIXEL)]
         if len(j) == 0:
+            self._detail = (np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0), np.zeros(0))
             return np.zeros(k), np.zeros(k)
         ag = self._pair_g(j, i, L, O, rot)
         deficit = np.bincount(j, weights=ag * (1.0 - f), minlength=k)
         err = np.bincount(j, weights=ag * e, minlength=k)
+        if self.capture:
+            self._detail = (j, i, ag * (1.0 - f), ag * e)
         return deficit, err
 
     def _batch(self, L, O, rot, per_side) -> np.ndarray:
@@ -928,19 +955,28 @@ class ShadowRenderer:
             ctx.copy_framebuffer(fbo_shade, ms)
         ctx.finish()
         t3 = time.perf_counter()
+        pix_area = (2.0 * self.radius / r) ** 2
+        nb = min(EST_BLOCKS, r)
         if self.reduce == "mipmap":
             level = int(np.log2(r))
             color.build_mipmaps(0, level)
             means = np.frombuffer(color.read(level=level), dtype="f4").reshape(ty, tx)
             sums = means.astype(np.float64).ravel()[:k] * (r * r)
+            if self.capture:
+                bm = np.frombuffer(color.read(level=level - int(np.log2(nb))), dtype="f4").reshape(ty, nb, tx, nb)
+                blocks = bm.astype(np.float64).transpose(0, 2, 1, 3).reshape(ty * tx, nb, nb)[:k] * (r // nb) ** 2
         else:
             img = np.frombuffer(color.read(), dtype="f4").reshape(ty, r, tx, r)
             sums = img.sum(axis=(1, 3), dtype=np.float64).ravel()[:k]
+            if self.capture:
+                b = img.reshape(ty, nb, r // nb, tx, nb, r // nb).sum(axis=(2, 5), dtype=np.float64)
+                blocks = b.transpose(0, 2, 1, 3).reshape(ty * tx, nb, nb)[:k]
+        if self.capture:
+            self._detail = pix_area * blocks
         t4 = time.perf_counter()
         _park(ctx)
         fbo_shade.release()
         rot_tex.release()
-        pix_area = (2.0 * self.radius / r) ** 2
         self.timings["shade_pass"] += t3 - t2
         self.timings["reduce"] += t4 - t3
         return pix_area * sums
@@ -1032,6 +1068,54 @@ def _brdf_g_pairs(brdf, N, L, O, nl, no, lo) -> np.ndarray:
     return brdf._g(nl, no, lo, ctx)
 
 
+def two_resolution_terms(method: str, ihat, ihat_half, detail, detail_half, n_faces: int):
+    """(sqrt(V), |D|) per step (m²) of :func:`two_resolution_estimate` from two renders'
+    :attr:`ShadowRenderer.last_detail` (same steps, resolutions r and r/2)."""
+    D = np.abs(np.asarray(ihat_half, dtype=np.float64) - np.asarray(ihat, dtype=np.float64))
+    n = len(D)
+    if method == "pixel":
+        return np.sqrt(((detail - detail_half) ** 2).sum(axis=(1, 2))), D
+    (j1, i1, q1, _), (j2, i2, q2, _) = detail, detail_half
+    key = np.r_[j1 * n_faces + i1, j2 * n_faces + i2]
+    u, inv = np.unique(key, return_inverse=True)
+    dq = np.bincount(inv, weights=np.r_[q1, -q2], minlength=len(u))
+    return np.sqrt(np.bincount(u // n_faces, weights=dq * dq, minlength=n)), D
+
+
+def _est_constants(method: str, resolution: int) -> tuple:
+    """(A, B, C) fitted at the resolution nearest to ``resolution`` (in log2)."""
+    table = EST_CONSTANTS[method]
+    r = min(table, key=lambda x: abs(np.log2(x) - np.log2(resolution)))
+    return table[r]
+
+
+def two_resolution_estimate(method: str, resolution: int, ihat, ihat_half, detail, detail_half, n_faces: int,
+                            model=None) -> np.ndarray:
+    """Per-step error estimate (m²) of a raster render at ``resolution`` from a second render of
+    the same steps at half the resolution (the scene itself, no reference).
+
+    Both renders use the same orthographic frames, so a pixel block (pixel method:
+    :data:`EST_BLOCKS` blocks per tile side) or a face (facet method) covers the same part of
+    the scene in both. With d_b the difference of block or face b between the two renders,
+    V = Σ_b d_b² (how much the pixel sampling moves each piece, pooled over the pieces of the
+    step) and D = Σ_b d_b the difference of the totals (what does not cancel: shadow-edge
+    offsets that scale with the pixel size), the estimate is
+
+        est = A sqrt(V) + B |D| + C M
+
+    M the facet method's single-pass model (:attr:`ShadowRenderer.last_error`: it covers the
+    faces whose state is the same at both resolutions, a sliver missed or a face decided by
+    its centroid at both; 0 for the pixel method). A, B, C (:data:`EST_CONSTANTS`, per method
+    and resolution) were fitted on development shapes only and are checked on held-out ones
+    (tests/bench/bench_estimate.py, results/render_estimate.md)."""
+    a, b, c = _est_constants(method, resolution)
+    sv, D = two_resolution_terms(method, ihat, ihat_half, detail, detail_half, n_faces)
+    out = a * sv + b * D
+    if model is not None and c:
+        out = out + c * np.asarray(model)
+    return out
+
+
 def _check_resolution(resolution) -> int:
     """A power-of-two tile side in [16, 4096] given as an integer (128.7 or 'abc' are errors)."""
     if isinstance(resolution, (bool, np.bool_)) or not isinstance(resolution, (int, np.integer, float,
@@ -1070,7 +1154,8 @@ def _camera_basis(D: np.ndarray) -> list:
 
 def normalized_irradiance(shape, sun_body, obs_body, engine: str = "auto", resolution: int | None = None,
                           part_rotations=None, shadows: bool | None = None,
-                          samples: int | None = None, method: str | None = None) -> LightCurveResult:
+                          samples: int | None = None, method: str | None = None,
+                          estimate: str | None = "two-resolution") -> LightCurveResult:
     """Normalized irradiance Î (m²) per time step: the one entry point.
 
     ``engine``: "auto" (convex facet sum for a convex object, the clip engine for an
@@ -1134,18 +1219,40 @@ def normalized_irradiance(shape, sun_body, obs_body, engine: str = "auto", resol
     if method == "facet" and samples is not None:
         raise InputError("samples (MSAA) apply to method='pixel' only; the facet method takes none",
                          field="samples")
+    if estimate not in ("two-resolution", "model", None):
+        raise InputError(f"estimate {estimate!r}; expected 'two-resolution', 'model' or None", field="estimate")
+    if estimate == "model" and method != "facet":
+        raise InputError("estimate='model' is the facet method's single-pass estimate; the pixel method has "
+                         "only 'two-resolution' or None", field="estimate")
     smp = DEFAULT_SAMPLES if samples is None else int(samples)
     renderer = _renderer(shape, res, shadows, smp, method)
+    two = estimate == "two-resolution" and res >= 32
     t0 = time.perf_counter()
     before = dict(renderer.timings)
-    ihat = renderer.render(sun_body, obs_body, part_rotations)
+    renderer.capture = two
+    try:
+        ihat = renderer.render(sun_body, obs_body, part_rotations)
+    finally:
+        renderer.capture = False
     timings = {k: renderer.timings[k] - before[k] for k in before}
+    err = renderer.last_error if method == "facet" and estimate is not None else None
+    if two:
+        t1 = time.perf_counter()
+        detail = renderer.last_detail
+        half = _renderer(shape, res // 2, shadows, smp, method)
+        half.capture = True
+        try:
+            ihat_half = half.render(sun_body, obs_body, part_rotations)
+        finally:
+            half.capture = False
+        err = two_resolution_estimate(method, res, ihat, ihat_half, detail, half.last_detail,
+                                      renderer.shape.n_faces, renderer.last_error if method == "facet" else None)
+        timings["estimate"] = time.perf_counter() - t1
     timings["total"] = time.perf_counter() - t0
-    if method == "facet":
-        err = renderer.last_error
+    if method == "facet" and err is not None:
         exp = float(np.max(err / np.maximum(ihat, 0.1 * np.median(ihat) + 1e-300))) if len(ihat) else 0.0
     else:
-        err, exp = None, expected_error(res, smp)
+        exp = expected_error(res, smp)
     return LightCurveResult(ihat, "shadowed", res, exp, renderer.shadows, timings, err, method,
                             reason="asked for" if engine == "shadowed" else
                             "concave object: raster shadows (a resolution, method or samples was given, or the "
