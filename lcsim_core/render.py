@@ -41,7 +41,11 @@ Two engines:
   back from a storage buffer; the per-step error estimate sums, over partly covered
   faces, a share of a_i G_ij set by penumbra fragments, the hidden/seen split and the
   centroid samples' doubts (constants fitted on half of tests/render_cases.py, checked
-  on the other half in tests/bench/bench_render.py --concave). The BRDF is evaluated in
+  on the other half in tests/bench/bench_render.py --concave). :func:`normalized_irradiance`
+  reports, for both methods, a two-resolution estimate instead (:func:`two_resolution_estimate`:
+  a second render at half the resolution, compared face by face or block by block; fitted on
+  development shapes, checked on held-out ones against the exact clip engine in
+  tests/bench/bench_estimate.py). The BRDF is evaluated in
   numpy only (the GLSL registry is used by the pixel method), so a new BRDF needs nothing
   here for the facet method.
 
@@ -114,9 +118,14 @@ FACET_BIAS_FRONT = 1.5
 #: two-resolution error estimate: blocks per tile side over which the pixel method's two
 #: images are compared
 EST_BLOCKS = 16
-#: (A, B, C) of :func:`two_resolution_estimate` per method (fitted in tests/bench/bench_estimate.py
-#: on the development shapes only)
-EST_CONSTANTS = {"pixel": {128: (1.0, 1.0, 0.0)}, "facet": {128: (1.0, 1.0, 1.0)}}
+#: (A, B, C) of :func:`two_resolution_estimate` per method and resolution (the nearest in log2 is
+#: used), fitted by ``tests/bench/bench_estimate.py --fit`` on the development shapes only
+#: (results/render_estimate_fit.md)
+EST_CONSTANTS = {
+    "pixel": {64: (1.5271, 1.1454, 0.0), 128: (2.3051, 0.5763, 0.0), 256: (2.5824, 0.6456, 0.0),
+              512: (3.0362, 0.7591, 0.0)},
+    "facet": {64: (2.533, 1.2665, 0.2533), 128: (0.9418, 0.7064, 0.2355), 256: (1.2029, 0.6014, 0.6014),
+              512: (2.3274, 0.5818, 0.1164)}}
 
 
 class GLUnavailableError(LcsimError):
@@ -141,8 +150,10 @@ class LightCurveResult:
     expected_rel_error: float
     shadow_pass: bool = False
     timings: dict = field(default_factory=dict)
-    #: (n,) error estimate per step, m² (facet method: from the partly covered faces; 0 for
-    #: the convex engine on a convex mesh; None where there is none, e.g. the pixel method)
+    #: (n,) error estimate per step, m² (shadowed engine, both methods: the two-resolution
+    #: estimate, :func:`two_resolution_estimate`, unless ``estimate=`` said otherwise; the clip
+    #: engine: its round-off bound; 0 for the convex engine on a convex mesh; None where there
+    #: is none)
     error_estimate: np.ndarray | None = None
     #: "facet" or "pixel" for the shadowed engine, None for convex
     method: str | None = None
@@ -1174,6 +1185,14 @@ def normalized_irradiance(shape, sun_body, obs_body, engine: str = "auto", resol
     default :data:`DEFAULT_SAMPLES`). ``part_rotations`` (P,n,3,3) overrides the
     rotations an :class:`Assembly` computes from its parts' motion. ``shadows``
     (shadowed engine): None = only if the object can shadow itself.
+    ``estimate`` (shadowed engine): the per-step ``error_estimate``: "two-resolution" (default;
+    a second render of the same steps at half the resolution, compared block by block or face by
+    face, :func:`two_resolution_estimate`: on shapes held out from its fitting it covers the
+    actual error in ~95 % of steps at a median of ~4-6x the actual error,
+    tests/bench/results/render_estimate.md; it costs the half-resolution render, ~1.2-1.6x the
+    call's time), "model" (facet method only: the single-pass per-face model, free, covering
+    ~90 %) or None (no estimate). Below 32 px there is no half resolution: the pixel method then
+    has no estimate, the facet method the model's.
     """
     if engine not in ("auto", "convex", "shadowed", "clip"):
         raise InputError(f"engine {engine!r}; expected 'auto', 'convex', 'shadowed' or 'clip'", field="engine")
@@ -1182,6 +1201,8 @@ def normalized_irradiance(shape, sun_body, obs_body, engine: str = "auto", resol
     res = DEFAULT_RESOLUTION if resolution is None else _check_resolution(resolution)
     if samples is not None:
         _check_samples(samples)
+    if estimate not in ("two-resolution", "model", None):
+        raise InputError(f"estimate {estimate!r}; expected 'two-resolution', 'model' or None", field="estimate")
     if engine == "clip" and (method is not None or samples is not None):
         raise InputError("method and samples apply to the shadowed engine; the clip engine takes neither",
                          field="method" if method is not None else "samples")
@@ -1219,8 +1240,6 @@ def normalized_irradiance(shape, sun_body, obs_body, engine: str = "auto", resol
     if method == "facet" and samples is not None:
         raise InputError("samples (MSAA) apply to method='pixel' only; the facet method takes none",
                          field="samples")
-    if estimate not in ("two-resolution", "model", None):
-        raise InputError(f"estimate {estimate!r}; expected 'two-resolution', 'model' or None", field="estimate")
     if estimate == "model" and method != "facet":
         raise InputError("estimate='model' is the facet method's single-pass estimate; the pixel method has "
                          "only 'two-resolution' or None", field="estimate")
@@ -1380,7 +1399,7 @@ def fidelity_irradiance(shape, sun_body, obs_body, sigma, fraction: float = 0.1,
                 break
             one = normalized_irradiance(shape, L[todo], O[todo], engine="shadowed", resolution=r,
                                         part_rotations=rot[:, todo] if isinstance(shape, Assembly) else None,
-                                        method="facet")
+                                        method="facet", estimate="model")
             got, err = one.Ihat, one.error_estimate
             deficit[todo] = exact[todo] - got
             est[todo] = err

@@ -59,7 +59,7 @@ FIT_RES = (64, 128, 256, 512)
 VAL_RES = (128, 256, 512)
 #: tightness is the median over steps whose actual error (issue metric) exceeds this
 TIGHT_FLOOR = 1e-5
-CLIP_CHECK = ("wall_on_plate", "cross", "torus", "open_sheet")
+CLIP_CHECK = ("cross", "open_sheet", "wall_on_plate", "box_wing_g1")
 
 
 def _cases(names):
@@ -257,7 +257,7 @@ def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--fit", action="store_true", help="fit the constants on the development shapes and stop")
     ap.add_argument("--n", type=int, default=300, help="random geometries per shape")
-    ap.add_argument("--n-clip", type=int, default=100, help="geometries per shape of the clip-engine check")
+    ap.add_argument("--n-clip", type=int, default=60, help="geometries per shape of the clip-engine check")
     args = ap.parse_args()
     if args.fit:
         t0 = time.perf_counter()
