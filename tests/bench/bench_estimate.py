@@ -21,6 +21,8 @@ resolution, compared block by block (pixel) or face by face (facet)
    render) against the render alone, same run.
 3. The clip engine's own estimate (a round-off bound) against its numpy/GEOS narrow phase
    (LCSIM_CLIP_KERNEL=0) on a few shapes.
+4. ``--cost``: the estimate's run time against the render alone, best of 3
+   (results/render_estimate_cost.md).
 
 Reference: the clip engine (lcsim_core.clip.clip_render, exact to round-off; tests/bench/
 results/render_clip.md). Shapes: tests/render_cases.py plus the night's box-wing.
@@ -253,10 +255,43 @@ def clip_check(n):
     return rows
 
 
+COST_SHAPES = ("cross", "torus", "box_wing_g1")
+
+
+def cost(n):
+    """Run time of a call with the two-resolution estimate against the render alone (estimate=None),
+    best of 3 (wall and process CPU, which includes llvmpipe's threads), same geometries."""
+    from timing import best_of
+    cases = _cases(COST_SHAPES)
+    rows = []
+    for k, (name, obj) in enumerate(cases.items()):
+        L, O = _geoms(VAL_SEED + 20, k, n)
+        faces = (obj.merged if hasattr(obj, "merged") else obj).n_faces
+        for method in ("pixel", "facet"):
+            for r in VAL_RES:
+                def call(est):
+                    return lambda: render.normalized_irradiance(obj, L, O, engine="shadowed", method=method,
+                                                                resolution=r, estimate=est)
+                call("two-resolution")()
+                w0, c0, _ = best_of(call(None))
+                w1, c1, _ = best_of(call("two-resolution"))
+                extra = ""
+                if method == "facet":
+                    w2, c2, _ = best_of(call("model"))
+                    extra = f" {w2 / w0:.2f} |"
+                else:
+                    extra = " - |"
+                rows.append(f"| {name} | {faces} | {method} {r}² | {n / w0:,.0f} | {n / w1:,.0f} | {w1 / w0:.2f} | "
+                            f"{c1 / c0:.2f} |" + extra)
+                print(rows[-1], flush=True)
+    return rows
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--fit", action="store_true", help="fit the constants on the development shapes and stop")
     ap.add_argument("--n", type=int, default=300, help="random geometries per shape")
+    ap.add_argument("--cost", action="store_true", help="only time the estimate against the render alone")
     ap.add_argument("--n-clip", type=int, default=60, help="geometries per shape of the clip-engine check")
     args = ap.parse_args()
     if args.fit:
@@ -282,6 +317,28 @@ def main():
             tmp.write_text(text)
         print(f"wrote {RESULTS / 'render_estimate_fit.md'}")
         return
+    if args.cost:
+        t0 = time.perf_counter()
+        rows = cost(args.n)
+        load = os.getloadavg()
+        text = "\n".join([
+            "# Raster error estimate: what it costs",
+            "",
+            f"`python tests/bench/bench_estimate.py --cost --n {args.n}`; {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}, "
+            f"load average {load[0]:.1f}/{load[1]:.1f}/{load[2]:.1f} (2 shared cores); {time.perf_counter() - t0:.0f} s. "
+            f"{args.n} random geometries per call, best of 3. `plain`: estimate=None (the render alone); `with "
+            "estimate`: the default two-resolution estimate (a second render at r/2); ratios of wall and process "
+            "CPU time (llvmpipe's threads included); `model`: the facet method's single-pass estimate, wall ratio.",
+            "",
+            "| shape | faces | setting | plain steps/s | with estimate steps/s | wall ratio | CPU ratio | model |",
+            "| --- | ---: | --- | ---: | ---: | ---: | ---: | ---: |",
+            *rows,
+            ""])
+        RESULTS.mkdir(exist_ok=True)
+        with atomic_path(RESULTS / "render_estimate_cost.md") as tmp:
+            tmp.write_text(text)
+        print(f"wrote {RESULTS / 'render_estimate_cost.md'}")
+        return
     t0 = time.perf_counter()
     rows, summary = validate(args.n)
     crow = clip_check(args.n_clip)
@@ -305,7 +362,8 @@ def main():
         "`covers`: share of steps with estimate >= e (target >= 95 %). `median est/actual`: over steps with "
         f"e > {TIGHT_FLOOR:g} (count in brackets; target <= 3). `model`: the facet method's older single-pass "
         "estimate (estimate=\"model\"), coverage / median ratio. `cost`: wall time with the estimate over "
-        "the render alone (estimate=None), same geometries.",
+        "the render alone (estimate=None), one call each on a loaded machine (noisy; best-of-3 timings in "
+        "results/render_estimate_cost.md).",
         "",
         "## Pooled",
         "",
