@@ -353,7 +353,7 @@ def main():
         "Estimate: `normalized_irradiance(engine=\"shadowed\", method, resolution)`'s `error_estimate` "
         "(two-resolution: a second render at r/2, A sqrt(V) + B |D| + C M, render.EST_CONSTANTS), constants "
         f"fitted by `--fit` on the development shapes {', '.join(DEV_SHAPES)} (geometry seed {FIT_SEED}; "
-        "results/render_estimate_fit.md); validated here on fresh geometries (seed {VAL_SEED}) of those and "
+        f"results/render_estimate_fit.md); validated here on fresh geometries (seed {VAL_SEED}) of those and "
         f"of the held-out shapes {', '.join(HELD_SHAPES)}, which no constant was fitted on. Reference: the clip "
         "engine (exact to round-off). Geometries: rc.random_geometries (a quarter at phase 120-175 deg, a "
         "quarter with the Sun within 5 deg of a box face plane).",
