@@ -1118,7 +1118,14 @@ def two_resolution_estimate(method: str, resolution: int, ihat, ihat_half, detai
     faces whose state is the same at both resolutions, a sliver missed or a face decided by
     its centroid at both; 0 for the pixel method). A, B, C (:data:`EST_CONSTANTS`, per method
     and resolution) were fitted on development shapes only and are checked on held-out ones
-    (tests/bench/bench_estimate.py, results/render_estimate.md)."""
+    against the exact clip engine (tests/bench/bench_estimate.py, results/render_estimate.md):
+    on six held-out shapes, 1,800 steps per setting, it covers the actual error in 96.7-98.9 %
+    of steps (pixel and facet, 128-512 px; the worst single shape 90 %), at a median of 5.5-8.9x
+    the actual error. It is an estimate, not a bound: an error that does not change with the
+    resolution (the pixel method's bias on open, two-sided sheets) is invisible to it. Tighter
+    than ~3x at 95 % coverage is out of reach of any estimate of the error's scale alone: even
+    a Gaussian error of exactly known sigma needs 1.96 sigma for 95 % and then sits at a median
+    of 1.96 / 0.674 = 2.9x."""
     a, b, c = _est_constants(method, resolution)
     sv, D = two_resolution_terms(method, ihat, ihat_half, detail, detail_half, n_faces)
     out = a * sv + b * D
@@ -1188,10 +1195,11 @@ def normalized_irradiance(shape, sun_body, obs_body, engine: str = "auto", resol
     ``estimate`` (shadowed engine): the per-step ``error_estimate``: "two-resolution" (default;
     a second render of the same steps at half the resolution, compared block by block or face by
     face, :func:`two_resolution_estimate`: on shapes held out from its fitting it covers the
-    actual error in ~95 % of steps at a median of ~4-6x the actual error,
-    tests/bench/results/render_estimate.md; it costs the half-resolution render, ~1.2-1.6x the
-    call's time), "model" (facet method only: the single-pass per-face model, free, covering
-    ~90 %) or None (no estimate). Below 32 px there is no half resolution: the pixel method then
+    actual error in 97-99 % of steps at a median of 5.5-8.9x the actual error,
+    tests/bench/results/render_estimate.md; it costs the half-resolution render: 1.2-2.0x the
+    call's wall time, median 1.4x, tests/bench/results/render_estimate_cost.md),
+    "model" (facet method only: the single-pass per-face model, free: 96 % at 7.3-8.0x on the
+    same held-out steps) or None (no estimate). Below 32 px there is no half resolution: the pixel method then
     has no estimate, the facet method the model's.
     """
     if engine not in ("auto", "convex", "shadowed", "clip"):
@@ -1350,9 +1358,11 @@ def fidelity_irradiance(shape, sun_body, obs_body, sigma, fraction: float = 0.1,
        interpolated (``skipped``), else both halves are bisected in turn. ``interpolate=False`` renders every
        exposure.
     3. Every rendered exposure starts at the cheapest of ``resolutions``; one whose
-       facet-method error estimate exceeds half its budget (the estimate bounds ~90 % of
-       cases on the held-out shapes, not all) is rendered again at the next, up to the
-       last (then flagged ``over_budget``).
+       facet-method error estimate exceeds half its budget (the single-pass model,
+       ``estimate="model"``: against the exact clip engine it bounds ~96 % of the steps on
+       held-out shapes, not all, tests/bench/results/render_estimate.md; the two-resolution
+       estimate would cost a half-resolution render per try) is rendered again at the next,
+       up to the last (then flagged ``over_budget``).
 
     ``decisions``: ``rendered`` (n,) bool, ``resolution`` (n,) int (0 = interpolated or
     not rendered), ``budget`` (n,) m², ``estimate`` (n,) m² (per exposure: the engine's
