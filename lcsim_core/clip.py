@@ -418,7 +418,7 @@ def _kernel_block(st: _Static, L, O, rot, jj, shadows=True):
     from lcsim_core import clipkernel
     c = len(jj)
     out = np.empty((c, st.m))
-    counters = np.zeros((c, 6), dtype=np.int64)
+    counters = np.zeros((c, 8), dtype=np.int64)
     tri, normals, recv_ok, face_part, pivots = st.kernel_arrays()
     rr = np.zeros((0, c, 3, 3)) if rot is None else np.ascontiguousarray(rot[:, jj], dtype=np.float64)
     Lc, Oc = np.ascontiguousarray(L[jj]), np.ascontiguousarray(O[jj])
@@ -437,7 +437,8 @@ def _kernel_block(st: _Static, L, O, rot, jj, shadows=True):
     tot = counters.sum(axis=0)
     cnt = {"triples": int(tot[0]), "faces_covered": len(k), "steps_clipped": len(np.unique(k)),
            "unions_slab": int(tot[2]), "slab_pieces": int(tot[3]), "candidates_visited": int(tot[4]),
-           "candidates_clipped": int(tot[5])}
+           "candidates_clipped": int(tot[5]), "fragment_overflows": int(tot[6]),
+           "skipped_covered": int(tot[7])}
     if len(k) == 0:
         return np.zeros(c), np.zeros(c), cnt
     aG = _pair_g(st, jj[k], f, L, O, rot)

@@ -57,6 +57,10 @@ EDGE_MIN = 1e-9
 GRID_CELL = 0.5
 #: vertices per clipped piece (4-gon clipped by 3 edges: 7)
 NV = 8
+#: fragments of a receiver's uncovered region kept (more: the union of its pieces instead)
+FC = 64
+#: vertices per fragment (each cut adds at most one)
+FV = 16
 
 
 @njit(**_J)
@@ -381,6 +385,115 @@ def _union_area(px, py, pn, pfam, parea, k, tri_area, w1x, w1y, w2x, w2y):
 
 
 @njit(**_J)
+def _frag_box(ux, uy, un, i, fbox):
+    x0 = np.inf
+    x1 = -np.inf
+    y0 = np.inf
+    y1 = -np.inf
+    for v in range(un[i]):
+        x0 = min(x0, ux[i, v])
+        x1 = max(x1, ux[i, v])
+        y0 = min(y0, uy[i, v])
+        y1 = max(y1, uy[i, v])
+    fbox[i, 0] = x0
+    fbox[i, 1] = x1
+    fbox[i, 2] = y0
+    fbox[i, 3] = y1
+
+
+@njit(**_J)
+def _subtract(ux, uy, un, fbox, nf, qx, qy, nq, emin, vtol, amin, cur_x, cur_y, tmp_x, tmp_y):
+    """Uncovered region U (nf disjoint convex fragments ux, uy, un, boxes fbox) minus the convex
+    counter-clockwise polygon q: each fragment C overlapping q is cut along q's edges in turn,
+    the part of C outside an edge becoming a new fragment, the rest going on to the next edge;
+    what is left inside every edge is inside q and dropped. A fragment wholly outside one edge
+    is kept as it was. Edges of q shorter than emin are no cut lines (as in _clip_convex);
+    fragments of area under amin are dropped (round-off slivers along shared edges).
+    Returns the new fragment count, -1 if the fragments would exceed FC or FV vertices."""
+    qx0 = np.inf
+    qx1 = -np.inf
+    qy0 = np.inf
+    qy1 = -np.inf
+    for v in range(nq):
+        qx0 = min(qx0, qx[v])
+        qx1 = max(qx1, qx[v])
+        qy0 = min(qy0, qy[v])
+        qy1 = max(qy1, qy[v])
+    e2 = emin * emin
+    cap = ux.shape[0]
+    vcap = ux.shape[1]
+    n_end = nf                       # new fragments appended after the old ones
+    for i in range(nf):
+        if min(fbox[i, 1], qx1) <= max(fbox[i, 0], qx0) or min(fbox[i, 3], qy1) <= max(fbox[i, 2], qy0):
+            continue
+        n = un[i]
+        for v in range(n):
+            cur_x[v] = ux[i, v]
+            cur_y[v] = uy[i, v]
+        start = n_end
+        apart = False
+        for e in range(nq):
+            f = e + 1 if e + 1 < nq else 0
+            ax = qx[e]
+            ay = qy[e]
+            dx = qx[f] - ax
+            dy = qy[f] - ay
+            if dx * dx + dy * dy <= e2:
+                continue
+            n_in = 0
+            n_out = 0
+            for v in range(n):
+                dc = dx * (cur_y[v] - ay) - dy * (cur_x[v] - ax)
+                if dc > 0.0:
+                    n_in += 1
+                elif dc < 0.0:
+                    n_out += 1
+            if n_out == 0:
+                continue                 # wholly inside this edge: nothing cut off
+            if n_in == 0:
+                apart = True             # wholly outside: C and q do not overlap
+                break
+            # the part outside (right of a->b) is a new fragment
+            m = _clip_edge(cur_x, cur_y, n, qx[f], qy[f], ax, ay, tmp_x, tmp_y)
+            m = _dedupe(tmp_x, tmp_y, m, vtol)
+            if m >= 3 and abs(_area(tmp_x, tmp_y, m)) > amin:
+                if n_end >= cap or m > vcap:
+                    return -1
+                for v in range(m):
+                    ux[n_end, v] = tmp_x[v]
+                    uy[n_end, v] = tmp_y[v]
+                un[n_end] = m
+                _frag_box(ux, uy, un, n_end, fbox)
+                n_end += 1
+            # the rest goes on
+            n = _clip_edge(cur_x, cur_y, n, ax, ay, qx[f], qy[f], tmp_x, tmp_y)
+            n = _dedupe(tmp_x, tmp_y, n, vtol)
+            for v in range(n):
+                cur_x[v] = tmp_x[v]
+                cur_y[v] = tmp_y[v]
+            if n < 3:
+                break
+        if apart:
+            n_end = start                # C stays as it was
+            continue
+        un[i] = 0                        # C is replaced by its pieces outside q
+    # compact
+    c = 0
+    for i in range(n_end):
+        if un[i] == 0:
+            continue
+        if c != i:
+            for v in range(un[i]):
+                ux[c, v] = ux[i, v]
+                uy[c, v] = uy[i, v]
+            un[c] = un[i]
+            for a in range(4):
+                fbox[c, a] = fbox[i, a]
+        c += 1
+    return c
+
+
+@njit(**_J)
 def _basis(D):
     if abs(D[0]) < 0.9:
         ax, ay, az = 1.0, 0.0, 0.0
@@ -546,6 +659,12 @@ def _step(T, N, L, O, recv_ok, face_part, part_convex, two_sided, shadows, eps, 
     tx = np.empty(3)
     ty = np.empty(3)
     sv = np.empty(3)
+    frx = np.empty((FC, FV))
+    fry = np.empty((FC, FV))
+    frn = np.empty(FC, np.int64)
+    fbox = np.empty((FC, 4))
+    cur_x = np.empty(32)
+    cur_y = np.empty(32)
     mark = 0
     for f in range(m):
         if not recv_ok[f]:
@@ -593,6 +712,18 @@ def _step(T, N, L, O, recv_ok, face_part, part_convex, two_sided, shadows, eps, 
         emin = EDGE_MIN * np.sqrt(ta)
         k = 0
         full = False
+        # the uncovered part of the face, as disjoint convex fragments (starts as the face)
+        for v in range(3):
+            frx[0, v] = tx[v]
+            fry[0, v] = ty[v]
+        frn[0] = 3
+        nf = 1
+        _frag_box(frx, fry, frn, 0, fbox)
+        ub0 = fbox[0, 0]
+        ub1 = fbox[0, 1]
+        ub2 = fbox[0, 2]
+        ub3 = fbox[0, 3]
+        u_ok = True
         for d in range(ndir):
             if d == 0 and not shadows:
                 continue
@@ -677,6 +808,20 @@ def _step(T, N, L, O, recv_ok, face_part, part_convex, two_sided, shadows, eps, 
                             for i in range(nv // 2):
                                 cx[i], cx[nv - 1 - i] = cx[nv - 1 - i], cx[i]
                                 cy[i], cy[nv - 1 - i] = cy[nv - 1 - i], cy[i]
+                        # nothing to do where the face is already covered: the box of what
+                        # is left uncovered (only shrinks) misses this projection
+                        qx0 = cx[0]
+                        qx1 = cx[0]
+                        qy0 = cy[0]
+                        qy1 = cy[0]
+                        for i in range(1, nv):
+                            qx0 = min(qx0, cx[i])
+                            qx1 = max(qx1, cx[i])
+                            qy0 = min(qy0, cy[i])
+                            qy1 = max(qy1, cy[i])
+                        if min(qx1, ub1) <= max(qx0, ub0) or min(qy1, ub3) <= max(qy0, ub2):
+                            counters[7] += 1
+                            continue
                         n = _clip_convex(cx, cy, nv, tx, ty, 3, w1x, w1y, w2x, w2y, emin)
                         n = _dedupe(w1x, w1y, n, vtol)
                         if n < 3:
@@ -687,6 +832,25 @@ def _step(T, N, L, O, recv_ok, face_part, part_convex, two_sided, shadows, eps, 
                         if a >= PIECE_FULL * ta:
                             full = True
                             break
+                        if u_ok:
+                            nf = _subtract(frx, fry, frn, fbox, nf, w1x, w1y, n, emin, vtol, PIECE_MIN * ta,
+                                           cur_x, cur_y, w2x, w2y)
+                            if nf == 0:
+                                full = True
+                                break
+                            if nf < 0:
+                                u_ok = False         # too many fragments: the union of the pieces below
+                                counters[6] += 1
+                            else:
+                                ub0 = np.inf
+                                ub1 = -np.inf
+                                ub2 = np.inf
+                                ub3 = -np.inf
+                                for i in range(nf):
+                                    ub0 = min(ub0, fbox[i, 0])
+                                    ub1 = max(ub1, fbox[i, 1])
+                                    ub2 = min(ub2, fbox[i, 2])
+                                    ub3 = max(ub3, fbox[i, 3])
                         if k >= cap:
                             cap2 = 2 * cap
                             px2 = np.empty((cap2, NV))
@@ -721,6 +885,12 @@ def _step(T, N, L, O, recv_ok, face_part, part_convex, two_sided, shadows, eps, 
         if k == 0:
             continue
         counters[1] += 1
+        if u_ok:
+            left = 0.0
+            for i in range(nf):
+                left += abs(_area(frx[i], fry[i], frn[i]))
+            out[f] = min(max(1.0 - left / ta, 0.0), 1.0)
+            continue
         ua, slab = _union_area(px, py, pn, pfam, parea, k, ta, w1x, w1y, w2x, w2y)
         if slab:
             counters[2] += 1
