@@ -85,6 +85,9 @@ _BLOCK = 400_000
 #: about this many (step, face) covered fractions per call of the compiled kernel
 _KERNEL_BLOCK = 2_000_000
 _DEBUG = None   # a list: _block appends its locals (tests and debugging)
+#: fragments kept per face by the compiled kernel (None: clipkernel.FC; tests lower it to force
+#: the kernel's other union, that of the stored pieces)
+_FRAG_CAP = None
 #: grid of the snap-rounded unions, relative to the receiver face's size
 _GRID = 1e-12
 #: faces with more pieces than this skip the numpy pairwise union (GEOS is O(n log n))
@@ -418,27 +421,28 @@ def _kernel_block(st: _Static, L, O, rot, jj, shadows=True):
     from lcsim_core import clipkernel
     c = len(jj)
     out = np.empty((c, st.m))
-    counters = np.zeros((c, 8), dtype=np.int64)
+    counters = np.zeros((c, 9), dtype=np.int64)
     tri, normals, recv_ok, face_part, pivots = st.kernel_arrays()
     rr = np.zeros((0, c, 3, 3)) if rot is None else np.ascontiguousarray(rot[:, jj], dtype=np.float64)
     Lc, Oc = np.ascontiguousarray(L[jj]), np.ascontiguousarray(O[jj])
     args = (tri, normals, Lc, Oc, recv_ok, face_part, st.part_convex, st.two_sided, bool(shadows),
             1e-12 * st.radius, rr, pivots, out, counters)
     workers = _kernel_threads(c, st.m)
+    cap = clipkernel.FC if _FRAG_CAP is None else int(_FRAG_CAP)
     if workers <= 1:
-        clipkernel.covered_fractions(*args, 0, c)
+        clipkernel.covered_fractions(*args, 0, c, cap)
     else:                       # the kernel releases the GIL: disjoint step ranges in threads
         from concurrent.futures import ThreadPoolExecutor
         edges = np.linspace(0, c, workers + 1).astype(int)
         with ThreadPoolExecutor(workers) as ex:
-            list(ex.map(lambda w: clipkernel.covered_fractions(*args, int(edges[w]), int(edges[w + 1])),
+            list(ex.map(lambda w: clipkernel.covered_fractions(*args, int(edges[w]), int(edges[w + 1]), cap),
                         range(workers)))
     k, f = np.nonzero(out)
     tot = counters.sum(axis=0)
     cnt = {"triples": int(tot[0]), "faces_covered": len(k), "steps_clipped": len(np.unique(k)),
            "unions_slab": int(tot[2]), "slab_pieces": int(tot[3]), "candidates_visited": int(tot[4]),
            "candidates_clipped": int(tot[5]), "fragment_overflows": int(tot[6]),
-           "skipped_covered": int(tot[7])}
+           "skipped_covered": int(tot[7]), "unions_fragments": int(tot[8])}
     if len(k) == 0:
         return np.zeros(c), np.zeros(c), cnt
     aG = _pair_g(st, jj[k], f, L, O, rot)

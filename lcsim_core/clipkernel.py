@@ -159,6 +159,37 @@ def _clip_convex(xa, ya, na, xb, yb, nb, w1x, w1y, w2x, w2y, emin):
 
 
 @njit(**_J)
+def _clip_tri(xa, ya, na, tx, ty, w1x, w1y, w2x, w2y, emin):
+    """_clip_convex(xa, ya, na, tx, ty, 3, ...) (the same result): an edge of the triangle with
+    every vertex on its inner side (or on it) cuts nothing and is skipped without a copy."""
+    for i in range(na):
+        w1x[i] = xa[i]
+        w1y[i] = ya[i]
+    n = na
+    e2 = emin * emin
+    for e in range(3):
+        f = e + 1 if e < 2 else 0
+        dx = tx[f] - tx[e]
+        dy = ty[f] - ty[e]
+        if dx * dx + dy * dy <= e2:
+            continue
+        inside = True
+        for i in range(n):
+            if dx * (w1y[i] - ty[e]) - dy * (w1x[i] - tx[e]) < 0.0:
+                inside = False
+                break
+        if inside:
+            continue
+        n = _clip_edge(w1x, w1y, n, tx[e], ty[e], tx[f], ty[f], w2x, w2y)
+        for i in range(n):
+            w1x[i] = w2x[i]
+            w1y[i] = w2y[i]
+        if n == 0:
+            break
+    return n
+
+
+@njit(**_J)
 def _y_range(x, y, n, xm):
     """Vertical extent (lo, hi) of the convex polygon at abscissa xm (lo > hi: none)."""
     lo = np.inf
@@ -385,6 +416,47 @@ def _union_area(px, py, pn, pfam, parea, k, tri_area, w1x, w1y, w2x, w2y):
 
 
 @njit(**_J)
+def _split_edge(xi, yi, n, dcs, xin, yin, xout, yout):
+    """Both sides of the polygon (xi, yi)[:n] about a line, from the vertices' signed distances
+    dcs (left > 0): the part left of or on it into (xin, yin) (the rule of _clip_edge) and the
+    part right of or on it into (xout, yout), in one pass. Returns (n_in, n_out)."""
+    mi = 0
+    mo = 0
+    px = xi[n - 1]
+    py = yi[n - 1]
+    dp = dcs[n - 1]
+    for i in range(n):
+        cx = xi[i]
+        cy = yi[i]
+        dc = dcs[i]
+        if (dc >= 0.0 and dp < 0.0) or (dc < 0.0 and dp > 0.0) or (dc <= 0.0 and dp > 0.0) or \
+                (dc > 0.0 and dp < 0.0):
+            t = dp / (dp - dc)
+            ix = px + t * (cx - px)
+            iy = py + t * (cy - py)
+            if (dc >= 0.0 and dp < 0.0) or (dc < 0.0 and dp > 0.0):
+                xin[mi] = ix
+                yin[mi] = iy
+                mi += 1
+            if (dc <= 0.0 and dp > 0.0) or (dc > 0.0 and dp < 0.0):
+                xout[mo] = ix
+                yout[mo] = iy
+                mo += 1
+        if dc >= 0.0:
+            xin[mi] = cx
+            yin[mi] = cy
+            mi += 1
+        if dc <= 0.0:
+            xout[mo] = cx
+            yout[mo] = cy
+            mo += 1
+        px = cx
+        py = cy
+        dp = dc
+    return mi, mo
+
+
+@njit(**_J)
 def _frag_box(ux, uy, un, i, fbox):
     x0 = np.inf
     x1 = -np.inf
@@ -402,7 +474,7 @@ def _frag_box(ux, uy, un, i, fbox):
 
 
 @njit(**_J)
-def _subtract(ux, uy, un, fbox, nf, qx, qy, nq, emin, vtol, amin, cur_x, cur_y, tmp_x, tmp_y):
+def _subtract(ux, uy, un, fbox, nf, qx, qy, nq, emin, vtol, amin, cur_x, cur_y, tmp_x, tmp_y, scr):
     """Uncovered region U (nf disjoint convex fragments ux, uy, un, boxes fbox) minus the convex
     counter-clockwise polygon q: each fragment C overlapping q is cut along q's edges in turn,
     the part of C outside an edge becoming a new fragment, the rest going on to the next edge;
@@ -422,6 +494,9 @@ def _subtract(ux, uy, un, fbox, nf, qx, qy, nq, emin, vtol, amin, cur_x, cur_y, 
     e2 = emin * emin
     cap = ux.shape[0]
     vcap = ux.shape[1]
+    dcs = scr[0]
+    out_x = scr[1]
+    out_y = scr[2]
     n_end = nf                       # new fragments appended after the old ones
     for i in range(nf):
         if min(fbox[i, 1], qx1) <= max(fbox[i, 0], qx0) or min(fbox[i, 3], qy1) <= max(fbox[i, 2], qy0):
@@ -444,6 +519,7 @@ def _subtract(ux, uy, un, fbox, nf, qx, qy, nq, emin, vtol, amin, cur_x, cur_y, 
             n_out = 0
             for v in range(n):
                 dc = dx * (cur_y[v] - ay) - dy * (cur_x[v] - ax)
+                dcs[v] = dc
                 if dc > 0.0:
                     n_in += 1
                 elif dc < 0.0:
@@ -453,20 +529,18 @@ def _subtract(ux, uy, un, fbox, nf, qx, qy, nq, emin, vtol, amin, cur_x, cur_y, 
             if n_in == 0:
                 apart = True             # wholly outside: C and q do not overlap
                 break
-            # the part outside (right of a->b) is a new fragment
-            m = _clip_edge(cur_x, cur_y, n, qx[f], qy[f], ax, ay, tmp_x, tmp_y)
-            m = _dedupe(tmp_x, tmp_y, m, vtol)
-            if m >= 3 and abs(_area(tmp_x, tmp_y, m)) > amin:
+            # the part outside (right of a->b) is a new fragment, the rest goes on
+            n, m = _split_edge(cur_x, cur_y, n, dcs, tmp_x, tmp_y, out_x, out_y)
+            m = _dedupe(out_x, out_y, m, vtol)
+            if m >= 3 and abs(_area(out_x, out_y, m)) > amin:
                 if n_end >= cap or m > vcap:
                     return -1
                 for v in range(m):
-                    ux[n_end, v] = tmp_x[v]
-                    uy[n_end, v] = tmp_y[v]
+                    ux[n_end, v] = out_x[v]
+                    uy[n_end, v] = out_y[v]
                 un[n_end] = m
                 _frag_box(ux, uy, un, n_end, fbox)
                 n_end += 1
-            # the rest goes on
-            n = _clip_edge(cur_x, cur_y, n, ax, ay, qx[f], qy[f], tmp_x, tmp_y)
             n = _dedupe(tmp_x, tmp_y, n, vtol)
             for v in range(n):
                 cur_x[v] = tmp_x[v]
@@ -513,10 +587,11 @@ def _basis(D):
 
 
 @njit(**_J)
-def _grid(T, occ, D, box, cell):
+def _grid(T, occ, D, box, qz, cell):
     """Project the occluders on the plane perpendicular to D: boxes box (m,6) of each (x, y
     ranges in the plane, depth range along D), and a uniform grid of the occluders' boxes, each
-    cell's occluders in order of decreasing far depth. Returns (x0, y0, h, nx, ny, start, items)."""
+    cell's occluders in order of decreasing far depth (by buckets). Returns (x0, y0, h, nx, ny, start,
+    items, btop): btop[b] the largest far depth in bucket b, qz[f] (filled) the bucket of occluder f."""
     m = T.shape[0]
     e1x, e1y, e1z, e2x, e2y, e2z = _basis(D)
     X0 = np.inf
@@ -557,7 +632,7 @@ def _grid(T, occ, D, box, cell):
         ext += max(x1 - x0, y1 - y0)
         n_occ += 1
     if n_occ == 0:
-        return 0.0, 0.0, 1.0, 0, 0, np.zeros(1, np.int64), np.zeros(0, np.int64)
+        return 0.0, 0.0, 1.0, 0, 0, np.zeros(1, np.int64), np.zeros(0, np.int64), np.zeros(1)
     h = max(cell * ext / n_occ, 1e-300)
     span = max(X1 - X0, Y1 - Y0, 1e-300)
     h = max(h, span / 1024.0)
@@ -582,17 +657,36 @@ def _grid(T, occ, D, box, cell):
         count[c + 1] += count[c]
     items = np.empty(count[nx * ny], np.int64)
     fill = count[:-1].copy()
-    # filled in order of decreasing far end along D: a receiver stops at the first occluder
-    # wholly behind its own near end (a ray from the receiver only goes further along D)
-    idx = np.empty(n_occ, np.int64)
-    far = np.empty(n_occ)
-    q = 0
+    # filled in order of decreasing far end z1 along D, in n_occ buckets of z1 (a counting sort:
+    # numba's argsort cost as much as the rest of the grid): a receiver stops at the first occluder
+    # whose bucket lies wholly behind its own near end (a ray from the receiver only goes further
+    # along D); the bucket index is monotone in z1, so every later occluder is behind too
+    Z0 = np.inf
+    Z1 = -np.inf
     for f in range(m):
         if occ[f]:
-            idx[q] = f
-            far[q] = -box[f, 5]
-            q += 1
-    for f in idx[np.argsort(far)]:
+            Z0 = min(Z0, box[f, 5])
+            Z1 = max(Z1, box[f, 5])
+    dz = (Z1 - Z0) / n_occ
+    if not dz > 0.0:
+        dz = 1.0
+    bcount = np.zeros(n_occ + 1, np.int64)
+    btop = np.full(n_occ, -np.inf)
+    for f in range(m):
+        if occ[f]:
+            b = min(n_occ - 1, int((Z1 - box[f, 5]) / dz))
+            qz[f] = b
+            bcount[b + 1] += 1
+            btop[b] = max(btop[b], box[f, 5])
+    for b in range(n_occ):
+        bcount[b + 1] += bcount[b]
+    idx = np.empty(n_occ, np.int64)
+    for f in range(m):
+        if occ[f]:
+            b = qz[f]
+            idx[bcount[b]] = f
+            bcount[b] += 1
+    for f in idx:
         ix0 = min(nx - 1, int((box[f, 0] - X0) / h))
         ix1 = min(nx - 1, int((box[f, 1] - X0) / h))
         iy0 = min(ny - 1, int((box[f, 2] - Y0) / h))
@@ -602,12 +696,12 @@ def _grid(T, occ, D, box, cell):
                 c = ix * ny + iy
                 items[fill[c]] = f
                 fill[c] += 1
-    return X0, Y0, h, nx, ny, count, items
+    return X0, Y0, h, nx, ny, count, items, btop
 
 
 @njit(**_J)
 def _step(T, N, L, O, recv_ok, face_part, part_convex, two_sided, shadows, eps, out, stamp, counters,
-          cell=GRID_CELL):
+          fc=FC, cell=GRID_CELL):
     """Covered fraction out[f] (0 = fully lit and visible) of every face at one step.
     counters: [pieces, faces covered, slab unions]."""
     m = T.shape[0]
@@ -627,6 +721,8 @@ def _step(T, N, L, O, recv_ok, face_part, part_convex, two_sided, shadows, eps, 
     gny = np.zeros(ndir, np.int64)
     starts = []
     itemss = []
+    btops = []
+    qzs = np.zeros((ndir, m), np.int64)
     for d in range(ndir):
         D = L if d == 0 else O
         for f in range(m):
@@ -636,7 +732,7 @@ def _step(T, N, L, O, recv_ok, face_part, part_convex, two_sided, shadows, eps, 
                 occ[d, f] = (nl[f] if d == 0 else no[f]) > 0.0
             if d == 0 and not shadows:
                 occ[d, f] = False
-        x0, y0, h, nx, ny, start, items = _grid(T, occ[d], D, boxes[d], cell)
+        x0, y0, h, nx, ny, start, items, btop = _grid(T, occ[d], D, boxes[d], qzs[d], cell)
         gx0[d] = x0
         gy0[d] = y0
         gh[d] = h
@@ -644,6 +740,7 @@ def _step(T, N, L, O, recv_ok, face_part, part_convex, two_sided, shadows, eps, 
         gny[d] = ny
         starts.append(start)
         itemss.append(items)
+        btops.append(btop)
     cap = 64
     px = np.empty((cap, NV))
     py = np.empty((cap, NV))
@@ -659,12 +756,13 @@ def _step(T, N, L, O, recv_ok, face_part, part_convex, two_sided, shadows, eps, 
     tx = np.empty(3)
     ty = np.empty(3)
     sv = np.empty(3)
-    frx = np.empty((FC, FV))
-    fry = np.empty((FC, FV))
-    frn = np.empty(FC, np.int64)
-    fbox = np.empty((FC, 4))
+    frx = np.empty((fc, FV))
+    fry = np.empty((fc, FV))
+    frn = np.empty(fc, np.int64)
+    fbox = np.empty((fc, 4))
     cur_x = np.empty(32)
     cur_y = np.empty(32)
+    scr = np.empty((3, 32))
     mark = 0
     for f in range(m):
         if not recv_ok[f]:
@@ -752,13 +850,16 @@ def _step(T, N, L, O, recv_ok, face_part, part_convex, two_sided, shadows, eps, 
             mark += 1
             start = starts[d]
             items = itemss[d]
+            btop = btops[d]
             for ix in range(ix0, ix1 + 1):
                 for iy in range(iy0, iy1 + 1):
                     c = ix * ny + iy
                     for it in range(start[c], start[c + 1]):
                         g = items[it]
                         if boxes[d, g, 5] <= fz0:
-                            break                  # this one and the rest are behind f
+                            if btop[qzs[d, g]] <= fz0:
+                                break              # this one's bucket and the rest are behind f
+                            continue
                         if stamp[g] == mark:
                             continue
                         stamp[g] = mark
@@ -822,7 +923,7 @@ def _step(T, N, L, O, recv_ok, face_part, part_convex, two_sided, shadows, eps, 
                         if min(qx1, ub1) <= max(qx0, ub0) or min(qy1, ub3) <= max(qy0, ub2):
                             counters[7] += 1
                             continue
-                        n = _clip_convex(cx, cy, nv, tx, ty, 3, w1x, w1y, w2x, w2y, emin)
+                        n = _clip_tri(cx, cy, nv, tx, ty, w1x, w1y, w2x, w2y, emin)
                         n = _dedupe(w1x, w1y, n, vtol)
                         if n < 3:
                             continue
@@ -834,7 +935,7 @@ def _step(T, N, L, O, recv_ok, face_part, part_convex, two_sided, shadows, eps, 
                             break
                         if u_ok:
                             nf = _subtract(frx, fry, frn, fbox, nf, w1x, w1y, n, emin, vtol, PIECE_MIN * ta,
-                                           cur_x, cur_y, w2x, w2y)
+                                           cur_x, cur_y, w2x, w2y, scr)
                             if nf == 0:
                                 full = True
                                 break
@@ -886,6 +987,8 @@ def _step(T, N, L, O, recv_ok, face_part, part_convex, two_sided, shadows, eps, 
             continue
         counters[1] += 1
         if u_ok:
+            if k >= 2:
+                counters[8] += 1
             left = 0.0
             for i in range(nf):
                 left += abs(_area(frx[i], fry[i], frn[i]))
@@ -900,13 +1003,16 @@ def _step(T, N, L, O, recv_ok, face_part, part_convex, two_sided, shadows, eps, 
 
 @njit(**_J)
 def covered_fractions(tri, normals, L, O, recv_ok, face_part, part_convex, two_sided, shadows, eps,
-                      rot, pivots, out, counters, j0, j1):
+                      rot, pivots, out, counters, j0, j1, fc=FC):
     """Covered fraction out[j, f] of face f at steps j0 <= j < j1 (L, O (n,3) unit rows).
     ``rot`` (P,n,3,3) poses part p of an assembly about ``pivots[p]`` at step j (empty first
     axis: rigid shape); faces of a part with ``part_convex[p]`` never shadow each other;
     ``recv_ok`` (m,) False for faces nothing can cover (convex-hull faces of a rigid closed shape).
-    counters (n,6): pieces, faces covered, slab unions, pieces in slab unions, candidates visited,
-    candidates clipped, per step. Releases the GIL: callers run disjoint step ranges in threads."""
+    counters (n,9): pieces, faces covered, slab unions, pieces in slab unions, candidates visited,
+    candidates clipped, fragment overflows (the union of the pieces instead), candidates skipped
+    (their projection misses what is left uncovered), unions of >= 2 pieces done by fragments, per
+    step. ``fc``: fragments kept per face (FC; tests lower it to force the union of the pieces).
+    Releases the GIL: callers run disjoint step ranges in threads."""
     m = tri.shape[0]
     posed = rot.shape[0] > 0
     stamp = np.zeros(m, np.int64)
@@ -930,4 +1036,4 @@ def covered_fractions(tri, normals, L, O, recv_ok, face_part, part_convex, two_s
                     N[f, a] = s
         stamp[:] = 0
         _step(T, N, L[j], O[j], recv_ok, face_part, part_convex, two_sided, shadows, eps, out[j], stamp,
-              counters[j])
+              counters[j], fc)

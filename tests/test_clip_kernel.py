@@ -121,6 +121,80 @@ def test_family_union_equals_geos(seed):
     assert used_pairs > 5 and used_slabs > 5          # both paths were tried
 
 
+
+def _uncovered(pieces, tri, fc=64):
+    """Subtract the pieces in turn from the triangle with the kernel's fragments; returns
+    (area left uncovered, fragment count after each piece)."""
+    fx = np.empty((fc, clipkernel.FV))
+    fy = np.empty((fc, clipkernel.FV))
+    fn = np.empty(fc, dtype=np.int64)
+    fb = np.empty((fc, 4))
+    fx[0, :3], fy[0, :3], fn[0] = tri[:, 0], tri[:, 1], 3
+    clipkernel._frag_box(fx, fy, fn, 0, fb)
+    nf, counts = 1, []
+    w = [np.empty(32) for _ in range(4)]
+    scr = np.empty((3, 32))
+    for p in pieces:
+        q = np.ascontiguousarray(p)
+        nf = clipkernel._subtract(fx, fy, fn, fb, nf, q[:, 0].copy(), q[:, 1].copy(), len(q), 1e-9, 1e-12, 1e-15,
+                                  *w, scr)
+        counts.append(nf)
+        if nf <= 0:
+            break
+    left = sum(abs(clipkernel._area(fx[i], fy[i], fn[i])) for i in range(max(nf, 0)))
+    return left, counts
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_fragments_equal_geos(seed):
+    """The uncovered part of a face kept as disjoint convex fragments (each piece subtracted by
+    successive convex differences) leaves exactly the area GEOS leaves: triangle minus the union
+    of random pieces with the repeated, split, nested and collinear cases a mesh makes."""
+    rng = np.random.default_rng(300 + seed)
+    tri = _ccw(np.array([[0.05, 0.1], [0.95, 0.2], [0.4, 0.9]]))
+    T = shapely.Polygon(tri)
+    for _ in range(15):
+        pieces = _random_pieces(rng, int(rng.integers(1, 16)))
+        left, counts = _uncovered(pieces, tri)
+        assert min(counts) > 0                                  # 64 fragments were enough here
+        want = T.difference(shapely.union_all([shapely.Polygon(p) for p in pieces])).area
+        assert left == pytest.approx(want, rel=1e-12, abs=1e-14)
+
+
+def test_fragments_full_cover_and_nesting():
+    """Early outs: a face covered by two pieces of which neither covers it alone ends with no
+    fragment (covered fraction exactly 1); a piece nested in one already subtracted, or a repeat
+    of it, changes nothing; a piece beside the face changes nothing."""
+    tri = _ccw(np.array([[0.0, 0.0], [1.0, 0.0], [0.0, 1.0]]))
+    big = np.array([[-0.5, -0.5], [1.5, -0.5], [1.5, 1.5], [-0.5, 1.5]])
+    halves = [_ccw(big[[0, 1, 2]]), _ccw(big[[0, 2, 3]])]
+    assert all(shapely.Polygon(h).intersection(shapely.Polygon(tri)).area < 0.5 - 1e-3 for h in halves)
+    left, counts = _uncovered(halves, tri)
+    assert counts[-1] == 0 and left == 0.0
+    part = _ccw(np.array([[0.1, 0.1], [0.6, 0.1], [0.1, 0.6]]))
+    nested = 0.5 * (part - part.mean(axis=0)) + part.mean(axis=0)
+    beside = np.array([[2.0, 2.0], [3.0, 2.0], [2.0, 3.0]])
+    a1, c1 = _uncovered([part], tri)
+    a2, c2 = _uncovered([part, nested, part.copy(), beside], tri)
+    assert a2 == pytest.approx(a1, rel=1e-14) and c2[1:] == [c1[0]] * 3
+    assert a1 == pytest.approx(0.5 - shapely.Polygon(part).area, rel=1e-13)
+
+
+def test_fragment_overflow_falls_back_to_union(monkeypatch):
+    """With the fragment cap forced to 2 every face with many pieces overflows and is united from
+    its stored pieces (family sums or slabs), including the faces whose occluders the fragments had
+    already skipped as covered: the result equals the default and the numpy/GEOS path."""
+    obj = rc.build_cases(include=["plate_stack"])["plate_stack"]
+    L, O = rc.random_geometries(np.random.default_rng(17), 24)
+    k = _run(obj, L, O, monkeypatch, True)
+    monkeypatch.setattr(clip, "_FRAG_CAP", 2)
+    f = _run(obj, L, O, monkeypatch, True)
+    g = _run(obj, L, O, monkeypatch, False)
+    assert f.stats["fragment_overflows"] > 0 and f.stats["unions_slab"] > 0 and f.stats["skipped_covered"] > 0
+    assert np.max(_scaled_diff(f.Ihat, g.Ihat)) < 1e-10
+    assert np.max(_scaled_diff(k.Ihat, g.Ihat)) < 1e-10
+
+
 # ------------------------------------------------------------------ the engine: kernel vs numpy/GEOS
 
 
@@ -137,8 +211,8 @@ def test_kernel_equals_numpy_geos_path(name, n, monkeypatch):
     # the shadows matter: the shadowless sum is far off on some geometries
     base = render.exact_facet_sum(obj, L, O, np.broadcast_to(np.eye(3), (1, n, 3, 3)))
     assert np.max(_scaled_diff(base, g.Ihat)) > 0.01
-    if name == "plate_stack":
-        assert k.stats["unions_slab"] > 0
+    if name == "plate_stack":               # overlapping layers: united by the fragments
+        assert k.stats["unions_fragments"] > 0 and k.stats["skipped_covered"] > 0
 
 
 def test_kernel_moving_parts_equal_numpy_geos_path(monkeypatch, rng):
