@@ -14,6 +14,9 @@ bundled models, which the engine was developed on):
 - ``gear``: a 40-tooth gear with a hub bore, ~10^4 faces (high face count)
 - ``torus``: a torus (a smooth self-shadowing ring)
 
+:func:`build_dense_cases`: cup, torus, open box and wall on plate again at ~10^4 faces (speed
+benchmarks).
+
 The reference (:func:`ray_reference`) is a ray cast through trimesh/Embree: every lit and
 facing face is sampled at the 4**2 equal-area sub-triangle centroids; a face whose
 samples disagree (partly shadowed or hidden) is resampled at 4**5 = 1024 points, and the
@@ -111,6 +114,28 @@ def build_cases(include=None) -> dict:
     if want("torus"):
         c["torus"] = _shape(trimesh.creation.torus(0.7, 0.3, major_sections=64, minor_sections=32), "torus",
                             LAMBERT)
+    return c
+
+
+def build_dense_cases(include=None) -> dict:
+    """~10^4-face versions of concave shapes of :func:`build_cases` (finer subdivision, more
+    sections), for the speed benchmarks: name -> Shape."""
+    c = {}
+    want = (lambda n: True) if include is None else (lambda n: n in include)
+    if want("cup_10k"):
+        outer = trimesh.creation.cylinder(0.8, 1.2, sections=64)
+        inner = trimesh.creation.cylinder(0.65, 1.2, sections=64,
+                                          transform=trimesh.transformations.translation_matrix((0, 0, 0.2)))
+        c["cup_10k"] = _shape(_bool("difference", outer, inner), "cup_10k", LAMBERT, 0.19)
+    if want("torus_10k"):
+        c["torus_10k"] = _shape(trimesh.creation.torus(0.7, 0.3, major_sections=128, minor_sections=40),
+                                "torus_10k", LAMBERT)
+    if want("open_box_10k"):
+        m = _bool("difference", _box((1.6, 1.2, 1.0)), _box((1.4, 1.0, 1.0), (0.0, 0.0, 0.15)))
+        c["open_box_10k"] = _shape(m, "open_box_10k", PAINT, 0.088)
+    if want("wall_on_plate_10k"):
+        m = _bool("union", _box((2.0, 2.0, 0.1)), _box((0.1, 1.6, 1.0), (0.3, 0.0, 0.55)))
+        c["wall_on_plate_10k"] = _shape(m, "wall_on_plate_10k", LAMBERT, 0.103)
     return c
 
 
