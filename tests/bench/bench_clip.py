@@ -10,8 +10,10 @@
    ``REF_LEVELS``) whose own uncertainty (|fine - coarse| of its partly covered faces) is
    reported; steps per second of every method and of the ray cast in the same run; a plot of
    run time per step against error.
-2. Steps/s of the clip engine against the raster methods on a ~1k-face (open_box) and a
-   ~15k-face (gear) concave model, and on the default night's geometries (``lcsim night
+2. Steps/s of the clip engine against the raster methods on ~1k-face concave models (cross,
+   open_box, wall_on_plate), cup, torus, the ~15k-face gear and four ~10^4-face models
+   (rc.build_dense_cases: cup, torus, open box, wall on plate), and on the default night's
+   geometries (``lcsim night
    --date 2026-12-14 --seed 7``: captured from a run of the night planner, box-wing).
 
 Per-shape geometry counts are set by the clip engine's cost on that shape (``N_GEOM``;
@@ -194,8 +196,10 @@ def bench_speed(rng):
     import os
     lines = []
     names = (("cross", 2000, 1000), ("open_box", 2000, 1000), ("wall_on_plate", 2000, 1000), ("cup", 300, 300),
-             ("torus", 500, 300), ("gear", 60, 300))
+             ("torus", 500, 300), ("gear", 100, 300), ("cup_10k", 300, 300), ("torus_10k", 300, 300),
+             ("open_box_10k", 300, 300), ("wall_on_plate_10k", 300, 300))
     cases = rc.build_cases(include=[n for n, _, _ in names])
+    cases.update(rc.build_dense_cases(include=[n for n, _, _ in names]))
     for name, n, nr in names:
         obj = cases[name]
         L, O = rc.random_geometries(rng, n)
