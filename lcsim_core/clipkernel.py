@@ -808,141 +808,135 @@ def _step(T, N, L, O, recv_ok, face_part, part_convex, two_sided, shadows, eps, 
             continue
         vtol = VERTEX_TOL * np.sqrt(ta)
         emin = EDGE_MIN * np.sqrt(ta)
-        k = 0
-        full = False
-        # the uncovered part of the face, as disjoint convex fragments (starts as the face)
-        for v in range(3):
-            frx[0, v] = tx[v]
-            fry[0, v] = ty[v]
-        frn[0] = 3
-        nf = 1
-        _frag_box(frx, fry, frn, 0, fbox)
-        ub0 = fbox[0, 0]
-        ub1 = fbox[0, 1]
-        ub2 = fbox[0, 2]
-        ub3 = fbox[0, 3]
-        u_ok = True
-        for d in range(ndir):
-            if d == 0 and not shadows:
-                continue
-            D = L if d == 0 else O
-            nD = nfx * D[0] + nfy * D[1] + nfz * D[2]
-            if nD <= 0.0:
-                continue
-            nx = gnx[d]
-            ny = gny[d]
-            if nx == 0:
-                continue
-            h = gh[d]
-            X0 = gx0[d]
-            Y0 = gy0[d]
-            fx0 = boxes[d, f, 0]
-            fx1 = boxes[d, f, 1]
-            fy0 = boxes[d, f, 2]
-            fy1 = boxes[d, f, 3]
-            fz0 = boxes[d, f, 4] + eps
-            ix0 = max(0, int((fx0 - X0) / h))
-            ix1 = min(nx - 1, int((fx1 - X0) / h))
-            iy0 = max(0, int((fy0 - Y0) / h))
-            iy1 = min(ny - 1, int((fy1 - Y0) / h))
-            if fx1 < X0 or fy1 < Y0:
-                continue
-            mark += 1
-            start = starts[d]
-            items = itemss[d]
-            btop = btops[d]
-            for ix in range(ix0, ix1 + 1):
-                for iy in range(iy0, iy1 + 1):
-                    c = ix * ny + iy
-                    for it in range(start[c], start[c + 1]):
-                        g = items[it]
-                        if boxes[d, g, 5] <= fz0:
-                            if btop[qzs[d, g]] <= fz0:
-                                break              # this one's bucket and the rest are behind f
-                            continue
-                        if stamp[g] == mark:
-                            continue
-                        stamp[g] = mark
-                        counters[4] += 1
-                        if g == f:
-                            continue
-                        if face_part[g] == face_part[f] and part_convex[face_part[f]]:
-                            continue
-                        if min(fx1, boxes[d, g, 1]) - max(fx0, boxes[d, g, 0]) <= eps:
-                            continue
-                        if min(fy1, boxes[d, g, 3]) - max(fy0, boxes[d, g, 2]) <= eps:
-                            continue
-                        smax = -np.inf
-                        for v in range(3):
-                            sv[v] = nfx * (T[g, v, 0] - ox) + nfy * (T[g, v, 1] - oy) + nfz * (T[g, v, 2] - oz)
-                            smax = max(smax, sv[v])
-                        if smax <= eps:
-                            continue
-                        # clip g to s > 0, project along D onto f's plane, 2-D coordinates
-                        counters[5] += 1
-                        nv = 0
-                        for v in range(3):
-                            v2 = v + 1 if v < 2 else 0
-                            if sv[v] > 0.0:
-                                t = sv[v] / nD
-                                qx = T[g, v, 0] - t * D[0] - ox
-                                qy = T[g, v, 1] - t * D[1] - oy
-                                qz = T[g, v, 2] - t * D[2] - oz
-                                cx[nv] = qx * ux + qy * uy + qz * uz
-                                cy[nv] = qx * wx + qy * wy + qz * wz
-                                nv += 1
-                            if (sv[v] > 0.0) != (sv[v2] > 0.0):
-                                lam = sv[v] / (sv[v] - sv[v2])
-                                qx = T[g, v, 0] + lam * (T[g, v2, 0] - T[g, v, 0]) - ox
-                                qy = T[g, v, 1] + lam * (T[g, v2, 1] - T[g, v, 1]) - oy
-                                qz = T[g, v, 2] + lam * (T[g, v2, 2] - T[g, v, 2]) - oz
-                                cx[nv] = qx * ux + qy * uy + qz * uz
-                                cy[nv] = qx * wx + qy * wy + qz * wz
-                                nv += 1
-                        nv = _dedupe(cx, cy, nv, vtol)
-                        if nv < 3:
-                            continue
-                        sa = _area(cx, cy, nv)
-                        if sa == 0.0:
-                            continue
-                        if sa < 0.0:
-                            for i in range(nv // 2):
-                                cx[i], cx[nv - 1 - i] = cx[nv - 1 - i], cx[i]
-                                cy[i], cy[nv - 1 - i] = cy[nv - 1 - i], cy[i]
-                        # nothing to do where the face is already covered: the box of what
-                        # is left uncovered (only shrinks) misses this projection
-                        qx0 = cx[0]
-                        qx1 = cx[0]
-                        qy0 = cy[0]
-                        qy1 = cy[0]
-                        for i in range(1, nv):
-                            qx0 = min(qx0, cx[i])
-                            qx1 = max(qx1, cx[i])
-                            qy0 = min(qy0, cy[i])
-                            qy1 = max(qy1, cy[i])
-                        if min(qx1, ub1) <= max(qx0, ub0) or min(qy1, ub3) <= max(qy0, ub2):
-                            counters[7] += 1
-                            continue
-                        n = _clip_tri(cx, cy, nv, tx, ty, w1x, w1y, w2x, w2y, emin)
-                        n = _dedupe(w1x, w1y, n, vtol)
-                        if n < 3:
-                            continue
-                        a = abs(_area(w1x, w1y, n))
-                        if a <= PIECE_MIN * ta:
-                            continue
-                        if a >= PIECE_FULL * ta:
-                            full = True
-                            break
-                        if u_ok:
-                            nf = _subtract(frx, fry, frn, fbox, nf, w1x, w1y, n, emin, vtol, PIECE_MIN * ta,
-                                           cur_x, cur_y, w2x, w2y, scr)
-                            if nf == 0:
-                                full = True
-                                break
-                            if nf < 0:
-                                u_ok = False         # too many fragments: the union of the pieces below
-                                counters[6] += 1
-                            else:
+        for attempt in range(2):
+            u_ok = attempt == 0
+            k = 0
+            full = False
+            redo = False
+            # the uncovered part of the face, as disjoint convex fragments (starts as the face)
+            for v in range(3):
+                frx[0, v] = tx[v]
+                fry[0, v] = ty[v]
+            frn[0] = 3
+            nf = 1
+            _frag_box(frx, fry, frn, 0, fbox)
+            ub0 = fbox[0, 0]
+            ub1 = fbox[0, 1]
+            ub2 = fbox[0, 2]
+            ub3 = fbox[0, 3]
+            for d in range(ndir):
+                if d == 0 and not shadows:
+                    continue
+                D = L if d == 0 else O
+                nD = nfx * D[0] + nfy * D[1] + nfz * D[2]
+                if nD <= 0.0:
+                    continue
+                nx = gnx[d]
+                ny = gny[d]
+                if nx == 0:
+                    continue
+                h = gh[d]
+                X0 = gx0[d]
+                Y0 = gy0[d]
+                fx0 = boxes[d, f, 0]
+                fx1 = boxes[d, f, 1]
+                fy0 = boxes[d, f, 2]
+                fy1 = boxes[d, f, 3]
+                fz0 = boxes[d, f, 4] + eps
+                ix0 = max(0, int((fx0 - X0) / h))
+                ix1 = min(nx - 1, int((fx1 - X0) / h))
+                iy0 = max(0, int((fy0 - Y0) / h))
+                iy1 = min(ny - 1, int((fy1 - Y0) / h))
+                if fx1 < X0 or fy1 < Y0:
+                    continue
+                mark += 1
+                start = starts[d]
+                items = itemss[d]
+                btop = btops[d]
+                for ix in range(ix0, ix1 + 1):
+                    for iy in range(iy0, iy1 + 1):
+                        c = ix * ny + iy
+                        for it in range(start[c], start[c + 1]):
+                            g = items[it]
+                            if boxes[d, g, 5] <= fz0:
+                                if btop[qzs[d, g]] <= fz0:
+                                    break              # this one's bucket and the rest are behind f
+                                continue
+                            if stamp[g] == mark:
+                                continue
+                            stamp[g] = mark
+                            counters[4] += 1
+                            if g == f:
+                                continue
+                            if face_part[g] == face_part[f] and part_convex[face_part[f]]:
+                                continue
+                            if min(fx1, boxes[d, g, 1]) - max(fx0, boxes[d, g, 0]) <= eps:
+                                continue
+                            if min(fy1, boxes[d, g, 3]) - max(fy0, boxes[d, g, 2]) <= eps:
+                                continue
+                            smax = -np.inf
+                            for v in range(3):
+                                sv[v] = nfx * (T[g, v, 0] - ox) + nfy * (T[g, v, 1] - oy) + nfz * (T[g, v, 2] - oz)
+                                smax = max(smax, sv[v])
+                            if smax <= eps:
+                                continue
+                            # clip g to s > 0, project along D onto f's plane, 2-D coordinates
+                            counters[5] += 1
+                            nv = 0
+                            for v in range(3):
+                                v2 = v + 1 if v < 2 else 0
+                                if sv[v] > 0.0:
+                                    t = sv[v] / nD
+                                    qx = T[g, v, 0] - t * D[0] - ox
+                                    qy = T[g, v, 1] - t * D[1] - oy
+                                    qz = T[g, v, 2] - t * D[2] - oz
+                                    cx[nv] = qx * ux + qy * uy + qz * uz
+                                    cy[nv] = qx * wx + qy * wy + qz * wz
+                                    nv += 1
+                                if (sv[v] > 0.0) != (sv[v2] > 0.0):
+                                    lam = sv[v] / (sv[v] - sv[v2])
+                                    qx = T[g, v, 0] + lam * (T[g, v2, 0] - T[g, v, 0]) - ox
+                                    qy = T[g, v, 1] + lam * (T[g, v2, 1] - T[g, v, 1]) - oy
+                                    qz = T[g, v, 2] + lam * (T[g, v2, 2] - T[g, v, 2]) - oz
+                                    cx[nv] = qx * ux + qy * uy + qz * uz
+                                    cy[nv] = qx * wx + qy * wy + qz * wz
+                                    nv += 1
+                            nv = _dedupe(cx, cy, nv, vtol)
+                            if nv < 3:
+                                continue
+                            sa = _area(cx, cy, nv)
+                            if sa == 0.0:
+                                continue
+                            if sa < 0.0:
+                                for i in range(nv // 2):
+                                    cx[i], cx[nv - 1 - i] = cx[nv - 1 - i], cx[i]
+                                    cy[i], cy[nv - 1 - i] = cy[nv - 1 - i], cy[i]
+                            # nothing to do where the face is already covered: the box of what
+                            # is left uncovered (only shrinks) misses this projection
+                            qx0 = cx[0]
+                            qx1 = cx[0]
+                            qy0 = cy[0]
+                            qy1 = cy[0]
+                            for i in range(1, nv):
+                                qx0 = min(qx0, cx[i])
+                                qx1 = max(qx1, cx[i])
+                                qy0 = min(qy0, cy[i])
+                                qy1 = max(qy1, cy[i])
+                            if min(qx1, ub1) <= max(qx0, ub0) or min(qy1, ub3) <= max(qy0, ub2):
+                                counters[7] += 1
+                                continue
+                            if u_ok:
+                                # the projection itself comes off the uncovered fragments (they lie
+                                # inside the face: no clip to the face needed)
+                                nf = _subtract(frx, fry, frn, fbox, nf, cx, cy, nv, emin, vtol, PIECE_MIN * ta,
+                                               cur_x, cur_y, w2x, w2y, scr)
+                                k += 1
+                                if nf == 0:
+                                    full = True
+                                    break
+                                if nf < 0:
+                                    redo = True          # too many fragments: again, uniting the pieces
+                                    break
                                 ub0 = np.inf
                                 ub1 = -np.inf
                                 ub2 = np.inf
@@ -952,32 +946,46 @@ def _step(T, N, L, O, recv_ok, face_part, part_convex, two_sided, shadows, eps, 
                                     ub1 = max(ub1, fbox[i, 1])
                                     ub2 = min(ub2, fbox[i, 2])
                                     ub3 = max(ub3, fbox[i, 3])
-                        if k >= cap:
-                            cap2 = 2 * cap
-                            px2 = np.empty((cap2, NV))
-                            py2 = np.empty((cap2, NV))
-                            pn2 = np.empty(cap2, np.int64)
-                            pf2 = np.empty(cap2, np.int64)
-                            pa2 = np.empty(cap2)
-                            px2[:k] = px[:k]
-                            py2[:k] = py[:k]
-                            pn2[:k] = pn[:k]
-                            pf2[:k] = pfam[:k]
-                            pa2[:k] = parea[:k]
-                            px, py, pn, pfam, parea, cap = px2, py2, pn2, pf2, pa2, cap2
-                        for i in range(n):
-                            px[k, i] = w1x[i]
-                            py[k, i] = w1y[i]
-                        pn[k] = n
-                        pfam[k] = d
-                        parea[k] = a
-                        k += 1
-                    if full:
+                                continue
+                            n = _clip_tri(cx, cy, nv, tx, ty, w1x, w1y, w2x, w2y, emin)
+                            n = _dedupe(w1x, w1y, n, vtol)
+                            if n < 3:
+                                continue
+                            a = abs(_area(w1x, w1y, n))
+                            if a <= PIECE_MIN * ta:
+                                continue
+                            if a >= PIECE_FULL * ta:
+                                full = True
+                                break
+                            if k >= cap:
+                                cap2 = 2 * cap
+                                px2 = np.empty((cap2, NV))
+                                py2 = np.empty((cap2, NV))
+                                pn2 = np.empty(cap2, np.int64)
+                                pf2 = np.empty(cap2, np.int64)
+                                pa2 = np.empty(cap2)
+                                px2[:k] = px[:k]
+                                py2[:k] = py[:k]
+                                pn2[:k] = pn[:k]
+                                pf2[:k] = pfam[:k]
+                                pa2[:k] = parea[:k]
+                                px, py, pn, pfam, parea, cap = px2, py2, pn2, pf2, pa2, cap2
+                            for i in range(n):
+                                px[k, i] = w1x[i]
+                                py[k, i] = w1y[i]
+                            pn[k] = n
+                            pfam[k] = d
+                            parea[k] = a
+                            k += 1
+                        if full or redo:
+                            break
+                    if full or redo:
                         break
-                if full:
+                if full or redo:
                     break
-            if full:
+            if not redo:
                 break
+            counters[6] += 1
         counters[0] += k
         if full:
             out[f] = 1.0
