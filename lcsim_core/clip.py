@@ -431,12 +431,10 @@ def _kernel_block(st: _Static, L, O, rot, jj, shadows=True):
     cap = clipkernel.FC if _FRAG_CAP is None else int(_FRAG_CAP)
     if workers <= 1:
         clipkernel.covered_fractions(*args, 0, c, cap)
-    else:                       # the kernel releases the GIL: disjoint step ranges in threads
+    else:                       # the kernel releases the GIL: interleaved steps in threads
         from concurrent.futures import ThreadPoolExecutor
-        edges = np.linspace(0, c, workers + 1).astype(int)
         with ThreadPoolExecutor(workers) as ex:
-            list(ex.map(lambda w: clipkernel.covered_fractions(*args, int(edges[w]), int(edges[w + 1]), cap),
-                        range(workers)))
+            list(ex.map(lambda w: clipkernel.covered_fractions(*args, w, c, cap, workers), range(workers)))
     k, f = np.nonzero(out)
     tot = counters.sum(axis=0)
     cnt = {"triples": int(tot[0]), "faces_covered": len(k), "steps_clipped": len(np.unique(k)),

@@ -862,6 +862,12 @@ def _step(T, N, L, O, recv_ok, face_part, part_convex, two_sided, shadows, eps, 
                                 if btop[qzs[d, g]] <= fz0:
                                     break              # this one's bucket and the rest are behind f
                                 continue
+                            # the box test (the row just read) before the once-only stamp: the
+                            # same for every cell, so the same candidates pass
+                            if min(fx1, boxes[d, g, 1]) - max(fx0, boxes[d, g, 0]) <= eps:
+                                continue
+                            if min(fy1, boxes[d, g, 3]) - max(fy0, boxes[d, g, 2]) <= eps:
+                                continue
                             if stamp[g] == mark:
                                 continue
                             stamp[g] = mark
@@ -869,10 +875,6 @@ def _step(T, N, L, O, recv_ok, face_part, part_convex, two_sided, shadows, eps, 
                             if g == f:
                                 continue
                             if face_part[g] == face_part[f] and part_convex[face_part[f]]:
-                                continue
-                            if min(fx1, boxes[d, g, 1]) - max(fx0, boxes[d, g, 0]) <= eps:
-                                continue
-                            if min(fy1, boxes[d, g, 3]) - max(fy0, boxes[d, g, 2]) <= eps:
                                 continue
                             smax = -np.inf
                             for v in range(3):
@@ -1011,7 +1013,7 @@ def _step(T, N, L, O, recv_ok, face_part, part_convex, two_sided, shadows, eps, 
 
 @njit(**_J)
 def covered_fractions(tri, normals, L, O, recv_ok, face_part, part_convex, two_sided, shadows, eps,
-                      rot, pivots, out, counters, j0, j1, fc=FC):
+                      rot, pivots, out, counters, j0, j1, fc=FC, stride=1):
     """Covered fraction out[j, f] of face f at steps j0 <= j < j1 (L, O (n,3) unit rows).
     ``rot`` (P,n,3,3) poses part p of an assembly about ``pivots[p]`` at step j (empty first
     axis: rigid shape); faces of a part with ``part_convex[p]`` never shadow each other;
@@ -1020,13 +1022,15 @@ def covered_fractions(tri, normals, L, O, recv_ok, face_part, part_convex, two_s
     candidates clipped, fragment overflows (the union of the pieces instead), candidates skipped
     (their projection misses what is left uncovered), unions of >= 2 pieces done by fragments, per
     step. ``fc``: fragments kept per face (FC; tests lower it to force the union of the pieces).
-    Releases the GIL: callers run disjoint step ranges in threads."""
+    Steps j0, j0 + stride, ... below j1. Releases the GIL: callers run disjoint sets of steps in
+    threads (interleaved, ``stride`` = threads: neighbouring steps cost alike, so the threads
+    finish together)."""
     m = tri.shape[0]
     posed = rot.shape[0] > 0
     stamp = np.zeros(m, np.int64)
     T = np.empty((m, 3, 3)) if posed else tri
     N = np.empty((m, 3)) if posed else normals
-    for j in range(j0, j1):
+    for j in range(j0, j1, stride):
         if posed:
             for f in range(m):
                 p = face_part[f]

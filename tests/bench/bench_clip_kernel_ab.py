@@ -57,7 +57,7 @@ def _old_kernel(ref):
     return mod
 
 
-def _run(K, st, L, O, workers, extra=()):
+def _run(K, st, L, O, workers, new=False):
     n = len(L)
     out = np.empty((n, st.m))
     counters = np.zeros((n, 16), dtype=np.int64)
@@ -66,12 +66,14 @@ def _run(K, st, L, O, workers, extra=()):
             np.zeros((0, n, 3, 3)), pivots, out, counters)
     t0 = time.perf_counter()
     if workers <= 1:
-        K.covered_fractions(*args, 0, n, *extra)
-    else:
+        K.covered_fractions(*args, 0, n)
+    elif new:                   # as this tree's engine: interleaved steps
+        with ThreadPoolExecutor(workers) as ex:
+            list(ex.map(lambda w: K.covered_fractions(*args, w, n, K.FC, workers), range(workers)))
+    else:                       # as the older engine: contiguous step ranges
         edges = np.linspace(0, n, workers + 1).astype(int)
         with ThreadPoolExecutor(workers) as ex:
-            list(ex.map(lambda w: K.covered_fractions(*args, int(edges[w]), int(edges[w + 1]), *extra),
-                        range(workers)))
+            list(ex.map(lambda w: K.covered_fractions(*args, int(edges[w]), int(edges[w + 1])), range(workers)))
     return out, time.perf_counter() - t0, counters.sum(axis=0) / n
 
 
@@ -110,7 +112,7 @@ def main(argv=None):
         outs = {}
         for _ in range(args.reps):
             for lab, K in (("old", old), ("new", clipkernel)):
-                out, t, cnt = _run(K, st, L, O, workers)
+                out, t, cnt = _run(K, st, L, O, workers, new=K is clipkernel)
                 best[lab] = min(best[lab], t)
                 outs[lab] = (out, cnt)
         k = max(4, n // 5)
@@ -137,7 +139,7 @@ def main(argv=None):
            f"{load[0]:.1f}/{load[1]:.1f}/{load[2]:.1f} (2 shared cores; ratios within this run). "
            f"{workers} kernel threads, best of {args.reps} interleaved runs per model. "
            f"Total {time.perf_counter() - t_start:.0f} s.", "",
-           "steps/s: the kernel alone (covered fractions of every face), as the engine calls it. 1-thread CPU: "
+           "steps/s: the kernel alone (covered fractions of every face), as each revision's engine calls it (ref: contiguous step ranges per thread; new: interleaved steps). 1-thread CPU: "
            "thread CPU time of one thread on the first fifth of the steps (best of 2). engine: this tree's whole "
            "`clip.clip_render` call (exact facet sum, kernel, deficit). max |d frac|: the largest difference "
            "of a face's covered fraction between the two kernels (round-off: both are exact).", "",
