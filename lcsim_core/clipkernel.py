@@ -13,10 +13,22 @@ bookkeeping and GEOS calls:
   those with N·D > 0, where a ray leaves the solid; open surfaces: all) is projected on the
   plane perpendicular to D and binned by its bounding box in a uniform grid (counting sort);
   each receiver visits only the occluders in the cells its own projected box covers.
-- narrow phase: the occluder is clipped to s = n_f·(x - o_f) > 0, projected along D onto f's
-  plane (orthonormal 2-D basis of the plane) and clipped to f's triangle (Sutherland-Hodgman).
-  A piece covering the whole triangle ends the face's work.
-- union of a face's pieces: when the Sun pieces are pairwise disjoint and so are the
+  Cells hold their occluders in order of decreasing far depth (a counting sort into depth
+  buckets), so a receiver stops scanning a cell at the first bucket wholly behind it.
+- narrow phase: the occluder is clipped to s = n_f·(x - o_f) > 0 and projected along D onto
+  f's plane (orthonormal 2-D basis of the plane).
+- the uncovered part of f is kept as a list of disjoint convex fragments (at first f's
+  triangle); each projection is subtracted from it by successive convex differences (each
+  fragment it overlaps is cut along its edges in turn: the part outside an edge is a new
+  fragment, the rest goes on to the next edge, what is left inside all of them is dropped).
+  f's covered fraction is 1 - (area of the fragments) / (area of f): exact, as the union below.
+  The face's work ends as soon as no fragment is left (fully shadowed or hidden, however many
+  occluders that takes), and an occluder whose projection misses the box of what is left is
+  skipped unclipped. Fragments of area under 1e-15 of the face are dropped (round-off slivers
+  along the shared edges of the pieces). Over FC fragments (rare: many overlapping layers
+  crossing at odd angles), the face is done again the older way below: each projection clipped
+  to f's triangle (Sutherland-Hodgman) and the pieces united.
+- union of a face's pieces (that fallback): when the Sun pieces are pairwise disjoint and so are the
   observer pieces (a ray leaving a closed mesh crosses one layer), |union| = Σ Sun pieces +
   Σ observer pieces - Σ |Sun ∩ observer| pairwise (each a convex clip), exact; otherwise the
   vertical-slab method: the x of every vertex and of every crossing of two pieces' edges cut
