@@ -39,7 +39,8 @@ bookkeeping and GEOS calls:
 - degenerate input to the clipping: vertices of a piece within 1e-12 of the face's size are
   merged and edges under 1e-9 of it are no clip lines (the direction of such an edge is
   round-off: one of 2e-18 cut away part of a face before this rule), so every tolerance
-  moves a face's covered fraction by ~1e-12 at most, the size of the reported bound.
+  moves a face's covered fraction by ~1e-12 at most, the size of the reported bound (the
+  dropped fragments: at most FC plus the cuts made, 1e-15 of the face each).
 
 Why hand-written and compiled: no library computes polygonal shadow fractions for light
 curves; GEOS (shapely) unites polygons exactly but costs ~10 µs a call from Python, and the
