@@ -53,6 +53,7 @@ def _old_kernel(ref):
         path.write_text(src)
     spec = importlib.util.spec_from_file_location("clipkernel_ref", path)
     mod = importlib.util.module_from_spec(spec)
+    sys.modules["clipkernel_ref"] = mod          # numba's cache finds the module by name
     spec.loader.exec_module(mod)
     return mod
 
