@@ -15,7 +15,7 @@ Run: ``python tests/bench/bench_clip_kernel_ab.py [--ref main] [--reps 3]``.
 from __future__ import annotations
 
 import argparse
-import importlib.util
+import importlib
 import os
 import platform
 import subprocess
@@ -51,11 +51,11 @@ def _old_kernel(ref):
     path = d / "clipkernel_ref.py"
     if not path.exists() or path.read_text() != src:
         path.write_text(src)
-    spec = importlib.util.spec_from_file_location("clipkernel_ref", path)
-    mod = importlib.util.module_from_spec(spec)
-    sys.modules["clipkernel_ref"] = mod          # numba's cache finds the module by name
-    spec.loader.exec_module(mod)
-    return mod
+    sys.path.insert(0, str(d))                   # a plain import: numba's cache finds it by name
+    try:
+        return importlib.import_module("clipkernel_ref")
+    finally:
+        sys.path.remove(str(d))
 
 
 def _run(K, st, L, O, workers, new=False):
