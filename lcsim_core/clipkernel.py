@@ -754,6 +754,15 @@ def _step(T, N, L, O, recv_ok, face_part, part_convex, two_sided, shadows, eps, 
         starts.append(start)
         itemss.append(items)
         btops.append(btop)
+    bas = np.empty((ndir, 6))
+    for d in range(ndir):
+        e1x, e1y, e1z, e2x, e2y, e2z = _basis(L if d == 0 else O)
+        bas[d, 0] = e1x
+        bas[d, 1] = e1y
+        bas[d, 2] = e1z
+        bas[d, 3] = e2x
+        bas[d, 4] = e2y
+        bas[d, 5] = e2z
     cap = 64
     px = np.empty((cap, NV))
     py = np.empty((cap, NV))
@@ -856,6 +865,23 @@ def _step(T, N, L, O, recv_ok, face_part, part_convex, two_sided, shadows, eps, 
                 fy0 = boxes[d, f, 2]
                 fy1 = boxes[d, f, 3]
                 fz0 = boxes[d, f, 4] + eps
+                # what is left uncovered (its box in f's plane) seen along D: an occluder whose
+                # projected box misses it cannot add to the cover (a margin of 1e-9 of the sizes)
+                a1 = ux * bas[d, 0] + uy * bas[d, 1] + uz * bas[d, 2]
+                b1 = wx * bas[d, 0] + wy * bas[d, 1] + wz * bas[d, 2]
+                c1 = ox * bas[d, 0] + oy * bas[d, 1] + oz * bas[d, 2]
+                a2 = ux * bas[d, 3] + uy * bas[d, 4] + uz * bas[d, 5]
+                b2 = wx * bas[d, 3] + wy * bas[d, 4] + wz * bas[d, 5]
+                c2 = ox * bas[d, 3] + oy * bas[d, 4] + oz * bas[d, 5]
+                marg = 1e-9 * (np.sqrt(ta) + abs(c1) + abs(c2))
+                gx = c1 + min(a1 * ub0, a1 * ub1) + min(b1 * ub2, b1 * ub3) - marg
+                fx0 = max(fx0, gx)
+                gx = c1 + max(a1 * ub0, a1 * ub1) + max(b1 * ub2, b1 * ub3) + marg
+                fx1 = min(fx1, gx)
+                gx = c2 + min(a2 * ub0, a2 * ub1) + min(b2 * ub2, b2 * ub3) - marg
+                fy0 = max(fy0, gx)
+                gx = c2 + max(a2 * ub0, a2 * ub1) + max(b2 * ub2, b2 * ub3) + marg
+                fy1 = min(fy1, gx)
                 ix0 = max(0, int((fx0 - X0) / h))
                 ix1 = min(nx - 1, int((fx1 - X0) / h))
                 iy0 = max(0, int((fy0 - Y0) / h))
@@ -961,6 +987,14 @@ def _step(T, N, L, O, recv_ok, face_part, part_convex, two_sided, shadows, eps, 
                                     ub1 = max(ub1, fbox[i, 1])
                                     ub2 = min(ub2, fbox[i, 2])
                                     ub3 = max(ub3, fbox[i, 3])
+                                gx = c1 + min(a1 * ub0, a1 * ub1) + min(b1 * ub2, b1 * ub3) - marg
+                                fx0 = max(fx0, gx)
+                                gx = c1 + max(a1 * ub0, a1 * ub1) + max(b1 * ub2, b1 * ub3) + marg
+                                fx1 = min(fx1, gx)
+                                gx = c2 + min(a2 * ub0, a2 * ub1) + min(b2 * ub2, b2 * ub3) - marg
+                                fy0 = max(fy0, gx)
+                                gx = c2 + max(a2 * ub0, a2 * ub1) + max(b2 * ub2, b2 * ub3) + marg
+                                fy1 = min(fy1, gx)
                                 continue
                             n = _clip_tri(cx, cy, nv, tx, ty, w1x, w1y, w2x, w2y, emin)
                             n = _dedupe(w1x, w1y, n, vtol)
