@@ -13,10 +13,22 @@ bookkeeping and GEOS calls:
   those with N·D > 0, where a ray leaves the solid; open surfaces: all) is projected on the
   plane perpendicular to D and binned by its bounding box in a uniform grid (counting sort);
   each receiver visits only the occluders in the cells its own projected box covers.
-- narrow phase: the occluder is clipped to s = n_f·(x - o_f) > 0, projected along D onto f's
-  plane (orthonormal 2-D basis of the plane) and clipped to f's triangle (Sutherland-Hodgman).
-  A piece covering the whole triangle ends the face's work.
-- union of a face's pieces: when the Sun pieces are pairwise disjoint and so are the
+  Cells hold their occluders in order of decreasing far depth (a counting sort into depth
+  buckets), so a receiver stops scanning a cell at the first bucket wholly behind it.
+- narrow phase: the occluder is clipped to s = n_f·(x - o_f) > 0 and projected along D onto
+  f's plane (orthonormal 2-D basis of the plane).
+- the uncovered part of f is kept as a list of disjoint convex fragments (at first f's
+  triangle); each projection is subtracted from it by successive convex differences (each
+  fragment it overlaps is cut along its edges in turn: the part outside an edge is a new
+  fragment, the rest goes on to the next edge, what is left inside all of them is dropped).
+  f's covered fraction is 1 - (area of the fragments) / (area of f): exact, as the union below.
+  The face's work ends as soon as no fragment is left (fully shadowed or hidden, however many
+  occluders that takes), and an occluder whose projection misses the box of what is left is
+  skipped unclipped. Fragments of area under 1e-15 of the face are dropped (round-off slivers
+  along the shared edges of the pieces). Over FC fragments (rare: many overlapping layers
+  crossing at odd angles), the face is done again the older way below: each projection clipped
+  to f's triangle (Sutherland-Hodgman) and the pieces united.
+- union of a face's pieces (that fallback): when the Sun pieces are pairwise disjoint and so are the
   observer pieces (a ray leaving a closed mesh crosses one layer), |union| = Σ Sun pieces +
   Σ observer pieces - Σ |Sun ∩ observer| pairwise (each a convex clip), exact; otherwise the
   vertical-slab method: the x of every vertex and of every crossing of two pieces' edges cut
@@ -27,7 +39,8 @@ bookkeeping and GEOS calls:
 - degenerate input to the clipping: vertices of a piece within 1e-12 of the face's size are
   merged and edges under 1e-9 of it are no clip lines (the direction of such an edge is
   round-off: one of 2e-18 cut away part of a face before this rule), so every tolerance
-  moves a face's covered fraction by ~1e-12 at most, the size of the reported bound.
+  moves a face's covered fraction by ~1e-12 at most, the size of the reported bound (the
+  dropped fragments: at most FC plus the cuts made, 1e-15 of the face each).
 
 Why hand-written and compiled: no library computes polygonal shadow fractions for light
 curves; GEOS (shapely) unites polygons exactly but costs ~10 µs a call from Python, and the
@@ -57,6 +70,10 @@ EDGE_MIN = 1e-9
 GRID_CELL = 0.5
 #: vertices per clipped piece (4-gon clipped by 3 edges: 7)
 NV = 8
+#: fragments of a receiver's uncovered region kept (more: the union of its pieces instead)
+FC = 64
+#: vertices per fragment (each cut adds at most one)
+FV = 16
 
 
 @njit(**_J)
@@ -146,6 +163,37 @@ def _clip_convex(xa, ya, na, xb, yb, nb, w1x, w1y, w2x, w2y, emin):
         if dx * dx + dy * dy <= e2:
             continue
         n = _clip_edge(w1x, w1y, n, xb[e], yb[e], xb[f], yb[f], w2x, w2y)
+        for i in range(n):
+            w1x[i] = w2x[i]
+            w1y[i] = w2y[i]
+        if n == 0:
+            break
+    return n
+
+
+@njit(**_J)
+def _clip_tri(xa, ya, na, tx, ty, w1x, w1y, w2x, w2y, emin):
+    """_clip_convex(xa, ya, na, tx, ty, 3, ...) (the same result): an edge of the triangle with
+    every vertex on its inner side (or on it) cuts nothing and is skipped without a copy."""
+    for i in range(na):
+        w1x[i] = xa[i]
+        w1y[i] = ya[i]
+    n = na
+    e2 = emin * emin
+    for e in range(3):
+        f = e + 1 if e < 2 else 0
+        dx = tx[f] - tx[e]
+        dy = ty[f] - ty[e]
+        if dx * dx + dy * dy <= e2:
+            continue
+        inside = True
+        for i in range(n):
+            if dx * (w1y[i] - ty[e]) - dy * (w1x[i] - tx[e]) < 0.0:
+                inside = False
+                break
+        if inside:
+            continue
+        n = _clip_edge(w1x, w1y, n, tx[e], ty[e], tx[f], ty[f], w2x, w2y)
         for i in range(n):
             w1x[i] = w2x[i]
             w1y[i] = w2y[i]
@@ -381,6 +429,158 @@ def _union_area(px, py, pn, pfam, parea, k, tri_area, w1x, w1y, w2x, w2y):
 
 
 @njit(**_J)
+def _split_edge(xi, yi, n, dcs, xin, yin, xout, yout):
+    """Both sides of the polygon (xi, yi)[:n] about a line, from the vertices' signed distances
+    dcs (left > 0): the part left of or on it into (xin, yin) (the rule of _clip_edge) and the
+    part right of or on it into (xout, yout), in one pass. Returns (n_in, n_out)."""
+    mi = 0
+    mo = 0
+    px = xi[n - 1]
+    py = yi[n - 1]
+    dp = dcs[n - 1]
+    for i in range(n):
+        cx = xi[i]
+        cy = yi[i]
+        dc = dcs[i]
+        if (dc >= 0.0 and dp < 0.0) or (dc < 0.0 and dp > 0.0) or (dc <= 0.0 and dp > 0.0) or \
+                (dc > 0.0 and dp < 0.0):
+            t = dp / (dp - dc)
+            ix = px + t * (cx - px)
+            iy = py + t * (cy - py)
+            if (dc >= 0.0 and dp < 0.0) or (dc < 0.0 and dp > 0.0):
+                xin[mi] = ix
+                yin[mi] = iy
+                mi += 1
+            if (dc <= 0.0 and dp > 0.0) or (dc > 0.0 and dp < 0.0):
+                xout[mo] = ix
+                yout[mo] = iy
+                mo += 1
+        if dc >= 0.0:
+            xin[mi] = cx
+            yin[mi] = cy
+            mi += 1
+        if dc <= 0.0:
+            xout[mo] = cx
+            yout[mo] = cy
+            mo += 1
+        px = cx
+        py = cy
+        dp = dc
+    return mi, mo
+
+
+@njit(**_J)
+def _frag_box(ux, uy, un, i, fbox):
+    x0 = np.inf
+    x1 = -np.inf
+    y0 = np.inf
+    y1 = -np.inf
+    for v in range(un[i]):
+        x0 = min(x0, ux[i, v])
+        x1 = max(x1, ux[i, v])
+        y0 = min(y0, uy[i, v])
+        y1 = max(y1, uy[i, v])
+    fbox[i, 0] = x0
+    fbox[i, 1] = x1
+    fbox[i, 2] = y0
+    fbox[i, 3] = y1
+
+
+@njit(**_J)
+def _subtract(ux, uy, un, fbox, nf, qx, qy, nq, emin, vtol, amin, cur_x, cur_y, tmp_x, tmp_y, scr):
+    """Uncovered region U (nf disjoint convex fragments ux, uy, un, boxes fbox) minus the convex
+    counter-clockwise polygon q: each fragment C overlapping q is cut along q's edges in turn,
+    the part of C outside an edge becoming a new fragment, the rest going on to the next edge;
+    what is left inside every edge is inside q and dropped. A fragment wholly outside one edge
+    is kept as it was. Edges of q shorter than emin are no cut lines (as in _clip_convex);
+    fragments of area under amin are dropped (round-off slivers along shared edges).
+    Returns the new fragment count, -1 if the fragments would exceed FC or FV vertices."""
+    qx0 = np.inf
+    qx1 = -np.inf
+    qy0 = np.inf
+    qy1 = -np.inf
+    for v in range(nq):
+        qx0 = min(qx0, qx[v])
+        qx1 = max(qx1, qx[v])
+        qy0 = min(qy0, qy[v])
+        qy1 = max(qy1, qy[v])
+    e2 = emin * emin
+    cap = ux.shape[0]
+    vcap = ux.shape[1]
+    dcs = scr[0]
+    out_x = scr[1]
+    out_y = scr[2]
+    n_end = nf                       # new fragments appended after the old ones
+    for i in range(nf):
+        if min(fbox[i, 1], qx1) <= max(fbox[i, 0], qx0) or min(fbox[i, 3], qy1) <= max(fbox[i, 2], qy0):
+            continue
+        n = un[i]
+        for v in range(n):
+            cur_x[v] = ux[i, v]
+            cur_y[v] = uy[i, v]
+        start = n_end
+        apart = False
+        for e in range(nq):
+            f = e + 1 if e + 1 < nq else 0
+            ax = qx[e]
+            ay = qy[e]
+            dx = qx[f] - ax
+            dy = qy[f] - ay
+            if dx * dx + dy * dy <= e2:
+                continue
+            n_in = 0
+            n_out = 0
+            for v in range(n):
+                dc = dx * (cur_y[v] - ay) - dy * (cur_x[v] - ax)
+                dcs[v] = dc
+                if dc > 0.0:
+                    n_in += 1
+                elif dc < 0.0:
+                    n_out += 1
+            if n_out == 0:
+                continue                 # wholly inside this edge: nothing cut off
+            if n_in == 0:
+                apart = True             # wholly outside: C and q do not overlap
+                break
+            # the part outside (right of a->b) is a new fragment, the rest goes on
+            n, m = _split_edge(cur_x, cur_y, n, dcs, tmp_x, tmp_y, out_x, out_y)
+            m = _dedupe(out_x, out_y, m, vtol)
+            if m >= 3 and abs(_area(out_x, out_y, m)) > amin:
+                if n_end >= cap or m > vcap:
+                    return -1
+                for v in range(m):
+                    ux[n_end, v] = out_x[v]
+                    uy[n_end, v] = out_y[v]
+                un[n_end] = m
+                _frag_box(ux, uy, un, n_end, fbox)
+                n_end += 1
+            n = _dedupe(tmp_x, tmp_y, n, vtol)
+            for v in range(n):
+                cur_x[v] = tmp_x[v]
+                cur_y[v] = tmp_y[v]
+            if n < 3:
+                break
+        if apart:
+            n_end = start                # C stays as it was
+            continue
+        un[i] = 0                        # C is replaced by its pieces outside q
+    # compact
+    c = 0
+    for i in range(n_end):
+        if un[i] == 0:
+            continue
+        if c != i:
+            for v in range(un[i]):
+                ux[c, v] = ux[i, v]
+                uy[c, v] = uy[i, v]
+            un[c] = un[i]
+            for a in range(4):
+                fbox[c, a] = fbox[i, a]
+        c += 1
+    return c
+
+
+@njit(**_J)
 def _basis(D):
     if abs(D[0]) < 0.9:
         ax, ay, az = 1.0, 0.0, 0.0
@@ -400,10 +600,11 @@ def _basis(D):
 
 
 @njit(**_J)
-def _grid(T, occ, D, box, cell):
+def _grid(T, occ, D, box, qz, cell):
     """Project the occluders on the plane perpendicular to D: boxes box (m,6) of each (x, y
     ranges in the plane, depth range along D), and a uniform grid of the occluders' boxes, each
-    cell's occluders in order of decreasing far depth. Returns (x0, y0, h, nx, ny, start, items)."""
+    cell's occluders in order of decreasing far depth (by buckets). Returns (x0, y0, h, nx, ny, start,
+    items, btop): btop[b] the largest far depth in bucket b, qz[f] (filled) the bucket of occluder f."""
     m = T.shape[0]
     e1x, e1y, e1z, e2x, e2y, e2z = _basis(D)
     X0 = np.inf
@@ -444,7 +645,7 @@ def _grid(T, occ, D, box, cell):
         ext += max(x1 - x0, y1 - y0)
         n_occ += 1
     if n_occ == 0:
-        return 0.0, 0.0, 1.0, 0, 0, np.zeros(1, np.int64), np.zeros(0, np.int64)
+        return 0.0, 0.0, 1.0, 0, 0, np.zeros(1, np.int64), np.zeros(0, np.int64), np.zeros(1)
     h = max(cell * ext / n_occ, 1e-300)
     span = max(X1 - X0, Y1 - Y0, 1e-300)
     h = max(h, span / 1024.0)
@@ -469,17 +670,36 @@ def _grid(T, occ, D, box, cell):
         count[c + 1] += count[c]
     items = np.empty(count[nx * ny], np.int64)
     fill = count[:-1].copy()
-    # filled in order of decreasing far end along D: a receiver stops at the first occluder
-    # wholly behind its own near end (a ray from the receiver only goes further along D)
-    idx = np.empty(n_occ, np.int64)
-    far = np.empty(n_occ)
-    q = 0
+    # filled in order of decreasing far end z1 along D, in n_occ buckets of z1 (a counting sort:
+    # numba's argsort cost as much as the rest of the grid): a receiver stops at the first occluder
+    # whose bucket lies wholly behind its own near end (a ray from the receiver only goes further
+    # along D); the bucket index is monotone in z1, so every later occluder is behind too
+    Z0 = np.inf
+    Z1 = -np.inf
     for f in range(m):
         if occ[f]:
-            idx[q] = f
-            far[q] = -box[f, 5]
-            q += 1
-    for f in idx[np.argsort(far)]:
+            Z0 = min(Z0, box[f, 5])
+            Z1 = max(Z1, box[f, 5])
+    dz = (Z1 - Z0) / n_occ
+    if not dz > 0.0:
+        dz = 1.0
+    bcount = np.zeros(n_occ + 1, np.int64)
+    btop = np.full(n_occ, -np.inf)
+    for f in range(m):
+        if occ[f]:
+            b = min(n_occ - 1, int((Z1 - box[f, 5]) / dz))
+            qz[f] = b
+            bcount[b + 1] += 1
+            btop[b] = max(btop[b], box[f, 5])
+    for b in range(n_occ):
+        bcount[b + 1] += bcount[b]
+    idx = np.empty(n_occ, np.int64)
+    for f in range(m):
+        if occ[f]:
+            b = qz[f]
+            idx[bcount[b]] = f
+            bcount[b] += 1
+    for f in idx:
         ix0 = min(nx - 1, int((box[f, 0] - X0) / h))
         ix1 = min(nx - 1, int((box[f, 1] - X0) / h))
         iy0 = min(ny - 1, int((box[f, 2] - Y0) / h))
@@ -489,12 +709,12 @@ def _grid(T, occ, D, box, cell):
                 c = ix * ny + iy
                 items[fill[c]] = f
                 fill[c] += 1
-    return X0, Y0, h, nx, ny, count, items
+    return X0, Y0, h, nx, ny, count, items, btop
 
 
 @njit(**_J)
 def _step(T, N, L, O, recv_ok, face_part, part_convex, two_sided, shadows, eps, out, stamp, counters,
-          cell=GRID_CELL):
+          fc=FC, cell=GRID_CELL):
     """Covered fraction out[f] (0 = fully lit and visible) of every face at one step.
     counters: [pieces, faces covered, slab unions]."""
     m = T.shape[0]
@@ -514,6 +734,8 @@ def _step(T, N, L, O, recv_ok, face_part, part_convex, two_sided, shadows, eps, 
     gny = np.zeros(ndir, np.int64)
     starts = []
     itemss = []
+    btops = []
+    qzs = np.zeros((ndir, m), np.int64)
     for d in range(ndir):
         D = L if d == 0 else O
         for f in range(m):
@@ -523,7 +745,7 @@ def _step(T, N, L, O, recv_ok, face_part, part_convex, two_sided, shadows, eps, 
                 occ[d, f] = (nl[f] if d == 0 else no[f]) > 0.0
             if d == 0 and not shadows:
                 occ[d, f] = False
-        x0, y0, h, nx, ny, start, items = _grid(T, occ[d], D, boxes[d], cell)
+        x0, y0, h, nx, ny, start, items, btop = _grid(T, occ[d], D, boxes[d], qzs[d], cell)
         gx0[d] = x0
         gy0[d] = y0
         gh[d] = h
@@ -531,6 +753,16 @@ def _step(T, N, L, O, recv_ok, face_part, part_convex, two_sided, shadows, eps, 
         gny[d] = ny
         starts.append(start)
         itemss.append(items)
+        btops.append(btop)
+    bas = np.empty((ndir, 6))
+    for d in range(ndir):
+        e1x, e1y, e1z, e2x, e2y, e2z = _basis(L if d == 0 else O)
+        bas[d, 0] = e1x
+        bas[d, 1] = e1y
+        bas[d, 2] = e1z
+        bas[d, 3] = e2x
+        bas[d, 4] = e2y
+        bas[d, 5] = e2z
     cap = 64
     px = np.empty((cap, NV))
     py = np.empty((cap, NV))
@@ -546,6 +778,13 @@ def _step(T, N, L, O, recv_ok, face_part, part_convex, two_sided, shadows, eps, 
     tx = np.empty(3)
     ty = np.empty(3)
     sv = np.empty(3)
+    frx = np.empty((fc, FV))
+    fry = np.empty((fc, FV))
+    frn = np.empty(fc, np.int64)
+    fbox = np.empty((fc, 4))
+    cur_x = np.empty(32)
+    cur_y = np.empty(32)
+    scr = np.empty((3, 32))
     mark = 0
     for f in range(m):
         if not recv_ok[f]:
@@ -591,128 +830,211 @@ def _step(T, N, L, O, recv_ok, face_part, part_convex, two_sided, shadows, eps, 
             continue
         vtol = VERTEX_TOL * np.sqrt(ta)
         emin = EDGE_MIN * np.sqrt(ta)
-        k = 0
-        full = False
-        for d in range(ndir):
-            if d == 0 and not shadows:
-                continue
-            D = L if d == 0 else O
-            nD = nfx * D[0] + nfy * D[1] + nfz * D[2]
-            if nD <= 0.0:
-                continue
-            nx = gnx[d]
-            ny = gny[d]
-            if nx == 0:
-                continue
-            h = gh[d]
-            X0 = gx0[d]
-            Y0 = gy0[d]
-            fx0 = boxes[d, f, 0]
-            fx1 = boxes[d, f, 1]
-            fy0 = boxes[d, f, 2]
-            fy1 = boxes[d, f, 3]
-            fz0 = boxes[d, f, 4] + eps
-            ix0 = max(0, int((fx0 - X0) / h))
-            ix1 = min(nx - 1, int((fx1 - X0) / h))
-            iy0 = max(0, int((fy0 - Y0) / h))
-            iy1 = min(ny - 1, int((fy1 - Y0) / h))
-            if fx1 < X0 or fy1 < Y0:
-                continue
-            mark += 1
-            start = starts[d]
-            items = itemss[d]
-            for ix in range(ix0, ix1 + 1):
-                for iy in range(iy0, iy1 + 1):
-                    c = ix * ny + iy
-                    for it in range(start[c], start[c + 1]):
-                        g = items[it]
-                        if boxes[d, g, 5] <= fz0:
-                            break                  # this one and the rest are behind f
-                        if stamp[g] == mark:
-                            continue
-                        stamp[g] = mark
-                        counters[4] += 1
-                        if g == f:
-                            continue
-                        if face_part[g] == face_part[f] and part_convex[face_part[f]]:
-                            continue
-                        if min(fx1, boxes[d, g, 1]) - max(fx0, boxes[d, g, 0]) <= eps:
-                            continue
-                        if min(fy1, boxes[d, g, 3]) - max(fy0, boxes[d, g, 2]) <= eps:
-                            continue
-                        smax = -np.inf
-                        for v in range(3):
-                            sv[v] = nfx * (T[g, v, 0] - ox) + nfy * (T[g, v, 1] - oy) + nfz * (T[g, v, 2] - oz)
-                            smax = max(smax, sv[v])
-                        if smax <= eps:
-                            continue
-                        # clip g to s > 0, project along D onto f's plane, 2-D coordinates
-                        counters[5] += 1
-                        nv = 0
-                        for v in range(3):
-                            v2 = v + 1 if v < 2 else 0
-                            if sv[v] > 0.0:
-                                t = sv[v] / nD
-                                qx = T[g, v, 0] - t * D[0] - ox
-                                qy = T[g, v, 1] - t * D[1] - oy
-                                qz = T[g, v, 2] - t * D[2] - oz
-                                cx[nv] = qx * ux + qy * uy + qz * uz
-                                cy[nv] = qx * wx + qy * wy + qz * wz
-                                nv += 1
-                            if (sv[v] > 0.0) != (sv[v2] > 0.0):
-                                lam = sv[v] / (sv[v] - sv[v2])
-                                qx = T[g, v, 0] + lam * (T[g, v2, 0] - T[g, v, 0]) - ox
-                                qy = T[g, v, 1] + lam * (T[g, v2, 1] - T[g, v, 1]) - oy
-                                qz = T[g, v, 2] + lam * (T[g, v2, 2] - T[g, v, 2]) - oz
-                                cx[nv] = qx * ux + qy * uy + qz * uz
-                                cy[nv] = qx * wx + qy * wy + qz * wz
-                                nv += 1
-                        nv = _dedupe(cx, cy, nv, vtol)
-                        if nv < 3:
-                            continue
-                        sa = _area(cx, cy, nv)
-                        if sa == 0.0:
-                            continue
-                        if sa < 0.0:
-                            for i in range(nv // 2):
-                                cx[i], cx[nv - 1 - i] = cx[nv - 1 - i], cx[i]
-                                cy[i], cy[nv - 1 - i] = cy[nv - 1 - i], cy[i]
-                        n = _clip_convex(cx, cy, nv, tx, ty, 3, w1x, w1y, w2x, w2y, emin)
-                        n = _dedupe(w1x, w1y, n, vtol)
-                        if n < 3:
-                            continue
-                        a = abs(_area(w1x, w1y, n))
-                        if a <= PIECE_MIN * ta:
-                            continue
-                        if a >= PIECE_FULL * ta:
-                            full = True
+        for attempt in range(2):
+            u_ok = attempt == 0
+            k = 0
+            full = False
+            redo = False
+            # the uncovered part of the face, as disjoint convex fragments (starts as the face)
+            for v in range(3):
+                frx[0, v] = tx[v]
+                fry[0, v] = ty[v]
+            frn[0] = 3
+            nf = 1
+            _frag_box(frx, fry, frn, 0, fbox)
+            ub0 = fbox[0, 0]
+            ub1 = fbox[0, 1]
+            ub2 = fbox[0, 2]
+            ub3 = fbox[0, 3]
+            for d in range(ndir):
+                if d == 0 and not shadows:
+                    continue
+                D = L if d == 0 else O
+                nD = nfx * D[0] + nfy * D[1] + nfz * D[2]
+                if nD <= 0.0:
+                    continue
+                nx = gnx[d]
+                ny = gny[d]
+                if nx == 0:
+                    continue
+                h = gh[d]
+                X0 = gx0[d]
+                Y0 = gy0[d]
+                fx0 = boxes[d, f, 0]
+                fx1 = boxes[d, f, 1]
+                fy0 = boxes[d, f, 2]
+                fy1 = boxes[d, f, 3]
+                fz0 = boxes[d, f, 4] + eps
+                # what is left uncovered (its box in f's plane) seen along D: an occluder whose
+                # projected box misses it cannot add to the cover (a margin of 1e-9 of the sizes)
+                a1 = ux * bas[d, 0] + uy * bas[d, 1] + uz * bas[d, 2]
+                b1 = wx * bas[d, 0] + wy * bas[d, 1] + wz * bas[d, 2]
+                c1 = ox * bas[d, 0] + oy * bas[d, 1] + oz * bas[d, 2]
+                a2 = ux * bas[d, 3] + uy * bas[d, 4] + uz * bas[d, 5]
+                b2 = wx * bas[d, 3] + wy * bas[d, 4] + wz * bas[d, 5]
+                c2 = ox * bas[d, 3] + oy * bas[d, 4] + oz * bas[d, 5]
+                marg = 1e-9 * (np.sqrt(ta) + abs(c1) + abs(c2))
+                gx = c1 + min(a1 * ub0, a1 * ub1) + min(b1 * ub2, b1 * ub3) - marg
+                fx0 = max(fx0, gx)
+                gx = c1 + max(a1 * ub0, a1 * ub1) + max(b1 * ub2, b1 * ub3) + marg
+                fx1 = min(fx1, gx)
+                gx = c2 + min(a2 * ub0, a2 * ub1) + min(b2 * ub2, b2 * ub3) - marg
+                fy0 = max(fy0, gx)
+                gx = c2 + max(a2 * ub0, a2 * ub1) + max(b2 * ub2, b2 * ub3) + marg
+                fy1 = min(fy1, gx)
+                ix0 = max(0, int((fx0 - X0) / h))
+                ix1 = min(nx - 1, int((fx1 - X0) / h))
+                iy0 = max(0, int((fy0 - Y0) / h))
+                iy1 = min(ny - 1, int((fy1 - Y0) / h))
+                if fx1 < X0 or fy1 < Y0:
+                    continue
+                mark += 1
+                start = starts[d]
+                items = itemss[d]
+                btop = btops[d]
+                for ix in range(ix0, ix1 + 1):
+                    for iy in range(iy0, iy1 + 1):
+                        c = ix * ny + iy
+                        for it in range(start[c], start[c + 1]):
+                            g = items[it]
+                            if boxes[d, g, 5] <= fz0:
+                                if btop[qzs[d, g]] <= fz0:
+                                    break              # this one's bucket and the rest are behind f
+                                continue
+                            # the box test (the row just read) before the once-only stamp: the
+                            # same for every cell, so the same candidates pass
+                            if min(fx1, boxes[d, g, 1]) - max(fx0, boxes[d, g, 0]) <= eps:
+                                continue
+                            if min(fy1, boxes[d, g, 3]) - max(fy0, boxes[d, g, 2]) <= eps:
+                                continue
+                            if stamp[g] == mark:
+                                continue
+                            stamp[g] = mark
+                            counters[4] += 1
+                            if g == f:
+                                continue
+                            if face_part[g] == face_part[f] and part_convex[face_part[f]]:
+                                continue
+                            smax = -np.inf
+                            for v in range(3):
+                                sv[v] = nfx * (T[g, v, 0] - ox) + nfy * (T[g, v, 1] - oy) + nfz * (T[g, v, 2] - oz)
+                                smax = max(smax, sv[v])
+                            if smax <= eps:
+                                continue
+                            # clip g to s > 0, project along D onto f's plane, 2-D coordinates
+                            counters[5] += 1
+                            nv = 0
+                            for v in range(3):
+                                v2 = v + 1 if v < 2 else 0
+                                if sv[v] > 0.0:
+                                    t = sv[v] / nD
+                                    qx = T[g, v, 0] - t * D[0] - ox
+                                    qy = T[g, v, 1] - t * D[1] - oy
+                                    qz = T[g, v, 2] - t * D[2] - oz
+                                    cx[nv] = qx * ux + qy * uy + qz * uz
+                                    cy[nv] = qx * wx + qy * wy + qz * wz
+                                    nv += 1
+                                if (sv[v] > 0.0) != (sv[v2] > 0.0):
+                                    lam = sv[v] / (sv[v] - sv[v2])
+                                    qx = T[g, v, 0] + lam * (T[g, v2, 0] - T[g, v, 0]) - ox
+                                    qy = T[g, v, 1] + lam * (T[g, v2, 1] - T[g, v, 1]) - oy
+                                    qz = T[g, v, 2] + lam * (T[g, v2, 2] - T[g, v, 2]) - oz
+                                    cx[nv] = qx * ux + qy * uy + qz * uz
+                                    cy[nv] = qx * wx + qy * wy + qz * wz
+                                    nv += 1
+                            nv = _dedupe(cx, cy, nv, vtol)
+                            if nv < 3:
+                                continue
+                            sa = _area(cx, cy, nv)
+                            if sa == 0.0:
+                                continue
+                            if sa < 0.0:
+                                for i in range(nv // 2):
+                                    cx[i], cx[nv - 1 - i] = cx[nv - 1 - i], cx[i]
+                                    cy[i], cy[nv - 1 - i] = cy[nv - 1 - i], cy[i]
+                            # nothing to do where the face is already covered: the box of what
+                            # is left uncovered (only shrinks) misses this projection
+                            qx0 = cx[0]
+                            qx1 = cx[0]
+                            qy0 = cy[0]
+                            qy1 = cy[0]
+                            for i in range(1, nv):
+                                qx0 = min(qx0, cx[i])
+                                qx1 = max(qx1, cx[i])
+                                qy0 = min(qy0, cy[i])
+                                qy1 = max(qy1, cy[i])
+                            if min(qx1, ub1) <= max(qx0, ub0) or min(qy1, ub3) <= max(qy0, ub2):
+                                counters[7] += 1
+                                continue
+                            if u_ok:
+                                # the projection itself comes off the uncovered fragments (they lie
+                                # inside the face: no clip to the face needed)
+                                nf = _subtract(frx, fry, frn, fbox, nf, cx, cy, nv, emin, vtol, PIECE_MIN * ta,
+                                               cur_x, cur_y, w2x, w2y, scr)
+                                k += 1
+                                if nf == 0:
+                                    full = True
+                                    break
+                                if nf < 0:
+                                    redo = True          # too many fragments: again, uniting the pieces
+                                    break
+                                ub0 = np.inf
+                                ub1 = -np.inf
+                                ub2 = np.inf
+                                ub3 = -np.inf
+                                for i in range(nf):
+                                    ub0 = min(ub0, fbox[i, 0])
+                                    ub1 = max(ub1, fbox[i, 1])
+                                    ub2 = min(ub2, fbox[i, 2])
+                                    ub3 = max(ub3, fbox[i, 3])
+                                gx = c1 + min(a1 * ub0, a1 * ub1) + min(b1 * ub2, b1 * ub3) - marg
+                                fx0 = max(fx0, gx)
+                                gx = c1 + max(a1 * ub0, a1 * ub1) + max(b1 * ub2, b1 * ub3) + marg
+                                fx1 = min(fx1, gx)
+                                gx = c2 + min(a2 * ub0, a2 * ub1) + min(b2 * ub2, b2 * ub3) - marg
+                                fy0 = max(fy0, gx)
+                                gx = c2 + max(a2 * ub0, a2 * ub1) + max(b2 * ub2, b2 * ub3) + marg
+                                fy1 = min(fy1, gx)
+                                continue
+                            n = _clip_tri(cx, cy, nv, tx, ty, w1x, w1y, w2x, w2y, emin)
+                            n = _dedupe(w1x, w1y, n, vtol)
+                            if n < 3:
+                                continue
+                            a = abs(_area(w1x, w1y, n))
+                            if a <= PIECE_MIN * ta:
+                                continue
+                            if a >= PIECE_FULL * ta:
+                                full = True
+                                break
+                            if k >= cap:
+                                cap2 = 2 * cap
+                                px2 = np.empty((cap2, NV))
+                                py2 = np.empty((cap2, NV))
+                                pn2 = np.empty(cap2, np.int64)
+                                pf2 = np.empty(cap2, np.int64)
+                                pa2 = np.empty(cap2)
+                                px2[:k] = px[:k]
+                                py2[:k] = py[:k]
+                                pn2[:k] = pn[:k]
+                                pf2[:k] = pfam[:k]
+                                pa2[:k] = parea[:k]
+                                px, py, pn, pfam, parea, cap = px2, py2, pn2, pf2, pa2, cap2
+                            for i in range(n):
+                                px[k, i] = w1x[i]
+                                py[k, i] = w1y[i]
+                            pn[k] = n
+                            pfam[k] = d
+                            parea[k] = a
+                            k += 1
+                        if full or redo:
                             break
-                        if k >= cap:
-                            cap2 = 2 * cap
-                            px2 = np.empty((cap2, NV))
-                            py2 = np.empty((cap2, NV))
-                            pn2 = np.empty(cap2, np.int64)
-                            pf2 = np.empty(cap2, np.int64)
-                            pa2 = np.empty(cap2)
-                            px2[:k] = px[:k]
-                            py2[:k] = py[:k]
-                            pn2[:k] = pn[:k]
-                            pf2[:k] = pfam[:k]
-                            pa2[:k] = parea[:k]
-                            px, py, pn, pfam, parea, cap = px2, py2, pn2, pf2, pa2, cap2
-                        for i in range(n):
-                            px[k, i] = w1x[i]
-                            py[k, i] = w1y[i]
-                        pn[k] = n
-                        pfam[k] = d
-                        parea[k] = a
-                        k += 1
-                    if full:
+                    if full or redo:
                         break
-                if full:
+                if full or redo:
                     break
-            if full:
+            if not redo:
                 break
+            counters[6] += 1
         counters[0] += k
         if full:
             out[f] = 1.0
@@ -721,6 +1043,14 @@ def _step(T, N, L, O, recv_ok, face_part, part_convex, two_sided, shadows, eps, 
         if k == 0:
             continue
         counters[1] += 1
+        if u_ok:
+            if k >= 2:
+                counters[8] += 1
+            left = 0.0
+            for i in range(nf):
+                left += abs(_area(frx[i], fry[i], frn[i]))
+            out[f] = min(max(1.0 - left / ta, 0.0), 1.0)
+            continue
         ua, slab = _union_area(px, py, pn, pfam, parea, k, ta, w1x, w1y, w2x, w2y)
         if slab:
             counters[2] += 1
@@ -730,19 +1060,24 @@ def _step(T, N, L, O, recv_ok, face_part, part_convex, two_sided, shadows, eps, 
 
 @njit(**_J)
 def covered_fractions(tri, normals, L, O, recv_ok, face_part, part_convex, two_sided, shadows, eps,
-                      rot, pivots, out, counters, j0, j1):
+                      rot, pivots, out, counters, j0, j1, fc=FC, stride=1):
     """Covered fraction out[j, f] of face f at steps j0 <= j < j1 (L, O (n,3) unit rows).
     ``rot`` (P,n,3,3) poses part p of an assembly about ``pivots[p]`` at step j (empty first
     axis: rigid shape); faces of a part with ``part_convex[p]`` never shadow each other;
     ``recv_ok`` (m,) False for faces nothing can cover (convex-hull faces of a rigid closed shape).
-    counters (n,6): pieces, faces covered, slab unions, pieces in slab unions, candidates visited,
-    candidates clipped, per step. Releases the GIL: callers run disjoint step ranges in threads."""
+    counters (n,9): pieces, faces covered, slab unions, pieces in slab unions, candidates visited,
+    candidates clipped, fragment overflows (the union of the pieces instead), candidates skipped
+    (their projection misses what is left uncovered), unions of >= 2 pieces done by fragments, per
+    step. ``fc``: fragments kept per face (FC; tests lower it to force the union of the pieces).
+    Steps j0, j0 + stride, ... below j1. Releases the GIL: callers run disjoint sets of steps in
+    threads (interleaved, ``stride`` = threads: neighbouring steps cost alike, so the threads
+    finish together)."""
     m = tri.shape[0]
     posed = rot.shape[0] > 0
     stamp = np.zeros(m, np.int64)
     T = np.empty((m, 3, 3)) if posed else tri
     N = np.empty((m, 3)) if posed else normals
-    for j in range(j0, j1):
+    for j in range(j0, j1, stride):
         if posed:
             for f in range(m):
                 p = face_part[f]
@@ -760,4 +1095,4 @@ def covered_fractions(tri, normals, L, O, recv_ok, face_part, part_convex, two_s
                     N[f, a] = s
         stamp[:] = 0
         _step(T, N, L[j], O[j], recv_ok, face_part, part_convex, two_sided, shadows, eps, out[j], stamp,
-              counters[j])
+              counters[j], fc)
