@@ -1173,7 +1173,7 @@ def _camera_basis(D: np.ndarray) -> list:
 def normalized_irradiance(shape, sun_body, obs_body, engine: str = "auto", resolution: int | None = None,
                           part_rotations=None, shadows: bool | None = None,
                           samples: int | None = None, method: str | None = None,
-                          estimate: str | None = "two-resolution") -> LightCurveResult:
+                          estimate: str | None = "auto") -> LightCurveResult:
     """Normalized irradiance Î (m²) per time step: the one entry point.
 
     ``engine``: "auto" (convex facet sum for a convex object, the clip engine for an
@@ -1192,8 +1192,9 @@ def normalized_irradiance(shape, sun_body, obs_body, engine: str = "auto", resol
     default :data:`DEFAULT_SAMPLES`). ``part_rotations`` (P,n,3,3) overrides the
     rotations an :class:`Assembly` computes from its parts' motion. ``shadows``
     (shadowed engine): None = only if the object can shadow itself.
-    ``estimate`` (shadowed engine): the per-step ``error_estimate``: "two-resolution" (default;
-    a second render of the same steps at half the resolution, compared block by block or face by
+    ``estimate`` (shadowed engine): the per-step ``error_estimate``: "auto" (default: "model" for the
+    facet method, which is free and covers as often; "two-resolution" for the pixel method, which has no
+    single-pass estimate), "two-resolution" (a second render of the same steps at half the resolution, compared block by block or face by
     face, :func:`two_resolution_estimate`: on shapes held out from its fitting it covers the
     actual error in 97-99 % of steps at a median of 5.5-8.9x the actual error,
     tests/bench/results/render_estimate.md; it costs the half-resolution render: 1.2-2.0x the
@@ -1209,8 +1210,9 @@ def normalized_irradiance(shape, sun_body, obs_body, engine: str = "auto", resol
     res = DEFAULT_RESOLUTION if resolution is None else _check_resolution(resolution)
     if samples is not None:
         _check_samples(samples)
-    if estimate not in ("two-resolution", "model", None):
-        raise InputError(f"estimate {estimate!r}; expected 'two-resolution', 'model' or None", field="estimate")
+    if estimate not in ("auto", "two-resolution", "model", None):
+        raise InputError(f"estimate {estimate!r}; expected 'auto', 'two-resolution', 'model' or None",
+                         field="estimate")
     if engine == "clip" and (method is not None or samples is not None):
         raise InputError("method and samples apply to the shadowed engine; the clip engine takes neither",
                          field="method" if method is not None else "samples")
@@ -1248,6 +1250,12 @@ def normalized_irradiance(shape, sun_body, obs_body, engine: str = "auto", resol
     if method == "facet" and samples is not None:
         raise InputError("samples (MSAA) apply to method='pixel' only; the facet method takes none",
                          field="samples")
+    if estimate == "auto":
+        # the facet method's single-pass model covers the actual error on held-out shapes as often as
+        # the two-resolution estimate (96 % against 97-99 %, 7.3-8.0x against 6.1-8.9x the actual error)
+        # and costs nothing; the two-resolution estimate costs a half-resolution render (1.2-2.0x the
+        # call): tests/bench/results/render_estimate.md, render_estimate_cost.md
+        estimate = "model" if method == "facet" else "two-resolution"
     if estimate == "model" and method != "facet":
         raise InputError("estimate='model' is the facet method's single-pass estimate; the pixel method has "
                          "only 'two-resolution' or None", field="estimate")

@@ -35,7 +35,7 @@ def test_estimate_covers_the_error_on_a_held_out_shape(box_wing_case, method):
     this shape, ~95 % pooled over the held-out shapes) and is not vacuous: median estimate /
     actual under 20 (bench: ~5-9 here)."""
     obj, L, O, ref = box_wing_case
-    res = render.normalized_irradiance(obj, L, O, engine="shadowed", method=method)
+    res = render.normalized_irradiance(obj, L, O, engine="shadowed", method=method, estimate="two-resolution")
     assert res.error_estimate is not None and res.error_estimate.shape == ref.shape
     floor = np.maximum(ref, 0.1 * np.median(ref))
     e = np.abs(res.Ihat - ref) / floor
@@ -52,8 +52,9 @@ def test_estimate_follows_the_resolution(box_wing_case, method):
     """Four times the tile side: the actual error and the estimate both fall (the estimate
     tracks the scene's convergence instead of a fixed fraction); estimate=None gives none."""
     obj, L, O, ref = box_wing_case
-    lo = render.normalized_irradiance(obj, L, O, engine="shadowed", method=method, resolution=64)
-    hi = render.normalized_irradiance(obj, L, O, engine="shadowed", method=method, resolution=256)
+    kw = dict(engine="shadowed", method=method, estimate="two-resolution")
+    lo = render.normalized_irradiance(obj, L, O, resolution=64, **kw)
+    hi = render.normalized_irradiance(obj, L, O, resolution=256, **kw)
     assert np.abs(hi.Ihat - ref).mean() < 0.6 * np.abs(lo.Ihat - ref).mean()
     assert hi.error_estimate.mean() < 0.6 * lo.error_estimate.mean()
     none = render.normalized_irradiance(obj, L, O, engine="shadowed", method=method, estimate=None)
@@ -67,3 +68,18 @@ def test_estimate_argument_is_checked(box_wing_case):
         render.normalized_irradiance(obj, L[:2], O[:2], engine="shadowed", method="pixel", estimate="bogus")
     with pytest.raises(InputError):
         render.normalized_irradiance(obj, L[:2], O[:2], engine="shadowed", method="pixel", estimate="model")
+
+
+@pytest.mark.parametrize("method", METHODS)
+def test_auto_estimate_is_free_for_the_facet_method(box_wing_case, method):
+    """estimate="auto" (the default): the pixel method renders the half resolution (it has no
+    single-pass estimate), the facet method keeps its free single-pass model (the same values as
+    estimate="model"), which covers the actual error as often on held-out shapes."""
+    obj, L, O, ref = box_wing_case
+    auto = render.normalized_irradiance(obj, L, O, engine="shadowed", method=method)
+    if method == "pixel":
+        assert "estimate" in auto.timings and auto.error_estimate is not None
+    else:
+        model = render.normalized_irradiance(obj, L, O, engine="shadowed", method=method, estimate="model")
+        assert "estimate" not in auto.timings
+        np.testing.assert_array_equal(auto.error_estimate, model.error_estimate)
