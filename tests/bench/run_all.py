@@ -41,8 +41,19 @@ def main(argv: list[str] | None = None) -> int:
     return 1 if failed else 0
 
 
-def _gather() -> None:
+#: RESULTS.md below this line is hand-written (issue notes, analyses, figures from one-off runs):
+#: re-gathering replaces the tables above it and keeps everything from it on
+NOTES_MARK = ("<!-- Hand-written sections below: tests/bench/run_all.py keeps them when it re-gathers "
+              "the tables above from results/*.md. -->")
+
+
+def _gather(results: Path = RESULTS, out: Path | None = None) -> None:
+    """RESULTS.md = the tables of results/*.md, then the hand-written sections of the old file
+    (from :data:`NOTES_MARK` on), written atomically."""
     import os
+    out = HERE / "RESULTS.md" if out is None else out
+    old = out.read_text() if out.is_file() else ""
+    notes = old[old.index(NOTES_MARK):] if NOTES_MARK in old else NOTES_MARK + "\n"
     parts = [
         "# Benchmark results\n",
         "Run time against error, measured with `make bench`. Ratios are measured in one run on one "
@@ -50,9 +61,12 @@ def _gather() -> None:
         f"Last gathered {datetime.now(timezone.utc):%Y-%m-%d %H:%M UTC} on {platform.machine()}, "
         f"{os.cpu_count()} CPUs, Python {platform.python_version()}.\n",
     ]
-    for md in sorted(RESULTS.glob("*.md")):
+    for md in sorted(results.glob("*.md")):
         parts.append(md.read_text().strip() + "\n")
-    (HERE / "RESULTS.md").write_text("\n".join(parts))
+    parts.append(notes)
+    tmp = out.with_name(out.name + ".tmp")
+    tmp.write_text("\n".join(parts))
+    os.replace(tmp, out)
 
 
 if __name__ == "__main__":
