@@ -222,23 +222,26 @@ def _y_range(x, y, n, xm):
 
 
 @njit(**_J)
+def _poly_box(x, y, n):
+    """(x0, x1, y0, y1): the box of the polygon's first n vertices."""
+    x0 = np.inf
+    x1 = -np.inf
+    y0 = np.inf
+    y1 = -np.inf
+    for v in range(n):
+        x0 = min(x0, x[v])
+        x1 = max(x1, x[v])
+        y0 = min(y0, y[v])
+        y1 = max(y1, y[v])
+    return x0, x1, y0, y1
+
+
+@njit(**_J)
 def _piece_boxes(px, py, pn, k):
     """(k,4) boxes (x0, x1, y0, y1) of the k pieces."""
     bx = np.empty((k, 4))
     for a in range(k):
-        x0 = np.inf
-        x1 = -np.inf
-        y0 = np.inf
-        y1 = -np.inf
-        for i in range(pn[a]):
-            x0 = min(x0, px[a, i])
-            x1 = max(x1, px[a, i])
-            y0 = min(y0, py[a, i])
-            y1 = max(y1, py[a, i])
-        bx[a, 0] = x0
-        bx[a, 1] = x1
-        bx[a, 2] = y0
-        bx[a, 3] = y1
+        _frag_box(px, py, pn, a, bx)
     return bx
 
 
@@ -471,19 +474,8 @@ def _split_edge(xi, yi, n, dcs, xin, yin, xout, yout):
 
 @njit(**_J)
 def _frag_box(ux, uy, un, i, fbox):
-    x0 = np.inf
-    x1 = -np.inf
-    y0 = np.inf
-    y1 = -np.inf
-    for v in range(un[i]):
-        x0 = min(x0, ux[i, v])
-        x1 = max(x1, ux[i, v])
-        y0 = min(y0, uy[i, v])
-        y1 = max(y1, uy[i, v])
-    fbox[i, 0] = x0
-    fbox[i, 1] = x1
-    fbox[i, 2] = y0
-    fbox[i, 3] = y1
+    """fbox[i] = the box of polygon i (rows of ux, uy; un[i] vertices)."""
+    fbox[i, 0], fbox[i, 1], fbox[i, 2], fbox[i, 3] = _poly_box(ux[i], uy[i], un[i])
 
 
 @njit(**_J)
@@ -495,15 +487,7 @@ def _subtract(ux, uy, un, fbox, nf, qx, qy, nq, emin, vtol, amin, cur_x, cur_y, 
     is kept as it was. Edges of q shorter than emin are no cut lines (as in _clip_convex);
     fragments of area under amin are dropped (round-off slivers along shared edges).
     Returns the new fragment count, -1 if the fragments would exceed FC or FV vertices."""
-    qx0 = np.inf
-    qx1 = -np.inf
-    qy0 = np.inf
-    qy1 = -np.inf
-    for v in range(nq):
-        qx0 = min(qx0, qx[v])
-        qx1 = max(qx1, qx[v])
-        qy0 = min(qy0, qy[v])
-        qy1 = max(qy1, qy[v])
+    qx0, qx1, qy0, qy1 = _poly_box(qx, qy, nq)
     e2 = emin * emin
     cap = ux.shape[0]
     vcap = ux.shape[1]

@@ -66,22 +66,15 @@ def light_curve(shape, brdf, n: int = 1080, step_s: float = 10.0, engine: str = 
     return prepare(L, O, ihat=ihat)
 
 
-def table26_data(shape, brdf):
-    """Noiseless Î of ``shape`` on the thesis Table 2.6 geometry (GOES 15 from POGS, 2023-03-26 05:00 UTC,
-    1,080 samples at 10 s, the bundled goes15-2023.tle), built by tests/bench/bench_inversion.py's
-    ``geometry``; the samples in the Earth's shadow are not observable."""
+def table26_data(shape):
+    """Noiseless Î of ``shape`` (with its own materials) on the thesis Table 2.6 geometry (GOES 15 from
+    POGS, 2023-03-26 05:00 UTC, 1,080 samples at 10 s, the bundled goes15-2023.tle): the reproductions'
+    own geometry and light curve (tests/bench/bench_inversion.py ``geometry``, ``noiseless``); the
+    samples in the Earth's shadow are not observable."""
     import sys
     from pathlib import Path
     bench = str(Path(__file__).resolve().parent / "bench")
     if bench not in sys.path:
         sys.path.insert(0, bench)
     import bench_inversion
-    geo = bench_inversion.geometry()
-    ihat = reflectance_matrix_sum(shape, geo["L"], geo["O"], brdf)
-    return prepare(geo["L"], geo["O"], ihat=ihat * geo["f_sun"], f_sun=geo["f_sun"], observable=geo["f_sun"] > 0)
-
-
-def reflectance_matrix_sum(shape, L, O, brdf):
-    """Î of a convex shape by the facet sum (no shadows)."""
-    from lcsim_core.brdf import reflectance_matrix
-    return reflectance_matrix(shape.normals, L, O, brdf) @ shape.areas
+    return bench_inversion.noiseless(bench_inversion.geometry(), shape)

@@ -52,21 +52,31 @@ def _shape(mesh, name, mat=PAINT, max_edge=None):
     return Shape(mesh, [mat], name=name)
 
 
+def _wall_on_plate():
+    return _bool("union", _box((2.0, 2.0, 0.1)), _box((0.1, 1.6, 1.0), (0.3, 0.0, 0.55)))
+
+
+def _open_box():
+    return _bool("difference", _box((1.6, 1.2, 1.0)), _box((1.4, 1.0, 1.0), (0.0, 0.0, 0.15)))
+
+
+def _cup(sections):
+    outer = trimesh.creation.cylinder(0.8, 1.2, sections=sections)
+    inner = trimesh.creation.cylinder(0.65, 1.2, sections=sections,
+                                      transform=trimesh.transformations.translation_matrix((0, 0, 0.2)))
+    return _bool("difference", outer, inner)
+
+
 def build_cases(include=None) -> dict:
     """name -> Shape or Assembly (built in a second or two; manifold3d for the booleans)."""
     c = {}
     want = (lambda n: True) if include is None else (lambda n: n in include)
     if want("wall_on_plate"):
-        m = _bool("union", _box((2.0, 2.0, 0.1)), _box((0.1, 1.6, 1.0), (0.3, 0.0, 0.55)))
-        c["wall_on_plate"] = _shape(m, "wall_on_plate", LAMBERT, 0.25)
+        c["wall_on_plate"] = _shape(_wall_on_plate(), "wall_on_plate", LAMBERT, 0.25)
     if want("open_box"):
-        m = _bool("difference", _box((1.6, 1.2, 1.0)), _box((1.4, 1.0, 1.0), (0.0, 0.0, 0.15)))
-        c["open_box"] = _shape(m, "open_box", PAINT, 0.25)
+        c["open_box"] = _shape(_open_box(), "open_box", PAINT, 0.25)
     if want("cup"):
-        outer = trimesh.creation.cylinder(0.8, 1.2, sections=48)
-        inner = trimesh.creation.cylinder(0.65, 1.2, sections=48,
-                                          transform=trimesh.transformations.translation_matrix((0, 0, 0.2)))
-        c["cup"] = _shape(_bool("difference", outer, inner), "cup", LAMBERT, 0.25)
+        c["cup"] = _shape(_cup(48), "cup", LAMBERT, 0.25)
     if want("hollow_sphere"):
         bore = trimesh.creation.cylinder(0.2, 2.0, sections=32,
                                          transform=trimesh.transformations.translation_matrix((0, 0, 0.6)))
@@ -123,19 +133,14 @@ def build_dense_cases(include=None) -> dict:
     c = {}
     want = (lambda n: True) if include is None else (lambda n: n in include)
     if want("cup_10k"):
-        outer = trimesh.creation.cylinder(0.8, 1.2, sections=64)
-        inner = trimesh.creation.cylinder(0.65, 1.2, sections=64,
-                                          transform=trimesh.transformations.translation_matrix((0, 0, 0.2)))
-        c["cup_10k"] = _shape(_bool("difference", outer, inner), "cup_10k", LAMBERT, 0.19)
+        c["cup_10k"] = _shape(_cup(64), "cup_10k", LAMBERT, 0.19)
     if want("torus_10k"):
         c["torus_10k"] = _shape(trimesh.creation.torus(0.7, 0.3, major_sections=128, minor_sections=40),
                                 "torus_10k", LAMBERT)
     if want("open_box_10k"):
-        m = _bool("difference", _box((1.6, 1.2, 1.0)), _box((1.4, 1.0, 1.0), (0.0, 0.0, 0.15)))
-        c["open_box_10k"] = _shape(m, "open_box_10k", PAINT, 0.088)
+        c["open_box_10k"] = _shape(_open_box(), "open_box_10k", PAINT, 0.088)
     if want("wall_on_plate_10k"):
-        m = _bool("union", _box((2.0, 2.0, 0.1)), _box((0.1, 1.6, 1.0), (0.3, 0.0, 0.55)))
-        c["wall_on_plate_10k"] = _shape(m, "wall_on_plate_10k", LAMBERT, 0.103)
+        c["wall_on_plate_10k"] = _shape(_wall_on_plate(), "wall_on_plate_10k", LAMBERT, 0.103)
     return c
 
 

@@ -354,7 +354,7 @@ def test_merged_egi_gives_the_most_accurate_shape(name):
     from tests.inversion_helpers import table26_data
     s = load_model(name)
     brdf = THESIS_BRDF()
-    data = table26_data(s, brdf)
+    data = table26_data(s.with_materials([_thesis_material()]))
     r = invert(data, brdf, truth=s.mesh, closure="mean", **FAST)
     assert r.observability["refit_kept"] and r.egi_merged.meta.get("refit")
     iou = {k: metrics.iou(reconstruct(close_mean(e.nonzero()))[0], s.mesh)

@@ -274,12 +274,21 @@ def _refit_merged(em: EGI, data: InversionData, brdf, cfg: InversionConfig):
     er.meta["refit"] = True
     erc = close_mean(er) if cfg.closure == "mean" else er
     try:
-        with one_blas_thread():
-            mesh, sup = reconstruct(erc, h0=cfg.h0, maxiter=cfg.support_maxiter, method=cfg.support_method)
+        mesh, sup = _supports(erc, cfg)
     except ReconstructionError:
         return None
-    res = metrics.residual_rms(metrics.simulate(mesh, data.sun_body, data.obs_body, brdf, "convex"), data.ihat)
-    return res, er, erc, mesh, sup
+    return _resimulated(mesh, data, brdf), er, erc, mesh, sup
+
+
+def _supports(ec: EGI, cfg: InversionConfig):
+    """(mesh, SupportResult) of a closed EGI; raises ReconstructionError."""
+    with one_blas_thread():      # the trust region's small Hessian solves
+        return reconstruct(ec, h0=cfg.h0, maxiter=cfg.support_maxiter, method=cfg.support_method)
+
+
+def _resimulated(mesh, data: InversionData, brdf) -> float:
+    """The re-simulated light curve's residual (RMS / mean Î) of a convex mesh."""
+    return metrics.residual_rms(metrics.simulate(mesh, data.sun_body, data.obs_body, brdf, "convex"), data.ihat)
 
 
 def invert(data: InversionData, brdf=None, *, truth: trimesh.Trimesh | None = None, progress=None, cancel=None,
@@ -365,16 +374,14 @@ def invert(data: InversionData, brdf=None, *, truth: trimesh.Trimesh | None = No
         t_merge += time.perf_counter() - t
         t = time.perf_counter()
         try:
-            with one_blas_thread():      # the trust region's small Hessian solves
-                mesh, sup = reconstruct(ec, h0=cfg.h0, maxiter=cfg.support_maxiter, method=cfg.support_method)
+            mesh, sup = _supports(ec, cfg)
         except ReconstructionError as exc:
             last_exc = exc
             t_sup += time.perf_counter() - t
             continue
         t_sup += time.perf_counter() - t
         t = time.perf_counter()
-        res_rms = metrics.residual_rms(metrics.simulate(mesh, data.sun_body, data.obs_body, brdf, "convex"),
-                                       data.ihat)
+        res_rms = _resimulated(mesh, data, brdf)
         t_sim += time.perf_counter() - t
         tried.append((theta, res_rms, em, ec, mesh, sup))
         if res_rms <= cfg.residual_target:
