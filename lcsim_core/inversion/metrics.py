@@ -70,7 +70,9 @@ def simulate(mesh: trimesh.Trimesh, sun_body, obs_body, brdf, engine: str = "aut
     from lcsim_core.shape import Shape
     mat = brdf if isinstance(brdf, Material) else Material("inversion", brdf)
     shape = Shape(mesh, [mat], name="inversion_model", repair=False)
-    return normalized_irradiance(shape, sun_body, obs_body, engine="shadowed", resolution=resolution).Ihat
+    # only Î is wanted: no error estimate (the pixel method would render a second time for it)
+    return normalized_irradiance(shape, sun_body, obs_body, engine="shadowed", resolution=resolution,
+                                 estimate=None).Ihat
 
 
 def residual_rms(model_ihat, ihat) -> float:
