@@ -82,7 +82,7 @@ __all__ = ["LightCurveResult", "normalized_irradiance", "convex_irradiance", "Sh
            "fidelity_irradiance", "exact_facet_sum", "FIDELITY_RESOLUTIONS", "DEFAULT_METHOD",
            "reference_irradiance", "evaluate_glsl_brdf", "gl_unavailable_reason", "GLUnavailableError",
            "DEFAULT_RESOLUTION", "DEFAULT_SAMPLES", "expected_error", "two_resolution_estimate",
-           "two_resolution_terms"]
+           "two_resolution_terms", "call_error_estimate", "call_floor"]
 
 _SHADER_DIR = Path(__file__).resolve().parent / "shaders"
 MAX_PARTS = 8
@@ -126,6 +126,15 @@ EST_CONSTANTS = {
               512: (3.0362, 0.7591, 0.0)},
     "facet": {64: (2.533, 1.2665, 0.2533), 128: (0.9418, 0.7064, 0.2355), 256: (1.2029, 0.6014, 0.6014),
               512: (2.3274, 0.5818, 0.1164)}}
+#: per-call estimate (:func:`call_error_estimate`): weight of the difference of the two renders'
+#: totals against the block- or face-level differences, u_j = sqrt(V_j + (beta D_j)^2)
+CALL_EST_BETA = 3.0
+#: (k_rms, k_max) of :func:`call_error_estimate` per method and resolution (the nearest in log2 is
+#: used), fitted by ``tests/bench/bench_estimate.py --calls --fit`` on the development shapes only
+#: (results/render_call_estimate_fit.md); checked on held-out shapes by ``--calls``
+CALL_EST_CONSTANTS = {
+    "pixel": {128: (0.3998, 0.5285), 256: (0.5439, 0.6804), 512: (0.4202, 0.5065)},
+    "facet": {128: (0.6058, 0.893), 256: (0.6092, 0.4797), 512: (0.4285, 0.617)}}
 
 
 class GLUnavailableError(LcsimError):
@@ -142,6 +151,16 @@ class LightCurveResult:
     method: the largest per-step estimate over max(Î, 0.1 median Î), the bench's
     metric; pixel method: the bench-fitted :func:`expected_error`);
     ``shadow_pass`` whether the Sun depth pass ran; ``timings`` seconds per stage.
+
+    Error statements, in the metric e_j = |Î_j - Î_exact,j| / max(Î_exact,j, 0.1 median Î_exact)
+    (the median over the call's steps, :func:`call_floor`): ``error_estimate`` per step (m²; the
+    shadowed engine's two-resolution estimate covers ~97 % of steps at a median of 5.5-8.9x the
+    actual error, tests/bench/results/render_estimate.md: a per-step estimate cannot be tighter than
+    ~2.9x at 95 %); ``call_error_rms`` and ``call_error_max`` per call: this call's RMS over its steps
+    and its worst step (:func:`call_error_estimate`, results/render_call_estimate.md: averaged over a
+    call's steps the estimate is tighter). ``expected_rel_error`` is older and, for the pixel method,
+    not from the scene: a fitted mean over random geometries of many shapes
+    (:func:`expected_error`).
     """
 
     Ihat: np.ndarray
@@ -161,6 +180,14 @@ class LightCurveResult:
     decisions: dict | None = None
     #: why this engine was used (engine="auto" says what it chose and on what grounds)
     reason: str | None = None
+    #: estimate of this call's RMS over its steps of the metric error
+    #: e_j = |Î_j - Î_exact,j| / max(Î_exact,j, 0.1 median_k Î_exact,k) (the median over this call's
+    #: steps, :func:`call_floor`), in the scene's own Î: sqrt(mean_j e_j^2) <= call_error_rms on
+    #: ~95 % of calls (shadowed engine with the two-resolution estimate: :func:`call_error_estimate`;
+    #: clip engine: its round-off bound; 0 for the convex engine on a convex mesh; None otherwise)
+    call_error_rms: float | None = None
+    #: the same for this call's worst step: max_j e_j <= call_error_max on ~95 % of calls
+    call_error_max: float | None = None
 
 
 # --------------------------------------------------------------------------- inputs
@@ -1101,7 +1128,7 @@ def _est_constants(method: str, resolution: int) -> tuple:
 
 
 def two_resolution_estimate(method: str, resolution: int, ihat, ihat_half, detail, detail_half, n_faces: int,
-                            model=None) -> np.ndarray:
+                            model=None, terms=None) -> np.ndarray:
     """Per-step error estimate (m²) of a raster render at ``resolution`` from a second render of
     the same steps at half the resolution (the scene itself, no reference).
 
@@ -1125,13 +1152,77 @@ def two_resolution_estimate(method: str, resolution: int, ihat, ihat_half, detai
     resolution (the pixel method's bias on open, two-sided sheets) is invisible to it. Tighter
     than ~3x at 95 % coverage is out of reach of any estimate of the error's scale alone: even
     a Gaussian error of exactly known sigma needs 1.96 sigma for 95 % and then sits at a median
-    of 1.96 / 0.674 = 2.9x."""
+    of 1.96 / 0.674 = 2.9x; per call, :func:`call_error_estimate` states the call's RMS and worst
+    step from the same terms (``terms``: (sqrt V, |D|) already computed)."""
     a, b, c = _est_constants(method, resolution)
-    sv, D = two_resolution_terms(method, ihat, ihat_half, detail, detail_half, n_faces)
+    sv, D = terms if terms is not None else two_resolution_terms(method, ihat, ihat_half, detail, detail_half,
+                                                                 n_faces)
     out = a * sv + b * D
     if model is not None and c:
         out = out + c * np.asarray(model)
     return out
+
+
+def call_floor(ihat) -> float:
+    """The metric's floor of a call: 0.1 x the median of its Î over its steps (the issue's
+    |dÎ| / max(Î, 0.1 median Î) with the call as "that shape's geometries"). A call dark over
+    more than half its steps (median <= 1e-3 of its largest Î: a tumbling plate seen edge-on) takes
+    the median over its other steps instead, so that its lit steps are not measured against 0."""
+    a = np.asarray(ihat, dtype=np.float64)
+    if a.size == 0:
+        return 0.0
+    top = float(np.max(a))
+    m = float(np.median(a))
+    if m <= 1e-3 * top:
+        lit = a[a > 1e-3 * top]
+        m = float(np.median(lit)) if lit.size else 0.0
+    return 0.1 * m
+
+
+def _call_constants(method: str, resolution: int) -> tuple:
+    table = CALL_EST_CONSTANTS[method]
+    r = min(table, key=lambda x: abs(np.log2(x) - np.log2(resolution)))
+    return table[r]
+
+
+def call_error_estimate(method: str, resolution: int, ihat, sv, D, constants=None) -> tuple:
+    """(rms, worst) estimate of one call's error from its two-resolution terms (:func:`two_resolution_terms`).
+
+    With f_j = max(Î_j, :func:`call_floor` (Î)) (the call's own Î: no reference) and per step
+    u_j = sqrt(V_j + (beta D_j)^2) / f_j (:data:`CALL_EST_BETA`; V_j the pooled block- or
+    face-level squared differences of the render at r and at r/2, D_j the difference of their
+    totals), the estimates are
+
+        rms = k_rms sqrt(mean_j u_j^2)   of   sqrt(mean_j e_j^2)  (the call's RMS metric error)
+        worst = k_max max_j u_j          of   max_j e_j           (the call's worst step)
+
+    e_j = |Î_j - Î_exact,j| / max(Î_exact,j, call_floor(Î_exact)). With an error falling as r^-p,
+    the difference of the two renders is between 1 and sqrt(1 + 2^(2p)) times the error at r: k
+    per method and resolution (:data:`CALL_EST_CONSTANTS`) is set from the development shapes
+    (tests/bench/bench_estimate.py --calls --fit) to cover ~97 % of their calls and checked on
+    held-out shapes against the exact clip engine (results/render_call_estimate.md). Averaging
+    over the call's steps removes most of the per-step scatter that keeps the per-step estimate
+    (:func:`two_resolution_estimate`) at 5-9x the error. An estimate, not a bound: an error that
+    does not change with the resolution is invisible to it. ``constants``: (k_rms, k_max) instead of
+    the fitted ones (the bench fits with (1, 1))."""
+    ihat = np.asarray(ihat, dtype=np.float64)
+    if ihat.size == 0:
+        return 0.0, 0.0
+    k_rms, k_max = _call_constants(method, resolution) if constants is None else constants
+    f = np.maximum(ihat, call_floor(ihat))
+    num = np.sqrt(np.asarray(sv, dtype=np.float64) ** 2 + (CALL_EST_BETA * np.asarray(D, dtype=np.float64)) ** 2)
+    u = np.divide(num, f, out=np.where(num > 0, np.inf, 0.0), where=f > 0)
+    return float(k_rms * np.sqrt(np.mean(u * u))), float(k_max * np.max(u))
+
+
+def _bound_per_call(ihat, err) -> tuple:
+    """(rms, max) of a per-step bound over the call's floor (the clip engine's round-off bound)."""
+    ihat = np.asarray(ihat, dtype=np.float64)
+    if ihat.size == 0:
+        return 0.0, 0.0
+    f = np.maximum(ihat, call_floor(ihat)) + 1e-300
+    u = np.asarray(err, dtype=np.float64) / f
+    return float(np.sqrt(np.mean(u * u))), float(np.max(u))
 
 
 def _check_resolution(resolution) -> int:
@@ -1224,7 +1315,8 @@ def normalized_irradiance(shape, sun_body, obs_body, engine: str = "auto", resol
                                 timings={"total": time.perf_counter() - t0},
                                 error_estimate=np.zeros(len(ihat)) if known else None,
                                 reason="convex object: no face can shadow another" if engine == "auto"
-                                else "asked for")
+                                else "asked for", call_error_rms=0.0 if known else None,
+                                call_error_max=0.0 if known else None)
     auto_clip = (engine == "auto" and method is None and samples is None and resolution is None
                  and _auto_clip(shape))
     if engine == "clip" or auto_clip:
@@ -1243,8 +1335,9 @@ def normalized_irradiance(shape, sun_body, obs_body, engine: str = "auto", resol
         else:
             why = ("concave object: exact polygon clipping of shadows and occlusion (compiled kernel; the raster "
                    "engine errs by ~0.7 % on average on held-out concave shapes, tests/bench/results/render_clip.md)")
+        c_rms, c_max = _bound_per_call(ihat, err)
         return LightCurveResult(ihat, "clip", None, exp, shadows is not False, timings, err, "clip",
-                                reason=why)
+                                reason=why, call_error_rms=c_rms, call_error_max=c_max)
     if method is None:
         method = DEFAULT_METHOD if samples is None and _context().version_code >= 430 else "pixel"
     if method == "facet" and samples is not None:
@@ -1271,6 +1364,7 @@ def normalized_irradiance(shape, sun_body, obs_body, engine: str = "auto", resol
         renderer.capture = False
     timings = {k: renderer.timings[k] - before[k] for k in before}
     err = renderer.last_error if method == "facet" and estimate is not None else None
+    c_rms = c_max = None
     if two:
         t1 = time.perf_counter()
         detail = renderer.last_detail
@@ -1280,8 +1374,11 @@ def normalized_irradiance(shape, sun_body, obs_body, engine: str = "auto", resol
             ihat_half = half.render(sun_body, obs_body, part_rotations)
         finally:
             half.capture = False
+        terms = two_resolution_terms(method, ihat, ihat_half, detail, half.last_detail, renderer.shape.n_faces)
         err = two_resolution_estimate(method, res, ihat, ihat_half, detail, half.last_detail,
-                                      renderer.shape.n_faces, renderer.last_error if method == "facet" else None)
+                                      renderer.shape.n_faces, renderer.last_error if method == "facet" else None,
+                                      terms=terms)
+        c_rms, c_max = call_error_estimate(method, res, ihat, *terms)
         timings["estimate"] = time.perf_counter() - t1
     timings["total"] = time.perf_counter() - t0
     if method == "facet" and err is not None:
@@ -1291,7 +1388,8 @@ def normalized_irradiance(shape, sun_body, obs_body, engine: str = "auto", resol
     return LightCurveResult(ihat, "shadowed", res, exp, renderer.shadows, timings, err, method,
                             reason="asked for" if engine == "shadowed" else
                             "concave object: raster shadows (a resolution, method or samples was given, or the "
-                            "clip engine's compiled kernel is unavailable)")
+                            "clip engine's compiled kernel is unavailable)", call_error_rms=c_rms,
+                            call_error_max=c_max)
 
 
 def _auto_clip(obj) -> bool:

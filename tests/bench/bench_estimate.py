@@ -287,13 +287,290 @@ def cost(n):
     return rows
 
 
+# --------------------------------------------------------------------------- per-call estimate (--calls)
+
+#: calls per shape: batches of random geometries and light-curve arcs of a tumbling object
+CALL_BATCH, CALL_ARC = 24, 48
+CALL_N_FIT, CALL_N_VAL = 8, 10          # calls of each kind per shape (fit: development shapes only)
+CALL_RES = (64, 128, 256, 512)
+
+
+def _arc(rng, n):
+    """(L, O) body frame over a light-curve arc: fixed inertial Sun and observer directions (phase
+    5-150 deg), the body spinning at a constant rate about a random axis (60-720 deg over the arc)
+    from a random attitude."""
+    from scipy.spatial.transform import Rotation
+    s = rng.normal(size=3)
+    s /= np.linalg.norm(s)
+    ph = np.radians(rng.uniform(5.0, 150.0))
+    p = np.cross(s, rng.normal(size=3))
+    p /= np.linalg.norm(p)
+    o = np.cos(ph) * s + np.sin(ph) * p
+    axis = rng.normal(size=3)
+    axis /= np.linalg.norm(axis)
+    total = np.radians(rng.uniform(60.0, 720.0))
+    R0 = Rotation.random(random_state=rng)
+    ang = np.linspace(0.0, total, n)
+    inv = (Rotation.from_rotvec(ang[:, None] * axis) * R0).inv()       # inertial -> body
+    return inv.apply(np.tile(s, (n, 1))), inv.apply(np.tile(o, (n, 1)))
+
+
+def _call_geoms(seed, k, n_batch, n_arc):
+    """All steps of a shape's calls: n_batch batches of CALL_BATCH random geometries (the
+    validation's _geoms, grazing and high phase included), then n_arc arcs of CALL_ARC steps.
+    Returns L, O, call id per step, kind per call (0 batch, 1 arc)."""
+    rng = np.random.default_rng([seed, k, 77])
+    Ls, Os, cid, kind = [], [], [], []
+    for i in range(n_batch):
+        L, O = _geoms(seed * 1000 + i, k, CALL_BATCH)
+        Ls.append(L), Os.append(O), kind.append(0)
+        cid += [len(kind) - 1] * CALL_BATCH
+    for i in range(n_arc):
+        L, O = _arc(rng, CALL_ARC)
+        Ls.append(L), Os.append(O), kind.append(1)
+        cid += [len(kind) - 1] * CALL_ARC
+    return np.concatenate(Ls), np.concatenate(Os), np.array(cid), np.array(kind)
+
+
+def _collect_calls(name, obj, seed, k, n_each, cache: Path):
+    """Per step: the clip reference, Î of both methods at 64-512 px and the two-resolution terms
+    (sqrt V, |D|) at 128-512 (each step rendered once per resolution: the terms of r and r/2 share
+    renders; a step's tile does not depend on the batch, tests/test_render_shadow.py). Cached."""
+    f = cache / f"{name}_s{seed}_b{n_each}x{CALL_BATCH}_a{n_each}x{CALL_ARC}.npz"
+    if f.exists():
+        return dict(np.load(f))
+    L, O, cid, kind = _call_geoms(seed, k, n_each, n_each)
+    d = {"L": L, "O": O, "cid": cid, "kind": kind, "ref": clip.clip_render(obj, L, O).Ihat}
+    for method in ("pixel", "facet"):
+        got = {}
+        for r in CALL_RES:
+            rend = render.ShadowRenderer(obj, r, method=method)
+            rend.capture = True
+            ih = rend.render(L, O)
+            got[r] = (ih, rend.last_detail, rend.shape.n_faces)
+            rend.release()
+            d[f"{method}_I{r}"] = ih
+            if method == "facet":
+                d[f"{method}_M{r}"] = rend.last_error
+        for r in CALL_RES[1:]:
+            (i1, d1, nf), (i2, d2, _) = got[r], got[r // 2]
+            d[f"{method}_sv{r}"], d[f"{method}_D{r}"] = render.two_resolution_terms(method, i1, i2, d1, d2, nf)
+        print(f"  {name} seed {seed}: {method} rendered", flush=True)
+    cache.mkdir(parents=True, exist_ok=True)
+    with atomic_path(f) as tmp:
+        with open(tmp, "wb") as fh:
+            np.savez(fh, **d)
+    return d
+
+
+def _per_call(d, method, r, constants=(1.0, 1.0)):
+    """Per call: (actual RMS, actual worst step, estimate RMS, estimate worst, kind, steps) in the
+    metric e_j = |Î_j - Î_ref,j| / max(Î_ref,j, render.call_floor(Î_ref of the call)); the estimate
+    from render.call_error_estimate on the call's own Î (no reference)."""
+    ih, ref = d[f"{method}_I{r}"], d["ref"]
+    rows = []
+    for c in np.unique(d["cid"]):
+        sel = d["cid"] == c
+        fr = np.maximum(ref[sel], render.call_floor(ref[sel])) + 1e-300
+        e = np.abs(ih[sel] - ref[sel]) / fr
+        er, em = render.call_error_estimate(method, r, ih[sel], d[f"{method}_sv{r}"][sel], d[f"{method}_D{r}"][sel],
+                                            constants=constants)
+        rows.append((np.sqrt(np.mean(e * e)), e.max(), er, em, d["kind"][c], sel.sum()))
+    return np.array(rows, dtype=np.float64)
+
+
+def _call_stats(act, est):
+    ok = act > TIGHT_FLOOR
+    cov = float(np.mean(est >= act)) if len(act) else float("nan")
+    med = float(np.median(est[ok] / act[ok])) if ok.any() else float("nan")
+    return cov, med, int(ok.sum())
+
+
+def _fit_k(rows_by_shape, col, cover):
+    """Scale covering ``cover`` of the pooled calls (actual / unit estimate quantile)."""
+    x = np.concatenate(list(rows_by_shape.values()))
+    act, unit = x[:, col], x[:, col + 2]
+    ratio = np.where(unit > 0, act / np.maximum(unit, 1e-300), np.where(act > 0, np.inf, 0.0))
+    return float(np.quantile(ratio, cover))
+
+
+def calls_fit(cache):
+    """k_rms and k_max per method and resolution from the development shapes' calls only
+    (geometry seed FIT_SEED); the coverage level is the smallest of FIT_COVERS whose
+    leave-one-shape-out coverage reaches LOSO_TARGET (as for the per-step constants)."""
+    cases = _cases(DEV_SHAPES)
+    data = {name: _collect_calls(name, obj, FIT_SEED, k, CALL_N_FIT, cache) for k, (name, obj) in enumerate(cases.items())}
+    table, lines = {}, []
+    for method in ("pixel", "facet"):
+        table[method] = {}
+        for r in VAL_RES:
+            rows = {name: _per_call(d, method, r) for name, d in data.items()}
+            ks, desc = [], []
+            for col, what in ((0, "rms"), (1, "worst")):
+                for cover in FIT_COVERS:
+                    hit = []
+                    for out in rows:
+                        kk = _fit_k({q: v for q, v in rows.items() if q != out}, col, cover)
+                        hit.append(kk * rows[out][:, col + 2] >= rows[out][:, col])
+                    loso = float(np.mean(np.concatenate(hit)))
+                    if loso >= LOSO_TARGET:
+                        break
+                kk = _fit_k(rows, col, cover)
+                x = np.concatenate(list(rows.values()))
+                cov, med, nb = _call_stats(x[:, col], kk * x[:, col + 2])
+                ks.append(round(kk, 4))
+                desc.append(f"{cover:.2f} | {loso * 100:.1f} % | {kk:.4f} | {cov * 100:.1f} % | {med:.2f} ({nb})")
+            table[method][r] = tuple(ks)
+            lines.append(f"| {method} {r}² | " + " | ".join(desc) + " |")
+            print(lines[-1], flush=True)
+    print("CALL_EST_CONSTANTS =", table)
+    return table, lines
+
+
+def calls_validate(cache):
+    """The fitted per-call estimate (render.CALL_EST_CONSTANTS) on fresh calls (seed VAL_SEED) of the
+    development and the held-out shapes; and a check that normalized_irradiance reports the same
+    call_error_rms / call_error_max for one call per shape and setting."""
+    names = DEV_SHAPES + HELD_SHAPES
+    cases = _cases(names)
+    rows, pooled, consist = [], {}, []
+    for k, (name, obj) in enumerate(cases.items()):
+        d = _collect_calls(name, obj, VAL_SEED, k, CALL_N_VAL, cache)
+        group = "dev" if name in DEV_SHAPES else "held-out"
+        first = d["cid"] == 0
+        for method in ("pixel", "facet"):
+            for r in VAL_RES:
+                x = _per_call(d, method, r, constants=None)
+                pooled.setdefault((group, method, r), {})[name] = x
+                cr, mr, nr = _call_stats(x[:, 0], x[:, 2])
+                cm, mm, nm = _call_stats(x[:, 1], x[:, 3])
+                kinds = []
+                for kd in (0, 1):
+                    s = x[:, 4] == kd
+                    kinds.append(f"{_call_stats(x[s, 0], x[s, 2])[0] * 100:.0f} / {_call_stats(x[s, 1], x[s, 3])[0] * 100:.0f} %")
+                old = render.expected_error(r) if method == "pixel" else float("nan")
+                rows.append(f"| {name} | {group} | {method} {r}² | {len(x)} | {np.median(x[:, 0]) * 100:.3f} | "
+                            f"{np.median(x[:, 1]) * 100:.2f} | {cr * 100:.0f} % | {mr:.2f} | {cm * 100:.0f} % | "
+                            f"{mm:.2f} | {kinds[0]} | {kinds[1]} |")
+                print(rows[-1], flush=True)
+                got = render.normalized_irradiance(obj, d["L"][first], d["O"][first], engine="shadowed", method=method,
+                                                   resolution=r, estimate="two-resolution")
+                consist.append(max(abs(got.call_error_rms / x[0, 2] - 1), abs(got.call_error_max / x[0, 3] - 1)))
+    summary = []
+    for (group, method, r), per in pooled.items():
+        x = np.concatenate(list(per.values()))
+        cr, mr, nr = _call_stats(x[:, 0], x[:, 2])
+        cm, mm, nm = _call_stats(x[:, 1], x[:, 3])
+        wr = min(per, key=lambda q: _call_stats(per[q][:, 0], per[q][:, 2])[0])
+        wm = min(per, key=lambda q: _call_stats(per[q][:, 1], per[q][:, 3])[0])
+        tr = max(per, key=lambda q: _call_stats(per[q][:, 0], per[q][:, 2])[1])
+        tm = max(per, key=lambda q: _call_stats(per[q][:, 1], per[q][:, 3])[1])
+        summary.append(
+            f"| {group} | {method} {r}² | {len(x)} | {cr * 100:.1f} % | {_call_stats(per[wr][:, 0], per[wr][:, 2])[0] * 100:.0f} % ({wr}) | "
+            f"{mr:.2f} | {_call_stats(per[tr][:, 0], per[tr][:, 2])[1]:.2f} ({tr}) | "
+            f"{cm * 100:.1f} % | {_call_stats(per[wm][:, 1], per[wm][:, 3])[0] * 100:.0f} % ({wm}) | {mm:.2f} | "
+            f"{_call_stats(per[tm][:, 1], per[tm][:, 3])[1]:.2f} ({tm}) |")
+    return rows, summary, max(consist)
+
+
+def calls_main(args):
+    t0 = time.perf_counter()
+    stamp = time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())
+    common = [
+        f"Calls per shape: {{n}} batches of {CALL_BATCH} random geometries (the per-step validation's "
+        "rc.random_geometries: a quarter at phase 120-175 deg, a quarter grazing) and {n} light-curve arcs of "
+        f"{CALL_ARC} steps (a tumbling object: fixed inertial Sun and observer directions, phase 5-150 deg, a "
+        "constant spin about a random axis, 60-720 deg over the arc, from a random attitude). Metric per step: "
+        "e_j = |Î_j - Î_ref,j| / max(Î_ref,j, render.call_floor(Î_ref)), the floor 0.1 x the median Î_ref over "
+        "the call's steps (over its lit steps where more than half are dark); the estimate uses the call's own Î "
+        "(no reference). Statements: `rms` = sqrt(mean_j e_j^2) of the call, `worst` = max_j e_j of the call. "
+        "Reference: the clip engine (exact to round-off)."]
+    if args.fit:
+        table, lines = calls_fit(args.cache)
+        text = "\n".join([
+            "# Raster engine: per-call estimate, constants fitted on the development shapes",
+            "",
+            f"`python tests/bench/bench_estimate.py --calls --fit`; {stamp}, {time.perf_counter() - t0:.0f} s "
+            "(renders cached). Shapes: " + ", ".join(DEV_SHAPES) + f" (geometry seed {FIT_SEED}).",
+            "",
+            common[0].format(n=CALL_N_FIT),
+            "",
+            "Estimate (render.call_error_estimate): u_j = sqrt(V_j + (3 D_j)^2) / max(Î_j, call_floor(Î)); rms = "
+            "k_rms sqrt(mean u_j^2), worst = k_max max u_j. Each k: the quantile `fit cover` of actual / unit "
+            f"estimate over the pooled development calls, `fit cover` the smallest of {FIT_COVERS} whose "
+            f"leave-one-shape-out coverage (`LOSO`) reached {LOSO_TARGET:.1%}; then the fit's own coverage and median "
+            "estimate / actual on those calls.",
+            "",
+            "| setting | rms: fit cover | LOSO | k_rms | covers | median est/actual | worst: fit cover | LOSO | k_max | "
+            "covers | median est/actual |",
+            "| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |",
+            *lines,
+            "",
+            f"CALL_EST_CONSTANTS = {table}",
+            ""])
+        RESULTS.mkdir(exist_ok=True)
+        with atomic_path(RESULTS / "render_call_estimate_fit.md") as tmp:
+            tmp.write_text(text)
+        print(f"wrote {RESULTS / 'render_call_estimate_fit.md'}")
+        return
+    rows, summary, consist = calls_validate(args.cache)
+    load = os.getloadavg()
+    text = "\n".join([
+        "# Raster engine: per-call error estimate (call_error_rms, call_error_max) against the exact clip engine",
+        "",
+        f"`python tests/bench/bench_estimate.py --calls`; {platform.node()}, {stamp}, load average "
+        f"{load[0]:.1f}/{load[1]:.1f}/{load[2]:.1f}; {time.perf_counter() - t0:.0f} s (renders cached in --cache).",
+        "",
+        common[0].format(n=CALL_N_VAL),
+        "",
+        "Estimate: `normalized_irradiance(engine=\"shadowed\", method, resolution, estimate=\"two-resolution\")`'s "
+        "`call_error_rms` and `call_error_max` (render.call_error_estimate with render.CALL_EST_CONSTANTS, fitted "
+        f"by `--calls --fit` on the development shapes {', '.join(DEV_SHAPES)}, seed {FIT_SEED}); validated here "
+        f"on fresh calls (seed {VAL_SEED}) of those and of the held-out shapes {', '.join(HELD_SHAPES)}, which no "
+        "constant was fitted on. The bench evaluates render.call_error_estimate on the calls' terms from one "
+        "render per resolution; normalized_irradiance on the first call of each shape and setting gave the same "
+        f"figures to a relative {consist:.1e}.",
+        "",
+        "`covers`: share of calls with estimate >= actual (target >= 95 %); `median est/actual` over calls with "
+        f"actual > {TIGHT_FLOOR:g} (target <= 3).",
+        "",
+        "## Pooled",
+        "",
+        "| shapes | setting | calls | rms covers | worst shape | rms median est/actual | loosest shape | "
+        "worst-step covers | worst shape | worst-step median est/actual | loosest shape |",
+        "| --- | --- | ---: | ---: | --- | ---: | --- | ---: | --- | ---: | --- |",
+        *summary,
+        "",
+        "## Per shape",
+        "",
+        "`median rms %`, `median worst %`: the calls' median actual RMS and worst-step error; `batches`, `arcs`: "
+        "coverage of rms / worst over that kind of call.",
+        "",
+        "| shape | group | setting | calls | median rms % | median worst % | rms covers | rms est/actual | "
+        "worst covers | worst est/actual | batches | arcs |",
+        "| --- | --- | --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | --- | --- |",
+        *rows,
+        ""])
+    RESULTS.mkdir(exist_ok=True)
+    with atomic_path(RESULTS / "render_call_estimate.md") as tmp:
+        tmp.write_text(text)
+    print(f"wrote {RESULTS / 'render_call_estimate.md'}")
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--fit", action="store_true", help="fit the constants on the development shapes and stop")
     ap.add_argument("--n", type=int, default=300, help="random geometries per shape")
     ap.add_argument("--cost", action="store_true", help="only time the estimate against the render alone")
     ap.add_argument("--n-clip", type=int, default=60, help="geometries per shape of the clip-engine check")
+    ap.add_argument("--calls", action="store_true",
+                    help="the per-call estimate (call_error_rms / call_error_max): with --fit its constants from "
+                         "the development shapes, else its validation on calls of all shapes")
+    ap.add_argument("--cache", type=Path, default=Path(os.environ.get("TMPDIR", "/tmp")) / "lcsim_bench_calls",
+                    help="where --calls keeps its renders (reused when present)")
     args = ap.parse_args()
+    if args.calls:
+        return calls_main(args)
     if args.fit:
         t0 = time.perf_counter()
         table, lines = fit(args.n)
