@@ -133,8 +133,8 @@ CALL_EST_BETA = 3.0
 #: used), fitted by ``tests/bench/bench_estimate.py --calls --fit`` on the development shapes only
 #: (results/render_call_estimate_fit.md); checked on held-out shapes by ``--calls``
 CALL_EST_CONSTANTS = {
-    "pixel": {128: (0.3998, 0.5285), 256: (0.5439, 0.6804), 512: (0.4202, 0.5065)},
-    "facet": {128: (0.6058, 0.893), 256: (0.6092, 0.4797), 512: (0.4285, 0.617)}}
+    "pixel": {128: (0.4888, 0.7356), 256: (0.4793, 0.6608), 512: (0.4173, 0.5146)},
+    "facet": {128: (0.4594, 0.6203), 256: (0.5169, 0.6949), 512: (0.4365, 0.4931)}}
 
 
 class GLUnavailableError(LcsimError):

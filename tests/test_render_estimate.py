@@ -83,3 +83,80 @@ def test_auto_estimate_is_free_for_the_facet_method(box_wing_case, method):
         model = render.normalized_irradiance(obj, L, O, engine="shadowed", method=method, estimate="model")
         assert "estimate" not in auto.timings
         np.testing.assert_array_equal(auto.error_estimate, model.error_estimate)
+
+
+def _arc(rng, n, turn_deg):
+    """Body-frame (L, O) of a tumbling object: fixed inertial Sun and observer, a constant spin
+    about a random axis (turn_deg over the arc) from a random attitude."""
+    from scipy.spatial.transform import Rotation
+    s, o = rng.normal(size=(2, 3))
+    s /= np.linalg.norm(s)
+    o = 0.5 * s + o / np.linalg.norm(o)             # phase well below 180 deg
+    o /= np.linalg.norm(o)
+    axis = rng.normal(size=3)
+    axis /= np.linalg.norm(axis)
+    rot = (Rotation.from_rotvec(np.radians(np.linspace(0, turn_deg, n))[:, None] * axis)
+           * Rotation.random(random_state=rng)).inv()
+    return rot.apply(np.tile(s, (n, 1))), rot.apply(np.tile(o, (n, 1)))
+
+
+@pytest.fixture(scope="module")
+def box_wing_calls(box_wing_case):
+    """Four calls on the box-wing (held out from the per-call fit, tests/bench/bench_estimate.py
+    --calls --fit): the 64 random geometries and three 48-step light-curve arcs; the clip engine's
+    exact Î for each."""
+    obj, L, O, ref = box_wing_case
+    rng = np.random.default_rng(11)
+    calls = [(L, O, ref)]
+    for turn in (120.0, 360.0, 600.0):
+        La, Oa = _arc(rng, 48, turn)
+        calls.append((La, Oa, clip.clip_render(obj, La, Oa).Ihat))
+    return obj, calls
+
+
+def _call_errors(ihat, ref):
+    e = np.abs(ihat - ref) / np.maximum(ref, render.call_floor(ref))
+    return np.sqrt(np.mean(e * e)), e.max()
+
+
+@pytest.mark.parametrize("method", METHODS)
+def test_call_estimate_states_the_calls_error(box_wing_calls, method):
+    """Per call (a batch of random geometries, light-curve arcs), call_error_rms states the call's
+    RMS metric error and call_error_max its worst step, against the exact clip engine: the bench
+    covers ~95 % of held-out calls at a median of ~1.5-3x (results/render_call_estimate.md); here,
+    at 128 px, at least 3 of 4 calls are covered and every estimate is within a factor 0.5-8 of the
+    actual error (a miss is never a gross one, and the statement is not vacuous)."""
+    obj, calls = box_wing_calls
+    ratios = []
+    for L, O, ref in calls:
+        res = render.normalized_irradiance(obj, L, O, engine="shadowed", method=method, resolution=128,
+                                           estimate="two-resolution")
+        rms, worst = _call_errors(res.Ihat, ref)
+        assert rms > 1e-4                                    # the raster method does err here
+        ratios.append((res.call_error_rms / rms, res.call_error_max / worst))
+    ratios = np.array(ratios)
+    assert np.sum(ratios >= 1.0, axis=0).min() >= 3, ratios
+    assert ratios.min() > 0.5 and ratios.max() < 8.0, ratios
+
+
+def test_call_estimate_of_exact_engines(box_wing_calls):
+    """The convex engine on a convex mesh states 0; the clip engine its round-off bound (tiny);
+    a shadowed call without the two-resolution estimate states nothing."""
+    from lcsim_core.shape import Shape
+    import trimesh
+    obj, calls = box_wing_calls
+    L, O, ref = calls[1]
+    cube = Shape(trimesh.creation.box((1.0, 1.0, 1.0)), [rc.LAMBERT])
+    conv = render.normalized_irradiance(cube, L, O)
+    assert conv.engine == "convex" and conv.call_error_rms == 0.0 and conv.call_error_max == 0.0
+    ex = render.normalized_irradiance(obj, L, O, engine="clip")
+    assert 0.0 <= ex.call_error_rms <= ex.call_error_max < 1e-9
+    none = render.normalized_irradiance(obj, L, O, engine="shadowed", method="pixel", estimate=None)
+    assert none.call_error_rms is None and none.call_error_max is None
+
+
+def test_call_floor():
+    """0.1 x the median; a call dark over more than half its steps takes the median of its lit ones."""
+    assert render.call_floor([1.0, 2.0, 3.0]) == pytest.approx(0.2)
+    assert render.call_floor([0.0, 0.0, 0.0, 4.0, 6.0]) == pytest.approx(0.5)
+    assert render.call_floor([0.0, 0.0]) == 0.0

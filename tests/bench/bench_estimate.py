@@ -291,7 +291,10 @@ def cost(n):
 
 #: calls per shape: batches of random geometries and light-curve arcs of a tumbling object
 CALL_BATCH, CALL_ARC = 24, 48
-CALL_N_FIT, CALL_N_VAL = 8, 10          # calls of each kind per shape (fit: development shapes only)
+#: (geometry seed, calls of each kind per shape) of the fit (development shapes only) and of the
+#: validation: the held-out shapes at VAL_SEED, the development shapes at a third, fresh seed
+CALL_FIT = ((FIT_SEED, 8), (VAL_SEED, 10))
+CALL_VAL_HELD, CALL_VAL_DEV = (VAL_SEED, 10), (3, 10)
 CALL_RES = (64, 128, 256, 512)
 
 
@@ -396,15 +399,17 @@ def _fit_k(rows_by_shape, col, cover):
 
 def calls_fit(cache):
     """k_rms and k_max per method and resolution from the development shapes' calls only
-    (geometry seed FIT_SEED); the coverage level is the smallest of FIT_COVERS whose
-    leave-one-shape-out coverage reaches LOSO_TARGET (as for the per-step constants)."""
+    (CALL_FIT: two geometry seeds, 36 calls per shape); the coverage level is the smallest of
+    FIT_COVERS whose leave-one-shape-out coverage reaches LOSO_TARGET (as for the per-step
+    constants)."""
     cases = _cases(DEV_SHAPES)
-    data = {name: _collect_calls(name, obj, FIT_SEED, k, CALL_N_FIT, cache) for k, (name, obj) in enumerate(cases.items())}
+    data = {name: [_collect_calls(name, obj, seed, k, n, cache) for seed, n in CALL_FIT]
+            for k, (name, obj) in enumerate(cases.items())}
     table, lines = {}, []
     for method in ("pixel", "facet"):
         table[method] = {}
         for r in VAL_RES:
-            rows = {name: _per_call(d, method, r) for name, d in data.items()}
+            rows = {name: np.concatenate([_per_call(d, method, r) for d in ds]) for name, ds in data.items()}
             ks, desc = [], []
             for col, what in ((0, "rms"), (1, "worst")):
                 for cover in FIT_COVERS:
@@ -428,15 +433,16 @@ def calls_fit(cache):
 
 
 def calls_validate(cache):
-    """The fitted per-call estimate (render.CALL_EST_CONSTANTS) on fresh calls (seed VAL_SEED) of the
-    development and the held-out shapes; and a check that normalized_irradiance reports the same
+    """The fitted per-call estimate (render.CALL_EST_CONSTANTS) on fresh calls of the development
+    (seed CALL_VAL_DEV) and the held-out shapes (CALL_VAL_HELD); and a check that normalized_irradiance reports the same
     call_error_rms / call_error_max for one call per shape and setting."""
     names = DEV_SHAPES + HELD_SHAPES
     cases = _cases(names)
     rows, pooled, consist = [], {}, []
     for k, (name, obj) in enumerate(cases.items()):
-        d = _collect_calls(name, obj, VAL_SEED, k, CALL_N_VAL, cache)
         group = "dev" if name in DEV_SHAPES else "held-out"
+        seed, n_each = CALL_VAL_DEV if group == "dev" else CALL_VAL_HELD
+        d = _collect_calls(name, obj, seed, k, n_each, cache)
         first = d["cid"] == 0
         for method in ("pixel", "facet"):
             for r in VAL_RES:
@@ -491,9 +497,10 @@ def calls_main(args):
             "# Raster engine: per-call estimate, constants fitted on the development shapes",
             "",
             f"`python tests/bench/bench_estimate.py --calls --fit`; {stamp}, {time.perf_counter() - t0:.0f} s "
-            "(renders cached). Shapes: " + ", ".join(DEV_SHAPES) + f" (geometry seed {FIT_SEED}).",
+            "(renders cached). Shapes: " + ", ".join(DEV_SHAPES) + " (geometry seeds and calls of each kind per "
+            f"shape: {CALL_FIT}).",
             "",
-            common[0].format(n=CALL_N_FIT),
+            common[0].format(n="n"),
             "",
             "Estimate (render.call_error_estimate): u_j = sqrt(V_j + (3 D_j)^2) / max(Î_j, call_floor(Î)); rms = "
             "k_rms sqrt(mean u_j^2), worst = k_max max u_j. Each k: the quantile `fit cover` of actual / unit "
@@ -521,13 +528,13 @@ def calls_main(args):
         f"`python tests/bench/bench_estimate.py --calls`; {platform.node()}, {stamp}, load average "
         f"{load[0]:.1f}/{load[1]:.1f}/{load[2]:.1f}; {time.perf_counter() - t0:.0f} s (renders cached in --cache).",
         "",
-        common[0].format(n=CALL_N_VAL),
+        common[0].format(n=CALL_VAL_HELD[1]),
         "",
         "Estimate: `normalized_irradiance(engine=\"shadowed\", method, resolution, estimate=\"two-resolution\")`'s "
         "`call_error_rms` and `call_error_max` (render.call_error_estimate with render.CALL_EST_CONSTANTS, fitted "
-        f"by `--calls --fit` on the development shapes {', '.join(DEV_SHAPES)}, seed {FIT_SEED}); validated here "
-        f"on fresh calls (seed {VAL_SEED}) of those and of the held-out shapes {', '.join(HELD_SHAPES)}, which no "
-        "constant was fitted on. The bench evaluates render.call_error_estimate on the calls' terms from one "
+        f"by `--calls --fit` on the development shapes {', '.join(DEV_SHAPES)}, (seed, calls of each kind) "
+        f"{CALL_FIT}); validated here on fresh calls of those (seed {CALL_VAL_DEV[0]}) and of the held-out shapes "
+        f"{', '.join(HELD_SHAPES)} (seed {CALL_VAL_HELD[0]}), which no constant was fitted on. The bench evaluates render.call_error_estimate on the calls' terms from one "
         "render per resolution; normalized_irradiance on the first call of each shape and setting gave the same "
         f"figures to a relative {consist:.1e}.",
         "",
