@@ -45,7 +45,9 @@ Two engines:
   reports, for both methods, a two-resolution estimate instead (:func:`two_resolution_estimate`:
   a second render at half the resolution, compared face by face or block by block; fitted on
   development shapes, checked on held-out ones against the exact clip engine in
-  tests/bench/bench_estimate.py). The BRDF is evaluated in
+  tests/bench/bench_estimate.py) and, per call, the call's RMS and worst-step error from the same
+  two renders (``call_error_rms``, ``call_error_max``: :func:`call_error_estimate`, checked on calls
+  of held-out shapes, tests/bench/results/render_call_estimate.md). The BRDF is evaluated in
   numpy only (the GLSL registry is used by the pixel method), so a new BRDF needs nothing
   here for the facet method.
 
@@ -158,9 +160,13 @@ class LightCurveResult:
     actual error, tests/bench/results/render_estimate.md: a per-step estimate cannot be tighter than
     ~2.9x at 95 %); ``call_error_rms`` and ``call_error_max`` per call: this call's RMS over its steps
     and its worst step (:func:`call_error_estimate`, results/render_call_estimate.md: averaged over a
-    call's steps the estimate is tighter). ``expected_rel_error`` is older and, for the pixel method,
-    not from the scene: a fitted mean over random geometries of many shapes
-    (:func:`expected_error`).
+    call's steps the estimate is tighter: on held-out shapes the RMS statement sits at a median of
+    2.3-3.5x the actual RMS and covers 97-99 % of calls, except the pixel method at 256-512 px,
+    88-93 %, on an open sheet; the worst-step statement at 2.8-5.2x). ``expected_rel_error`` is
+    older and unchanged: for the pixel method it is not from the scene but a fitted mean over random
+    geometries of many shapes (:func:`expected_error`; it is below the call's mean error on ~40-45 %
+    of held-out calls), for the facet method the largest per-step estimate over max(Î, 0.1 median Î)
+    (covers the call's worst step on 94-98 % of held-out calls at 3.6-4.4x).
     """
 
     Ihat: np.ndarray
@@ -1293,6 +1299,17 @@ def normalized_irradiance(shape, sun_body, obs_body, engine: str = "auto", resol
     "model" (facet method only: the single-pass per-face model, free: 96 % at 7.3-8.0x on the
     same held-out steps) or None (no estimate). Below 32 px there is no half resolution: the pixel method then
     has no estimate, the facet method the model's.
+
+    Per call, with the two-resolution estimate, ``call_error_rms`` states this call's RMS over its
+    steps of e_j = |Î_j - Î_exact,j| / max(Î_exact,j, :func:`call_floor`) and ``call_error_max``
+    its worst step (:func:`call_error_estimate`, from the same two renders; None with
+    estimate="model" or None). On six held-out shapes, 120 calls per setting (batches of 24 random
+    geometries and 48-step light-curve arcs), 128-512 px, tests/bench/results/render_call_estimate.md:
+    the RMS statement covers 96.7-99.2 % of the calls at a median of 2.5-3.5x the actual RMS for
+    the facet method and pixel 128 px, but the pixel method at 256 and 512 px only 93.3 and 88.3 %
+    (an open two-sided sheet whose pixel-method bias does not shrink with the resolution: 60 and
+    50 % of its calls); the worst-step statement covers as often at 2.8-5.2x. The clip engine states
+    its round-off bound the same way, the convex engine on a convex mesh 0.
     """
     if engine not in ("auto", "convex", "shadowed", "clip"):
         raise InputError(f"engine {engine!r}; expected 'auto', 'convex', 'shadowed' or 'clip'", field="engine")

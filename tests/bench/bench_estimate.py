@@ -376,9 +376,16 @@ def _per_call(d, method, r, constants=(1.0, 1.0)):
         sel = d["cid"] == c
         fr = np.maximum(ref[sel], render.call_floor(ref[sel])) + 1e-300
         e = np.abs(ih[sel] - ref[sel]) / fr
-        er, em = render.call_error_estimate(method, r, ih[sel], d[f"{method}_sv{r}"][sel], d[f"{method}_D{r}"][sel],
-                                            constants=constants)
-        rows.append((np.sqrt(np.mean(e * e)), e.max(), er, em, d["kind"][c], sel.sum()))
+        sv, D = d[f"{method}_sv{r}"][sel], d[f"{method}_D{r}"][sel]
+        er, em = render.call_error_estimate(method, r, ih[sel], sv, D, constants=constants)
+        # expected_rel_error as normalized_irradiance reports it with the two-resolution estimate
+        if method == "pixel":
+            old = render.expected_error(r)
+        else:
+            a, b, cc = render._est_constants(method, r)
+            step = a * sv + b * D + cc * d[f"{method}_M{r}"][sel]
+            old = float(np.max(step / np.maximum(ih[sel], 0.1 * np.median(ih[sel]) + 1e-300)))
+        rows.append((np.sqrt(np.mean(e * e)), e.max(), er, em, d["kind"][c], sel.sum(), e.mean(), old))
     return np.array(rows, dtype=np.float64)
 
 
@@ -454,10 +461,12 @@ def calls_validate(cache):
                 for kd in (0, 1):
                     s = x[:, 4] == kd
                     kinds.append(f"{_call_stats(x[s, 0], x[s, 2])[0] * 100:.0f} / {_call_stats(x[s, 1], x[s, 3])[0] * 100:.0f} %")
-                old = render.expected_error(r) if method == "pixel" else float("nan")
+                # the older expected_rel_error: pixel a fitted mean (against the call's mean error),
+                # facet the largest per-step estimate (against the call's worst step)
+                oc, om, _ = _call_stats(x[:, 6] if method == "pixel" else x[:, 1], x[:, 7])
                 rows.append(f"| {name} | {group} | {method} {r}² | {len(x)} | {np.median(x[:, 0]) * 100:.3f} | "
                             f"{np.median(x[:, 1]) * 100:.2f} | {cr * 100:.0f} % | {mr:.2f} | {cm * 100:.0f} % | "
-                            f"{mm:.2f} | {kinds[0]} | {kinds[1]} |")
+                            f"{mm:.2f} | {kinds[0]} | {kinds[1]} | {oc * 100:.0f} % / {om:.2f} |")
                 print(rows[-1], flush=True)
                 got = render.normalized_irradiance(obj, d["L"][first], d["O"][first], engine="shadowed", method=method,
                                                    resolution=r, estimate="two-resolution")
@@ -475,7 +484,9 @@ def calls_validate(cache):
             f"| {group} | {method} {r}² | {len(x)} | {cr * 100:.1f} % | {_call_stats(per[wr][:, 0], per[wr][:, 2])[0] * 100:.0f} % ({wr}) | "
             f"{mr:.2f} | {_call_stats(per[tr][:, 0], per[tr][:, 2])[1]:.2f} ({tr}) | "
             f"{cm * 100:.1f} % | {_call_stats(per[wm][:, 1], per[wm][:, 3])[0] * 100:.0f} % ({wm}) | {mm:.2f} | "
-            f"{_call_stats(per[tm][:, 1], per[tm][:, 3])[1]:.2f} ({tm}) |")
+            f"{_call_stats(per[tm][:, 1], per[tm][:, 3])[1]:.2f} ({tm}) | "
+            f"{_call_stats(x[:, 6] if method == 'pixel' else x[:, 1], x[:, 7])[0] * 100:.0f} % / "
+            f"{_call_stats(x[:, 6] if method == 'pixel' else x[:, 1], x[:, 7])[1]:.2f} |")
     return rows, summary, max(consist)
 
 
@@ -539,13 +550,17 @@ def calls_main(args):
         f"figures to a relative {consist:.1e}.",
         "",
         "`covers`: share of calls with estimate >= actual (target >= 95 %); `median est/actual` over calls with "
-        f"actual > {TIGHT_FLOOR:g} (target <= 3).",
+        f"actual > {TIGHT_FLOOR:g} (target <= 3). `expected_rel_error`: the older per-call figure, unchanged "
+        "(covers / median figure over actual): for the pixel method render.expected_error (a fitted mean over "
+        "random geometries of many shapes, not from the scene) against the call's MEAN error; for the facet "
+        "method with the two-resolution estimate the largest per-step estimate over max(Î, 0.1 median Î) "
+        "against the call's worst step.",
         "",
         "## Pooled",
         "",
         "| shapes | setting | calls | rms covers | worst shape | rms median est/actual | loosest shape | "
-        "worst-step covers | worst shape | worst-step median est/actual | loosest shape |",
-        "| --- | --- | ---: | ---: | --- | ---: | --- | ---: | --- | ---: | --- |",
+        "worst-step covers | worst shape | worst-step median est/actual | loosest shape | expected_rel_error |",
+        "| --- | --- | ---: | ---: | --- | ---: | --- | ---: | --- | ---: | --- | --- |",
         *summary,
         "",
         "## Per shape",
@@ -554,8 +569,8 @@ def calls_main(args):
         "coverage of rms / worst over that kind of call.",
         "",
         "| shape | group | setting | calls | median rms % | median worst % | rms covers | rms est/actual | "
-        "worst covers | worst est/actual | batches | arcs |",
-        "| --- | --- | --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | --- | --- |",
+        "worst covers | worst est/actual | batches | arcs | expected_rel_error |",
+        "| --- | --- | --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | --- | --- | --- |",
         *rows,
         ""])
     RESULTS.mkdir(exist_ok=True)
