@@ -471,7 +471,7 @@ def calls_validate(cache):
                 got = render.normalized_irradiance(obj, d["L"][first], d["O"][first], engine="shadowed", method=method,
                                                    resolution=r, estimate="two-resolution")
                 consist.append(max(abs(got.call_error_rms / x[0, 2] - 1), abs(got.call_error_max / x[0, 3] - 1)))
-    summary = []
+    summary, by_kind = [], []
     for (group, method, r), per in pooled.items():
         x = np.concatenate(list(per.values()))
         cr, mr, nr = _call_stats(x[:, 0], x[:, 2])
@@ -487,7 +487,12 @@ def calls_validate(cache):
             f"{_call_stats(per[tm][:, 1], per[tm][:, 3])[1]:.2f} ({tm}) | "
             f"{_call_stats(x[:, 6] if method == 'pixel' else x[:, 1], x[:, 7])[0] * 100:.0f} % / "
             f"{_call_stats(x[:, 6] if method == 'pixel' else x[:, 1], x[:, 7])[1]:.2f} |")
-    return rows, summary, max(consist)
+        for kd, what in ((0, "batches"), (1, "arcs")):
+            y = x[x[:, 4] == kd]
+            a, b = _call_stats(y[:, 0], y[:, 2]), _call_stats(y[:, 1], y[:, 3])
+            by_kind.append(f"| {group} | {method} {r}² | {what} | {len(y)} | {a[0] * 100:.1f} % | {a[1]:.2f} | "
+                           f"{b[0] * 100:.1f} % | {b[1]:.2f} |")
+    return rows, summary, by_kind, max(consist)
 
 
 def calls_main(args):
@@ -531,7 +536,7 @@ def calls_main(args):
             tmp.write_text(text)
         print(f"wrote {RESULTS / 'render_call_estimate_fit.md'}")
         return
-    rows, summary, consist = calls_validate(args.cache)
+    rows, summary, by_kind, consist = calls_validate(args.cache)
     load = os.getloadavg()
     text = "\n".join([
         "# Raster engine: per-call error estimate (call_error_rms, call_error_max) against the exact clip engine",
@@ -546,8 +551,10 @@ def calls_main(args):
         f"by `--calls --fit` on the development shapes {', '.join(DEV_SHAPES)}, (seed, calls of each kind) "
         f"{CALL_FIT}); validated here on fresh calls of those (seed {CALL_VAL_DEV[0]}) and of the held-out shapes "
         f"{', '.join(HELD_SHAPES)} (seed {CALL_VAL_HELD[0]}), which no constant was fitted on. The bench evaluates render.call_error_estimate on the calls' terms from one "
-        "render per resolution; normalized_irradiance on the first call of each shape and setting gave the same "
-        f"figures to a relative {consist:.1e}.",
+        "render per resolution of all the shape's calls together (720 steps); normalized_irradiance on the first "
+        f"call of each shape and setting alone (24 steps) gave the same figures to a relative {consist:.1e} (a "
+        "step's Î rendered alone and inside a large batch differs by up to ~1e-4 of the call's peak: float32 "
+        "sums; the difference of two renders carries it).",
         "",
         "`covers`: share of calls with estimate >= actual (target >= 95 %); `median est/actual` over calls with "
         f"actual > {TIGHT_FLOOR:g} (target <= 3). `expected_rel_error`: the older per-call figure, unchanged "
@@ -562,6 +569,13 @@ def calls_main(args):
         "worst-step covers | worst shape | worst-step median est/actual | loosest shape | expected_rel_error |",
         "| --- | --- | ---: | ---: | --- | ---: | --- | ---: | --- | ---: | --- | --- |",
         *summary,
+        "",
+        "## Pooled, by kind of call",
+        "",
+        "| shapes | setting | kind | calls | rms covers | rms median est/actual | worst-step covers | "
+        "worst-step median est/actual |",
+        "| --- | --- | --- | ---: | ---: | ---: | ---: | ---: |",
+        *by_kind,
         "",
         "## Per shape",
         "",
