@@ -164,7 +164,7 @@ class LightCurveResult:
     2.3-3.5x the actual RMS and covers 97-99 % of calls, except the pixel method at 256-512 px,
     88-93 %, on an open sheet; the worst-step statement at 2.8-5.2x). ``expected_rel_error`` is
     older and unchanged: for the pixel method it is not from the scene but a fitted mean over random
-    geometries of many shapes (:func:`expected_error`; it is below the call's mean error on ~40-45 %
+    geometries of many shapes (:func:`expected_error`; it is below the call's mean error on 41-46 %
     of held-out calls), for the facet method the largest per-step estimate over max(Î, 0.1 median Î)
     (covers the call's worst step on 94-98 % of held-out calls at 3.6-4.4x).
     """
