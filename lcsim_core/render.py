@@ -189,7 +189,7 @@ class LightCurveResult:
     #: estimate of this call's RMS over its steps of the metric error
     #: e_j = |Î_j - Î_exact,j| / max(Î_exact,j, 0.1 median_k Î_exact,k) (the median over this call's
     #: steps, :func:`call_floor`), in the scene's own Î: sqrt(mean_j e_j^2) <= call_error_rms on
-    #: ~95 % of calls (shadowed engine with the two-resolution estimate: :func:`call_error_estimate`;
+    #: ~95 % of calls, 128-512 px (shadowed engine with the two-resolution estimate: :func:`call_error_estimate`;
     #: clip engine: its round-off bound; 0 for the convex engine on a convex mesh; None otherwise)
     call_error_rms: float | None = None
     #: the same for this call's worst step: max_j e_j <= call_error_max on ~95 % of calls
@@ -1205,8 +1205,9 @@ def call_error_estimate(method: str, resolution: int, ihat, sv, D, constants=Non
     e_j = |Î_j - Î_exact,j| / max(Î_exact,j, call_floor(Î_exact)). With an error falling as r^-p,
     the difference of the two renders is between 1 and sqrt(1 + 2^(2p)) times the error at r: k
     per method and resolution (:data:`CALL_EST_CONSTANTS`) is set from the development shapes
-    (tests/bench/bench_estimate.py --calls --fit) to cover ~97 % of their calls and checked on
-    held-out shapes against the exact clip engine (results/render_call_estimate.md). Averaging
+    (tests/bench/bench_estimate.py --calls --fit) to cover 96-97 % of their calls and checked on
+    held-out shapes against the exact clip engine (results/render_call_estimate.md), at 128, 256
+    and 512 px only (another resolution takes the nearest one's constants, unchecked). Averaging
     over the call's steps removes most of the per-step scatter that keeps the per-step estimate
     (:func:`two_resolution_estimate`) at 5-9x the error. An estimate, not a bound: an error that
     does not change with the resolution is invisible to it. ``constants``: (k_rms, k_max) instead of
