@@ -460,7 +460,8 @@ def calls_validate(cache):
                 kinds = []
                 for kd in (0, 1):
                     s = x[:, 4] == kd
-                    kinds.append(f"{_call_stats(x[s, 0], x[s, 2])[0] * 100:.0f} / {_call_stats(x[s, 1], x[s, 3])[0] * 100:.0f} %")
+                    a, b = _call_stats(x[s, 0], x[s, 2])[0], _call_stats(x[s, 1], x[s, 3])[0]
+                    kinds.append(f"{a * 100:.0f} / {b * 100:.0f} %")
                 # the older expected_rel_error: pixel a fitted mean (against the call's mean error),
                 # facet the largest per-step estimate (against the call's worst step)
                 oc, om, _ = _call_stats(x[:, 6] if method == "pixel" else x[:, 1], x[:, 7])
@@ -480,8 +481,9 @@ def calls_validate(cache):
         wm = min(per, key=lambda q: _call_stats(per[q][:, 1], per[q][:, 3])[0])
         tr = max(per, key=lambda q: _call_stats(per[q][:, 0], per[q][:, 2])[1])
         tm = max(per, key=lambda q: _call_stats(per[q][:, 1], per[q][:, 3])[1])
+        worst_rms = _call_stats(per[wr][:, 0], per[wr][:, 2])[0]
         summary.append(
-            f"| {group} | {method} {r}² | {len(x)} | {cr * 100:.1f} % | {_call_stats(per[wr][:, 0], per[wr][:, 2])[0] * 100:.0f} % ({wr}) | "
+            f"| {group} | {method} {r}² | {len(x)} | {cr * 100:.1f} % | {worst_rms * 100:.0f} % ({wr}) | "
             f"{mr:.2f} | {_call_stats(per[tr][:, 0], per[tr][:, 2])[1]:.2f} ({tr}) | "
             f"{cm * 100:.1f} % | {_call_stats(per[wm][:, 1], per[wm][:, 3])[0] * 100:.0f} % ({wm}) | {mm:.2f} | "
             f"{_call_stats(per[tm][:, 1], per[tm][:, 3])[1]:.2f} ({tm}) | "
@@ -550,7 +552,8 @@ def calls_main(args):
         "`call_error_rms` and `call_error_max` (render.call_error_estimate with render.CALL_EST_CONSTANTS, fitted "
         f"by `--calls --fit` on the development shapes {', '.join(DEV_SHAPES)}, (seed, calls of each kind) "
         f"{CALL_FIT}); validated here on fresh calls of those (seed {CALL_VAL_DEV[0]}) and of the held-out shapes "
-        f"{', '.join(HELD_SHAPES)} (seed {CALL_VAL_HELD[0]}), which no constant was fitted on. The bench evaluates render.call_error_estimate on the calls' terms from one "
+        f"{', '.join(HELD_SHAPES)} (seed {CALL_VAL_HELD[0]}), which no constant was fitted on. The bench evaluates "
+        "render.call_error_estimate on the calls' terms from one "
         "render per resolution of all the shape's calls together (720 steps); normalized_irradiance on the first "
         f"call of each shape and setting alone (24 steps) gave the same figures to a relative {consist:.1e} (a "
         "step's Î rendered alone and inside a large batch differs by up to ~1e-4 of the call's peak: float32 "
