@@ -567,7 +567,7 @@ class ShadowRenderer:
         self.two_sided = not self.shape.is_closed
         self.radius = 1.001 * (obj.bounding_radius if isinstance(obj, Assembly) else self.shape.bounding_radius)
         if bias_slope is None:
-            bias_slope = (1.5 if self.two_sided else 0.25) if method == "pixel" else FACET_BIAS_SLOPE
+            bias_slope = (FACET_BIAS_SLOPE if self.two_sided else 0.25) if method == "pixel" else FACET_BIAS_SLOPE
         #: facet method, closed meshes: the lookup starts normal_offset texels off the face and
         #: must pass the front-face map with a slope-scaled bias of bias_front texels per unit
         #: tan(incidence) and the back-face map with bias_const (two_sided: one map, no front test)
@@ -989,6 +989,9 @@ class ShadowRenderer:
         prog["two_sided"].value = int(self.two_sided)
         prog["bias_const"].value = self.bias_const
         prog["bias_slope"].value = self.bias_slope
+        for u, v in (("normal_offset", self.normal_offset), ("texel_m", 2.0 * self.radius / self.resolution)):
+            if u in prog:
+                prog[u].value = v
         shadow.use(location=0)
         prog["shadow_map"].value = 0
         self.face_tex.use(location=2)

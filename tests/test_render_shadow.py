@@ -210,6 +210,33 @@ def test_open_plate_is_two_sided(rng):
     np.testing.assert_allclose(auto.Ihat, exact, rtol=1e-12, atol=1e-15)
 
 
+def test_pixel_method_has_no_acne_on_open_meshes():
+    """Open (two-sided) meshes hold the lit face itself in the Sun's depth map; a depth bias alone
+    left acne that did not shrink with the resolution (open_sheet: -1 % mean at 1024 px). With
+    the lookup offset along the normal (as the facet method's), the pixel method on an open V fold
+    (never used to set a constant) agrees with the exact clip engine, and much better than the
+    old settings (no offset, slope bias 1.5: 0.18 % against 0.65 % mean, measured)."""
+    import trimesh
+    import warnings
+    from lcsim_core.shape import OpenMeshWarning, Shape
+    v = np.array([[-1, -0.7, 0.4], [0, -0.7, -0.2], [1, -0.7, 0.4], [-1, 0.7, 0.4], [0, 0.7, -0.2],
+                  [1, 0.7, 0.4]], float)
+    vv, ff = trimesh.remesh.subdivide_to_size(v, np.array([[0, 1, 4], [0, 4, 3], [1, 2, 5], [1, 5, 4]]), 0.3)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", OpenMeshWarning)
+        fold = Shape(trimesh.Trimesh(vv, ff, process=False), [Material("w", "lambertian", {"C_d": 0.6})])
+    rng = np.random.default_rng(4)
+    L, O = _dirs(rng, 120), _dirs(rng, 120)
+    ref = render.normalized_irradiance(fold, L, O, engine="clip").Ihat
+    floor = np.maximum(ref, 0.1 * np.median(ref))
+
+    def err(**kw):
+        return np.abs(render.ShadowRenderer(fold, 256, method="pixel", **kw).render(L, O) - ref) / floor
+
+    new, old = err(), err(normal_offset=0.0, bias_slope=1.5)
+    assert new.mean() < 3.5e-3 and new.mean() < old.mean() / 2, (new.mean(), old.mean())
+
+
 def test_renderers_of_different_objects_do_not_share_state(rng):
     """The GL programs are shared by every renderer: a renderer used after another one was
     made (or used) for a different object still renders its own object (materials, pivots,

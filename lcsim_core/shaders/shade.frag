@@ -5,12 +5,16 @@ uniform int use_shadow;
 uniform float bias_const;        // in depth units (1 = the whole 2 R depth range)
 uniform float bias_slope;        // times the texel size (depth units) per unit tan(incidence)
 uniform int two_sided;
+uniform float normal_offset;     // open meshes: shadow lookups start this many Sun-view texels off the face, along N
+uniform float texel_m;           // tile pixel size, m
 uniform int mat_model[MAX_MATS];
 uniform vec4 mat_p[MAX_MATS];
 uniform vec4 mat_q[MAX_MATS];
 flat in mat3 v_rot;
 flat in vec3 v_sun;
 flat in vec3 v_obs;
+flat in vec3 v_se1;
+flat in vec3 v_se2;
 in vec3 v_shadow;
 out float value;
 void main() {
@@ -30,7 +34,14 @@ void main() {
         float tan_i = sqrt(max(1.0 - nl * nl, 0.0)) / nl;
         float texel = 1.0 / float(textureSize(shadow_map, 0).x / tiles.x);
         float bias = bias_const + bias_slope * texel * min(tan_i, 10.0);
-        vis = texture(shadow_map, vec3(v_shadow.xy, v_shadow.z - bias));
+        // closed meshes: the Sun pass holds back faces, so a lit face meets the far side of its
+        // own solid and a slope-scaled bias suffices. Open (two-sided) meshes: the one map holds
+        // the lit face itself, and a depth bias alone leaves acne that does not shrink with the
+        // resolution (open_sheet: -1 % mean, -19 % worst at 1024 px); the lookup starts off the
+        // surface along N, as the facet method's (count.frag)
+        vec3 sc = v_shadow;
+        if (two_sided == 1) sc += shadow_shift(N * (normal_offset * texel_m), v_se1, v_se2, v_sun);
+        vis = texture(shadow_map, vec3(sc.xy, sc.z - bias));
     }
     int m = int(a.w + 0.5) % 64;      // a.w = material + 64 part
     value = vis * fr_nl(mat_model[m], mat_p[m], mat_q[m], N, v_sun, v_obs, U);
