@@ -160,9 +160,8 @@ class LightCurveResult:
     actual error, tests/bench/results/render_estimate.md: a per-step estimate cannot be tighter than
     ~2.9x at 95 %); ``call_error_rms`` and ``call_error_max`` per call: this call's RMS over its steps
     and its worst step (:func:`call_error_estimate`, results/render_call_estimate.md: averaged over a
-    call's steps the estimate is tighter: on held-out shapes the RMS statement sits at a median of
-    2.3-3.5x the actual RMS and covers 97-99 % of calls, except the pixel method at 256-512 px,
-    88-93 %, on an open sheet; the worst-step statement at 2.8-5.2x). ``expected_rel_error`` is
+    call's steps the estimate is tighter: on held-out shapes the RMS statement covers 95.8-99.2 % of
+    calls at a median of 2.4-3.3x the actual RMS; the worst-step statement at 2.8-5.0x). ``expected_rel_error`` is
     older and unchanged: for the pixel method it is not from the scene but a fitted mean over random
     geometries of many shapes (:func:`expected_error`; it is below the call's mean error on 41-46 %
     of held-out calls), for the facet method the largest per-step estimate over max(Î, 0.1 median Î)
@@ -1157,8 +1156,9 @@ def two_resolution_estimate(method: str, resolution: int, ihat, ihat_half, detai
     against the exact clip engine (tests/bench/bench_estimate.py, results/render_estimate.md):
     on six held-out shapes, 1,800 steps per setting, it covers the actual error in 96.7-98.9 %
     of steps (pixel and facet, 128-512 px; the worst single shape 90 %), at a median of 5.5-8.9x
-    the actual error. It is an estimate, not a bound: an error that does not change with the
-    resolution (the pixel method's bias on open, two-sided sheets) is invisible to it. Tighter
+    the actual error (figures from before the pixel method's open-mesh acne fix; the open sheet was
+    its worst shape, 90-94 %). It is an estimate, not a bound: an error that does not change with
+    the resolution is invisible to it. Tighter
     than ~3x at 95 % coverage is out of reach of any estimate of the error's scale alone: even
     a Gaussian error of exactly known sigma needs 1.96 sigma for 95 % and then sits at a median
     of 1.96 / 0.674 = 2.9x; per call, :func:`call_error_estimate` states the call's RMS and worst
@@ -1309,10 +1309,9 @@ def normalized_irradiance(shape, sun_body, obs_body, engine: str = "auto", resol
     its worst step (:func:`call_error_estimate`, from the same two renders; None with
     estimate="model" or None). On six held-out shapes, 120 calls per setting (batches of 24 random
     geometries and 48-step light-curve arcs), 128-512 px, tests/bench/results/render_call_estimate.md:
-    the RMS statement covers 96.7-99.2 % of the calls at a median of 2.5-3.5x the actual RMS for
-    the facet method and pixel 128 px, but the pixel method at 256 and 512 px only 93.3 and 88.3 %
-    (an open two-sided sheet whose pixel-method bias does not shrink with the resolution: 60 and
-    50 % of its calls); the worst-step statement covers as often at 2.8-5.2x. The clip engine states
+    the RMS statement covers 95.8-99.2 % of the calls at a median of 2.4-3.3x the actual RMS
+    (<= 3x at pixel 256 and 512 px and facet 512 px; 3.1-3.3x at 128 px and facet 256 px); the
+    worst-step statement covers 95.8-100 % at 2.8-5.0x. The clip engine states
     its round-off bound the same way, the convex engine on a convex mesh 0.
     """
     if engine not in ("auto", "convex", "shadowed", "clip"):
