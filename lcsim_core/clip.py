@@ -90,6 +90,9 @@ _DEBUG = None   # a list: _block appends its locals (tests and debugging)
 #: fragments kept per face by the compiled kernel (None: clipkernel.FC; tests lower it to force
 #: the kernel's other union, that of the stored pieces)
 _FRAG_CAP = None
+#: whether the compiled kernel pairs edge-sharing triangles into quadrilateral occluders (tests
+#: and the A/B bench switch it off to compare)
+_QUADS = True
 #: grid of the snap-rounded unions, relative to the receiver face's size
 _GRID = 1e-12
 #: faces with more pieces than this skip the numpy pairwise union (GEOS is O(n log n))
@@ -170,6 +173,13 @@ class _Static:
         #: so nothing can shadow or hide them (single shapes only: other parts move)
         self.hull_face = _hull_faces(self.shape) if (self.n_parts == 1 and not self.two_sided) else None
         self._kernel = None     # the compiled kernel's arrays (made on first use)
+        self._quads = None
+
+    def kernel_quads(self):
+        """(qf, qv) (P,4) int64: the pairs of :func:`quad_pairs` as the kernel takes them, made once."""
+        if self._quads is None:
+            self._quads = quad_pairs(self.shape.faces, self.normals, self.face_part)
+        return self._quads
 
     def kernel_arrays(self):
         """(triangles, normals, receiver mask, face parts, pivots) as the compiled kernel types them:
@@ -181,6 +191,58 @@ class _Static:
                             np.ascontiguousarray(self.face_part, dtype=np.int64),
                             np.ascontiguousarray(self.pivots, dtype=np.float64))
         return self._kernel
+
+
+def quad_pairs(faces, normals, face_part):
+    """Pairs of triangles sharing an edge, for the compiled kernel's quadrilateral occluders:
+    (qf, qv) (P,4) int64, corner c of pair p being vertex qv[p, c] of face qf[p, c]; face
+    qf[p, 0] is corners 0, 1, 2 and face qf[p, 3] corners 0, 2, 3 (the shared edge is 0-2), both
+    in their own winding. Only faces of one part whose shared edge runs opposite ways in the two
+    (consistently wound) are paired, each face at most once: a greedy matching, flattest pairs
+    (largest normal dot product) first. The kernel decides per step and direction whether a pair
+    occludes as one convex quadrilateral (see :func:`lcsim_core.clipkernel._units`)."""
+    F = np.asarray(faces, dtype=np.int64)
+    m = len(F)
+    if m < 2:
+        z = np.zeros((0, 4), dtype=np.int64)
+        return z, z.copy()
+    nv = int(F.max()) + 1
+    a = F.reshape(-1)                                   # directed edge (face f, slot i): F[f,i] -> F[f,i+1]
+    b = np.roll(F, -1, axis=1).reshape(-1)
+    key = a * nv + b
+    rkey = b * nv + a
+    order = np.argsort(key, kind="stable")
+    ks = key[order]
+    pos = np.searchsorted(ks, rkey)
+    pos = np.minimum(pos, len(ks) - 1)
+    hit = ks[pos] == rkey
+    # manifold edges only: exactly one directed edge each way
+    cnt_f = np.searchsorted(ks, key, side="right") - np.searchsorted(ks, key, side="left")
+    cnt_r = np.searchsorted(ks, rkey, side="right") - np.searchsorted(ks, rkey, side="left")
+    e = np.flatnonzero(hit & (cnt_f == 1) & (cnt_r == 1))
+    other = order[pos[e]]
+    f, i = e // 3, e % 3
+    g, j = other // 3, other % 3
+    keep = (f < g) & (np.asarray(face_part)[f] == np.asarray(face_part)[g])
+    f, i, g, j = f[keep], i[keep], g[keep], j[keep]
+    nrm = np.asarray(normals, dtype=np.float64)
+    flat = np.einsum("ki,ki->k", nrm[f], nrm[g])
+    srt = np.argsort(-flat, kind="stable")
+    used = np.zeros(m, dtype=bool)
+    pick = []
+    for r in srt.tolist():
+        ff, gg = f[r], g[r]
+        if used[ff] or used[gg]:
+            continue
+        used[ff] = used[gg] = True
+        pick.append(r)
+    pick = np.array(pick, dtype=np.int64)
+    f, i, g, j = f[pick], i[pick], g[pick], j[pick]
+    # f's edge i runs F[f,i] -> F[f,i+1]; g's edge j runs back. Corners: F[f,i+1], F[f,i+2], F[f,i], and
+    # g's third vertex (slot j+2): f = (c0, c1, c2) and g = (c0, c2, c3) in their own windings
+    qf = np.stack([f, f, f, g], axis=1)
+    qv = np.stack([(i + 1) % 3, (i + 2) % 3, i, (j + 2) % 3], axis=1)
+    return np.ascontiguousarray(qf), np.ascontiguousarray(qv)
 
 
 def _hull_faces(shape) -> np.ndarray:
@@ -423,7 +485,7 @@ def _kernel_block(st: _Static, L, O, rot, jj, shadows=True):
     from lcsim_core import clipkernel
     c = len(jj)
     out = np.empty((c, st.m))
-    counters = np.zeros((c, 9), dtype=np.int64)
+    counters = np.zeros((c, 12), dtype=np.int64)
     tri, normals, recv_ok, face_part, pivots = st.kernel_arrays()
     rr = np.zeros((0, c, 3, 3)) if rot is None else np.ascontiguousarray(rot[:, jj], dtype=np.float64)
     Lc, Oc = np.ascontiguousarray(L[jj]), np.ascontiguousarray(O[jj])
@@ -431,18 +493,20 @@ def _kernel_block(st: _Static, L, O, rot, jj, shadows=True):
             1e-12 * st.radius, rr, pivots, out, counters)
     workers = _kernel_threads(c, st.m)
     cap = clipkernel.FC if _FRAG_CAP is None else int(_FRAG_CAP)
+    qf, qv = st.kernel_quads() if _QUADS else (np.zeros((0, 4), np.int64),) * 2
     if workers <= 1:
-        clipkernel.covered_fractions(*args, 0, c, cap)
+        clipkernel.covered_fractions(*args, 0, c, cap, 1, qf, qv)
     else:                       # the kernel releases the GIL: interleaved steps in threads
         from concurrent.futures import ThreadPoolExecutor
         with ThreadPoolExecutor(workers) as ex:
-            list(ex.map(lambda w: clipkernel.covered_fractions(*args, w, c, cap, workers), range(workers)))
+            list(ex.map(lambda w: clipkernel.covered_fractions(*args, w, c, cap, workers, qf, qv), range(workers)))
     k, f = np.nonzero(out)
     tot = counters.sum(axis=0)
     cnt = {"triples": int(tot[0]), "faces_covered": len(k), "steps_clipped": len(np.unique(k)),
            "unions_slab": int(tot[2]), "slab_pieces": int(tot[3]), "candidates_visited": int(tot[4]),
            "candidates_clipped": int(tot[5]), "fragment_overflows": int(tot[6]),
-           "skipped_covered": int(tot[7]), "unions_fragments": int(tot[8])}
+           "skipped_covered": int(tot[7]), "unions_fragments": int(tot[8]), "quads": int(tot[9]),
+           "quad_fallbacks": int(tot[10]), "quads_nonconvex": int(tot[11])}
     if len(k) == 0:
         return np.zeros(c), np.zeros(c), cnt
     aG = _pair_g(st, jj[k], f, L, O, rot)

@@ -584,11 +584,71 @@ def _basis(D):
 
 
 @njit(**_J)
-def _grid(T, occ, D, box, qz, cell):
-    """Project the occluders on the plane perpendicular to D: boxes box (m,6) of each (x, y
-    ranges in the plane, depth range along D), and a uniform grid of the occluders' boxes, each
-    cell's occluders in order of decreasing far depth (by buckets). Returns (x0, y0, h, nx, ny, start,
-    items, btop): btop[b] the largest far depth in bucket b, qz[f] (filled) the bucket of occluder f."""
+def _convex4(x, y):
+    """True if the quadrilateral (x, y)[:4] is strictly convex (every corner turns the same way, by
+    more than 1e-9 of its two edges' lengths: a near-straight corner is left to the triangles)."""
+    sgn = 0.0
+    for i in range(4):
+        j = i + 1 if i < 3 else 0
+        k = j + 1 if j < 3 else 0
+        ax = x[j] - x[i]
+        ay = y[j] - y[i]
+        bx = x[k] - x[j]
+        by = y[k] - y[j]
+        c = ax * by - ay * bx
+        if c * c <= 1e-18 * (ax * ax + ay * ay) * (bx * bx + by * by):
+            return False
+        if sgn == 0.0:
+            sgn = c
+        elif (c > 0.0) != (sgn > 0.0):
+            return False
+    return True
+
+
+@njit(**_J)
+def _units(T, occ, D, qf, qv, ucode, inq, counters):
+    """The occluding units along D into ucode[:nu] (returns nu): code m + p for a pair p of
+    triangles sharing an edge (corners (qf[p, c], qv[p, c]), c = 0..3: faces qf[p, 0] = corners
+    0, 1, 2 and qf[p, 3] = corners 0, 2, 3) whose two faces both occlude and whose projection
+    perpendicular to D is a strictly convex quadrilateral (then the union of the two triangles'
+    projections, along D onto any plane, is that quadrilateral: an affine image), and code g for
+    every other occluding face g. counters[11] += the pairs whose projection is not convex."""
+    m = T.shape[0]
+    e1x, e1y, e1z, e2x, e2y, e2z = _basis(D)
+    xs = np.empty(4)
+    ys = np.empty(4)
+    nu = 0
+    for f in range(m):
+        inq[f] = False
+    for p in range(qf.shape[0]):
+        if not (occ[qf[p, 0]] and occ[qf[p, 3]]):
+            continue
+        for c in range(4):
+            g = qf[p, c]
+            k = qv[p, c]
+            xs[c] = T[g, k, 0] * e1x + T[g, k, 1] * e1y + T[g, k, 2] * e1z
+            ys[c] = T[g, k, 0] * e2x + T[g, k, 1] * e2y + T[g, k, 2] * e2z
+        if _convex4(xs, ys):
+            ucode[nu] = m + p
+            nu += 1
+            inq[qf[p, 0]] = True
+            inq[qf[p, 3]] = True
+        else:
+            counters[11] += 1
+    for f in range(m):
+        if occ[f] and not inq[f]:
+            ucode[nu] = f
+            nu += 1
+    return nu
+
+
+@njit(**_J)
+def _grid(T, ucode, nu, qf, qv, D, box, qz, cell):
+    """Project the occluding units ucode[:nu] (see _units) on the plane perpendicular to D: boxes
+    box (nu,6) of each (x, y ranges in the plane, depth range along D), and a uniform grid of their
+    boxes, each cell's units in order of decreasing far depth (by buckets). Returns (x0, y0, h, nx,
+    ny, start, items, btop): btop[b] the largest far depth in bucket b, qz[u] (filled) the bucket of
+    unit u."""
     m = T.shape[0]
     e1x, e1y, e1z, e2x, e2y, e2z = _basis(D)
     X0 = np.inf
@@ -596,38 +656,43 @@ def _grid(T, occ, D, box, qz, cell):
     Y0 = np.inf
     Y1 = -np.inf
     ext = 0.0
-    n_occ = 0
-    for f in range(m):
-        if not occ[f]:
-            continue            # boxes of occluders only (a closed mesh's receivers are occluders both ways)
+    n_occ = nu
+    for u in range(nu):
+        code = ucode[u]
         x0 = np.inf
         x1 = -np.inf
         y0 = np.inf
         y1 = -np.inf
         z0 = np.inf
         z1 = -np.inf
-        for v in range(3):
-            xx = T[f, v, 0] * e1x + T[f, v, 1] * e1y + T[f, v, 2] * e1z
-            yy = T[f, v, 0] * e2x + T[f, v, 1] * e2y + T[f, v, 2] * e2z
-            zz = T[f, v, 0] * D[0] + T[f, v, 1] * D[1] + T[f, v, 2] * D[2]
+        nc = 3 if code < m else 4
+        for v in range(nc):
+            if code < m:
+                g = code
+                k = v
+            else:
+                g = qf[code - m, v]
+                k = qv[code - m, v]
+            xx = T[g, k, 0] * e1x + T[g, k, 1] * e1y + T[g, k, 2] * e1z
+            yy = T[g, k, 0] * e2x + T[g, k, 1] * e2y + T[g, k, 2] * e2z
+            zz = T[g, k, 0] * D[0] + T[g, k, 1] * D[1] + T[g, k, 2] * D[2]
             x0 = min(x0, xx)
             x1 = max(x1, xx)
             y0 = min(y0, yy)
             y1 = max(y1, yy)
             z0 = min(z0, zz)
             z1 = max(z1, zz)
-        box[f, 0] = x0
-        box[f, 1] = x1
-        box[f, 2] = y0
-        box[f, 3] = y1
-        box[f, 4] = z0
-        box[f, 5] = z1
+        box[u, 0] = x0
+        box[u, 1] = x1
+        box[u, 2] = y0
+        box[u, 3] = y1
+        box[u, 4] = z0
+        box[u, 5] = z1
         X0 = min(X0, x0)
         X1 = max(X1, x1)
         Y0 = min(Y0, y0)
         Y1 = max(Y1, y1)
         ext += max(x1 - x0, y1 - y0)
-        n_occ += 1
     if n_occ == 0:
         return 0.0, 0.0, 1.0, 0, 0, np.zeros(1, np.int64), np.zeros(0, np.int64), np.zeros(1)
     h = max(cell * ext / n_occ, 1e-300)
@@ -640,9 +705,7 @@ def _grid(T, occ, D, box, qz, cell):
         nx = int((X1 - X0) / h) + 1
         ny = int((Y1 - Y0) / h) + 1
     count = np.zeros(nx * ny + 1, np.int64)
-    for f in range(m):
-        if not occ[f]:
-            continue
+    for f in range(nu):
         ix0 = min(nx - 1, int((box[f, 0] - X0) / h))
         ix1 = min(nx - 1, int((box[f, 1] - X0) / h))
         iy0 = min(ny - 1, int((box[f, 2] - Y0) / h))
@@ -660,29 +723,26 @@ def _grid(T, occ, D, box, qz, cell):
     # along D); the bucket index is monotone in z1, so every later occluder is behind too
     Z0 = np.inf
     Z1 = -np.inf
-    for f in range(m):
-        if occ[f]:
-            Z0 = min(Z0, box[f, 5])
-            Z1 = max(Z1, box[f, 5])
+    for f in range(nu):
+        Z0 = min(Z0, box[f, 5])
+        Z1 = max(Z1, box[f, 5])
     dz = (Z1 - Z0) / n_occ
     if not dz > 0.0:
         dz = 1.0
     bcount = np.zeros(n_occ + 1, np.int64)
     btop = np.full(n_occ, -np.inf)
-    for f in range(m):
-        if occ[f]:
-            b = min(n_occ - 1, int((Z1 - box[f, 5]) / dz))
-            qz[f] = b
-            bcount[b + 1] += 1
-            btop[b] = max(btop[b], box[f, 5])
+    for f in range(nu):
+        b = min(n_occ - 1, int((Z1 - box[f, 5]) / dz))
+        qz[f] = b
+        bcount[b + 1] += 1
+        btop[b] = max(btop[b], box[f, 5])
     for b in range(n_occ):
         bcount[b + 1] += bcount[b]
     idx = np.empty(n_occ, np.int64)
-    for f in range(m):
-        if occ[f]:
-            b = qz[f]
-            idx[bcount[b]] = f
-            bcount[b] += 1
+    for f in range(nu):
+        b = qz[f]
+        idx[bcount[b]] = f
+        bcount[b] += 1
     for f in idx:
         ix0 = min(nx - 1, int((box[f, 0] - X0) / h))
         ix1 = min(nx - 1, int((box[f, 1] - X0) / h))
@@ -698,7 +758,7 @@ def _grid(T, occ, D, box, qz, cell):
 
 @njit(**_J)
 def _step(T, N, L, O, recv_ok, face_part, part_convex, two_sided, shadows, eps, out, stamp, counters,
-          fc=FC, cell=GRID_CELL):
+          fc, qf, qv, cell=GRID_CELL):
     """Covered fraction out[f] (0 = fully lit and visible) of every face at one step.
     counters: [pieces, faces covered, slab unions]."""
     m = T.shape[0]
@@ -720,6 +780,8 @@ def _step(T, N, L, O, recv_ok, face_part, part_convex, two_sided, shadows, eps, 
     itemss = []
     btops = []
     qzs = np.zeros((ndir, m), np.int64)
+    ucode = np.empty((ndir, m), np.int64)
+    inq = np.empty(m, np.bool_)
     for d in range(ndir):
         D = L if d == 0 else O
         for f in range(m):
@@ -729,7 +791,8 @@ def _step(T, N, L, O, recv_ok, face_part, part_convex, two_sided, shadows, eps, 
                 occ[d, f] = (nl[f] if d == 0 else no[f]) > 0.0
             if d == 0 and not shadows:
                 occ[d, f] = False
-        x0, y0, h, nx, ny, start, items, btop = _grid(T, occ[d], D, boxes[d], qzs[d], cell)
+        nu = _units(T, occ[d], D, qf, qv, ucode[d], inq, counters)
+        x0, y0, h, nx, ny, start, items, btop = _grid(T, ucode[d], nu, qf, qv, D, boxes[d], qzs[d], cell)
         gx0[d] = x0
         gy0[d] = y0
         gh[d] = h
@@ -762,6 +825,7 @@ def _step(T, N, L, O, recv_ok, face_part, part_convex, two_sided, shadows, eps, 
     tx = np.empty(3)
     ty = np.empty(3)
     sv = np.empty(3)
+    s4 = np.empty(4)
     frx = np.empty((fc, FV))
     fry = np.empty((fc, FV))
     frn = np.empty(fc, np.int64)
@@ -844,11 +908,22 @@ def _step(T, N, L, O, recv_ok, face_part, part_convex, two_sided, shadows, eps, 
                 h = gh[d]
                 X0 = gx0[d]
                 Y0 = gy0[d]
-                fx0 = boxes[d, f, 0]
-                fx1 = boxes[d, f, 1]
-                fy0 = boxes[d, f, 2]
-                fy1 = boxes[d, f, 3]
-                fz0 = boxes[d, f, 4] + eps
+                # f's own box seen along D (the grid's boxes are those of the occluding units)
+                fx0 = np.inf
+                fx1 = -np.inf
+                fy0 = np.inf
+                fy1 = -np.inf
+                fz0 = np.inf
+                for v in range(3):
+                    xx = T[f, v, 0] * bas[d, 0] + T[f, v, 1] * bas[d, 1] + T[f, v, 2] * bas[d, 2]
+                    yy = T[f, v, 0] * bas[d, 3] + T[f, v, 1] * bas[d, 4] + T[f, v, 2] * bas[d, 5]
+                    zz = T[f, v, 0] * D[0] + T[f, v, 1] * D[1] + T[f, v, 2] * D[2]
+                    fx0 = min(fx0, xx)
+                    fx1 = max(fx1, xx)
+                    fy0 = min(fy0, yy)
+                    fy1 = max(fy1, yy)
+                    fz0 = min(fz0, zz)
+                fz0 += eps
                 # what is left uncovered (its box in f's plane) seen along D: an occluder whose
                 # projected box misses it cannot add to the cover (a margin of 1e-9 of the sizes)
                 a1 = ux * bas[d, 0] + uy * bas[d, 1] + uz * bas[d, 2]
@@ -880,136 +955,184 @@ def _step(T, N, L, O, recv_ok, face_part, part_convex, two_sided, shadows, eps, 
                     for iy in range(iy0, iy1 + 1):
                         c = ix * ny + iy
                         for it in range(start[c], start[c + 1]):
-                            g = items[it]
-                            if boxes[d, g, 5] <= fz0:
-                                if btop[qzs[d, g]] <= fz0:
+                            u = items[it]
+                            if boxes[d, u, 5] <= fz0:
+                                if btop[qzs[d, u]] <= fz0:
                                     break              # this one's bucket and the rest are behind f
                                 continue
                             # the box test (the row just read) before the once-only stamp: the
                             # same for every cell, so the same candidates pass
-                            if min(fx1, boxes[d, g, 1]) - max(fx0, boxes[d, g, 0]) <= eps:
+                            if min(fx1, boxes[d, u, 1]) - max(fx0, boxes[d, u, 0]) <= eps:
                                 continue
-                            if min(fy1, boxes[d, g, 3]) - max(fy0, boxes[d, g, 2]) <= eps:
+                            if min(fy1, boxes[d, u, 3]) - max(fy0, boxes[d, u, 2]) <= eps:
                                 continue
-                            if stamp[g] == mark:
+                            if stamp[u] == mark:
                                 continue
-                            stamp[g] = mark
+                            stamp[u] = mark
                             counters[4] += 1
-                            if g == f:
-                                continue
-                            if face_part[g] == face_part[f] and part_convex[face_part[f]]:
-                                continue
-                            smax = -np.inf
-                            for v in range(3):
-                                sv[v] = nfx * (T[g, v, 0] - ox) + nfy * (T[g, v, 1] - oy) + nfz * (T[g, v, 2] - oz)
-                                smax = max(smax, sv[v])
-                            if smax <= eps:
-                                continue
-                            # clip g to s > 0, project along D onto f's plane, 2-D coordinates
-                            counters[5] += 1
-                            nv = 0
-                            for v in range(3):
-                                v2 = v + 1 if v < 2 else 0
-                                if sv[v] > 0.0:
-                                    t = sv[v] / nD
-                                    qx = T[g, v, 0] - t * D[0] - ox
-                                    qy = T[g, v, 1] - t * D[1] - oy
-                                    qz = T[g, v, 2] - t * D[2] - oz
-                                    cx[nv] = qx * ux + qy * uy + qz * uz
-                                    cy[nv] = qx * wx + qy * wy + qz * wz
-                                    nv += 1
-                                if (sv[v] > 0.0) != (sv[v2] > 0.0):
-                                    lam = sv[v] / (sv[v] - sv[v2])
-                                    qx = T[g, v, 0] + lam * (T[g, v2, 0] - T[g, v, 0]) - ox
-                                    qy = T[g, v, 1] + lam * (T[g, v2, 1] - T[g, v, 1]) - oy
-                                    qz = T[g, v, 2] + lam * (T[g, v2, 2] - T[g, v, 2]) - oz
-                                    cx[nv] = qx * ux + qy * uy + qz * uz
-                                    cy[nv] = qx * wx + qy * wy + qz * wz
-                                    nv += 1
-                            nv = _dedupe(cx, cy, nv, vtol)
-                            if nv < 3:
-                                continue
-                            sa = _area(cx, cy, nv)
-                            if sa == 0.0:
-                                continue
-                            if sa < 0.0:
-                                for i in range(nv // 2):
-                                    cx[i], cx[nv - 1 - i] = cx[nv - 1 - i], cx[i]
-                                    cy[i], cy[nv - 1 - i] = cy[nv - 1 - i], cy[i]
-                            # nothing to do where the face is already covered: the box of what
-                            # is left uncovered (only shrinks) misses this projection
-                            qx0 = cx[0]
-                            qx1 = cx[0]
-                            qy0 = cy[0]
-                            qy1 = cy[0]
-                            for i in range(1, nv):
-                                qx0 = min(qx0, cx[i])
-                                qx1 = max(qx1, cx[i])
-                                qy0 = min(qy0, cy[i])
-                                qy1 = max(qy1, cy[i])
-                            if min(qx1, ub1) <= max(qx0, ub0) or min(qy1, ub3) <= max(qy0, ub2):
-                                counters[7] += 1
-                                continue
-                            if u_ok:
-                                # the projection itself comes off the uncovered fragments (they lie
-                                # inside the face: no clip to the face needed)
-                                nf = _subtract(frx, fry, frn, fbox, nf, cx, cy, nv, emin, vtol, PIECE_MIN * ta,
-                                               cur_x, cur_y, w2x, w2y, scr)
-                                k += 1
-                                if nf == 0:
+                            code = ucode[d, u]
+                            quad = False
+                            if code < m:
+                                g1 = code
+                                g2 = code
+                                nsub = 1
+                            else:
+                                p = code - m
+                                g1 = qf[p, 0]
+                                g2 = qf[p, 3]
+                                nsub = 2
+                                if g1 != f and g2 != f:
+                                    # the pair as one convex quadrilateral if it lies wholly in front
+                                    # of f's plane (then clipping is a no-op and its projection is
+                                    # the union of the two triangles'; each triangle reaching past
+                                    # eps, as the triangles' own rule); else the two triangles
+                                    smin = np.inf
+                                    for v in range(4):
+                                        gv = qf[p, v]
+                                        kv = qv[p, v]
+                                        s4[v] = nfx * (T[gv, kv, 0] - ox) + nfy * (T[gv, kv, 1] - oy) + \
+                                            nfz * (T[gv, kv, 2] - oz)
+                                        smin = min(smin, s4[v])
+                                    if smin > 0.0 and max(s4[0], s4[1], s4[2]) > eps and \
+                                            max(s4[0], s4[2], s4[3]) > eps:
+                                        quad = True
+                                        nsub = 1
+                                    else:
+                                        counters[10] += 1
+                            if face_part[g1] == face_part[f] and part_convex[face_part[f]]:
+                                continue               # (a pair's faces are of one part)
+                            for sub in range(nsub):
+                                if quad:
+                                    counters[9] += 1
+                                    counters[5] += 1
+                                    for v in range(4):
+                                        gv = qf[p, v]
+                                        kv = qv[p, v]
+                                        t = s4[v] / nD
+                                        qx = T[gv, kv, 0] - t * D[0] - ox
+                                        qy = T[gv, kv, 1] - t * D[1] - oy
+                                        qz = T[gv, kv, 2] - t * D[2] - oz
+                                        cx[v] = qx * ux + qy * uy + qz * uz
+                                        cy[v] = qx * wx + qy * wy + qz * wz
+                                    nv = 4
+                                else:
+                                    g = g1 if sub == 0 else g2
+                                    if g == f:
+                                        continue
+                                    smax = -np.inf
+                                    for v in range(3):
+                                        sv[v] = nfx * (T[g, v, 0] - ox) + nfy * (T[g, v, 1] - oy) + \
+                                            nfz * (T[g, v, 2] - oz)
+                                        smax = max(smax, sv[v])
+                                    if smax <= eps:
+                                        continue
+                                    # clip g to s > 0, project along D onto f's plane, 2-D coordinates
+                                    counters[5] += 1
+                                    nv = 0
+                                    for v in range(3):
+                                        v2 = v + 1 if v < 2 else 0
+                                        if sv[v] > 0.0:
+                                            t = sv[v] / nD
+                                            qx = T[g, v, 0] - t * D[0] - ox
+                                            qy = T[g, v, 1] - t * D[1] - oy
+                                            qz = T[g, v, 2] - t * D[2] - oz
+                                            cx[nv] = qx * ux + qy * uy + qz * uz
+                                            cy[nv] = qx * wx + qy * wy + qz * wz
+                                            nv += 1
+                                        if (sv[v] > 0.0) != (sv[v2] > 0.0):
+                                            lam = sv[v] / (sv[v] - sv[v2])
+                                            qx = T[g, v, 0] + lam * (T[g, v2, 0] - T[g, v, 0]) - ox
+                                            qy = T[g, v, 1] + lam * (T[g, v2, 1] - T[g, v, 1]) - oy
+                                            qz = T[g, v, 2] + lam * (T[g, v2, 2] - T[g, v, 2]) - oz
+                                            cx[nv] = qx * ux + qy * uy + qz * uz
+                                            cy[nv] = qx * wx + qy * wy + qz * wz
+                                            nv += 1
+                                nv = _dedupe(cx, cy, nv, vtol)
+                                if nv < 3:
+                                    continue
+                                sa = _area(cx, cy, nv)
+                                if sa == 0.0:
+                                    continue
+                                if sa < 0.0:
+                                    for i in range(nv // 2):
+                                        cx[i], cx[nv - 1 - i] = cx[nv - 1 - i], cx[i]
+                                        cy[i], cy[nv - 1 - i] = cy[nv - 1 - i], cy[i]
+                                # nothing to do where the face is already covered: the box of what
+                                # is left uncovered (only shrinks) misses this projection
+                                qx0 = cx[0]
+                                qx1 = cx[0]
+                                qy0 = cy[0]
+                                qy1 = cy[0]
+                                for i in range(1, nv):
+                                    qx0 = min(qx0, cx[i])
+                                    qx1 = max(qx1, cx[i])
+                                    qy0 = min(qy0, cy[i])
+                                    qy1 = max(qy1, cy[i])
+                                if min(qx1, ub1) <= max(qx0, ub0) or min(qy1, ub3) <= max(qy0, ub2):
+                                    counters[7] += 1
+                                    continue
+                                if u_ok:
+                                    # the projection itself comes off the uncovered fragments (they lie
+                                    # inside the face: no clip to the face needed)
+                                    nf = _subtract(frx, fry, frn, fbox, nf, cx, cy, nv, emin, vtol, PIECE_MIN * ta,
+                                                   cur_x, cur_y, w2x, w2y, scr)
+                                    k += 1
+                                    if nf == 0:
+                                        full = True
+                                        break
+                                    if nf < 0:
+                                        redo = True          # too many fragments: again, uniting the pieces
+                                        break
+                                    ub0 = np.inf
+                                    ub1 = -np.inf
+                                    ub2 = np.inf
+                                    ub3 = -np.inf
+                                    for i in range(nf):
+                                        ub0 = min(ub0, fbox[i, 0])
+                                        ub1 = max(ub1, fbox[i, 1])
+                                        ub2 = min(ub2, fbox[i, 2])
+                                        ub3 = max(ub3, fbox[i, 3])
+                                    gx = c1 + min(a1 * ub0, a1 * ub1) + min(b1 * ub2, b1 * ub3) - marg
+                                    fx0 = max(fx0, gx)
+                                    gx = c1 + max(a1 * ub0, a1 * ub1) + max(b1 * ub2, b1 * ub3) + marg
+                                    fx1 = min(fx1, gx)
+                                    gx = c2 + min(a2 * ub0, a2 * ub1) + min(b2 * ub2, b2 * ub3) - marg
+                                    fy0 = max(fy0, gx)
+                                    gx = c2 + max(a2 * ub0, a2 * ub1) + max(b2 * ub2, b2 * ub3) + marg
+                                    fy1 = min(fy1, gx)
+                                    continue
+                                n = _clip_tri(cx, cy, nv, tx, ty, w1x, w1y, w2x, w2y, emin)
+                                n = _dedupe(w1x, w1y, n, vtol)
+                                if n < 3:
+                                    continue
+                                a = abs(_area(w1x, w1y, n))
+                                if a <= PIECE_MIN * ta:
+                                    continue
+                                if a >= PIECE_FULL * ta:
                                     full = True
                                     break
-                                if nf < 0:
-                                    redo = True          # too many fragments: again, uniting the pieces
-                                    break
-                                ub0 = np.inf
-                                ub1 = -np.inf
-                                ub2 = np.inf
-                                ub3 = -np.inf
-                                for i in range(nf):
-                                    ub0 = min(ub0, fbox[i, 0])
-                                    ub1 = max(ub1, fbox[i, 1])
-                                    ub2 = min(ub2, fbox[i, 2])
-                                    ub3 = max(ub3, fbox[i, 3])
-                                gx = c1 + min(a1 * ub0, a1 * ub1) + min(b1 * ub2, b1 * ub3) - marg
-                                fx0 = max(fx0, gx)
-                                gx = c1 + max(a1 * ub0, a1 * ub1) + max(b1 * ub2, b1 * ub3) + marg
-                                fx1 = min(fx1, gx)
-                                gx = c2 + min(a2 * ub0, a2 * ub1) + min(b2 * ub2, b2 * ub3) - marg
-                                fy0 = max(fy0, gx)
-                                gx = c2 + max(a2 * ub0, a2 * ub1) + max(b2 * ub2, b2 * ub3) + marg
-                                fy1 = min(fy1, gx)
-                                continue
-                            n = _clip_tri(cx, cy, nv, tx, ty, w1x, w1y, w2x, w2y, emin)
-                            n = _dedupe(w1x, w1y, n, vtol)
-                            if n < 3:
-                                continue
-                            a = abs(_area(w1x, w1y, n))
-                            if a <= PIECE_MIN * ta:
-                                continue
-                            if a >= PIECE_FULL * ta:
-                                full = True
+                                if k >= cap:
+                                    cap2 = 2 * cap
+                                    px2 = np.empty((cap2, NV))
+                                    py2 = np.empty((cap2, NV))
+                                    pn2 = np.empty(cap2, np.int64)
+                                    pf2 = np.empty(cap2, np.int64)
+                                    pa2 = np.empty(cap2)
+                                    px2[:k] = px[:k]
+                                    py2[:k] = py[:k]
+                                    pn2[:k] = pn[:k]
+                                    pf2[:k] = pfam[:k]
+                                    pa2[:k] = parea[:k]
+                                    px, py, pn, pfam, parea, cap = px2, py2, pn2, pf2, pa2, cap2
+                                for i in range(n):
+                                    px[k, i] = w1x[i]
+                                    py[k, i] = w1y[i]
+                                pn[k] = n
+                                pfam[k] = d
+                                parea[k] = a
+                                k += 1
+                            if full or redo:
                                 break
-                            if k >= cap:
-                                cap2 = 2 * cap
-                                px2 = np.empty((cap2, NV))
-                                py2 = np.empty((cap2, NV))
-                                pn2 = np.empty(cap2, np.int64)
-                                pf2 = np.empty(cap2, np.int64)
-                                pa2 = np.empty(cap2)
-                                px2[:k] = px[:k]
-                                py2[:k] = py[:k]
-                                pn2[:k] = pn[:k]
-                                pf2[:k] = pfam[:k]
-                                pa2[:k] = parea[:k]
-                                px, py, pn, pfam, parea, cap = px2, py2, pn2, pf2, pa2, cap2
-                            for i in range(n):
-                                px[k, i] = w1x[i]
-                                py[k, i] = w1y[i]
-                            pn[k] = n
-                            pfam[k] = d
-                            parea[k] = a
-                            k += 1
                         if full or redo:
                             break
                     if full or redo:
@@ -1044,15 +1167,19 @@ def _step(T, N, L, O, recv_ok, face_part, part_convex, two_sided, shadows, eps, 
 
 @njit(**_J)
 def covered_fractions(tri, normals, L, O, recv_ok, face_part, part_convex, two_sided, shadows, eps,
-                      rot, pivots, out, counters, j0, j1, fc=FC, stride=1):
+                      rot, pivots, out, counters, j0, j1, fc, stride, qf, qv):
     """Covered fraction out[j, f] of face f at steps j0 <= j < j1 (L, O (n,3) unit rows).
     ``rot`` (P,n,3,3) poses part p of an assembly about ``pivots[p]`` at step j (empty first
     axis: rigid shape); faces of a part with ``part_convex[p]`` never shadow each other;
     ``recv_ok`` (m,) False for faces nothing can cover (convex-hull faces of a rigid closed shape).
-    counters (n,9): pieces, faces covered, slab unions, pieces in slab unions, candidates visited,
+    counters (n,12): pieces, faces covered, slab unions, pieces in slab unions, candidates visited,
     candidates clipped, fragment overflows (the union of the pieces instead), candidates skipped
-    (their projection misses what is left uncovered), unions of >= 2 pieces done by fragments, per
-    step. ``fc``: fragments kept per face (FC; tests lower it to force the union of the pieces).
+    (their projection misses what is left uncovered), unions of >= 2 pieces done by fragments,
+    pairs projected as one quadrilateral, pairs done as their two triangles (not wholly in front
+    of the receiver), pairs whose projection is not convex (entered as two triangles), per step. ``fc``:
+    fragments kept per face (FC; tests lower it to force the union of the pieces). ``qf``, ``qv``
+    (P,4) int64: the pairs of edge-sharing triangles that may occlude as one quadrilateral, as
+    (face, vertex) per corner (see _units; :func:`lcsim_core.clip.quad_pairs`; P = 0: none).
     Steps j0, j0 + stride, ... below j1. Releases the GIL: callers run disjoint sets of steps in
     threads (interleaved, ``stride`` = threads: neighbouring steps cost alike, so the threads
     finish together)."""
@@ -1079,4 +1206,4 @@ def covered_fractions(tri, normals, L, O, recv_ok, face_part, part_convex, two_s
                     N[f, a] = s
         stamp[:] = 0
         _step(T, N, L[j], O[j], recv_ok, face_part, part_convex, two_sided, shadows, eps, out[j], stamp,
-              counters[j], fc)
+              counters[j], fc, qf, qv)
