@@ -606,10 +606,11 @@ def _convex4(x, y):
 
 
 @njit(**_J)
-def _units(T, occ, D, qf, qv, ucode, inq, counters):
-    """The occluding units along D into ucode[:nu] (returns nu): code m + p for a pair p of
-    triangles sharing an edge (corners (qf[p, c], qv[p, c]), c = 0..3: faces qf[p, 0] = corners
-    0, 1, 2 and qf[p, 3] = corners 0, 2, 3) whose two faces both occlude and whose projection
+def _units(T, occ, D, qf, qv, fpair, ucode, inq, counters):
+    """The occluding units along D into ucode[:nu] (returns nu), in the order of the faces (units
+    near in the mesh near in memory): code m + p for a pair p of triangles sharing an edge (corners
+    (qf[p, c], qv[p, c]), c = 0..3: faces qf[p, 0] = corners 0, 1, 2 and qf[p, 3] = corners 0, 2,
+    3; fpair[g] the pair of face g or -1) whose two faces both occlude and whose projection
     perpendicular to D is a strictly convex quadrilateral (then the union of the two triangles'
     projections, along D onto any plane, is that quadrilateral: an affine image), and code g for
     every other occluding face g. counters[11] += the pairs whose projection is not convex."""
@@ -629,14 +630,17 @@ def _units(T, occ, D, qf, qv, ucode, inq, counters):
             xs[c] = T[g, k, 0] * e1x + T[g, k, 1] * e1y + T[g, k, 2] * e1z
             ys[c] = T[g, k, 0] * e2x + T[g, k, 1] * e2y + T[g, k, 2] * e2z
         if _convex4(xs, ys):
-            ucode[nu] = m + p
-            nu += 1
             inq[qf[p, 0]] = True
             inq[qf[p, 3]] = True
         else:
             counters[11] += 1
     for f in range(m):
-        if occ[f] and not inq[f]:
+        if inq[f]:
+            p = fpair[f]
+            if f == min(qf[p, 0], qf[p, 3]):
+                ucode[nu] = m + p
+                nu += 1
+        elif occ[f]:
             ucode[nu] = f
             nu += 1
     return nu
@@ -758,7 +762,7 @@ def _grid(T, ucode, nu, qf, qv, D, box, qz, cell):
 
 @njit(**_J)
 def _step(T, N, L, O, recv_ok, face_part, part_convex, two_sided, shadows, eps, out, stamp, counters,
-          fc, qf, qv, cell=GRID_CELL):
+          fc, qf, qv, fpair, cell=GRID_CELL):
     """Covered fraction out[f] (0 = fully lit and visible) of every face at one step.
     counters: [pieces, faces covered, slab unions]."""
     m = T.shape[0]
@@ -791,7 +795,7 @@ def _step(T, N, L, O, recv_ok, face_part, part_convex, two_sided, shadows, eps, 
                 occ[d, f] = (nl[f] if d == 0 else no[f]) > 0.0
             if d == 0 and not shadows:
                 occ[d, f] = False
-        nu = _units(T, occ[d], D, qf, qv, ucode[d], inq, counters)
+        nu = _units(T, occ[d], D, qf, qv, fpair, ucode[d], inq, counters)
         x0, y0, h, nx, ny, start, items, btop = _grid(T, ucode[d], nu, qf, qv, D, boxes[d], qzs[d], cell)
         gx0[d] = x0
         gy0[d] = y0
@@ -1186,6 +1190,10 @@ def covered_fractions(tri, normals, L, O, recv_ok, face_part, part_convex, two_s
     m = tri.shape[0]
     posed = rot.shape[0] > 0
     stamp = np.zeros(m, np.int64)
+    fpair = np.full(m, -1, np.int64)
+    for p in range(qf.shape[0]):
+        fpair[qf[p, 0]] = p
+        fpair[qf[p, 3]] = p
     T = np.empty((m, 3, 3)) if posed else tri
     N = np.empty((m, 3)) if posed else normals
     for j in range(j0, j1, stride):
@@ -1206,4 +1214,4 @@ def covered_fractions(tri, normals, L, O, recv_ok, face_part, part_convex, two_s
                     N[f, a] = s
         stamp[:] = 0
         _step(T, N, L[j], O[j], recv_ok, face_part, part_convex, two_sided, shadows, eps, out[j], stamp,
-              counters[j], fc, qf, qv)
+              counters[j], fc, qf, qv, fpair)

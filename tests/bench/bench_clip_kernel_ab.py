@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import inspect
 import os
 import platform
 import subprocess
@@ -65,8 +66,17 @@ def _run(K, st, L, O, workers, new=False):
     tri, normals, recv_ok, face_part, pivots = st.kernel_arrays()
     args = (tri, normals, L, O, recv_ok, face_part, st.part_convex, st.two_sided, True, 1e-12 * st.radius,
             np.zeros((0, n, 3, 3)), pivots, out, counters)
+    # a kernel that takes the occluder pairs (clip.quad_pairs) gets them (and is called as clip does)
+    quads = len(inspect.signature(K.covered_fractions.py_func).parameters) > 18
+    qq = (st.kernel_quads() if clip._QUADS else (np.zeros((0, 4), np.int64),) * 2) if quads else None
     t0 = time.perf_counter()
-    if workers <= 1:
+    if quads:
+        if workers <= 1:
+            K.covered_fractions(*args, 0, n, K.FC, 1, *qq)
+        else:
+            with ThreadPoolExecutor(workers) as ex:
+                list(ex.map(lambda w: K.covered_fractions(*args, w, n, K.FC, workers, *qq), range(workers)))
+    elif workers <= 1:
         K.covered_fractions(*args, 0, n)
     elif new:                   # as this tree's engine: interleaved steps
         with ThreadPoolExecutor(workers) as ex:
