@@ -647,12 +647,33 @@ def _units(T, occ, D, qf, qv, fpair, ucode, inq, counters):
 
 
 @njit(**_J)
-def _grid(T, ucode, nu, qf, qv, D, box, qz, cell):
+def _f32_down(x):
+    """The largest float32 <= x."""
+    y = np.float32(x)
+    if np.float64(y) > x:
+        y = np.nextafter(y, np.float32(-np.inf))
+    return y
+
+
+@njit(**_J)
+def _f32_up(x):
+    """The smallest float32 >= x."""
+    y = np.float32(x)
+    if np.float64(y) < x:
+        y = np.nextafter(y, np.float32(np.inf))
+    return y
+
+
+@njit(**_J)
+def _grid(T, ucode, nu, qf, qv, D, box, qz, cb, zb, cell):
     """Project the occluding units ucode[:nu] (see _units) on the plane perpendicular to D: boxes
     box (nu,6) of each (x, y ranges in the plane, depth range along D), and a uniform grid of their
     boxes, each cell's units in order of decreasing far depth (by buckets). Returns (x0, y0, h, nx,
     ny, start, items, btop): btop[b] the largest far depth in bucket b, qz[u] (filled) the bucket of
-    unit u."""
+    unit u; cb[u] (filled) the unit's x, y ranges and zb[u] its far depth as float32, rounded
+    outwards (what the receivers' scans read: 20 bytes a unit instead of 48, so the rows stay in
+    cache; a box test on boxes rounded outwards only lets more candidates through to the exact
+    tests)."""
     m = T.shape[0]
     e1x, e1y, e1z, e2x, e2y, e2z = _basis(D)
     X0 = np.inf
@@ -692,6 +713,11 @@ def _grid(T, ucode, nu, qf, qv, D, box, qz, cell):
         box[u, 3] = y1
         box[u, 4] = z0
         box[u, 5] = z1
+        cb[u, 0] = _f32_down(x0)
+        cb[u, 1] = _f32_up(x1)
+        cb[u, 2] = _f32_down(y0)
+        cb[u, 3] = _f32_up(y1)
+        zb[u] = _f32_up(z1)
         X0 = min(X0, x0)
         X1 = max(X1, x1)
         Y0 = min(Y0, y0)
@@ -774,6 +800,8 @@ def _step(T, N, L, O, recv_ok, face_part, part_convex, two_sided, shadows, eps, 
         out[f] = 0.0
     ndir = 2
     boxes = np.empty((ndir, m, 6))
+    cbs = np.empty((ndir, m, 4), np.float32)
+    zbs = np.empty((ndir, m), np.float32)
     occ = np.empty((ndir, m), np.bool_)
     gx0 = np.zeros(ndir)
     gy0 = np.zeros(ndir)
@@ -796,7 +824,8 @@ def _step(T, N, L, O, recv_ok, face_part, part_convex, two_sided, shadows, eps, 
             if d == 0 and not shadows:
                 occ[d, f] = False
         nu = _units(T, occ[d], D, qf, qv, fpair, ucode[d], inq, counters)
-        x0, y0, h, nx, ny, start, items, btop = _grid(T, ucode[d], nu, qf, qv, D, boxes[d], qzs[d], cell)
+        x0, y0, h, nx, ny, start, items, btop = _grid(T, ucode[d], nu, qf, qv, D, boxes[d], qzs[d], cbs[d], zbs[d],
+                                                      cell)
         gx0[d] = x0
         gy0[d] = y0
         gh[d] = h
@@ -960,15 +989,15 @@ def _step(T, N, L, O, recv_ok, face_part, part_convex, two_sided, shadows, eps, 
                         c = ix * ny + iy
                         for it in range(start[c], start[c + 1]):
                             u = items[it]
-                            if boxes[d, u, 5] <= fz0:
+                            if zbs[d, u] <= fz0:
                                 if btop[qzs[d, u]] <= fz0:
                                     break              # this one's bucket and the rest are behind f
                                 continue
                             # the box test (the row just read) before the once-only stamp: the
                             # same for every cell, so the same candidates pass
-                            if min(fx1, boxes[d, u, 1]) - max(fx0, boxes[d, u, 0]) <= eps:
+                            if min(fx1, cbs[d, u, 1]) - max(fx0, cbs[d, u, 0]) <= eps:
                                 continue
-                            if min(fy1, boxes[d, u, 3]) - max(fy0, boxes[d, u, 2]) <= eps:
+                            if min(fy1, cbs[d, u, 3]) - max(fy0, cbs[d, u, 2]) <= eps:
                                 continue
                             if stamp[u] == mark:
                                 continue
