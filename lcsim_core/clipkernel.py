@@ -55,6 +55,10 @@ import numpy as np
 from numba import njit
 
 _J = dict(cache=True, nogil=True, fastmath=False, error_model="numpy")
+#: the helpers that allocate nothing are compiled without numba's reference counting: its atomic
+#: increments and decrements of every array passed or sliced took ~60 % of the kernel's time
+#: (perf on cup_10k), which LLVM's pruning of them did not remove across these calls
+_JX = dict(_J, _nrt=False)
 
 #: a piece smaller than this share of the receiver's area is dropped (it is round-off)
 PIECE_MIN = 1e-15
@@ -76,7 +80,7 @@ FC = 64
 FV = 16
 
 
-@njit(**_J)
+@njit(**_JX)
 def _area(x, y, n):
     s = 0.0
     for i in range(n):
@@ -85,7 +89,7 @@ def _area(x, y, n):
     return 0.5 * s
 
 
-@njit(**_J)
+@njit(**_JX)
 def _clip_edge(xi, yi, n, ax, ay, bx, by, xo, yo):
     """Keep the part of the polygon (xi, yi)[:n] left of (or on) the directed line a->b."""
     if n == 0:
@@ -121,7 +125,7 @@ def _clip_edge(xi, yi, n, ax, ay, bx, by, xo, yo):
     return m
 
 
-@njit(**_J)
+@njit(**_JX)
 def _dedupe(x, y, n, tol):
     """Drop the vertices within tol of the previous one kept (cyclically): clipping leaves
     repeated and near-repeated vertices (a clip line through a vertex), whose edges have no
@@ -146,7 +150,7 @@ def _dedupe(x, y, n, tol):
     return m
 
 
-@njit(**_J)
+@njit(**_JX)
 def _clip_convex(xa, ya, na, xb, yb, nb, w1x, w1y, w2x, w2y, emin):
     """Polygon a clipped to the counter-clockwise convex polygon b; result in (w1x, w1y).
     Edges of b shorter than emin are not used as clip lines (their direction is round-off:
@@ -171,7 +175,7 @@ def _clip_convex(xa, ya, na, xb, yb, nb, w1x, w1y, w2x, w2y, emin):
     return n
 
 
-@njit(**_J)
+@njit(**_JX)
 def _clip_tri(xa, ya, na, tx, ty, w1x, w1y, w2x, w2y, emin):
     """_clip_convex(xa, ya, na, tx, ty, 3, ...) (the same result): an edge of the triangle with
     every vertex on its inner side (or on it) cuts nothing and is skipped without a copy."""
@@ -202,7 +206,7 @@ def _clip_tri(xa, ya, na, tx, ty, w1x, w1y, w2x, w2y, emin):
     return n
 
 
-@njit(**_J)
+@njit(**_JX)
 def _y_range(x, y, n, xm):
     """Vertical extent (lo, hi) of the convex polygon at abscissa xm (lo > hi: none)."""
     lo = np.inf
@@ -221,7 +225,7 @@ def _y_range(x, y, n, xm):
     return lo, hi
 
 
-@njit(**_J)
+@njit(**_JX)
 def _poly_box(x, y, n):
     """(x0, x1, y0, y1): the box of the polygon's first n vertices."""
     x0 = np.inf
@@ -355,7 +359,7 @@ def _union_slabs(px, py, pn, k):
     return area
 
 
-@njit(**_J)
+@njit(**_JX)
 def _separated(xa, ya, na, xb, yb, nb, tol, emin):
     """True if an edge line of one counter-clockwise convex polygon has the other wholly on its
     outer side, within tol (a length): their interiors overlap by at most a strip of width tol.
@@ -385,7 +389,7 @@ def _separated(xa, ya, na, xb, yb, nb, tol, emin):
     return False
 
 
-@njit(**_J)
+@njit(**_JX)
 def _bbox_overlap(bx, a, b):
     return (min(bx[a, 1], bx[b, 1]) > max(bx[a, 0], bx[b, 0])) and \
         (min(bx[a, 3], bx[b, 3]) > max(bx[a, 2], bx[b, 2]))
@@ -431,7 +435,7 @@ def _union_area(px, py, pn, pfam, parea, k, tri_area, w1x, w1y, w2x, w2y):
     return tot - cross, False
 
 
-@njit(**_J)
+@njit(**_JX)
 def _split_edge(xi, yi, n, dcs, xin, yin, xout, yout):
     """Both sides of the polygon (xi, yi)[:n] about a line, from the vertices' signed distances
     dcs (left > 0): the part left of or on it into (xin, yin) (the rule of _clip_edge) and the
@@ -472,13 +476,13 @@ def _split_edge(xi, yi, n, dcs, xin, yin, xout, yout):
     return mi, mo
 
 
-@njit(**_J)
+@njit(**_JX)
 def _frag_box(ux, uy, un, i, fbox):
     """fbox[i] = the box of polygon i (rows of ux, uy; un[i] vertices)."""
     fbox[i, 0], fbox[i, 1], fbox[i, 2], fbox[i, 3] = _poly_box(ux[i], uy[i], un[i])
 
 
-@njit(**_J)
+@njit(**_JX)
 def _subtract(ux, uy, un, fbox, nf, qx, qy, nq, emin, vtol, amin, cur_x, cur_y, tmp_x, tmp_y, scr):
     """Uncovered region U (nf disjoint convex fragments ux, uy, un, boxes fbox) minus the convex
     counter-clockwise polygon q: each fragment C overlapping q is cut along q's edges in turn,
@@ -564,7 +568,7 @@ def _subtract(ux, uy, un, fbox, nf, qx, qy, nq, emin, vtol, amin, cur_x, cur_y, 
     return c
 
 
-@njit(**_J)
+@njit(**_JX)
 def _basis(D):
     if abs(D[0]) < 0.9:
         ax, ay, az = 1.0, 0.0, 0.0
@@ -583,7 +587,7 @@ def _basis(D):
     return e1x, e1y, e1z, e2x, e2y, e2z
 
 
-@njit(**_J)
+@njit(**_JX)
 def _convex4(x, y):
     """True if the quadrilateral (x, y)[:4] is strictly convex (every corner turns the same way, by
     more than 1e-9 of its two edges' lengths: a near-straight corner is left to the triangles)."""
@@ -646,7 +650,7 @@ def _units(T, occ, D, qf, qv, fpair, ucode, inq, counters):
     return nu
 
 
-@njit(**_J)
+@njit(**_JX)
 def _f32_down(x):
     """The largest float32 <= x."""
     y = np.float32(x)
@@ -655,7 +659,7 @@ def _f32_down(x):
     return y
 
 
-@njit(**_J)
+@njit(**_JX)
 def _f32_up(x):
     """The smallest float32 >= x."""
     y = np.float32(x)
@@ -911,11 +915,13 @@ def _step(T, N, L, O, recv_ok, face_part, part_convex, two_sided, shadows, eps, 
             continue
         vtol = VERTEX_TOL * np.sqrt(ta)
         emin = EDGE_MIN * np.sqrt(ta)
-        for attempt in range(2):
+        attempt = 0
+        while True:
             u_ok = attempt == 0
             k = 0
             full = False
             redo = False
+            grow = False
             # the uncovered part of the face, as disjoint convex fragments (starts as the face)
             for v in range(3):
                 frx[0, v] = tx[v]
@@ -1145,18 +1151,8 @@ def _step(T, N, L, O, recv_ok, face_part, part_convex, two_sided, shadows, eps, 
                                     full = True
                                     break
                                 if k >= cap:
-                                    cap2 = 2 * cap
-                                    px2 = np.empty((cap2, NV))
-                                    py2 = np.empty((cap2, NV))
-                                    pn2 = np.empty(cap2, np.int64)
-                                    pf2 = np.empty(cap2, np.int64)
-                                    pa2 = np.empty(cap2)
-                                    px2[:k] = px[:k]
-                                    py2[:k] = py[:k]
-                                    pn2[:k] = pn[:k]
-                                    pf2[:k] = pfam[:k]
-                                    pa2[:k] = parea[:k]
-                                    px, py, pn, pfam, parea, cap = px2, py2, pn2, pf2, pa2, cap2
+                                    grow = True      # more piece rows: again with twice as many
+                                    break
                                 for i in range(n):
                                     px[k, i] = w1x[i]
                                     py[k, i] = w1y[i]
@@ -1164,17 +1160,28 @@ def _step(T, N, L, O, recv_ok, face_part, part_convex, two_sided, shadows, eps, 
                                 pfam[k] = d
                                 parea[k] = a
                                 k += 1
-                            if full or redo:
+                            if full or redo or grow:
                                 break
-                        if full or redo:
+                        if full or redo or grow:
                             break
-                    if full or redo:
+                    if full or redo or grow:
                         break
-                if full or redo:
+                if full or redo or grow:
                     break
+            if grow:
+                # the piece arrays are replaced here, outside the scan loops: an array variable
+                # reassigned inside them made numba count references on every cell entry read
+                cap = 2 * cap
+                px = np.empty((cap, NV))
+                py = np.empty((cap, NV))
+                pn = np.empty(cap, np.int64)
+                pfam = np.empty(cap, np.int64)
+                parea = np.empty(cap)
+                continue
             if not redo:
                 break
             counters[6] += 1
+            attempt = 1
         counters[0] += k
         if full:
             out[f] = 1.0
