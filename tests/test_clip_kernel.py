@@ -4,13 +4,15 @@ pieces a mesh produces), and the engine's own numpy/GEOS narrow phase (LCSIM_CLI
 separate implementation of the same exact geometry) on held-out concave shapes, two-sided open
 surfaces and assemblies with moving parts. The analytic plate cases of tests/test_clip.py run
 through the kernel too (it is the default for single concave shapes)."""
+import warnings
+
 import numpy as np
 import pytest
 import shapely
 import trimesh
 
 from lcsim_core import brdf, clip, clipkernel, models, render
-from lcsim_core.shape import Assembly, Part, Shape
+from lcsim_core.shape import Assembly, OpenMeshWarning, Part, Shape
 
 import render_cases as rc
 
@@ -300,3 +302,92 @@ def test_kernel_on_random_box_unions(seed, monkeypatch):
     g = _run(obj, L, O, monkeypatch, False)
     assert np.max(_scaled_diff(k.Ihat, g.Ihat)) < 1e-10
     assert k.stats["faces_covered"] > 0
+
+
+# ------------------------------------------------------------------ occluders as quadrilaterals
+
+
+def _corrugated_sheet(n=9, seed=0):
+    """An open heightfield (two-sided, self-shadowing) of n x n cells, two triangles each, with
+    random heights: its triangle pairs are bent, so their projections are convex from some views
+    and not from others."""
+    rng = np.random.default_rng(seed)
+    x, y = np.meshgrid(np.linspace(-1, 1, n + 1), np.linspace(-1, 1, n + 1), indexing="ij")
+    z = 0.35 * rng.uniform(-1, 1, x.shape) + 0.4 * np.sin(3 * x)
+    v = np.c_[x.ravel(), y.ravel(), z.ravel()]
+    idx = np.arange((n + 1) ** 2).reshape(n + 1, n + 1)
+    a, b, c, d = idx[:-1, :-1].ravel(), idx[1:, :-1].ravel(), idx[1:, 1:].ravel(), idx[:-1, 1:].ravel()
+    f = np.r_[np.c_[a, b, c], np.c_[a, c, d]]
+    mat = brdf.Material("p", "phong_modified", {"C_d": 0.5, "C_s": 0.3, "n": 8.0})
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", OpenMeshWarning)         # open on purpose: two-sided
+        return Shape(trimesh.Trimesh(v, f, process=False), [mat], name="corrugated")
+
+
+def test_quad_pairs_are_edge_sharing_triangles():
+    """clip.quad_pairs: corners 0, 1, 2 are the first face and 0, 2, 3 the second, each in its own
+    winding (a cyclic rotation of its vertex list), the two share the edge 0-2; every face is in at
+    most one pair, and on a mesh of quads most faces are paired."""
+    for obj in (rc.build_cases(include=["cross"])["cross"], _corrugated_sheet()):
+        F = obj.faces
+        qf, qv = clip.quad_pairs(F, obj.normals, np.zeros(len(F), dtype=np.int64))
+        assert len(qf) > 0.4 * len(F)
+        assert len(np.unique(qf[:, [0, 3]])) == 2 * len(qf)
+        assert np.all(qf[:, 0] == qf[:, 1]) and np.all(qf[:, 0] == qf[:, 2]) and np.all(qf[:, 0] != qf[:, 3])
+        corner = F[qf, qv]                                              # (P,4) vertex ids
+        for tri_face, cols in ((qf[:, 0], [0, 1, 2]), (qf[:, 3], [0, 2, 3])):
+            want = F[tri_face]
+            got = corner[:, cols]
+            ok = np.zeros(len(qf), dtype=bool)
+            for r in range(3):
+                ok |= np.all(np.roll(got, r, axis=1) == want, axis=1)
+            assert ok.all()
+    sheet = _corrugated_sheet()
+    qf, _ = clip.quad_pairs(sheet.faces, sheet.normals, np.zeros(sheet.n_faces, dtype=np.int64))
+    assert 2 * len(qf) >= 0.8 * sheet.n_faces                      # a greedy matching: most faces
+
+
+@pytest.mark.parametrize("name,n", [("cross", 40), ("corrugated", 40)])
+def test_quad_occluders_equal_triangles_and_numpy_geos(name, n, monkeypatch):
+    """Pairs of triangles subtracted as one convex quadrilateral give the covered fractions of their
+    two triangles subtracted apart (to round-off) and the numpy/GEOS path's Î; the run exercises all
+    three cases of a pair (counters): one quadrilateral, its projection not convex (two triangles),
+    and a pair not wholly in front of the receiver's plane (two triangles, each clipped)."""
+    obj = rc.build_cases(include=["cross"])["cross"] if name == "cross" else _corrugated_sheet()
+    L, O = rc.random_geometries(np.random.default_rng(11), n)
+    q = _run(obj, L, O, monkeypatch, True)
+    assert q.stats["quads"] > 0 and q.stats["quads_nonconvex"] > 0 and q.stats["quad_fallbacks"] > 0
+    monkeypatch.setattr(clip, "_QUADS", False)
+    t = _run(obj, L, O, monkeypatch, True)
+    assert t.stats["quads"] == 0
+    monkeypatch.setattr(clip, "_QUADS", True)
+    g = _run(obj, L, O, monkeypatch, False)
+    assert np.max(_scaled_diff(q.Ihat, t.Ihat)) < 1e-11
+    assert np.max(_scaled_diff(q.Ihat, g.Ihat)) < 1e-10
+    base = render.exact_facet_sum(obj, L, O, np.broadcast_to(np.eye(3), (1, n, 3, 3)))
+    assert np.max(_scaled_diff(base, g.Ihat)) > 0.01                 # the shadows matter here
+    # per face too: the kernel's covered fractions with and without the pairs
+    st = clip._static(obj)
+    tri, normals, recv_ok, face_part, pivots = st.kernel_arrays()
+    outs = []
+    for qq in (st.kernel_quads(), (np.zeros((0, 4), np.int64),) * 2):
+        out = np.empty((n, st.m))
+        cnt = np.zeros((n, 12), dtype=np.int64)
+        clipkernel.covered_fractions(tri, normals, L, O, recv_ok, face_part, st.part_convex, st.two_sided, True,
+                                     1e-12 * st.radius, np.zeros((0, n, 3, 3)), pivots, out, cnt, 0, n,
+                                     clipkernel.FC, 1, *qq)
+        outs.append(out)
+    assert np.abs(outs[0] - outs[1]).max() < 1e-11
+    assert np.count_nonzero(outs[0]) > 0
+
+
+def test_convex4():
+    """The per-view convexity test of a pair's projection: strictly convex either way round; a
+    dart (reflex corner), a bow-tie and a straight corner are not."""
+    sq = np.array([[0.0, 0.0], [1.0, 0.0], [1.0, 1.0], [0.0, 1.0]])
+    assert clipkernel._convex4(sq[:, 0].copy(), sq[:, 1].copy())
+    assert clipkernel._convex4(sq[::-1, 0].copy(), sq[::-1, 1].copy())
+    for bad in ([[0, 0], [1, 0], [0.3, 0.3], [0, 1]], [[0, 0], [1, 1], [1, 0], [0, 1]],
+                [[0, 0], [0.5, 0], [1, 0], [0, 1]]):
+        b = np.array(bad, dtype=float)
+        assert not clipkernel._convex4(b[:, 0].copy(), b[:, 1].copy())
