@@ -52,7 +52,9 @@ reference's sample level rises, as they must if the engine is exact).
 
 Speed: the narrow phase runs compiled (:mod:`lcsim_core.clipkernel`, numba; per-step grid
 broad phase, each face's uncovered part kept as disjoint convex fragments from which the
-occluders' projections are subtracted, stopping when nothing is left; exact, no GEOS) for
+occluders' projections are subtracted, stopping when nothing is left; pairs of edge-sharing
+triangles (:func:`quad_pairs`) occlude as one convex quadrilateral where that is exact;
+exact, no GEOS) for
 single shapes and assemblies with concave parts,
 ~20-40x faster than the numpy/GEOS path kept below (``LCSIM_CLIP_KERNEL=0``; it is the
 kernel's independent cross-check in tests/test_clip_kernel.py, and the default for assemblies

@@ -15,8 +15,19 @@ bookkeeping and GEOS calls:
   each receiver visits only the occluders in the cells its own projected box covers.
   Cells hold their occluders in order of decreasing far depth (a counting sort into depth
   buckets), so a receiver stops scanning a cell at the first bucket wholly behind it.
+  Occluders enter the grid as units: a pair of triangles sharing an edge (paired once per
+  shape, :func:`lcsim_core.clip.quad_pairs`) whose two faces both occlude along D and whose
+  projection perpendicular to D is a strictly convex quadrilateral is one unit (the union of
+  the two triangles' projections along D onto any plane is then that quadrilateral: the
+  projection is affine); every other occluding face is a unit of its own. The scan reads the
+  units' boxes as float32 rounded outwards (a looser box test, never a missed overlap).
 - narrow phase: the occluder is clipped to s = n_f·(x - o_f) > 0 and projected along D onto
-  f's plane (orthonormal 2-D basis of the plane).
+  f's plane (orthonormal 2-D basis of the plane). A pair unit lying wholly in front of f's
+  plane (all four corners s > 0, each triangle reaching past the depth tolerance like a single
+  triangle must) needs no clip: its four projected corners are subtracted as one convex
+  polygon, one subtraction where its triangles took two and no cut along the shared diagonal.
+  Otherwise (it straddles f's plane, where clipping a bent quadrilateral is not the union of its
+  clipped triangles, or f is one of its faces) its two triangles are done apart as above.
 - the uncovered part of f is kept as a list of disjoint convex fragments (at first f's
   triangle); each projection is subtracted from it by successive convex differences (each
   fragment it overlaps is cut along its edges in turn: the part outside an edge is a new
@@ -47,7 +58,9 @@ curves; GEOS (shapely) unites polygons exactly but costs ~10 µs a call from Pyt
 union per face here is a few hundred flops. numba (a well-kept compiler for numeric Python)
 keeps the code in Python and the speed of C; compiled functions are cached on disk
 (``cache=True``: the first call on a machine compiles for ~20-50 s on 2 cores; later
-processes load it in well under a second).
+processes load it in well under a second). The helpers that allocate nothing are compiled
+without numba's reference counting (``_nrt=False``), and no array variable is reassigned inside
+the scan loops: numba's atomic reference-count updates had taken ~60 % of the kernel's time.
 """
 from __future__ import annotations
 
