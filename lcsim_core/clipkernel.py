@@ -664,21 +664,15 @@ def _units(T, occ, D, qf, qv, fpair, ucode, inq, counters):
 
 
 @njit(**_JX)
-def _f32_down(x):
-    """The largest float32 <= x."""
-    y = np.float32(x)
-    if np.float64(y) > x:
-        y = np.nextafter(y, np.float32(-np.inf))
-    return y
+def _f32_down(x, pad):
+    """A float32 <= x: x less pad (pad >= 1e-7 |x|, more than float32's rounding of 6e-8 |x|)."""
+    return np.float32(x - pad)
 
 
 @njit(**_JX)
-def _f32_up(x):
-    """The smallest float32 >= x."""
-    y = np.float32(x)
-    if np.float64(y) < x:
-        y = np.nextafter(y, np.float32(np.inf))
-    return y
+def _f32_up(x, pad):
+    """A float32 >= x (as _f32_down)."""
+    return np.float32(x + pad)
 
 
 @njit(**_J)
@@ -730,11 +724,12 @@ def _grid(T, ucode, nu, qf, qv, D, box, qz, cb, zb, cell):
         box[u, 3] = y1
         box[u, 4] = z0
         box[u, 5] = z1
-        cb[u, 0] = _f32_down(x0)
-        cb[u, 1] = _f32_up(x1)
-        cb[u, 2] = _f32_down(y0)
-        cb[u, 3] = _f32_up(y1)
-        zb[u] = _f32_up(z1)
+        pad = 1e-7 * (abs(x0) + abs(x1) + abs(y0) + abs(y1) + abs(z0) + abs(z1)) + 1e-300
+        cb[u, 0] = _f32_down(x0, pad)
+        cb[u, 1] = _f32_up(x1, pad)
+        cb[u, 2] = _f32_down(y0, pad)
+        cb[u, 3] = _f32_up(y1, pad)
+        zb[u] = _f32_up(z1, pad)
         X0 = min(X0, x0)
         X1 = max(X1, x1)
         Y0 = min(Y0, y0)
