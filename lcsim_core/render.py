@@ -239,7 +239,9 @@ def convex_irradiance(obj, sun_body, obs_body, part_rotations=None) -> np.ndarra
     if L.shape != O.shape:
         raise InputError(f"sun_body {L.shape} and obs_body {O.shape} differ", field="obs_body")
     shape, face_part, _, rot = _parts(obj, L, part_rotations)
-    mats = shape.face_materials()
+    # one material for every face: passed as one (the same single group, without hashing m faces)
+    one = len(shape.materials) == 1
+    mats = shape.materials[0] if one else shape.face_materials()
     if rot is None:
         return reflected_sum(shape.normals, L, O, mats, shape.areas)
     out = np.zeros(len(L))
@@ -247,7 +249,7 @@ def convex_irradiance(obj, sun_body, obs_body, part_rotations=None) -> np.ndarra
         ix = np.flatnonzero(face_part == p)
         Lp = np.einsum("nji,nj->ni", rot[p], L)
         Op = np.einsum("nji,nj->ni", rot[p], O)
-        out += reflected_sum(shape.normals[ix], Lp, Op, [mats[i] for i in ix], shape.areas[ix])
+        out += reflected_sum(shape.normals[ix], Lp, Op, mats if one else [mats[i] for i in ix], shape.areas[ix])
     return out
 
 
