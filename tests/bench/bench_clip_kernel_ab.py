@@ -130,7 +130,7 @@ def main(argv=None):
         cpu = {lab: min(_cpu1(K, st, L[:k], O[:k]) for _ in range(2)) for lab, K in (("old", old), ("new", clipkernel))}
         clip.clip_render(obj, L[:2], O[:2])
         t_eng = np.inf
-        for _ in range(2):
+        for _ in range(args.reps):
             t = time.perf_counter()
             res = clip.clip_render(obj, L, O)
             t_eng = min(t_eng, time.perf_counter() - t)
@@ -154,7 +154,7 @@ def main(argv=None):
            f"Total {time.perf_counter() - t_start:.0f} s.", "",
            "steps/s: the kernel alone (covered fractions of every face), as each revision's engine calls it (ref: contiguous step ranges per thread; new: interleaved steps). 1-thread CPU: "
            "thread CPU time of one thread on the first fifth of the steps (best of 2). engine: this tree's whole "
-           "`clip.clip_render` call (exact facet sum, kernel, deficit; best of 2). max |d frac|: the largest difference "
+           f"`clip.clip_render` call (exact facet sum, kernel, deficit; best of {args.reps}). max |d frac|: the largest difference "
            "of a face's covered fraction between the two kernels (round-off: both are exact).", "",
            "| model | faces | steps | ref steps/s | new steps/s | new / ref | 1-thread CPU ref, ms/step | "
            "1-thread CPU new, ms/step | engine steps/s (new) | max abs d covered fraction | pieces / step "
