@@ -1092,6 +1092,9 @@ def pair_facet_terms(shape, face_part, two_sided: bool, j, i, L, O, rot=None) ->
         no = np.abs(no)
     nl = np.einsum("pi,pi->p", N, Lj)
     lo = np.einsum("pi,pi->p", Lj, Oj)
+    if len(shape.materials) == 1:          # one material: every pair at once, no gathers
+        out = _brdf_g_pairs(shape.materials[0].brdf, N, Lj, Oj, nl, no, lo)
+        return out * np.asarray(shape.areas, dtype=np.float64)[i]
     out = np.zeros(len(i))
     mi = shape.material_index[i]
     for k in np.unique(mi):
