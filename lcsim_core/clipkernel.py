@@ -15,8 +15,19 @@ bookkeeping and GEOS calls:
   each receiver visits only the occluders in the cells its own projected box covers.
   Cells hold their occluders in order of decreasing far depth (a counting sort into depth
   buckets), so a receiver stops scanning a cell at the first bucket wholly behind it.
+  Occluders enter the grid as units: a pair of triangles sharing an edge (paired once per
+  shape, :func:`lcsim_core.clip.quad_pairs`) whose two faces both occlude along D and whose
+  projection perpendicular to D is a strictly convex quadrilateral is one unit (the union of
+  the two triangles' projections along D onto any plane is then that quadrilateral: the
+  projection is affine); every other occluding face is a unit of its own. The scan reads the
+  units' boxes as float32 rounded outwards (a looser box test, never a missed overlap).
 - narrow phase: the occluder is clipped to s = n_f·(x - o_f) > 0 and projected along D onto
-  f's plane (orthonormal 2-D basis of the plane).
+  f's plane (orthonormal 2-D basis of the plane). A pair unit lying wholly in front of f's
+  plane (all four corners s > 0, each triangle reaching past the depth tolerance like a single
+  triangle must) needs no clip: its four projected corners are subtracted as one convex
+  polygon, one subtraction where its triangles took two and no cut along the shared diagonal.
+  Otherwise (it straddles f's plane, where clipping a bent quadrilateral is not the union of its
+  clipped triangles, or f is one of its faces) its two triangles are done apart as above.
 - the uncovered part of f is kept as a list of disjoint convex fragments (at first f's
   triangle); each projection is subtracted from it by successive convex differences (each
   fragment it overlaps is cut along its edges in turn: the part outside an edge is a new
@@ -47,7 +58,9 @@ curves; GEOS (shapely) unites polygons exactly but costs ~10 µs a call from Pyt
 union per face here is a few hundred flops. numba (a well-kept compiler for numeric Python)
 keeps the code in Python and the speed of C; compiled functions are cached on disk
 (``cache=True``: the first call on a machine compiles for ~20-50 s on 2 cores; later
-processes load it in well under a second).
+processes load it in well under a second). The helpers that allocate nothing are compiled
+without numba's reference counting (``_nrt=False``), and no array variable is reassigned inside
+the scan loops: numba's atomic reference-count updates had taken ~60 % of the kernel's time.
 """
 from __future__ import annotations
 
@@ -55,6 +68,10 @@ import numpy as np
 from numba import njit
 
 _J = dict(cache=True, nogil=True, fastmath=False, error_model="numpy")
+#: the helpers that allocate nothing are compiled without numba's reference counting: its atomic
+#: increments and decrements of every array passed or sliced took ~60 % of the kernel's time
+#: (perf on cup_10k), which LLVM's pruning of them did not remove across these calls
+_JX = dict(_J, _nrt=False)
 
 #: a piece smaller than this share of the receiver's area is dropped (it is round-off)
 PIECE_MIN = 1e-15
@@ -76,7 +93,7 @@ FC = 64
 FV = 16
 
 
-@njit(**_J)
+@njit(**_JX)
 def _area(x, y, n):
     s = 0.0
     for i in range(n):
@@ -85,7 +102,7 @@ def _area(x, y, n):
     return 0.5 * s
 
 
-@njit(**_J)
+@njit(**_JX)
 def _clip_edge(xi, yi, n, ax, ay, bx, by, xo, yo):
     """Keep the part of the polygon (xi, yi)[:n] left of (or on) the directed line a->b."""
     if n == 0:
@@ -121,7 +138,7 @@ def _clip_edge(xi, yi, n, ax, ay, bx, by, xo, yo):
     return m
 
 
-@njit(**_J)
+@njit(**_JX)
 def _dedupe(x, y, n, tol):
     """Drop the vertices within tol of the previous one kept (cyclically): clipping leaves
     repeated and near-repeated vertices (a clip line through a vertex), whose edges have no
@@ -146,7 +163,7 @@ def _dedupe(x, y, n, tol):
     return m
 
 
-@njit(**_J)
+@njit(**_JX)
 def _clip_convex(xa, ya, na, xb, yb, nb, w1x, w1y, w2x, w2y, emin):
     """Polygon a clipped to the counter-clockwise convex polygon b; result in (w1x, w1y).
     Edges of b shorter than emin are not used as clip lines (their direction is round-off:
@@ -171,7 +188,7 @@ def _clip_convex(xa, ya, na, xb, yb, nb, w1x, w1y, w2x, w2y, emin):
     return n
 
 
-@njit(**_J)
+@njit(**_JX)
 def _clip_tri(xa, ya, na, tx, ty, w1x, w1y, w2x, w2y, emin):
     """_clip_convex(xa, ya, na, tx, ty, 3, ...) (the same result): an edge of the triangle with
     every vertex on its inner side (or on it) cuts nothing and is skipped without a copy."""
@@ -202,7 +219,7 @@ def _clip_tri(xa, ya, na, tx, ty, w1x, w1y, w2x, w2y, emin):
     return n
 
 
-@njit(**_J)
+@njit(**_JX)
 def _y_range(x, y, n, xm):
     """Vertical extent (lo, hi) of the convex polygon at abscissa xm (lo > hi: none)."""
     lo = np.inf
@@ -221,7 +238,7 @@ def _y_range(x, y, n, xm):
     return lo, hi
 
 
-@njit(**_J)
+@njit(**_JX)
 def _poly_box(x, y, n):
     """(x0, x1, y0, y1): the box of the polygon's first n vertices."""
     x0 = np.inf
@@ -355,7 +372,7 @@ def _union_slabs(px, py, pn, k):
     return area
 
 
-@njit(**_J)
+@njit(**_JX)
 def _separated(xa, ya, na, xb, yb, nb, tol, emin):
     """True if an edge line of one counter-clockwise convex polygon has the other wholly on its
     outer side, within tol (a length): their interiors overlap by at most a strip of width tol.
@@ -385,7 +402,7 @@ def _separated(xa, ya, na, xb, yb, nb, tol, emin):
     return False
 
 
-@njit(**_J)
+@njit(**_JX)
 def _bbox_overlap(bx, a, b):
     return (min(bx[a, 1], bx[b, 1]) > max(bx[a, 0], bx[b, 0])) and \
         (min(bx[a, 3], bx[b, 3]) > max(bx[a, 2], bx[b, 2]))
@@ -431,7 +448,7 @@ def _union_area(px, py, pn, pfam, parea, k, tri_area, w1x, w1y, w2x, w2y):
     return tot - cross, False
 
 
-@njit(**_J)
+@njit(**_JX)
 def _split_edge(xi, yi, n, dcs, xin, yin, xout, yout):
     """Both sides of the polygon (xi, yi)[:n] about a line, from the vertices' signed distances
     dcs (left > 0): the part left of or on it into (xin, yin) (the rule of _clip_edge) and the
@@ -472,13 +489,13 @@ def _split_edge(xi, yi, n, dcs, xin, yin, xout, yout):
     return mi, mo
 
 
-@njit(**_J)
+@njit(**_JX)
 def _frag_box(ux, uy, un, i, fbox):
     """fbox[i] = the box of polygon i (rows of ux, uy; un[i] vertices)."""
     fbox[i, 0], fbox[i, 1], fbox[i, 2], fbox[i, 3] = _poly_box(ux[i], uy[i], un[i])
 
 
-@njit(**_J)
+@njit(**_JX)
 def _subtract(ux, uy, un, fbox, nf, qx, qy, nq, emin, vtol, amin, cur_x, cur_y, tmp_x, tmp_y, scr):
     """Uncovered region U (nf disjoint convex fragments ux, uy, un, boxes fbox) minus the convex
     counter-clockwise polygon q: each fragment C overlapping q is cut along q's edges in turn,
@@ -564,7 +581,7 @@ def _subtract(ux, uy, un, fbox, nf, qx, qy, nq, emin, vtol, amin, cur_x, cur_y, 
     return c
 
 
-@njit(**_J)
+@njit(**_JX)
 def _basis(D):
     if abs(D[0]) < 0.9:
         ax, ay, az = 1.0, 0.0, 0.0
@@ -583,12 +600,91 @@ def _basis(D):
     return e1x, e1y, e1z, e2x, e2y, e2z
 
 
+@njit(**_JX)
+def _convex4(x, y):
+    """True if the quadrilateral (x, y)[:4] is strictly convex (every corner turns the same way, by
+    more than 1e-9 of its two edges' lengths: a near-straight corner is left to the triangles)."""
+    sgn = 0.0
+    for i in range(4):
+        j = i + 1 if i < 3 else 0
+        k = j + 1 if j < 3 else 0
+        ax = x[j] - x[i]
+        ay = y[j] - y[i]
+        bx = x[k] - x[j]
+        by = y[k] - y[j]
+        c = ax * by - ay * bx
+        if c * c <= 1e-18 * (ax * ax + ay * ay) * (bx * bx + by * by):
+            return False
+        if sgn == 0.0:
+            sgn = c
+        elif (c > 0.0) != (sgn > 0.0):
+            return False
+    return True
+
+
 @njit(**_J)
-def _grid(T, occ, D, box, qz, cell):
-    """Project the occluders on the plane perpendicular to D: boxes box (m,6) of each (x, y
-    ranges in the plane, depth range along D), and a uniform grid of the occluders' boxes, each
-    cell's occluders in order of decreasing far depth (by buckets). Returns (x0, y0, h, nx, ny, start,
-    items, btop): btop[b] the largest far depth in bucket b, qz[f] (filled) the bucket of occluder f."""
+def _units(T, occ, D, qf, qv, fpair, ucode, inq, counters):
+    """The occluding units along D into ucode[:nu] (returns nu), in the order of the faces (units
+    near in the mesh near in memory): code m + p for a pair p of triangles sharing an edge (corners
+    (qf[p, c], qv[p, c]), c = 0..3: faces qf[p, 0] = corners 0, 1, 2 and qf[p, 3] = corners 0, 2,
+    3; fpair[g] the pair of face g or -1) whose two faces both occlude and whose projection
+    perpendicular to D is a strictly convex quadrilateral (then the union of the two triangles'
+    projections, along D onto any plane, is that quadrilateral: an affine image), and code g for
+    every other occluding face g. counters[11] += the pairs whose projection is not convex."""
+    m = T.shape[0]
+    e1x, e1y, e1z, e2x, e2y, e2z = _basis(D)
+    xs = np.empty(4)
+    ys = np.empty(4)
+    nu = 0
+    for f in range(m):
+        inq[f] = False
+    for p in range(qf.shape[0]):
+        if not (occ[qf[p, 0]] and occ[qf[p, 3]]):
+            continue
+        for c in range(4):
+            g = qf[p, c]
+            k = qv[p, c]
+            xs[c] = T[g, k, 0] * e1x + T[g, k, 1] * e1y + T[g, k, 2] * e1z
+            ys[c] = T[g, k, 0] * e2x + T[g, k, 1] * e2y + T[g, k, 2] * e2z
+        if _convex4(xs, ys):
+            inq[qf[p, 0]] = True
+            inq[qf[p, 3]] = True
+        else:
+            counters[11] += 1
+    for f in range(m):
+        if inq[f]:
+            p = fpair[f]
+            if f == min(qf[p, 0], qf[p, 3]):
+                ucode[nu] = m + p
+                nu += 1
+        elif occ[f]:
+            ucode[nu] = f
+            nu += 1
+    return nu
+
+
+@njit(**_JX)
+def _f32_down(x, pad):
+    """A float32 <= x: x less pad (pad >= 1e-7 |x|, more than float32's rounding of 6e-8 |x|)."""
+    return np.float32(x - pad)
+
+
+@njit(**_JX)
+def _f32_up(x, pad):
+    """A float32 >= x (as _f32_down)."""
+    return np.float32(x + pad)
+
+
+@njit(**_J)
+def _grid(T, ucode, nu, qf, qv, D, box, qz, cb, zb, cell):
+    """Project the occluding units ucode[:nu] (see _units) on the plane perpendicular to D: boxes
+    box (nu,6) of each (x, y ranges in the plane, depth range along D), and a uniform grid of their
+    boxes, each cell's units in order of decreasing far depth (by buckets). Returns (x0, y0, h, nx,
+    ny, start, items, btop): btop[b] the largest far depth in bucket b, qz[u] (filled) the bucket of
+    unit u; cb[u] (filled) the unit's x, y ranges and zb[u] its far depth as float32, rounded
+    outwards (what the receivers' scans read: 20 bytes a unit instead of 48, so the rows stay in
+    cache; a box test on boxes rounded outwards only lets more candidates through to the exact
+    tests)."""
     m = T.shape[0]
     e1x, e1y, e1z, e2x, e2y, e2z = _basis(D)
     X0 = np.inf
@@ -596,38 +692,49 @@ def _grid(T, occ, D, box, qz, cell):
     Y0 = np.inf
     Y1 = -np.inf
     ext = 0.0
-    n_occ = 0
-    for f in range(m):
-        if not occ[f]:
-            continue            # boxes of occluders only (a closed mesh's receivers are occluders both ways)
+    n_occ = nu
+    for u in range(nu):
+        code = ucode[u]
         x0 = np.inf
         x1 = -np.inf
         y0 = np.inf
         y1 = -np.inf
         z0 = np.inf
         z1 = -np.inf
-        for v in range(3):
-            xx = T[f, v, 0] * e1x + T[f, v, 1] * e1y + T[f, v, 2] * e1z
-            yy = T[f, v, 0] * e2x + T[f, v, 1] * e2y + T[f, v, 2] * e2z
-            zz = T[f, v, 0] * D[0] + T[f, v, 1] * D[1] + T[f, v, 2] * D[2]
+        nc = 3 if code < m else 4
+        for v in range(nc):
+            if code < m:
+                g = code
+                k = v
+            else:
+                g = qf[code - m, v]
+                k = qv[code - m, v]
+            xx = T[g, k, 0] * e1x + T[g, k, 1] * e1y + T[g, k, 2] * e1z
+            yy = T[g, k, 0] * e2x + T[g, k, 1] * e2y + T[g, k, 2] * e2z
+            zz = T[g, k, 0] * D[0] + T[g, k, 1] * D[1] + T[g, k, 2] * D[2]
             x0 = min(x0, xx)
             x1 = max(x1, xx)
             y0 = min(y0, yy)
             y1 = max(y1, yy)
             z0 = min(z0, zz)
             z1 = max(z1, zz)
-        box[f, 0] = x0
-        box[f, 1] = x1
-        box[f, 2] = y0
-        box[f, 3] = y1
-        box[f, 4] = z0
-        box[f, 5] = z1
+        box[u, 0] = x0
+        box[u, 1] = x1
+        box[u, 2] = y0
+        box[u, 3] = y1
+        box[u, 4] = z0
+        box[u, 5] = z1
+        pad = 1e-7 * (abs(x0) + abs(x1) + abs(y0) + abs(y1) + abs(z0) + abs(z1)) + 1e-300
+        cb[u, 0] = _f32_down(x0, pad)
+        cb[u, 1] = _f32_up(x1, pad)
+        cb[u, 2] = _f32_down(y0, pad)
+        cb[u, 3] = _f32_up(y1, pad)
+        zb[u] = _f32_up(z1, pad)
         X0 = min(X0, x0)
         X1 = max(X1, x1)
         Y0 = min(Y0, y0)
         Y1 = max(Y1, y1)
         ext += max(x1 - x0, y1 - y0)
-        n_occ += 1
     if n_occ == 0:
         return 0.0, 0.0, 1.0, 0, 0, np.zeros(1, np.int64), np.zeros(0, np.int64), np.zeros(1)
     h = max(cell * ext / n_occ, 1e-300)
@@ -640,9 +747,7 @@ def _grid(T, occ, D, box, qz, cell):
         nx = int((X1 - X0) / h) + 1
         ny = int((Y1 - Y0) / h) + 1
     count = np.zeros(nx * ny + 1, np.int64)
-    for f in range(m):
-        if not occ[f]:
-            continue
+    for f in range(nu):
         ix0 = min(nx - 1, int((box[f, 0] - X0) / h))
         ix1 = min(nx - 1, int((box[f, 1] - X0) / h))
         iy0 = min(ny - 1, int((box[f, 2] - Y0) / h))
@@ -660,29 +765,26 @@ def _grid(T, occ, D, box, qz, cell):
     # along D); the bucket index is monotone in z1, so every later occluder is behind too
     Z0 = np.inf
     Z1 = -np.inf
-    for f in range(m):
-        if occ[f]:
-            Z0 = min(Z0, box[f, 5])
-            Z1 = max(Z1, box[f, 5])
+    for f in range(nu):
+        Z0 = min(Z0, box[f, 5])
+        Z1 = max(Z1, box[f, 5])
     dz = (Z1 - Z0) / n_occ
     if not dz > 0.0:
         dz = 1.0
     bcount = np.zeros(n_occ + 1, np.int64)
     btop = np.full(n_occ, -np.inf)
-    for f in range(m):
-        if occ[f]:
-            b = min(n_occ - 1, int((Z1 - box[f, 5]) / dz))
-            qz[f] = b
-            bcount[b + 1] += 1
-            btop[b] = max(btop[b], box[f, 5])
+    for f in range(nu):
+        b = min(n_occ - 1, int((Z1 - box[f, 5]) / dz))
+        qz[f] = b
+        bcount[b + 1] += 1
+        btop[b] = max(btop[b], box[f, 5])
     for b in range(n_occ):
         bcount[b + 1] += bcount[b]
     idx = np.empty(n_occ, np.int64)
-    for f in range(m):
-        if occ[f]:
-            b = qz[f]
-            idx[bcount[b]] = f
-            bcount[b] += 1
+    for f in range(nu):
+        b = qz[f]
+        idx[bcount[b]] = f
+        bcount[b] += 1
     for f in idx:
         ix0 = min(nx - 1, int((box[f, 0] - X0) / h))
         ix1 = min(nx - 1, int((box[f, 1] - X0) / h))
@@ -698,7 +800,7 @@ def _grid(T, occ, D, box, qz, cell):
 
 @njit(**_J)
 def _step(T, N, L, O, recv_ok, face_part, part_convex, two_sided, shadows, eps, out, stamp, counters,
-          fc=FC, cell=GRID_CELL):
+          fc, qf, qv, fpair, cell=GRID_CELL):
     """Covered fraction out[f] (0 = fully lit and visible) of every face at one step.
     counters: [pieces, faces covered, slab unions]."""
     m = T.shape[0]
@@ -710,6 +812,8 @@ def _step(T, N, L, O, recv_ok, face_part, part_convex, two_sided, shadows, eps, 
         out[f] = 0.0
     ndir = 2
     boxes = np.empty((ndir, m, 6))
+    cbs = np.empty((ndir, m, 4), np.float32)
+    zbs = np.empty((ndir, m), np.float32)
     occ = np.empty((ndir, m), np.bool_)
     gx0 = np.zeros(ndir)
     gy0 = np.zeros(ndir)
@@ -720,6 +824,8 @@ def _step(T, N, L, O, recv_ok, face_part, part_convex, two_sided, shadows, eps, 
     itemss = []
     btops = []
     qzs = np.zeros((ndir, m), np.int64)
+    ucode = np.empty((ndir, m), np.int64)
+    inq = np.empty(m, np.bool_)
     for d in range(ndir):
         D = L if d == 0 else O
         for f in range(m):
@@ -729,7 +835,9 @@ def _step(T, N, L, O, recv_ok, face_part, part_convex, two_sided, shadows, eps, 
                 occ[d, f] = (nl[f] if d == 0 else no[f]) > 0.0
             if d == 0 and not shadows:
                 occ[d, f] = False
-        x0, y0, h, nx, ny, start, items, btop = _grid(T, occ[d], D, boxes[d], qzs[d], cell)
+        nu = _units(T, occ[d], D, qf, qv, fpair, ucode[d], inq, counters)
+        x0, y0, h, nx, ny, start, items, btop = _grid(T, ucode[d], nu, qf, qv, D, boxes[d], qzs[d], cbs[d], zbs[d],
+                                                      cell)
         gx0[d] = x0
         gy0[d] = y0
         gh[d] = h
@@ -762,6 +870,7 @@ def _step(T, N, L, O, recv_ok, face_part, part_convex, two_sided, shadows, eps, 
     tx = np.empty(3)
     ty = np.empty(3)
     sv = np.empty(3)
+    s4 = np.empty(4)
     frx = np.empty((fc, FV))
     fry = np.empty((fc, FV))
     frn = np.empty(fc, np.int64)
@@ -814,11 +923,13 @@ def _step(T, N, L, O, recv_ok, face_part, part_convex, two_sided, shadows, eps, 
             continue
         vtol = VERTEX_TOL * np.sqrt(ta)
         emin = EDGE_MIN * np.sqrt(ta)
-        for attempt in range(2):
+        attempt = 0
+        while True:
             u_ok = attempt == 0
             k = 0
             full = False
             redo = False
+            grow = False
             # the uncovered part of the face, as disjoint convex fragments (starts as the face)
             for v in range(3):
                 frx[0, v] = tx[v]
@@ -844,11 +955,22 @@ def _step(T, N, L, O, recv_ok, face_part, part_convex, two_sided, shadows, eps, 
                 h = gh[d]
                 X0 = gx0[d]
                 Y0 = gy0[d]
-                fx0 = boxes[d, f, 0]
-                fx1 = boxes[d, f, 1]
-                fy0 = boxes[d, f, 2]
-                fy1 = boxes[d, f, 3]
-                fz0 = boxes[d, f, 4] + eps
+                # f's own box seen along D (the grid's boxes are those of the occluding units)
+                fx0 = np.inf
+                fx1 = -np.inf
+                fy0 = np.inf
+                fy1 = -np.inf
+                fz0 = np.inf
+                for v in range(3):
+                    xx = T[f, v, 0] * bas[d, 0] + T[f, v, 1] * bas[d, 1] + T[f, v, 2] * bas[d, 2]
+                    yy = T[f, v, 0] * bas[d, 3] + T[f, v, 1] * bas[d, 4] + T[f, v, 2] * bas[d, 5]
+                    zz = T[f, v, 0] * D[0] + T[f, v, 1] * D[1] + T[f, v, 2] * D[2]
+                    fx0 = min(fx0, xx)
+                    fx1 = max(fx1, xx)
+                    fy0 = min(fy0, yy)
+                    fy1 = max(fy1, yy)
+                    fz0 = min(fz0, zz)
+                fz0 += eps
                 # what is left uncovered (its box in f's plane) seen along D: an occluder whose
                 # projected box misses it cannot add to the cover (a margin of 1e-9 of the sizes)
                 a1 = ux * bas[d, 0] + uy * bas[d, 1] + uz * bas[d, 2]
@@ -880,145 +1002,194 @@ def _step(T, N, L, O, recv_ok, face_part, part_convex, two_sided, shadows, eps, 
                     for iy in range(iy0, iy1 + 1):
                         c = ix * ny + iy
                         for it in range(start[c], start[c + 1]):
-                            g = items[it]
-                            if boxes[d, g, 5] <= fz0:
-                                if btop[qzs[d, g]] <= fz0:
+                            u = items[it]
+                            if zbs[d, u] <= fz0:
+                                if btop[qzs[d, u]] <= fz0:
                                     break              # this one's bucket and the rest are behind f
                                 continue
                             # the box test (the row just read) before the once-only stamp: the
                             # same for every cell, so the same candidates pass
-                            if min(fx1, boxes[d, g, 1]) - max(fx0, boxes[d, g, 0]) <= eps:
+                            if min(fx1, cbs[d, u, 1]) - max(fx0, cbs[d, u, 0]) <= eps:
                                 continue
-                            if min(fy1, boxes[d, g, 3]) - max(fy0, boxes[d, g, 2]) <= eps:
+                            if min(fy1, cbs[d, u, 3]) - max(fy0, cbs[d, u, 2]) <= eps:
                                 continue
-                            if stamp[g] == mark:
+                            if stamp[u] == mark:
                                 continue
-                            stamp[g] = mark
+                            stamp[u] = mark
                             counters[4] += 1
-                            if g == f:
-                                continue
-                            if face_part[g] == face_part[f] and part_convex[face_part[f]]:
-                                continue
-                            smax = -np.inf
-                            for v in range(3):
-                                sv[v] = nfx * (T[g, v, 0] - ox) + nfy * (T[g, v, 1] - oy) + nfz * (T[g, v, 2] - oz)
-                                smax = max(smax, sv[v])
-                            if smax <= eps:
-                                continue
-                            # clip g to s > 0, project along D onto f's plane, 2-D coordinates
-                            counters[5] += 1
-                            nv = 0
-                            for v in range(3):
-                                v2 = v + 1 if v < 2 else 0
-                                if sv[v] > 0.0:
-                                    t = sv[v] / nD
-                                    qx = T[g, v, 0] - t * D[0] - ox
-                                    qy = T[g, v, 1] - t * D[1] - oy
-                                    qz = T[g, v, 2] - t * D[2] - oz
-                                    cx[nv] = qx * ux + qy * uy + qz * uz
-                                    cy[nv] = qx * wx + qy * wy + qz * wz
-                                    nv += 1
-                                if (sv[v] > 0.0) != (sv[v2] > 0.0):
-                                    lam = sv[v] / (sv[v] - sv[v2])
-                                    qx = T[g, v, 0] + lam * (T[g, v2, 0] - T[g, v, 0]) - ox
-                                    qy = T[g, v, 1] + lam * (T[g, v2, 1] - T[g, v, 1]) - oy
-                                    qz = T[g, v, 2] + lam * (T[g, v2, 2] - T[g, v, 2]) - oz
-                                    cx[nv] = qx * ux + qy * uy + qz * uz
-                                    cy[nv] = qx * wx + qy * wy + qz * wz
-                                    nv += 1
-                            nv = _dedupe(cx, cy, nv, vtol)
-                            if nv < 3:
-                                continue
-                            sa = _area(cx, cy, nv)
-                            if sa == 0.0:
-                                continue
-                            if sa < 0.0:
-                                for i in range(nv // 2):
-                                    cx[i], cx[nv - 1 - i] = cx[nv - 1 - i], cx[i]
-                                    cy[i], cy[nv - 1 - i] = cy[nv - 1 - i], cy[i]
-                            # nothing to do where the face is already covered: the box of what
-                            # is left uncovered (only shrinks) misses this projection
-                            qx0 = cx[0]
-                            qx1 = cx[0]
-                            qy0 = cy[0]
-                            qy1 = cy[0]
-                            for i in range(1, nv):
-                                qx0 = min(qx0, cx[i])
-                                qx1 = max(qx1, cx[i])
-                                qy0 = min(qy0, cy[i])
-                                qy1 = max(qy1, cy[i])
-                            if min(qx1, ub1) <= max(qx0, ub0) or min(qy1, ub3) <= max(qy0, ub2):
-                                counters[7] += 1
-                                continue
-                            if u_ok:
-                                # the projection itself comes off the uncovered fragments (they lie
-                                # inside the face: no clip to the face needed)
-                                nf = _subtract(frx, fry, frn, fbox, nf, cx, cy, nv, emin, vtol, PIECE_MIN * ta,
-                                               cur_x, cur_y, w2x, w2y, scr)
-                                k += 1
-                                if nf == 0:
+                            code = ucode[d, u]
+                            quad = False
+                            if code < m:
+                                g1 = code
+                                g2 = code
+                                nsub = 1
+                            else:
+                                p = code - m
+                                g1 = qf[p, 0]
+                                g2 = qf[p, 3]
+                                nsub = 2
+                                if g1 != f and g2 != f:
+                                    # the pair as one convex quadrilateral if it lies wholly in front
+                                    # of f's plane (then clipping is a no-op and its projection is
+                                    # the union of the two triangles'; each triangle reaching past
+                                    # eps, as the triangles' own rule); else the two triangles
+                                    smin = np.inf
+                                    for v in range(4):
+                                        gv = qf[p, v]
+                                        kv = qv[p, v]
+                                        s4[v] = nfx * (T[gv, kv, 0] - ox) + nfy * (T[gv, kv, 1] - oy) + \
+                                            nfz * (T[gv, kv, 2] - oz)
+                                        smin = min(smin, s4[v])
+                                    if smin > 0.0 and max(s4[0], s4[1], s4[2]) > eps and \
+                                            max(s4[0], s4[2], s4[3]) > eps:
+                                        quad = True
+                                        nsub = 1
+                                    else:
+                                        counters[10] += 1
+                            if face_part[g1] == face_part[f] and part_convex[face_part[f]]:
+                                continue               # (a pair's faces are of one part)
+                            for sub in range(nsub):
+                                if quad:
+                                    counters[9] += 1
+                                    counters[5] += 1
+                                    for v in range(4):
+                                        gv = qf[p, v]
+                                        kv = qv[p, v]
+                                        t = s4[v] / nD
+                                        qx = T[gv, kv, 0] - t * D[0] - ox
+                                        qy = T[gv, kv, 1] - t * D[1] - oy
+                                        qz = T[gv, kv, 2] - t * D[2] - oz
+                                        cx[v] = qx * ux + qy * uy + qz * uz
+                                        cy[v] = qx * wx + qy * wy + qz * wz
+                                    nv = 4
+                                else:
+                                    g = g1 if sub == 0 else g2
+                                    if g == f:
+                                        continue
+                                    smax = -np.inf
+                                    for v in range(3):
+                                        sv[v] = nfx * (T[g, v, 0] - ox) + nfy * (T[g, v, 1] - oy) + \
+                                            nfz * (T[g, v, 2] - oz)
+                                        smax = max(smax, sv[v])
+                                    if smax <= eps:
+                                        continue
+                                    # clip g to s > 0, project along D onto f's plane, 2-D coordinates
+                                    counters[5] += 1
+                                    nv = 0
+                                    for v in range(3):
+                                        v2 = v + 1 if v < 2 else 0
+                                        if sv[v] > 0.0:
+                                            t = sv[v] / nD
+                                            qx = T[g, v, 0] - t * D[0] - ox
+                                            qy = T[g, v, 1] - t * D[1] - oy
+                                            qz = T[g, v, 2] - t * D[2] - oz
+                                            cx[nv] = qx * ux + qy * uy + qz * uz
+                                            cy[nv] = qx * wx + qy * wy + qz * wz
+                                            nv += 1
+                                        if (sv[v] > 0.0) != (sv[v2] > 0.0):
+                                            lam = sv[v] / (sv[v] - sv[v2])
+                                            qx = T[g, v, 0] + lam * (T[g, v2, 0] - T[g, v, 0]) - ox
+                                            qy = T[g, v, 1] + lam * (T[g, v2, 1] - T[g, v, 1]) - oy
+                                            qz = T[g, v, 2] + lam * (T[g, v2, 2] - T[g, v, 2]) - oz
+                                            cx[nv] = qx * ux + qy * uy + qz * uz
+                                            cy[nv] = qx * wx + qy * wy + qz * wz
+                                            nv += 1
+                                nv = _dedupe(cx, cy, nv, vtol)
+                                if nv < 3:
+                                    continue
+                                sa = _area(cx, cy, nv)
+                                if sa == 0.0:
+                                    continue
+                                if sa < 0.0:
+                                    for i in range(nv // 2):
+                                        cx[i], cx[nv - 1 - i] = cx[nv - 1 - i], cx[i]
+                                        cy[i], cy[nv - 1 - i] = cy[nv - 1 - i], cy[i]
+                                # nothing to do where the face is already covered: the box of what
+                                # is left uncovered (only shrinks) misses this projection
+                                qx0 = cx[0]
+                                qx1 = cx[0]
+                                qy0 = cy[0]
+                                qy1 = cy[0]
+                                for i in range(1, nv):
+                                    qx0 = min(qx0, cx[i])
+                                    qx1 = max(qx1, cx[i])
+                                    qy0 = min(qy0, cy[i])
+                                    qy1 = max(qy1, cy[i])
+                                if min(qx1, ub1) <= max(qx0, ub0) or min(qy1, ub3) <= max(qy0, ub2):
+                                    counters[7] += 1
+                                    continue
+                                if u_ok:
+                                    # the projection itself comes off the uncovered fragments (they lie
+                                    # inside the face: no clip to the face needed)
+                                    nf = _subtract(frx, fry, frn, fbox, nf, cx, cy, nv, emin, vtol, PIECE_MIN * ta,
+                                                   cur_x, cur_y, w2x, w2y, scr)
+                                    k += 1
+                                    if nf == 0:
+                                        full = True
+                                        break
+                                    if nf < 0:
+                                        redo = True          # too many fragments: again, uniting the pieces
+                                        break
+                                    ub0 = np.inf
+                                    ub1 = -np.inf
+                                    ub2 = np.inf
+                                    ub3 = -np.inf
+                                    for i in range(nf):
+                                        ub0 = min(ub0, fbox[i, 0])
+                                        ub1 = max(ub1, fbox[i, 1])
+                                        ub2 = min(ub2, fbox[i, 2])
+                                        ub3 = max(ub3, fbox[i, 3])
+                                    gx = c1 + min(a1 * ub0, a1 * ub1) + min(b1 * ub2, b1 * ub3) - marg
+                                    fx0 = max(fx0, gx)
+                                    gx = c1 + max(a1 * ub0, a1 * ub1) + max(b1 * ub2, b1 * ub3) + marg
+                                    fx1 = min(fx1, gx)
+                                    gx = c2 + min(a2 * ub0, a2 * ub1) + min(b2 * ub2, b2 * ub3) - marg
+                                    fy0 = max(fy0, gx)
+                                    gx = c2 + max(a2 * ub0, a2 * ub1) + max(b2 * ub2, b2 * ub3) + marg
+                                    fy1 = min(fy1, gx)
+                                    continue
+                                n = _clip_tri(cx, cy, nv, tx, ty, w1x, w1y, w2x, w2y, emin)
+                                n = _dedupe(w1x, w1y, n, vtol)
+                                if n < 3:
+                                    continue
+                                a = abs(_area(w1x, w1y, n))
+                                if a <= PIECE_MIN * ta:
+                                    continue
+                                if a >= PIECE_FULL * ta:
                                     full = True
                                     break
-                                if nf < 0:
-                                    redo = True          # too many fragments: again, uniting the pieces
+                                if k >= cap:
+                                    grow = True      # more piece rows: again with twice as many
                                     break
-                                ub0 = np.inf
-                                ub1 = -np.inf
-                                ub2 = np.inf
-                                ub3 = -np.inf
-                                for i in range(nf):
-                                    ub0 = min(ub0, fbox[i, 0])
-                                    ub1 = max(ub1, fbox[i, 1])
-                                    ub2 = min(ub2, fbox[i, 2])
-                                    ub3 = max(ub3, fbox[i, 3])
-                                gx = c1 + min(a1 * ub0, a1 * ub1) + min(b1 * ub2, b1 * ub3) - marg
-                                fx0 = max(fx0, gx)
-                                gx = c1 + max(a1 * ub0, a1 * ub1) + max(b1 * ub2, b1 * ub3) + marg
-                                fx1 = min(fx1, gx)
-                                gx = c2 + min(a2 * ub0, a2 * ub1) + min(b2 * ub2, b2 * ub3) - marg
-                                fy0 = max(fy0, gx)
-                                gx = c2 + max(a2 * ub0, a2 * ub1) + max(b2 * ub2, b2 * ub3) + marg
-                                fy1 = min(fy1, gx)
-                                continue
-                            n = _clip_tri(cx, cy, nv, tx, ty, w1x, w1y, w2x, w2y, emin)
-                            n = _dedupe(w1x, w1y, n, vtol)
-                            if n < 3:
-                                continue
-                            a = abs(_area(w1x, w1y, n))
-                            if a <= PIECE_MIN * ta:
-                                continue
-                            if a >= PIECE_FULL * ta:
-                                full = True
+                                for i in range(n):
+                                    px[k, i] = w1x[i]
+                                    py[k, i] = w1y[i]
+                                pn[k] = n
+                                pfam[k] = d
+                                parea[k] = a
+                                k += 1
+                            if full or redo or grow:
                                 break
-                            if k >= cap:
-                                cap2 = 2 * cap
-                                px2 = np.empty((cap2, NV))
-                                py2 = np.empty((cap2, NV))
-                                pn2 = np.empty(cap2, np.int64)
-                                pf2 = np.empty(cap2, np.int64)
-                                pa2 = np.empty(cap2)
-                                px2[:k] = px[:k]
-                                py2[:k] = py[:k]
-                                pn2[:k] = pn[:k]
-                                pf2[:k] = pfam[:k]
-                                pa2[:k] = parea[:k]
-                                px, py, pn, pfam, parea, cap = px2, py2, pn2, pf2, pa2, cap2
-                            for i in range(n):
-                                px[k, i] = w1x[i]
-                                py[k, i] = w1y[i]
-                            pn[k] = n
-                            pfam[k] = d
-                            parea[k] = a
-                            k += 1
-                        if full or redo:
+                        if full or redo or grow:
                             break
-                    if full or redo:
+                    if full or redo or grow:
                         break
-                if full or redo:
+                if full or redo or grow:
                     break
+            if grow:
+                # the piece arrays are replaced here, outside the scan loops: an array variable
+                # reassigned inside them made numba count references on every cell entry read
+                cap = 2 * cap
+                px = np.empty((cap, NV))
+                py = np.empty((cap, NV))
+                pn = np.empty(cap, np.int64)
+                pfam = np.empty(cap, np.int64)
+                parea = np.empty(cap)
+                continue
             if not redo:
                 break
             counters[6] += 1
+            attempt = 1
         counters[0] += k
         if full:
             out[f] = 1.0
@@ -1044,21 +1215,29 @@ def _step(T, N, L, O, recv_ok, face_part, part_convex, two_sided, shadows, eps, 
 
 @njit(**_J)
 def covered_fractions(tri, normals, L, O, recv_ok, face_part, part_convex, two_sided, shadows, eps,
-                      rot, pivots, out, counters, j0, j1, fc=FC, stride=1):
+                      rot, pivots, out, counters, j0, j1, fc, stride, qf, qv):
     """Covered fraction out[j, f] of face f at steps j0 <= j < j1 (L, O (n,3) unit rows).
     ``rot`` (P,n,3,3) poses part p of an assembly about ``pivots[p]`` at step j (empty first
     axis: rigid shape); faces of a part with ``part_convex[p]`` never shadow each other;
     ``recv_ok`` (m,) False for faces nothing can cover (convex-hull faces of a rigid closed shape).
-    counters (n,9): pieces, faces covered, slab unions, pieces in slab unions, candidates visited,
+    counters (n,12): pieces, faces covered, slab unions, pieces in slab unions, candidates visited,
     candidates clipped, fragment overflows (the union of the pieces instead), candidates skipped
-    (their projection misses what is left uncovered), unions of >= 2 pieces done by fragments, per
-    step. ``fc``: fragments kept per face (FC; tests lower it to force the union of the pieces).
+    (their projection misses what is left uncovered), unions of >= 2 pieces done by fragments,
+    pairs projected as one quadrilateral, pairs done as their two triangles (not wholly in front
+    of the receiver), pairs whose projection is not convex (entered as two triangles), per step. ``fc``:
+    fragments kept per face (FC; tests lower it to force the union of the pieces). ``qf``, ``qv``
+    (P,4) int64: the pairs of edge-sharing triangles that may occlude as one quadrilateral, as
+    (face, vertex) per corner (see _units; :func:`lcsim_core.clip.quad_pairs`; P = 0: none).
     Steps j0, j0 + stride, ... below j1. Releases the GIL: callers run disjoint sets of steps in
     threads (interleaved, ``stride`` = threads: neighbouring steps cost alike, so the threads
     finish together)."""
     m = tri.shape[0]
     posed = rot.shape[0] > 0
     stamp = np.zeros(m, np.int64)
+    fpair = np.full(m, -1, np.int64)
+    for p in range(qf.shape[0]):
+        fpair[qf[p, 0]] = p
+        fpair[qf[p, 3]] = p
     T = np.empty((m, 3, 3)) if posed else tri
     N = np.empty((m, 3)) if posed else normals
     for j in range(j0, j1, stride):
@@ -1079,4 +1258,4 @@ def covered_fractions(tri, normals, L, O, recv_ok, face_part, part_convex, two_s
                     N[f, a] = s
         stamp[:] = 0
         _step(T, N, L[j], O[j], recv_ok, face_part, part_convex, two_sided, shadows, eps, out[j], stamp,
-              counters[j], fc)
+              counters[j], fc, qf, qv, fpair)

@@ -239,7 +239,9 @@ def convex_irradiance(obj, sun_body, obs_body, part_rotations=None) -> np.ndarra
     if L.shape != O.shape:
         raise InputError(f"sun_body {L.shape} and obs_body {O.shape} differ", field="obs_body")
     shape, face_part, _, rot = _parts(obj, L, part_rotations)
-    mats = shape.face_materials()
+    # one material for every face: passed as one (the same single group, without hashing m faces)
+    one = len(shape.materials) == 1
+    mats = shape.materials[0] if one else shape.face_materials()
     if rot is None:
         return reflected_sum(shape.normals, L, O, mats, shape.areas)
     out = np.zeros(len(L))
@@ -247,7 +249,7 @@ def convex_irradiance(obj, sun_body, obs_body, part_rotations=None) -> np.ndarra
         ix = np.flatnonzero(face_part == p)
         Lp = np.einsum("nji,nj->ni", rot[p], L)
         Op = np.einsum("nji,nj->ni", rot[p], O)
-        out += reflected_sum(shape.normals[ix], Lp, Op, [mats[i] for i in ix], shape.areas[ix])
+        out += reflected_sum(shape.normals[ix], Lp, Op, mats if one else [mats[i] for i in ix], shape.areas[ix])
     return out
 
 
@@ -1090,6 +1092,9 @@ def pair_facet_terms(shape, face_part, two_sided: bool, j, i, L, O, rot=None) ->
         no = np.abs(no)
     nl = np.einsum("pi,pi->p", N, Lj)
     lo = np.einsum("pi,pi->p", Lj, Oj)
+    if len(shape.materials) == 1:          # one material: every pair at once, no gathers
+        out = _brdf_g_pairs(shape.materials[0].brdf, N, Lj, Oj, nl, no, lo)
+        return out * np.asarray(shape.areas, dtype=np.float64)[i]
     out = np.zeros(len(i))
     mi = shape.material_index[i]
     for k in np.unique(mi):

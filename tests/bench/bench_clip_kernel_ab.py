@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import inspect
 import os
 import platform
 import subprocess
@@ -65,8 +66,17 @@ def _run(K, st, L, O, workers, new=False):
     tri, normals, recv_ok, face_part, pivots = st.kernel_arrays()
     args = (tri, normals, L, O, recv_ok, face_part, st.part_convex, st.two_sided, True, 1e-12 * st.radius,
             np.zeros((0, n, 3, 3)), pivots, out, counters)
+    # a kernel that takes the occluder pairs (clip.quad_pairs) gets them (and is called as clip does)
+    quads = len(inspect.signature(K.covered_fractions.py_func).parameters) > 18
+    qq = (st.kernel_quads() if clip._QUADS else (np.zeros((0, 4), np.int64),) * 2) if quads else None
     t0 = time.perf_counter()
-    if workers <= 1:
+    if quads:
+        if workers <= 1:
+            K.covered_fractions(*args, 0, n, K.FC, 1, *qq)
+        else:
+            with ThreadPoolExecutor(workers) as ex:
+                list(ex.map(lambda w: K.covered_fractions(*args, w, n, K.FC, workers, *qq), range(workers)))
+    elif workers <= 1:
         K.covered_fractions(*args, 0, n)
     elif new:                   # as this tree's engine: interleaved steps
         with ThreadPoolExecutor(workers) as ex:
@@ -120,7 +130,7 @@ def main(argv=None):
         cpu = {lab: min(_cpu1(K, st, L[:k], O[:k]) for _ in range(2)) for lab, K in (("old", old), ("new", clipkernel))}
         clip.clip_render(obj, L[:2], O[:2])
         t_eng = np.inf
-        for _ in range(2):
+        for _ in range(args.reps):
             t = time.perf_counter()
             res = clip.clip_render(obj, L, O)
             t_eng = min(t_eng, time.perf_counter() - t)
@@ -144,7 +154,7 @@ def main(argv=None):
            f"Total {time.perf_counter() - t_start:.0f} s.", "",
            "steps/s: the kernel alone (covered fractions of every face), as each revision's engine calls it (ref: contiguous step ranges per thread; new: interleaved steps). 1-thread CPU: "
            "thread CPU time of one thread on the first fifth of the steps (best of 2). engine: this tree's whole "
-           "`clip.clip_render` call (exact facet sum, kernel, deficit; best of 2). max |d frac|: the largest difference "
+           f"`clip.clip_render` call (exact facet sum, kernel, deficit; best of {args.reps}). max |d frac|: the largest difference "
            "of a face's covered fraction between the two kernels (round-off: both are exact).", "",
            "| model | faces | steps | ref steps/s | new steps/s | new / ref | 1-thread CPU ref, ms/step | "
            "1-thread CPU new, ms/step | engine steps/s (new) | max abs d covered fraction | pieces / step "
