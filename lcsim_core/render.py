@@ -131,12 +131,17 @@ EST_CONSTANTS = {
 #: per-call estimate (:func:`call_error_estimate`): weight of the difference of the two renders'
 #: totals against the block- or face-level differences, u_j = sqrt(V_j + (beta D_j)^2)
 CALL_EST_BETA = 3.0
+#: ... for the RMS statement, per method and resolution: chosen on the development shapes only, as
+#: the beta of (0, 1, 2, 3, 5, 8, 20) whose fitted estimate sits tightest (lowest median estimate /
+#: actual) over the development calls at the fit's coverage (the worst-step statement keeps
+#: CALL_EST_BETA); results/render_call_estimate_fit.md
+CALL_EST_BETA_RMS = {"pixel": {128: 1.0, 256: 3.0, 512: 1.0}, "facet": {128: 2.0, 256: 20.0, 512: 2.0}}
 #: (k_rms, k_max) of :func:`call_error_estimate` per method and resolution (the nearest in log2 is
 #: used), fitted by ``tests/bench/bench_estimate.py --calls --fit`` on the development shapes only
 #: (results/render_call_estimate_fit.md); checked on held-out shapes by ``--calls``
 CALL_EST_CONSTANTS = {
-    "pixel": {128: (0.4888, 0.7356), 256: (0.4793, 0.6608), 512: (0.4173, 0.5146)},
-    "facet": {128: (0.4594, 0.6203), 256: (0.5169, 0.6949), 512: (0.4365, 0.4931)}}
+    "pixel": {128: (1.1761, 0.7356), 256: (0.4793, 0.6608), 512: (1.0274, 0.5146)},
+    "facet": {128: (0.5942, 0.6203), 256: (0.076, 0.6949), 512: (0.6229, 0.4931)}}
 
 
 class GLUnavailableError(LcsimError):
@@ -160,8 +165,8 @@ class LightCurveResult:
     actual error, tests/bench/results/render_estimate.md: a per-step estimate cannot be tighter than
     ~2.9x at 95 %); ``call_error_rms`` and ``call_error_max`` per call: this call's RMS over its steps
     and its worst step (:func:`call_error_estimate`, results/render_call_estimate.md: averaged over a
-    call's steps the estimate is tighter: on held-out shapes the RMS statement covers 95.8-99.2 % of
-    calls at a median of 2.4-3.3x the actual RMS; the worst-step statement at 2.8-5.0x). ``expected_rel_error`` is
+    call's steps the estimate is tighter: on held-out shapes the RMS statement covers 95.0-99.2 % of
+    calls at a median of 2.3-3.1x the actual RMS; the worst-step statement at 2.8-5.0x). ``expected_rel_error`` is
     older and unchanged: for the pixel method it is not from the scene but a fitted mean over random
     geometries of many shapes (:func:`expected_error`; it is below the call's mean error on 41-46 %
     of held-out calls), for the facet method the largest per-step estimate over max(Î, 0.1 median Î)
@@ -1203,7 +1208,8 @@ def call_error_estimate(method: str, resolution: int, ihat, sv, D, constants=Non
     """(rms, worst) estimate of one call's error from its two-resolution terms (:func:`two_resolution_terms`).
 
     With f_j = max(Î_j, :func:`call_floor` (Î)) (the call's own Î: no reference) and per step
-    u_j = sqrt(V_j + (beta D_j)^2) / f_j (:data:`CALL_EST_BETA`; V_j the pooled block- or
+    u_j = sqrt(V_j + (beta D_j)^2) / f_j (:data:`CALL_EST_BETA_RMS` for the RMS, :data:`CALL_EST_BETA`
+    for the worst step; V_j the pooled block- or
     face-level squared differences of the render at r and at r/2, D_j the difference of their
     totals), the estimates are
 
@@ -1225,9 +1231,15 @@ def call_error_estimate(method: str, resolution: int, ihat, sv, D, constants=Non
         return 0.0, 0.0
     k_rms, k_max = _call_constants(method, resolution) if constants is None else constants
     f = np.maximum(ihat, call_floor(ihat))
-    num = np.sqrt(np.asarray(sv, dtype=np.float64) ** 2 + (CALL_EST_BETA * np.asarray(D, dtype=np.float64)) ** 2)
-    u = np.divide(num, f, out=np.where(num > 0, np.inf, 0.0), where=f > 0)
-    return float(k_rms * np.sqrt(np.mean(u * u))), float(k_max * np.max(u))
+    sv, D = np.asarray(sv, dtype=np.float64), np.asarray(D, dtype=np.float64)
+
+    def unit(beta):
+        num = np.sqrt(sv ** 2 + (beta * D) ** 2)
+        return np.divide(num, f, out=np.where(num > 0, np.inf, 0.0), where=f > 0)
+
+    betas = CALL_EST_BETA_RMS[method]
+    u_rms = unit(betas[min(betas, key=lambda x: abs(np.log2(x) - np.log2(resolution)))])
+    return float(k_rms * np.sqrt(np.mean(u_rms * u_rms))), float(k_max * np.max(unit(CALL_EST_BETA)))
 
 
 def _bound_per_call(ihat, err) -> tuple:
@@ -1314,8 +1326,8 @@ def normalized_irradiance(shape, sun_body, obs_body, engine: str = "auto", resol
     its worst step (:func:`call_error_estimate`, from the same two renders; None with
     estimate="model" or None). On six held-out shapes, 120 calls per setting (batches of 24 random
     geometries and 48-step light-curve arcs), 128-512 px, tests/bench/results/render_call_estimate.md:
-    the RMS statement covers 95.8-99.2 % of the calls at a median of 2.4-3.3x the actual RMS
-    (<= 3x at pixel 256 and 512 px and facet 512 px; 3.1-3.3x at 128 px and facet 256 px); the
+    the RMS statement covers 95.0-99.2 % of the calls at a median of 2.3-3.1x the actual RMS
+    (<= 3x in every setting but the facet method at 256 px, 3.11x); the
     worst-step statement covers 95.8-100 % at 2.8-5.0x. The clip engine states
     its round-off bound the same way, the convex engine on a convex mesh 0.
     """
