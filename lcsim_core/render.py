@@ -156,7 +156,8 @@ class LightCurveResult:
     pixels (None for convex); ``expected_rel_error`` the expected relative error of
     the total Î against an exact computation (0 for convex on a convex mesh; facet
     method: the largest per-step estimate over max(Î, 0.1 median Î), the bench's
-    metric; pixel method: the bench-fitted :func:`expected_error`);
+    metric; pixel method: ``call_error_max`` where the two-resolution estimate ran (its
+    default), else the bench-fitted :func:`expected_error`);
     ``shadow_pass`` whether the Sun depth pass ran; ``timings`` seconds per stage.
 
     Error statements, in the metric e_j = |Î_j - Î_exact,j| / max(Î_exact,j, 0.1 median Î_exact)
@@ -167,9 +168,10 @@ class LightCurveResult:
     and its worst step (:func:`call_error_estimate`, results/render_call_estimate.md: averaged over a
     call's steps the estimate is tighter: on held-out shapes the RMS statement covers 95.0-99.2 % of
     calls at a median of 2.3-3.1x the actual RMS; the worst-step statement at 2.8-5.0x). ``expected_rel_error`` is
-    older and unchanged: for the pixel method it is not from the scene but a fitted mean over random
-    geometries of many shapes (:func:`expected_error`; it is below the call's mean error on 41-46 %
-    of held-out calls), for the facet method the largest per-step estimate over max(Î, 0.1 median Î)
+    a worst-step statement too: for the pixel method with the two-resolution estimate (its default)
+    it is ``call_error_max``; without it, a fitted mean over random geometries of many shapes
+    (:func:`expected_error`, not from the scene: it was below the call's mean error on 41-46 % of
+    held-out calls); for the facet method the largest per-step estimate over max(Î, 0.1 median Î)
     (covers the call's worst step on 94-98 % of held-out calls at 3.6-4.4x).
     """
 
@@ -1420,6 +1422,11 @@ def normalized_irradiance(shape, sun_body, obs_body, engine: str = "auto", resol
     timings["total"] = time.perf_counter() - t0
     if method == "facet" and err is not None:
         exp = float(np.max(err / np.maximum(ihat, 0.1 * np.median(ihat) + 1e-300))) if len(ihat) else 0.0
+    elif c_max is not None:
+        # the pixel method with the two-resolution estimate: the call's worst-step statement, from
+        # the scene (the fitted mean expected_error sat below the call's mean error on 41-46 % of
+        # held-out calls)
+        exp = c_max
     else:
         exp = expected_error(res, smp)
     return LightCurveResult(ihat, "shadowed", res, exp, renderer.shadows, timings, err, method,

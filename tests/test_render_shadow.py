@@ -141,7 +141,11 @@ def test_shadowed_concave_against_ray_cast(obj, level, rng):
     assert err < 5e-3, err
     assert abs(res.Ihat.sum() / ref.sum() - 1) < 5e-3
     assert res.method == "pixel"
-    assert res.expected_rel_error == pytest.approx(render.expected_error(render.DEFAULT_RESOLUTION))
+    # the per-call figure is the call's worst-step statement from the scene (two-resolution estimate),
+    # not the fitted mean over other shapes: at least the call's mean error
+    assert res.expected_rel_error == res.call_error_max and res.expected_rel_error > err
+    plain = render.normalized_irradiance(o, L[:4], O[:4], engine="shadowed", estimate=None)
+    assert plain.expected_rel_error == pytest.approx(render.expected_error(render.DEFAULT_RESOLUTION))
 
 
 def test_results_do_not_depend_on_batching(rng):
