@@ -582,6 +582,14 @@ def _subtract(ux, uy, un, fbox, nf, qx, qy, nq, emin, vtol, amin, cur_x, cur_y, 
 
 
 @njit(**_JX)
+def _seen_range(c, a, b, u0, u1, v0, v1, marg):
+    """(lo, hi) along one image axis, x = c + a u + b v, of the box [u0, u1] x [v0, v1] in a face's
+    plane, widened by marg: where what is left uncovered of the face can be seen along D."""
+    return (c + min(a * u0, a * u1) + min(b * v0, b * v1) - marg,
+            c + max(a * u0, a * u1) + max(b * v0, b * v1) + marg)
+
+
+@njit(**_JX)
 def _basis(D):
     if abs(D[0]) < 0.9:
         ax, ay, az = 1.0, 0.0, 0.0
@@ -980,14 +988,12 @@ def _step(T, N, L, O, recv_ok, face_part, part_convex, two_sided, shadows, eps, 
                 b2 = wx * bas[d, 3] + wy * bas[d, 4] + wz * bas[d, 5]
                 c2 = ox * bas[d, 3] + oy * bas[d, 4] + oz * bas[d, 5]
                 marg = 1e-9 * (np.sqrt(ta) + abs(c1) + abs(c2))
-                gx = c1 + min(a1 * ub0, a1 * ub1) + min(b1 * ub2, b1 * ub3) - marg
-                fx0 = max(fx0, gx)
-                gx = c1 + max(a1 * ub0, a1 * ub1) + max(b1 * ub2, b1 * ub3) + marg
-                fx1 = min(fx1, gx)
-                gx = c2 + min(a2 * ub0, a2 * ub1) + min(b2 * ub2, b2 * ub3) - marg
-                fy0 = max(fy0, gx)
-                gx = c2 + max(a2 * ub0, a2 * ub1) + max(b2 * ub2, b2 * ub3) + marg
-                fy1 = min(fy1, gx)
+                lo, hi = _seen_range(c1, a1, b1, ub0, ub1, ub2, ub3, marg)
+                fx0 = max(fx0, lo)
+                fx1 = min(fx1, hi)
+                lo, hi = _seen_range(c2, a2, b2, ub0, ub1, ub2, ub3, marg)
+                fy0 = max(fy0, lo)
+                fy1 = min(fy1, hi)
                 ix0 = max(0, int((fx0 - X0) / h))
                 ix1 = min(nx - 1, int((fx1 - X0) / h))
                 iy0 = max(0, int((fy0 - Y0) / h))
@@ -1139,14 +1145,12 @@ def _step(T, N, L, O, recv_ok, face_part, part_convex, two_sided, shadows, eps, 
                                         ub1 = max(ub1, fbox[i, 1])
                                         ub2 = min(ub2, fbox[i, 2])
                                         ub3 = max(ub3, fbox[i, 3])
-                                    gx = c1 + min(a1 * ub0, a1 * ub1) + min(b1 * ub2, b1 * ub3) - marg
-                                    fx0 = max(fx0, gx)
-                                    gx = c1 + max(a1 * ub0, a1 * ub1) + max(b1 * ub2, b1 * ub3) + marg
-                                    fx1 = min(fx1, gx)
-                                    gx = c2 + min(a2 * ub0, a2 * ub1) + min(b2 * ub2, b2 * ub3) - marg
-                                    fy0 = max(fy0, gx)
-                                    gx = c2 + max(a2 * ub0, a2 * ub1) + max(b2 * ub2, b2 * ub3) + marg
-                                    fy1 = min(fy1, gx)
+                                    lo, hi = _seen_range(c1, a1, b1, ub0, ub1, ub2, ub3, marg)
+                                    fx0 = max(fx0, lo)
+                                    fx1 = min(fx1, hi)
+                                    lo, hi = _seen_range(c2, a2, b2, ub0, ub1, ub2, ub3, marg)
+                                    fy0 = max(fy0, lo)
+                                    fy1 = min(fy1, hi)
                                     continue
                                 n = _clip_tri(cx, cy, nv, tx, ty, w1x, w1y, w2x, w2y, emin)
                                 n = _dedupe(w1x, w1y, n, vtol)
