@@ -157,6 +157,14 @@ def fit(n):
     return table, lines
 
 
+def _write(name, text):
+    """Write results/<name> atomically and say so."""
+    RESULTS.mkdir(exist_ok=True)
+    with atomic_path(RESULTS / name) as tmp:
+        tmp.write_text(text)
+    print(f"wrote {RESULTS / name}")
+
+
 def _stats(e, est):
     cov = float(np.mean(est >= e)) if len(e) else float("nan")
     big = e > TIGHT_FLOOR
@@ -533,10 +541,7 @@ def calls_main(args):
             "",
             f"CALL_EST_CONSTANTS = {table}",
             ""])
-        RESULTS.mkdir(exist_ok=True)
-        with atomic_path(RESULTS / "render_call_estimate_fit.md") as tmp:
-            tmp.write_text(text)
-        print(f"wrote {RESULTS / 'render_call_estimate_fit.md'}")
+        _write("render_call_estimate_fit.md", text)
         return
     rows, summary, by_kind, consist = calls_validate(args.cache)
     load = os.getloadavg()
@@ -590,10 +595,7 @@ def calls_main(args):
         "| --- | --- | --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | --- | --- | --- |",
         *rows,
         ""])
-    RESULTS.mkdir(exist_ok=True)
-    with atomic_path(RESULTS / "render_call_estimate.md") as tmp:
-        tmp.write_text(text)
-    print(f"wrote {RESULTS / 'render_call_estimate.md'}")
+    _write("render_call_estimate.md", text)
 
 
 def main():
@@ -628,10 +630,7 @@ def main():
             "",
             f"EST_CONSTANTS = {table}",
             ""])
-        RESULTS.mkdir(exist_ok=True)
-        with atomic_path(RESULTS / "render_estimate_fit.md") as tmp:
-            tmp.write_text(text)
-        print(f"wrote {RESULTS / 'render_estimate_fit.md'}")
+        _write("render_estimate_fit.md", text)
         return
     if args.cost:
         t0 = time.perf_counter()
@@ -650,10 +649,7 @@ def main():
             "| --- | ---: | --- | ---: | ---: | ---: | ---: | ---: |",
             *rows,
             ""])
-        RESULTS.mkdir(exist_ok=True)
-        with atomic_path(RESULTS / "render_estimate_cost.md") as tmp:
-            tmp.write_text(text)
-        print(f"wrote {RESULTS / 'render_estimate_cost.md'}")
+        _write("render_estimate_cost.md", text)
         return
     t0 = time.perf_counter()
     rows, summary = validate(args.n)
@@ -703,10 +699,7 @@ def main():
         *crow,
         "",
     ])
-    RESULTS.mkdir(exist_ok=True)
-    with atomic_path(RESULTS / "render_estimate.md") as tmp:
-        tmp.write_text(text)
-    print(f"wrote {RESULTS / 'render_estimate.md'}")
+    _write("render_estimate.md", text)
 
 
 if __name__ == "__main__":
