@@ -179,38 +179,14 @@ def _clip_convex(xa, ya, na, xb, yb, nb, w1x, w1y, w2x, w2y, emin):
         dy = yb[f] - yb[e]
         if dx * dx + dy * dy <= e2:
             continue
-        n = _clip_edge(w1x, w1y, n, xb[e], yb[e], xb[f], yb[f], w2x, w2y)
+        inside = True           # every vertex on the inner side (or on it): nothing to cut, no copy
         for i in range(n):
-            w1x[i] = w2x[i]
-            w1y[i] = w2y[i]
-        if n == 0:
-            break
-    return n
-
-
-@njit(**_JX)
-def _clip_tri(xa, ya, na, tx, ty, w1x, w1y, w2x, w2y, emin):
-    """_clip_convex(xa, ya, na, tx, ty, 3, ...) (the same result): an edge of the triangle with
-    every vertex on its inner side (or on it) cuts nothing and is skipped without a copy."""
-    for i in range(na):
-        w1x[i] = xa[i]
-        w1y[i] = ya[i]
-    n = na
-    e2 = emin * emin
-    for e in range(3):
-        f = e + 1 if e < 2 else 0
-        dx = tx[f] - tx[e]
-        dy = ty[f] - ty[e]
-        if dx * dx + dy * dy <= e2:
-            continue
-        inside = True
-        for i in range(n):
-            if dx * (w1y[i] - ty[e]) - dy * (w1x[i] - tx[e]) < 0.0:
+            if dx * (w1y[i] - yb[e]) - dy * (w1x[i] - xb[e]) < 0.0:
                 inside = False
                 break
         if inside:
             continue
-        n = _clip_edge(w1x, w1y, n, tx[e], ty[e], tx[f], ty[f], w2x, w2y)
+        n = _clip_edge(w1x, w1y, n, xb[e], yb[e], xb[f], yb[f], w2x, w2y)
         for i in range(n):
             w1x[i] = w2x[i]
             w1y[i] = w2y[i]
@@ -1152,7 +1128,7 @@ def _step(T, N, L, O, recv_ok, face_part, part_convex, two_sided, shadows, eps, 
                                     fy0 = max(fy0, lo)
                                     fy1 = min(fy1, hi)
                                     continue
-                                n = _clip_tri(cx, cy, nv, tx, ty, w1x, w1y, w2x, w2y, emin)
+                                n = _clip_convex(cx, cy, nv, tx, ty, 3, w1x, w1y, w2x, w2y, emin)
                                 n = _dedupe(w1x, w1y, n, vtol)
                                 if n < 3:
                                     continue

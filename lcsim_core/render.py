@@ -1140,11 +1140,14 @@ def two_resolution_terms(method: str, ihat, ihat_half, detail, detail_half, n_fa
     return np.sqrt(np.bincount(u // n_faces, weights=dq * dq, minlength=n)), D
 
 
+def _nearest(table: dict, resolution: int):
+    """The entry of a {resolution: value} table fitted at the resolution nearest to ``resolution`` (in log2)."""
+    return table[min(table, key=lambda x: abs(np.log2(x) - np.log2(resolution)))]
+
+
 def _est_constants(method: str, resolution: int) -> tuple:
     """(A, B, C) fitted at the resolution nearest to ``resolution`` (in log2)."""
-    table = EST_CONSTANTS[method]
-    r = min(table, key=lambda x: abs(np.log2(x) - np.log2(resolution)))
-    return table[r]
+    return _nearest(EST_CONSTANTS[method], resolution)
 
 
 def two_resolution_estimate(method: str, resolution: int, ihat, ihat_half, detail, detail_half, n_faces: int,
@@ -1200,10 +1203,6 @@ def call_floor(ihat) -> float:
     return 0.1 * m
 
 
-def _call_constants(method: str, resolution: int) -> tuple:
-    table = CALL_EST_CONSTANTS[method]
-    r = min(table, key=lambda x: abs(np.log2(x) - np.log2(resolution)))
-    return table[r]
 
 
 def call_error_estimate(method: str, resolution: int, ihat, sv, D, constants=None) -> tuple:
@@ -1231,7 +1230,7 @@ def call_error_estimate(method: str, resolution: int, ihat, sv, D, constants=Non
     ihat = np.asarray(ihat, dtype=np.float64)
     if ihat.size == 0:
         return 0.0, 0.0
-    k_rms, k_max = _call_constants(method, resolution) if constants is None else constants
+    k_rms, k_max = _nearest(CALL_EST_CONSTANTS[method], resolution) if constants is None else constants
     f = np.maximum(ihat, call_floor(ihat))
     sv, D = np.asarray(sv, dtype=np.float64), np.asarray(D, dtype=np.float64)
 
@@ -1239,8 +1238,7 @@ def call_error_estimate(method: str, resolution: int, ihat, sv, D, constants=Non
         num = np.sqrt(sv ** 2 + (beta * D) ** 2)
         return np.divide(num, f, out=np.where(num > 0, np.inf, 0.0), where=f > 0)
 
-    betas = CALL_EST_BETA_RMS[method]
-    u_rms = unit(betas[min(betas, key=lambda x: abs(np.log2(x) - np.log2(resolution)))])
+    u_rms = unit(_nearest(CALL_EST_BETA_RMS[method], resolution))
     return float(k_rms * np.sqrt(np.mean(u_rms * u_rms))), float(k_max * np.max(unit(CALL_EST_BETA)))
 
 
