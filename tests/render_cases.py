@@ -144,6 +144,60 @@ def build_dense_cases(include=None) -> dict:
     return c
 
 
+def build_fresh_cases(include=None) -> dict:
+    """Five more concave shapes, built on 2026-12-15 after every constant of the raster engine's error
+    estimates was set, to check those estimates on shapes that nothing was ever developed or
+    inspected on (tests/bench/bench_estimate.py ``FRESH_SHAPES``): name -> Shape.
+
+    - ``l_bracket``: an L profile with a triangular gusset (two walls meeting, a wedge shadowing both)
+    - ``truss``: a cubic frame of twelve thin beams (many thin shadows across thin faces)
+    - ``ziggurat``: four stacked boxes with a round well in the top (steps shadowing steps; a
+      glossy Cook-Torrance paint)
+    - ``dish_feed``: an open spherical dish shell with a feed on three struts above it
+    - ``fin_array``: a base plate with six parallel fins (walls shadowing walls repeatedly)
+    """
+    from shapely.geometry import Polygon
+    c = {}
+    want = (lambda n: True) if include is None else (lambda n: n in include)
+    if want("l_bracket"):
+        wedge = trimesh.creation.extrude_polygon(Polygon([(0, 0), (0.7, 0), (0, 0.7)]), 0.08)
+        wedge.apply_transform(trimesh.transformations.rotation_matrix(np.pi / 2, (1, 0, 0)))
+        wedge.apply_translation((-0.6, 0.04, -0.4))
+        m = _bool("union", _box((1.2, 1.0, 0.08), (0.0, 0.0, -0.44)), _box((0.08, 1.0, 1.0), (-0.64, 0.0, 0.0)),
+                  wedge)
+        c["l_bracket"] = _shape(m, "l_bracket", PAINT, 0.2)
+    if want("truss"):
+        beams = []
+        for ax in range(3):
+            for s1 in (-0.5, 0.5):
+                for s2 in (-0.5, 0.5):
+                    ext = [0.06, 0.06, 0.06]
+                    ext[ax] = 1.06
+                    at = [s1, s2]
+                    at.insert(ax, 0.0)
+                    beams.append(_box(ext, at))
+        c["truss"] = _shape(_bool("union", *beams), "truss", LAMBERT, 0.2)
+    if want("ziggurat"):
+        steps = [_box((1.6 - 0.35 * k, 1.6 - 0.35 * k, 0.25), (0.0, 0.0, 0.25 * k)) for k in range(4)]
+        well = trimesh.creation.cylinder(0.18, 0.5, sections=32,
+                                         transform=trimesh.transformations.translation_matrix((0, 0, 0.8)))
+        c["ziggurat"] = _shape(_bool("difference", _bool("union", *steps), well), "ziggurat", PANEL, 0.2)
+    if want("dish_feed"):
+        dish = _bool("difference", trimesh.creation.icosphere(3, 1.0), trimesh.creation.icosphere(3, 0.95),
+                     _box((2.2, 2.2, 2.2), (0.0, 0.0, 0.6)))
+        feed = trimesh.creation.cylinder(0.12, 0.25, sections=24,
+                                         transform=trimesh.transformations.translation_matrix((0, 0, -0.2)))
+        struts = []
+        for t in np.radians([90.0, 210.0, 330.0]):
+            a, b = np.array([0.0, 0.0, -0.2]), np.array([0.62 * np.cos(t), 0.62 * np.sin(t), -0.78])
+            struts.append(trimesh.creation.cylinder(0.025, segment=np.array([a, b]), sections=8))
+        c["dish_feed"] = _shape(_bool("union", dish, feed, *struts), "dish_feed", PAINT, 0.2)
+    if want("fin_array"):
+        fins = [_box((0.05, 1.2, 0.6), (x, 0.0, 0.32)) for x in np.linspace(-0.6, 0.6, 6)]
+        c["fin_array"] = _shape(_bool("union", _box((1.5, 1.4, 0.06)), *fins), "fin_array", LAMBERT, 0.2)
+    return c
+
+
 def random_geometries(rng, n, grazing_share=0.25, high_phase_share=0.25):
     """(L, O) body-frame unit vectors: uniform pairs, plus pairs at phase angles 120-175 deg
     and pairs where L or O lies within 5 deg of a body axis plane (grazing on box faces)."""
