@@ -195,10 +195,14 @@ class LightCurveResult:
     #: estimate of this call's RMS over its steps of the metric error
     #: e_j = |Î_j - Î_exact,j| / max(Î_exact,j, 0.1 median_k Î_exact,k) (the median over this call's
     #: steps, :func:`call_floor`), in the scene's own Î: sqrt(mean_j e_j^2) <= call_error_rms on
-    #: ~95 % of calls, 128-512 px (shadowed engine with the two-resolution estimate: :func:`call_error_estimate`;
-    #: clip engine: its round-off bound; 0 for the convex engine on a convex mesh; None otherwise)
+    #: 95-99 % of the calls of six held-out shapes at 128-512 px, but on only 88-94 % (pixel method;
+    #: facet 94-99 %) of five shapes built after the fit (a stepped glossy one: 70 %), so read it as
+    #: an estimate of the call's error, not a 95 % bound (shadowed engine with the two-resolution
+    #: estimate: :func:`call_error_estimate`; clip engine: its round-off bound; 0 for the convex
+    #: engine on a convex mesh; None otherwise)
     call_error_rms: float | None = None
-    #: the same for this call's worst step: max_j e_j <= call_error_max on ~95 % of calls
+    #: the same for this call's worst step: max_j e_j <= call_error_max on 96-100 % of held-out calls
+    #: (94-100 % on the five later shapes)
     call_error_max: float | None = None
 
 
@@ -1205,7 +1209,7 @@ def call_floor(ihat) -> float:
 
 
 
-def call_error_estimate(method: str, resolution: int, ihat, sv, D, constants=None) -> tuple:
+def call_error_estimate(method: str, resolution: int, ihat, sv, D, constants=None, beta_rms=None) -> tuple:
     """(rms, worst) estimate of one call's error from its two-resolution terms (:func:`two_resolution_terms`).
 
     With f_j = max(Î_j, :func:`call_floor` (Î)) (the call's own Î: no reference) and per step
@@ -1222,11 +1226,19 @@ def call_error_estimate(method: str, resolution: int, ihat, sv, D, constants=Non
     per method and resolution (:data:`CALL_EST_CONSTANTS`) is set from the development shapes
     (tests/bench/bench_estimate.py --calls --fit) to cover 96-97 % of their calls and checked on
     held-out shapes against the exact clip engine (results/render_call_estimate.md), at 128, 256
-    and 512 px only (another resolution takes the nearest one's constants, unchecked). Averaging
+    and 512 px only (another resolution takes the nearest one's constants, unchecked): it covers
+    95-99 % of the calls of the six held-out shapes, but of five shapes built after every constant
+    was set (render_cases.build_fresh_cases) only 88 / 94 / 88 % (pixel 128 / 256 / 512 px; facet 94 /
+    99 / 97 %). Most misses are on the stepped glossy ziggurat (pixel method 70 % at 128 px): light
+    leaks on faces grazed by the Sun at the foot of a step (the pixel method tests one back-face
+    map; the facet method, which also tests a front-face map, errs 10x less there), an error that
+    moves irregularly with the resolution (one step: +102, +56, +30, +56 % of the floor at 64, 128,
+    256, 512 px), so the difference of two renders can understate it. Averaging
     over the call's steps removes most of the per-step scatter that keeps the per-step estimate
     (:func:`two_resolution_estimate`) at 5-9x the error. An estimate, not a bound: an error that
     does not change with the resolution is invisible to it. ``constants``: (k_rms, k_max) instead of
-    the fitted ones (the bench fits with (1, 1))."""
+    the fitted ones (the bench fits with (1, 1)); ``beta_rms``: the RMS statement's beta instead of
+    :data:`CALL_EST_BETA_RMS` (the bench's choice of it)."""
     ihat = np.asarray(ihat, dtype=np.float64)
     if ihat.size == 0:
         return 0.0, 0.0
@@ -1238,7 +1250,7 @@ def call_error_estimate(method: str, resolution: int, ihat, sv, D, constants=Non
         num = np.sqrt(sv ** 2 + (beta * D) ** 2)
         return np.divide(num, f, out=np.where(num > 0, np.inf, 0.0), where=f > 0)
 
-    u_rms = unit(_nearest(CALL_EST_BETA_RMS[method], resolution))
+    u_rms = unit(_nearest(CALL_EST_BETA_RMS[method], resolution) if beta_rms is None else beta_rms)
     return float(k_rms * np.sqrt(np.mean(u_rms * u_rms))), float(k_max * np.max(unit(CALL_EST_BETA)))
 
 

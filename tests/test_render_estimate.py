@@ -162,3 +162,20 @@ def test_call_floor():
     assert render.call_floor([1.0, 2.0, 3.0]) == pytest.approx(0.2)
     assert render.call_floor([0.0, 0.0, 0.0, 4.0, 6.0]) == pytest.approx(0.5)
     assert render.call_floor([0.0, 0.0]) == 0.0
+
+
+def test_call_estimate_formula():
+    """render.call_error_estimate against its formula written out: rms = k_rms sqrt(mean_j (V_j +
+    (beta D_j)^2) / f_j^2), worst = k_max max_j sqrt(V_j + (CALL_EST_BETA D_j)^2) / f_j, f_j = max(Î_j,
+    call_floor); ``beta_rms`` replaces the fitted beta of the RMS statement only."""
+    ihat = np.array([1.0, 2.0, 0.01, 4.0])
+    sv, D = np.array([0.01, 0.0, 0.001, 0.02]), np.array([0.0, 0.03, 0.002, 0.01])
+    f = np.maximum(ihat, 0.1 * np.median(ihat))
+    for beta in (0.0, 2.0, 7.0):
+        rms, worst = render.call_error_estimate("pixel", 128, ihat, sv, D, constants=(1.5, 0.5), beta_rms=beta)
+        assert rms == pytest.approx(1.5 * np.sqrt(np.mean((sv ** 2 + (beta * D) ** 2) / f ** 2)), rel=1e-12)
+        worst_formula = 0.5 * np.max(np.sqrt(sv ** 2 + (render.CALL_EST_BETA * D) ** 2) / f)
+        assert worst == pytest.approx(worst_formula, rel=1e-12)
+    fitted = render._nearest(render.CALL_EST_BETA_RMS["facet"], 256)
+    assert render.call_error_estimate("facet", 256, ihat, sv, D) == \
+        render.call_error_estimate("facet", 256, ihat, sv, D, beta_rms=fitted)

@@ -54,6 +54,10 @@ RESULTS = HERE / "results"
 DEV_SHAPES = ("wall_on_plate", "cup", "plate_stack", "sat_panels", "torus")
 #: held out: never used to fit anything of the estimate
 HELD_SHAPES = ("open_box", "hollow_sphere", "cross", "open_sheet", "gear", "box_wing_g1")
+#: fresh: built (render_cases.build_fresh_cases) after every constant of the estimates was set, and
+#: never used for anything but this check (the held-out six were looked at while the estimate's form
+#: and the RMS statement's beta were explored)
+FRESH_SHAPES = ("l_bracket", "truss", "ziggurat", "dish_feed", "fin_array")
 FIT_SEED, VAL_SEED = 1, 2
 FIT_COVERS = (0.95, 0.96, 0.97, 0.98, 0.99)
 LOSO_TARGET = 0.955
@@ -65,7 +69,8 @@ CLIP_CHECK = ("cross", "open_sheet", "wall_on_plate", "box_wing_g1")
 
 
 def _cases(names):
-    c = rc.build_cases([x for x in names if x != "box_wing_g1"])
+    c = rc.build_cases([x for x in names if x != "box_wing_g1" and x not in FRESH_SHAPES])
+    c.update(rc.build_fresh_cases([x for x in names if x in FRESH_SHAPES]))
     if "box_wing_g1" in names:
         c["box_wing_g1"] = models.box_wing(grid=1, tracking="sun")
     return {n: c[n] for n in names}
@@ -374,7 +379,7 @@ def _collect_calls(name, obj, seed, k, n_each, cache: Path):
     return d
 
 
-def _per_call(d, method, r, constants=(1.0, 1.0)):
+def _per_call(d, method, r, constants=(1.0, 1.0), beta_rms=None):
     """Per call: (actual RMS, actual worst step, estimate RMS, estimate worst, kind, steps) in the
     metric e_j = |Î_j - Î_ref,j| / max(Î_ref,j, render.call_floor(Î_ref of the call)); the estimate
     from render.call_error_estimate on the call's own Î (no reference)."""
@@ -385,7 +390,7 @@ def _per_call(d, method, r, constants=(1.0, 1.0)):
         fr = np.maximum(ref[sel], render.call_floor(ref[sel])) + 1e-300
         e = np.abs(ih[sel] - ref[sel]) / fr
         sv, D = d[f"{method}_sv{r}"][sel], d[f"{method}_D{r}"][sel]
-        er, em = render.call_error_estimate(method, r, ih[sel], sv, D, constants=constants)
+        er, em = render.call_error_estimate(method, r, ih[sel], sv, D, constants=constants, beta_rms=beta_rms)
         # expected_rel_error as normalized_irradiance reports it with the two-resolution estimate
         if method == "pixel":
             old = render.expected_error(r)
@@ -412,6 +417,60 @@ def _fit_k(rows_by_shape, col, cover):
     return float(np.quantile(ratio, cover))
 
 
+#: candidate weights of the totals' difference in the RMS statement (render.CALL_EST_BETA_RMS)
+BETA_GRID = (0.0, 1.0, 2.0, 3.0, 5.0, 8.0, 20.0)
+
+
+def _log_spread(rows_by_shape, col):
+    """Standard deviation of log(actual / unit estimate) over the pooled calls with actual >
+    TIGHT_FLOOR: the spread that sets how tight any scale covering 95 % can be (for a log-normal
+    ratio, the 96 % quantile over the median is exp(1.75 sd))."""
+    x = np.concatenate(list(rows_by_shape.values()))
+    ok = (x[:, col] > TIGHT_FLOOR) & (x[:, col + 2] > 0)
+    return float(np.std(np.log(x[ok, col] / x[ok, col + 2])))
+
+
+def _fit_rms(rows, col=0):
+    """(k, fit cover, LOSO coverage) of one statement (col 0 the RMS, 1 the worst step): the cover level is the smallest of FIT_COVERS
+    whose leave-one-shape-out coverage reaches LOSO_TARGET; k the pooled quantile at it."""
+    for cover in FIT_COVERS:
+        hit = []
+        for out in rows:
+            kk = _fit_k({q: v for q, v in rows.items() if q != out}, col, cover)
+            hit.append(kk * rows[out][:, col + 2] >= rows[out][:, col])
+        loso = float(np.mean(np.concatenate(hit)))
+        if loso >= LOSO_TARGET:
+            break
+    return _fit_k(rows, col, cover), cover, loso
+
+
+def calls_beta(data):
+    """The RMS statement's beta per method and resolution (render.CALL_EST_BETA_RMS): of BETA_GRID,
+    the one whose fitted estimate (the fit's own cover rule, :func:`_fit_rms`) sits at the lowest
+    median estimate / actual over the development calls. Also the spread of log(actual / unit) per
+    beta (for a log-normal ratio, the 96 % quantile over the median is exp(1.75 sd)): a single beta
+    for every setting chosen by the least worst-case excess spread was tried on these calls and
+    dropped, as facet 256² then needs the 98 % cover to pass the leave-one-shape-out check (median
+    3.77x on the development calls, against 2.77x with the per-setting choice)."""
+    settings = [(m, r) for m in ("pixel", "facet") for r in VAL_RES]
+    choice, lines = {}, []
+    for method, r in settings:
+        cells = []
+        best = None
+        for beta in BETA_GRID:
+            rows = {name: np.concatenate([_per_call(d, method, r, beta_rms=beta) for d in ds])
+                    for name, ds in data.items()}
+            k, cover, _ = _fit_rms(rows)
+            x = np.concatenate(list(rows.values()))
+            med = _call_stats(x[:, 0], k * x[:, 2])[1]
+            cells.append(f"{med:.2f} @ {cover:.2f} / {_log_spread(rows, 0):.3f}")
+            if best is None or med < best[0]:
+                best = (med, beta)
+        choice.setdefault(method, {})[r] = best[1]
+        lines.append(f"| {method} {r}² | " + " | ".join(cells) + f" | {best[1]:g} |")
+    return choice, lines
+
+
 def calls_fit(cache):
     """k_rms and k_max per method and resolution from the development shapes' calls only
     (CALL_FIT: two geometry seeds, 36 calls per shape); the coverage level is the smallest of
@@ -420,22 +479,17 @@ def calls_fit(cache):
     cases = _cases(DEV_SHAPES)
     data = {name: [_collect_calls(name, obj, seed, k, n, cache) for seed, n in CALL_FIT]
             for k, (name, obj) in enumerate(cases.items())}
+    betas, beta_lines = calls_beta(data)
+    print("CALL_EST_BETA_RMS =", betas, flush=True)
     table, lines = {}, []
     for method in ("pixel", "facet"):
         table[method] = {}
         for r in VAL_RES:
-            rows = {name: np.concatenate([_per_call(d, method, r) for d in ds]) for name, ds in data.items()}
+            rows = {name: np.concatenate([_per_call(d, method, r, beta_rms=betas[method][r]) for d in ds])
+                    for name, ds in data.items()}
             ks, desc = [], []
             for col, what in ((0, "rms"), (1, "worst")):
-                for cover in FIT_COVERS:
-                    hit = []
-                    for out in rows:
-                        kk = _fit_k({q: v for q, v in rows.items() if q != out}, col, cover)
-                        hit.append(kk * rows[out][:, col + 2] >= rows[out][:, col])
-                    loso = float(np.mean(np.concatenate(hit)))
-                    if loso >= LOSO_TARGET:
-                        break
-                kk = _fit_k(rows, col, cover)
+                kk, cover, loso = _fit_rms(rows, col)
                 x = np.concatenate(list(rows.values()))
                 cov, med, nb = _call_stats(x[:, col], kk * x[:, col + 2])
                 ks.append(round(kk, 4))
@@ -444,18 +498,18 @@ def calls_fit(cache):
             lines.append(f"| {method} {r}² | " + " | ".join(desc) + " |")
             print(lines[-1], flush=True)
     print("CALL_EST_CONSTANTS =", table)
-    return table, lines
+    return table, lines, betas, beta_lines
 
 
 def calls_validate(cache):
     """The fitted per-call estimate (render.CALL_EST_CONSTANTS) on fresh calls of the development
     (seed CALL_VAL_DEV) and the held-out shapes (CALL_VAL_HELD); and a check that normalized_irradiance reports the same
     call_error_rms / call_error_max for one call per shape and setting."""
-    names = DEV_SHAPES + HELD_SHAPES
+    names = DEV_SHAPES + HELD_SHAPES + FRESH_SHAPES
     cases = _cases(names)
     rows, pooled, consist = [], {}, []
     for k, (name, obj) in enumerate(cases.items()):
-        group = "dev" if name in DEV_SHAPES else "held-out"
+        group = "dev" if name in DEV_SHAPES else "held-out" if name in HELD_SHAPES else "fresh"
         seed, n_each = CALL_VAL_DEV if group == "dev" else CALL_VAL_HELD
         d = _collect_calls(name, obj, seed, k, n_each, cache)
         first = d["cid"] == 0
@@ -518,7 +572,7 @@ def calls_main(args):
         "(no reference). Statements: `rms` = sqrt(mean_j e_j^2) of the call, `worst` = max_j e_j of the call. "
         "Reference: the clip engine (exact to round-off)."]
     if args.fit:
-        table, lines = calls_fit(args.cache)
+        table, lines, betas, beta_lines = calls_fit(args.cache)
         text = "\n".join([
             "# Raster engine: per-call estimate, constants fitted on the development shapes",
             "",
@@ -528,8 +582,20 @@ def calls_main(args):
             "",
             common[0].format(n="n"),
             "",
-            "Estimate (render.call_error_estimate): u_j = sqrt(V_j + (3 D_j)^2) / max(Î_j, call_floor(Î)); rms = "
-            "k_rms sqrt(mean u_j^2), worst = k_max max u_j. Each k: the quantile `fit cover` of actual / unit "
+            "Estimate (render.call_error_estimate): u_j = sqrt(V_j + (beta D_j)^2) / max(Î_j, call_floor(Î)); rms "
+            "= k_rms sqrt(mean u_j^2) (beta = render.CALL_EST_BETA_RMS), worst = k_max max u_j (beta = "
+            f"render.CALL_EST_BETA = {render.CALL_EST_BETA:g}).",
+            "",
+            "The RMS statement's beta per setting (calls_beta): of the grid, the one whose fitted estimate (the "
+            "same fit and cover rule as below) sits at the lowest median estimate / actual over the development "
+            "calls. Cells: that median @ the fit cover / the spread, the standard deviation of log(actual RMS / "
+            f"unit estimate) over the development calls with actual > {TIGHT_FLOOR:g}.",
+            "",
+            "| setting | " + " | ".join(f"beta {b:g}" for b in BETA_GRID) + " | chosen |",
+            "| --- | " + " | ".join("---:" for _ in BETA_GRID) + " | ---: |",
+            *beta_lines,
+            "",
+            "Each k: the quantile `fit cover` of actual / unit "
             f"estimate over the pooled development calls, `fit cover` the smallest of {FIT_COVERS} whose "
             f"leave-one-shape-out coverage (`LOSO`) reached {LOSO_TARGET:.1%}; then the fit's own coverage and median "
             "estimate / actual on those calls.",
@@ -539,6 +605,7 @@ def calls_main(args):
             "| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |",
             *lines,
             "",
+            f"CALL_EST_BETA_RMS = {betas}",
             f"CALL_EST_CONSTANTS = {table}",
             ""])
         _write("render_call_estimate_fit.md", text)
@@ -557,7 +624,9 @@ def calls_main(args):
         "`call_error_rms` and `call_error_max` (render.call_error_estimate with render.CALL_EST_CONSTANTS, fitted "
         f"by `--calls --fit` on the development shapes {', '.join(DEV_SHAPES)}, (seed, calls of each kind) "
         f"{CALL_FIT}); validated here on fresh calls of those (seed {CALL_VAL_DEV[0]}) and of the held-out shapes "
-        f"{', '.join(HELD_SHAPES)} (seed {CALL_VAL_HELD[0]}), which no constant was fitted on. The bench evaluates "
+        f"{', '.join(HELD_SHAPES)} (seed {CALL_VAL_HELD[0]}), which no constant was fitted on, and of the `fresh` "
+        f"shapes {', '.join(FRESH_SHAPES)} (seed {CALL_VAL_HELD[0]}; render_cases.build_fresh_cases, built after "
+        "every constant was set and used for nothing else). The bench evaluates "
         "render.call_error_estimate on the calls' terms from one "
         "render per resolution of all the shape's calls together (720 steps); normalized_irradiance on the first "
         f"call of each shape and setting alone (24 steps) gave the same figures to a relative {consist:.1e} (a "
