@@ -544,10 +544,20 @@ class ShadowRenderer:
     resolution : tile side in pixels, a power of two from 16 to 4096
     shadows : None (auto: only when the object can shadow itself), True or False
     bias_const, bias_slope : shadow-test bias, in depth units of the whole 2R range
-        and in texels per unit tan(incidence). Default slope: 0.25 for closed meshes
-        (the Sun pass holds back faces, so the bias only moves shadow edges), 1.5 for
-        open ones (both sides go into the Sun pass and a lit face meets its own depth;
-        0.25 there darkens a plate by 27%, 1.5 leaves 0.26%: bench and tests)
+        and in texels per unit tan(incidence). Default slope: FACET_BIAS_SLOPE (0.1) with
+        the lookups offset along the normal (open meshes: one texel; closed meshes with
+        ``front_test``: (1 - N.L) texels); 0.25 for closed meshes without ``front_test``
+    front_test : pixel method, closed meshes, off by default: a fragment is lit only if it
+        passes both the back-face map (the far side of each solid) and a front-face map within
+        ``bias_front`` texels per unit tan(incidence), as the facet method's test (with its slope
+        bias and (1 - N.L)-texel normal offset), for one more depth-only Sun pass. Without it,
+        light leaks onto faces grazed by the Sun at the foot of a step or wall: a four-step
+        ziggurat, 100 random geometries against the clip engine, mean error 2.7 -> 0.93 % at
+        128 px (worst 40 -> 16 %); the five development shapes' pooled mean -11 to -13 % at
+        128-512 px; open box, cross, gear -40 to -60 %. Not the default because it is worse on
+        thin Sun-tracking panels: the box-wing (grid 5, 150 geometries at phase > 60 deg) 0.99 ->
+        1.42 % at 128 px, the torus 0.32 -> 0.38 %; and the error estimates' constants were
+        fitted without it (they do not apply to it)
     reduce : how the per-tile sums are formed: "mipmap" (default; on the GPU: the
         atlas' mip level log2(r) is one texel per tile) or "readback" (read the float
         atlas and sum in numpy). On llvmpipe the two cost about the same (bench); on a
@@ -559,7 +569,7 @@ class ShadowRenderer:
     def __init__(self, obj, resolution: int = DEFAULT_RESOLUTION, shadows: bool | None = None,
                  bias_const: float = 1e-5, bias_slope: float | None = None, reduce: str = "mipmap",
                  samples: int = DEFAULT_SAMPLES, method: str | None = None, normal_offset: float | None = None,
-                 bias_front: float | None = None):
+                 bias_front: float | None = None, front_test: bool = False):
         r = _check_resolution(resolution)
         method = DEFAULT_METHOD if method is None else method
         if method not in ("facet", "pixel"):
@@ -579,7 +589,7 @@ class ShadowRenderer:
         self.two_sided = not self.shape.is_closed
         self.radius = 1.001 * (obj.bounding_radius if isinstance(obj, Assembly) else self.shape.bounding_radius)
         if bias_slope is None:
-            bias_slope = (FACET_BIAS_SLOPE if self.two_sided else 0.25) if method == "pixel" else FACET_BIAS_SLOPE
+            bias_slope = FACET_BIAS_SLOPE if front_test or self.two_sided or method == "facet" else 0.25
         #: facet method, closed meshes: the lookup starts normal_offset texels off the face and
         #: must pass the front-face map with a slope-scaled bias of bias_front texels per unit
         #: tan(incidence) and the back-face map with bias_const (two_sided: one map, no front test)
@@ -588,6 +598,7 @@ class ShadowRenderer:
         self.normal_offset = float(normal_offset)
         self.bias_front = float(FACET_BIAS_FRONT if bias_front is None else bias_front)
         self.bias_const, self.bias_slope = float(bias_const), float(bias_slope)
+        self.front_test = bool(front_test) and method == "pixel" and not self.two_sided and self.shadows
         self.ctx = _context()
         #: most time steps in one batch (the rotation texture's height limit)
         self.max_steps = int(self.ctx.info["GL_MAX_TEXTURE_SIZE"])
@@ -752,7 +763,14 @@ class ShadowRenderer:
             shadow.filter = (self._mgl.LINEAR, self._mgl.LINEAR)
             shadow.repeat_x = shadow.repeat_y = False
             fbo_sun = ctx.framebuffer(depth_attachment=shadow)
-            self._atlas[key] = (color, depth_rb, shadow, fbo_sun, ms, None)
+            front = None
+            if self.front_test:
+                tex = ctx.depth_texture(size)
+                tex.compare_func = "<="
+                tex.filter = (self._mgl.LINEAR, self._mgl.LINEAR)
+                tex.repeat_x = tex.repeat_y = False
+                front = (ctx.framebuffer(depth_attachment=tex), tex)
+            self._atlas[key] = (color, depth_rb, shadow, fbo_sun, ms, front)
         return self._atlas[key]
 
     # -- main entry
@@ -972,6 +990,11 @@ class ShadowRenderer:
                 # faces (the surface nearest the Sun) here, back faces in a second map
                 ctx.cull_face = "front" if self.method == "pixel" else "back"
             self.vao_depth.render(mgl.TRIANGLES, instances=k)
+            if self.method == "pixel" and self.front_test:
+                facet[0].use()
+                facet[0].clear(depth=1.0)
+                ctx.cull_face = "back"
+                self.vao_depth.render(mgl.TRIANGLES, instances=k)
             if self.method == "facet" and not self.two_sided:
                 fbo_back = facet[6]
                 fbo_back.use()
@@ -1001,9 +1024,12 @@ class ShadowRenderer:
         prog["two_sided"].value = int(self.two_sided)
         prog["bias_const"].value = self.bias_const
         prog["bias_slope"].value = self.bias_slope
-        for u, v in (("normal_offset", self.normal_offset), ("texel_m", 2.0 * self.radius / self.resolution)):
+        for u, v in (("normal_offset", self.normal_offset), ("texel_m", 2.0 * self.radius / self.resolution),
+                     ("front_test", int(self.front_test)), ("bias_front", self.bias_front), ("shadow_front", 6)):
             if u in prog:
                 prog[u].value = v
+        if self.front_test:
+            facet[1].use(location=6)
         shadow.use(location=0)
         prog["shadow_map"].value = 0
         self.face_tex.use(location=2)

@@ -5,6 +5,7 @@ import pytest
 
 from lcsim_core import models, render
 from lcsim_core.brdf import REGISTRY, Material, get_brdf
+import render_cases as rc
 
 pytestmark = pytest.mark.gl
 _REASON = render.gl_unavailable_reason()
@@ -291,3 +292,25 @@ def test_no_gl_errors_across_atlases_and_renderers(rng):
     render.evaluate_glsl_brdf([Material("m", get_brdf("lambertian", C_d=0.5))], N, N, N)
     assert ctx.error == "GL_NO_ERROR"
     r.release()
+
+
+def test_pixel_front_test_stops_leaks_at_the_foot_of_steps():
+    """front_test=True (the facet method's two-map shadow test in the pixel method): on a stepped
+    shape grazed by the Sun (render_cases' ziggurat) light no longer leaks onto the foot of each
+    riser; against the exact clip engine the mean error falls by more than 2x at 128 px (measured
+    2.7 -> 0.93 % on 100 geometries) and the default (front_test=False) is unchanged."""
+    obj = rc.build_fresh_cases(["ziggurat"])["ziggurat"]
+    L, O = rc.random_geometries(np.random.default_rng(31), 60)
+    ref = render.normalized_irradiance(obj, L, O, engine="clip").Ihat
+    floor = np.maximum(ref, 0.1 * np.median(ref))
+
+    def err(**kw):
+        rend = render.ShadowRenderer(obj, 128, method="pixel", **kw)
+        try:
+            return np.abs(rend.render(L, O) - ref) / floor, rend
+        finally:
+            rend.release()
+
+    (old, r_old), (new, r_new) = err(), err(front_test=True)
+    assert not r_old.front_test and r_new.front_test
+    assert new.mean() < old.mean() / 2, (new.mean(), old.mean())

@@ -1,4 +1,7 @@
-uniform sampler2DShadow shadow_map;
+uniform sampler2DShadow shadow_map;  // closed meshes: the nearest back faces; open ones: both sides
+uniform sampler2DShadow shadow_front; // closed meshes with front_test: the nearest front faces
+uniform int front_test;
+uniform float bias_front;             // texels per unit tan(incidence), front-face test
 uniform sampler2D face_data;     // per face: (normal, material + 64 part), (tangent, plane offset); 2 texels
 uniform int face_cols;           // faces per row of face_data
 uniform int use_shadow;
@@ -41,7 +44,17 @@ void main() {
         // surface along N, as the facet method's (count.frag)
         vec3 sc = v_shadow;
         if (two_sided == 1) sc += shadow_shift(N * (normal_offset * texel_m), v_se1, v_se2, v_sun);
-        vis = texture(shadow_map, vec3(sc.xy, sc.z - bias));
+        if (two_sided == 0 && front_test == 1) {
+            // as the facet method (count.frag): off the face by (1 - N.L) texels along N, in front
+            // of the back-face map and of the front-face map within a slope-scaled bias, which a
+            // face grazed by the Sun fails where a solid's footprint lies beyond it (the foot of a step)
+            vec3 so = v_shadow + shadow_shift(N * (normal_offset * (1.0 - nl) * texel_m), v_se1, v_se2, v_sun);
+            float cap = texel * min(tan_i, 10.0);
+            vis = min(texture(shadow_map, vec3(so.xy, so.z - bias_const - bias_slope * cap)),
+                      texture(shadow_front, vec3(so.xy, so.z - bias_const - bias_front * cap)));
+        } else {
+            vis = texture(shadow_map, vec3(sc.xy, sc.z - bias));
+        }
     }
     int m = int(a.w + 0.5) % 64;      // a.w = material + 64 part
     value = vis * fr_nl(mat_model[m], mat_p[m], mat_q[m], N, v_sun, v_obs, U);

@@ -178,7 +178,7 @@ def _stats(e, est):
 
 
 def validate(n):
-    names = DEV_SHAPES + HELD_SHAPES
+    names = DEV_SHAPES + HELD_SHAPES + FRESH_SHAPES
     cases = _cases(names)
     rows, pooled, cost = [], {}, {}
     for k, (name, obj) in enumerate(cases.items()):
@@ -187,7 +187,7 @@ def validate(n):
         ref = clip.clip_render(obj, L, O).Ihat
         t_clip = time.perf_counter() - t0
         fl = _floor(ref)
-        group = "dev" if name in DEV_SHAPES else "held-out"
+        group = "dev" if name in DEV_SHAPES else "held-out" if name in HELD_SHAPES else "fresh"
         faces = (obj.merged if hasattr(obj, "merged") else obj).n_faces
         for method in ("pixel", "facet"):
             for r in VAL_RES:
@@ -735,8 +735,9 @@ def main():
         "(two-resolution: a second render at r/2, A sqrt(V) + B |D| + C M, render.EST_CONSTANTS), constants "
         f"fitted by `--fit` on the development shapes {', '.join(DEV_SHAPES)} (geometry seed {FIT_SEED}; "
         f"results/render_estimate_fit.md); validated here on fresh geometries (seed {VAL_SEED}) of those and "
-        f"of the held-out shapes {', '.join(HELD_SHAPES)}, which no constant was fitted on. Reference: the clip "
-        "engine (exact to round-off). Geometries: rc.random_geometries (a quarter at phase 120-175 deg, a "
+        f"of the held-out shapes {', '.join(HELD_SHAPES)}, which no constant was fitted on, and of the `fresh` "
+        f"shapes {', '.join(FRESH_SHAPES)} (render_cases.build_fresh_cases: built after every constant was set, "
+        "used for nothing else). Reference: the clip engine (exact to round-off). Geometries: rc.random_geometries (a quarter at phase 120-175 deg, a "
         "quarter with the Sun within 5 deg of a box face plane).",
         "",
         "Metric: e = |Î - Î_ref| / max(Î_ref, 0.1 median Î_ref), the estimate in the same units. "
