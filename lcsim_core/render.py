@@ -544,20 +544,22 @@ class ShadowRenderer:
     resolution : tile side in pixels, a power of two from 16 to 4096
     shadows : None (auto: only when the object can shadow itself), True or False
     bias_const, bias_slope : shadow-test bias, in depth units of the whole 2R range
-        and in texels per unit tan(incidence). Default slope: FACET_BIAS_SLOPE (0.1) with
-        the lookups offset along the normal (open meshes: one texel; closed meshes with
-        ``front_test``: (1 - N.L) texels); 0.25 for closed meshes without ``front_test``
-    front_test : pixel method, closed meshes, off by default: a fragment is lit only if it
-        passes both the back-face map (the far side of each solid) and a front-face map within
-        ``bias_front`` texels per unit tan(incidence), as the facet method's test (with its slope
-        bias and (1 - N.L)-texel normal offset), for one more depth-only Sun pass. Without it,
-        light leaks onto faces grazed by the Sun at the foot of a step or wall: a four-step
-        ziggurat, 100 random geometries against the clip engine, mean error 2.7 -> 0.93 % at
-        128 px (worst 40 -> 16 %); the five development shapes' pooled mean -11 to -13 % at
-        128-512 px; open box, cross, gear -40 to -60 %. Not the default because it is worse on
-        thin Sun-tracking panels: the box-wing (grid 5, 150 geometries at phase > 60 deg) 0.99 ->
-        1.42 % at 128 px, the torus 0.32 -> 0.38 %; and the error estimates' constants were
-        fitted without it (they do not apply to it)
+        and in texels per unit tan(incidence). Default slope: 0.25 for closed meshes
+        (the Sun pass holds back faces, so the bias only moves shadow edges), 1.5 for
+        open ones (both sides go into the Sun pass and a lit face meets its own depth;
+        0.25 there darkens a plate by 27%, 1.5 leaves 0.26%: bench and tests)
+    front_test : pixel method, closed meshes, off by default: a fragment lit by the back-face
+        map must also lie in front of a front-face map within ``bias_front`` texels per unit
+        tan(incidence), looked up (1 - N.L) texels off the face along N (the facet method's
+        front test), for one more depth-only Sun pass. Without it light leaks onto faces grazed
+        by the Sun at the foot of a step or wall. Against the clip engine, mean error at 128 /
+        256 px on 120 random geometries (tests/bench/RESULTS.md): ziggurat 2.55 / 1.53 -> 0.66 /
+        0.29 %, gear 3.15 / 1.45 -> 1.16 / 0.74 %, sat_panels 2.27 / 1.18 -> 1.41 / 0.65 %, cup,
+        torus, open box, cross, wall on plate 14-86 % lower; but plate_stack +8 % and the
+        box-wing (the project's own Sun-tracking panels on a bus) +20-45 % (0.84 -> 1.07 % at
+        128 px, grid 5), over-shadowed where panel and bus meet in the Sun's view. Not the
+        default for that reason, and the error estimates' constants were fitted without it (they
+        do not apply to it)
     reduce : how the per-tile sums are formed: "mipmap" (default; on the GPU: the
         atlas' mip level log2(r) is one texel per tile) or "readback" (read the float
         atlas and sum in numpy). On llvmpipe the two cost about the same (bench); on a
@@ -589,7 +591,7 @@ class ShadowRenderer:
         self.two_sided = not self.shape.is_closed
         self.radius = 1.001 * (obj.bounding_radius if isinstance(obj, Assembly) else self.shape.bounding_radius)
         if bias_slope is None:
-            bias_slope = FACET_BIAS_SLOPE if front_test or self.two_sided or method == "facet" else 0.25
+            bias_slope = (FACET_BIAS_SLOPE if self.two_sided else 0.25) if method == "pixel" else FACET_BIAS_SLOPE
         #: facet method, closed meshes: the lookup starts normal_offset texels off the face and
         #: must pass the front-face map with a slope-scaled bias of bias_front texels per unit
         #: tan(incidence) and the back-face map with bias_const (two_sided: one map, no front test)

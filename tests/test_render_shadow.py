@@ -298,7 +298,8 @@ def test_pixel_front_test_stops_leaks_at_the_foot_of_steps():
     """front_test=True (the facet method's two-map shadow test in the pixel method): on a stepped
     shape grazed by the Sun (render_cases' ziggurat) light no longer leaks onto the foot of each
     riser; against the exact clip engine the mean error falls by more than 2x at 128 px (measured
-    2.7 -> 0.93 % on 100 geometries) and the default (front_test=False) is unchanged."""
+    2.55 -> 0.66 % on 120 geometries). It is off by default: on the box-wing at high phase it doubles
+    the error (test_shadowed_concave_against_ray_cast fails with it: 0.84 % against 0.5 %)."""
     obj = rc.build_fresh_cases(["ziggurat"])["ziggurat"]
     L, O = rc.random_geometries(np.random.default_rng(31), 60)
     ref = render.normalized_irradiance(obj, L, O, engine="clip").Ihat

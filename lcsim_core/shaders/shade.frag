@@ -45,13 +45,13 @@ void main() {
         vec3 sc = v_shadow;
         if (two_sided == 1) sc += shadow_shift(N * (normal_offset * texel_m), v_se1, v_se2, v_sun);
         if (two_sided == 0 && front_test == 1) {
-            // as the facet method (count.frag): off the face by (1 - N.L) texels along N, in front
-            // of the back-face map and of the front-face map within a slope-scaled bias, which a
-            // face grazed by the Sun fails where a solid's footprint lies beyond it (the foot of a step)
+            // also in front of the front-face map (the surface nearest the Sun) within a slope-scaled
+            // bias, looked up (1 - N.L) texels off the face along N, as the facet method (count.frag):
+            // a face grazed by the Sun fails it where a solid's footprint lies beyond it (the foot of
+            // a step), where the back-face map alone lets light leak
             vec3 so = v_shadow + shadow_shift(N * (normal_offset * (1.0 - nl) * texel_m), v_se1, v_se2, v_sun);
-            float cap = texel * min(tan_i, 10.0);
-            vis = min(texture(shadow_map, vec3(so.xy, so.z - bias_const - bias_slope * cap)),
-                      texture(shadow_front, vec3(so.xy, so.z - bias_const - bias_front * cap)));
+            vis = min(texture(shadow_map, vec3(sc.xy, sc.z - bias)),
+                      texture(shadow_front, vec3(so.xy, so.z - bias_const - bias_front * texel * min(tan_i, 10.0))));
         } else {
             vis = texture(shadow_map, vec3(sc.xy, sc.z - bias));
         }
