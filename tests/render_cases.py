@@ -198,6 +198,40 @@ def build_fresh_cases(include=None) -> dict:
     return c
 
 
+def build_fresh2_cases(include=None) -> dict:
+    """Four more concave shapes, built on 2026-12-15 at 16:55 UTC after the first fresh set
+    (:func:`build_fresh_cases`) had been looked at, for a second clean check of the raster
+    estimates (tests/bench/bench_estimate.py ``FRESH2_SHAPES``): name -> Shape.
+
+    - ``star_prism``: a six-pointed star extruded (re-entrant vertical walls; glossy Cook-Torrance)
+    - ``bored_block``: a block with three orthogonal through-bores of different radii
+    - ``i_beam``: an I-beam (two flanges shadowing the web)
+    - ``pocket_slab``: a slab with a 2 x 2 array of square pockets (four shallow box interiors)
+    """
+    from shapely.geometry import Polygon
+    c = {}
+    want = (lambda n: True) if include is None else (lambda n: n in include)
+    if want("star_prism"):
+        t = np.radians(np.arange(12) * 30.0)
+        rad = np.where(np.arange(12) % 2 == 0, 0.9, 0.45)
+        star = trimesh.creation.extrude_polygon(Polygon(np.c_[rad * np.cos(t), rad * np.sin(t)]), 0.6)
+        c["star_prism"] = _shape(star, "star_prism", PANEL, 0.2)
+    if want("bored_block"):
+        bores = [trimesh.creation.cylinder(rr, 2.0, sections=32, transform=tf) for rr, tf in (
+            (0.3, trimesh.transformations.rotation_matrix(np.pi / 2, (0, 1, 0))),
+            (0.22, trimesh.transformations.rotation_matrix(np.pi / 2, (1, 0, 0))),
+            (0.15, trimesh.transformations.translation_matrix((0.35, 0.3, 0.0))))]
+        c["bored_block"] = _shape(_bool("difference", _box((1.2, 1.0, 0.8)), *bores), "bored_block", PAINT, 0.2)
+    if want("i_beam"):
+        m = _bool("union", _box((1.6, 0.8, 0.08), (0, 0, 0.31)), _box((1.6, 0.8, 0.08), (0, 0, -0.31)),
+                  _box((1.6, 0.06, 0.56)))
+        c["i_beam"] = _shape(m, "i_beam", LAMBERT, 0.2)
+    if want("pocket_slab"):
+        pockets = [_box((0.5, 0.5, 0.3), (x, y, 0.15)) for x in (-0.33, 0.33) for y in (-0.33, 0.33)]
+        c["pocket_slab"] = _shape(_bool("difference", _box((1.5, 1.5, 0.4)), *pockets), "pocket_slab", PAINT, 0.2)
+    return c
+
+
 def random_geometries(rng, n, grazing_share=0.25, high_phase_share=0.25):
     """(L, O) body-frame unit vectors: uniform pairs, plus pairs at phase angles 120-175 deg
     and pairs where L or O lies within 5 deg of a body axis plane (grazing on box faces)."""

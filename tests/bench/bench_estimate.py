@@ -58,6 +58,12 @@ HELD_SHAPES = ("open_box", "hollow_sphere", "cross", "open_sheet", "gear", "box_
 #: never used for anything but this check (the held-out six were looked at while the estimate's form
 #: and the RMS statement's beta were explored)
 FRESH_SHAPES = ("l_bracket", "truss", "ziggurat", "dish_feed", "fin_array")
+#: a second fresh set (render_cases.build_fresh2_cases), built after the first had been looked at
+FRESH2_SHAPES = ("star_prism", "bored_block", "i_beam", "pocket_slab")
+#: shapes the PER-CALL estimate is fitted on: the five development shapes and, since the first fresh
+#: set showed the fit on five shapes did not carry over (pixel 88-94 % coverage), that set too; the
+#: held-out six and FRESH2_SHAPES check it
+CALL_DEV_SHAPES = DEV_SHAPES + FRESH_SHAPES
 FIT_SEED, VAL_SEED = 1, 2
 FIT_COVERS = (0.95, 0.96, 0.97, 0.98, 0.99)
 LOSO_TARGET = 0.955
@@ -69,8 +75,9 @@ CLIP_CHECK = ("cross", "open_sheet", "wall_on_plate", "box_wing_g1")
 
 
 def _cases(names):
-    c = rc.build_cases([x for x in names if x != "box_wing_g1" and x not in FRESH_SHAPES])
+    c = rc.build_cases([x for x in names if x != "box_wing_g1" and x not in FRESH_SHAPES + FRESH2_SHAPES])
     c.update(rc.build_fresh_cases([x for x in names if x in FRESH_SHAPES]))
+    c.update(rc.build_fresh2_cases([x for x in names if x in FRESH2_SHAPES]))
     if "box_wing_g1" in names:
         c["box_wing_g1"] = models.box_wing(grid=1, tracking="sun")
     return {n: c[n] for n in names}
@@ -178,7 +185,7 @@ def _stats(e, est):
 
 
 def validate(n):
-    names = DEV_SHAPES + HELD_SHAPES + FRESH_SHAPES
+    names = DEV_SHAPES + HELD_SHAPES + FRESH_SHAPES + FRESH2_SHAPES
     cases = _cases(names)
     rows, pooled, cost = [], {}, {}
     for k, (name, obj) in enumerate(cases.items()):
@@ -187,7 +194,8 @@ def validate(n):
         ref = clip.clip_render(obj, L, O).Ihat
         t_clip = time.perf_counter() - t0
         fl = _floor(ref)
-        group = "dev" if name in DEV_SHAPES else "held-out" if name in HELD_SHAPES else "fresh"
+        group = ("dev" if name in DEV_SHAPES else "held-out" if name in HELD_SHAPES else
+                 "fresh" if name in FRESH_SHAPES else "fresh2")
         faces = (obj.merged if hasattr(obj, "merged") else obj).n_faces
         for method in ("pixel", "facet"):
             for r in VAL_RES:
@@ -476,7 +484,7 @@ def calls_fit(cache):
     (CALL_FIT: two geometry seeds, 36 calls per shape); the coverage level is the smallest of
     FIT_COVERS whose leave-one-shape-out coverage reaches LOSO_TARGET (as for the per-step
     constants)."""
-    cases = _cases(DEV_SHAPES)
+    cases = _cases(CALL_DEV_SHAPES)
     data = {name: [_collect_calls(name, obj, seed, k, n, cache) for seed, n in CALL_FIT]
             for k, (name, obj) in enumerate(cases.items())}
     betas, beta_lines = calls_beta(data)
@@ -505,11 +513,11 @@ def calls_validate(cache):
     """The fitted per-call estimate (render.CALL_EST_CONSTANTS) on fresh calls of the development
     (seed CALL_VAL_DEV) and the held-out shapes (CALL_VAL_HELD); and a check that normalized_irradiance reports the same
     call_error_rms / call_error_max for one call per shape and setting."""
-    names = DEV_SHAPES + HELD_SHAPES + FRESH_SHAPES
+    names = CALL_DEV_SHAPES + HELD_SHAPES + FRESH2_SHAPES
     cases = _cases(names)
     rows, pooled, consist = [], {}, []
     for k, (name, obj) in enumerate(cases.items()):
-        group = "dev" if name in DEV_SHAPES else "held-out" if name in HELD_SHAPES else "fresh"
+        group = "dev" if name in CALL_DEV_SHAPES else "held-out" if name in HELD_SHAPES else "fresh2"
         seed, n_each = CALL_VAL_DEV if group == "dev" else CALL_VAL_HELD
         d = _collect_calls(name, obj, seed, k, n_each, cache)
         first = d["cid"] == 0
@@ -577,7 +585,7 @@ def calls_main(args):
             "# Raster engine: per-call estimate, constants fitted on the development shapes",
             "",
             f"`python tests/bench/bench_estimate.py --calls --fit`; {stamp}, {time.perf_counter() - t0:.0f} s "
-            "(renders cached). Shapes: " + ", ".join(DEV_SHAPES) + " (geometry seeds and calls of each kind per "
+            "(renders cached). Shapes: " + ", ".join(CALL_DEV_SHAPES) + " (geometry seeds and calls of each kind per "
             f"shape: {CALL_FIT}).",
             "",
             common[0].format(n="n"),
@@ -622,11 +630,13 @@ def calls_main(args):
         "",
         "Estimate: `normalized_irradiance(engine=\"shadowed\", method, resolution, estimate=\"two-resolution\")`'s "
         "`call_error_rms` and `call_error_max` (render.call_error_estimate with render.CALL_EST_CONSTANTS, fitted "
-        f"by `--calls --fit` on the development shapes {', '.join(DEV_SHAPES)}, (seed, calls of each kind) "
-        f"{CALL_FIT}); validated here on fresh calls of those (seed {CALL_VAL_DEV[0]}) and of the held-out shapes "
-        f"{', '.join(HELD_SHAPES)} (seed {CALL_VAL_HELD[0]}), which no constant was fitted on, and of the `fresh` "
-        f"shapes {', '.join(FRESH_SHAPES)} (seed {CALL_VAL_HELD[0]}; render_cases.build_fresh_cases, built after "
-        "every constant was set and used for nothing else). The bench evaluates "
+        f"by `--calls --fit` on the development shapes {', '.join(CALL_DEV_SHAPES)}, (seed, calls of each kind) "
+        f"{CALL_FIT}: the five shapes of the per-step fit and the first fresh set, render_cases.build_fresh_cases, "
+        "added after it showed that a fit on five shapes did not carry over); validated here on fresh calls of "
+        f"those (seed {CALL_VAL_DEV[0]}), of the held-out shapes {', '.join(HELD_SHAPES)} (seed {CALL_VAL_HELD[0]}), "
+        "which no constant was fitted on, and of the `fresh2` shapes "
+        f"{', '.join(FRESH2_SHAPES)} (seed {CALL_VAL_HELD[0]}; render_cases.build_fresh2_cases, built after the "
+        "first fresh set had been looked at). The bench evaluates "
         "render.call_error_estimate on the calls' terms from one "
         "render per resolution of all the shape's calls together (720 steps); normalized_irradiance on the first "
         f"call of each shape and setting alone (24 steps) gave the same figures to a relative {consist:.1e} (a "
