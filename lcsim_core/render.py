@@ -135,13 +135,15 @@ CALL_EST_BETA = 3.0
 #: the beta of (0, 1, 2, 3, 5, 8, 20) whose fitted estimate sits tightest (lowest median estimate /
 #: actual) over the development calls at the fit's coverage (the worst-step statement keeps
 #: CALL_EST_BETA); results/render_call_estimate_fit.md
-CALL_EST_BETA_RMS = {"pixel": {128: 1.0, 256: 3.0, 512: 1.0}, "facet": {128: 2.0, 256: 20.0, 512: 2.0}}
+CALL_EST_BETA_RMS = {"pixel": {128: 1.0, 256: 3.0, 512: 2.0}, "facet": {128: 2.0, 256: 3.0, 512: 3.0}}
 #: (k_rms, k_max) of :func:`call_error_estimate` per method and resolution (the nearest in log2 is
 #: used), fitted by ``tests/bench/bench_estimate.py --calls --fit`` on the development shapes only
-#: (results/render_call_estimate_fit.md); checked on held-out shapes by ``--calls``
+#: (results/render_call_estimate_fit.md: the per-step fit's five and the first fresh set, taken in
+#: after a fit on the five alone covered only 75-94 % of the pixel method's calls on new shapes,
+#: results/render_call_estimate_fit5_check.md); checked on held-out shapes by ``--calls``
 CALL_EST_CONSTANTS = {
-    "pixel": {128: (1.1761, 0.7356), 256: (0.4793, 0.6608), 512: (1.0274, 0.5146)},
-    "facet": {128: (0.5942, 0.6203), 256: (0.076, 0.6949), 512: (0.6229, 0.4931)}}
+    "pixel": {128: (1.6772, 0.6955), 256: (0.4969, 0.6573), 512: (0.6121, 0.482)},
+    "facet": {128: (0.7506, 0.5808), 256: (0.4194, 0.5148), 512: (0.4285, 0.4957)}}
 
 
 class GLUnavailableError(LcsimError):
@@ -195,14 +197,13 @@ class LightCurveResult:
     #: estimate of this call's RMS over its steps of the metric error
     #: e_j = |Î_j - Î_exact,j| / max(Î_exact,j, 0.1 median_k Î_exact,k) (the median over this call's
     #: steps, :func:`call_floor`), in the scene's own Î: sqrt(mean_j e_j^2) <= call_error_rms on
-    #: 95-99 % of the calls of six held-out shapes at 128-512 px, but on only 88-94 % (pixel method;
-    #: facet 94-99 %) of five shapes built after the fit (a stepped glossy one: 70 %), so read it as
-    #: an estimate of the call's error, not a 95 % bound (shadowed engine with the two-resolution
-    #: estimate: :func:`call_error_estimate`; clip engine: its round-off bound; 0 for the convex
-    #: engine on a convex mesh; None otherwise)
+    #: 97-99 % of the calls of six held-out shapes at 128-512 px, but on four shapes built after the
+    #: fit only 81-94 % (pixel method; facet 97-99 %), so read it as an estimate of the call's error,
+    #: not a 95 % bound (shadowed engine with the two-resolution estimate: :func:`call_error_estimate`;
+    #: clip engine: its round-off bound; 0 for the convex engine on a convex mesh; None otherwise)
     call_error_rms: float | None = None
-    #: the same for this call's worst step: max_j e_j <= call_error_max on 96-100 % of held-out calls
-    #: (94-100 % on the five later shapes)
+    #: the same for this call's worst step: max_j e_j <= call_error_max on 95-100 % of held-out calls
+    #: (76-94 % pixel, 96-98 % facet on the four later shapes)
     call_error_max: float | None = None
 
 
@@ -1254,14 +1255,16 @@ def call_error_estimate(method: str, resolution: int, ihat, sv, D, constants=Non
     per method and resolution (:data:`CALL_EST_CONSTANTS`) is set from the development shapes
     (tests/bench/bench_estimate.py --calls --fit) to cover 96-97 % of their calls and checked on
     held-out shapes against the exact clip engine (results/render_call_estimate.md), at 128, 256
-    and 512 px only (another resolution takes the nearest one's constants, unchecked): it covers
-    95-99 % of the calls of the six held-out shapes, but of five shapes built after every constant
-    was set (render_cases.build_fresh_cases) only 88 / 94 / 88 % (pixel 128 / 256 / 512 px; facet 94 /
-    99 / 97 %). Most misses are on the stepped glossy ziggurat (pixel method 70 % at 128 px): light
-    leaks on faces grazed by the Sun at the foot of a step (the pixel method tests one back-face
-    map; the facet method, which also tests a front-face map, errs 10x less there), an error that
-    moves irregularly with the resolution (one step: +102, +56, +30, +56 % of the floor at 64, 128,
-    256, 512 px), so the difference of two renders can understate it. Averaging
+    and 512 px only (another resolution takes the nearest one's constants, unchecked). Fitted on
+    five shapes, it covered 95-99 % of the calls of six held-out ones but only 75-94 % (pixel
+    method) of nine shapes built later (results/render_call_estimate_fit5_check.md: a stepped
+    glossy ziggurat 70 %, light leaking onto faces grazed by the Sun at the foot of a step, an
+    error that moves irregularly with the resolution: one step +102, +56, +30, +56 % of the floor
+    at 64-512 px). Refitted on ten (those five and the first five later ones), it covers 97-99 %
+    of the held-out calls at a median of 2.4-4.1x the actual error, and of four shapes built
+    after that (render_cases.build_fresh2_cases) pixel 94 / 91 / 81 % at 128 / 256 / 512 px (a
+    bored block 60 % at 512 px), facet 99 / 99 / 98 % at 3.1-3.3x: for the pixel method it is an
+    estimate of the call's error that new shapes can exceed, not a 95 % bound. Averaging
     over the call's steps removes most of the per-step scatter that keeps the per-step estimate
     (:func:`two_resolution_estimate`) at 5-9x the error. An estimate, not a bound: an error that
     does not change with the resolution is invisible to it. ``constants``: (k_rms, k_max) instead of

@@ -123,11 +123,12 @@ def _call_errors(ihat, ref):
 def test_call_estimate_states_the_calls_error(box_wing_calls, method):
     """Per call (a batch of random geometries, light-curve arcs), call_error_rms states the call's
     RMS metric error and call_error_max its worst step, against the exact clip engine: the bench
-    covers 99-100 % (pixel) and 95 % (facet) of the box-wing's calls at 128 px, at a median of 4.6 and
-    8.2x (pixel: RMS, worst step) and 2.6 and 3.3x (facet) the actual error
-    (results/render_call_estimate.md: the box-wing is the loosest held-out shape for the pixel
-    method); here at least 3 of 4 calls are covered, no estimate is under half the actual error (a
-    miss is never a gross one) and none is vacuous: RMS within 10x, worst step within 20x."""
+    covers 100 % (pixel) and 95 % (facet) of the box-wing's calls at 128 px, at a median of 6.7 and
+    7.8x (pixel: RMS, worst step) and 2.9 and 3.1x (facet) the actual error
+    (results/render_call_estimate.md, the fit on ten shapes: the box-wing is among the loosest
+    held-out shapes for the pixel method); here at least 3 of 4 calls are covered, no estimate is
+    under half the actual error (a miss is never a gross one) and none is vacuous: RMS within 15x,
+    worst step within 20x."""
     obj, calls = box_wing_calls
     ratios = []
     for L, O, ref in calls:
@@ -138,7 +139,7 @@ def test_call_estimate_states_the_calls_error(box_wing_calls, method):
         ratios.append((res.call_error_rms / rms, res.call_error_max / worst))
     ratios = np.array(ratios)
     assert np.sum(ratios >= 1.0, axis=0).min() >= 3, ratios
-    assert ratios.min() > 0.5 and ratios[:, 0].max() < 10.0 and ratios[:, 1].max() < 20.0, ratios
+    assert ratios.min() > 0.5 and ratios[:, 0].max() < 15.0 and ratios[:, 1].max() < 20.0, ratios
 
 
 def test_call_estimate_of_exact_engines(box_wing_calls):
