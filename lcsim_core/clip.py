@@ -95,6 +95,9 @@ _FRAG_CAP = None
 #: whether the compiled kernel pairs edge-sharing triangles into quadrilateral occluders (tests
 #: and the A/B bench switch it off to compare)
 _QUADS = True
+#: whether a receiver skips the occluders in its own plane (:func:`plane_groups`; tests and the A/B
+#: bench switch it off to compare)
+_PLANES = True
 #: grid of the snap-rounded unions, relative to the receiver face's size
 _GRID = 1e-12
 #: faces with more pieces than this skip the numpy pairwise union (GEOS is O(n log n))
@@ -176,12 +179,21 @@ class _Static:
         self.hull_face = _hull_faces(self.shape) if (self.n_parts == 1 and not self.two_sided) else None
         self._kernel = None     # the compiled kernel's arrays (made on first use)
         self._quads = None
+        self._planes = None
 
     def kernel_quads(self):
         """(qf, qv) (P,4) int64: the pairs of :func:`quad_pairs` as the kernel takes them, made once."""
         if self._quads is None:
             self._quads = quad_pairs(self.shape.faces, self.normals, self.face_part)
         return self._quads
+
+    def kernel_planes(self):
+        """(fplane (m,) int64, pbound (P,)): the planes of :func:`plane_groups` as the kernel takes
+        them, made once."""
+        if self._planes is None:
+            self._planes = plane_groups(self.shape.faces, self.tri, self.normals, self.face_part,
+                                        self.radius)
+        return self._planes
 
     def kernel_arrays(self):
         """(triangles, normals, receiver mask, face parts, pivots) as the compiled kernel types them:
@@ -245,6 +257,74 @@ def quad_pairs(faces, normals, face_part):
     qf = np.stack([f, f, f, g], axis=1)
     qv = np.stack([(i + 1) % 3, (i + 2) % 3, i, (j + 2) % 3], axis=1)
     return np.ascontiguousarray(qf), np.ascontiguousarray(qv)
+
+
+#: faces sharing an edge are linked into one plane when their normals differ by at most this and
+#: the other's vertices lie within _PLANE_LINK_D (times the radius) of one's plane
+_PLANE_LINK_N = 5e-14
+_PLANE_LINK_D = 2e-14
+
+
+def plane_groups(faces, tri, normals, face_part, radius):
+    """Coplanar patches, for the compiled kernel's skip of occluders in a receiver's own plane:
+    (fplane (m,) int64, pbound (P,) float64). Faces of one part sharing an edge whose normals
+    differ by at most 5e-14 and whose vertices lie within 2e-14 R of each other's plane are
+    linked (scipy connected components); a patch of two or more faces is plane q = fplane[f]
+    (-1: a face in no patch). pbound[q] bounds, in exact arithmetic, |n_f . (x - o)| for every
+    face f of the patch (its stored unit normal n_f), vertex x of the patch and vertex o of f:
+    with (n, d) the plane of its largest face, r = max |n . x - d| over the patch's vertices and
+    p = max |n_f - (n_f . n) n| over its faces, |n_f . (x - o)| <= |n_f . n| |r_x - r_o| +
+    |p_f| |x - o| <= 2 r + 2 R p (|x - o| <= 2 R, R the radius about the origin that bounds
+    every posed vertex, :class:`_Static`). Chains of nearly coplanar faces that drift off one
+    plane get a large bound, and the kernel uses a plane only where the bound is under a
+    quarter of its depth tolerance (see :func:`lcsim_core.clipkernel._unit_planes`)."""
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+    F = np.asarray(faces, dtype=np.int64)
+    m = len(F)
+    if m < 2:
+        return np.full(m, -1, dtype=np.int64), np.zeros(0)
+    nv = int(F.max()) + 1
+    a = F.reshape(-1)
+    b = np.roll(F, -1, axis=1).reshape(-1)
+    key = np.minimum(a, b) * nv + np.maximum(a, b)          # undirected edges
+    order = np.argsort(key, kind="stable")
+    ks = key[order]
+    same = np.flatnonzero(ks[1:] == ks[:-1])                 # consecutive faces on one edge
+    f, g = order[same] // 3, order[same + 1] // 3
+    N = np.asarray(normals, dtype=np.float64)
+    tri = np.asarray(tri, dtype=np.float64)
+    fp = np.asarray(face_part)
+    dn = np.linalg.norm(N[f] - N[g], axis=1)
+    off = np.einsum("kvi,ki->kv", tri[g] - tri[f][:, :1], N[f])
+    ok = (f != g) & (fp[f] == fp[g]) & (dn <= _PLANE_LINK_N) & \
+        (np.abs(off).max(axis=1) <= _PLANE_LINK_D * radius)
+    f, g = f[ok], g[ok]
+    _, lab = connected_components(coo_matrix((np.ones(len(f)), (f, g)), shape=(m, m)), directed=False)
+    cnt = np.bincount(lab, minlength=m)
+    keep = cnt[lab] >= 2
+    uniq, fplane = np.unique(lab[keep], return_inverse=True)
+    out = np.full(m, -1, dtype=np.int64)
+    out[keep] = fplane
+    P = len(uniq)
+    if P == 0:
+        return out, np.zeros(0)
+    # per plane: the reference face (largest area), its unit normal and offset
+    area = 0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1)
+    idx = np.flatnonzero(keep)
+    srt = np.lexsort((-area[idx], out[idx]))
+    first = idx[srt[np.searchsorted(out[idx][srt], np.arange(P))]]
+    n_ref = N[first]
+    d_ref = np.einsum("pvi,pi->p", tri[first], n_ref) / 3.0
+    q = out[idx]
+    r = np.abs(np.einsum("kvi,ki->kv", tri[idx], n_ref[q]) - d_ref[q][:, None]).max(axis=1)
+    perp = N[idx] - np.einsum("ki,ki->k", N[idx], n_ref[q])[:, None] * n_ref[q]
+    p = np.linalg.norm(perp, axis=1)
+    rmax = np.zeros(P)
+    pmax = np.zeros(P)
+    np.maximum.at(rmax, q, r)
+    np.maximum.at(pmax, q, p)
+    return out, 2.0 * rmax + 2.0 * float(radius) * pmax
 
 
 def _hull_faces(shape) -> np.ndarray:
@@ -496,12 +576,14 @@ def _kernel_block(st: _Static, L, O, rot, jj, shadows=True):
     workers = _kernel_threads(c, st.m)
     cap = clipkernel.FC if _FRAG_CAP is None else int(_FRAG_CAP)
     qf, qv = st.kernel_quads() if _QUADS else (np.zeros((0, 4), np.int64),) * 2
+    fplane, pbound = st.kernel_planes() if _PLANES else (np.full(st.m, -1, np.int64), np.zeros(0))
     if workers <= 1:
-        clipkernel.covered_fractions(*args, 0, c, cap, 1, qf, qv)
+        clipkernel.covered_fractions(*args, 0, c, cap, 1, qf, qv, fplane, pbound)
     else:                       # the kernel releases the GIL: interleaved steps in threads
         from concurrent.futures import ThreadPoolExecutor
         with ThreadPoolExecutor(workers) as ex:
-            list(ex.map(lambda w: clipkernel.covered_fractions(*args, w, c, cap, workers, qf, qv), range(workers)))
+            list(ex.map(lambda w: clipkernel.covered_fractions(*args, w, c, cap, workers, qf, qv, fplane, pbound),
+                        range(workers)))
     k, f = np.nonzero(out)
     tot = counters.sum(axis=0)
     cnt = {"triples": int(tot[0]), "faces_covered": len(k), "steps_clipped": len(np.unique(k)),

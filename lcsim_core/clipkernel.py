@@ -648,6 +648,24 @@ def _units(T, occ, D, qf, qv, fpair, ucode, inq, counters):
 
 
 @njit(**_JX)
+def _unit_planes(ucode, nu, qf, fplane, upl):
+    """upl[u] = the plane (:func:`lcsim_core.clip.plane_groups`) of unit ucode[u] (see _units): its
+    face's, a pair's if both its faces lie in it, else -1. A receiver f skips the units of its own
+    plane q = fplane[f] >= 0: every vertex g of them has |n_f . (g - o_f)| <= pbound[q] <= eps / 4
+    in exact arithmetic (float round-off adds ~1e-15 of the size), so the per-triangle test (some
+    vertex more than eps in front) would reject each of their triangles, and a pair is never taken
+    as a quadrilateral (it needs a corner past eps): skipping them changes no covered fraction."""
+    m = fplane.shape[0]
+    for u in range(nu):
+        code = ucode[u]
+        if code < m:
+            upl[u] = fplane[code]
+        else:
+            a = fplane[qf[code - m, 0]]
+            upl[u] = a if a == fplane[qf[code - m, 3]] else -1
+
+
+@njit(**_JX)
 def _f32_down(x, pad):
     """A float32 <= x: x less pad (pad >= 1e-7 |x|, more than float32's rounding of 6e-8 |x|)."""
     return np.float32(x - pad)
@@ -784,7 +802,7 @@ def _grid(T, ucode, nu, qf, qv, D, box, qz, cb, zb, cell):
 
 @njit(**_J)
 def _step(T, N, L, O, recv_ok, face_part, part_convex, two_sided, shadows, eps, out, stamp, counters,
-          fc, qf, qv, fpair, cell=GRID_CELL):
+          fc, qf, qv, fpair, fplane, cell=GRID_CELL):
     """Covered fraction out[f] (0 = fully lit and visible) of every face at one step.
     counters: [pieces, faces covered, slab unions]."""
     m = T.shape[0]
@@ -809,6 +827,7 @@ def _step(T, N, L, O, recv_ok, face_part, part_convex, two_sided, shadows, eps, 
     btops = []
     qzs = np.zeros((ndir, m), np.int64)
     ucode = np.empty((ndir, m), np.int64)
+    upl = np.empty((ndir, m), np.int64)
     inq = np.empty(m, np.bool_)
     for d in range(ndir):
         D = L if d == 0 else O
@@ -820,6 +839,7 @@ def _step(T, N, L, O, recv_ok, face_part, part_convex, two_sided, shadows, eps, 
             if d == 0 and not shadows:
                 occ[d, f] = False
         nu = _units(T, occ[d], D, qf, qv, fpair, ucode[d], inq, counters)
+        _unit_planes(ucode[d], nu, qf, fplane, upl[d])
         x0, y0, h, nx, ny, start, items, btop = _grid(T, ucode[d], nu, qf, qv, D, boxes[d], qzs[d], cbs[d], zbs[d],
                                                       cell)
         gx0[d] = x0
@@ -907,6 +927,7 @@ def _step(T, N, L, O, recv_ok, face_part, part_convex, two_sided, shadows, eps, 
             continue
         vtol = VERTEX_TOL * np.sqrt(ta)
         emin = EDGE_MIN * np.sqrt(ta)
+        fpl = fplane[f]
         attempt = 0
         while True:
             u_ok = attempt == 0
@@ -989,6 +1010,8 @@ def _step(T, N, L, O, recv_ok, face_part, part_convex, two_sided, shadows, eps, 
                                 if btop[qzs[d, u]] <= fz0:
                                     break              # this one's bucket and the rest are behind f
                                 continue
+                            if fpl >= 0 and upl[d, u] == fpl:
+                                continue               # in f's plane: never in front of it (see _unit_planes)
                             # the box test (the row just read) before the once-only stamp: the
                             # same for every cell, so the same candidates pass
                             if min(fx1, cbs[d, u, 1]) - max(fx0, cbs[d, u, 0]) <= eps:
@@ -1195,7 +1218,7 @@ def _step(T, N, L, O, recv_ok, face_part, part_convex, two_sided, shadows, eps, 
 
 @njit(**_J)
 def covered_fractions(tri, normals, L, O, recv_ok, face_part, part_convex, two_sided, shadows, eps,
-                      rot, pivots, out, counters, j0, j1, fc, stride, qf, qv):
+                      rot, pivots, out, counters, j0, j1, fc, stride, qf, qv, fplane, pbound):
     """Covered fraction out[j, f] of face f at steps j0 <= j < j1 (L, O (n,3) unit rows).
     ``rot`` (P,n,3,3) poses part p of an assembly about ``pivots[p]`` at step j (empty first
     axis: rigid shape); faces of a part with ``part_convex[p]`` never shadow each other;
@@ -1218,6 +1241,12 @@ def covered_fractions(tri, normals, L, O, recv_ok, face_part, part_convex, two_s
     for p in range(qf.shape[0]):
         fpair[qf[p, 0]] = p
         fpair[qf[p, 3]] = p
+    # the planes within which no face can be in front of another by more than a quarter of eps
+    fpv = np.full(m, -1, np.int64)
+    for f in range(fplane.shape[0]):
+        q = fplane[f]
+        if q >= 0 and pbound[q] < 0.25 * eps:
+            fpv[f] = q
     T = np.empty((m, 3, 3)) if posed else tri
     N = np.empty((m, 3)) if posed else normals
     for j in range(j0, j1, stride):
@@ -1238,4 +1267,4 @@ def covered_fractions(tri, normals, L, O, recv_ok, face_part, part_convex, two_s
                     N[f, a] = s
         stamp[:] = 0
         _step(T, N, L[j], O[j], recv_ok, face_part, part_convex, two_sided, shadows, eps, out[j], stamp,
-              counters[j], fc, qf, qv, fpair)
+              counters[j], fc, qf, qv, fpair, fpv)

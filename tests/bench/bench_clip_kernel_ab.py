@@ -67,8 +67,11 @@ def _run(K, st, L, O, workers, new=False):
     args = (tri, normals, L, O, recv_ok, face_part, st.part_convex, st.two_sided, True, 1e-12 * st.radius,
             np.zeros((0, n, 3, 3)), pivots, out, counters)
     # a kernel that takes the occluder pairs (clip.quad_pairs) gets them (and is called as clip does)
-    quads = len(inspect.signature(K.covered_fractions.py_func).parameters) > 18
+    nparam = len(inspect.signature(K.covered_fractions.py_func).parameters)
+    quads = nparam > 18
     qq = (st.kernel_quads() if clip._QUADS else (np.zeros((0, 4), np.int64),) * 2) if quads else None
+    if nparam > 20:               # and the coplanar patches (clip.plane_groups)
+        qq = qq + (st.kernel_planes() if clip._PLANES else (np.full(st.m, -1, np.int64), np.zeros(0)))
     t0 = time.perf_counter()
     if quads:
         if workers <= 1:
