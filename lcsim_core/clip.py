@@ -98,6 +98,9 @@ _QUADS = True
 #: whether a receiver skips the occluders in its own plane (:func:`plane_groups`; tests and the A/B
 #: bench switch it off to compare)
 _PLANES = True
+#: whether the compiled kernel takes convex coplanar patches (:func:`convex_patches`) as one polygon
+#: occluder (needs _PLANES; tests and the A/B bench switch it off to compare)
+_PATCHES = True
 #: grid of the snap-rounded unions, relative to the receiver face's size
 _GRID = 1e-12
 #: faces with more pieces than this skip the numpy pairwise union (GEOS is O(n log n))
@@ -180,12 +183,30 @@ class _Static:
         self._kernel = None     # the compiled kernel's arrays (made on first use)
         self._quads = None
         self._planes = None
+        self._patches = None
 
-    def kernel_quads(self):
-        """(qf, qv) (P,4) int64: the pairs of :func:`quad_pairs` as the kernel takes them, made once."""
+    def kernel_quads(self, patches=False):
+        """(qf, qv) (P,4) int64: the pairs of :func:`quad_pairs` as the kernel takes them, made once;
+        ``patches``: among the faces left out of :meth:`kernel_patches` (what the kernel takes
+        with them)."""
         if self._quads is None:
-            self._quads = quad_pairs(self.shape.faces, self.normals, self.face_part)
-        return self._quads
+            self._quads = {}
+        if patches not in self._quads:
+            ex = None
+            if patches:
+                P = self.kernel_patches()
+                ex = np.zeros(self.m, dtype=bool)
+                ex[P.mem] = True
+            self._quads[patches] = quad_pairs(self.shape.faces, self.normals, self.face_part, exclude=ex)
+        return self._quads[patches]
+
+    def kernel_patches(self):
+        """The convex coplanar patches of :func:`convex_patches` (:class:`Patches`), made once."""
+        if self._patches is None:
+            fplane, pbound = self.kernel_planes()
+            self._patches = convex_patches(self.shape.faces, self.tri, self.normals, fplane, pbound,
+                                           self.radius)
+        return self._patches
 
     def kernel_planes(self):
         """(fplane (m,) int64, pbound (P,)): the planes of :func:`plane_groups` as the kernel takes
@@ -207,14 +228,15 @@ class _Static:
         return self._kernel
 
 
-def quad_pairs(faces, normals, face_part):
+def quad_pairs(faces, normals, face_part, exclude=None):
     """Pairs of triangles sharing an edge, for the compiled kernel's quadrilateral occluders:
     (qf, qv) (P,4) int64, corner c of pair p being vertex qv[p, c] of face qf[p, c]; face
     qf[p, 0] is corners 0, 1, 2 and face qf[p, 3] corners 0, 2, 3 (the shared edge is 0-2), both
     in their own winding. Only faces of one part whose shared edge runs opposite ways in the two
     (consistently wound) are paired, each face at most once: a greedy matching, flattest pairs
     (largest normal dot product) first. The kernel decides per step and direction whether a pair
-    occludes as one convex quadrilateral (see :func:`lcsim_core.clipkernel._units`)."""
+    occludes as one convex quadrilateral (see :func:`lcsim_core.clipkernel._units`). ``exclude``
+    (m,) bool: faces not to pair (those of :func:`convex_patches`)."""
     F = np.asarray(faces, dtype=np.int64)
     m = len(F)
     if m < 2:
@@ -238,6 +260,8 @@ def quad_pairs(faces, normals, face_part):
     f, i = e // 3, e % 3
     g, j = other // 3, other % 3
     keep = (f < g) & (np.asarray(face_part)[f] == np.asarray(face_part)[g])
+    if exclude is not None:
+        keep &= ~exclude[f] & ~exclude[g]
     f, i, g, j = f[keep], i[keep], g[keep], j[keep]
     nrm = np.asarray(normals, dtype=np.float64)
     flat = np.einsum("ki,ki->k", nrm[f], nrm[g])
@@ -325,6 +349,157 @@ def plane_groups(faces, tri, normals, face_part, radius):
     np.maximum.at(rmax, q, r)
     np.maximum.at(pmax, q, p)
     return out, 2.0 * rmax + 2.0 * float(radius) * pmax
+
+
+#: a boundary vertex of a patch whose turn is within this (sine of the angle) of straight is no corner
+_PATCH_STRAIGHT = 1e-14
+#: corners and member faces of a patch at most
+_PATCH_CORNERS = 8
+_PATCH_MEMBERS = 256
+
+
+@dataclass
+class Patches:
+    """Convex coplanar patches (:func:`convex_patches`) as the compiled kernel takes them: patch r has
+    member faces ``mem[mstart[r]:mstart[r + 1]]`` and corners (face ``cface[c]``, vertex slot
+    ``cvert[c]``) for c in ``cstart[r]:cstart[r + 1]`` (counter-clockwise about the members' normal),
+    ``diam[r]`` the largest distance between two corners and ``wmin[r]`` the smallest altitude of a
+    member triangle."""
+
+    mstart: np.ndarray
+    mem: np.ndarray
+    cstart: np.ndarray
+    cface: np.ndarray
+    cvert: np.ndarray
+    diam: np.ndarray
+    wmin: np.ndarray
+
+    @classmethod
+    def empty(cls):
+        z = np.zeros(0, dtype=np.int64)
+        return cls(np.zeros(1, np.int64), z, np.zeros(1, np.int64), z.copy(), z.copy(), np.zeros(0), np.zeros(0))
+
+    @property
+    def n(self) -> int:
+        return len(self.mstart) - 1
+
+    def kernel_args(self):
+        return (self.mstart, self.mem, self.cstart, self.cface, self.cvert, self.diam, self.wmin)
+
+
+def convex_patches(faces, tri, normals, fplane, pbound, radius) -> Patches:
+    """Groups of three or more faces of one coplanar patch (:func:`plane_groups`, bound under a
+    quarter of the kernel's depth tolerance 1e-12 R) whose union is a convex polygon of at most
+    8 corners, grown greedily from the largest faces across shared edges (a face joins if the
+    polygon stays convex: every boundary vertex turns left, or within 1e-14 (sine) of straight,
+    then it is no corner). The compiled kernel subtracts such a group's projection as one convex
+    polygon where that equals the union of its faces' (see :func:`lcsim_core.clipkernel._step`).
+    Hand-written: the convex decomposition libraries at hand (shapely, trimesh) do not split a
+    triangulated planar region into convex unions of its own triangles."""
+    F = np.asarray(faces, dtype=np.int64)
+    tri = np.asarray(tri, dtype=np.float64)
+    N = np.asarray(normals, dtype=np.float64)
+    m = len(F)
+    area2 = np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1)
+    ok_plane = np.flatnonzero(pbound < 0.25e-12 * float(radius))
+    good = (fplane >= 0) & np.isin(fplane, ok_plane) & (area2 > 0.0)
+    if not good.any():
+        return Patches.empty()
+    idx = np.flatnonzero(good)
+    order = idx[np.lexsort((-area2[idx], fplane[idx]))]
+    # directed edge -> face, within the good faces
+    a = F[order].reshape(-1)
+    b = np.roll(F[order], -1, axis=1).reshape(-1)
+    edge_face = dict(zip(zip(a.tolist(), b.tolist()), np.repeat(order, 3).tolist()))
+    assigned = np.zeros(m, dtype=bool)
+    Fl = F.tolist()
+    mstart, mem, cstart, cface, cvert, diam, wmin = [0], [], [0], [], [], [], []
+    ref = {}
+    for q in np.unique(fplane[order]).tolist():
+        sel = order[fplane[order] == q]
+        n = N[sel[0]]
+        e1 = np.cross(n, [1.0, 0.0, 0.0] if abs(n[0]) < 0.9 else [0.0, 1.0, 0.0])
+        e1 /= np.linalg.norm(e1)
+        e2 = np.cross(n, e1)
+        xy = {}
+        for f in sel.tolist():
+            for k in range(3):
+                v = Fl[f][k]
+                if v not in xy:
+                    xy[v] = (float(tri[f, k] @ e1), float(tri[f, k] @ e2))
+                    ref[v] = (f, k)
+
+        def turn(p, c, r):
+            ax, ay = xy[c][0] - xy[p][0], xy[c][1] - xy[p][1]
+            bx, by = xy[r][0] - xy[c][0], xy[r][1] - xy[c][1]
+            cr = ax * by - ay * bx
+            tol = _PATCH_STRAIGHT * np.sqrt((ax * ax + ay * ay) * (bx * bx + by * by))
+            return 1 if cr > tol else (0 if cr >= -tol else -1)
+
+        for seed in sel.tolist():
+            if assigned[seed]:
+                continue
+            poly = list(Fl[seed])
+            if turn(poly[0], poly[1], poly[2]) <= 0:       # counter-clockwise about n
+                continue
+            members = [seed]
+            assigned[seed] = True
+            grown = True
+            tr = [turn(poly[(j - 1) % 3], poly[j], poly[(j + 1) % 3]) for j in range(3)]
+            ncorner = 3
+            while grown and len(members) < _PATCH_MEMBERS:
+                grown = False
+                L = len(poly)
+                for i in range(L):
+                    va, vb = poly[i], poly[(i + 1) % L]
+                    g = edge_face.get((vb, va))
+                    if g is None or assigned[g]:
+                        continue
+                    fg = Fl[g]
+                    c = fg[0] + fg[1] + fg[2] - va - vb
+                    if c in poly or c not in xy:
+                        continue
+                    # the turns change at va, c (new) and vb only
+                    ia, ib = i, (i + 1) % L
+                    ta = turn(poly[(i - 1) % L], va, c)
+                    tc = turn(va, c, vb)
+                    tb = turn(c, vb, poly[(i + 2) % L])
+                    if min(ta, tc, tb) < 0:
+                        continue
+                    nc = ncorner - (tr[ia] > 0) - (tr[ib] > 0) + (ta > 0) + (tc > 0) + (tb > 0)
+                    if nc > _PATCH_CORNERS:
+                        continue
+                    tr[ia] = ta
+                    tr[ib] = tb
+                    poly.insert(i + 1, c)
+                    tr.insert(i + 1, tc)
+                    ncorner = nc
+                    members.append(g)
+                    assigned[g] = True
+                    grown = True
+                    break
+            if len(members) < 3:
+                for g in members:
+                    assigned[g] = False
+                continue
+            n2 = len(poly)
+            corners = [poly[j] for j in range(n2) if turn(poly[(j - 1) % n2], poly[j], poly[(j + 1) % n2]) > 0]
+            mem.extend(members)
+            mstart.append(len(mem))
+            for v in corners:
+                cface.append(ref[v][0])
+                cvert.append(ref[v][1])
+            cstart.append(len(cface))
+            P = np.array([tri[ref[v][0], ref[v][1]] for v in corners])
+            diam.append(float(np.max(np.linalg.norm(P[:, None] - P[None], axis=2))))
+            mt = tri[members]
+            el = np.linalg.norm(mt - np.roll(mt, -1, axis=1), axis=2).max(axis=1)
+            wmin.append(float(np.min(area2[members] / el)))
+        # faces of this plane left alone stay free for the pairs
+    if len(mstart) == 1:
+        return Patches.empty()
+    i64 = lambda x: np.ascontiguousarray(x, dtype=np.int64)  # noqa: E731
+    return Patches(i64(mstart), i64(mem), i64(cstart), i64(cface), i64(cvert), np.array(diam), np.array(wmin))
 
 
 def _hull_faces(shape) -> np.ndarray:
@@ -567,7 +742,7 @@ def _kernel_block(st: _Static, L, O, rot, jj, shadows=True):
     from lcsim_core import clipkernel
     c = len(jj)
     out = np.empty((c, st.m))
-    counters = np.zeros((c, 12), dtype=np.int64)
+    counters = np.zeros((c, 14), dtype=np.int64)
     tri, normals, recv_ok, face_part, pivots = st.kernel_arrays()
     rr = np.zeros((0, c, 3, 3)) if rot is None else np.ascontiguousarray(rot[:, jj], dtype=np.float64)
     Lc, Oc = np.ascontiguousarray(L[jj]), np.ascontiguousarray(O[jj])
@@ -575,22 +750,24 @@ def _kernel_block(st: _Static, L, O, rot, jj, shadows=True):
             1e-12 * st.radius, rr, pivots, out, counters)
     workers = _kernel_threads(c, st.m)
     cap = clipkernel.FC if _FRAG_CAP is None else int(_FRAG_CAP)
-    qf, qv = st.kernel_quads() if _QUADS else (np.zeros((0, 4), np.int64),) * 2
+    qf, qv = st.kernel_quads(_PATCHES and _PLANES) if _QUADS else (np.zeros((0, 4), np.int64),) * 2
     fplane, pbound = st.kernel_planes() if _PLANES else (np.full(st.m, -1, np.int64), np.zeros(0))
+    pa = (st.kernel_patches() if (_PATCHES and _PLANES) else Patches.empty()).kernel_args()
     if workers <= 1:
-        clipkernel.covered_fractions(*args, 0, c, cap, 1, qf, qv, fplane, pbound)
+        clipkernel.covered_fractions(*args, 0, c, cap, 1, qf, qv, fplane, pbound, *pa)
     else:                       # the kernel releases the GIL: interleaved steps in threads
         from concurrent.futures import ThreadPoolExecutor
         with ThreadPoolExecutor(workers) as ex:
-            list(ex.map(lambda w: clipkernel.covered_fractions(*args, w, c, cap, workers, qf, qv, fplane, pbound),
-                        range(workers)))
+            list(ex.map(lambda w: clipkernel.covered_fractions(*args, w, c, cap, workers, qf, qv, fplane, pbound,
+                                                               *pa), range(workers)))
     k, f = np.nonzero(out)
     tot = counters.sum(axis=0)
     cnt = {"triples": int(tot[0]), "faces_covered": len(k), "steps_clipped": len(np.unique(k)),
            "unions_slab": int(tot[2]), "slab_pieces": int(tot[3]), "candidates_visited": int(tot[4]),
            "candidates_clipped": int(tot[5]), "fragment_overflows": int(tot[6]),
            "skipped_covered": int(tot[7]), "unions_fragments": int(tot[8]), "quads": int(tot[9]),
-           "quad_fallbacks": int(tot[10]), "quads_nonconvex": int(tot[11])}
+           "quad_fallbacks": int(tot[10]), "quads_nonconvex": int(tot[11]), "patches": int(tot[12]),
+           "patch_fallbacks": int(tot[13])}
     if len(k) == 0:
         return np.zeros(c), np.zeros(c), cnt
     aG = _pair_g(st, jj[k], f, L, O, rot)

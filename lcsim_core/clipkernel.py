@@ -607,21 +607,34 @@ def _convex4(x, y):
 
 
 @njit(**_J)
-def _units(T, occ, D, qf, qv, fpair, ucode, inq, counters):
+def _units(T, occ, D, qf, qv, fpair, ucode, inq, counters, fpatch, pm_start, pm_mem, fplane):
     """The occluding units along D into ucode[:nu] (returns nu), in the order of the faces (units
     near in the mesh near in memory): code m + p for a pair p of triangles sharing an edge (corners
     (qf[p, c], qv[p, c]), c = 0..3: faces qf[p, 0] = corners 0, 1, 2 and qf[p, 3] = corners 0, 2,
     3; fpair[g] the pair of face g or -1) whose two faces both occlude and whose projection
     perpendicular to D is a strictly convex quadrilateral (then the union of the two triangles'
     projections, along D onto any plane, is that quadrilateral: an affine image), and code g for
-    every other occluding face g. counters[11] += the pairs whose projection is not convex."""
+    every other occluding face g. counters[11] += the pairs whose projection is not convex.
+    Before the pairs, code m + P + r for a convex coplanar patch r (:func:`lcsim_core.clip.convex_patches`:
+    members pm_mem[pm_start[r]:pm_start[r + 1]], fpatch[g] the patch of face g or -1) whose members
+    all occlude and whose plane is usable (fplane >= 0): inq 2 for its members, 1 for a pair's."""
     m = T.shape[0]
+    npq = qf.shape[0]
     e1x, e1y, e1z, e2x, e2y, e2z = _basis(D)
     xs = np.empty(4)
     ys = np.empty(4)
     nu = 0
     for f in range(m):
-        inq[f] = False
+        inq[f] = 0
+    for r in range(pm_start.shape[0] - 1):
+        ok = fplane[pm_mem[pm_start[r]]] >= 0
+        for i in range(pm_start[r], pm_start[r + 1]):
+            if not occ[pm_mem[i]]:
+                ok = False
+                break
+        if ok:
+            for i in range(pm_start[r], pm_start[r + 1]):
+                inq[pm_mem[i]] = 2
     for p in range(qf.shape[0]):
         if not (occ[qf[p, 0]] and occ[qf[p, 3]]):
             continue
@@ -631,12 +644,17 @@ def _units(T, occ, D, qf, qv, fpair, ucode, inq, counters):
             xs[c] = T[g, k, 0] * e1x + T[g, k, 1] * e1y + T[g, k, 2] * e1z
             ys[c] = T[g, k, 0] * e2x + T[g, k, 1] * e2y + T[g, k, 2] * e2z
         if _convex4(xs, ys):
-            inq[qf[p, 0]] = True
-            inq[qf[p, 3]] = True
+            inq[qf[p, 0]] = 1
+            inq[qf[p, 3]] = 1
         else:
             counters[11] += 1
     for f in range(m):
-        if inq[f]:
+        if inq[f] == 2:
+            r = fpatch[f]
+            if f == pm_mem[pm_start[r]]:
+                ucode[nu] = m + npq + r
+                nu += 1
+        elif inq[f] == 1:
             p = fpair[f]
             if f == min(qf[p, 0], qf[p, 3]):
                 ucode[nu] = m + p
@@ -648,7 +666,7 @@ def _units(T, occ, D, qf, qv, fpair, ucode, inq, counters):
 
 
 @njit(**_JX)
-def _unit_planes(ucode, nu, qf, fplane, upl):
+def _unit_planes(ucode, nu, qf, fplane, upl, pm_start, pm_mem):
     """upl[u] = the plane (:func:`lcsim_core.clip.plane_groups`) of unit ucode[u] (see _units): its
     face's, a pair's if both its faces lie in it, else -1. A receiver f skips the units of its own
     plane q = fplane[f] >= 0: every vertex g of them has |n_f . (g - o_f)| <= pbound[q] <= eps / 4
@@ -656,10 +674,13 @@ def _unit_planes(ucode, nu, qf, fplane, upl):
     vertex more than eps in front) would reject each of their triangles, and a pair is never taken
     as a quadrilateral (it needs a corner past eps): skipping them changes no covered fraction."""
     m = fplane.shape[0]
+    npq = qf.shape[0]
     for u in range(nu):
         code = ucode[u]
         if code < m:
             upl[u] = fplane[code]
+        elif code >= m + npq:          # a patch: its members' plane (usable, see _units)
+            upl[u] = fplane[pm_mem[pm_start[code - m - npq]]]
         else:
             a = fplane[qf[code - m, 0]]
             upl[u] = a if a == fplane[qf[code - m, 3]] else -1
@@ -678,7 +699,7 @@ def _f32_up(x, pad):
 
 
 @njit(**_J)
-def _grid(T, ucode, nu, qf, qv, D, box, qz, cb, zb, cell):
+def _grid(T, ucode, nu, qf, qv, D, box, qz, cb, zb, cell, pc_start, pc_face, pc_vert):
     """Project the occluding units ucode[:nu] (see _units) on the plane perpendicular to D: boxes
     box (nu,6) of each (x, y ranges in the plane, depth range along D), and a uniform grid of their
     boxes, each cell's units in order of decreasing far depth (by buckets). Returns (x0, y0, h, nx,
@@ -703,14 +724,24 @@ def _grid(T, ucode, nu, qf, qv, D, box, qz, cb, zb, cell):
         y1 = -np.inf
         z0 = np.inf
         z1 = -np.inf
-        nc = 3 if code < m else 4
+        npq = qf.shape[0]
+        if code < m:
+            nc = 3
+        elif code < m + npq:
+            nc = 4
+        else:
+            c0 = pc_start[code - m - npq]
+            nc = pc_start[code - m - npq + 1] - c0
         for v in range(nc):
             if code < m:
                 g = code
                 k = v
-            else:
+            elif code < m + npq:
                 g = qf[code - m, v]
                 k = qv[code - m, v]
+            else:
+                g = pc_face[c0 + v]
+                k = pc_vert[c0 + v]
             xx = T[g, k, 0] * e1x + T[g, k, 1] * e1y + T[g, k, 2] * e1z
             yy = T[g, k, 0] * e2x + T[g, k, 1] * e2y + T[g, k, 2] * e2z
             zz = T[g, k, 0] * D[0] + T[g, k, 1] * D[1] + T[g, k, 2] * D[2]
@@ -802,7 +833,8 @@ def _grid(T, ucode, nu, qf, qv, D, box, qz, cb, zb, cell):
 
 @njit(**_J)
 def _step(T, N, L, O, recv_ok, face_part, part_convex, two_sided, shadows, eps, out, stamp, counters,
-          fc, qf, qv, fpair, fplane, cell=GRID_CELL):
+          fc, qf, qv, fpair, fplane, fpatch, pm_start, pm_mem, pc_start, pc_face, pc_vert, p_diam, p_wmin,
+          cell=GRID_CELL):
     """Covered fraction out[f] (0 = fully lit and visible) of every face at one step.
     counters: [pieces, faces covered, slab unions]."""
     m = T.shape[0]
@@ -828,7 +860,11 @@ def _step(T, N, L, O, recv_ok, face_part, part_convex, two_sided, shadows, eps, 
     qzs = np.zeros((ndir, m), np.int64)
     ucode = np.empty((ndir, m), np.int64)
     upl = np.empty((ndir, m), np.int64)
-    inq = np.empty(m, np.bool_)
+    inq = np.empty(m, np.int8)
+    npq = qf.shape[0]
+    maxc = 4
+    for r in range(pc_start.shape[0] - 1):
+        maxc = max(maxc, pc_start[r + 1] - pc_start[r])
     for d in range(ndir):
         D = L if d == 0 else O
         for f in range(m):
@@ -838,10 +874,10 @@ def _step(T, N, L, O, recv_ok, face_part, part_convex, two_sided, shadows, eps, 
                 occ[d, f] = (nl[f] if d == 0 else no[f]) > 0.0
             if d == 0 and not shadows:
                 occ[d, f] = False
-        nu = _units(T, occ[d], D, qf, qv, fpair, ucode[d], inq, counters)
-        _unit_planes(ucode[d], nu, qf, fplane, upl[d])
+        nu = _units(T, occ[d], D, qf, qv, fpair, ucode[d], inq, counters, fpatch, pm_start, pm_mem, fplane)
+        _unit_planes(ucode[d], nu, qf, fplane, upl[d], pm_start, pm_mem)
         x0, y0, h, nx, ny, start, items, btop = _grid(T, ucode[d], nu, qf, qv, D, boxes[d], qzs[d], cbs[d], zbs[d],
-                                                      cell)
+                                                      cell, pc_start, pc_face, pc_vert)
         gx0[d] = x0
         gy0[d] = y0
         gh[d] = h
@@ -865,8 +901,9 @@ def _step(T, N, L, O, recv_ok, face_part, part_convex, two_sided, shadows, eps, 
     pn = np.empty(cap, np.int64)
     pfam = np.empty(cap, np.int64)
     parea = np.empty(cap)
-    cx = np.empty(8)
-    cy = np.empty(8)
+    cx = np.empty(max(8, maxc + 2))
+    cy = np.empty(max(8, maxc + 2))
+    sK = np.empty(maxc)
     w1x = np.empty(32)
     w1y = np.empty(32)
     w2x = np.empty(32)
@@ -1024,10 +1061,41 @@ def _step(T, N, L, O, recv_ok, face_part, part_convex, two_sided, shadows, eps, 
                             counters[4] += 1
                             code = ucode[d, u]
                             quad = False
+                            poly = False
+                            r = -1
                             if code < m:
                                 g1 = code
                                 g2 = code
                                 nsub = 1
+                            elif code >= m + npq:
+                                # a convex coplanar patch (not f's plane: skipped above) as one convex
+                                # polygon, clipped to s > 0 and projected, where each member triangle
+                                # reaches past eps (the triangles' own rule, then the union of their
+                                # clipped projections is the clipped polygon's): for s affine on the
+                                # patch, a member's largest s is at least smin + (its altitude) x
+                                # |grad s| >= smin + wmin (smax - smin) / diam; asked > 2 eps (round-off
+                                # and the patch's flatness, pbound < eps / 4). Else the members apart.
+                                r = code - m - npq
+                                g1 = pm_mem[pm_start[r]]
+                                g2 = g1
+                                nsub = pm_start[r + 1] - pm_start[r]
+                                c0 = pc_start[r]
+                                nc = pc_start[r + 1] - c0
+                                if u_ok:
+                                    smin = np.inf
+                                    smax = -np.inf
+                                    for v in range(nc):
+                                        gv = pc_face[c0 + v]
+                                        kv = pc_vert[c0 + v]
+                                        sK[v] = nfx * (T[gv, kv, 0] - ox) + nfy * (T[gv, kv, 1] - oy) + \
+                                            nfz * (T[gv, kv, 2] - oz)
+                                        smin = min(smin, sK[v])
+                                        smax = max(smax, sK[v])
+                                    if smax > eps and smin + p_wmin[r] * (smax - smin) / p_diam[r] > 2.0 * eps:
+                                        poly = True
+                                        nsub = 1
+                                    else:
+                                        counters[13] += 1
                             else:
                                 p = code - m
                                 g1 = qf[p, 0]
@@ -1067,8 +1135,37 @@ def _step(T, N, L, O, recv_ok, face_part, part_convex, two_sided, shadows, eps, 
                                         cx[v] = qx * ux + qy * uy + qz * uz
                                         cy[v] = qx * wx + qy * wy + qz * wz
                                     nv = 4
+                                elif poly:
+                                    counters[12] += 1
+                                    counters[5] += 1
+                                    nv = 0
+                                    for v in range(nc):
+                                        v2 = v + 1 if v + 1 < nc else 0
+                                        gv = pc_face[c0 + v]
+                                        kv = pc_vert[c0 + v]
+                                        if sK[v] > 0.0:
+                                            t = sK[v] / nD
+                                            qx = T[gv, kv, 0] - t * D[0] - ox
+                                            qy = T[gv, kv, 1] - t * D[1] - oy
+                                            qz = T[gv, kv, 2] - t * D[2] - oz
+                                            cx[nv] = qx * ux + qy * uy + qz * uz
+                                            cy[nv] = qx * wx + qy * wy + qz * wz
+                                            nv += 1
+                                        if (sK[v] > 0.0) != (sK[v2] > 0.0):
+                                            gw = pc_face[c0 + v2]
+                                            kw = pc_vert[c0 + v2]
+                                            lam = sK[v] / (sK[v] - sK[v2])
+                                            qx = T[gv, kv, 0] + lam * (T[gw, kw, 0] - T[gv, kv, 0]) - ox
+                                            qy = T[gv, kv, 1] + lam * (T[gw, kw, 1] - T[gv, kv, 1]) - oy
+                                            qz = T[gv, kv, 2] + lam * (T[gw, kw, 2] - T[gv, kv, 2]) - oz
+                                            cx[nv] = qx * ux + qy * uy + qz * uz
+                                            cy[nv] = qx * wx + qy * wy + qz * wz
+                                            nv += 1
                                 else:
-                                    g = g1 if sub == 0 else g2
+                                    if r >= 0:
+                                        g = pm_mem[pm_start[r] + sub]
+                                    else:
+                                        g = g1 if sub == 0 else g2
                                     if g == f:
                                         continue
                                     smax = -np.inf
@@ -1218,19 +1315,26 @@ def _step(T, N, L, O, recv_ok, face_part, part_convex, two_sided, shadows, eps, 
 
 @njit(**_J)
 def covered_fractions(tri, normals, L, O, recv_ok, face_part, part_convex, two_sided, shadows, eps,
-                      rot, pivots, out, counters, j0, j1, fc, stride, qf, qv, fplane, pbound):
+                      rot, pivots, out, counters, j0, j1, fc, stride, qf, qv, fplane, pbound, pm_start, pm_mem,
+                      pc_start, pc_face, pc_vert, p_diam, p_wmin):
     """Covered fraction out[j, f] of face f at steps j0 <= j < j1 (L, O (n,3) unit rows).
     ``rot`` (P,n,3,3) poses part p of an assembly about ``pivots[p]`` at step j (empty first
     axis: rigid shape); faces of a part with ``part_convex[p]`` never shadow each other;
     ``recv_ok`` (m,) False for faces nothing can cover (convex-hull faces of a rigid closed shape).
-    counters (n,12): pieces, faces covered, slab unions, pieces in slab unions, candidates visited,
+    counters (n,14): pieces, faces covered, slab unions, pieces in slab unions, candidates visited,
     candidates clipped, fragment overflows (the union of the pieces instead), candidates skipped
     (their projection misses what is left uncovered), unions of >= 2 pieces done by fragments,
     pairs projected as one quadrilateral, pairs done as their two triangles (not wholly in front
-    of the receiver), pairs whose projection is not convex (entered as two triangles), per step. ``fc``:
+    of the receiver), pairs whose projection is not convex (entered as two triangles), patches
+    projected as one polygon, patches done as their member triangles, per step. ``fc``:
     fragments kept per face (FC; tests lower it to force the union of the pieces). ``qf``, ``qv``
     (P,4) int64: the pairs of edge-sharing triangles that may occlude as one quadrilateral, as
     (face, vertex) per corner (see _units; :func:`lcsim_core.clip.quad_pairs`; P = 0: none).
+    ``fplane`` (m,) int64 and ``pbound``: the coplanar patches of :func:`lcsim_core.clip.plane_groups`
+    (a receiver skips the occluders of its own plane; eps must be well above the round-off, callers
+    pass 1e-12 R). ``pm_start`` ... ``p_wmin``: the convex patches of
+    :func:`lcsim_core.clip.convex_patches` (``Patches.kernel_args``; none: pm_start = [0]), disjoint
+    from the pairs' faces.
     Steps j0, j0 + stride, ... below j1. Releases the GIL: callers run disjoint sets of steps in
     threads (interleaved, ``stride`` = threads: neighbouring steps cost alike, so the threads
     finish together)."""
@@ -1241,6 +1345,10 @@ def covered_fractions(tri, normals, L, O, recv_ok, face_part, part_convex, two_s
     for p in range(qf.shape[0]):
         fpair[qf[p, 0]] = p
         fpair[qf[p, 3]] = p
+    fpatch = np.full(m, -1, np.int64)
+    for r in range(pm_start.shape[0] - 1):
+        for i in range(pm_start[r], pm_start[r + 1]):
+            fpatch[pm_mem[i]] = r
     # the planes within which no face can be in front of another by more than a quarter of eps
     fpv = np.full(m, -1, np.int64)
     for f in range(fplane.shape[0]):
@@ -1267,4 +1375,5 @@ def covered_fractions(tri, normals, L, O, recv_ok, face_part, part_convex, two_s
                     N[f, a] = s
         stamp[:] = 0
         _step(T, N, L[j], O[j], recv_ok, face_part, part_convex, two_sided, shadows, eps, out[j], stamp,
-              counters[j], fc, qf, qv, fpair, fpv)
+              counters[j], fc, qf, qv, fpair, fpv, fpatch, pm_start, pm_mem, pc_start, pc_face, pc_vert, p_diam,
+              p_wmin)

@@ -372,10 +372,11 @@ def test_quad_occluders_equal_triangles_and_numpy_geos(name, n, monkeypatch):
     outs = []
     for qq in (st.kernel_quads(), (np.zeros((0, 4), np.int64),) * 2):
         out = np.empty((n, st.m))
-        cnt = np.zeros((n, 12), dtype=np.int64)
+        cnt = np.zeros((n, 14), dtype=np.int64)
         clipkernel.covered_fractions(tri, normals, L, O, recv_ok, face_part, st.part_convex, st.two_sided, True,
                                      1e-12 * st.radius, np.zeros((0, n, 3, 3)), pivots, out, cnt, 0, n,
-                                     clipkernel.FC, 1, *qq, np.full(st.m, -1, np.int64), np.zeros(0))
+                                     clipkernel.FC, 1, *qq, np.full(st.m, -1, np.int64), np.zeros(0),
+                                     *clip.Patches.empty().kernel_args())
         outs.append(out)
     assert np.abs(outs[0] - outs[1]).max() < 1e-11
     assert np.count_nonzero(outs[0]) > 0

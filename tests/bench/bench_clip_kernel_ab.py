@@ -69,9 +69,12 @@ def _run(K, st, L, O, workers, new=False):
     # a kernel that takes the occluder pairs (clip.quad_pairs) gets them (and is called as clip does)
     nparam = len(inspect.signature(K.covered_fractions.py_func).parameters)
     quads = nparam > 18
-    qq = (st.kernel_quads() if clip._QUADS else (np.zeros((0, 4), np.int64),) * 2) if quads else None
-    if nparam > 20:               # and the coplanar patches (clip.plane_groups)
+    patches = nparam > 22 and clip._PATCHES and clip._PLANES
+    qq = (st.kernel_quads(patches) if clip._QUADS else (np.zeros((0, 4), np.int64),) * 2) if quads else None
+    if nparam > 20:               # and the coplanar planes (clip.plane_groups)
         qq = qq + (st.kernel_planes() if clip._PLANES else (np.full(st.m, -1, np.int64), np.zeros(0)))
+    if nparam > 22:               # and the convex coplanar patches (clip.convex_patches)
+        qq = qq + (st.kernel_patches() if patches else clip.Patches.empty()).kernel_args()
     t0 = time.perf_counter()
     if quads:
         if workers <= 1:
