@@ -352,7 +352,7 @@ def plane_groups(faces, tri, normals, face_part, radius):
 
 
 #: a boundary vertex of a patch whose turn is within this (sine of the angle) of straight is no corner
-_PATCH_STRAIGHT = 1e-14
+_PATCH_STRAIGHT = 1e-15
 #: corners and member faces of a patch at most
 _PATCH_CORNERS = 8
 _PATCH_MEMBERS = 256

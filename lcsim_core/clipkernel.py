@@ -1091,8 +1091,29 @@ def _step(T, N, L, O, recv_ok, face_part, part_convex, two_sided, shadows, eps, 
                                             nfz * (T[gv, kv, 2] - oz)
                                         smin = min(smin, sK[v])
                                         smax = max(smax, sK[v])
+                                    if smax <= 0.5 * eps:
+                                        # no member vertex past eps (they lie within eps / 4 of the
+                                        # corners' plane, inside their polygon): each member's own
+                                        # test would reject it
+                                        continue
                                     if smax > eps and smin + p_wmin[r] * (smax - smin) / p_diam[r] > 2.0 * eps:
                                         poly = True
+                                    elif smax > eps:
+                                        # straddling f's plane: each member's own test on its vertices,
+                                        # which either takes it (a vertex past eps) or leaves nothing of
+                                        # it to the clip (none in front: the clip to s > 0 drops it too,
+                                        # but for a strip within pbound < eps / 4 of f's plane)
+                                        poly = True
+                                        for i in range(pm_start[r], pm_start[r + 1]):
+                                            gv = pm_mem[i]
+                                            ms = -np.inf
+                                            for v in range(3):
+                                                ms = max(ms, nfx * (T[gv, v, 0] - ox) + nfy * (T[gv, v, 1] - oy) +
+                                                         nfz * (T[gv, v, 2] - oz))
+                                            if 0.0 < ms <= eps:
+                                                poly = False
+                                                break
+                                    if poly:
                                         nsub = 1
                                     else:
                                         counters[13] += 1
