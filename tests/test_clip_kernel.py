@@ -355,6 +355,7 @@ def test_quad_occluders_equal_triangles_and_numpy_geos(name, n, monkeypatch):
     and a pair not wholly in front of the receiver's plane (two triangles, each clipped)."""
     obj = rc.build_cases(include=["cross"])["cross"] if name == "cross" else _corrugated_sheet()
     L, O = rc.random_geometries(np.random.default_rng(11), n)
+    monkeypatch.setattr(clip, "_PATCHES", False)       # (the cross's flat faces would go to the patches)
     q = _run(obj, L, O, monkeypatch, True)
     assert q.stats["quads"] > 0 and q.stats["quads_nonconvex"] > 0 and q.stats["quad_fallbacks"] > 0
     monkeypatch.setattr(clip, "_QUADS", False)
@@ -392,3 +393,109 @@ def test_convex4():
                 [[0, 0], [0.5, 0], [1, 0], [0, 1]]):
         b = np.array(bad, dtype=float)
         assert not clipkernel._convex4(b[:, 0].copy(), b[:, 1].copy())
+
+
+# ------------------------------------------------------------------ coplanar planes and convex patches
+
+
+def _fractions(obj, L, O, planes=True, patches=True, quads=True):
+    """The kernel's covered fractions (n, m) and summed counters, with or without the coplanar
+    skip (clip.plane_groups) and the patch occluders (clip.convex_patches)."""
+    st = clip._static(obj)
+    n = len(L)
+    tri, normals, recv_ok, face_part, pivots = st.kernel_arrays()
+    qq = st.kernel_quads(patches and planes) if quads else (np.zeros((0, 4), np.int64),) * 2
+    pl = st.kernel_planes() if planes else (np.full(st.m, -1, np.int64), np.zeros(0))
+    pa = st.kernel_patches() if (patches and planes) else clip.Patches.empty()
+    out = np.empty((n, st.m))
+    cnt = np.zeros((n, 14), dtype=np.int64)
+    clipkernel.covered_fractions(tri, normals, np.ascontiguousarray(L), np.ascontiguousarray(O), recv_ok, face_part,
+                                 st.part_convex, st.two_sided, True, 1e-12 * st.radius, np.zeros((0, n, 3, 3)),
+                                 pivots, out, cnt, 0, n, clipkernel.FC, 1, *qq, *pl, *pa.kernel_args())
+    return out, cnt.sum(axis=0)
+
+
+def test_plane_groups_bound_every_offset():
+    """clip.plane_groups: every face of a plane sees every vertex of that plane within the stated
+    bound (brute force over all pairs, the kernel's formula n_f . (x - o_f)), the bound is far below
+    the kernel's depth tolerance on meshes of flat faces, and a smooth torus has only its planar
+    quads (two faces) as planes."""
+    for name in ("cross", "wall_on_plate"):
+        obj = rc.build_cases(include=[name])[name]
+        st = clip._static(obj)
+        fplane, pbound = st.kernel_planes()
+        assert (fplane >= 0).mean() > 0.9 and len(pbound) >= 10
+        assert np.all(pbound < 1e-3 * 1e-12 * st.radius)
+        for q in range(len(pbound)):
+            idx = np.flatnonzero(fplane == q)
+            s = np.einsum("fi,gvi->fgv", st.normals[idx], st.tri[idx]) - \
+                np.einsum("fi,fi->f", st.normals[idx], st.tri[idx, 0])[:, None, None]
+            assert np.abs(s).max() <= pbound[q] + 1e-15 * st.radius
+            # one plane: (nearly) one normal
+            assert np.abs(st.normals[idx] - st.normals[idx[0]]).max() < 1e-12
+    torus = rc.build_cases(include=["torus"])["torus"]
+    fplane, _ = clip._static(torus).kernel_planes()
+    assert np.bincount(fplane[fplane >= 0]).max() == 2
+
+
+@pytest.mark.parametrize("name", ["wall_on_plate", "open_sheet", "cross"])
+def test_plane_skip_changes_nothing(name):
+    """A receiver skipping the occluders of its own plane gives bit-identical covered fractions
+    (each of them would be rejected by the per-triangle depth test) and visits fewer candidates."""
+    obj = rc.build_cases(include=[name])[name]
+    L, O = rc.random_geometries(np.random.default_rng(5), 40)
+    a, ca = _fractions(obj, L, O, planes=True, patches=False)
+    b, cb = _fractions(obj, L, O, planes=False, patches=False)
+    np.testing.assert_array_equal(a, b)
+    assert np.count_nonzero(a) > 0
+    assert ca[4] < 0.7 * cb[4]
+
+
+def test_convex_patches_are_convex_unions_of_their_members():
+    """clip.convex_patches: each patch's corners form a convex polygon (counter-clockwise about its
+    members' normal, at most 8 corners) whose area equals the sum of its members' areas, members
+    of one plane and one patch only, and the pairs left for the quadrilaterals avoid them."""
+    for name in ("open_box", "cup"):
+        obj = rc.build_cases(include=[name])[name]
+        st = clip._static(obj)
+        P = st.kernel_patches()
+        fplane, _ = st.kernel_planes()
+        assert P.n > 10 and len(np.unique(P.mem)) == len(P.mem)
+        for r in range(P.n):
+            mem = P.mem[P.mstart[r]:P.mstart[r + 1]]
+            assert len(mem) >= 3 and len(np.unique(fplane[mem])) == 1
+            C = st.tri[P.cface[P.cstart[r]:P.cstart[r + 1]], P.cvert[P.cstart[r]:P.cstart[r + 1]]]
+            assert 3 <= len(C) <= 8
+            n = st.normals[mem[0]]
+            e1 = np.cross(n, [1.0, 0, 0] if abs(n[0]) < 0.9 else [0, 1.0, 0])
+            e1 /= np.linalg.norm(e1)
+            e2 = np.cross(n, e1)
+            xy = np.c_[(C - C[0]) @ e1, (C - C[0]) @ e2]
+            d1 = np.roll(xy, -1, axis=0) - xy
+            turn = d1[:, 0] * np.roll(d1, -1, axis=0)[:, 1] - d1[:, 1] * np.roll(d1, -1, axis=0)[:, 0]
+            assert np.all(turn > 0)                                         # strictly convex, ccw
+            poly = 0.5 * np.sum(xy[:, 0] * np.roll(xy[:, 1], -1) - np.roll(xy[:, 0], -1) * xy[:, 1])
+            assert abs(poly - st.areas[mem].sum()) < 1e-12 * poly
+            # every member vertex inside the polygon (within round-off)
+            V = st.tri[mem].reshape(-1, 3)
+            vxy = np.c_[(V - C[0]) @ e1, (V - C[0]) @ e2]
+            side = d1[None, :, 0] * (vxy[:, None, 1] - xy[None, :, 1]) - d1[None, :, 1] * (vxy[:, None, 0] - xy[None, :, 0])
+            assert side.min() > -1e-12
+        qf, _ = st.kernel_quads(True)
+        assert not np.isin(qf[:, [0, 3]], P.mem).any()
+
+
+@pytest.mark.parametrize("name", ["open_box", "cup", "wall_on_plate", "open_sheet"])
+def test_patch_occluders_equal_their_triangles(name):
+    """A patch subtracted as one convex polygon (clipped to the receiver's front where it straddles
+    the receiver's plane) gives the covered fractions of its member triangles taken apart (to
+    round-off), on closed and two-sided shapes; the run takes the polygons often."""
+    obj = rc.build_cases(include=[name])[name]
+    L, O = rc.random_geometries(np.random.default_rng(9), 40)
+    a, ca = _fractions(obj, L, O, planes=True, patches=True)
+    b, _ = _fractions(obj, L, O, planes=True, patches=False)
+    c, _ = _fractions(obj, L, O, planes=False, patches=False, quads=False)
+    assert ca[12] > 100
+    assert np.count_nonzero(b) > 0
+    assert np.abs(a - b).max() < 1e-11
+    assert np.abs(a - c).max() < 1e-11
