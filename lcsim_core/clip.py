@@ -53,7 +53,9 @@ reference's sample level rises, as they must if the engine is exact).
 Speed: the narrow phase runs compiled (:mod:`lcsim_core.clipkernel`, numba; per-step grid
 broad phase, each face's uncovered part kept as disjoint convex fragments from which the
 occluders' projections are subtracted, stopping when nothing is left; pairs of edge-sharing
-triangles (:func:`quad_pairs`) occlude as one convex quadrilateral where that is exact;
+triangles (:func:`quad_pairs`) occlude as one convex quadrilateral where that is exact, and
+convex unions of coplanar triangles (:func:`convex_patches`) as one convex polygon; a receiver
+skips the occluders of its own plane (:func:`plane_groups`);
 exact, no GEOS) for
 single shapes and assemblies with concave parts,
 ~20-40x faster than the numpy/GEOS path kept below (``LCSIM_CLIP_KERNEL=0``; it is the
@@ -391,8 +393,10 @@ def convex_patches(faces, tri, normals, fplane, pbound, radius) -> Patches:
     """Groups of three or more faces of one coplanar patch (:func:`plane_groups`, bound under a
     quarter of the kernel's depth tolerance 1e-12 R) whose union is a convex polygon of at most
     8 corners, grown greedily from the largest faces across shared edges (a face joins if the
-    polygon stays convex: every boundary vertex turns left, or within 1e-14 (sine) of straight,
-    then it is no corner). The compiled kernel subtracts such a group's projection as one convex
+    polygon stays convex: every boundary vertex turns left, or within 1e-15 (sine) of straight,
+    then it is no corner), then neighbouring polygons merged while their union stays convex (at
+    most 256 members; on the gear this halves the patches: single triangles stop growing where
+    only a whole neighbouring sliver keeps the union convex). The compiled kernel subtracts such a group's projection as one convex
     polygon where that equals the union of its faces' (see :func:`lcsim_core.clipkernel._step`).
     Hand-written: the convex decomposition libraries at hand (shapely, trimesh) do not split a
     triangulated planar region into convex unions of its own triangles."""
@@ -436,6 +440,7 @@ def convex_patches(faces, tri, normals, fplane, pbound, radius) -> Patches:
             tol = _PATCH_STRAIGHT * np.sqrt((ax * ax + ay * ay) * (bx * bx + by * by))
             return 1 if cr > tol else (0 if cr >= -tol else -1)
 
+        polys = []
         for seed in sel.tolist():
             if assigned[seed]:
                 continue
@@ -478,6 +483,13 @@ def convex_patches(faces, tri, normals, fplane, pbound, radius) -> Patches:
                     assigned[g] = True
                     grown = True
                     break
+            polys.append([poly, members])
+        # then neighbouring polygons of the plane merged where their union is still convex (growing
+        # by single triangles stops where only a whole neighbour keeps it convex: fans of slivers)
+        _merge_convex(polys, turn)
+        for poly, members in polys:
+            if poly is None:
+                continue
             if len(members) < 3:
                 for g in members:
                     assigned[g] = False
@@ -500,6 +512,64 @@ def convex_patches(faces, tri, normals, fplane, pbound, radius) -> Patches:
         return Patches.empty()
     i64 = lambda x: np.ascontiguousarray(x, dtype=np.int64)  # noqa: E731
     return Patches(i64(mstart), i64(mem), i64(cstart), i64(cface), i64(cvert), np.array(diam), np.array(wmin))
+
+
+def _merge_convex(polys, turn):
+    """Merge, in place, pairs of the counter-clockwise polygons ``polys`` ([vertex ids, members],
+    one plane; merged-away entries get None) that share one contiguous chain of boundary edges
+    while the union is convex (``turn`` >= 0 at every vertex) with at most _PATCH_CORNERS corners
+    and _PATCH_MEMBERS members."""
+    owner = {}
+    for pid, (poly, _) in enumerate(polys):
+        for i in range(len(poly)):
+            owner[(poly[i], poly[(i + 1) % len(poly)])] = pid
+    changed = True
+    while changed:
+        changed = False
+        for pid in range(len(polys)):
+            P, pm = polys[pid]
+            if P is None:
+                continue
+            k = len(P)
+            for i in range(k):
+                q = owner.get((P[(i + 1) % k], P[i]))
+                if q is None or q == pid or polys[q][0] is None:
+                    continue
+                Q, qm = polys[q]
+                if len(pm) + len(qm) > _PATCH_MEMBERS:
+                    continue
+                shared = [owner.get((P[(t + 1) % k], P[t])) == q for t in range(k)]
+                starts = [t for t in range(k) if shared[t] and not shared[t - 1]]
+                if len(starts) != 1:
+                    continue                    # two separate chains (a hole) or all shared
+                i0 = starts[0]
+                ln = sum(shared)
+                e = P[(i0 + ln) % k]
+                s0 = P[i0]
+                kq = len(Q)
+                if s0 not in Q:
+                    continue
+                js = Q.index(s0)
+                p_non = [P[(i0 + ln + t) % k] for t in range(k - ln + 1)]      # e ... s0
+                q_non = [Q[(js + t) % kq] for t in range(kq - ln + 1)]       # s0 ... e
+                if q_non[-1] != e:
+                    continue
+                new = p_non + q_non[1:-1]
+                if len(set(new)) != len(new) or len(new) < 3:
+                    continue
+                n2 = len(new)
+                tr = [turn(new[(j - 1) % n2], new[j], new[(j + 1) % n2]) for j in range(n2)]
+                if min(tr) < 0 or sum(t > 0 for t in tr) > _PATCH_CORNERS:
+                    continue
+                for poly in (P, Q):
+                    for t in range(len(poly)):
+                        owner.pop((poly[t], poly[(t + 1) % len(poly)]), None)
+                for t in range(n2):
+                    owner[(new[t], new[(t + 1) % n2])] = pid
+                polys[pid] = [new, pm + qm]
+                polys[q] = [None, []]
+                changed = True
+                break
 
 
 def _hull_faces(shape) -> np.ndarray:

@@ -19,8 +19,14 @@ bookkeeping and GEOS calls:
   shape, :func:`lcsim_core.clip.quad_pairs`) whose two faces both occlude along D and whose
   projection perpendicular to D is a strictly convex quadrilateral is one unit (the union of
   the two triangles' projections along D onto any plane is then that quadrilateral: the
-  projection is affine); every other occluding face is a unit of its own. The scan reads the
-  units' boxes as float32 rounded outwards (a looser box test, never a missed overlap).
+  projection is affine); before the pairs, a convex coplanar patch (three or more faces of one
+  plane whose union is a convex polygon of at most 8 corners, :func:`lcsim_core.clip.convex_patches`)
+  whose faces all occlude is one unit; every other occluding face is a unit of its own. The
+  scan reads the units' boxes as float32 rounded outwards (a looser box test, never a missed
+  overlap). A receiver skips the units of its own coplanar patch (:func:`lcsim_core.clip.plane_groups`:
+  every vertex of them within a bound under eps / 4 of its plane, so the depth test below would
+  reject each of their triangles: the skip changes nothing but the time; on the ~10^4-face gear
+  60 % of the candidates visited had been such neighbours).
 - narrow phase: the occluder is clipped to s = n_f·(x - o_f) > 0 and projected along D onto
   f's plane (orthonormal 2-D basis of the plane). A pair unit lying wholly in front of f's
   plane (all four corners s > 0, each triangle reaching past the depth tolerance like a single
@@ -28,6 +34,12 @@ bookkeeping and GEOS calls:
   polygon, one subtraction where its triangles took two and no cut along the shared diagonal.
   Otherwise (it straddles f's plane, where clipping a bent quadrilateral is not the union of its
   clipped triangles, or f is one of its faces) its two triangles are done apart as above.
+  A patch unit is flat, so clipping it to s > 0 and projecting its corners is the union of its
+  clipped, projected triangles wherever each triangle passes its own test (a vertex past eps):
+  taken as one polygon when a bound says so (smin + wmin (smax - smin) / diam > 2 eps, wmin the
+  smallest member altitude, diam the corners' diameter) or, where it straddles f's plane, when
+  each member's own test either takes it or finds it wholly behind; a patch with no corner past
+  eps / 2 is skipped (no member can reach past eps); otherwise its triangles are done apart.
 - the uncovered part of f is kept as a list of disjoint convex fragments (at first f's
   triangle); each projection is subtracted from it by successive convex differences (each
   fragment it overlaps is cut along its edges in turn: the part outside an edge is a new
