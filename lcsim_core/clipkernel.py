@@ -95,8 +95,9 @@ OVERLAP_TOL = 1e-12
 VERTEX_TOL = 1e-12
 #: clip edges shorter than this (times the receiver's size) are not used as clip lines
 EDGE_MIN = 1e-9
-#: grid cell of the broad phase, in mean projected occluder extents
-GRID_CELL = 0.5
+#: grid cell of the broad phase, in mean projected occluder extents (1.0: 7-10 % faster than 0.5 on
+#: the gear and the tori with the coplanar patches, same elsewhere; 0.25-2 tried)
+GRID_CELL = 1.0
 #: vertices per clipped piece (4-gon clipped by 3 edges: 7)
 NV = 8
 #: fragments of a receiver's uncovered region kept (more: the union of its pieces instead)
