@@ -101,9 +101,13 @@ GRID_CELL = 1.0
 #: vertices per clipped piece (4-gon clipped by 3 edges: 7)
 NV = 8
 #: fragments of a receiver's uncovered region kept (more: the union of its pieces instead)
-FC = 64
+FC = 128
 #: vertices per fragment (each cut adds at most one)
-FV = 16
+FV = 24
+#: vertices of the scratch polygons: a fragment (FV) cut by every edge of a projection (a patch's
+#: clipped polygon: at most 9) gains one vertex per edge (FC 64 / FV 16 overflowed on the gear's
+#: edge-on views, each such face done again by the union of its pieces: 2.5x that step's time)
+SCR = 48
 
 
 @njit(**_JX)
@@ -878,6 +882,8 @@ def _step(T, N, L, O, recv_ok, face_part, part_convex, two_sided, shadows, eps, 
     maxc = 4
     for r in range(pc_start.shape[0] - 1):
         maxc = max(maxc, pc_start[r + 1] - pc_start[r])
+    if FV + maxc + 2 > SCR:
+        raise ValueError("patch with too many corners for the scratch polygons (SCR)")
     for d in range(ndir):
         D = L if d == 0 else O
         for f in range(m):
@@ -917,10 +923,10 @@ def _step(T, N, L, O, recv_ok, face_part, part_convex, two_sided, shadows, eps, 
     cx = np.empty(max(8, maxc + 2))
     cy = np.empty(max(8, maxc + 2))
     sK = np.empty(maxc)
-    w1x = np.empty(32)
-    w1y = np.empty(32)
-    w2x = np.empty(32)
-    w2y = np.empty(32)
+    w1x = np.empty(SCR)
+    w1y = np.empty(SCR)
+    w2x = np.empty(SCR)
+    w2y = np.empty(SCR)
     tx = np.empty(3)
     ty = np.empty(3)
     sv = np.empty(3)
@@ -929,9 +935,9 @@ def _step(T, N, L, O, recv_ok, face_part, part_convex, two_sided, shadows, eps, 
     fry = np.empty((fc, FV))
     frn = np.empty(fc, np.int64)
     fbox = np.empty((fc, 4))
-    cur_x = np.empty(32)
-    cur_y = np.empty(32)
-    scr = np.empty((3, 32))
+    cur_x = np.empty(SCR)
+    cur_y = np.empty(SCR)
+    scr = np.empty((3, SCR))
     mark = 0
     for f in range(m):
         if not recv_ok[f]:

@@ -134,8 +134,8 @@ def _uncovered(pieces, tri, fc=64):
     fx[0, :3], fy[0, :3], fn[0] = tri[:, 0], tri[:, 1], 3
     clipkernel._frag_box(fx, fy, fn, 0, fb)
     nf, counts = 1, []
-    w = [np.empty(32) for _ in range(4)]
-    scr = np.empty((3, 32))
+    w = [np.empty(clipkernel.SCR) for _ in range(4)]
+    scr = np.empty((3, clipkernel.SCR))
     for p in pieces:
         q = np.ascontiguousarray(p)
         nf = clipkernel._subtract(fx, fy, fn, fb, nf, q[:, 0].copy(), q[:, 1].copy(), len(q), 1e-9, 1e-12, 1e-15,
