@@ -103,6 +103,9 @@ _PLANES = True
 #: whether the compiled kernel takes convex coplanar patches (:func:`convex_patches`) as one polygon
 #: occluder (needs _PLANES; tests and the A/B bench switch it off to compare)
 _PATCHES = True
+#: whether the compiled kernel culls receiver directions by the planes' front boxes (:func:`plane_fronts`;
+#: needs _PATCHES; tests switch it off to compare)
+_FRONTS = True
 #: grid of the snap-rounded unions, relative to the receiver face's size
 _GRID = 1e-12
 #: faces with more pieces than this skip the numpy pairwise union (GEOS is O(n log n))
@@ -186,6 +189,7 @@ class _Static:
         self._quads = None
         self._planes = None
         self._patches = None
+        self._fronts = None
 
     def kernel_quads(self, patches=False):
         """(qf, qv) (P,4) int64: the pairs of :func:`quad_pairs` as the kernel takes them, made once;
@@ -201,6 +205,14 @@ class _Static:
                 ex[P.mem] = True
             self._quads[patches] = quad_pairs(self.shape.faces, self.normals, self.face_part, exclude=ex)
         return self._quads[patches]
+
+    def kernel_fronts(self):
+        """(box, ok) of :func:`plane_fronts` (rigid single shapes; made once)."""
+        if self._fronts is None:
+            fplane, pbound = self.kernel_planes()
+            self._fronts = plane_fronts(self.tri, self.normals, fplane, pbound, self.radius,
+                                        self.kernel_patches(), self.two_sided)
+        return self._fronts
 
     def kernel_patches(self):
         """The convex coplanar patches of :func:`convex_patches` (:class:`Patches`), made once."""
@@ -514,6 +526,67 @@ def convex_patches(faces, tri, normals, fplane, pbound, radius) -> Patches:
     return Patches(i64(mstart), i64(mem), i64(cstart), i64(cface), i64(cvert), np.array(diam), np.array(wmin))
 
 
+#: the planes with the most faces (at least 16 and 0.5 % of the faces) that get a front box
+#: (:func:`plane_fronts`: O(faces) each)
+_FRONT_PLANES = 16
+
+
+def plane_fronts(tri, normals, fplane, pbound, radius, patches, two_sided):
+    """What can lie in front of a plane, for the compiled kernel's cull of receivers: (box (P,2,6),
+    ok (P,2) int64). For the _FRONT_PLANES planes of :func:`plane_groups` with the most faces (at least
+    16 and 0.5 % of the mesh: the cull pays where a large flat region sees little in front of it) and
+    each side s (0: along the plane's normal; 1: against it, two-sided meshes only), the faces of
+    other planes with a vertex more than eps / 2 (eps = 1e-12 R) in front of the plane (n, d) of its
+    largest face, with the whole of every convex patch (:func:`convex_patches`) one of them is in:
+    ok = 1 and box = their 3-D bounding box (x0, x1, y0, y1, z0, z1, padded by 1e-9 R), or ok = 2
+    where there are none; ok = 0: not computed. Every unit the kernel can take a piece from for a
+    receiver f of the plane lies in that box: a triangle passes its test only with a vertex past
+    eps in front of f's own plane, which is within pbound < eps / 4 of (n, d), so past eps / 2 of
+    it; a pair as one quadrilateral only if both its triangles pass; a patch as one polygon only
+    with a corner past eps (its member then passes). So where the box seen along D misses f's own
+    box seen along D, nothing can shadow or hide f along D: the kernel skips that direction,
+    without changing any result."""
+    tri = np.asarray(tri, dtype=np.float64)
+    N = np.asarray(normals, dtype=np.float64)
+    P = len(pbound)
+    box = np.zeros((P, 2, 6))
+    ok = np.zeros((P, 2), dtype=np.int64)
+    if P == 0:
+        return box, ok
+    eps = 1e-12 * float(radius)
+    cnt = np.bincount(fplane[fplane >= 0], minlength=P)
+    good = np.flatnonzero((pbound < 0.25 * eps) & (cnt >= max(16, len(tri) // 200)))
+    good = good[np.argsort(-cnt[good], kind="stable")][:_FRONT_PLANES]
+    area = np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1)
+    fpatch = np.full(len(tri), -1, dtype=np.int64)
+    for r in range(patches.n):
+        fpatch[patches.mem[patches.mstart[r]:patches.mstart[r + 1]]] = r
+    pad = 1e-9 * float(radius)
+    for q in good.tolist():
+        idx = np.flatnonzero(fplane == q)
+        f0 = idx[np.argmax(area[idx])]
+        n = N[f0]
+        d = float(tri[f0] @ n @ np.ones(3)) / 3.0
+        sv = tri @ n - d                                            # (m,3)
+        for side, sgn in ((0, 1.0), (1, -1.0)):
+            if side == 1 and not two_sided:
+                continue
+            front = ((sgn * sv).max(axis=1) > 0.5 * eps) & (fplane != q)
+            pr = np.unique(fpatch[front])
+            pr = pr[pr >= 0]
+            if len(pr):
+                front |= np.isin(fpatch, pr)
+            front &= fplane != q
+            if not front.any():
+                ok[q, side] = 2
+                continue
+            V = tri[front].reshape(-1, 3)
+            lo, hi = V.min(axis=0) - pad, V.max(axis=0) + pad
+            box[q, side] = (lo[0], hi[0], lo[1], hi[1], lo[2], hi[2])
+            ok[q, side] = 1
+    return box, ok
+
+
 def _merge_convex(polys, turn):
     """Merge, in place, pairs of the counter-clockwise polygons ``polys`` ([vertex ids, members],
     one plane; merged-away entries get None) that share one contiguous chain of boundary edges
@@ -823,6 +896,8 @@ def _kernel_block(st: _Static, L, O, rot, jj, shadows=True):
     qf, qv = st.kernel_quads(_PATCHES and _PLANES) if _QUADS else (np.zeros((0, 4), np.int64),) * 2
     fplane, pbound = st.kernel_planes() if _PLANES else (np.full(st.m, -1, np.int64), np.zeros(0))
     pa = (st.kernel_patches() if (_PATCHES and _PLANES) else Patches.empty()).kernel_args()
+    pa = pa + (st.kernel_fronts() if (_FRONTS and _PATCHES and _PLANES and rot is None and st.n_parts == 1)
+               else (np.zeros((0, 2, 6)), np.zeros((0, 2), np.int64)))
     if workers <= 1:
         clipkernel.covered_fractions(*args, 0, c, cap, 1, qf, qv, fplane, pbound, *pa)
     else:                       # the kernel releases the GIL: interleaved steps in threads

@@ -26,7 +26,9 @@ bookkeeping and GEOS calls:
   overlap). A receiver skips the units of its own coplanar patch (:func:`lcsim_core.clip.plane_groups`:
   every vertex of them within a bound under eps / 4 of its plane, so the depth test below would
   reject each of their triangles: the skip changes nothing but the time; on the ~10^4-face gear
-  60 % of the candidates visited had been such neighbours).
+  60 % of the candidates visited had been such neighbours). A receiver of one of the largest
+  planes also skips a direction where the box of everything in front of its plane
+  (:func:`lcsim_core.clip.plane_fronts`, rigid shapes) seen along it misses its own box.
 - narrow phase: the occluder is clipped to s = n_f·(x - o_f) > 0 and projected along D onto
   f's plane (orthonormal 2-D basis of the plane). A pair unit lying wholly in front of f's
   plane (all four corners s > 0, each triangle reaching past the depth tolerance like a single
@@ -851,7 +853,7 @@ def _grid(T, ucode, nu, qf, qv, D, box, qz, cb, zb, cell, pc_start, pc_face, pc_
 @njit(**_J)
 def _step(T, N, L, O, recv_ok, face_part, part_convex, two_sided, shadows, eps, out, stamp, counters,
           fc, qf, qv, fpair, fplane, fpatch, pm_start, pm_mem, pc_start, pc_face, pc_vert, p_diam, p_wmin,
-          cell=GRID_CELL):
+          fbox3, fbok, cell=GRID_CELL):
     """Covered fraction out[f] (0 = fully lit and visible) of every face at one step.
     counters: [pieces, faces covered, slab unions]."""
     m = T.shape[0]
@@ -914,6 +916,32 @@ def _step(T, N, L, O, recv_ok, face_part, part_convex, two_sided, shadows, eps, 
         bas[d, 3] = e2x
         bas[d, 4] = e2y
         bas[d, 5] = e2z
+    # the boxes of what lies in front of each plane (clip.plane_fronts), seen along each direction
+    npl = fbok.shape[0]
+    fb2 = np.empty((ndir, max(npl, 1), 2, 4))
+    for d in range(ndir):
+        for q in range(npl):
+            for side in range(2):
+                if fbok[q, side] != 1:
+                    continue
+                x0 = np.inf
+                x1 = -np.inf
+                y0 = np.inf
+                y1 = -np.inf
+                for c in range(8):
+                    px_ = fbox3[q, side, 0 + (c & 1)]
+                    py_ = fbox3[q, side, 2 + ((c >> 1) & 1)]
+                    pz_ = fbox3[q, side, 4 + ((c >> 2) & 1)]
+                    xx = px_ * bas[d, 0] + py_ * bas[d, 1] + pz_ * bas[d, 2]
+                    yy = px_ * bas[d, 3] + py_ * bas[d, 4] + pz_ * bas[d, 5]
+                    x0 = min(x0, xx)
+                    x1 = max(x1, xx)
+                    y0 = min(y0, yy)
+                    y1 = max(y1, yy)
+                fb2[d, q, side, 0] = x0
+                fb2[d, q, side, 1] = x1
+                fb2[d, q, side, 2] = y0
+                fb2[d, q, side, 3] = y1
     cap = 64
     px = np.empty((cap, NV))
     py = np.empty((cap, NV))
@@ -1032,6 +1060,15 @@ def _step(T, N, L, O, recv_ok, face_part, part_convex, two_sided, shadows, eps, 
                     fy1 = max(fy1, yy)
                     fz0 = min(fz0, zz)
                 fz0 += eps
+                if fpl >= 0 and fpl < npl:
+                    # nothing in front of f's plane is seen over f along D: no unit can cover any of it
+                    side = 0 if flip > 0.0 else 1
+                    fk = fbok[fpl, side]
+                    if fk == 2:
+                        continue
+                    if fk == 1 and (min(fx1, fb2[d, fpl, side, 1]) <= max(fx0, fb2[d, fpl, side, 0]) or
+                                    min(fy1, fb2[d, fpl, side, 3]) <= max(fy0, fb2[d, fpl, side, 2])):
+                        continue
                 # what is left uncovered (its box in f's plane) seen along D: an occluder whose
                 # projected box misses it cannot add to the cover (a margin of 1e-9 of the sizes)
                 a1 = ux * bas[d, 0] + uy * bas[d, 1] + uz * bas[d, 2]
@@ -1117,8 +1154,8 @@ def _step(T, N, L, O, recv_ok, face_part, part_convex, two_sided, shadows, eps, 
                                         continue
                                     if smax > eps and smin + p_wmin[r] * (smax - smin) / p_diam[r] > 2.0 * eps:
                                         poly = True
-                                    elif smax > eps:
-                                        # straddling f's plane: each member's own test on its vertices,
+                                    elif smax > eps and smax - smin >= 1e-3 * p_diam[r]:
+                                        # straddling f's plane (not nearly parallel to it: |grad s| >= 1e-3): each member's own test on its vertices,
                                         # which either takes it (a vertex past eps) or leaves nothing of
                                         # it to the clip (none in front: the clip to s > 0 drops it too,
                                         # but for a strip within pbound < eps / 4 of f's plane)
@@ -1356,7 +1393,7 @@ def _step(T, N, L, O, recv_ok, face_part, part_convex, two_sided, shadows, eps, 
 @njit(**_J)
 def covered_fractions(tri, normals, L, O, recv_ok, face_part, part_convex, two_sided, shadows, eps,
                       rot, pivots, out, counters, j0, j1, fc, stride, qf, qv, fplane, pbound, pm_start, pm_mem,
-                      pc_start, pc_face, pc_vert, p_diam, p_wmin):
+                      pc_start, pc_face, pc_vert, p_diam, p_wmin, fbox3, fbok):
     """Covered fraction out[j, f] of face f at steps j0 <= j < j1 (L, O (n,3) unit rows).
     ``rot`` (P,n,3,3) poses part p of an assembly about ``pivots[p]`` at step j (empty first
     axis: rigid shape); faces of a part with ``part_convex[p]`` never shadow each other;
@@ -1374,7 +1411,8 @@ def covered_fractions(tri, normals, L, O, recv_ok, face_part, part_convex, two_s
     (a receiver skips the occluders of its own plane; eps must be well above the round-off, callers
     pass 1e-12 R). ``pm_start`` ... ``p_wmin``: the convex patches of
     :func:`lcsim_core.clip.convex_patches` (``Patches.kernel_args``; none: pm_start = [0]), disjoint
-    from the pairs' faces.
+    from the pairs' faces. ``fbox3``, ``fbok``: the planes' front boxes of
+    :func:`lcsim_core.clip.plane_fronts` (empty: no cull; not used for posed parts).
     Steps j0, j0 + stride, ... below j1. Releases the GIL: callers run disjoint sets of steps in
     threads (interleaved, ``stride`` = threads: neighbouring steps cost alike, so the threads
     finish together)."""
@@ -1385,6 +1423,8 @@ def covered_fractions(tri, normals, L, O, recv_ok, face_part, part_convex, two_s
     for p in range(qf.shape[0]):
         fpair[qf[p, 0]] = p
         fpair[qf[p, 3]] = p
+    # the front boxes hold for the rigid shape only (posed parts move)
+    fbk = np.zeros((0, 2), np.int64) if posed else fbok
     fpatch = np.full(m, -1, np.int64)
     for r in range(pm_start.shape[0] - 1):
         for i in range(pm_start[r], pm_start[r + 1]):
@@ -1416,4 +1456,4 @@ def covered_fractions(tri, normals, L, O, recv_ok, face_part, part_convex, two_s
         stamp[:] = 0
         _step(T, N, L[j], O[j], recv_ok, face_part, part_convex, two_sided, shadows, eps, out[j], stamp,
               counters[j], fc, qf, qv, fpair, fpv, fpatch, pm_start, pm_mem, pc_start, pc_face, pc_vert, p_diam,
-              p_wmin)
+              p_wmin, fbox3, fbk)

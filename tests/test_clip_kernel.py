@@ -377,7 +377,8 @@ def test_quad_occluders_equal_triangles_and_numpy_geos(name, n, monkeypatch):
         clipkernel.covered_fractions(tri, normals, L, O, recv_ok, face_part, st.part_convex, st.two_sided, True,
                                      1e-12 * st.radius, np.zeros((0, n, 3, 3)), pivots, out, cnt, 0, n,
                                      clipkernel.FC, 1, *qq, np.full(st.m, -1, np.int64), np.zeros(0),
-                                     *clip.Patches.empty().kernel_args())
+                                     *clip.Patches.empty().kernel_args(), np.zeros((0, 2, 6)),
+                                     np.zeros((0, 2), np.int64))
         outs.append(out)
     assert np.abs(outs[0] - outs[1]).max() < 1e-11
     assert np.count_nonzero(outs[0]) > 0
@@ -398,7 +399,7 @@ def test_convex4():
 # ------------------------------------------------------------------ coplanar planes and convex patches
 
 
-def _fractions(obj, L, O, planes=True, patches=True, quads=True):
+def _fractions(obj, L, O, planes=True, patches=True, quads=True, fronts=False):
     """The kernel's covered fractions (n, m) and summed counters, with or without the coplanar
     skip (clip.plane_groups) and the patch occluders (clip.convex_patches)."""
     st = clip._static(obj)
@@ -411,7 +412,8 @@ def _fractions(obj, L, O, planes=True, patches=True, quads=True):
     cnt = np.zeros((n, 14), dtype=np.int64)
     clipkernel.covered_fractions(tri, normals, np.ascontiguousarray(L), np.ascontiguousarray(O), recv_ok, face_part,
                                  st.part_convex, st.two_sided, True, 1e-12 * st.radius, np.zeros((0, n, 3, 3)),
-                                 pivots, out, cnt, 0, n, clipkernel.FC, 1, *qq, *pl, *pa.kernel_args())
+                                 pivots, out, cnt, 0, n, clipkernel.FC, 1, *qq, *pl, *pa.kernel_args(),
+                                 *(st.kernel_fronts() if fronts else (np.zeros((0, 2, 6)), np.zeros((0, 2), np.int64))))
     return out, cnt.sum(axis=0)
 
 
@@ -499,3 +501,32 @@ def test_patch_occluders_equal_their_triangles(name):
     assert np.count_nonzero(b) > 0
     assert np.abs(a - b).max() < 1e-11
     assert np.abs(a - c).max() < 1e-11
+
+
+@pytest.mark.parametrize("name", ["gear", "wall_on_plate", "open_sheet"])
+def test_plane_front_cull_changes_nothing(name):
+    """Receivers whose plane's front box (clip.plane_fronts) misses them along a direction skip it:
+    bit-identical covered fractions (closed and two-sided shapes) while some directions are skipped,
+    so fewer candidates are visited; and every face that covers a receiver of a plane with a box
+    lies in that box (brute force over the covered receivers' planes)."""
+    obj = rc.build_cases(include=[name])[name]
+    n = 12 if name == "gear" else 40
+    L, O = rc.random_geometries(np.random.default_rng(13), n)
+    a, ca = _fractions(obj, L, O, fronts=True)
+    b, cb = _fractions(obj, L, O, fronts=False)
+    np.testing.assert_array_equal(a, b)
+    assert np.count_nonzero(a) > 0 and ca[4] < cb[4]
+    st = clip._static(obj)
+    box, ok = st.kernel_fronts()
+    fplane, _ = st.kernel_planes()
+    assert (ok > 0).any()
+    eps = 1e-12 * st.radius
+    for q in np.flatnonzero(ok[:, 0] > 0)[:8]:
+        f0 = np.flatnonzero(fplane == q)[0]
+        s = (st.tri - st.tri[f0, 0]) @ st.normals[f0]
+        front = (s.max(axis=1) > eps) & (fplane != q)
+        if ok[q, 0] == 2:
+            assert not front.any()
+            continue
+        V = st.tri[front].reshape(-1, 3)
+        assert np.all(V >= box[q, 0, [0, 2, 4]]) and np.all(V <= box[q, 0, [1, 3, 5]])

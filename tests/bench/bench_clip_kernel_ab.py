@@ -75,6 +75,9 @@ def _run(K, st, L, O, workers, new=False):
         qq = qq + (st.kernel_planes() if clip._PLANES else (np.full(st.m, -1, np.int64), np.zeros(0)))
     if nparam > 22:               # and the convex coplanar patches (clip.convex_patches)
         qq = qq + (st.kernel_patches() if patches else clip.Patches.empty()).kernel_args()
+    if nparam > 29:               # and the planes' front boxes (clip.plane_fronts)
+        qq = qq + (st.kernel_fronts() if patches and clip._FRONTS and st.n_parts == 1
+                   else (np.zeros((0, 2, 6)), np.zeros((0, 2), np.int64)))
     t0 = time.perf_counter()
     if quads:
         if workers <= 1:
