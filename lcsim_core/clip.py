@@ -70,6 +70,7 @@ polygon algebra itself is left to shapely/GEOS and the neighbour search to scipy
 """
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass, field
 
@@ -449,7 +450,7 @@ def convex_patches(faces, tri, normals, fplane, pbound, radius) -> Patches:
             ax, ay = xy[c][0] - xy[p][0], xy[c][1] - xy[p][1]
             bx, by = xy[r][0] - xy[c][0], xy[r][1] - xy[c][1]
             cr = ax * by - ay * bx
-            tol = _PATCH_STRAIGHT * np.sqrt((ax * ax + ay * ay) * (bx * bx + by * by))
+            tol = _PATCH_STRAIGHT * math.sqrt((ax * ax + ay * ay) * (bx * bx + by * by))
             return 1 if cr > tol else (0 if cr >= -tol else -1)
 
         polys = []
@@ -461,40 +462,42 @@ def convex_patches(faces, tri, normals, fplane, pbound, radius) -> Patches:
                 continue
             members = [seed]
             assigned[seed] = True
-            grown = True
             tr = [turn(poly[(j - 1) % 3], poly[j], poly[(j + 1) % 3]) for j in range(3)]
+            pset = set(poly)
             ncorner = 3
-            while grown and len(members) < _PATCH_MEMBERS:
-                grown = False
+            i = 0
+            fails = 0                  # edges tried in a row without a face joining: all of them ends it
+            while fails < len(poly) and len(members) < _PATCH_MEMBERS:
                 L = len(poly)
-                for i in range(L):
-                    va, vb = poly[i], poly[(i + 1) % L]
-                    g = edge_face.get((vb, va))
-                    if g is None or assigned[g]:
-                        continue
+                i %= L
+                va, vb = poly[i], poly[(i + 1) % L]
+                g = edge_face.get((vb, va))
+                ok = g is not None and not assigned[g]
+                if ok:
                     fg = Fl[g]
                     c = fg[0] + fg[1] + fg[2] - va - vb
-                    if c in poly or c not in xy:
-                        continue
+                    ok = c not in pset and c in xy
+                if ok:
                     # the turns change at va, c (new) and vb only
                     ia, ib = i, (i + 1) % L
                     ta = turn(poly[(i - 1) % L], va, c)
                     tc = turn(va, c, vb)
                     tb = turn(c, vb, poly[(i + 2) % L])
-                    if min(ta, tc, tb) < 0:
-                        continue
                     nc = ncorner - (tr[ia] > 0) - (tr[ib] > 0) + (ta > 0) + (tc > 0) + (tb > 0)
-                    if nc > _PATCH_CORNERS:
-                        continue
-                    tr[ia] = ta
-                    tr[ib] = tb
-                    poly.insert(i + 1, c)
-                    tr.insert(i + 1, tc)
-                    ncorner = nc
-                    members.append(g)
-                    assigned[g] = True
-                    grown = True
-                    break
+                    ok = min(ta, tc, tb) >= 0 and nc <= _PATCH_CORNERS
+                if not ok:
+                    i += 1
+                    fails += 1
+                    continue
+                tr[ia] = ta
+                tr[ib] = tb
+                poly.insert(i + 1, c)
+                pset.add(c)
+                tr.insert(i + 1, tc)
+                ncorner = nc
+                members.append(g)
+                assigned[g] = True
+                fails = 0
             polys.append([poly, members])
         # then neighbouring polygons of the plane merged where their union is still convex (growing
         # by single triangles stops where only a whole neighbour keeps it convex: fans of slivers)
@@ -604,25 +607,28 @@ def _merge_convex(polys, turn):
             if P is None:
                 continue
             k = len(P)
-            for i in range(k):
-                q = owner.get((P[(i + 1) % k], P[i]))
-                if q is None or q == pid or polys[q][0] is None:
-                    continue
+            nbrs = {}
+            for t in range(k):
+                q = owner.get((P[(t + 1) % k], P[t]))
+                if q is not None and q != pid:
+                    nbrs.setdefault(q, []).append(t)
+            for q, ts in nbrs.items():
                 Q, qm = polys[q]
-                if len(pm) + len(qm) > _PATCH_MEMBERS:
+                if Q is None or len(pm) + len(qm) > _PATCH_MEMBERS:
                     continue
-                shared = [owner.get((P[(t + 1) % k], P[t])) == q for t in range(k)]
-                starts = [t for t in range(k) if shared[t] and not shared[t - 1]]
-                if len(starts) != 1:
+                shared = set(ts)
+                starts = [t for t in ts if (t - 1) % k not in shared]
+                if len(starts) != 1 or len(ts) >= k:
                     continue                    # two separate chains (a hole) or all shared
                 i0 = starts[0]
-                ln = sum(shared)
+                ln = len(ts)
                 e = P[(i0 + ln) % k]
                 s0 = P[i0]
                 kq = len(Q)
-                if s0 not in Q:
+                try:
+                    js = Q.index(s0)
+                except ValueError:
                     continue
-                js = Q.index(s0)
                 p_non = [P[(i0 + ln + t) % k] for t in range(k - ln + 1)]      # e ... s0
                 q_non = [Q[(js + t) % kq] for t in range(kq - ln + 1)]       # s0 ... e
                 if q_non[-1] != e:
