@@ -53,7 +53,9 @@ reference's sample level rises, as they must if the engine is exact).
 Speed: the narrow phase runs compiled (:mod:`lcsim_core.clipkernel`, numba; per-step grid
 broad phase, each face's uncovered part kept as disjoint convex fragments from which the
 occluders' projections are subtracted, stopping when nothing is left; pairs of edge-sharing
-triangles (:func:`quad_pairs`) occlude as one convex quadrilateral where that is exact;
+triangles (:func:`quad_pairs`) occlude as one convex quadrilateral where that is exact, and
+convex unions of coplanar triangles (:func:`convex_patches`) as one convex polygon; a receiver
+skips the occluders of its own plane (:func:`plane_groups`);
 exact, no GEOS) for
 single shapes and assemblies with concave parts,
 ~20-40x faster than the numpy/GEOS path kept below (``LCSIM_CLIP_KERNEL=0``; it is the
@@ -68,6 +70,7 @@ polygon algebra itself is left to shapely/GEOS and the neighbour search to scipy
 """
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass, field
 
@@ -95,6 +98,15 @@ _FRAG_CAP = None
 #: whether the compiled kernel pairs edge-sharing triangles into quadrilateral occluders (tests
 #: and the A/B bench switch it off to compare)
 _QUADS = True
+#: whether a receiver skips the occluders in its own plane (:func:`plane_groups`; tests and the A/B
+#: bench switch it off to compare)
+_PLANES = True
+#: whether the compiled kernel takes convex coplanar patches (:func:`convex_patches`) as one polygon
+#: occluder (needs _PLANES; tests and the A/B bench switch it off to compare)
+_PATCHES = True
+#: whether the compiled kernel culls receiver directions by the planes' front boxes (:func:`plane_fronts`;
+#: needs _PATCHES; tests switch it off to compare)
+_FRONTS = True
 #: grid of the snap-rounded unions, relative to the receiver face's size
 _GRID = 1e-12
 #: faces with more pieces than this skip the numpy pairwise union (GEOS is O(n log n))
@@ -176,12 +188,48 @@ class _Static:
         self.hull_face = _hull_faces(self.shape) if (self.n_parts == 1 and not self.two_sided) else None
         self._kernel = None     # the compiled kernel's arrays (made on first use)
         self._quads = None
+        self._planes = None
+        self._patches = None
+        self._fronts = None
 
-    def kernel_quads(self):
-        """(qf, qv) (P,4) int64: the pairs of :func:`quad_pairs` as the kernel takes them, made once."""
+    def kernel_quads(self, patches=False):
+        """(qf, qv) (P,4) int64: the pairs of :func:`quad_pairs` as the kernel takes them, made once;
+        ``patches``: among the faces left out of :meth:`kernel_patches` (what the kernel takes
+        with them)."""
         if self._quads is None:
-            self._quads = quad_pairs(self.shape.faces, self.normals, self.face_part)
-        return self._quads
+            self._quads = {}
+        if patches not in self._quads:
+            ex = None
+            if patches:
+                P = self.kernel_patches()
+                ex = np.zeros(self.m, dtype=bool)
+                ex[P.mem] = True
+            self._quads[patches] = quad_pairs(self.shape.faces, self.normals, self.face_part, exclude=ex)
+        return self._quads[patches]
+
+    def kernel_fronts(self):
+        """(box, ok) of :func:`plane_fronts` (rigid single shapes; made once)."""
+        if self._fronts is None:
+            fplane, pbound = self.kernel_planes()
+            self._fronts = plane_fronts(self.tri, self.normals, fplane, pbound, self.radius,
+                                        self.kernel_patches(), self.two_sided)
+        return self._fronts
+
+    def kernel_patches(self):
+        """The convex coplanar patches of :func:`convex_patches` (:class:`Patches`), made once."""
+        if self._patches is None:
+            fplane, pbound = self.kernel_planes()
+            self._patches = convex_patches(self.shape.faces, self.tri, self.normals, fplane, pbound,
+                                           self.radius)
+        return self._patches
+
+    def kernel_planes(self):
+        """(fplane (m,) int64, pbound (P,)): the planes of :func:`plane_groups` as the kernel takes
+        them, made once."""
+        if self._planes is None:
+            self._planes = plane_groups(self.shape.faces, self.tri, self.normals, self.face_part,
+                                        self.radius)
+        return self._planes
 
     def kernel_arrays(self):
         """(triangles, normals, receiver mask, face parts, pivots) as the compiled kernel types them:
@@ -195,14 +243,15 @@ class _Static:
         return self._kernel
 
 
-def quad_pairs(faces, normals, face_part):
+def quad_pairs(faces, normals, face_part, exclude=None):
     """Pairs of triangles sharing an edge, for the compiled kernel's quadrilateral occluders:
     (qf, qv) (P,4) int64, corner c of pair p being vertex qv[p, c] of face qf[p, c]; face
     qf[p, 0] is corners 0, 1, 2 and face qf[p, 3] corners 0, 2, 3 (the shared edge is 0-2), both
     in their own winding. Only faces of one part whose shared edge runs opposite ways in the two
     (consistently wound) are paired, each face at most once: a greedy matching, flattest pairs
     (largest normal dot product) first. The kernel decides per step and direction whether a pair
-    occludes as one convex quadrilateral (see :func:`lcsim_core.clipkernel._units`)."""
+    occludes as one convex quadrilateral (see :func:`lcsim_core.clipkernel._units`). ``exclude``
+    (m,) bool: faces not to pair (those of :func:`convex_patches`)."""
     F = np.asarray(faces, dtype=np.int64)
     m = len(F)
     if m < 2:
@@ -226,6 +275,8 @@ def quad_pairs(faces, normals, face_part):
     f, i = e // 3, e % 3
     g, j = other // 3, other % 3
     keep = (f < g) & (np.asarray(face_part)[f] == np.asarray(face_part)[g])
+    if exclude is not None:
+        keep &= ~exclude[f] & ~exclude[g]
     f, i, g, j = f[keep], i[keep], g[keep], j[keep]
     nrm = np.asarray(normals, dtype=np.float64)
     flat = np.einsum("ki,ki->k", nrm[f], nrm[g])
@@ -245,6 +296,359 @@ def quad_pairs(faces, normals, face_part):
     qf = np.stack([f, f, f, g], axis=1)
     qv = np.stack([(i + 1) % 3, (i + 2) % 3, i, (j + 2) % 3], axis=1)
     return np.ascontiguousarray(qf), np.ascontiguousarray(qv)
+
+
+#: faces sharing an edge are linked into one plane when their normals differ by at most this and
+#: the other's vertices lie within _PLANE_LINK_D (times the radius) of one's plane
+_PLANE_LINK_N = 5e-14
+_PLANE_LINK_D = 2e-14
+
+
+def plane_groups(faces, tri, normals, face_part, radius):
+    """Coplanar patches, for the compiled kernel's skip of occluders in a receiver's own plane:
+    (fplane (m,) int64, pbound (P,) float64). Faces of one part sharing an edge whose normals
+    differ by at most 5e-14 and whose vertices lie within 2e-14 R of each other's plane are
+    linked (scipy connected components); a patch of two or more faces is plane q = fplane[f]
+    (-1: a face in no patch). pbound[q] bounds, in exact arithmetic, |n_f . (x - o)| for every
+    face f of the patch (its stored unit normal n_f), vertex x of the patch and vertex o of f:
+    with (n, d) the plane of its largest face, r = max |n . x - d| over the patch's vertices and
+    p = max |n_f - (n_f . n) n| over its faces, |n_f . (x - o)| <= |n_f . n| |r_x - r_o| +
+    |p_f| |x - o| <= 2 r + 2 R p (|x - o| <= 2 R, R the radius about the origin that bounds
+    every posed vertex, :class:`_Static`). Chains of nearly coplanar faces that drift off one
+    plane get a large bound, and the kernel uses a plane only where the bound is under a
+    quarter of its depth tolerance (see :func:`lcsim_core.clipkernel._unit_planes`)."""
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+    F = np.asarray(faces, dtype=np.int64)
+    m = len(F)
+    if m < 2:
+        return np.full(m, -1, dtype=np.int64), np.zeros(0)
+    nv = int(F.max()) + 1
+    a = F.reshape(-1)
+    b = np.roll(F, -1, axis=1).reshape(-1)
+    key = np.minimum(a, b) * nv + np.maximum(a, b)          # undirected edges
+    order = np.argsort(key, kind="stable")
+    ks = key[order]
+    same = np.flatnonzero(ks[1:] == ks[:-1])                 # consecutive faces on one edge
+    f, g = order[same] // 3, order[same + 1] // 3
+    N = np.asarray(normals, dtype=np.float64)
+    tri = np.asarray(tri, dtype=np.float64)
+    fp = np.asarray(face_part)
+    dn = np.linalg.norm(N[f] - N[g], axis=1)
+    off = np.einsum("kvi,ki->kv", tri[g] - tri[f][:, :1], N[f])
+    ok = (f != g) & (fp[f] == fp[g]) & (dn <= _PLANE_LINK_N) & \
+        (np.abs(off).max(axis=1) <= _PLANE_LINK_D * radius)
+    f, g = f[ok], g[ok]
+    _, lab = connected_components(coo_matrix((np.ones(len(f)), (f, g)), shape=(m, m)), directed=False)
+    cnt = np.bincount(lab, minlength=m)
+    keep = cnt[lab] >= 2
+    uniq, fplane = np.unique(lab[keep], return_inverse=True)
+    out = np.full(m, -1, dtype=np.int64)
+    out[keep] = fplane
+    P = len(uniq)
+    if P == 0:
+        return out, np.zeros(0)
+    # per plane: the reference face (largest area), its unit normal and offset
+    area = 0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1)
+    idx = np.flatnonzero(keep)
+    srt = np.lexsort((-area[idx], out[idx]))
+    first = idx[srt[np.searchsorted(out[idx][srt], np.arange(P))]]
+    n_ref = N[first]
+    d_ref = np.einsum("pvi,pi->p", tri[first], n_ref) / 3.0
+    q = out[idx]
+    r = np.abs(np.einsum("kvi,ki->kv", tri[idx], n_ref[q]) - d_ref[q][:, None]).max(axis=1)
+    perp = N[idx] - np.einsum("ki,ki->k", N[idx], n_ref[q])[:, None] * n_ref[q]
+    p = np.linalg.norm(perp, axis=1)
+    rmax = np.zeros(P)
+    pmax = np.zeros(P)
+    np.maximum.at(rmax, q, r)
+    np.maximum.at(pmax, q, p)
+    return out, 2.0 * rmax + 2.0 * float(radius) * pmax
+
+
+#: a boundary vertex of a patch whose turn is within this (sine of the angle) of straight is no corner
+_PATCH_STRAIGHT = 1e-15
+#: corners and member faces of a patch at most
+_PATCH_CORNERS = 8
+_PATCH_MEMBERS = 256
+
+
+@dataclass
+class Patches:
+    """Convex coplanar patches (:func:`convex_patches`) as the compiled kernel takes them: patch r has
+    member faces ``mem[mstart[r]:mstart[r + 1]]`` and corners (face ``cface[c]``, vertex slot
+    ``cvert[c]``) for c in ``cstart[r]:cstart[r + 1]`` (counter-clockwise about the members' normal),
+    ``diam[r]`` the largest distance between two corners and ``wmin[r]`` the smallest altitude of a
+    member triangle."""
+
+    mstart: np.ndarray
+    mem: np.ndarray
+    cstart: np.ndarray
+    cface: np.ndarray
+    cvert: np.ndarray
+    diam: np.ndarray
+    wmin: np.ndarray
+
+    @classmethod
+    def empty(cls):
+        z = np.zeros(0, dtype=np.int64)
+        return cls(np.zeros(1, np.int64), z, np.zeros(1, np.int64), z.copy(), z.copy(), np.zeros(0), np.zeros(0))
+
+    @property
+    def n(self) -> int:
+        return len(self.mstart) - 1
+
+    def kernel_args(self):
+        return (self.mstart, self.mem, self.cstart, self.cface, self.cvert, self.diam, self.wmin)
+
+
+def convex_patches(faces, tri, normals, fplane, pbound, radius) -> Patches:
+    """Groups of three or more faces of one coplanar patch (:func:`plane_groups`, bound under a
+    quarter of the kernel's depth tolerance 1e-12 R) whose union is a convex polygon of at most
+    8 corners, grown greedily from the largest faces across shared edges (a face joins if the
+    polygon stays convex: every boundary vertex turns left, or within 1e-15 (sine) of straight,
+    then it is no corner), then neighbouring polygons merged while their union stays convex (at
+    most 256 members; on the gear this halves the patches: single triangles stop growing where
+    only a whole neighbouring sliver keeps the union convex). The compiled kernel subtracts such a group's projection as one convex
+    polygon where that equals the union of its faces' (see :func:`lcsim_core.clipkernel._step`).
+    Hand-written: the convex decomposition libraries at hand (shapely, trimesh) do not split a
+    triangulated planar region into convex unions of its own triangles."""
+    F = np.asarray(faces, dtype=np.int64)
+    tri = np.asarray(tri, dtype=np.float64)
+    N = np.asarray(normals, dtype=np.float64)
+    m = len(F)
+    area2 = np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1)
+    ok_plane = np.flatnonzero(pbound < 0.25e-12 * float(radius))
+    good = (fplane >= 0) & np.isin(fplane, ok_plane) & (area2 > 0.0)
+    if not good.any():
+        return Patches.empty()
+    idx = np.flatnonzero(good)
+    order = idx[np.lexsort((-area2[idx], fplane[idx]))]
+    # directed edge -> face, within the good faces
+    a = F[order].reshape(-1)
+    b = np.roll(F[order], -1, axis=1).reshape(-1)
+    edge_face = dict(zip(zip(a.tolist(), b.tolist()), np.repeat(order, 3).tolist()))
+    assigned = np.zeros(m, dtype=bool)
+    Fl = F.tolist()
+    mstart, mem, cstart, cface, cvert, diam, wmin = [0], [], [0], [], [], [], []
+    ref = {}
+    for q in np.unique(fplane[order]).tolist():
+        sel = order[fplane[order] == q]
+        n = N[sel[0]]
+        e1 = np.cross(n, [1.0, 0.0, 0.0] if abs(n[0]) < 0.9 else [0.0, 1.0, 0.0])
+        e1 /= np.linalg.norm(e1)
+        e2 = np.cross(n, e1)
+        xy = {}
+        for f in sel.tolist():
+            for k in range(3):
+                v = Fl[f][k]
+                if v not in xy:
+                    xy[v] = (float(tri[f, k] @ e1), float(tri[f, k] @ e2))
+                    ref[v] = (f, k)
+
+        def turn(p, c, r):
+            ax, ay = xy[c][0] - xy[p][0], xy[c][1] - xy[p][1]
+            bx, by = xy[r][0] - xy[c][0], xy[r][1] - xy[c][1]
+            cr = ax * by - ay * bx
+            tol = _PATCH_STRAIGHT * math.sqrt((ax * ax + ay * ay) * (bx * bx + by * by))
+            return 1 if cr > tol else (0 if cr >= -tol else -1)
+
+        polys = []
+        for seed in sel.tolist():
+            if assigned[seed]:
+                continue
+            poly = list(Fl[seed])
+            if turn(poly[0], poly[1], poly[2]) <= 0:       # counter-clockwise about n
+                continue
+            members = [seed]
+            assigned[seed] = True
+            tr = [turn(poly[(j - 1) % 3], poly[j], poly[(j + 1) % 3]) for j in range(3)]
+            pset = set(poly)
+            ncorner = 3
+            i = 0
+            fails = 0                  # edges tried in a row without a face joining: all of them ends it
+            while fails < len(poly) and len(members) < _PATCH_MEMBERS:
+                L = len(poly)
+                i %= L
+                va, vb = poly[i], poly[(i + 1) % L]
+                g = edge_face.get((vb, va))
+                ok = g is not None and not assigned[g]
+                if ok:
+                    fg = Fl[g]
+                    c = fg[0] + fg[1] + fg[2] - va - vb
+                    ok = c not in pset and c in xy
+                if ok:
+                    # the turns change at va, c (new) and vb only
+                    ia, ib = i, (i + 1) % L
+                    ta = turn(poly[(i - 1) % L], va, c)
+                    tc = turn(va, c, vb)
+                    tb = turn(c, vb, poly[(i + 2) % L])
+                    nc = ncorner - (tr[ia] > 0) - (tr[ib] > 0) + (ta > 0) + (tc > 0) + (tb > 0)
+                    ok = min(ta, tc, tb) >= 0 and nc <= _PATCH_CORNERS
+                if not ok:
+                    i += 1
+                    fails += 1
+                    continue
+                tr[ia] = ta
+                tr[ib] = tb
+                poly.insert(i + 1, c)
+                pset.add(c)
+                tr.insert(i + 1, tc)
+                ncorner = nc
+                members.append(g)
+                assigned[g] = True
+                fails = 0
+            polys.append([poly, members])
+        # then neighbouring polygons of the plane merged where their union is still convex (growing
+        # by single triangles stops where only a whole neighbour keeps it convex: fans of slivers)
+        _merge_convex(polys, turn)
+        for poly, members in polys:
+            if poly is None:
+                continue
+            if len(members) < 3:
+                for g in members:
+                    assigned[g] = False
+                continue
+            n2 = len(poly)
+            corners = [poly[j] for j in range(n2) if turn(poly[(j - 1) % n2], poly[j], poly[(j + 1) % n2]) > 0]
+            mem.extend(members)
+            mstart.append(len(mem))
+            for v in corners:
+                cface.append(ref[v][0])
+                cvert.append(ref[v][1])
+            cstart.append(len(cface))
+            P = np.array([tri[ref[v][0], ref[v][1]] for v in corners])
+            diam.append(float(np.max(np.linalg.norm(P[:, None] - P[None], axis=2))))
+            mt = tri[members]
+            el = np.linalg.norm(mt - np.roll(mt, -1, axis=1), axis=2).max(axis=1)
+            wmin.append(float(np.min(area2[members] / el)))
+        # faces of this plane left alone stay free for the pairs
+    if len(mstart) == 1:
+        return Patches.empty()
+    i64 = lambda x: np.ascontiguousarray(x, dtype=np.int64)  # noqa: E731
+    return Patches(i64(mstart), i64(mem), i64(cstart), i64(cface), i64(cvert), np.array(diam), np.array(wmin))
+
+
+#: the planes with the most faces (at least 16 and 0.5 % of the faces) that get a front box
+#: (:func:`plane_fronts`: O(faces) each)
+_FRONT_PLANES = 16
+
+
+def plane_fronts(tri, normals, fplane, pbound, radius, patches, two_sided):
+    """What can lie in front of a plane, for the compiled kernel's cull of receivers: (box (P,2,6),
+    ok (P,2) int64). For the _FRONT_PLANES planes of :func:`plane_groups` with the most faces (at least
+    16 and 0.5 % of the mesh: the cull pays where a large flat region sees little in front of it) and
+    each side s (0: along the plane's normal; 1: against it, two-sided meshes only), the faces of
+    other planes with a vertex more than eps / 2 (eps = 1e-12 R) in front of the plane (n, d) of its
+    largest face, with the whole of every convex patch (:func:`convex_patches`) one of them is in:
+    ok = 1 and box = their 3-D bounding box (x0, x1, y0, y1, z0, z1, padded by 1e-9 R), or ok = 2
+    where there are none; ok = 0: not computed. Every unit the kernel can take a piece from for a
+    receiver f of the plane lies in that box: a triangle passes its test only with a vertex past
+    eps in front of f's own plane, which is within pbound < eps / 4 of (n, d), so past eps / 2 of
+    it; a pair as one quadrilateral only if both its triangles pass; a patch as one polygon only
+    with a corner past eps (its member then passes). So where the box seen along D misses f's own
+    box seen along D, nothing can shadow or hide f along D: the kernel skips that direction,
+    without changing any result."""
+    tri = np.asarray(tri, dtype=np.float64)
+    N = np.asarray(normals, dtype=np.float64)
+    P = len(pbound)
+    box = np.zeros((P, 2, 6))
+    ok = np.zeros((P, 2), dtype=np.int64)
+    if P == 0:
+        return box, ok
+    eps = 1e-12 * float(radius)
+    cnt = np.bincount(fplane[fplane >= 0], minlength=P)
+    good = np.flatnonzero((pbound < 0.25 * eps) & (cnt >= max(16, len(tri) // 200)))
+    good = good[np.argsort(-cnt[good], kind="stable")][:_FRONT_PLANES]
+    area = np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1)
+    fpatch = np.full(len(tri), -1, dtype=np.int64)
+    for r in range(patches.n):
+        fpatch[patches.mem[patches.mstart[r]:patches.mstart[r + 1]]] = r
+    pad = 1e-9 * float(radius)
+    for q in good.tolist():
+        idx = np.flatnonzero(fplane == q)
+        f0 = idx[np.argmax(area[idx])]
+        n = N[f0]
+        d = float(tri[f0] @ n @ np.ones(3)) / 3.0
+        sv = tri @ n - d                                            # (m,3)
+        for side, sgn in ((0, 1.0), (1, -1.0)):
+            if side == 1 and not two_sided:
+                continue
+            front = ((sgn * sv).max(axis=1) > 0.5 * eps) & (fplane != q)
+            pr = np.unique(fpatch[front])
+            pr = pr[pr >= 0]
+            if len(pr):
+                front |= np.isin(fpatch, pr)
+            front &= fplane != q
+            if not front.any():
+                ok[q, side] = 2
+                continue
+            V = tri[front].reshape(-1, 3)
+            lo, hi = V.min(axis=0) - pad, V.max(axis=0) + pad
+            box[q, side] = (lo[0], hi[0], lo[1], hi[1], lo[2], hi[2])
+            ok[q, side] = 1
+    return box, ok
+
+
+def _merge_convex(polys, turn):
+    """Merge, in place, pairs of the counter-clockwise polygons ``polys`` ([vertex ids, members],
+    one plane; merged-away entries get None) that share one contiguous chain of boundary edges
+    while the union is convex (``turn`` >= 0 at every vertex) with at most _PATCH_CORNERS corners
+    and _PATCH_MEMBERS members."""
+    owner = {}
+    for pid, (poly, _) in enumerate(polys):
+        for i in range(len(poly)):
+            owner[(poly[i], poly[(i + 1) % len(poly)])] = pid
+    changed = True
+    while changed:
+        changed = False
+        for pid in range(len(polys)):
+            P, pm = polys[pid]
+            if P is None:
+                continue
+            k = len(P)
+            nbrs = {}
+            for t in range(k):
+                q = owner.get((P[(t + 1) % k], P[t]))
+                if q is not None and q != pid:
+                    nbrs.setdefault(q, []).append(t)
+            for q, ts in nbrs.items():
+                Q, qm = polys[q]
+                if Q is None or len(pm) + len(qm) > _PATCH_MEMBERS:
+                    continue
+                shared = set(ts)
+                starts = [t for t in ts if (t - 1) % k not in shared]
+                if len(starts) != 1 or len(ts) >= k:
+                    continue                    # two separate chains (a hole) or all shared
+                i0 = starts[0]
+                ln = len(ts)
+                e = P[(i0 + ln) % k]
+                s0 = P[i0]
+                kq = len(Q)
+                try:
+                    js = Q.index(s0)
+                except ValueError:
+                    continue
+                p_non = [P[(i0 + ln + t) % k] for t in range(k - ln + 1)]      # e ... s0
+                q_non = [Q[(js + t) % kq] for t in range(kq - ln + 1)]       # s0 ... e
+                if q_non[-1] != e:
+                    continue
+                new = p_non + q_non[1:-1]
+                if len(set(new)) != len(new) or len(new) < 3:
+                    continue
+                n2 = len(new)
+                tr = [turn(new[(j - 1) % n2], new[j], new[(j + 1) % n2]) for j in range(n2)]
+                if min(tr) < 0 or sum(t > 0 for t in tr) > _PATCH_CORNERS:
+                    continue
+                for poly in (P, Q):
+                    for t in range(len(poly)):
+                        owner.pop((poly[t], poly[(t + 1) % len(poly)]), None)
+                for t in range(n2):
+                    owner[(new[t], new[(t + 1) % n2])] = pid
+                polys[pid] = [new, pm + qm]
+                polys[q] = [None, []]
+                changed = True
+                break
 
 
 def _hull_faces(shape) -> np.ndarray:
@@ -487,7 +891,7 @@ def _kernel_block(st: _Static, L, O, rot, jj, shadows=True):
     from lcsim_core import clipkernel
     c = len(jj)
     out = np.empty((c, st.m))
-    counters = np.zeros((c, 12), dtype=np.int64)
+    counters = np.zeros((c, 14), dtype=np.int64)
     tri, normals, recv_ok, face_part, pivots = st.kernel_arrays()
     rr = np.zeros((0, c, 3, 3)) if rot is None else np.ascontiguousarray(rot[:, jj], dtype=np.float64)
     Lc, Oc = np.ascontiguousarray(L[jj]), np.ascontiguousarray(O[jj])
@@ -495,20 +899,26 @@ def _kernel_block(st: _Static, L, O, rot, jj, shadows=True):
             1e-12 * st.radius, rr, pivots, out, counters)
     workers = _kernel_threads(c, st.m)
     cap = clipkernel.FC if _FRAG_CAP is None else int(_FRAG_CAP)
-    qf, qv = st.kernel_quads() if _QUADS else (np.zeros((0, 4), np.int64),) * 2
+    qf, qv = st.kernel_quads(_PATCHES and _PLANES) if _QUADS else (np.zeros((0, 4), np.int64),) * 2
+    fplane, pbound = st.kernel_planes() if _PLANES else (np.full(st.m, -1, np.int64), np.zeros(0))
+    pa = (st.kernel_patches() if (_PATCHES and _PLANES) else Patches.empty()).kernel_args()
+    pa = pa + (st.kernel_fronts() if (_FRONTS and _PATCHES and _PLANES and rot is None and st.n_parts == 1)
+               else (np.zeros((0, 2, 6)), np.zeros((0, 2), np.int64)))
     if workers <= 1:
-        clipkernel.covered_fractions(*args, 0, c, cap, 1, qf, qv)
+        clipkernel.covered_fractions(*args, 0, c, cap, 1, qf, qv, fplane, pbound, *pa)
     else:                       # the kernel releases the GIL: interleaved steps in threads
         from concurrent.futures import ThreadPoolExecutor
         with ThreadPoolExecutor(workers) as ex:
-            list(ex.map(lambda w: clipkernel.covered_fractions(*args, w, c, cap, workers, qf, qv), range(workers)))
+            list(ex.map(lambda w: clipkernel.covered_fractions(*args, w, c, cap, workers, qf, qv, fplane, pbound,
+                                                               *pa), range(workers)))
     k, f = np.nonzero(out)
     tot = counters.sum(axis=0)
     cnt = {"triples": int(tot[0]), "faces_covered": len(k), "steps_clipped": len(np.unique(k)),
            "unions_slab": int(tot[2]), "slab_pieces": int(tot[3]), "candidates_visited": int(tot[4]),
            "candidates_clipped": int(tot[5]), "fragment_overflows": int(tot[6]),
            "skipped_covered": int(tot[7]), "unions_fragments": int(tot[8]), "quads": int(tot[9]),
-           "quad_fallbacks": int(tot[10]), "quads_nonconvex": int(tot[11])}
+           "quad_fallbacks": int(tot[10]), "quads_nonconvex": int(tot[11]), "patches": int(tot[12]),
+           "patch_fallbacks": int(tot[13])}
     if len(k) == 0:
         return np.zeros(c), np.zeros(c), cnt
     aG = _pair_g(st, jj[k], f, L, O, rot)

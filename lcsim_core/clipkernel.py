@@ -19,8 +19,16 @@ bookkeeping and GEOS calls:
   shape, :func:`lcsim_core.clip.quad_pairs`) whose two faces both occlude along D and whose
   projection perpendicular to D is a strictly convex quadrilateral is one unit (the union of
   the two triangles' projections along D onto any plane is then that quadrilateral: the
-  projection is affine); every other occluding face is a unit of its own. The scan reads the
-  units' boxes as float32 rounded outwards (a looser box test, never a missed overlap).
+  projection is affine); before the pairs, a convex coplanar patch (three or more faces of one
+  plane whose union is a convex polygon of at most 8 corners, :func:`lcsim_core.clip.convex_patches`)
+  whose faces all occlude is one unit; every other occluding face is a unit of its own. The
+  scan reads the units' boxes as float32 rounded outwards (a looser box test, never a missed
+  overlap). A receiver skips the units of its own coplanar patch (:func:`lcsim_core.clip.plane_groups`:
+  every vertex of them within a bound under eps / 4 of its plane, so the depth test below would
+  reject each of their triangles: the skip changes nothing but the time; on the ~10^4-face gear
+  60 % of the candidates visited had been such neighbours). A receiver of one of the largest
+  planes also skips a direction where the box of everything in front of its plane
+  (:func:`lcsim_core.clip.plane_fronts`, rigid shapes) seen along it misses its own box.
 - narrow phase: the occluder is clipped to s = n_f·(x - o_f) > 0 and projected along D onto
   f's plane (orthonormal 2-D basis of the plane). A pair unit lying wholly in front of f's
   plane (all four corners s > 0, each triangle reaching past the depth tolerance like a single
@@ -28,6 +36,12 @@ bookkeeping and GEOS calls:
   polygon, one subtraction where its triangles took two and no cut along the shared diagonal.
   Otherwise (it straddles f's plane, where clipping a bent quadrilateral is not the union of its
   clipped triangles, or f is one of its faces) its two triangles are done apart as above.
+  A patch unit is flat, so clipping it to s > 0 and projecting its corners is the union of its
+  clipped, projected triangles wherever each triangle passes its own test (a vertex past eps):
+  taken as one polygon when a bound says so (smin + wmin (smax - smin) / diam > 2 eps, wmin the
+  smallest member altitude, diam the corners' diameter) or, where it straddles f's plane, when
+  each member's own test either takes it or finds it wholly behind; a patch with no corner past
+  eps / 2 is skipped (no member can reach past eps); otherwise its triangles are done apart.
 - the uncovered part of f is kept as a list of disjoint convex fragments (at first f's
   triangle); each projection is subtracted from it by successive convex differences (each
   fragment it overlaps is cut along its edges in turn: the part outside an edge is a new
@@ -83,14 +97,19 @@ OVERLAP_TOL = 1e-12
 VERTEX_TOL = 1e-12
 #: clip edges shorter than this (times the receiver's size) are not used as clip lines
 EDGE_MIN = 1e-9
-#: grid cell of the broad phase, in mean projected occluder extents
-GRID_CELL = 0.5
+#: grid cell of the broad phase, in mean projected occluder extents (1.0: 7-10 % faster than 0.5 on
+#: the gear and the tori with the coplanar patches, same elsewhere; 0.25-2 tried)
+GRID_CELL = 1.0
 #: vertices per clipped piece (4-gon clipped by 3 edges: 7)
 NV = 8
 #: fragments of a receiver's uncovered region kept (more: the union of its pieces instead)
-FC = 64
+FC = 128
 #: vertices per fragment (each cut adds at most one)
-FV = 16
+FV = 24
+#: vertices of the scratch polygons: a fragment (FV) cut by every edge of a projection (a patch's
+#: clipped polygon: at most 9) gains one vertex per edge (FC 64 / FV 16 overflowed on the gear's
+#: edge-on views, each such face done again by the union of its pieces: 2.5x that step's time)
+SCR = 48
 
 
 @njit(**_JX)
@@ -607,21 +626,34 @@ def _convex4(x, y):
 
 
 @njit(**_J)
-def _units(T, occ, D, qf, qv, fpair, ucode, inq, counters):
+def _units(T, occ, D, qf, qv, fpair, ucode, inq, counters, fpatch, pm_start, pm_mem, fplane):
     """The occluding units along D into ucode[:nu] (returns nu), in the order of the faces (units
     near in the mesh near in memory): code m + p for a pair p of triangles sharing an edge (corners
     (qf[p, c], qv[p, c]), c = 0..3: faces qf[p, 0] = corners 0, 1, 2 and qf[p, 3] = corners 0, 2,
     3; fpair[g] the pair of face g or -1) whose two faces both occlude and whose projection
     perpendicular to D is a strictly convex quadrilateral (then the union of the two triangles'
     projections, along D onto any plane, is that quadrilateral: an affine image), and code g for
-    every other occluding face g. counters[11] += the pairs whose projection is not convex."""
+    every other occluding face g. counters[11] += the pairs whose projection is not convex.
+    Before the pairs, code m + P + r for a convex coplanar patch r (:func:`lcsim_core.clip.convex_patches`:
+    members pm_mem[pm_start[r]:pm_start[r + 1]], fpatch[g] the patch of face g or -1) whose members
+    all occlude and whose plane is usable (fplane >= 0): inq 2 for its members, 1 for a pair's."""
     m = T.shape[0]
+    npq = qf.shape[0]
     e1x, e1y, e1z, e2x, e2y, e2z = _basis(D)
     xs = np.empty(4)
     ys = np.empty(4)
     nu = 0
     for f in range(m):
-        inq[f] = False
+        inq[f] = 0
+    for r in range(pm_start.shape[0] - 1):
+        ok = fplane[pm_mem[pm_start[r]]] >= 0
+        for i in range(pm_start[r], pm_start[r + 1]):
+            if not occ[pm_mem[i]]:
+                ok = False
+                break
+        if ok:
+            for i in range(pm_start[r], pm_start[r + 1]):
+                inq[pm_mem[i]] = 2
     for p in range(qf.shape[0]):
         if not (occ[qf[p, 0]] and occ[qf[p, 3]]):
             continue
@@ -631,12 +663,17 @@ def _units(T, occ, D, qf, qv, fpair, ucode, inq, counters):
             xs[c] = T[g, k, 0] * e1x + T[g, k, 1] * e1y + T[g, k, 2] * e1z
             ys[c] = T[g, k, 0] * e2x + T[g, k, 1] * e2y + T[g, k, 2] * e2z
         if _convex4(xs, ys):
-            inq[qf[p, 0]] = True
-            inq[qf[p, 3]] = True
+            inq[qf[p, 0]] = 1
+            inq[qf[p, 3]] = 1
         else:
             counters[11] += 1
     for f in range(m):
-        if inq[f]:
+        if inq[f] == 2:
+            r = fpatch[f]
+            if f == pm_mem[pm_start[r]]:
+                ucode[nu] = m + npq + r
+                nu += 1
+        elif inq[f] == 1:
             p = fpair[f]
             if f == min(qf[p, 0], qf[p, 3]):
                 ucode[nu] = m + p
@@ -645,6 +682,27 @@ def _units(T, occ, D, qf, qv, fpair, ucode, inq, counters):
             ucode[nu] = f
             nu += 1
     return nu
+
+
+@njit(**_JX)
+def _unit_planes(ucode, nu, qf, fplane, upl, pm_start, pm_mem):
+    """upl[u] = the plane (:func:`lcsim_core.clip.plane_groups`) of unit ucode[u] (see _units): its
+    face's, a pair's if both its faces lie in it, else -1. A receiver f skips the units of its own
+    plane q = fplane[f] >= 0: every vertex g of them has |n_f . (g - o_f)| <= pbound[q] <= eps / 4
+    in exact arithmetic (float round-off adds ~1e-15 of the size), so the per-triangle test (some
+    vertex more than eps in front) would reject each of their triangles, and a pair is never taken
+    as a quadrilateral (it needs a corner past eps): skipping them changes no covered fraction."""
+    m = fplane.shape[0]
+    npq = qf.shape[0]
+    for u in range(nu):
+        code = ucode[u]
+        if code < m:
+            upl[u] = fplane[code]
+        elif code >= m + npq:          # a patch: its members' plane (usable, see _units)
+            upl[u] = fplane[pm_mem[pm_start[code - m - npq]]]
+        else:
+            a = fplane[qf[code - m, 0]]
+            upl[u] = a if a == fplane[qf[code - m, 3]] else -1
 
 
 @njit(**_JX)
@@ -660,7 +718,7 @@ def _f32_up(x, pad):
 
 
 @njit(**_J)
-def _grid(T, ucode, nu, qf, qv, D, box, qz, cb, zb, cell):
+def _grid(T, ucode, nu, qf, qv, D, box, qz, cb, zb, cell, pc_start, pc_face, pc_vert):
     """Project the occluding units ucode[:nu] (see _units) on the plane perpendicular to D: boxes
     box (nu,6) of each (x, y ranges in the plane, depth range along D), and a uniform grid of their
     boxes, each cell's units in order of decreasing far depth (by buckets). Returns (x0, y0, h, nx,
@@ -685,14 +743,24 @@ def _grid(T, ucode, nu, qf, qv, D, box, qz, cb, zb, cell):
         y1 = -np.inf
         z0 = np.inf
         z1 = -np.inf
-        nc = 3 if code < m else 4
+        npq = qf.shape[0]
+        if code < m:
+            nc = 3
+        elif code < m + npq:
+            nc = 4
+        else:
+            c0 = pc_start[code - m - npq]
+            nc = pc_start[code - m - npq + 1] - c0
         for v in range(nc):
             if code < m:
                 g = code
                 k = v
-            else:
+            elif code < m + npq:
                 g = qf[code - m, v]
                 k = qv[code - m, v]
+            else:
+                g = pc_face[c0 + v]
+                k = pc_vert[c0 + v]
             xx = T[g, k, 0] * e1x + T[g, k, 1] * e1y + T[g, k, 2] * e1z
             yy = T[g, k, 0] * e2x + T[g, k, 1] * e2y + T[g, k, 2] * e2z
             zz = T[g, k, 0] * D[0] + T[g, k, 1] * D[1] + T[g, k, 2] * D[2]
@@ -784,7 +852,8 @@ def _grid(T, ucode, nu, qf, qv, D, box, qz, cb, zb, cell):
 
 @njit(**_J)
 def _step(T, N, L, O, recv_ok, face_part, part_convex, two_sided, shadows, eps, out, stamp, counters,
-          fc, qf, qv, fpair, cell=GRID_CELL):
+          fc, qf, qv, fpair, fplane, fpatch, pm_start, pm_mem, pc_start, pc_face, pc_vert, p_diam, p_wmin,
+          fbox3, fbok, cell=GRID_CELL):
     """Covered fraction out[f] (0 = fully lit and visible) of every face at one step.
     counters: [pieces, faces covered, slab unions]."""
     m = T.shape[0]
@@ -809,7 +878,14 @@ def _step(T, N, L, O, recv_ok, face_part, part_convex, two_sided, shadows, eps, 
     btops = []
     qzs = np.zeros((ndir, m), np.int64)
     ucode = np.empty((ndir, m), np.int64)
-    inq = np.empty(m, np.bool_)
+    upl = np.empty((ndir, m), np.int64)
+    inq = np.empty(m, np.int8)
+    npq = qf.shape[0]
+    maxc = 4
+    for r in range(pc_start.shape[0] - 1):
+        maxc = max(maxc, pc_start[r + 1] - pc_start[r])
+    if FV + maxc + 2 > SCR:
+        raise ValueError("patch with too many corners for the scratch polygons (SCR)")
     for d in range(ndir):
         D = L if d == 0 else O
         for f in range(m):
@@ -819,9 +895,10 @@ def _step(T, N, L, O, recv_ok, face_part, part_convex, two_sided, shadows, eps, 
                 occ[d, f] = (nl[f] if d == 0 else no[f]) > 0.0
             if d == 0 and not shadows:
                 occ[d, f] = False
-        nu = _units(T, occ[d], D, qf, qv, fpair, ucode[d], inq, counters)
+        nu = _units(T, occ[d], D, qf, qv, fpair, ucode[d], inq, counters, fpatch, pm_start, pm_mem, fplane)
+        _unit_planes(ucode[d], nu, qf, fplane, upl[d], pm_start, pm_mem)
         x0, y0, h, nx, ny, start, items, btop = _grid(T, ucode[d], nu, qf, qv, D, boxes[d], qzs[d], cbs[d], zbs[d],
-                                                      cell)
+                                                      cell, pc_start, pc_face, pc_vert)
         gx0[d] = x0
         gy0[d] = y0
         gh[d] = h
@@ -839,18 +916,45 @@ def _step(T, N, L, O, recv_ok, face_part, part_convex, two_sided, shadows, eps, 
         bas[d, 3] = e2x
         bas[d, 4] = e2y
         bas[d, 5] = e2z
+    # the boxes of what lies in front of each plane (clip.plane_fronts), seen along each direction
+    npl = fbok.shape[0]
+    fb2 = np.empty((ndir, max(npl, 1), 2, 4))
+    for d in range(ndir):
+        for q in range(npl):
+            for side in range(2):
+                if fbok[q, side] != 1:
+                    continue
+                x0 = np.inf
+                x1 = -np.inf
+                y0 = np.inf
+                y1 = -np.inf
+                for c in range(8):
+                    px_ = fbox3[q, side, 0 + (c & 1)]
+                    py_ = fbox3[q, side, 2 + ((c >> 1) & 1)]
+                    pz_ = fbox3[q, side, 4 + ((c >> 2) & 1)]
+                    xx = px_ * bas[d, 0] + py_ * bas[d, 1] + pz_ * bas[d, 2]
+                    yy = px_ * bas[d, 3] + py_ * bas[d, 4] + pz_ * bas[d, 5]
+                    x0 = min(x0, xx)
+                    x1 = max(x1, xx)
+                    y0 = min(y0, yy)
+                    y1 = max(y1, yy)
+                fb2[d, q, side, 0] = x0
+                fb2[d, q, side, 1] = x1
+                fb2[d, q, side, 2] = y0
+                fb2[d, q, side, 3] = y1
     cap = 64
     px = np.empty((cap, NV))
     py = np.empty((cap, NV))
     pn = np.empty(cap, np.int64)
     pfam = np.empty(cap, np.int64)
     parea = np.empty(cap)
-    cx = np.empty(8)
-    cy = np.empty(8)
-    w1x = np.empty(32)
-    w1y = np.empty(32)
-    w2x = np.empty(32)
-    w2y = np.empty(32)
+    cx = np.empty(max(8, maxc + 2))
+    cy = np.empty(max(8, maxc + 2))
+    sK = np.empty(maxc)
+    w1x = np.empty(SCR)
+    w1y = np.empty(SCR)
+    w2x = np.empty(SCR)
+    w2y = np.empty(SCR)
     tx = np.empty(3)
     ty = np.empty(3)
     sv = np.empty(3)
@@ -859,9 +963,9 @@ def _step(T, N, L, O, recv_ok, face_part, part_convex, two_sided, shadows, eps, 
     fry = np.empty((fc, FV))
     frn = np.empty(fc, np.int64)
     fbox = np.empty((fc, 4))
-    cur_x = np.empty(32)
-    cur_y = np.empty(32)
-    scr = np.empty((3, 32))
+    cur_x = np.empty(SCR)
+    cur_y = np.empty(SCR)
+    scr = np.empty((3, SCR))
     mark = 0
     for f in range(m):
         if not recv_ok[f]:
@@ -907,6 +1011,7 @@ def _step(T, N, L, O, recv_ok, face_part, part_convex, two_sided, shadows, eps, 
             continue
         vtol = VERTEX_TOL * np.sqrt(ta)
         emin = EDGE_MIN * np.sqrt(ta)
+        fpl = fplane[f]
         attempt = 0
         while True:
             u_ok = attempt == 0
@@ -955,6 +1060,15 @@ def _step(T, N, L, O, recv_ok, face_part, part_convex, two_sided, shadows, eps, 
                     fy1 = max(fy1, yy)
                     fz0 = min(fz0, zz)
                 fz0 += eps
+                if fpl >= 0 and fpl < npl:
+                    # nothing in front of f's plane is seen over f along D: no unit can cover any of it
+                    side = 0 if flip > 0.0 else 1
+                    fk = fbok[fpl, side]
+                    if fk == 2:
+                        continue
+                    if fk == 1 and (min(fx1, fb2[d, fpl, side, 1]) <= max(fx0, fb2[d, fpl, side, 0]) or
+                                    min(fy1, fb2[d, fpl, side, 3]) <= max(fy0, fb2[d, fpl, side, 2])):
+                        continue
                 # what is left uncovered (its box in f's plane) seen along D: an occluder whose
                 # projected box misses it cannot add to the cover (a margin of 1e-9 of the sizes)
                 a1 = ux * bas[d, 0] + uy * bas[d, 1] + uz * bas[d, 2]
@@ -989,6 +1103,8 @@ def _step(T, N, L, O, recv_ok, face_part, part_convex, two_sided, shadows, eps, 
                                 if btop[qzs[d, u]] <= fz0:
                                     break              # this one's bucket and the rest are behind f
                                 continue
+                            if fpl >= 0 and upl[d, u] == fpl:
+                                continue               # in f's plane: never in front of it (see _unit_planes)
                             # the box test (the row just read) before the once-only stamp: the
                             # same for every cell, so the same candidates pass
                             if min(fx1, cbs[d, u, 1]) - max(fx0, cbs[d, u, 0]) <= eps:
@@ -1001,10 +1117,62 @@ def _step(T, N, L, O, recv_ok, face_part, part_convex, two_sided, shadows, eps, 
                             counters[4] += 1
                             code = ucode[d, u]
                             quad = False
+                            poly = False
+                            r = -1
                             if code < m:
                                 g1 = code
                                 g2 = code
                                 nsub = 1
+                            elif code >= m + npq:
+                                # a convex coplanar patch (not f's plane: skipped above) as one convex
+                                # polygon, clipped to s > 0 and projected, where each member triangle
+                                # reaches past eps (the triangles' own rule, then the union of their
+                                # clipped projections is the clipped polygon's): for s affine on the
+                                # patch, a member's largest s is at least smin + (its altitude) x
+                                # |grad s| >= smin + wmin (smax - smin) / diam; asked > 2 eps (round-off
+                                # and the patch's flatness, pbound < eps / 4). Else the members apart.
+                                r = code - m - npq
+                                g1 = pm_mem[pm_start[r]]
+                                g2 = g1
+                                nsub = pm_start[r + 1] - pm_start[r]
+                                c0 = pc_start[r]
+                                nc = pc_start[r + 1] - c0
+                                if u_ok:
+                                    smin = np.inf
+                                    smax = -np.inf
+                                    for v in range(nc):
+                                        gv = pc_face[c0 + v]
+                                        kv = pc_vert[c0 + v]
+                                        sK[v] = nfx * (T[gv, kv, 0] - ox) + nfy * (T[gv, kv, 1] - oy) + \
+                                            nfz * (T[gv, kv, 2] - oz)
+                                        smin = min(smin, sK[v])
+                                        smax = max(smax, sK[v])
+                                    if smax <= 0.5 * eps:
+                                        # no member vertex past eps (they lie within eps / 4 of the
+                                        # corners' plane, inside their polygon): each member's own
+                                        # test would reject it
+                                        continue
+                                    if smax > eps and smin + p_wmin[r] * (smax - smin) / p_diam[r] > 2.0 * eps:
+                                        poly = True
+                                    elif smax > eps and smax - smin >= 1e-3 * p_diam[r]:
+                                        # straddling f's plane (not nearly parallel to it: |grad s| >= 1e-3): each member's own test on its vertices,
+                                        # which either takes it (a vertex past eps) or leaves nothing of
+                                        # it to the clip (none in front: the clip to s > 0 drops it too,
+                                        # but for a strip within pbound < eps / 4 of f's plane)
+                                        poly = True
+                                        for i in range(pm_start[r], pm_start[r + 1]):
+                                            gv = pm_mem[i]
+                                            ms = -np.inf
+                                            for v in range(3):
+                                                ms = max(ms, nfx * (T[gv, v, 0] - ox) + nfy * (T[gv, v, 1] - oy) +
+                                                         nfz * (T[gv, v, 2] - oz))
+                                            if 0.0 < ms <= eps:
+                                                poly = False
+                                                break
+                                    if poly:
+                                        nsub = 1
+                                    else:
+                                        counters[13] += 1
                             else:
                                 p = code - m
                                 g1 = qf[p, 0]
@@ -1044,8 +1212,37 @@ def _step(T, N, L, O, recv_ok, face_part, part_convex, two_sided, shadows, eps, 
                                         cx[v] = qx * ux + qy * uy + qz * uz
                                         cy[v] = qx * wx + qy * wy + qz * wz
                                     nv = 4
+                                elif poly:
+                                    counters[12] += 1
+                                    counters[5] += 1
+                                    nv = 0
+                                    for v in range(nc):
+                                        v2 = v + 1 if v + 1 < nc else 0
+                                        gv = pc_face[c0 + v]
+                                        kv = pc_vert[c0 + v]
+                                        if sK[v] > 0.0:
+                                            t = sK[v] / nD
+                                            qx = T[gv, kv, 0] - t * D[0] - ox
+                                            qy = T[gv, kv, 1] - t * D[1] - oy
+                                            qz = T[gv, kv, 2] - t * D[2] - oz
+                                            cx[nv] = qx * ux + qy * uy + qz * uz
+                                            cy[nv] = qx * wx + qy * wy + qz * wz
+                                            nv += 1
+                                        if (sK[v] > 0.0) != (sK[v2] > 0.0):
+                                            gw = pc_face[c0 + v2]
+                                            kw = pc_vert[c0 + v2]
+                                            lam = sK[v] / (sK[v] - sK[v2])
+                                            qx = T[gv, kv, 0] + lam * (T[gw, kw, 0] - T[gv, kv, 0]) - ox
+                                            qy = T[gv, kv, 1] + lam * (T[gw, kw, 1] - T[gv, kv, 1]) - oy
+                                            qz = T[gv, kv, 2] + lam * (T[gw, kw, 2] - T[gv, kv, 2]) - oz
+                                            cx[nv] = qx * ux + qy * uy + qz * uz
+                                            cy[nv] = qx * wx + qy * wy + qz * wz
+                                            nv += 1
                                 else:
-                                    g = g1 if sub == 0 else g2
+                                    if r >= 0:
+                                        g = pm_mem[pm_start[r] + sub]
+                                    else:
+                                        g = g1 if sub == 0 else g2
                                     if g == f:
                                         continue
                                     smax = -np.inf
@@ -1195,19 +1392,27 @@ def _step(T, N, L, O, recv_ok, face_part, part_convex, two_sided, shadows, eps, 
 
 @njit(**_J)
 def covered_fractions(tri, normals, L, O, recv_ok, face_part, part_convex, two_sided, shadows, eps,
-                      rot, pivots, out, counters, j0, j1, fc, stride, qf, qv):
+                      rot, pivots, out, counters, j0, j1, fc, stride, qf, qv, fplane, pbound, pm_start, pm_mem,
+                      pc_start, pc_face, pc_vert, p_diam, p_wmin, fbox3, fbok):
     """Covered fraction out[j, f] of face f at steps j0 <= j < j1 (L, O (n,3) unit rows).
     ``rot`` (P,n,3,3) poses part p of an assembly about ``pivots[p]`` at step j (empty first
     axis: rigid shape); faces of a part with ``part_convex[p]`` never shadow each other;
     ``recv_ok`` (m,) False for faces nothing can cover (convex-hull faces of a rigid closed shape).
-    counters (n,12): pieces, faces covered, slab unions, pieces in slab unions, candidates visited,
+    counters (n,14): pieces, faces covered, slab unions, pieces in slab unions, candidates visited,
     candidates clipped, fragment overflows (the union of the pieces instead), candidates skipped
     (their projection misses what is left uncovered), unions of >= 2 pieces done by fragments,
     pairs projected as one quadrilateral, pairs done as their two triangles (not wholly in front
-    of the receiver), pairs whose projection is not convex (entered as two triangles), per step. ``fc``:
+    of the receiver), pairs whose projection is not convex (entered as two triangles), patches
+    projected as one polygon, patches done as their member triangles, per step. ``fc``:
     fragments kept per face (FC; tests lower it to force the union of the pieces). ``qf``, ``qv``
     (P,4) int64: the pairs of edge-sharing triangles that may occlude as one quadrilateral, as
     (face, vertex) per corner (see _units; :func:`lcsim_core.clip.quad_pairs`; P = 0: none).
+    ``fplane`` (m,) int64 and ``pbound``: the coplanar patches of :func:`lcsim_core.clip.plane_groups`
+    (a receiver skips the occluders of its own plane; eps must be well above the round-off, callers
+    pass 1e-12 R). ``pm_start`` ... ``p_wmin``: the convex patches of
+    :func:`lcsim_core.clip.convex_patches` (``Patches.kernel_args``; none: pm_start = [0]), disjoint
+    from the pairs' faces. ``fbox3``, ``fbok``: the planes' front boxes of
+    :func:`lcsim_core.clip.plane_fronts` (empty: no cull; not used for posed parts).
     Steps j0, j0 + stride, ... below j1. Releases the GIL: callers run disjoint sets of steps in
     threads (interleaved, ``stride`` = threads: neighbouring steps cost alike, so the threads
     finish together)."""
@@ -1218,6 +1423,18 @@ def covered_fractions(tri, normals, L, O, recv_ok, face_part, part_convex, two_s
     for p in range(qf.shape[0]):
         fpair[qf[p, 0]] = p
         fpair[qf[p, 3]] = p
+    # the front boxes hold for the rigid shape only (posed parts move)
+    fbk = np.zeros((0, 2), np.int64) if posed else fbok
+    fpatch = np.full(m, -1, np.int64)
+    for r in range(pm_start.shape[0] - 1):
+        for i in range(pm_start[r], pm_start[r + 1]):
+            fpatch[pm_mem[i]] = r
+    # the planes within which no face can be in front of another by more than a quarter of eps
+    fpv = np.full(m, -1, np.int64)
+    for f in range(fplane.shape[0]):
+        q = fplane[f]
+        if q >= 0 and pbound[q] < 0.25 * eps:
+            fpv[f] = q
     T = np.empty((m, 3, 3)) if posed else tri
     N = np.empty((m, 3)) if posed else normals
     for j in range(j0, j1, stride):
@@ -1238,4 +1455,5 @@ def covered_fractions(tri, normals, L, O, recv_ok, face_part, part_convex, two_s
                     N[f, a] = s
         stamp[:] = 0
         _step(T, N, L[j], O[j], recv_ok, face_part, part_convex, two_sided, shadows, eps, out[j], stamp,
-              counters[j], fc, qf, qv, fpair)
+              counters[j], fc, qf, qv, fpair, fpv, fpatch, pm_start, pm_mem, pc_start, pc_face, pc_vert, p_diam,
+              p_wmin, fbox3, fbk)
