@@ -615,7 +615,9 @@ def process_night(frame_paths, out_path, tle=None, satnum=None, station=None, al
                            time=_bad_frame_time(p, writer.rows))
             writer.rows.append(row)
             writer.write(frames_done=i + 1, complete=i + 1 == len(paths))
-            task.report("photometry", i + 1, len(paths), item=Path(p).name)
+            # one event per frame, as documented: a frame is long work, and the rate limit would
+            # drop the report of a frame measured within 50 ms of the previous one
+            task.report("photometry", i + 1, len(paths), item=Path(p).name, force=True)
         if not paths:
             writer.write(frames_done=0, complete=True)
     except (Exception, KeyboardInterrupt) as exc:
