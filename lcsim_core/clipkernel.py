@@ -625,6 +625,38 @@ def _convex4(x, y):
     return True
 
 
+@njit(**_JX)
+def _clip_project(T, gf, gk, off, s, n, D, nD, ox, oy, oz, ux, uy, uz, wx, wy, wz, cx, cy):
+    """The convex polygon of corners T[gf[off + v], gk[off + v]], v < n (s[v]: each corner's height
+    above the receiver's plane), clipped to s > 0 and projected along D onto that plane: its 2-D
+    coordinates (basis u, w about o) into cx, cy; returns how many. One code for a triangle and a
+    coplanar patch (the arithmetic of each corner and each cut is the same)."""
+    nv = 0
+    for v in range(n):
+        v2 = v + 1 if v + 1 < n else 0
+        g = gf[off + v]
+        k = gk[off + v]
+        if s[v] > 0.0:
+            t = s[v] / nD
+            qx = T[g, k, 0] - t * D[0] - ox
+            qy = T[g, k, 1] - t * D[1] - oy
+            qz = T[g, k, 2] - t * D[2] - oz
+            cx[nv] = qx * ux + qy * uy + qz * uz
+            cy[nv] = qx * wx + qy * wy + qz * wz
+            nv += 1
+        if (s[v] > 0.0) != (s[v2] > 0.0):
+            g2 = gf[off + v2]
+            k2 = gk[off + v2]
+            lam = s[v] / (s[v] - s[v2])
+            qx = T[g, k, 0] + lam * (T[g2, k2, 0] - T[g, k, 0]) - ox
+            qy = T[g, k, 1] + lam * (T[g2, k2, 1] - T[g, k, 1]) - oy
+            qz = T[g, k, 2] + lam * (T[g2, k2, 2] - T[g, k, 2]) - oz
+            cx[nv] = qx * ux + qy * uy + qz * uz
+            cy[nv] = qx * wx + qy * wy + qz * wz
+            nv += 1
+    return nv
+
+
 @njit(**_J)
 def _units(T, occ, D, qf, qv, fpair, ucode, inq, counters, fpatch, pm_start, pm_mem, fplane):
     """The occluding units along D into ucode[:nu] (returns nu), in the order of the faces (units
@@ -958,6 +990,8 @@ def _step(T, N, L, O, recv_ok, face_part, part_convex, two_sided, shadows, eps, 
     tx = np.empty(3)
     ty = np.empty(3)
     sv = np.empty(3)
+    tri_g = np.empty(3, np.int64)           # a triangle as a polygon for _clip_project: its face,
+    tri_k = np.arange(3)                    # its corners 0, 1, 2
     s4 = np.empty(4)
     frx = np.empty((fc, FV))
     fry = np.empty((fc, FV))
@@ -1215,29 +1249,8 @@ def _step(T, N, L, O, recv_ok, face_part, part_convex, two_sided, shadows, eps, 
                                 elif poly:
                                     counters[12] += 1
                                     counters[5] += 1
-                                    nv = 0
-                                    for v in range(nc):
-                                        v2 = v + 1 if v + 1 < nc else 0
-                                        gv = pc_face[c0 + v]
-                                        kv = pc_vert[c0 + v]
-                                        if sK[v] > 0.0:
-                                            t = sK[v] / nD
-                                            qx = T[gv, kv, 0] - t * D[0] - ox
-                                            qy = T[gv, kv, 1] - t * D[1] - oy
-                                            qz = T[gv, kv, 2] - t * D[2] - oz
-                                            cx[nv] = qx * ux + qy * uy + qz * uz
-                                            cy[nv] = qx * wx + qy * wy + qz * wz
-                                            nv += 1
-                                        if (sK[v] > 0.0) != (sK[v2] > 0.0):
-                                            gw = pc_face[c0 + v2]
-                                            kw = pc_vert[c0 + v2]
-                                            lam = sK[v] / (sK[v] - sK[v2])
-                                            qx = T[gv, kv, 0] + lam * (T[gw, kw, 0] - T[gv, kv, 0]) - ox
-                                            qy = T[gv, kv, 1] + lam * (T[gw, kw, 1] - T[gv, kv, 1]) - oy
-                                            qz = T[gv, kv, 2] + lam * (T[gw, kw, 2] - T[gv, kv, 2]) - oz
-                                            cx[nv] = qx * ux + qy * uy + qz * uz
-                                            cy[nv] = qx * wx + qy * wy + qz * wz
-                                            nv += 1
+                                    nv = _clip_project(T, pc_face, pc_vert, c0, sK, nc, D, nD, ox, oy, oz, ux, uy,
+                                                       uz, wx, wy, wz, cx, cy)
                                 else:
                                     if r >= 0:
                                         g = pm_mem[pm_start[r] + sub]
@@ -1254,25 +1267,11 @@ def _step(T, N, L, O, recv_ok, face_part, part_convex, two_sided, shadows, eps, 
                                         continue
                                     # clip g to s > 0, project along D onto f's plane, 2-D coordinates
                                     counters[5] += 1
-                                    nv = 0
-                                    for v in range(3):
-                                        v2 = v + 1 if v < 2 else 0
-                                        if sv[v] > 0.0:
-                                            t = sv[v] / nD
-                                            qx = T[g, v, 0] - t * D[0] - ox
-                                            qy = T[g, v, 1] - t * D[1] - oy
-                                            qz = T[g, v, 2] - t * D[2] - oz
-                                            cx[nv] = qx * ux + qy * uy + qz * uz
-                                            cy[nv] = qx * wx + qy * wy + qz * wz
-                                            nv += 1
-                                        if (sv[v] > 0.0) != (sv[v2] > 0.0):
-                                            lam = sv[v] / (sv[v] - sv[v2])
-                                            qx = T[g, v, 0] + lam * (T[g, v2, 0] - T[g, v, 0]) - ox
-                                            qy = T[g, v, 1] + lam * (T[g, v2, 1] - T[g, v, 1]) - oy
-                                            qz = T[g, v, 2] + lam * (T[g, v2, 2] - T[g, v, 2]) - oz
-                                            cx[nv] = qx * ux + qy * uy + qz * uz
-                                            cy[nv] = qx * wx + qy * wy + qz * wz
-                                            nv += 1
+                                    tri_g[0] = g
+                                    tri_g[1] = g
+                                    tri_g[2] = g
+                                    nv = _clip_project(T, tri_g, tri_k, 0, sv, 3, D, nD, ox, oy, oz, ux, uy, uz, wx,
+                                                       wy, wz, cx, cy)
                                 nv = _dedupe(cx, cy, nv, vtol)
                                 if nv < 3:
                                     continue
