@@ -557,8 +557,9 @@ class ShadowRenderer:
         256 px on 120 random geometries (tests/bench/RESULTS.md): ziggurat 2.55 / 1.53 -> 0.66 /
         0.29 %, gear 3.15 / 1.45 -> 1.16 / 0.74 %, sat_panels 2.27 / 1.18 -> 1.41 / 0.65 %, cup,
         torus, open box, cross, wall on plate 14-86 % lower; but plate_stack +8 % and the
-        box-wing (the project's own Sun-tracking panels on a bus) +20-45 % (0.84 -> 1.07 % at
-        128 px, grid 5), over-shadowed where panel and bus meet in the Sun's view. Not the
+        box-wing (the project's own Sun-tracking panels on a bus) +7-45 % (grid 5 at 128 px:
+        0.84 -> 1.07 % on one set, 0.94 -> 1.02 % on another; at phase > 60 deg 1.82 -> 2.11 %),
+        over-shadowed where panel and bus meet in the Sun's view. Not the
         default for that reason, and the error estimates' constants were fitted without it (they
         do not apply to it)
     reduce : how the per-tile sums are formed: "mipmap" (default; on the GPU: the
