@@ -992,6 +992,8 @@ def _step(T, N, L, O, recv_ok, face_part, part_convex, two_sided, shadows, eps, 
     sv = np.empty(3)
     tri_g = np.empty(3, np.int64)           # a triangle as a polygon for _clip_project: its face,
     tri_k = np.arange(3)                    # its corners 0, 1, 2
+    qf_flat = qf.reshape(-1)                # the pairs' corners, 4 per pair, for _clip_project
+    qv_flat = qv.reshape(-1)
     s4 = np.empty(4)
     frx = np.empty((fc, FV))
     fry = np.empty((fc, FV))
@@ -1236,16 +1238,9 @@ def _step(T, N, L, O, recv_ok, face_part, part_convex, two_sided, shadows, eps, 
                                 if quad:
                                     counters[9] += 1
                                     counters[5] += 1
-                                    for v in range(4):
-                                        gv = qf[p, v]
-                                        kv = qv[p, v]
-                                        t = s4[v] / nD
-                                        qx = T[gv, kv, 0] - t * D[0] - ox
-                                        qy = T[gv, kv, 1] - t * D[1] - oy
-                                        qz = T[gv, kv, 2] - t * D[2] - oz
-                                        cx[v] = qx * ux + qy * uy + qz * uz
-                                        cy[v] = qx * wx + qy * wy + qz * wz
-                                    nv = 4
+                                    # every corner in front (smin > 0): nothing to clip, the 4 corners projected
+                                    nv = _clip_project(T, qf_flat, qv_flat, 4 * p, s4, 4, D, nD, ox, oy, oz, ux, uy,
+                                                       uz, wx, wy, wz, cx, cy)
                                 elif poly:
                                     counters[12] += 1
                                     counters[5] += 1
