@@ -145,6 +145,18 @@ CALL_EST_CONSTANTS = {
     "pixel": {128: (1.6772, 0.6955), 256: (0.4969, 0.6573), 512: (0.6121, 0.482)},
     "facet": {128: (0.7506, 0.5808), 256: (0.4194, 0.5148), 512: (0.4285, 0.4957)}}
 
+#: spot check (estimate="checked", :func:`spot_check_estimate`): a call of n steps has
+#: k = min(n, max(SPOT_MIN, ceil(SPOT_SQRT sqrt(n)))) of its steps computed again by the exact clip
+#: engine, SPOT_TOP of them the steps of largest two-resolution term u_j, the rest drawn at random
+#: (without replacement, seed SPOT_SEED: the same call gets the same statement) from the others
+SPOT_MIN, SPOT_SQRT, SPOT_TOP, SPOT_SEED = 8, 2.0, 0.5, 20261215
+#: (c_rms, c_max) of :func:`spot_check_estimate` per method and resolution (the nearest in log2 is
+#: used), fitted by ``tests/bench/bench_estimate.py --spot --fit`` on the development shapes only
+#: (results/render_spot_fit.md); checked on held-out shapes by ``--spot`` (results/render_spot.md)
+SPOT_CONSTANTS = {
+    "pixel": {128: (1.3567, 2.1373), 256: (1.5028, 1.7845), 512: (1.4085, 1.5765)},
+    "facet": {128: (1.5604, 2.3735), 256: (1.6878, 2.6957), 512: (1.566, 1.9864)}}
+
 
 class GLUnavailableError(LcsimError):
     """No OpenGL 3.3 context could be made (no EGL); the shadowed engine cannot run."""
@@ -205,6 +217,9 @@ class LightCurveResult:
     #: the same for this call's worst step: max_j e_j <= call_error_max on 95-100 % of held-out calls
     #: (76-94 % pixel, 96-98 % facet on the four later shapes)
     call_error_max: float | None = None
+    #: steps of this call computed again by the exact clip engine for the per-call statements
+    #: (estimate="checked", :func:`spot_check_estimate`); None where there was no spot check
+    call_checked: int | None = None
 
 
 # --------------------------------------------------------------------------- inputs
@@ -1286,6 +1301,83 @@ def call_error_estimate(method: str, resolution: int, ihat, sv, D, constants=Non
     return float(k_rms * np.sqrt(np.mean(u_rms * u_rms))), float(k_max * np.max(unit(CALL_EST_BETA)))
 
 
+def spot_check_count(n: int) -> int:
+    """Steps of a call of ``n`` steps that the spot check computes exactly (:data:`SPOT_MIN`, :data:`SPOT_SQRT`)."""
+    return int(min(n, max(SPOT_MIN, np.ceil(SPOT_SQRT * np.sqrt(max(n, 0))))))
+
+
+def spot_check_steps(u, seed=None) -> tuple:
+    """(top, drawn): the steps the spot check computes exactly, from the per-step two-resolution
+    terms ``u`` (any non-negative per-step weight; larger = more likely to err). ``top``: the
+    round(:data:`SPOT_TOP` k) steps of largest u (ties by index); ``drawn``: the other k - len(top)
+    drawn uniformly without replacement from the remaining steps (``seed``: default :data:`SPOT_SEED`).
+    With k >= n every step is in ``top``."""
+    u = np.nan_to_num(np.asarray(u, dtype=np.float64), nan=np.inf)
+    n = len(u)
+    k = spot_check_count(n)
+    order = np.argsort(-u, kind="stable")
+    if k >= n:
+        return np.sort(order), np.zeros(0, dtype=np.int64)
+    kt = int(round(SPOT_TOP * k))
+    rest = order[kt:]
+    rng = np.random.default_rng(SPOT_SEED if seed is None else seed)
+    return np.sort(order[:kt]), np.sort(rest[rng.choice(len(rest), size=k - kt, replace=False)])
+
+
+def spot_check_estimate(method: str, resolution: int, n: int, e_top, e_drawn, constants=None) -> tuple:
+    """(rms, worst) statement of a raster call's error from some of its ``n`` steps computed again exactly.
+
+    ``e_top``, ``e_drawn``: the metric error e_j = |Î_j - Î_exact,j| / max(Î_exact,j, :func:`call_floor` (Î))
+    at the steps of :func:`spot_check_steps`, Î_exact from the exact clip engine (the floor from the
+    call's own Î: the exact Î is known at the checked steps only). The top steps' e_j are known; the other n_r steps' sum of squares is
+    estimated from the drawn ones (a simple random sample of them, k_d steps):
+
+        T = Σ_top e_j² + n_r mean_drawn(e_j²),   Var T = n_r² (1 - k_d / n_r) s²(e_drawn²) / k_d
+        up = sqrt((T + t_0.95(k_d - 1) sqrt(Var T)) / n)
+        rms = c_rms up,   worst = c_max max(up, max over the checked steps of e_j)
+
+    (c_rms, c_max) per method and resolution (:data:`SPOT_CONSTANTS`, the nearest in log2) fitted
+    on development shapes (tests/bench/bench_estimate.py --spot --fit): they cover what a sample
+    misses (an error on a few unchecked steps). Where every step was checked the statement is the
+    call's actual error (no constant). ``constants``: (c_rms, c_max) instead of the fitted ones."""
+    from scipy.stats import t as student_t
+    if n == 0:
+        return 0.0, 0.0
+    e_top, e_drawn = (np.asarray(x, dtype=np.float64) for x in (e_top, e_drawn))
+    if len(e_drawn) == 0:
+        if len(e_top) < n:
+            raise ValueError(f"spot check: {len(e_top)} of {n} steps checked and none drawn")
+        return float(np.sqrt(np.mean(e_top ** 2))), float(np.max(e_top))
+    c_rms, c_max = _nearest(SPOT_CONSTANTS[method], resolution) if constants is None else constants
+    n_r = n - len(e_top)
+    z = e_drawn ** 2
+    kd = len(z)
+    T = float(np.sum(e_top ** 2) + n_r * z.mean())
+    var = n_r ** 2 * (1.0 - kd / n_r) * (z.var(ddof=1) if kd > 1 else z[0] ** 2) / kd
+    up = float(np.sqrt((T + float(student_t.ppf(0.95, max(kd - 1, 1))) * np.sqrt(max(var, 0.0))) / n))
+    seen = float(max(np.max(e_top, initial=0.0), np.max(e_drawn)))
+    return float(c_rms * up), float(c_max * max(up, seen))
+
+
+def _spot_check(shape, sun_body, obs_body, part_rotations, shadows, method, res, ihat, terms) -> tuple:
+    """(rms, worst, k) of a raster call from :func:`spot_check_steps` computed again by the clip engine."""
+    from lcsim_core.clip import clip_render
+    sv, D = terms
+    f = np.maximum(ihat, call_floor(ihat))
+    beta = _nearest(CALL_EST_BETA_RMS[method], res)
+    u = np.sqrt(sv ** 2 + (beta * D) ** 2) / np.maximum(f, 1e-300)
+    top, drawn = spot_check_steps(u)
+    ix = np.r_[top, drawn]
+    sun, obs = _dirs(sun_body, "sun_body"), _dirs(obs_body, "obs_body")
+    rot = None if part_rotations is None else np.asarray(part_rotations)[:, ix]
+    exact = clip_render(shape, sun[ix], obs[ix], rot, shadows=shadows is not False).Ihat
+    # the metric's denominator at a checked step from its exact Î (where the raster is far off, as on a
+    # dark step it lights, its own Î would hide the error), the floor from the call's Î
+    e = np.abs(ihat[ix] - exact) / np.maximum(np.maximum(exact, call_floor(ihat)), 1e-300)
+    rms, worst = spot_check_estimate(method, res, len(ihat), e[:len(top)], e[len(top):])
+    return rms, worst, len(ix)
+
+
 def _bound_per_call(ihat, err) -> tuple:
     """(rms, max) of a per-step bound over the call's floor (the clip engine's round-off bound)."""
     ihat = np.asarray(ihat, dtype=np.float64)
@@ -1355,8 +1447,10 @@ def normalized_irradiance(shape, sun_body, obs_body, engine: str = "auto", resol
     rotations an :class:`Assembly` computes from its parts' motion. ``shadows``
     (shadowed engine): None = only if the object can shadow itself.
     ``estimate`` (shadowed engine): the per-step ``error_estimate``: "auto" (default: "model" for the
-    facet method, which is free and covers as often; "two-resolution" for the pixel method, which has no
-    single-pass estimate), "two-resolution" (a second render of the same steps at half the resolution, compared block by block or face by
+    facet method, which is free and covers as often; "checked" for the pixel method, which has no
+    single-pass estimate), "checked" (the two-resolution estimate per step, and per call a spot check:
+    :func:`spot_check_count` steps computed again by the exact clip engine, :func:`spot_check_estimate`;
+    see below), "two-resolution" (a second render of the same steps at half the resolution, compared block by block or face by
     face, :func:`two_resolution_estimate`: on shapes held out from its fitting it covers the
     actual error in 97-99 % of steps at a median of 5.5-8.9x the actual error,
     tests/bench/results/render_estimate.md; it costs the half-resolution render: 1.2-2.0x the
@@ -1365,14 +1459,18 @@ def normalized_irradiance(shape, sun_body, obs_body, engine: str = "auto", resol
     same held-out steps) or None (no estimate). Below 32 px there is no half resolution: the pixel method then
     has no estimate, the facet method the model's.
 
-    Per call, with the two-resolution estimate, ``call_error_rms`` states this call's RMS over its
-    steps of e_j = |Î_j - Î_exact,j| / max(Î_exact,j, :func:`call_floor`) and ``call_error_max``
-    its worst step (:func:`call_error_estimate`, from the same two renders; None with
-    estimate="model" or None). On six held-out shapes, 120 calls per setting (batches of 24 random
+    Per call, ``call_error_rms`` states this call's RMS over its steps of e_j = |Î_j - Î_exact,j| /
+    max(Î_exact,j, :func:`call_floor`) and ``call_error_max`` its worst step (None with estimate="model"
+    or None). With estimate="checked" (the pixel method's default) from the spot check
+    (``call_checked`` steps, ``timings["check"]``; tests/bench/results/render_spot.md: on 18 shapes
+    held out from its fitting, 128-512 px, both methods, it covers 94-100 % of the calls at a median
+    of 1.4-2.7x the actual error; see :func:`spot_check_estimate`). With "two-resolution" from
+    the two renders alone (:func:`call_error_estimate`): on six held-out shapes, 120 calls per setting (batches of 24 random
     geometries and 48-step light-curve arcs), 128-512 px, tests/bench/results/render_call_estimate.md:
     the RMS statement covers 95.0-99.2 % of the calls at a median of 2.3-3.1x the actual RMS
     (<= 3x in every setting but the facet method at 256 px, 3.11x); the
-    worst-step statement covers 95.8-100 % at 2.8-5.0x. The clip engine states
+    worst-step statement covers 95.8-100 % at 2.8-5.0x, but on shapes built after its fit the pixel
+    method's only 75-94 % (results/render_call_estimate.md). The clip engine states
     its round-off bound the same way, the convex engine on a convex mesh 0.
     """
     if engine not in ("auto", "convex", "shadowed", "clip"):
@@ -1382,8 +1480,8 @@ def normalized_irradiance(shape, sun_body, obs_body, engine: str = "auto", resol
     res = DEFAULT_RESOLUTION if resolution is None else _check_resolution(resolution)
     if samples is not None:
         _check_samples(samples)
-    if estimate not in ("auto", "two-resolution", "model", None):
-        raise InputError(f"estimate {estimate!r}; expected 'auto', 'two-resolution', 'model' or None",
+    if estimate not in ("auto", "checked", "two-resolution", "model", None):
+        raise InputError(f"estimate {estimate!r}; expected 'auto', 'checked', 'two-resolution', 'model' or None",
                          field="estimate")
     if engine == "clip" and (method is not None or samples is not None):
         raise InputError("method and samples apply to the shadowed engine; the clip engine takes neither",
@@ -1428,14 +1526,17 @@ def normalized_irradiance(shape, sun_body, obs_body, engine: str = "auto", resol
         # the facet method's single-pass model covers the actual error on held-out shapes as often as
         # the two-resolution estimate (96 % against 97-99 %, 7.3-8.0x against 6.1-8.9x the actual error)
         # and costs nothing; the two-resolution estimate costs a half-resolution render (1.2-2.0x the
-        # call): tests/bench/results/render_estimate.md, render_estimate_cost.md
-        estimate = "model" if method == "facet" else "two-resolution"
+        # call): tests/bench/results/render_estimate.md, render_estimate_cost.md; the pixel method's
+        # per-call statement from the two renders alone fell to 75-94 % coverage on shapes built after
+        # its fit, the spot check's did not (results/render_spot.md)
+        estimate = "model" if method == "facet" else "checked"
     if estimate == "model" and method != "facet":
         raise InputError("estimate='model' is the facet method's single-pass estimate; the pixel method has "
-                         "only 'two-resolution' or None", field="estimate")
+                         "only 'checked', 'two-resolution' or None", field="estimate")
     smp = DEFAULT_SAMPLES if samples is None else int(samples)
     renderer = _renderer(shape, res, shadows, smp, method)
-    two = estimate == "two-resolution" and res >= 32
+    checked = estimate == "checked" and res >= 32
+    two = estimate in ("two-resolution", "checked") and res >= 32
     t0 = time.perf_counter()
     before = dict(renderer.timings)
     renderer.capture = two
@@ -1461,6 +1562,11 @@ def normalized_irradiance(shape, sun_body, obs_body, engine: str = "auto", resol
                                       terms=terms)
         c_rms, c_max = call_error_estimate(method, res, ihat, *terms)
         timings["estimate"] = time.perf_counter() - t1
+        if checked:
+            t1 = time.perf_counter()
+            c_rms, c_max, n_checked = _spot_check(shape, sun_body, obs_body, part_rotations, shadows, method, res,
+                                                  ihat, terms)
+            timings["check"] = time.perf_counter() - t1
     timings["total"] = time.perf_counter() - t0
     if method == "facet" and err is not None:
         exp = float(np.max(err / np.maximum(ihat, 0.1 * np.median(ihat) + 1e-300))) if len(ihat) else 0.0
@@ -1475,7 +1581,7 @@ def normalized_irradiance(shape, sun_body, obs_body, engine: str = "auto", resol
                             reason="asked for" if engine == "shadowed" else
                             "concave object: raster shadows (a resolution, method or samples was given, or the "
                             "clip engine's compiled kernel is unavailable)", call_error_rms=c_rms,
-                            call_error_max=c_max)
+                            call_error_max=c_max, call_checked=n_checked if checked else None)
 
 
 def _auto_clip(obj) -> bool:

@@ -232,6 +232,105 @@ def build_fresh2_cases(include=None) -> dict:
     return c
 
 
+
+def build_fresh3_cases(include=None) -> dict:
+    """Four more concave shapes, built on 2026-12-15 at 18:30 UTC, before anything was run on them, to
+    check the raster engine's spot-checked per-call estimate (render.spot_check_estimate) on shapes
+    held out from its development (tests/bench/bench_estimate.py ``FRESH3_SHAPES``): name -> Shape.
+
+    - ``crenel_ring``: a thick ring with eight merlons on its rim (a round interior, teeth shadowing
+      teeth)
+    - ``honeycomb``: a hexagonal slab with seven hexagonal blind cells (many small cup interiors; glossy
+      Cook-Torrance)
+    - ``dish_bus``: a box bus with a panel on a boom and an open dish shell on its face (a multi-part
+      assembly in one rigid mesh)
+    - ``t_slot``: a block with a T-slot channel along it (an undercut: the slot's lips shadow its floor)
+    """
+    from shapely.geometry import Polygon
+    c = {}
+    want = (lambda n: True) if include is None else (lambda n: n in include)
+    tr = trimesh.transformations
+    if want("crenel_ring"):
+        ring = _bool("difference", trimesh.creation.cylinder(0.8, 0.6, sections=48),
+                     trimesh.creation.cylinder(0.55, 0.8, sections=48))
+        merlons = []
+        for t in np.radians(np.arange(8) * 45.0):
+            m = _box((0.22, 0.18, 0.25))
+            m.apply_transform(tr.rotation_matrix(t, (0, 0, 1)) @ tr.translation_matrix((0.675, 0.0, 0.42)))
+            merlons.append(m)
+        c["crenel_ring"] = _shape(_bool("union", ring, *merlons), "crenel_ring", PAINT, 0.2)
+    if want("honeycomb"):
+        def hexagon(r):
+            t = np.radians(np.arange(6) * 60.0 + 30.0)
+            return Polygon(np.c_[r * np.cos(t), r * np.sin(t)])
+        slab = trimesh.creation.extrude_polygon(hexagon(1.0), 0.35)
+        cells = []
+        for x, y in [(0.0, 0.0)] + [(0.52 * np.cos(a), 0.52 * np.sin(a)) for a in np.radians(np.arange(6) * 60.0)]:
+            cell = trimesh.creation.extrude_polygon(hexagon(0.22), 0.4)
+            cell.apply_translation((x, y, 0.1))
+            cells.append(cell)
+        c["honeycomb"] = _shape(_bool("difference", slab, *cells), "honeycomb", PANEL, 0.2)
+    if want("dish_bus"):
+        shell = _bool("difference", trimesh.creation.icosphere(3, 0.5), trimesh.creation.icosphere(3, 0.47),
+                      _box((1.2, 1.2, 1.2), (0.0, 0.0, 0.3)))
+        shell.apply_translation((0.0, 0.0, 0.78))
+        m = _bool("union", _box((0.7, 0.7, 0.7)), shell, _box((0.06, 0.06, 0.5), (0.0, 0.0, 0.5)),
+                  _box((0.05, 0.6, 0.05), (0.0, 0.62, 0.0)), _box((0.5, 0.9, 0.03), (0.0, 1.35, 0.0)))
+        c["dish_bus"] = _shape(m, "dish_bus", LAMBERT, 0.2)
+    if want("t_slot"):
+        slot = _bool("union", _box((1.8, 0.18, 0.4), (0.0, 0.0, 0.35)), _box((1.8, 0.5, 0.16), (0.0, 0.0, 0.1)))
+        c["t_slot"] = _shape(_bool("difference", _box((1.4, 1.0, 0.6), (0.0, 0.0, 0.2)), slot), "t_slot", PAINT,
+                             0.2)
+    return c
+
+
+
+def build_fresh4_cases(include=None) -> dict:
+    """Four more concave shapes, built on 2026-12-15 at 18:15 UTC after the spot-checked estimate's
+    last change (the exact Î in its denominator, found on the fresh2 shapes) and before anything was
+    run on them: its final held-out check (tests/bench/bench_estimate.py ``FRESH4_SHAPES``).
+
+    - ``nested_frames``: two square frames of thin beams, one above the other (thin beams shadowing
+      thin beams)
+    - ``stepped_well``: a block with an inverted-pyramid stepped pit (a stepped cup interior; glossy
+      Cook-Torrance)
+    - ``pin_plate``: a plate with a 3 x 4 array of cylindrical pins (curved pins shadowing a plane)
+    - ``arch_block``: a block with a round-arched tunnel and a wall along its top
+    """
+    c = {}
+    want = (lambda n: True) if include is None else (lambda n: n in include)
+    tr = trimesh.transformations
+    if want("nested_frames"):
+        beams = []
+        for half, z in ((0.8, 0.0), (0.5, 0.45)):
+            for sgn in (-1.0, 1.0):
+                beams.append(_box((2 * half + 0.08, 0.08, 0.08), (0.0, sgn * half, z)))
+                beams.append(_box((0.08, 2 * half + 0.08, 0.08), (sgn * half, 0.0, z)))
+        for sx in (-1.0, 1.0):
+            for sy in (-1.0, 1.0):
+                beams.append(trimesh.creation.cylinder(0.03, segment=np.array([[0.8 * sx, 0.8 * sy, 0.0],
+                                                                                [0.5 * sx, 0.5 * sy, 0.45]]),
+                                                       sections=8))
+        c["nested_frames"] = _shape(_bool("union", *beams), "nested_frames", LAMBERT, 0.2)
+    if want("stepped_well"):
+        pit = _bool("union", *[_box((1.2 - 0.3 * k, 1.2 - 0.3 * k, 0.3), (0.0, 0.0, 0.5 - 0.2 * k))
+                               for k in range(3)])
+        c["stepped_well"] = _shape(_bool("difference", _box((1.5, 1.5, 0.8), (0.0, 0.0, 0.2)), pit),
+                                   "stepped_well", PANEL, 0.2)
+    if want("pin_plate"):
+        pins = [trimesh.creation.cylinder(0.06, 0.5, sections=16,
+                                          transform=tr.translation_matrix((x, y, 0.28)))
+                for x in np.linspace(-0.6, 0.6, 4) for y in np.linspace(-0.4, 0.4, 3)]
+        c["pin_plate"] = _shape(_bool("union", _box((1.6, 1.2, 0.06)), *pins), "pin_plate", PAINT, 0.2)
+    if want("arch_block"):
+        tunnel = trimesh.creation.cylinder(0.3, 1.4, sections=32, transform=tr.rotation_matrix(np.pi / 2, (1, 0, 0)))
+        m = _bool("union", _bool("difference", _box((1.0, 1.2, 0.7), (0.0, 0.0, 0.15)), tunnel,
+                                 _box((0.6, 1.4, 0.2), (0.0, 0.0, -0.1))),
+                  _box((1.0, 0.08, 0.5), (0.0, 0.3, 0.75)))
+        c["arch_block"] = _shape(m, "arch_block", PAINT, 0.2)
+    return c
+
+
 def random_geometries(rng, n, grazing_share=0.25, high_phase_share=0.25):
     """(L, O) body-frame unit vectors: uniform pairs, plus pairs at phase angles 120-175 deg
     and pairs where L or O lies within 5 deg of a body axis plane (grazing on box faces)."""

@@ -73,12 +73,14 @@ def test_estimate_argument_is_checked(box_wing_case):
 @pytest.mark.parametrize("method", METHODS)
 def test_auto_estimate_is_free_for_the_facet_method(box_wing_case, method):
     """estimate="auto" (the default): the pixel method renders the half resolution (it has no
-    single-pass estimate), the facet method keeps its free single-pass model (the same values as
+    single-pass estimate) and spot-checks the call, the facet method keeps its free single-pass model (the same values as
     estimate="model"), which covers the actual error as often on held-out shapes."""
     obj, L, O, ref = box_wing_case
     auto = render.normalized_irradiance(obj, L, O, engine="shadowed", method=method)
     if method == "pixel":
         assert "estimate" in auto.timings and auto.error_estimate is not None
+        # and the spot check per call (estimate="checked")
+        assert auto.call_checked == render.spot_check_count(len(L)) and "check" in auto.timings
     else:
         model = render.normalized_irradiance(obj, L, O, engine="shadowed", method=method, estimate="model")
         assert "estimate" not in auto.timings
@@ -180,3 +182,96 @@ def test_call_estimate_formula():
     fitted = render._nearest(render.CALL_EST_BETA_RMS["facet"], 256)
     assert render.call_error_estimate("facet", 256, ihat, sv, D) == \
         render.call_error_estimate("facet", 256, ihat, sv, D, beta_rms=fitted)
+
+
+# --------------------------------------------------------------------------- spot check (estimate="checked")
+
+def test_spot_check_steps():
+    """k = min(n, max(SPOT_MIN, ceil(SPOT_SQRT sqrt n))); the top half by u, the rest drawn from the
+    others without repeats; the same seed draws the same steps; a short call is checked whole."""
+    rng = np.random.default_rng(4)
+    u = rng.random(400)
+    top, drawn = render.spot_check_steps(u)
+    k = render.spot_check_count(400)
+    assert k == max(render.SPOT_MIN, int(np.ceil(render.SPOT_SQRT * 20)))
+    assert len(top) == round(render.SPOT_TOP * k) and len(top) + len(drawn) == k
+    assert set(top) == set(np.argsort(-u)[:len(top)])
+    assert not set(top) & set(drawn) and len(set(drawn)) == len(drawn)
+    again = render.spot_check_steps(u)
+    np.testing.assert_array_equal(again[1], drawn)
+    assert not np.array_equal(render.spot_check_steps(u, seed=1)[1], drawn)
+    t5, d5 = render.spot_check_steps(u[:5])
+    assert list(t5) == [0, 1, 2, 3, 4] and len(d5) == 0
+    assert render.spot_check_count(0) == 0
+
+
+def test_spot_check_estimate_formula_and_sampling():
+    """Every step checked: the statement is the call's actual RMS and worst step. Otherwise T (the
+    estimate of the sum of e_j^2) is unbiased over the draws, against the population's own sum
+    (a simulation), and with c = 1 the upper bound covers the true RMS in most draws of a smooth
+    population (t bound at 95 %, one-sided)."""
+    e = np.array([0.1, 0.02, 0.3, 0.05])
+    assert render.spot_check_estimate("pixel", 128, 4, e, []) == (pytest.approx(np.sqrt(np.mean(e * e))), 0.3)
+    with pytest.raises(ValueError):
+        render.spot_check_estimate("pixel", 128, 10, e, [])
+    rng = np.random.default_rng(9)
+    n = 300
+    pop = np.abs(rng.normal(0.01, 0.004, n))
+    u = pop * rng.uniform(0.5, 1.5, n)               # a weight that follows the error, loosely
+    rms = np.sqrt(np.mean(pop ** 2))
+    Ts, cover = [], 0
+    for seed in range(400):
+        top, drawn = render.spot_check_steps(u, seed=seed)
+        up, worst = render.spot_check_estimate("pixel", 128, n, pop[top], pop[drawn], constants=(1.0, 1.0))
+        # T from the statement's own parts, written out
+        z = pop[drawn] ** 2
+        Ts.append(np.sum(pop[top] ** 2) + (n - len(top)) * z.mean())
+        cover += up >= rms
+        assert worst >= max(pop[top].max(), pop[drawn].max()) and worst >= up
+    assert np.mean(Ts) == pytest.approx(np.sum(pop ** 2), rel=0.01)
+    assert cover / 400 >= 0.9
+    fitted = render.spot_check_estimate("facet", 256, n, pop[top], pop[drawn])
+    c_rms, c_max = render._nearest(render.SPOT_CONSTANTS["facet"], 256)
+    assert fitted[0] == pytest.approx(c_rms * up) and fitted[1] == pytest.approx(c_max * worst)
+
+
+@pytest.mark.parametrize("method", METHODS)
+def test_checked_estimate_states_the_calls_error(box_wing_calls, method):
+    """estimate="checked" on the box-wing's four calls (a shape no constant of it was fitted on): the
+    clip engine recomputes spot_check_count(n) steps; the statements bound the call's actual RMS and
+    worst step on at least 3 of 4 calls (the bench: 96-100 % of held-out calls at a median of
+    1.5-2.8x) and are tight: within 5x. The same call gives the same statement (fixed seed)."""
+    obj, calls = box_wing_calls
+    ratios, got = [], []
+    for L, O, ref in calls:
+        res = render.normalized_irradiance(obj, L, O, engine="shadowed", method=method, resolution=128,
+                                           estimate="checked")
+        assert res.call_checked == render.spot_check_count(len(L)) and res.timings["check"] > 0
+        rms, worst = _call_errors(res.Ihat, ref)
+        assert rms > 1e-4
+        ratios.append((res.call_error_rms / rms, res.call_error_max / worst))
+        got.append(res)
+    ratios = np.array(ratios)
+    assert np.sum(ratios >= 1.0, axis=0).min() >= 3, ratios
+    assert ratios.min() > 0.5 and ratios.max() < 5.0, ratios
+    L, O, _ = calls[1]
+    again = render.normalized_irradiance(obj, L, O, engine="shadowed", method=method, resolution=128,
+                                         estimate="checked")
+    assert (again.call_error_rms, again.call_error_max) == (got[1].call_error_rms, got[1].call_error_max)
+
+
+def test_checked_estimate_passes_the_checked_steps_rotations():
+    """An assembly with explicit part_rotations: the clip engine recomputes the checked steps with
+    their own rotations (a render with every rotation given equals one with them computed)."""
+    obj = models.box_wing(grid=1, tracking="sun")
+    L, O = rc.random_geometries(np.random.default_rng(5), 20)
+    rot = obj.rotations(L)
+    a = render.normalized_irradiance(obj, L, O, engine="shadowed", method="pixel", resolution=64, estimate="checked")
+    b = render.normalized_irradiance(obj, L, O, engine="shadowed", method="pixel", resolution=64, estimate="checked",
+                                     part_rotations=rot)
+    np.testing.assert_array_equal(a.Ihat, b.Ihat)
+    assert a.call_error_rms == b.call_error_rms and a.call_error_max == b.call_error_max
+    # wrong rotations for the checked steps would show: the identity pose errs by far more
+    c = render.normalized_irradiance(obj, L, O, engine="shadowed", method="pixel", resolution=64, estimate="checked",
+                                     part_rotations=np.broadcast_to(np.eye(3), rot.shape).copy())
+    assert c.call_error_rms != a.call_error_rms

@@ -60,6 +60,11 @@ HELD_SHAPES = ("open_box", "hollow_sphere", "cross", "open_sheet", "gear", "box_
 FRESH_SHAPES = ("l_bracket", "truss", "ziggurat", "dish_feed", "fin_array")
 #: a second fresh set (render_cases.build_fresh2_cases), built after the first had been looked at
 FRESH2_SHAPES = ("star_prism", "bored_block", "i_beam", "pocket_slab")
+#: a third fresh set (render_cases.build_fresh3_cases), built before the spot-checked estimate's
+#: constants were fitted and never used for anything but checking it
+FRESH3_SHAPES = ("crenel_ring", "honeycomb", "dish_bus", "t_slot")
+#: a fourth (render_cases.build_fresh4_cases), built after the spot check's last change, for its final check
+FRESH4_SHAPES = ("nested_frames", "stepped_well", "pin_plate", "arch_block")
 #: shapes the PER-CALL estimate is fitted on: the five development shapes and, since the first fresh
 #: set showed the fit on five shapes did not carry over (pixel 88-94 % coverage), that set too; the
 #: held-out six and FRESH2_SHAPES check it
@@ -75,9 +80,12 @@ CLIP_CHECK = ("cross", "open_sheet", "wall_on_plate", "box_wing_g1")
 
 
 def _cases(names):
-    c = rc.build_cases([x for x in names if x != "box_wing_g1" and x not in FRESH_SHAPES + FRESH2_SHAPES])
+    c = rc.build_cases([x for x in names if x != "box_wing_g1" and x not in FRESH_SHAPES + FRESH2_SHAPES
+                        + FRESH3_SHAPES + FRESH4_SHAPES])
     c.update(rc.build_fresh_cases([x for x in names if x in FRESH_SHAPES]))
     c.update(rc.build_fresh2_cases([x for x in names if x in FRESH2_SHAPES]))
+    c.update(rc.build_fresh3_cases([x for x in names if x in FRESH3_SHAPES]))
+    c.update(rc.build_fresh4_cases([x for x in names if x in FRESH4_SHAPES]))
     if "box_wing_g1" in names:
         c["box_wing_g1"] = models.box_wing(grid=1, tracking="sun")
     return {n: c[n] for n in names}
@@ -438,7 +446,7 @@ def _log_spread(rows_by_shape, col):
     return float(np.std(np.log(x[ok, col] / x[ok, col + 2])))
 
 
-def _fit_rms(rows, col=0):
+def _fit_rms(rows, col=0, target=None):
     """(k, fit cover, LOSO coverage) of one statement (col 0 the RMS, 1 the worst step): the cover level is the smallest of FIT_COVERS
     whose leave-one-shape-out coverage reaches LOSO_TARGET; k the pooled quantile at it."""
     for cover in FIT_COVERS:
@@ -447,7 +455,7 @@ def _fit_rms(rows, col=0):
             kk = _fit_k({q: v for q, v in rows.items() if q != out}, col, cover)
             hit.append(kk * rows[out][:, col + 2] >= rows[out][:, col])
         loso = float(np.mean(np.concatenate(hit)))
-        if loso >= LOSO_TARGET:
+        if loso >= (LOSO_TARGET if target is None else target):
             break
     return _fit_k(rows, col, cover), cover, loso
 
@@ -677,6 +685,229 @@ def calls_main(args):
     _write("render_call_estimate.md", text)
 
 
+
+# --------------------------------------------------------------------------- spot-checked estimate (--spot)
+
+#: sampling repetitions per call (the spot check draws at random: coverage is a probability over the
+#: calls and the draws; rep 0 is the engine's own seed, render.SPOT_SEED)
+SPOT_REPS = 5
+#: the spot check's leave-one-shape-out target: above LOSO_TARGET, set before its validation, since the
+#: per-call fit's coverage fell 2-15 points below its LOSO figure on shapes built later
+#: (results/render_call_estimate.md) and the spot check's tightness (1.4-2.0x at 96 %) leaves room
+SPOT_LOSO_TARGET = 0.97
+
+
+def _spot_calls(d, method, r):
+    """Per call of a collected shape, short (the 24-step batches and 48-step arcs) and long (all of a
+    shape's batches as one 240-step call, all its arcs as one 480-step call): (Î, Î_ref, u, kind, long)
+    with u_j = sqrt(V_j + (beta D_j)^2) / max(Î_j, call_floor(Î)) (the RMS statement's terms)."""
+    ih, ref = d[f"{method}_I{r}"], d["ref"]
+    beta = render._nearest(render.CALL_EST_BETA_RMS[method], r)
+    sv, D = d[f"{method}_sv{r}"], d[f"{method}_D{r}"]
+    out = []
+    for long_, cid in ((0, d["cid"]), (1, d["kind"][d["cid"]])):
+        for c in np.unique(cid):
+            sel = cid == c
+            f = np.maximum(ih[sel], render.call_floor(ih[sel]))
+            u = np.sqrt(sv[sel] ** 2 + (beta * D[sel]) ** 2) / np.maximum(f, 1e-300)
+            out.append((ih[sel], ref[sel], u, int(d["kind"][d["cid"][sel][0]]), long_))
+    return out
+
+
+def _spot_rows(d, method, r, constants=(1.0, 1.0), reps=SPOT_REPS):
+    """Per (call, draw): (actual RMS, actual worst, statement RMS, statement worst, kind, long, n, k) in
+    the metric e_j = |Î_j - Î_ref,j| / max(Î_ref,j, call_floor(Î_ref)); the statement from
+    render.spot_check_steps / spot_check_estimate on the call's own Î and the reference at the checked
+    steps only (what the engine computes with the clip engine)."""
+    rows = []
+    for ih, ref, u, kind, long_ in _spot_calls(d, method, r):
+        fr = np.maximum(ref, render.call_floor(ref)) + 1e-300
+        e = np.abs(ih - ref) / fr
+        # as the engine: the exact Î at the checked steps in the denominator, the floor from the call's Î
+        es = np.abs(ih - ref) / (np.maximum(ref, render.call_floor(ih)) + 1e-300)
+        for rep in range(reps):
+            top, drawn = render.spot_check_steps(u, seed=render.SPOT_SEED + rep)
+            sr, sm = render.spot_check_estimate(method, r, len(ih), es[top], es[drawn], constants=constants)
+            rows.append((np.sqrt(np.mean(e * e)), e.max(), sr, sm, kind, long_, len(ih), len(top) + len(drawn)))
+    return np.array(rows, dtype=np.float64)
+
+
+def _spot_data(names, which):
+    """Collected calls per shape: which="fit" the development shapes at CALL_FIT's seeds; "val" every
+    group at its validation seed (the index in the full list keeps each shape's geometries)."""
+    order = CALL_DEV_SHAPES + HELD_SHAPES + FRESH2_SHAPES + FRESH3_SHAPES + FRESH4_SHAPES
+    cases = _cases(names)
+    out = {}
+    for name in names:
+        k = order.index(name)
+        if which == "fit":
+            out[name] = [_collect_calls(name, cases[name], seed, k, n, CACHE[0]) for seed, n in CALL_FIT]
+        else:
+            seed, n = CALL_VAL_DEV if name in CALL_DEV_SHAPES else CALL_VAL_HELD
+            out[name] = [_collect_calls(name, cases[name], seed, k, n, CACHE[0])]
+    return out, cases
+
+
+CACHE = [None]
+
+
+def spot_fit():
+    """(c_rms, c_max) per method and resolution on the development shapes' calls (short and long, SPOT_REPS
+    draws each), by the per-call fit's rule (:func:`_fit_rms`: the smallest cover whose leave-one-shape-out
+    coverage reaches LOSO_TARGET)."""
+    data, _ = _spot_data(CALL_DEV_SHAPES, "fit")
+    table, lines = {}, []
+    for method in ("pixel", "facet"):
+        table[method] = {}
+        for r in VAL_RES:
+            rows = {name: np.concatenate([_spot_rows(d, method, r) for d in ds]) for name, ds in data.items()}
+            ks, desc = [], []
+            for col in (0, 1):
+                kk, cover, loso = _fit_rms(rows, col, SPOT_LOSO_TARGET)
+                x = np.concatenate(list(rows.values()))
+                cov, med, nb = _call_stats(x[:, col], kk * x[:, col + 2])
+                ks.append(round(kk, 4))
+                desc.append(f"{cover:.2f} | {loso * 100:.1f} % | {kk:.4f} | {cov * 100:.1f} % | {med:.2f} ({nb})")
+            table[method][r] = tuple(ks)
+            lines.append(f"| {method} {r}² | " + " | ".join(desc) + " |")
+            print(lines[-1], flush=True)
+    print("SPOT_CONSTANTS =", table)
+    return table, lines
+
+
+def spot_validate():
+    """The fitted spot check (render.SPOT_CONSTANTS) on the validation calls of every group; the engine's
+    own call (normalized_irradiance(estimate="checked")) on one call per shape and setting: the same
+    statement as the bench's, and its cost (the clip engine on the checked steps) against the call."""
+    names = CALL_DEV_SHAPES + HELD_SHAPES + FRESH2_SHAPES + FRESH3_SHAPES
+    data, cases = _spot_data(names, "val")
+    group_of = {**{n: "dev" for n in CALL_DEV_SHAPES}, **{n: "held-out" for n in HELD_SHAPES},
+                **{n: "fresh2" for n in FRESH2_SHAPES}, **{n: "fresh3" for n in FRESH3_SHAPES}}
+    pooled, rows, consist, cost = {}, [], [], []
+    for name in names:
+        d = data[name][0]
+        for method in ("pixel", "facet"):
+            for r in VAL_RES:
+                x = _spot_rows(d, method, r, constants=None)
+                pooled.setdefault((group_of[name], method, r), {})[name] = x
+                cells = []
+                for lg in (0, 1):
+                    y = x[x[:, 5] == lg]
+                    a, b = _call_stats(y[:, 0], y[:, 2]), _call_stats(y[:, 1], y[:, 3])
+                    cells.append(f"{a[0] * 100:.0f} % / {a[1]:.2f} | {b[0] * 100:.0f} % / {b[1]:.2f}")
+                rows.append(f"| {name} | {group_of[name]} | {method} {r}² | {len(x)} | "
+                            f"{np.median(x[x[:, 5] == 0, 0]) * 100:.3f} | " + " | ".join(cells) + " |")
+                print(rows[-1], flush=True)
+                if r == 128 or name in FRESH3_SHAPES:
+                    first = d["cid"] == 0
+                    t0 = time.perf_counter()
+                    got = render.normalized_irradiance(cases[name], d["L"][first], d["O"][first], engine="shadowed",
+                                                       method=method, resolution=r, estimate="checked")
+                    wall = time.perf_counter() - t0
+                    ih, ref = got.Ihat, d["ref"][first]
+                    f = np.maximum(ih, render.call_floor(ih)) + 1e-300
+                    consist.append(got.call_error_rms / max(np.sqrt(np.mean((np.abs(ih - ref) / f) ** 2)), 1e-300))
+                    cost.append((name, method, r, got.timings.get("check", float("nan")), wall, got.call_checked,
+                                 int(first.sum())))
+    summary = []
+    for (group, method, r), per in pooled.items():
+        x = np.concatenate(list(per.values()))
+        cells = []
+        for lg in (0, 1, None):
+            y = x if lg is None else x[x[:, 5] == lg]
+            a, b = _call_stats(y[:, 0], y[:, 2]), _call_stats(y[:, 1], y[:, 3])
+            cells.append(f"{a[0] * 100:.1f} % | {a[1]:.2f} | {b[0] * 100:.1f} % | {b[1]:.2f}")
+        worst = min(per, key=lambda q: _call_stats(per[q][:, 0], per[q][:, 2])[0])
+        wc = _call_stats(per[worst][:, 0], per[worst][:, 2])[0]
+        summary.append(f"| {group} | {method} {r}² | {len(x)} | " + " | ".join(cells) +
+                       f" | {wc * 100:.0f} % ({worst}) | {np.mean(x[:, 7] / x[:, 6]) * 100:.0f} % |")
+    return summary, rows, consist, cost
+
+
+def spot_main(args):
+    t0 = time.perf_counter()
+    stamp = time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())
+    CACHE[0] = args.cache
+    rule = (f"k = min(n, max({render.SPOT_MIN}, ceil({render.SPOT_SQRT:g} sqrt n))) steps of a call of n steps "
+            f"computed again by the clip engine: round({render.SPOT_TOP:g} k) of largest u_j = sqrt(V_j + (beta "
+            "D_j)^2) / max(Î_j, call_floor(Î)) (the two-resolution terms of the RMS statement), the rest drawn at "
+            "random from the other steps; rms = c_rms sqrt((T + t_0.95 sqrt(Var T)) / n), T the top steps' sum of "
+            "e_j^2 plus the drawn steps' mean times the other steps' count; worst = c_max max(that, the largest "
+            "checked e_j) (render.spot_check_estimate).")
+    calls = (f"Calls: per shape and seed the per-call bench's {CALL_BATCH}-step batches and {CALL_ARC}-step arcs "
+             "(`short`) and, from the same steps, all its batches as one call and all its arcs as one call "
+             f"(`long`, 240 and 480 steps); {SPOT_REPS} draws per call (seeds render.SPOT_SEED + 0..{SPOT_REPS - 1}). "
+             "Metric e_j = |Î_j - Î_ref,j| / max(Î_ref,j, call_floor(Î_ref)); reference the clip engine.")
+    if args.fit:
+        table, lines = spot_fit()
+        text = "\n".join([
+            "# Raster engine: spot-checked per-call estimate, constants fitted on the development shapes",
+            "",
+            f"`python tests/bench/bench_estimate.py --spot --fit`; {stamp}, {time.perf_counter() - t0:.0f} s "
+            f"(renders cached). Shapes: {', '.join(CALL_DEV_SHAPES)} (seeds and calls of each kind {CALL_FIT}).",
+            "",
+            rule, "", calls, "",
+            f"Each c: the quantile `fit cover` of actual / statement with c = 1 over the pooled development "
+            f"(call, draw) pairs, `fit cover` the smallest of {FIT_COVERS} whose leave-one-shape-out coverage "
+            f"(`LOSO`) reached {SPOT_LOSO_TARGET:.1%}; then the fit's own coverage and median statement / actual.",
+            "",
+            "| setting | rms: fit cover | LOSO | c_rms | covers | median est/actual | worst: fit cover | LOSO | c_max | "
+            "covers | median est/actual |",
+            "| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |",
+            *lines, "",
+            f"SPOT_CONSTANTS = {table}", ""])
+        _write("render_spot_fit.md", text)
+        return
+    summary, rows, consist, cost = spot_validate()
+    load = os.getloadavg()
+    crow = [f"| {n} | {m} {r}² | {steps} | {k} | {chk * 1e3:.0f} ms | {wall * 1e3:.0f} ms | {chk / wall * 100:.0f} % |"
+            for n, m, r, chk, wall, k, steps in cost]
+    text = "\n".join([
+        "# Raster engine: spot-checked per-call estimate (estimate=\"checked\") against the exact clip engine",
+        "",
+        f"`python tests/bench/bench_estimate.py --spot`; {platform.node()}, {stamp}, load average "
+        f"{load[0]:.1f}/{load[1]:.1f}/{load[2]:.1f}; {time.perf_counter() - t0:.0f} s (renders cached).",
+        "",
+        rule, "",
+        f"Constants render.SPOT_CONSTANTS, fitted by `--spot --fit` on the development shapes "
+        f"{', '.join(CALL_DEV_SHAPES)} only (results/render_spot_fit.md). Validated on fresh calls of those (seed "
+        f"{CALL_VAL_DEV[0]}) and, at seed {CALL_VAL_HELD[0]}, of shapes no constant of it was fitted on: the "
+        f"held-out six {', '.join(HELD_SHAPES)}, `fresh2` {', '.join(FRESH2_SHAPES)} and `fresh3` "
+        f"{', '.join(FRESH3_SHAPES)} (render_cases.build_fresh3_cases, built before this estimate's constants were "
+        "fitted and before anything was run on them).",
+        "",
+        calls, "",
+        "`covers`: share of (call, draw) pairs with statement >= actual (target >= 95 %); `est/actual`: median "
+        f"statement / actual over pairs with actual > {TIGHT_FLOOR:g} (target <= 3); `checked`: mean k / n.",
+        "",
+        "## Pooled",
+        "",
+        "| shapes | setting | pairs | short rms covers | est/actual | short worst covers | est/actual | long rms covers "
+        "| est/actual | long worst covers | est/actual | all rms covers | est/actual | all worst covers | est/actual | "
+        "worst shape (rms) | checked |",
+        "| --- | --- | ---: | " + " | ".join("---:" for _ in range(12)) + " | --- | ---: |",
+        *summary,
+        "",
+        "## The engine's own call: cost of the check",
+        "",
+        "`normalized_irradiance(engine=\"shadowed\", method, resolution, estimate=\"checked\")` on the first "
+        "call (24 steps) of each shape at 128² (every resolution on fresh3): `check` the clip engine on the "
+        "checked steps (timings[\"check\"]), `call` the whole call (both renders and the check). Its "
+        f"call_error_rms over the call's actual RMS: median {np.median(consist):.2f}, min {np.min(consist):.2f}.",
+        "",
+        "| shape | setting | steps | checked | check | call | share |",
+        "| --- | --- | ---: | ---: | ---: | ---: | ---: |",
+        *crow,
+        "",
+        "## Per shape",
+        "",
+        "Cells: rms covers / est/actual | worst covers / est/actual, short calls then long calls.",
+        "",
+        "| shape | group | setting | pairs | median short rms % | short rms | short worst | long rms | long worst |",
+        "| --- | --- | --- | ---: | ---: | --- | --- | --- | --- |",
+        *rows, ""])
+    _write("render_spot.md", text)
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--fit", action="store_true", help="fit the constants on the development shapes and stop")
@@ -688,7 +919,12 @@ def main():
                          "the development shapes, else its validation on calls of all shapes")
     ap.add_argument("--cache", type=Path, default=Path(os.environ.get("TMPDIR", "/tmp")) / "lcsim_bench_calls",
                     help="where --calls keeps its renders (reused when present)")
+    ap.add_argument("--spot", action="store_true",
+                    help="the spot-checked per-call estimate (estimate='checked'): with --fit its constants from the "
+                         "development shapes, else its validation on calls of all shapes")
     args = ap.parse_args()
+    if args.spot:
+        return spot_main(args)
     if args.calls:
         return calls_main(args)
     if args.fit:
