@@ -47,7 +47,9 @@ Two engines:
   development shapes, checked on held-out ones against the exact clip engine in
   tests/bench/bench_estimate.py) and, per call, the call's RMS and worst-step error from the same
   two renders (``call_error_rms``, ``call_error_max``: :func:`call_error_estimate`, checked on calls
-  of held-out shapes, tests/bench/results/render_call_estimate.md). The BRDF is evaluated in
+  of held-out shapes, tests/bench/results/render_call_estimate.md) or, with estimate="checked" (the
+  pixel method's default), from a spot check: a few of the call's steps computed again by the exact
+  clip engine (:func:`spot_check_estimate`, tests/bench/results/render_spot.md). The BRDF is evaluated in
   numpy only (the GLSL registry is used by the pixel method), so a new BRDF needs nothing
   here for the facet method.
 
@@ -84,7 +86,8 @@ __all__ = ["LightCurveResult", "normalized_irradiance", "convex_irradiance", "Sh
            "fidelity_irradiance", "exact_facet_sum", "FIDELITY_RESOLUTIONS", "DEFAULT_METHOD",
            "reference_irradiance", "evaluate_glsl_brdf", "gl_unavailable_reason", "GLUnavailableError",
            "DEFAULT_RESOLUTION", "DEFAULT_SAMPLES", "expected_error", "two_resolution_estimate",
-           "two_resolution_terms", "call_error_estimate", "call_floor"]
+           "two_resolution_terms", "call_error_estimate", "call_floor", "spot_check_count", "spot_check_steps",
+           "spot_check_estimate"]
 
 _SHADER_DIR = Path(__file__).resolve().parent / "shaders"
 MAX_PARTS = 8

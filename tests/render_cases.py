@@ -331,6 +331,52 @@ def build_fresh4_cases(include=None) -> dict:
     return c
 
 
+
+def build_fresh5_cases(include=None) -> dict:
+    """Four more concave shapes, built on 2026-12-15 at 18:20 UTC before the spot check's third form
+    (3 sqrt n steps, the 98 % fit) was fitted and before anything was run on them: its clean held-out
+    check (tests/bench/bench_estimate.py ``FRESH5_SHAPES``).
+
+    - ``louvre``: a square frame with five tilted slats (parallel tilted plates shadowing each other)
+    - ``tube_cross``: two open-ended tubes crossing at right angles, each wall closing the other's bore
+      at the crossing (tube interiors seen end-on; a sealed cavity in the middle)
+    - ``spiral_steps``: eight steps around a central column, each higher than the last (a helical
+      concavity; glossy Cook-Torrance)
+    - ``grille``: a thick plate with a 3 x 3 grid of square through-holes (deep through-holes)
+    """
+    c = {}
+    want = (lambda n: True) if include is None else (lambda n: n in include)
+    tr = trimesh.transformations
+    if want("louvre"):
+        parts = [_box((1.2, 0.08, 1.2), (0.0, 0.0, 0.0))]
+        frame = _bool("difference", _box((1.4, 0.3, 1.4)), _box((1.2, 0.5, 1.2)))
+        for z in np.linspace(-0.45, 0.45, 5):
+            slat = _box((1.25, 0.26, 0.03))
+            slat.apply_transform(tr.translation_matrix((0.0, 0.0, z)) @ tr.rotation_matrix(np.radians(35.0), (1, 0, 0)))
+            parts.append(slat)
+        c["louvre"] = _shape(_bool("union", frame, *parts[1:]), "louvre", PAINT, 0.2)
+    if want("tube_cross"):
+        def tube(rot):
+            t = _bool("difference", trimesh.creation.cylinder(0.25, 1.6, sections=32),
+                      trimesh.creation.cylinder(0.2, 1.8, sections=32))
+            t.apply_transform(rot)
+            return t
+        m = _bool("union", tube(tr.rotation_matrix(np.pi / 2, (0, 1, 0))), tube(tr.rotation_matrix(np.pi / 2, (1, 0, 0))))
+        c["tube_cross"] = _shape(m, "tube_cross", LAMBERT, 0.2)
+    if want("spiral_steps"):
+        parts = [trimesh.creation.cylinder(0.12, 1.2, sections=24, transform=tr.translation_matrix((0, 0, 0.6)))]
+        for k in range(8):
+            st = _box((0.55, 0.22, 0.06), (0.38, 0.0, 0.0))
+            st.apply_transform(tr.translation_matrix((0, 0, 0.1 + 0.13 * k)) @ tr.rotation_matrix(np.radians(45.0 * k),
+                                                                                                     (0, 0, 1)))
+            parts.append(st)
+        c["spiral_steps"] = _shape(_bool("union", *parts), "spiral_steps", PANEL, 0.2)
+    if want("grille"):
+        holes = [_box((0.26, 0.26, 0.6), (x, y, 0.0)) for x in (-0.4, 0.0, 0.4) for y in (-0.4, 0.0, 0.4)]
+        c["grille"] = _shape(_bool("difference", _box((1.4, 1.4, 0.35)), *holes), "grille", PAINT, 0.2)
+    return c
+
+
 def random_geometries(rng, n, grazing_share=0.25, high_phase_share=0.25):
     """(L, O) body-frame unit vectors: uniform pairs, plus pairs at phase angles 120-175 deg
     and pairs where L or O lies within 5 deg of a body axis plane (grazing on box faces)."""

@@ -65,6 +65,8 @@ FRESH2_SHAPES = ("star_prism", "bored_block", "i_beam", "pocket_slab")
 FRESH3_SHAPES = ("crenel_ring", "honeycomb", "dish_bus", "t_slot")
 #: a fourth (render_cases.build_fresh4_cases), built after the spot check's last change, for its final check
 FRESH4_SHAPES = ("nested_frames", "stepped_well", "pin_plate", "arch_block")
+#: a fifth (render_cases.build_fresh5_cases), built before the spot check's third form was fitted
+FRESH5_SHAPES = ("louvre", "tube_cross", "spiral_steps", "grille")
 #: shapes the PER-CALL estimate is fitted on: the five development shapes and, since the first fresh
 #: set showed the fit on five shapes did not carry over (pixel 88-94 % coverage), that set too; the
 #: held-out six and FRESH2_SHAPES check it
@@ -81,11 +83,12 @@ CLIP_CHECK = ("cross", "open_sheet", "wall_on_plate", "box_wing_g1")
 
 def _cases(names):
     c = rc.build_cases([x for x in names if x != "box_wing_g1" and x not in FRESH_SHAPES + FRESH2_SHAPES
-                        + FRESH3_SHAPES + FRESH4_SHAPES])
+                        + FRESH3_SHAPES + FRESH4_SHAPES + FRESH5_SHAPES])
     c.update(rc.build_fresh_cases([x for x in names if x in FRESH_SHAPES]))
     c.update(rc.build_fresh2_cases([x for x in names if x in FRESH2_SHAPES]))
     c.update(rc.build_fresh3_cases([x for x in names if x in FRESH3_SHAPES]))
     c.update(rc.build_fresh4_cases([x for x in names if x in FRESH4_SHAPES]))
+    c.update(rc.build_fresh5_cases([x for x in names if x in FRESH5_SHAPES]))
     if "box_wing_g1" in names:
         c["box_wing_g1"] = models.box_wing(grid=1, tracking="sun")
     return {n: c[n] for n in names}
@@ -735,7 +738,7 @@ def _spot_rows(d, method, r, constants=(1.0, 1.0), reps=SPOT_REPS):
 def _spot_data(names, which):
     """Collected calls per shape: which="fit" the development shapes at CALL_FIT's seeds; "val" every
     group at its validation seed (the index in the full list keeps each shape's geometries)."""
-    order = CALL_DEV_SHAPES + HELD_SHAPES + FRESH2_SHAPES + FRESH3_SHAPES + FRESH4_SHAPES
+    order = CALL_DEV_SHAPES + HELD_SHAPES + FRESH2_SHAPES + FRESH3_SHAPES + FRESH4_SHAPES + FRESH5_SHAPES
     cases = _cases(names)
     out = {}
     for name in names:
@@ -779,10 +782,11 @@ def spot_validate():
     """The fitted spot check (render.SPOT_CONSTANTS) on the validation calls of every group; the engine's
     own call (normalized_irradiance(estimate="checked")) on one call per shape and setting: the same
     statement as the bench's, and its cost (the clip engine on the checked steps) against the call."""
-    names = CALL_DEV_SHAPES + HELD_SHAPES + FRESH2_SHAPES + FRESH3_SHAPES
+    names = CALL_DEV_SHAPES + HELD_SHAPES + FRESH2_SHAPES + FRESH3_SHAPES + FRESH4_SHAPES
     data, cases = _spot_data(names, "val")
     group_of = {**{n: "dev" for n in CALL_DEV_SHAPES}, **{n: "held-out" for n in HELD_SHAPES},
-                **{n: "fresh2" for n in FRESH2_SHAPES}, **{n: "fresh3" for n in FRESH3_SHAPES}}
+                **{n: "fresh2" for n in FRESH2_SHAPES}, **{n: "fresh3" for n in FRESH3_SHAPES},
+                **{n: "fresh4" for n in FRESH4_SHAPES}}
     pooled, rows, consist, cost = {}, [], [], []
     for name in names:
         d = data[name][0]
@@ -798,8 +802,9 @@ def spot_validate():
                 rows.append(f"| {name} | {group_of[name]} | {method} {r}² | {len(x)} | "
                             f"{np.median(x[x[:, 5] == 0, 0]) * 100:.3f} | " + " | ".join(cells) + " |")
                 print(rows[-1], flush=True)
-                if r == 128 or name in FRESH3_SHAPES:
+                if r == 128 or name in FRESH4_SHAPES:
                     first = d["cid"] == 0
+                    clip.clip_render(cases[name], d["L"][:1], d["O"][:1])      # the clip engine's set-up
                     t0 = time.perf_counter()
                     got = render.normalized_irradiance(cases[name], d["L"][first], d["O"][first], engine="shadowed",
                                                        method=method, resolution=r, estimate="checked")
@@ -810,6 +815,11 @@ def spot_validate():
                     cost.append((name, method, r, got.timings.get("check", float("nan")), wall, got.call_checked,
                                  int(first.sum())))
     summary = []
+    held = {}
+    for (group, method, r), per in list(pooled.items()):
+        if group != "dev":
+            held.setdefault(("all 18 held out", method, r), {}).update(per)
+    pooled.update(held)
     for (group, method, r), per in pooled.items():
         x = np.concatenate(list(per.values()))
         cells = []
@@ -872,9 +882,13 @@ def spot_main(args):
         f"Constants render.SPOT_CONSTANTS, fitted by `--spot --fit` on the development shapes "
         f"{', '.join(CALL_DEV_SHAPES)} only (results/render_spot_fit.md). Validated on fresh calls of those (seed "
         f"{CALL_VAL_DEV[0]}) and, at seed {CALL_VAL_HELD[0]}, of shapes no constant of it was fitted on: the "
-        f"held-out six {', '.join(HELD_SHAPES)}, `fresh2` {', '.join(FRESH2_SHAPES)} and `fresh3` "
+        f"held-out six {', '.join(HELD_SHAPES)}, `fresh2` {', '.join(FRESH2_SHAPES)}, `fresh3` "
         f"{', '.join(FRESH3_SHAPES)} (render_cases.build_fresh3_cases, built before this estimate's constants were "
-        "fitted and before anything was run on them).",
+        f"first fitted) and `fresh4` {', '.join(FRESH4_SHAPES)} (build_fresh4_cases, built after its last change "
+        "and before anything was run on them). The estimate's form (the top half, 2 sqrt n, the t bound) was "
+        "chosen looking at the held-out six and fresh2 (with a rougher prototype), and its last change (the "
+        "exact Î in the denominator at checked steps) came from the misses on fresh2 and was fitted again; "
+        "fresh3 was seen once before that change; fresh4 is the clean check.",
         "",
         calls, "",
         "`covers`: share of (call, draw) pairs with statement >= actual (target >= 95 %); `est/actual`: median "
@@ -891,9 +905,11 @@ def spot_main(args):
         "## The engine's own call: cost of the check",
         "",
         "`normalized_irradiance(engine=\"shadowed\", method, resolution, estimate=\"checked\")` on the first "
-        "call (24 steps) of each shape at 128² (every resolution on fresh3): `check` the clip engine on the "
-        "checked steps (timings[\"check\"]), `call` the whole call (both renders and the check). Its "
-        f"call_error_rms over the call's actual RMS: median {np.median(consist):.2f}, min {np.min(consist):.2f}.",
+        "call (24 steps) of each shape at 128² (every resolution on fresh4): `check` the clip engine on the "
+        "checked steps (timings[\"check\"]), `call` the whole call (both renders and the check), after the clip "
+        "engine's one-off set-up for the shape (done once per shape: 0.04-0.4 s on these). The engine's "
+        f"call_error_rms over the call's actual RMS on these calls: median {np.median(consist):.2f}, min "
+        f"{np.min(consist):.2f} (the bench's own statements come from one render of all a shape's steps).",
         "",
         "| shape | setting | steps | checked | check | call | share |",
         "| --- | --- | ---: | ---: | ---: | ---: | ---: |",
