@@ -152,13 +152,13 @@ CALL_EST_CONSTANTS = {
 #: k = min(n, max(SPOT_MIN, ceil(SPOT_SQRT sqrt(n)))) of its steps computed again by the exact clip
 #: engine, SPOT_TOP of them the steps of largest two-resolution term u_j, the rest drawn at random
 #: (without replacement, seed SPOT_SEED: the same call gets the same statement) from the others
-SPOT_MIN, SPOT_SQRT, SPOT_TOP, SPOT_SEED = 8, 2.0, 0.5, 20261215
+SPOT_MIN, SPOT_SQRT, SPOT_TOP, SPOT_SEED = 8, 3.0, 0.5, 20261215
 #: (c_rms, c_max) of :func:`spot_check_estimate` per method and resolution (the nearest in log2 is
 #: used), fitted by ``tests/bench/bench_estimate.py --spot --fit`` on the development shapes only
 #: (results/render_spot_fit.md); checked on held-out shapes by ``--spot`` (results/render_spot.md)
 SPOT_CONSTANTS = {
-    "pixel": {128: (1.3567, 2.1373), 256: (1.5028, 1.7845), 512: (1.4085, 1.5765)},
-    "facet": {128: (1.5604, 2.3735), 256: (1.6878, 2.6957), 512: (1.566, 1.9864)}}
+    "pixel": {128: (1.331, 1.571), 256: (1.4504, 1.7412), 512: (1.2848, 1.4838)},
+    "facet": {128: (1.4206, 2.1229), 256: (1.3063, 1.9374), 512: (1.4036, 1.8781)}}
 
 
 class GLUnavailableError(LcsimError):

@@ -694,10 +694,11 @@ def calls_main(args):
 #: sampling repetitions per call (the spot check draws at random: coverage is a probability over the
 #: calls and the draws; rep 0 is the engine's own seed, render.SPOT_SEED)
 SPOT_REPS = 5
-#: the spot check's leave-one-shape-out target: above LOSO_TARGET, set before its validation, since the
-#: per-call fit's coverage fell 2-15 points below its LOSO figure on shapes built later
-#: (results/render_call_estimate.md) and the spot check's tightness (1.4-2.0x at 96 %) leaves room
-SPOT_LOSO_TARGET = 0.97
+#: the spot check's leave-one-shape-out target: above LOSO_TARGET. Its second form (2 sqrt n steps, a
+#: 97 % target, results/render_spot_v2.md) covered 93.6-98.9 % of the calls of four shapes built after it
+#: (fresh4), 0-3.5 points under its LOSO figure; the third (3 sqrt n steps: tighter, 1.2-1.8x at 97 %)
+#: takes 98 %, set before fresh5 was run
+SPOT_LOSO_TARGET = 0.98
 
 
 def _spot_calls(d, method, r):
@@ -782,11 +783,11 @@ def spot_validate():
     """The fitted spot check (render.SPOT_CONSTANTS) on the validation calls of every group; the engine's
     own call (normalized_irradiance(estimate="checked")) on one call per shape and setting: the same
     statement as the bench's, and its cost (the clip engine on the checked steps) against the call."""
-    names = CALL_DEV_SHAPES + HELD_SHAPES + FRESH2_SHAPES + FRESH3_SHAPES + FRESH4_SHAPES
+    names = CALL_DEV_SHAPES + HELD_SHAPES + FRESH2_SHAPES + FRESH3_SHAPES + FRESH4_SHAPES + FRESH5_SHAPES
     data, cases = _spot_data(names, "val")
     group_of = {**{n: "dev" for n in CALL_DEV_SHAPES}, **{n: "held-out" for n in HELD_SHAPES},
                 **{n: "fresh2" for n in FRESH2_SHAPES}, **{n: "fresh3" for n in FRESH3_SHAPES},
-                **{n: "fresh4" for n in FRESH4_SHAPES}}
+                **{n: "fresh4" for n in FRESH4_SHAPES}, **{n: "fresh5" for n in FRESH5_SHAPES}}
     pooled, rows, consist, cost = {}, [], [], []
     for name in names:
         d = data[name][0]
@@ -802,23 +803,23 @@ def spot_validate():
                 rows.append(f"| {name} | {group_of[name]} | {method} {r}² | {len(x)} | "
                             f"{np.median(x[x[:, 5] == 0, 0]) * 100:.3f} | " + " | ".join(cells) + " |")
                 print(rows[-1], flush=True)
-                if r == 128 or name in FRESH4_SHAPES:
-                    first = d["cid"] == 0
+                for steps in ("first", "arcs") if r == 128 else ("first",) if name in FRESH5_SHAPES else ():
+                    sel = d["cid"] == 0 if steps == "first" else d["kind"][d["cid"]] == 1
                     clip.clip_render(cases[name], d["L"][:1], d["O"][:1])      # the clip engine's set-up
                     t0 = time.perf_counter()
-                    got = render.normalized_irradiance(cases[name], d["L"][first], d["O"][first], engine="shadowed",
+                    got = render.normalized_irradiance(cases[name], d["L"][sel], d["O"][sel], engine="shadowed",
                                                        method=method, resolution=r, estimate="checked")
                     wall = time.perf_counter() - t0
-                    ih, ref = got.Ihat, d["ref"][first]
-                    f = np.maximum(ih, render.call_floor(ih)) + 1e-300
-                    consist.append(got.call_error_rms / max(np.sqrt(np.mean((np.abs(ih - ref) / f) ** 2)), 1e-300))
+                    ih, ref = got.Ihat, d["ref"][sel]
+                    act = np.sqrt(np.mean((np.abs(ih - ref) / np.maximum(ref, render.call_floor(ref))) ** 2))
+                    consist.append(got.call_error_rms / max(act, 1e-300))
                     cost.append((name, method, r, got.timings.get("check", float("nan")), wall, got.call_checked,
-                                 int(first.sum())))
+                                 int(sel.sum())))
     summary = []
     held = {}
     for (group, method, r), per in list(pooled.items()):
         if group != "dev":
-            held.setdefault(("all 18 held out", method, r), {}).update(per)
+            held.setdefault(("all 22 held out", method, r), {}).update(per)
     pooled.update(held)
     for (group, method, r), per in pooled.items():
         x = np.concatenate(list(per.values()))
@@ -884,11 +885,13 @@ def spot_main(args):
         f"{CALL_VAL_DEV[0]}) and, at seed {CALL_VAL_HELD[0]}, of shapes no constant of it was fitted on: the "
         f"held-out six {', '.join(HELD_SHAPES)}, `fresh2` {', '.join(FRESH2_SHAPES)}, `fresh3` "
         f"{', '.join(FRESH3_SHAPES)} (render_cases.build_fresh3_cases, built before this estimate's constants were "
-        f"first fitted) and `fresh4` {', '.join(FRESH4_SHAPES)} (build_fresh4_cases, built after its last change "
-        "and before anything was run on them). The estimate's form (the top half, 2 sqrt n, the t bound) was "
-        "chosen looking at the held-out six and fresh2 (with a rougher prototype), and its last change (the "
-        "exact Î in the denominator at checked steps) came from the misses on fresh2 and was fitted again; "
-        "fresh3 was seen once before that change; fresh4 is the clean check.",
+        f"first fitted), `fresh4` {', '.join(FRESH4_SHAPES)} (build_fresh4_cases) and `fresh5` "
+        f"{', '.join(FRESH5_SHAPES)} (build_fresh5_cases). History: the form (the top half, the t bound) was "
+        "chosen looking at the held-out six and fresh2 with a rougher prototype; the exact Î in the denominator "
+        "at checked steps came from the misses on fresh2 (fresh3 had been seen once before it); that second form "
+        "(2 sqrt n steps, a 97 % fit) had its clean check on fresh4, built after it (results/render_spot_v2.md: "
+        "93.6-98.9 % there); this third form (3 sqrt n steps, a 98 % fit) was chosen looking at every group but "
+        "fresh4 and fitted before fresh5 was run: fresh5 is its clean check.",
         "",
         calls, "",
         "`covers`: share of (call, draw) pairs with statement >= actual (target >= 95 %); `est/actual`: median "
@@ -905,7 +908,8 @@ def spot_main(args):
         "## The engine's own call: cost of the check",
         "",
         "`normalized_irradiance(engine=\"shadowed\", method, resolution, estimate=\"checked\")` on the first "
-        "call (24 steps) of each shape at 128² (every resolution on fresh4): `check` the clip engine on the "
+        "call (24 steps) of each shape at 128² (every resolution on fresh5) and on all its arcs as one call (480 "
+        "steps, 128² only): `check` the clip engine on the "
         "checked steps (timings[\"check\"]), `call` the whole call (both renders and the check), after the clip "
         "engine's one-off set-up for the shape (done once per shape: 0.04-0.4 s on these). The engine's "
         f"call_error_rms over the call's actual RMS on these calls: median {np.median(consist):.2f}, min "
