@@ -182,11 +182,16 @@ class LightCurveResult:
     shadowed engine's two-resolution estimate covers ~97 % of steps at a median of 5.5-8.9x the
     actual error, tests/bench/results/render_estimate.md: a per-step estimate cannot be tighter than
     ~2.9x at 95 %); ``call_error_rms`` and ``call_error_max`` per call: this call's RMS over its steps
-    and its worst step (:func:`call_error_estimate`, results/render_call_estimate.md: averaged over a
-    call's steps the estimate is tighter: on held-out shapes the RMS statement covers 95.0-99.2 % of
-    calls at a median of 2.3-3.1x the actual RMS; the worst-step statement at 2.8-5.0x). ``expected_rel_error`` is
-    a worst-step statement too: for the pixel method with the two-resolution estimate (its default)
-    it is ``call_error_max``; without it, a fitted mean over random geometries of many shapes
+    and its worst step. With estimate="checked" (the pixel method's default where the clip engine runs
+    compiled) from a spot check against the exact clip engine (:func:`spot_check_estimate`,
+    results/render_spot.md: on 22 shapes held out from its fitting, 128-512 px, both methods, the RMS
+    statement covers 98.0-99.1 % of the calls at a median of 1.3-1.5x the actual RMS, the worst-step
+    statement 97.0-98.8 % at 1.5-2.1x; on the four shapes built last, the clean check, 95.5-99.5 % and
+    93.4-100 %); with "two-resolution" from the two renders alone (:func:`call_error_estimate`,
+    results/render_call_estimate.md: 95-99 % of the calls of six held-out shapes at 2.3-3.1x, but only
+    75-94 % for the pixel method on shapes built after its fit). ``expected_rel_error`` is
+    a worst-step statement too: for the pixel method with either estimate (its default)
+    it is ``call_error_max``; without one, a fitted mean over random geometries of many shapes
     (:func:`expected_error`, not from the scene: it was below the call's mean error on 41-46 % of
     held-out calls); for the facet method the largest per-step estimate over max(Î, 0.1 median Î)
     (covers the call's worst step on 94-98 % of held-out calls at 3.6-4.4x).
@@ -209,16 +214,18 @@ class LightCurveResult:
     decisions: dict | None = None
     #: why this engine was used (engine="auto" says what it chose and on what grounds)
     reason: str | None = None
-    #: estimate of this call's RMS over its steps of the metric error
+    #: statement of this call's RMS over its steps of the metric error
     #: e_j = |Î_j - Î_exact,j| / max(Î_exact,j, 0.1 median_k Î_exact,k) (the median over this call's
-    #: steps, :func:`call_floor`), in the scene's own Î: sqrt(mean_j e_j^2) <= call_error_rms on
-    #: 97-99 % of the calls of six held-out shapes at 128-512 px, but on four shapes built after the
-    #: fit only 81-94 % (pixel method; facet 97-99 %), so read it as an estimate of the call's error,
-    #: not a 95 % bound (shadowed engine with the two-resolution estimate: :func:`call_error_estimate`;
-    #: clip engine: its round-off bound; 0 for the convex engine on a convex mesh; None otherwise)
+    #: steps, :func:`call_floor`). Shadowed engine, estimate="checked" (:func:`spot_check_estimate`):
+    #: sqrt(mean_j e_j^2) <= call_error_rms on 98.0-99.1 % of the calls of 22 held-out shapes at
+    #: 128-512 px (95.5-99.5 % on the four built last), a median 1.3-1.5x the actual; estimate=
+    #: "two-resolution" (:func:`call_error_estimate`): 97-99 % on six held-out shapes but 81-94 % (pixel
+    #: method) on four built after its fit, an estimate rather than a bound. Clip engine: its round-off
+    #: bound; 0 for the convex engine on a convex mesh; None otherwise
     call_error_rms: float | None = None
-    #: the same for this call's worst step: max_j e_j <= call_error_max on 95-100 % of held-out calls
-    #: (76-94 % pixel, 96-98 % facet on the four later shapes)
+    #: the same for this call's worst step: max_j e_j <= call_error_max: checked 97.0-98.8 % of the
+    #: held-out calls (93.4-100 % on the four built last) at a median 1.5-2.1x; two-resolution 95-100 %
+    #: of the six held-out shapes' calls (76-94 % pixel on later shapes)
     call_error_max: float | None = None
     #: steps of this call computed again by the exact clip engine for the per-call statements
     #: (estimate="checked", :func:`spot_check_estimate`); None where there was no spot check
@@ -1332,17 +1339,27 @@ def spot_check_estimate(method: str, resolution: int, n: int, e_top, e_drawn, co
 
     ``e_top``, ``e_drawn``: the metric error e_j = |Î_j - Î_exact,j| / max(Î_exact,j, :func:`call_floor` (Î))
     at the steps of :func:`spot_check_steps`, Î_exact from the exact clip engine (the floor from the
-    call's own Î: the exact Î is known at the checked steps only). The top steps' e_j are known; the other n_r steps' sum of squares is
-    estimated from the drawn ones (a simple random sample of them, k_d steps):
+    call's own Î: the exact Î is known at the checked steps only). The top steps' e_j are known; the
+    other n_r steps' sum of squares is estimated from the drawn ones (a simple random sample of them,
+    k_d steps):
 
         T = Σ_top e_j² + n_r mean_drawn(e_j²),   Var T = n_r² (1 - k_d / n_r) s²(e_drawn²) / k_d
         up = sqrt((T + t_0.95(k_d - 1) sqrt(Var T)) / n)
         rms = c_rms up,   worst = c_max max(up, max over the checked steps of e_j)
 
     (c_rms, c_max) per method and resolution (:data:`SPOT_CONSTANTS`, the nearest in log2) fitted
-    on development shapes (tests/bench/bench_estimate.py --spot --fit): they cover what a sample
-    misses (an error on a few unchecked steps). Where every step was checked the statement is the
-    call's actual error (no constant). ``constants``: (c_rms, c_max) instead of the fitted ones."""
+    on the ten development shapes (tests/bench/bench_estimate.py --spot --fit, a 98 %
+    leave-one-shape-out target): they cover what a sample misses (an error on a few unchecked steps
+    that the two-resolution terms did not rank high). Checked on 22 shapes held out from the fit
+    (results/render_spot.md; calls of 24 and 48 steps and of 240 and 480): the RMS statement covers
+    98.0-99.1 % of the calls at a median of 1.3-1.5x the actual RMS, the worst-step statement
+    97.0-98.8 % at 1.5-2.1x; on the four shapes built last (the clean check of this form) 95.5-99.5 %
+    and 93.4-100 %. A miss is mostly small (actual over statement: median 1.2x, 90 % of the misses
+    within 1.9x); the largest were 4.2x (RMS) and 6.1x (worst step). It is a statistical statement:
+    a call whose error sits on a few steps that neither the ranking nor the draw finds is
+    under-stated. Where every step was
+    checked the statement is the call's actual error (no constant). ``constants``: (c_rms, c_max)
+    instead of the fitted ones."""
     from scipy.stats import t as student_t
     if n == 0:
         return 0.0, 0.0
@@ -1451,9 +1468,11 @@ def normalized_irradiance(shape, sun_body, obs_body, engine: str = "auto", resol
     (shadowed engine): None = only if the object can shadow itself.
     ``estimate`` (shadowed engine): the per-step ``error_estimate``: "auto" (default: "model" for the
     facet method, which is free and covers as often; "checked" for the pixel method, which has no
-    single-pass estimate), "checked" (the two-resolution estimate per step, and per call a spot check:
-    :func:`spot_check_count` steps computed again by the exact clip engine, :func:`spot_check_estimate`;
-    see below), "two-resolution" (a second render of the same steps at half the resolution, compared block by block or face by
+    single-pass estimate, where the clip engine runs compiled (numba) or the object is an assembly of
+    convex parts, else "two-resolution"), "checked" (the two-resolution estimate per step, and per call a
+    spot check: :func:`spot_check_count` steps computed again by the exact clip engine,
+    :func:`spot_check_estimate`; see below; it costs a median 6 % of a 24-step call's time and 2 % of a
+    480-step call's, but without the compiled kernel 4-20x the call), "two-resolution" (a second render of the same steps at half the resolution, compared block by block or face by
     face, :func:`two_resolution_estimate`: on shapes held out from its fitting it covers the
     actual error in 97-99 % of steps at a median of 5.5-8.9x the actual error,
     tests/bench/results/render_estimate.md; it costs the half-resolution render: 1.2-2.0x the
@@ -1465,9 +1484,10 @@ def normalized_irradiance(shape, sun_body, obs_body, engine: str = "auto", resol
     Per call, ``call_error_rms`` states this call's RMS over its steps of e_j = |Î_j - Î_exact,j| /
     max(Î_exact,j, :func:`call_floor`) and ``call_error_max`` its worst step (None with estimate="model"
     or None). With estimate="checked" (the pixel method's default) from the spot check
-    (``call_checked`` steps, ``timings["check"]``; tests/bench/results/render_spot.md: on 18 shapes
-    held out from its fitting, 128-512 px, both methods, it covers 94-100 % of the calls at a median
-    of 1.4-2.7x the actual error; see :func:`spot_check_estimate`). With "two-resolution" from
+    (``call_checked`` steps, ``timings["check"]``; tests/bench/results/render_spot.md: on 22 shapes
+    held out from its fitting, 128-512 px, both methods, the RMS statement covers 98.0-99.1 % of the
+    calls at a median of 1.3-1.5x the actual RMS, the worst-step statement 97.0-98.8 % at 1.5-2.1x;
+    see :func:`spot_check_estimate`). With "two-resolution" from
     the two renders alone (:func:`call_error_estimate`): on six held-out shapes, 120 calls per setting (batches of 24 random
     geometries and 48-step light-curve arcs), 128-512 px, tests/bench/results/render_call_estimate.md:
     the RMS statement covers 95.0-99.2 % of the calls at a median of 2.3-3.1x the actual RMS
@@ -1531,8 +1551,10 @@ def normalized_irradiance(shape, sun_body, obs_body, engine: str = "auto", resol
         # and costs nothing; the two-resolution estimate costs a half-resolution render (1.2-2.0x the
         # call): tests/bench/results/render_estimate.md, render_estimate_cost.md; the pixel method's
         # per-call statement from the two renders alone fell to 75-94 % coverage on shapes built after
-        # its fit, the spot check's did not (results/render_spot.md)
-        estimate = "model" if method == "facet" else "checked"
+        # its fit, the spot check's did not (results/render_spot.md). The spot check only where the clip
+        # engine is fast: without its compiled kernel the numpy/GEOS path took 17-163 s for the 66 steps
+        # of a 480-step call at 6-15k faces, 4-20x the raster call itself
+        estimate = "model" if method == "facet" else "checked" if _auto_clip(shape) else "two-resolution"
     if estimate == "model" and method != "facet":
         raise InputError("estimate='model' is the facet method's single-pass estimate; the pixel method has "
                          "only 'checked', 'two-resolution' or None", field="estimate")

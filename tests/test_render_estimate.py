@@ -239,8 +239,8 @@ def test_spot_check_estimate_formula_and_sampling():
 def test_checked_estimate_states_the_calls_error(box_wing_calls, method):
     """estimate="checked" on the box-wing's four calls (a shape no constant of it was fitted on): the
     clip engine recomputes spot_check_count(n) steps; the statements bound the call's actual RMS and
-    worst step on at least 3 of 4 calls (the bench: 96-100 % of held-out calls at a median of
-    1.5-2.8x) and are tight: within 5x. The same call gives the same statement (fixed seed)."""
+    worst step on at least 3 of 4 calls (the bench: 97-99 % of the calls of 22 held-out shapes at a
+    median of 1.3-2.1x) and are tight: within 5x. The same call gives the same statement (fixed seed)."""
     obj, calls = box_wing_calls
     ratios, got = [], []
     for L, O, ref in calls:
@@ -275,3 +275,20 @@ def test_checked_estimate_passes_the_checked_steps_rotations():
     c = render.normalized_irradiance(obj, L, O, engine="shadowed", method="pixel", resolution=64, estimate="checked",
                                      part_rotations=np.broadcast_to(np.eye(3), rot.shape).copy())
     assert c.call_error_rms != a.call_error_rms
+
+
+def test_auto_skips_the_spot_check_without_the_compiled_clip_kernel(monkeypatch):
+    """Without the compiled kernel the clip engine's numpy/GEOS path would cost several times the raster
+    call: estimate="auto" then keeps the two-resolution statement for a concave mesh (no spot check),
+    while an assembly of convex parts (fast on that path) is still checked; asked for, it runs."""
+    cup = rc.build_cases(["cup"])["cup"]
+    L, O = rc.random_geometries(np.random.default_rng(6), 12)
+    monkeypatch.setenv("LCSIM_CLIP_KERNEL", "0")
+    auto = render.normalized_irradiance(cup, L, O, engine="shadowed", method="pixel", resolution=64)
+    assert auto.call_checked is None and auto.call_error_rms is not None and "check" not in auto.timings
+    asked = render.normalized_irradiance(cup, L[:3], O[:3], engine="shadowed", method="pixel", resolution=64,
+                                         estimate="checked")
+    assert asked.call_checked == 3
+    bw = models.box_wing(grid=1, tracking="sun")
+    assert render.normalized_irradiance(bw, L, O, engine="shadowed", method="pixel",
+                                        resolution=64).call_checked == render.spot_check_count(12)
