@@ -463,6 +463,21 @@ def _fit_rms(rows, col=0, target=None):
     return _fit_k(rows, col, cover), cover, loso
 
 
+def _fit_both(rows, setting, lines, target=None) -> tuple:
+    """(k_rms, k_max) of one setting by :func:`_fit_rms` (RMS statement: columns 0 / 2, worst step: 1 / 3),
+    with the fit's own row appended to ``lines`` (and printed)."""
+    ks, desc = [], []
+    x = np.concatenate(list(rows.values()))
+    for col in (0, 1):
+        kk, cover, loso = _fit_rms(rows, col, target)
+        cov, med, nb = _call_stats(x[:, col], kk * x[:, col + 2])
+        ks.append(round(kk, 4))
+        desc.append(f"{cover:.2f} | {loso * 100:.1f} % | {kk:.4f} | {cov * 100:.1f} % | {med:.2f} ({nb})")
+    lines.append(f"| {setting} | " + " | ".join(desc) + " |")
+    print(lines[-1], flush=True)
+    return tuple(ks)
+
+
 def calls_beta(data):
     """The RMS statement's beta per method and resolution (render.CALL_EST_BETA_RMS): of BETA_GRID,
     the one whose fitted estimate (the fit's own cover rule, :func:`_fit_rms`) sits at the lowest
@@ -506,16 +521,7 @@ def calls_fit(cache):
         for r in VAL_RES:
             rows = {name: np.concatenate([_per_call(d, method, r, beta_rms=betas[method][r]) for d in ds])
                     for name, ds in data.items()}
-            ks, desc = [], []
-            for col, what in ((0, "rms"), (1, "worst")):
-                kk, cover, loso = _fit_rms(rows, col)
-                x = np.concatenate(list(rows.values()))
-                cov, med, nb = _call_stats(x[:, col], kk * x[:, col + 2])
-                ks.append(round(kk, 4))
-                desc.append(f"{cover:.2f} | {loso * 100:.1f} % | {kk:.4f} | {cov * 100:.1f} % | {med:.2f} ({nb})")
-            table[method][r] = tuple(ks)
-            lines.append(f"| {method} {r}² | " + " | ".join(desc) + " |")
-            print(lines[-1], flush=True)
+            table[method][r] = _fit_both(rows, f"{method} {r}²", lines)
     print("CALL_EST_CONSTANTS =", table)
     return table, lines, betas, beta_lines
 
@@ -765,16 +771,7 @@ def spot_fit():
         table[method] = {}
         for r in VAL_RES:
             rows = {name: np.concatenate([_spot_rows(d, method, r) for d in ds]) for name, ds in data.items()}
-            ks, desc = [], []
-            for col in (0, 1):
-                kk, cover, loso = _fit_rms(rows, col, SPOT_LOSO_TARGET)
-                x = np.concatenate(list(rows.values()))
-                cov, med, nb = _call_stats(x[:, col], kk * x[:, col + 2])
-                ks.append(round(kk, 4))
-                desc.append(f"{cover:.2f} | {loso * 100:.1f} % | {kk:.4f} | {cov * 100:.1f} % | {med:.2f} ({nb})")
-            table[method][r] = tuple(ks)
-            lines.append(f"| {method} {r}² | " + " | ".join(desc) + " |")
-            print(lines[-1], flush=True)
+            table[method][r] = _fit_both(rows, f"{method} {r}²", lines, SPOT_LOSO_TARGET)
     print("SPOT_CONSTANTS =", table)
     return table, lines
 
