@@ -48,7 +48,7 @@ Two engines:
   tests/bench/bench_estimate.py) and, per call, the call's RMS and worst-step error from the same
   two renders (``call_error_rms``, ``call_error_max``: :func:`call_error_estimate`, checked on calls
   of held-out shapes, tests/bench/results/render_call_estimate.md) or, with estimate="checked" (the
-  pixel method's default), from a spot check: a few of the call's steps computed again by the exact
+  default where the clip engine runs compiled), from a spot check: a few of the call's steps computed again by the exact
   clip engine (:func:`spot_check_estimate`, tests/bench/results/render_spot.md). The BRDF is evaluated in
   numpy only (the GLSL registry is used by the pixel method), so a new BRDF needs nothing
   here for the facet method.
@@ -182,8 +182,8 @@ class LightCurveResult:
     shadowed engine's two-resolution estimate covers ~97 % of steps at a median of 5.5-8.9x the
     actual error, tests/bench/results/render_estimate.md: a per-step estimate cannot be tighter than
     ~2.9x at 95 %); ``call_error_rms`` and ``call_error_max`` per call: this call's RMS over its steps
-    and its worst step. With estimate="checked" (the pixel method's default where the clip engine runs
-    compiled) from a spot check against the exact clip engine (:func:`spot_check_estimate`,
+    and its worst step. With estimate="checked" (the default where the clip engine runs compiled) from
+    a spot check against the exact clip engine (:func:`spot_check_estimate`,
     results/render_spot.md: on 22 shapes held out from its fitting, 128-512 px, both methods, the RMS
     statement covers 98.0-99.1 % of the calls at a median of 1.3-1.5x the actual RMS, the worst-step
     statement 97.0-98.8 % at 1.5-2.1x; on the four shapes built last, the clean check, 95.5-99.5 % and
@@ -1466,10 +1466,10 @@ def normalized_irradiance(shape, sun_body, obs_body, engine: str = "auto", resol
     default :data:`DEFAULT_SAMPLES`). ``part_rotations`` (P,n,3,3) overrides the
     rotations an :class:`Assembly` computes from its parts' motion. ``shadows``
     (shadowed engine): None = only if the object can shadow itself.
-    ``estimate`` (shadowed engine): the per-step ``error_estimate``: "auto" (default: "model" for the
-    facet method, which is free and covers as often; "checked" for the pixel method, which has no
-    single-pass estimate, where the clip engine runs compiled (numba) or the object is an assembly of
-    convex parts, else "two-resolution"), "checked" (the two-resolution estimate per step, and per call a
+    ``estimate`` (shadowed engine): the per-step ``error_estimate``: "auto" (default: "checked" where
+    the clip engine runs compiled (numba) or the object is an assembly of convex parts; else "model"
+    for the facet method, which is free, and "two-resolution" for the pixel method, which has no
+    single-pass estimate), "checked" (the two-resolution estimate per step, and per call a
     spot check: :func:`spot_check_count` steps computed again by the exact clip engine,
     :func:`spot_check_estimate`; see below; it costs a median 6 % of a 24-step call's time and 2 % of a
     480-step call's, but without the compiled kernel 4-20x the call), "two-resolution" (a second render of the same steps at half the resolution, compared block by block or face by
@@ -1483,7 +1483,7 @@ def normalized_irradiance(shape, sun_body, obs_body, engine: str = "auto", resol
 
     Per call, ``call_error_rms`` states this call's RMS over its steps of e_j = |Î_j - Î_exact,j| /
     max(Î_exact,j, :func:`call_floor`) and ``call_error_max`` its worst step (None with estimate="model"
-    or None). With estimate="checked" (the pixel method's default) from the spot check
+    or None). With estimate="checked" (the default where the clip engine runs compiled) from the spot check
     (``call_checked`` steps, ``timings["check"]``; tests/bench/results/render_spot.md: on 22 shapes
     held out from its fitting, 128-512 px, both methods, the RMS statement covers 98.0-99.1 % of the
     calls at a median of 1.3-1.5x the actual RMS, the worst-step statement 97.0-98.8 % at 1.5-2.1x;
@@ -1546,15 +1546,14 @@ def normalized_irradiance(shape, sun_body, obs_body, engine: str = "auto", resol
         raise InputError("samples (MSAA) apply to method='pixel' only; the facet method takes none",
                          field="samples")
     if estimate == "auto":
-        # the facet method's single-pass model covers the actual error on held-out shapes as often as
-        # the two-resolution estimate (96 % against 97-99 %, 7.3-8.0x against 6.1-8.9x the actual error)
-        # and costs nothing; the two-resolution estimate costs a half-resolution render (1.2-2.0x the
-        # call): tests/bench/results/render_estimate.md, render_estimate_cost.md; the pixel method's
-        # per-call statement from the two renders alone fell to 75-94 % coverage on shapes built after
-        # its fit, the spot check's did not (results/render_spot.md). The spot check only where the clip
-        # engine is fast: without its compiled kernel the numpy/GEOS path took 17-163 s for the 66 steps
-        # of a 480-step call at 6-15k faces, 4-20x the raster call itself
-        estimate = "model" if method == "facet" else "checked" if _auto_clip(shape) else "two-resolution"
+        # per call, the spot check is the statement that held on shapes built after its fit (the two renders
+        # alone fell to 75-94 % for the pixel method; the facet method's largest per-step model estimate sat
+        # at 3.6-4.4x the worst step; ranking the checked steps by that free model instead of the second
+        # render needed c 2.4-4.4, 4.2-4.4x: results/render_spot.md, RESULTS.md). Only where the clip engine
+        # is fast: without its compiled kernel the numpy/GEOS path took 17-163 s for the 66 steps of a
+        # 480-step call at 6-15k faces, 4-20x the raster call; there the facet method keeps its free
+        # single-pass model (96 % of steps at 7.3-8.0x) and the pixel method the two renders
+        estimate = "checked" if _auto_clip(shape) else "model" if method == "facet" else "two-resolution"
     if estimate == "model" and method != "facet":
         raise InputError("estimate='model' is the facet method's single-pass estimate; the pixel method has "
                          "only 'checked', 'two-resolution' or None", field="estimate")

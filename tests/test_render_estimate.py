@@ -71,20 +71,28 @@ def test_estimate_argument_is_checked(box_wing_case):
 
 
 @pytest.mark.parametrize("method", METHODS)
-def test_auto_estimate_is_free_for_the_facet_method(box_wing_case, method):
-    """estimate="auto" (the default): the pixel method renders the half resolution (it has no
-    single-pass estimate) and spot-checks the call, the facet method keeps its free single-pass model (the same values as
-    estimate="model"), which covers the actual error as often on held-out shapes."""
+def test_auto_estimate_checks_the_call(box_wing_case, method, monkeypatch):
+    """estimate="auto" (the default), with the clip engine compiled or an assembly of convex parts (the
+    box-wing): both methods render the half resolution and spot-check the call (estimate="checked", the
+    same statements). Without the compiled kernel on a concave mesh: the facet method keeps its free
+    single-pass model (the same values as estimate="model"), the pixel method the two renders."""
     obj, L, O, ref = box_wing_case
     auto = render.normalized_irradiance(obj, L, O, engine="shadowed", method=method)
-    if method == "pixel":
-        assert "estimate" in auto.timings and auto.error_estimate is not None
-        # and the spot check per call (estimate="checked")
-        assert auto.call_checked == render.spot_check_count(len(L)) and "check" in auto.timings
+    checked = render.normalized_irradiance(obj, L, O, engine="shadowed", method=method, estimate="checked")
+    assert "estimate" in auto.timings and auto.error_estimate is not None
+    assert auto.call_checked == render.spot_check_count(len(L)) and "check" in auto.timings
+    assert (auto.call_error_rms, auto.call_error_max) == (checked.call_error_rms, checked.call_error_max)
+    cup = rc.build_cases(["cup"])["cup"]
+    monkeypatch.setenv("LCSIM_CLIP_KERNEL", "0")
+    plain = render.normalized_irradiance(cup, L[:8], O[:8], engine="shadowed", method=method, resolution=64)
+    assert plain.call_checked is None and "check" not in plain.timings
+    if method == "facet":
+        model = render.normalized_irradiance(cup, L[:8], O[:8], engine="shadowed", method=method, resolution=64,
+                                             estimate="model")
+        assert "estimate" not in plain.timings
+        np.testing.assert_array_equal(plain.error_estimate, model.error_estimate)
     else:
-        model = render.normalized_irradiance(obj, L, O, engine="shadowed", method=method, estimate="model")
-        assert "estimate" not in auto.timings
-        np.testing.assert_array_equal(auto.error_estimate, model.error_estimate)
+        assert "estimate" in plain.timings and plain.call_error_rms is not None
 
 
 def _arc(rng, n, turn_deg):
@@ -277,18 +285,16 @@ def test_checked_estimate_passes_the_checked_steps_rotations():
     assert c.call_error_rms != a.call_error_rms
 
 
-def test_auto_skips_the_spot_check_without_the_compiled_clip_kernel(monkeypatch):
-    """Without the compiled kernel the clip engine's numpy/GEOS path would cost several times the raster
-    call: estimate="auto" then keeps the two-resolution statement for a concave mesh (no spot check),
-    while an assembly of convex parts (fast on that path) is still checked; asked for, it runs."""
+def test_spot_check_without_the_compiled_clip_kernel(monkeypatch):
+    """Without the compiled kernel (numpy/GEOS: several times the raster call on a concave mesh) the spot
+    check runs when asked for; an assembly of convex parts (fast on that path) is still checked by
+    default (test_auto_estimate_checks_the_call: a concave mesh is not)."""
     cup = rc.build_cases(["cup"])["cup"]
     L, O = rc.random_geometries(np.random.default_rng(6), 12)
     monkeypatch.setenv("LCSIM_CLIP_KERNEL", "0")
-    auto = render.normalized_irradiance(cup, L, O, engine="shadowed", method="pixel", resolution=64)
-    assert auto.call_checked is None and auto.call_error_rms is not None and "check" not in auto.timings
     asked = render.normalized_irradiance(cup, L[:3], O[:3], engine="shadowed", method="pixel", resolution=64,
                                          estimate="checked")
-    assert asked.call_checked == 3
+    assert asked.call_checked == 3 and asked.call_error_rms is not None
     bw = models.box_wing(grid=1, tracking="sun")
     assert render.normalized_irradiance(bw, L, O, engine="shadowed", method="pixel",
                                         resolution=64).call_checked == render.spot_check_count(12)
