@@ -715,22 +715,25 @@ def _spot_calls(d, method, r):
     beta = render._nearest(render.CALL_EST_BETA_RMS[method], r)
     sv, D = d[f"{method}_sv{r}"], d[f"{method}_D{r}"]
     out = []
-    for long_, cid in ((0, d["cid"]), (1, d["kind"][d["cid"]])):
-        for c in np.unique(cid):
-            sel = cid == c
-            f = np.maximum(ih[sel], render.call_floor(ih[sel]))
-            u = np.sqrt(sv[sel] ** 2 + (beta * D[sel]) ** 2) / np.maximum(f, 1e-300)
-            out.append((ih[sel], ref[sel], u, int(d["kind"][d["cid"][sel][0]]), long_))
+    for long_, sel in _spot_call_ids(d):
+        f = np.maximum(ih[sel], render.call_floor(ih[sel]))
+        u = np.sqrt(sv[sel] ** 2 + (beta * D[sel]) ** 2) / np.maximum(f, 1e-300)
+        out.append((ih[sel], ref[sel], u, int(d["kind"][d["cid"][sel][0]]), long_))
     return out
 
 
-def _spot_rows(d, method, r, constants=(1.0, 1.0), reps=SPOT_REPS):
+def _spot_call_ids(d):
+    """(long, step mask) per call of a collected shape: the short calls, then its batches and its arcs as one call each."""
+    return [(long_, cid == c) for long_, cid in ((0, d["cid"]), (1, d["kind"][d["cid"]])) for c in np.unique(cid)]
+
+
+def _spot_rows(d, method, r, constants=(1.0, 1.0), reps=SPOT_REPS, calls=None):
     """Per (call, draw): (actual RMS, actual worst, statement RMS, statement worst, kind, long, n, k) in
     the metric e_j = |Î_j - Î_ref,j| / max(Î_ref,j, call_floor(Î_ref)); the statement from
     render.spot_check_steps / spot_check_estimate on the call's own Î and the reference at the checked
     steps only (what the engine computes with the clip engine)."""
     rows = []
-    for ih, ref, u, kind, long_ in _spot_calls(d, method, r):
+    for ih, ref, u, kind, long_ in (_spot_calls(d, method, r) if calls is None else calls(d, method, r)):
         fr = np.maximum(ref, render.call_floor(ref)) + 1e-300
         e = np.abs(ih - ref) / fr
         # as the engine: the exact Î at the checked steps in the denominator, the floor from the call's Î
@@ -832,6 +835,35 @@ def spot_validate():
     return summary, rows, consist, cost
 
 
+def spot_model_rank():
+    """The facet method's free single-pass model (render.ShadowRenderer.last_error) as the spot check's
+    ranking weight u_j instead of the second render's terms: constants fitted the same way on the
+    development ten, coverage and median on the 22 held-out shapes, both rankings side by side."""
+    dev, _ = _spot_data(CALL_DEV_SHAPES, "fit")
+    names = HELD_SHAPES + FRESH2_SHAPES + FRESH3_SHAPES + FRESH4_SHAPES + FRESH5_SHAPES
+    val, _ = _spot_data(names, "val")
+    plain = _spot_calls
+
+    def by_model(d, method, r):
+        M = d[f"{method}_M{r}"]
+        out = []
+        for (a, b, _, kind, long_), (_, sel) in zip(plain(d, method, r), _spot_call_ids(d)):
+            f = np.maximum(a, render.call_floor(a))
+            out.append((a, b, M[sel] / np.maximum(f, 1e-300), kind, long_))
+        return out
+
+    lines = []
+    for label, fn in (("second render (landed)", plain), ("single-pass model", by_model)):
+        for r in VAL_RES:
+            rows = {n: np.concatenate([_spot_rows(d, "facet", r, calls=fn) for d in ds]) for n, ds in dev.items()}
+            cs = tuple(_fit_rms(rows, col, SPOT_LOSO_TARGET)[0] for col in (0, 1))
+            x = np.concatenate([_spot_rows(ds[0], "facet", r, constants=cs, calls=fn) for ds in val.values()])
+            a, b = _call_stats(x[:, 0], x[:, 2]), _call_stats(x[:, 1], x[:, 3])
+            lines.append(f"| {label} | facet {r}² | {cs[0]:.3f} / {cs[1]:.3f} | {a[0] * 100:.1f} % | {a[1]:.2f} | "
+                         f"{b[0] * 100:.1f} % | {b[1]:.2f} |")
+    return lines
+
+
 def spot_main(args):
     t0 = time.perf_counter()
     stamp = time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())
@@ -867,6 +899,7 @@ def spot_main(args):
         _write("render_spot_fit.md", text)
         return
     summary, rows, consist, cost = spot_validate()
+    rank = spot_model_rank()
     load = os.getloadavg()
     crow = [f"| {n} | {m} {r}² | {steps} | {k} | {chk * 1e3:.0f} ms | {wall * 1e3:.0f} ms | {chk / wall * 100:.0f} % |"
             for n, m, r, chk, wall, k, steps in cost]
@@ -901,6 +934,16 @@ def spot_main(args):
         "worst shape (rms) | checked |",
         "| --- | --- | ---: | " + " | ".join("---:" for _ in range(12)) + " | --- | ---: |",
         *summary,
+        "",
+        "## The facet method: ranking by its free single-pass model instead of the second render",
+        "",
+        "The checked steps' top half ranked by the facet method's single-pass model M_j / max(Î_j, floor) (no second "
+        "render) instead of the two-resolution terms; constants fitted the same way on the development ten, "
+        "statements on the 22 held-out shapes (all calls, all draws).",
+        "",
+        "| ranking | setting | c_rms / c_max | rms covers | est/actual | worst covers | est/actual |",
+        "| --- | --- | ---: | ---: | ---: | ---: | ---: |",
+        *rank,
         "",
         "## The engine's own call: cost of the check",
         "",
