@@ -23,11 +23,16 @@ resolution, compared block by block (pixel) or face by face (facet)
    (LCSIM_CLIP_KERNEL=0) on a few shapes.
 4. ``--cost``: the estimate's run time against the render alone, best of 3
    (results/render_estimate_cost.md).
+5. ``--calls [--fit]``: the per-call statements from the two renders alone (render.call_error_estimate;
+   results/render_call_estimate*.md); ``--spot [--fit]``: the per-call statements from a spot check
+   against the clip engine (estimate="checked", render.spot_check_estimate; results/render_spot*.md),
+   fitted on the development ten, checked on 22 held-out shapes, with its cost. Both cache their renders
+   in ``--cache`` (a first run renders every shape: ~3 min per shape on 2 cores).
 
 Reference: the clip engine (lcsim_core.clip.clip_render, exact to round-off; tests/bench/
 results/render_clip.md). Shapes: tests/render_cases.py plus the night's box-wing.
 Writes tests/bench/results/render_estimate.md. Run: ``python tests/bench/bench_estimate.py
-[--fit] [--n 300]``. The machine's cores are shared: timings are ratios within one run.
+[--fit] [--n 300] [--calls | --spot [--fit]]``. The machine's cores are shared: timings are ratios within one run.
 """
 from __future__ import annotations
 
