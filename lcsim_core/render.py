@@ -171,10 +171,11 @@ class LightCurveResult:
 
     ``Ihat`` (n,) m²; ``engine`` "convex" or "shadowed"; ``resolution`` tile side in
     pixels (None for convex); ``expected_rel_error`` the expected relative error of
-    the total Î against an exact computation (0 for convex on a convex mesh; facet
-    method: the largest per-step estimate over max(Î, 0.1 median Î), the bench's
-    metric; pixel method: ``call_error_max`` where the two-resolution estimate ran (its
-    default), else the bench-fitted :func:`expected_error`);
+    the total Î against an exact computation (0 for convex on a convex mesh; the shadowed engine:
+    ``call_error_max`` where the spot check ran (the default with the compiled clip engine); else
+    facet method the largest per-step estimate over max(Î, 0.1 median Î), the bench's metric; pixel
+    method ``call_error_max`` of the two-resolution estimate, else the bench-fitted
+    :func:`expected_error`);
     ``shadow_pass`` whether the Sun depth pass ran; ``timings`` seconds per stage.
 
     Error statements, in the metric e_j = |Î_j - Î_exact,j| / max(Î_exact,j, 0.1 median Î_exact)
@@ -190,11 +191,12 @@ class LightCurveResult:
     93.4-100 %); with "two-resolution" from the two renders alone (:func:`call_error_estimate`,
     results/render_call_estimate.md: 95-99 % of the calls of six held-out shapes at 2.3-3.1x, but only
     75-94 % for the pixel method on shapes built after its fit). ``expected_rel_error`` is
-    a worst-step statement too: for the pixel method with either estimate (its default)
-    it is ``call_error_max``; without one, a fitted mean over random geometries of many shapes
-    (:func:`expected_error`, not from the scene: it was below the call's mean error on 41-46 % of
-    held-out calls); for the facet method the largest per-step estimate over max(Î, 0.1 median Î)
-    (covers the call's worst step on 94-98 % of held-out calls at 3.6-4.4x).
+    a worst-step statement too: ``call_error_max`` where the spot check ran (both methods) and for the
+    pixel method with the two-resolution estimate; the pixel method without either, a fitted mean over
+    random geometries of many shapes (:func:`expected_error`, not from the scene: it was below the
+    call's mean error on 41-46 % of held-out calls); the facet method otherwise, the largest per-step
+    estimate over max(Î, 0.1 median Î) (covers the call's worst step on 94-98 % of held-out calls at
+    3.6-4.4x).
     """
 
     Ihat: np.ndarray
@@ -1357,9 +1359,8 @@ def spot_check_estimate(method: str, resolution: int, n: int, e_top, e_drawn, co
     and 93.4-100 %. A miss is mostly small (actual over statement: median 1.2x, 90 % of the misses
     within 1.9x); the largest were 4.2x (RMS) and 6.1x (worst step). It is a statistical statement:
     a call whose error sits on a few steps that neither the ranking nor the draw finds is
-    under-stated. Where every step was
-    checked the statement is the call's actual error (no constant). ``constants``: (c_rms, c_max)
-    instead of the fitted ones."""
+    under-stated. Where every step was checked the statement is the call's actual error (no
+    constant). ``constants``: (c_rms, c_max) instead of the fitted ones."""
     from scipy.stats import t as student_t
     if n == 0:
         return 0.0, 0.0
@@ -1472,8 +1473,9 @@ def normalized_irradiance(shape, sun_body, obs_body, engine: str = "auto", resol
     single-pass estimate), "checked" (the two-resolution estimate per step, and per call a
     spot check: :func:`spot_check_count` steps computed again by the exact clip engine,
     :func:`spot_check_estimate`; see below; it costs a median 6 % of a 24-step call's time and 2 % of a
-    480-step call's, but without the compiled kernel 4-20x the call), "two-resolution" (a second render of the same steps at half the resolution, compared block by block or face by
-    face, :func:`two_resolution_estimate`: on shapes held out from its fitting it covers the
+    480-step call's, but without the compiled kernel 4-20x the call), "two-resolution" (a second render
+    of the same steps at half the resolution, compared block by block or face by face,
+    :func:`two_resolution_estimate`: on shapes held out from its fitting it covers the
     actual error in 97-99 % of steps at a median of 5.5-8.9x the actual error,
     tests/bench/results/render_estimate.md; it costs the half-resolution render: 1.2-2.0x the
     call's wall time, median 1.4x, tests/bench/results/render_estimate_cost.md),
@@ -1483,12 +1485,12 @@ def normalized_irradiance(shape, sun_body, obs_body, engine: str = "auto", resol
 
     Per call, ``call_error_rms`` states this call's RMS over its steps of e_j = |Î_j - Î_exact,j| /
     max(Î_exact,j, :func:`call_floor`) and ``call_error_max`` its worst step (None with estimate="model"
-    or None). With estimate="checked" (the default where the clip engine runs compiled) from the spot check
-    (``call_checked`` steps, ``timings["check"]``; tests/bench/results/render_spot.md: on 22 shapes
+    or None). With estimate="checked" (the default where the clip engine runs compiled) from the spot
+    check (``call_checked`` steps, ``timings["check"]``; tests/bench/results/render_spot.md: on 22 shapes
     held out from its fitting, 128-512 px, both methods, the RMS statement covers 98.0-99.1 % of the
     calls at a median of 1.3-1.5x the actual RMS, the worst-step statement 97.0-98.8 % at 1.5-2.1x;
-    see :func:`spot_check_estimate`). With "two-resolution" from
-    the two renders alone (:func:`call_error_estimate`): on six held-out shapes, 120 calls per setting (batches of 24 random
+    see :func:`spot_check_estimate`). With "two-resolution" from the two renders alone
+    (:func:`call_error_estimate`): on six held-out shapes, 120 calls per setting (batches of 24 random
     geometries and 48-step light-curve arcs), 128-512 px, tests/bench/results/render_call_estimate.md:
     the RMS statement covers 95.0-99.2 % of the calls at a median of 2.3-3.1x the actual RMS
     (<= 3x in every setting but the facet method at 256 px, 3.11x); the
@@ -1592,7 +1594,11 @@ def normalized_irradiance(shape, sun_body, obs_body, engine: str = "auto", resol
                                                   ihat, terms)
             timings["check"] = time.perf_counter() - t1
     timings["total"] = time.perf_counter() - t0
-    if method == "facet" and err is not None:
+    if checked:
+        # the spot check's worst-step statement (both methods: it held on shapes built after its fit,
+        # results/render_spot.md)
+        exp = c_max
+    elif method == "facet" and err is not None:
         exp = float(np.max(err / np.maximum(ihat, 0.1 * np.median(ihat) + 1e-300))) if len(ihat) else 0.0
     elif c_max is not None:
         # the pixel method with the two-resolution estimate: the call's worst-step statement, from

@@ -82,6 +82,7 @@ def test_auto_estimate_checks_the_call(box_wing_case, method, monkeypatch):
     assert "estimate" in auto.timings and auto.error_estimate is not None
     assert auto.call_checked == render.spot_check_count(len(L)) and "check" in auto.timings
     assert (auto.call_error_rms, auto.call_error_max) == (checked.call_error_rms, checked.call_error_max)
+    assert auto.expected_rel_error == auto.call_error_max          # the worst-step statement, both methods
     cup = rc.build_cases(["cup"])["cup"]
     monkeypatch.setenv("LCSIM_CLIP_KERNEL", "0")
     plain = render.normalized_irradiance(cup, L[:8], O[:8], engine="shadowed", method=method, resolution=64)
