@@ -86,8 +86,8 @@ __all__ = ["LightCurveResult", "normalized_irradiance", "convex_irradiance", "Sh
            "fidelity_irradiance", "exact_facet_sum", "FIDELITY_RESOLUTIONS", "DEFAULT_METHOD",
            "reference_irradiance", "evaluate_glsl_brdf", "gl_unavailable_reason", "GLUnavailableError",
            "DEFAULT_RESOLUTION", "DEFAULT_SAMPLES", "expected_error", "two_resolution_estimate",
-           "two_resolution_terms", "call_error_estimate", "call_floor", "spot_check_count", "spot_check_steps",
-           "spot_check_estimate"]
+           "two_resolution_terms", "call_error_estimate", "call_units", "call_floor", "spot_check_count",
+           "spot_check_steps", "spot_check_estimate"]
 
 _SHADER_DIR = Path(__file__).resolve().parent / "shaders"
 MAX_PARTS = 8
@@ -1302,15 +1302,23 @@ def call_error_estimate(method: str, resolution: int, ihat, sv, D, constants=Non
     if ihat.size == 0:
         return 0.0, 0.0
     k_rms, k_max = _nearest(CALL_EST_CONSTANTS[method], resolution) if constants is None else constants
-    f = np.maximum(ihat, call_floor(ihat))
+    u_rms = call_units(method, resolution, ihat, sv, D, beta_rms)
+    return (float(k_rms * np.sqrt(np.mean(u_rms * u_rms))),
+            float(k_max * np.max(call_units(method, resolution, ihat, sv, D, CALL_EST_BETA))))
+
+
+def call_units(method: str, resolution: int, ihat, sv, D, beta=None) -> np.ndarray:
+    """Per step u_j = sqrt(V_j + (beta D_j)^2) / max(Î_j, :func:`call_floor` (Î)) of a call's two-resolution
+    terms (:func:`two_resolution_terms`); ``beta`` default the RMS statement's (:data:`CALL_EST_BETA_RMS`).
+    A step with a zero denominator and a non-zero difference is inf. The per-call statements' unit
+    (:func:`call_error_estimate`) and the spot check's ranking (:func:`spot_check_steps`)."""
+    ihat = np.asarray(ihat, dtype=np.float64)
     sv, D = np.asarray(sv, dtype=np.float64), np.asarray(D, dtype=np.float64)
-
-    def unit(beta):
-        num = np.sqrt(sv ** 2 + (beta * D) ** 2)
-        return np.divide(num, f, out=np.where(num > 0, np.inf, 0.0), where=f > 0)
-
-    u_rms = unit(_nearest(CALL_EST_BETA_RMS[method], resolution) if beta_rms is None else beta_rms)
-    return float(k_rms * np.sqrt(np.mean(u_rms * u_rms))), float(k_max * np.max(unit(CALL_EST_BETA)))
+    if beta is None:
+        beta = _nearest(CALL_EST_BETA_RMS[method], resolution)
+    f = np.maximum(ihat, call_floor(ihat))
+    num = np.sqrt(sv ** 2 + (beta * D) ** 2)
+    return np.divide(num, f, out=np.where(num > 0, np.inf, 0.0), where=f > 0)
 
 
 def spot_check_count(n: int) -> int:
@@ -1383,11 +1391,7 @@ def spot_check_estimate(method: str, resolution: int, n: int, e_top, e_drawn, co
 def _spot_check(shape, sun_body, obs_body, part_rotations, shadows, method, res, ihat, terms) -> tuple:
     """(rms, worst, k) of a raster call from :func:`spot_check_steps` computed again by the clip engine."""
     from lcsim_core.clip import clip_render
-    sv, D = terms
-    f = np.maximum(ihat, call_floor(ihat))
-    beta = _nearest(CALL_EST_BETA_RMS[method], res)
-    u = np.sqrt(sv ** 2 + (beta * D) ** 2) / np.maximum(f, 1e-300)
-    top, drawn = spot_check_steps(u)
+    top, drawn = spot_check_steps(call_units(method, res, ihat, *terms))
     ix = np.r_[top, drawn]
     sun, obs = _dirs(sun_body, "sun_body"), _dirs(obs_body, "obs_body")
     rot = None if part_rotations is None else np.asarray(part_rotations)[:, ix]
@@ -1586,13 +1590,14 @@ def normalized_irradiance(shape, sun_body, obs_body, engine: str = "auto", resol
         err = two_resolution_estimate(method, res, ihat, ihat_half, detail, half.last_detail,
                                       renderer.shape.n_faces, renderer.last_error if method == "facet" else None,
                                       terms=terms)
-        c_rms, c_max = call_error_estimate(method, res, ihat, *terms)
         timings["estimate"] = time.perf_counter() - t1
         if checked:
             t1 = time.perf_counter()
             c_rms, c_max, n_checked = _spot_check(shape, sun_body, obs_body, part_rotations, shadows, method, res,
                                                   ihat, terms)
             timings["check"] = time.perf_counter() - t1
+        else:
+            c_rms, c_max = call_error_estimate(method, res, ihat, *terms)
     timings["total"] = time.perf_counter() - t0
     if checked:
         # the spot check's worst-step statement (both methods: it held on shapes built after its fit,

@@ -717,14 +717,9 @@ def _spot_calls(d, method, r):
     shape's batches as one 240-step call, all its arcs as one 480-step call): (Î, Î_ref, u, kind, long)
     with u_j = sqrt(V_j + (beta D_j)^2) / max(Î_j, call_floor(Î)) (the RMS statement's terms)."""
     ih, ref = d[f"{method}_I{r}"], d["ref"]
-    beta = render._nearest(render.CALL_EST_BETA_RMS[method], r)
     sv, D = d[f"{method}_sv{r}"], d[f"{method}_D{r}"]
-    out = []
-    for long_, sel in _spot_call_ids(d):
-        f = np.maximum(ih[sel], render.call_floor(ih[sel]))
-        u = np.sqrt(sv[sel] ** 2 + (beta * D[sel]) ** 2) / np.maximum(f, 1e-300)
-        out.append((ih[sel], ref[sel], u, int(d["kind"][d["cid"][sel][0]]), long_))
-    return out
+    return [(ih[sel], ref[sel], render.call_units(method, r, ih[sel], sv[sel], D[sel]),
+             int(d["kind"][d["cid"][sel][0]]), long_) for long_, sel in _spot_call_ids(d)]
 
 
 def _spot_call_ids(d):
